@@ -1,0 +1,33 @@
+"""waterseg: navigable water, obstacles, horizon and attitude for unmanned surface vessels.
+
+Fuses 3D geometry (stereo or LiDAR) with image appearance, after FusedWSS (stereo) and the
+camera-LiDAR cross-modality method (CM). The core install needs no torch.
+"""
+
+from waterseg._version import __version__
+from waterseg.classes import Label
+from waterseg.errors import CalibrationError, ConfigError, DataError, DependencyError, WatersegError
+from waterseg.types import (
+    Attitude,
+    CameraIntrinsics,
+    HorizonLine,
+    LidarCameraCalibration,
+    Plane,
+    StereoCalibration,
+)
+
+__all__ = [
+    "Attitude",
+    "CalibrationError",
+    "CameraIntrinsics",
+    "ConfigError",
+    "DataError",
+    "DependencyError",
+    "HorizonLine",
+    "Label",
+    "LidarCameraCalibration",
+    "Plane",
+    "StereoCalibration",
+    "WatersegError",
+    "__version__",
+]

@@ -1,0 +1,137 @@
+"""Shared parsing helpers: every problem becomes a CalibrationError naming the file and the key."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from waterseg.errors import CalibrationError
+
+__all__ = ["check_rotation", "format_numbers", "numbers", "read_key_values", "read_text"]
+
+ROTATION_TOL = 1e-4
+
+
+def read_text(path: str | Path) -> str:
+    """The file's text; CalibrationError when missing, unreadable or not UTF-8 text."""
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except FileNotFoundError:
+        raise CalibrationError("file not found", p) from None
+    except OSError as exc:
+        raise CalibrationError(f"cannot read file ({exc.strerror})", p) from None
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        raise CalibrationError("not a text file (not valid UTF-8)", p) from None
+
+
+def read_key_values(path: str | Path, multiline: bool = False) -> dict[str, str]:
+    """Parse ``KEY: value`` lines (blank lines and ``#`` comments skipped).
+
+    With ``multiline``, a line of numbers without a key continues the previous key's value.
+    Duplicate keys and lines without a key raise CalibrationError.
+    """
+    p = Path(path)
+    entries: dict[str, str] = {}
+    last: str | None = None
+    for lineno, raw in enumerate(read_text(p).splitlines(), 1):
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        key, sep, rest = line.partition(":")
+        key = key.strip()
+        if sep and key and " " not in key and not _is_number(key):
+            if key in entries:
+                raise CalibrationError(f"appears twice (again on line {lineno})", p, key)
+            entries[key] = rest.strip()
+            last = key
+        elif multiline and last is not None:
+            entries[last] = f"{entries[last]} {line}"
+        else:
+            raise CalibrationError(f"line {lineno}: expected 'KEY: values', got {raw.strip()[:40]!r}", p)
+    return entries
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def numbers(
+    entries: Mapping[str, object],
+    key: str,
+    path: str | Path,
+    count: int | tuple[int, ...] | None = None,
+    shape: tuple[int, ...] | None = None,
+) -> np.ndarray:
+    """The finite float values of ``key``.
+
+    ``entries[key]`` is a whitespace/comma separated string or a list of values. ``count`` is the
+    allowed number(s) of values; ``shape`` reshapes (and implies the count).
+    """
+    if key not in entries:
+        raise CalibrationError("missing", path, key)
+    value = entries[key]
+    tokens: list[object]
+    if isinstance(value, str):
+        tokens = list(value.replace(",", " ").replace("[", " ").replace("]", " ").split())
+    elif isinstance(value, (list, tuple)):
+        tokens = list(value)
+    elif isinstance(value, (int, float)) and not isinstance(value, bool):
+        tokens = [value]
+    else:
+        raise CalibrationError(f"expected numbers, got {type(value).__name__}", path, key)
+    out = []
+    for tok in tokens:
+        if isinstance(tok, bool):
+            raise CalibrationError(f"{tok!r} is not a number", path, key)
+        try:
+            x = float(tok)  # type: ignore[arg-type]
+        except (TypeError, ValueError):
+            raise CalibrationError(f"{str(tok)[:30]!r} is not a number", path, key) from None
+        if not math.isfinite(x):
+            raise CalibrationError(f"value {tok!r} is not finite", path, key)
+        out.append(x)
+    allowed: tuple[int, ...] | None
+    if shape is not None:
+        allowed = (int(np.prod(shape)),)
+    elif isinstance(count, int):
+        allowed = (count,)
+    else:
+        allowed = count
+    if allowed is not None and len(out) not in allowed:
+        want = " or ".join(str(a) for a in allowed)
+        raise CalibrationError(f"expected {want} values, got {len(out)}", path, key)
+    arr = np.array(out, dtype=np.float64)
+    return arr.reshape(shape) if shape is not None else arr
+
+
+def check_rotation(R: np.ndarray, path: str | Path, key: str) -> np.ndarray:
+    """Raise CalibrationError unless R (3, 3) is orthonormal with determinant +1."""
+    err = float(np.abs(R.T @ R - np.eye(3)).max())
+    if err > ROTATION_TOL:
+        raise CalibrationError(f"rotation is not orthonormal (max |R^T R - I| = {err:.2e})", path, key)
+    det = float(np.linalg.det(R))
+    if det < 0:
+        raise CalibrationError(f"rotation has determinant {det:.4f} (a reflection)", path, key)
+    return R
+
+
+def check_camera_matrix(K: np.ndarray, path: str | Path, key: str) -> np.ndarray:
+    """Raise CalibrationError unless K (3, 3) is a camera matrix."""
+    if K[0, 0] <= 0 or K[1, 1] <= 0 or not np.allclose(K[2], [0.0, 0.0, 1.0]) or K[1, 0] != 0:
+        raise CalibrationError("not a camera matrix (need fx, fy > 0 and last row 0 0 1)", path, key)
+    return K
+
+
+def format_numbers(values: np.ndarray, fmt: str = "{:.12e}") -> str:
+    """Space-separated numbers in row-major order."""
+    return " ".join(fmt.format(float(v)) for v in np.asarray(values, dtype=np.float64).ravel())

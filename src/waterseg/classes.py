@@ -1,0 +1,38 @@
+"""The label set shared by every pipeline, reader, writer and metric."""
+
+from __future__ import annotations
+
+from enum import IntEnum
+
+import numpy as np
+
+__all__ = ["LABEL_COLORS", "Label", "colorize_labels"]
+
+
+class Label(IntEnum):
+    """Per-pixel / per-point semantic labels (uint8 in label maps)."""
+
+    OBSTACLE = 0
+    WATER = 1
+    SKY = 2
+    IGNORE = 255
+
+
+#: RGB display colours (MaSTr1325 colour coding for the three classes).
+LABEL_COLORS: dict[Label, tuple[int, int, int]] = {
+    Label.OBSTACLE: (255, 0, 0),
+    Label.WATER: (255, 127, 0),
+    Label.SKY: (255, 255, 0),
+    Label.IGNORE: (0, 0, 0),
+}
+
+
+def colorize_labels(labels: np.ndarray) -> np.ndarray:
+    """Map an (H, W) uint8 label map to an (H, W, 3) uint8 RGB image; unknown values become black."""
+    labels = np.asarray(labels)
+    if labels.ndim != 2:
+        raise ValueError(f"labels must be (H, W), got shape {labels.shape}")
+    lut = np.zeros((256, 3), dtype=np.uint8)
+    for label, color in LABEL_COLORS.items():
+        lut[int(label)] = color
+    return lut[labels.astype(np.uint8)]

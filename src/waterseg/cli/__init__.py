@@ -1,0 +1,1 @@
+"""Command-line interface (typer). Thin: parse, call one library function, map errors to exit codes."""

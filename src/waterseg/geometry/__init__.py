@@ -1,0 +1,58 @@
+"""Pure-numpy geometry: cameras, stereo, LiDAR projection, planes and rigid transforms."""
+
+from waterseg.geometry.camera import distort, project, undistort, unproject
+from waterseg.geometry.lidar import LidarProjection, gather, project_lidar, scatter, scatter_index
+from waterseg.geometry.plane import point_plane_distance
+from waterseg.geometry.stereo import (
+    SGBM_PRESETS,
+    RectificationMaps,
+    SGBMConfig,
+    StereoRectification,
+    compute_disparity,
+    create_sgbm,
+    create_sgbm_config,
+    depth_to_disparity,
+    disparity_to_depth,
+    disparity_to_points,
+    rectification_maps,
+    rectify_pair,
+    stereo_rectify,
+)
+from waterseg.geometry.transforms import (
+    apply_transform,
+    invert_transform,
+    is_rotation,
+    make_transform,
+    rotation_from_euler,
+)
+
+__all__ = [
+    "SGBM_PRESETS",
+    "LidarProjection",
+    "RectificationMaps",
+    "SGBMConfig",
+    "StereoRectification",
+    "apply_transform",
+    "compute_disparity",
+    "create_sgbm",
+    "create_sgbm_config",
+    "depth_to_disparity",
+    "disparity_to_depth",
+    "disparity_to_points",
+    "distort",
+    "gather",
+    "invert_transform",
+    "is_rotation",
+    "make_transform",
+    "point_plane_distance",
+    "project",
+    "project_lidar",
+    "rectification_maps",
+    "rectify_pair",
+    "rotation_from_euler",
+    "scatter",
+    "scatter_index",
+    "stereo_rectify",
+    "undistort",
+    "unproject",
+]

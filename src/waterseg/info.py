@@ -1,0 +1,88 @@
+"""What is installed and what each pipeline needs (``waterseg info``)."""
+
+from __future__ import annotations
+
+import importlib.metadata
+import importlib.util
+import platform
+from dataclasses import dataclass
+from typing import Any
+
+from waterseg._version import __version__
+
+__all__ = ["EXTRAS", "PIPELINES", "ExtraStatus", "extras_status", "info_dict"]
+
+#: Extra name -> (distribution names, import names) checked to decide whether it is installed.
+EXTRAS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    "core": (
+        ("numpy", "scipy", "opencv-python-headless", "scikit-image", "PyYAML", "typer", "rich", "imageio"),
+        ("numpy", "scipy", "cv2", "skimage", "yaml", "typer", "rich", "imageio"),
+    ),
+    "nn": (
+        ("torch", "torchvision", "segmentation-models-pytorch", "timm", "pytorch-optimizer"),
+        ("torch", "torchvision", "segmentation_models_pytorch", "timm", "pytorch_optimizer"),
+    ),
+    "fastsam": (("ultralytics-opencv-headless",), ("ultralytics",)),
+    "ros": (("rosbags",), ("rosbags",)),
+    "bench": (("open3d-cpu", "pyransac3d"), ("open3d", "pyransac3d")),
+    "dev": (("pytest", "hypothesis", "ruff", "mypy", "pytest-benchmark"), ("pytest", "hypothesis")),
+}
+
+#: Pipeline -> (extras it needs, what it does).
+PIPELINES: dict[str, tuple[tuple[str, ...], str]] = {
+    "stereo (FusedWSS)": (
+        ("core",),
+        "stereo pair -> SGBM disparity -> RANSAC water plane (RWPS) -> horizon/attitude (NHLE) -> "
+        "mask proposals fused with the plane mask; no torch",
+    ),
+    "stereo + FastSAM": (
+        ("core", "fastsam"),
+        "FusedWSS with FastSAM proposals (local weights file, AGPL-3.0)",
+    ),
+    "lidar (CM)": (
+        ("core", "nn"),
+        "camera + LiDAR -> PointNet++ and a 2D network fused by channel exchange (CM-UNet/FCN/DeepLabV3+)",
+    ),
+    "ROS bags": (("core", "ros"), "read stereo images, CameraInfo and PointCloud2 from ROS 1/2 bags"),
+    "benchmarks vs peers": (("core", "bench"), "plane fitting compared with open3d and pyransac3d"),
+}
+
+
+@dataclass(frozen=True)
+class ExtraStatus:
+    name: str
+    installed: bool
+    versions: dict[str, str | None]
+
+
+def _version(dist: str) -> str | None:
+    try:
+        return importlib.metadata.version(dist)
+    except importlib.metadata.PackageNotFoundError:
+        return None
+
+
+def extras_status() -> list[ExtraStatus]:
+    """Installed state of each extra, found without importing the packages (fast, no torch import)."""
+    out = []
+    for name, (dists, modules) in EXTRAS.items():
+        versions = {d: _version(d) for d in dists}
+        found = all(importlib.util.find_spec(m) is not None for m in modules)
+        out.append(ExtraStatus(name, found, versions))
+    return out
+
+
+def info_dict() -> dict[str, Any]:
+    """Version, platform, extras and pipelines as a JSON-ready dict."""
+    extras = extras_status()
+    have = {e.name for e in extras if e.installed}
+    return {
+        "version": __version__,
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "extras": {e.name: {"installed": e.installed, "versions": e.versions} for e in extras},
+        "pipelines": {
+            name: {"needs": list(needs), "ready": all(n in have for n in needs), "description": desc}
+            for name, (needs, desc) in PIPELINES.items()
+        },
+    }

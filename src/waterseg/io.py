@@ -1,0 +1,125 @@
+"""Small file helpers: atomic writes (write to a temporary file, fsync, rename) and image I/O."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from waterseg.errors import DataError
+
+__all__ = [
+    "atomic_open",
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "read_image",
+    "read_kitti_velodyne",
+    "write_image",
+    "write_kitti_velodyne",
+]
+
+
+@contextlib.contextmanager
+def atomic_open(path: str | Path, mode: str = "wb") -> Iterator[IO[Any]]:
+    """Open a temporary file beside ``path``; on success it replaces ``path`` atomically.
+
+    On an exception the temporary file is removed and ``path`` is left as it was.
+    """
+    if mode not in ("wb", "w"):
+        raise ValueError("mode must be 'wb' or 'w'")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        fh: IO[Any] = (
+            os.fdopen(fd, "wb") if mode == "wb" else os.fdopen(fd, "w", encoding="utf-8", newline="\n")
+        )
+        with fh:
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically."""
+    with atomic_open(path, "wb") as fh:
+        fh.write(data)
+
+
+def atomic_write_text(path: str | Path, text: str) -> None:
+    """Write UTF-8 ``text`` to ``path`` atomically (newlines as \\n)."""
+    with atomic_open(path, "w") as fh:
+        fh.write(text)
+
+
+def read_image(path: str | Path, grey: bool = False) -> np.ndarray:
+    """Read an image as (H, W, 3) uint8 RGB (or (H, W) with ``grey``); 16-bit PNGs keep uint16.
+
+    Raises DataError naming the file when it is missing or cannot be decoded.
+    """
+    import cv2
+
+    path = Path(path)
+    if not path.is_file():
+        raise DataError("file not found", path)
+    buf = np.fromfile(path, dtype=np.uint8)
+    flags = cv2.IMREAD_GRAYSCALE if grey else cv2.IMREAD_UNCHANGED
+    img = cv2.imdecode(buf, flags) if buf.size else None
+    if img is None:
+        raise DataError("cannot decode image (corrupt or unsupported format)", path)
+    if img.ndim == 3:
+        if img.shape[2] == 4:
+            img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
+        else:
+            img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    return img
+
+
+def write_image(path: str | Path, image: np.ndarray, jpeg_quality: int = 95) -> None:
+    """Write an (H, W) or (H, W, 3) RGB image atomically; the format follows the suffix."""
+    import cv2
+
+    path = Path(path)
+    img = np.asarray(image)
+    if img.ndim == 3 and img.shape[2] == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
+    elif img.ndim != 2:
+        raise ValueError(f"image must be (H, W) or (H, W, 3), got {img.shape}")
+    suffix = path.suffix.lower()
+    params = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)] if suffix in (".jpg", ".jpeg") else []
+    ok, enc = cv2.imencode(suffix, img, params)
+    if not ok:
+        raise ValueError(f"cannot encode an image as {suffix!r}")
+    atomic_write_bytes(path, enc.tobytes())
+
+
+def read_kitti_velodyne(path: str | Path) -> np.ndarray:
+    """Read a KITTI Velodyne scan (.bin of float32 x, y, z, reflectance) as an (N, 4) float32 array."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataError("file not found", path)
+    size = path.stat().st_size
+    if size % 16:
+        raise DataError(f"size {size} bytes is not a multiple of 16 (4 float32 per point): truncated?", path)
+    pts = np.fromfile(path, dtype="<f4").reshape(-1, 4)
+    if not np.all(np.isfinite(pts[:, :3])):
+        raise DataError("scan contains NaN or inf coordinates", path)
+    return pts
+
+
+def write_kitti_velodyne(path: str | Path, points: np.ndarray) -> None:
+    """Write an (N, 4) array as a KITTI Velodyne .bin (float32 little-endian) atomically."""
+    pts = np.asarray(points)
+    if pts.ndim != 2 or pts.shape[1] != 4:
+        raise ValueError(f"points must be (N, 4) x, y, z, intensity, got {pts.shape}")
+    atomic_write_bytes(path, pts.astype("<f4").tobytes())
