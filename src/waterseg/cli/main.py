@@ -136,6 +136,100 @@ def calib_show(
     )
 
 
+def _parse_size(size: str) -> tuple[int, int]:
+    from waterseg.errors import ConfigError
+
+    try:
+        w, h = (int(v) for v in size.lower().split("x"))
+    except ValueError:
+        raise ConfigError(f"--size must be WIDTHxHEIGHT (e.g. 640x480), got {size!r}") from None
+    return w, h
+
+
+@app.command()
+@handle_errors
+def simulate(
+    out: Annotated[
+        Path, typer.Option("--out", help="Output folder (created; frames are replaced atomically).")
+    ],
+    preset: Annotated[
+        str, typer.Option("--preset", help="Condition preset (see --list-presets).")
+    ] = "harbour-day",
+    frames: Annotated[int, typer.Option("--frames", min=1, help="Number of frames.")] = 50,
+    seed: Annotated[int, typer.Option("--seed", help="Random seed: same seed, same bytes.")] = 0,
+    size: Annotated[str, typer.Option("--size", help="Image size WIDTHxHEIGHT.")] = "640x480",
+    layout: Annotated[str, typer.Option("--layout", help="waterseg, modd2, mastr or kitti.")] = "waterseg",
+    config: Annotated[
+        Path | None,
+        typer.Option("--config", help="A SimConfig YAML file (e.g. a config.yaml written before)."),
+    ] = None,
+    jpeg_quality: Annotated[int, typer.Option("--jpeg-quality", min=1, max=100, help="JPEG quality.")] = 95,
+    no_lidar: Annotated[bool, typer.Option("--no-lidar", help="Skip the LiDAR scans.")] = False,
+) -> None:
+    """Simulate a USV sequence with exact ground truth and write it in a dataset layout."""
+    import dataclasses
+
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from waterseg.config import load_yaml
+    from waterseg.sim import LAYOUTS, SimConfig, create_config, generate, write_sequence
+
+    if layout not in LAYOUTS:
+        from waterseg.errors import ConfigError
+
+        raise ConfigError(f"unknown layout {layout!r}; choose one of {', '.join(LAYOUTS)}")
+    w, h = _parse_size(size)
+    cfg = load_yaml(SimConfig, config) if config is not None else create_config(preset)
+    cfg = dataclasses.replace(
+        cfg,
+        frames=frames,
+        seed=seed,
+        camera=dataclasses.replace(cfg.camera, width=w, height=h),
+        lidar=dataclasses.replace(cfg.lidar, enabled=cfg.lidar.enabled and not no_lidar),
+    )
+    with Progress(
+        TextColumn("[bold]simulate[/] {task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        console=err_console,
+        transient=False,
+    ) as bar:
+        task = bar.add_task(f"{cfg.preset} {w}x{h} -> {layout}", total=cfg.frames)
+        n = write_sequence(
+            out, cfg, layout, generate(cfg), jpeg_quality=jpeg_quality, progress=lambda _f: bar.advance(task)
+        )
+    console.print(
+        f"wrote {n} frames ({cfg.preset}, seed {cfg.seed}, {w}x{h}) in the {layout} layout to {out}"
+    )
+
+
+@app.command("presets")
+def list_presets() -> None:
+    """List the simulator's condition presets."""
+    from waterseg.sim import PRESETS
+
+    table = Table(title="Simulator presets")
+    table.add_column("preset")
+    table.add_column("scene")
+    table.add_column("waves (RMS slope)")
+    table.add_column("notes")
+    for name, (scene, cond) in PRESETS.items():
+        notes = []
+        if cond.fog_visibility:
+            notes.append(f"fog {cond.fog_visibility:g} m")
+        if cond.rain:
+            notes.append(f"rain {cond.rain:g}")
+        if cond.night:
+            notes.append("night")
+        if cond.exposure != 1:
+            notes.append(f"exposure x{cond.exposure:g}")
+        if cond.glitter > 1:
+            notes.append("sun glitter")
+        table.add_row(name, scene.kind, f"{cond.wave_slope:g}", ", ".join(notes))
+    console.print(table)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script."""
     try:

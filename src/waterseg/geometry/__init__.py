@@ -1,6 +1,7 @@
 """Pure-numpy geometry: cameras, stereo, LiDAR projection, planes and rigid transforms."""
 
 from waterseg.geometry.camera import distort, project, undistort, unproject
+from waterseg.geometry.horizon import attitude_from_plane, horizon_from_plane, plane_from_attitude
 from waterseg.geometry.lidar import LidarProjection, gather, project_lidar, scatter, scatter_index
 from waterseg.geometry.plane import point_plane_distance
 from waterseg.geometry.stereo import (
@@ -33,6 +34,7 @@ __all__ = [
     "SGBMConfig",
     "StereoRectification",
     "apply_transform",
+    "attitude_from_plane",
     "compute_disparity",
     "create_sgbm",
     "create_sgbm_config",
@@ -41,9 +43,11 @@ __all__ = [
     "disparity_to_points",
     "distort",
     "gather",
+    "horizon_from_plane",
     "invert_transform",
     "is_rotation",
     "make_transform",
+    "plane_from_attitude",
     "point_plane_distance",
     "project",
     "project_lidar",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 from waterseg._checks import check_array
 
@@ -15,7 +16,7 @@ __all__ = [
 ]
 
 
-def make_transform(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+def make_transform(R: npt.ArrayLike, t: npt.ArrayLike) -> np.ndarray:
     """(4, 4) transform from rotation R (3, 3) and translation t (3,)."""
     T = np.eye(4)
     T[:3, :3] = check_array(R, "R", (3, 3))

@@ -1,0 +1,44 @@
+"""Horizon line and attitude from the water plane (the geometry behind NHLE).
+
+The horizon is the vanishing line of the water plane: the image of all directions v with n . v = 0,
+``l = K^-T n`` in homogeneous pixel coordinates (for fx = fy and no skew this is the FusedWSS
+paper's ``a u + b v + k = 0``). Roll and pitch come from the plane normal, height from d.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from waterseg._checks import check_array
+from waterseg.types import Attitude, HorizonLine, Plane
+
+__all__ = ["attitude_from_plane", "horizon_from_plane", "plane_from_attitude"]
+
+
+def horizon_from_plane(plane: Plane, K: np.ndarray) -> HorizonLine:
+    """The vanishing line of ``plane`` (camera frame) in the image of camera matrix K (3, 3)."""
+    K = check_array(K, "K", (3, 3), finite=True)
+    line = np.linalg.solve(K.T, plane.normal)  # K^-T n
+    return HorizonLine(float(line[0]), float(line[1]), float(line[2]))
+
+
+def attitude_from_plane(plane: Plane) -> Attitude:
+    """Roll, pitch and height of the camera relative to the water plane (camera frame).
+
+    With the up normal n in camera coordinates (x right, y down, z forward):
+    pitch = asin(n_z) (positive nose up), roll = atan2(-n_x, -n_y) (positive right side down),
+    height = d.
+    """
+    n = plane.normal
+    pitch = math.asin(max(-1.0, min(1.0, float(n[2]))))
+    roll = math.atan2(-float(n[0]), -float(n[1]))
+    return Attitude(roll=roll, pitch=pitch, height=float(plane.d))
+
+
+def plane_from_attitude(attitude: Attitude) -> Plane:
+    """The water plane seen by a camera with ``attitude`` (inverse of :func:`attitude_from_plane`)."""
+    r, p = attitude.roll, attitude.pitch
+    n = np.array([-math.cos(p) * math.sin(r), -math.cos(p) * math.cos(r), math.sin(p)])
+    return Plane(n / np.linalg.norm(n), float(attitude.height))
