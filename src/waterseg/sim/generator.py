@@ -14,6 +14,7 @@ import numpy as np
 from waterseg.classes import Label
 from waterseg.geometry.horizon import attitude_from_plane, horizon_from_plane
 from waterseg.geometry.transforms import invert_transform, make_transform, rotation_from_euler
+from waterseg.sim._linalg import rotate
 from waterseg.sim.config import SimConfig
 from waterseg.sim.lidar import LidarScan, scan_lidar
 from waterseg.sim.noise import make_texture
@@ -158,7 +159,7 @@ class Simulator:
             waves_large=make_texture(tex_rng, 256, 24.0, beta=2.2, low_cut=2),
             waves_small=make_texture(tex_rng, 256, 4.0, beta=2.0, low_cut=2),
             water_body=make_texture(tex_rng, 256, 1.0, beta=1.5),
-            clouds=make_texture(tex_rng, 256, 2500.0, beta=2.0),
+            clouds=make_texture(tex_rng, 256, 6000.0, beta=1.8),
         )
         self.phases = {k: phase_rng.uniform(0, 2 * np.pi, 8) for k in ("roll", "pitch", "heave")}
         fx = (cam.width / 2) / math.tan(math.radians(cam.hfov_deg) / 2)
@@ -244,8 +245,8 @@ class Simulator:
             u, v = np.meshgrid(
                 np.arange(cam.width, dtype=np.float64), np.arange(cam.height, dtype=np.float64)
             )
-            self._rays_cam = (np.stack([u, v, np.ones_like(u)], axis=-1) @ Kinv.T).astype(np.float32)
-        dirs = self._rays_cam @ R_wc.T.astype(np.float32)
+            self._rays_cam = rotate(np.stack([u, v, np.ones_like(u)], axis=-1), Kinv).astype(np.float32)
+        dirs = rotate(self._rays_cam, R_wc)
         left_view = CameraView(R_wc, C, self.K, cam.size)
         right_view = CameraView(R_wc, C + R_wc @ np.array([cam.baseline, 0.0, 0.0]), self.K, cam.size)
         if self._norms is None:

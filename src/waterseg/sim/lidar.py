@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from waterseg.classes import Label
+from waterseg.sim._linalg import rotate
 from waterseg.sim.config import ConditionConfig, LidarConfig
 from waterseg.sim.raycast import HILLS_ID, WATER_ID, cast_grid
 from waterseg.sim.scene import MATERIAL_NAMES, MATERIALS, Primitives, Scene
@@ -88,7 +89,7 @@ def scan_lidar(
 ) -> LidarScan:
     """One full revolution, taken at one instant, from a LiDAR at ``origin`` with orientation R_wl."""
     d_l, el, az = lidar_directions(cfg)
-    d_w = d_l @ R_wl.T
+    d_w = rotate(d_l, R_wl)
     hits = cast_grid(prims, scene, origin, d_w, _blocks(R_wl.T, origin, el, az))
     t = hits.t.ravel()
     prim = hits.prim.ravel()

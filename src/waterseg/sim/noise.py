@@ -30,25 +30,22 @@ class Texture:
         return self._gx, self._gy
 
     def _remap(self, img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        scale = self.size / self.period
+        scale = np.float32(self.size / self.period)
         shape = np.shape(x) + img.shape[2:]
-        xs = (np.asarray(x, dtype=np.float32) * np.float32(scale)).ravel()
-        ys = (np.asarray(y, dtype=np.float32) * np.float32(scale)).ravel()
-        n = xs.size
+        n = int(np.size(x))
         if n == 0:
             return np.zeros(shape, np.float32)
-        # keep coordinates small so float32 keeps sub-texel precision, then wrap
-        xs = np.mod(xs, np.float32(self.size))
-        ys = np.mod(ys, np.float32(self.size))
         rows = -(-n // _MAX_COLS)
         cols = min(n, _MAX_COLS)
-        pad = rows * cols - n
-        if pad:
-            xs = np.concatenate([xs, np.zeros(pad, np.float32)])
-            ys = np.concatenate([ys, np.zeros(pad, np.float32)])
-        out = cv2.remap(
-            img, xs.reshape(rows, cols), ys.reshape(rows, cols), cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP
-        )
+        size = np.float32(self.size)
+        maps = []
+        for coord in (x, y):
+            buf = np.zeros(rows * cols, np.float32)
+            np.multiply(np.ravel(coord), scale, out=buf[:n], casting="unsafe")
+            # keep coordinates small so float32 keeps sub-texel precision; BORDER_WRAP does the rest
+            np.mod(buf[:n], size, out=buf[:n])
+            maps.append(buf.reshape(rows, cols))
+        out = cv2.remap(img, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
         return out.reshape(rows * cols, -1)[:n].reshape(shape)
 
     def sample(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:

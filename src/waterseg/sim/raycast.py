@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from waterseg.sim._linalg import dot3
 from waterseg.sim.scene import BOX, CYLINDER, SPHERE, Primitives, Scene
 
 __all__ = ["Hits", "cast_grid", "intersect"]
@@ -98,7 +99,7 @@ def _sphere(
 ) -> tuple[np.ndarray, np.ndarray]:
     oc = (o - center).astype(d.dtype)
     a = np.einsum("...i,...i->...", d, d)
-    b = 2 * (d @ oc)
+    b = 2 * dot3(d, oc)
     cc = float(oc @ oc) - float(radius) ** 2
     disc = b * b - 4 * a * cc
     with np.errstate(invalid="ignore"):

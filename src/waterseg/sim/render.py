@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from waterseg.sim._linalg import dot3, rotate
 from waterseg.sim.config import ConditionConfig
 from waterseg.sim.noise import Texture
 from waterseg.sim.raycast import HILLS_ID, WATER_ID, Hits, cast_grid
@@ -55,8 +56,8 @@ class CameraView:
         w, h = self.size
         Kinv = np.linalg.inv(self.K)
         u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-        cam = np.stack([u, v, np.ones_like(u)], axis=-1) @ Kinv.T
-        return cam @ self.R_wc.T
+        cam = rotate(np.stack([u, v, np.ones_like(u)], axis=-1), Kinv)
+        return rotate(cam, self.R_wc)
 
     def blocks(self, mirrored: bool = False) -> Callable[[np.ndarray], list[tuple[slice, slice]]]:
         """The culling function for :func:`cast_grid`: pixel rectangle a box's corners project into."""
@@ -125,7 +126,7 @@ def sky_color(ctx: RenderContext, d: np.ndarray) -> np.ndarray:
     g = np.sqrt(dz)[:, None]
     col = np.asarray(cond.sky_horizon) * (1 - g) + np.asarray(cond.sky_zenith) * g
     if cond.sun_intensity > 0 and ctx.sun[2] > -0.1:
-        cs = np.clip(dn @ ctx.sun, 0.0, 1.0)
+        cs = np.clip(dot3(dn, ctx.sun), 0.0, 1.0)
         glow = 0.35 * cs**16 + 0.5 * cs**256 + 4.0 * (cs > 0.99996)
         col = col + glow[:, None] * np.asarray(cond.sun_color) * cond.sun_intensity
     if cond.cloud_cover > 0:
@@ -134,7 +135,9 @@ def sky_color(ctx: RenderContext, d: np.ndarray) -> np.ndarray:
             du = dn[up]
             px = du[:, 0] / du[:, 2] * 1000.0
             py = du[:, 1] / du[:, 2] * 1000.0
-            n = ctx.tex.clouds.sample(px + 3.0 * ctx.t, py)
+            n = 0.8 * ctx.tex.clouds.sample(px + 3.0 * ctx.t, py) + 0.45 * ctx.tex.clouds.sample(
+                0.37 * py - 0.29 * px + 1234.0, 0.37 * px + 0.29 * py - 77.0
+            )
             thr = 1.2 - 2.4 * cond.cloud_cover
             a = np.clip((n - thr) / 1.0, 0.0, 1.0) * np.clip(du[:, 2] / 0.03, 0.0, 1.0)
             shade = 0.85 + 0.15 * np.clip(n - thr, 0, 1)
@@ -197,7 +200,7 @@ def shade_objects(ctx: RenderContext, prim: np.ndarray, X: np.ndarray, n: np.nda
     ambient_col = cond.ambient * (np.asarray(cond.sky_horizon) + np.asarray(cond.sky_zenith)) / 2
     light = ambient_col[None, :] * (0.75 + 0.25 * np.clip(n[:, 2:3], -1, 1))
     if cond.sun_intensity > 0:
-        lam = np.clip(n @ ctx.sun, 0.0, 1.0)
+        lam = np.clip(dot3(n, ctx.sun), 0.0, 1.0)
         light = light + lam[:, None] * np.asarray(cond.sun_color) * cond.sun_intensity
     return albedo * light + emissive
 
@@ -246,10 +249,9 @@ def shade_water(
     # exact reflected ray, looked up in the mirrored-camera image
     r = dn - 2 * np.einsum("ij,ij->i", dn, n)[:, None] * n
     r[:, 2] = np.maximum(r[:, 2], 1e-4)
-    q_world = r @ MIRROR.astype(
-        np.float32
-    )  # mirrored back: the real camera ray that sees the same mirrored scene
-    q_cam = q_world @ view.R_wc.astype(np.float32)
+    q_world = r.copy()
+    q_world[:, 2] = -q_world[:, 2]  # mirrored back: the real camera ray that sees the same mirrored scene
+    q_cam = rotate(q_world, view.R_wc.T)
     qz = np.maximum(q_cam[:, 2], 1e-6)
     fx, fy, cx, cy = (float(view.K[i, j]) for i, j in ((0, 0), (1, 1), (0, 2), (1, 2)))
     qu = fx * q_cam[:, 0] / qz + cx
@@ -271,7 +273,7 @@ def shade_water(
         sun = ctx.sun.astype(np.float32)
         h = sun + v
         h /= np.sqrt(np.einsum("ij,ij->i", h, h))[:, None]
-        facing = (n @ sun) > 0
+        facing = dot3(n, sun) > 0
         nh = np.einsum("ij,ij->i", n, h)
         # x ** shininess is below 1e-4 of the peak unless x > 1 - 9.2 / shininess: evaluate only there
         hot = facing & (nh > 1.0 - 9.2 / cond.shininess)
@@ -322,10 +324,10 @@ def _sky_image(
     u = (np.arange(wc) + 0.5) * (w / wc) - 0.5
     v = r0 + (np.arange(hc) + 0.5) * ((r1 - r0) / hc) - 0.5
     uu, vv = np.meshgrid(u, v)
-    cam = np.stack([uu, vv, np.ones_like(uu)], axis=-1) @ np.linalg.inv(view.K).T
-    d = (cam @ view.R_wc.T).reshape(-1, 3)
+    cam = rotate(np.stack([uu, vv, np.ones_like(uu)], axis=-1), np.linalg.inv(view.K))
+    d = rotate(cam, view.R_wc).reshape(-1, 3)
     if mirrored:
-        d = d @ MIRROR
+        d[:, 2] = -d[:, 2]
     coarse = sky_color(ctx, d).reshape(hc, wc, 3).astype(np.float32)
     return cv2.resize(coarse, (w, r1 - r0), interpolation=cv2.INTER_LINEAR).astype(np.float64)
 
@@ -398,7 +400,8 @@ def _reflection_image(ctx: RenderContext, view: CameraView, scale: float = 0.5) 
     if r0 > 0:  # rows above the horizon reflect nothing; lookups rarely land there
         out[:r0] = np.asarray(ctx.cond.sky_horizon)
     if r0 < h:
-        d = dirs[r0:] @ MIRROR.astype(np.float32)  # mirrored rays
+        d = dirs[r0:].copy()
+        d[..., 2] = -d[..., 2]  # mirrored rays
         origin = view.C @ MIRROR
         with np.errstate(divide="ignore"):
             t_lo = np.where(d[..., 2] > 0, -float(origin[2]) / d[..., 2], np.inf).astype(d.dtype)
@@ -421,9 +424,28 @@ def _reflection_image(ctx: RenderContext, view: CameraView, scale: float = 0.5) 
     return out, sx
 
 
-def apply_camera_effects(
-    radiance: np.ndarray, cond: ConditionConfig, rng: np.random.Generator, rain_seed: int | None = None
-) -> np.ndarray:
+_NOISE_BANK: dict[int, np.ndarray] = {}
+
+
+def _noise(rng: np.random.Generator, n: int) -> np.ndarray:
+    """n standard normal float32 values: a random window of a fixed bank with a random sign.
+
+    Drawing 10^6 normals per image costs ~10 ms; a window of a 2^22-value bank (fixed seed) costs
+    next to nothing and is independent between images and frames for any practical purpose.
+    """
+    bank_size = 1 << 22
+    if n > bank_size // 2:
+        return rng.standard_normal(n, dtype=np.float32)
+    bank = _NOISE_BANK.get(bank_size)
+    if bank is None:
+        bank = np.random.default_rng(0x5EED).standard_normal(bank_size, dtype=np.float32)
+        _NOISE_BANK[bank_size] = bank
+    start = int(rng.integers(0, bank_size - n))
+    sign = np.float32(1.0 if rng.random() < 0.5 else -1.0)
+    return bank[start : start + n] * sign
+
+
+def apply_camera_effects(radiance: np.ndarray, cond: ConditionConfig, rng: np.random.Generator) -> np.ndarray:
     """Exposure, rain streaks, vignetting, tone curve, sensor noise and 8-bit quantisation (and JPEG)."""
     H, W = radiance.shape[:2]
     img = radiance.astype(np.float32) * np.float32(cond.exposure)
@@ -447,7 +469,7 @@ def apply_camera_effects(
     out = np.clip(img, 0.0, 1.0) ** np.float32(1 / 2.2) * np.float32(255.0)
     if cond.noise_sigma > 0:
         sigma = np.float32(cond.noise_sigma) * (0.5 + np.sqrt(out / np.float32(255.0)))
-        out = out + rng.standard_normal(out.shape, dtype=np.float32) * sigma
+        out = out + _noise(rng, out.size).reshape(out.shape) * sigma
     img8 = np.clip(np.rint(out), 0, 255).astype(np.uint8)
     if cond.jpeg_quality > 0:
         ok, enc = cv2.imencode(".jpg", img8[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, int(cond.jpeg_quality)])
