@@ -1,0 +1,48 @@
+"""Benchmark metrics: confusion counts first, pure metric functions over the counts.
+
+- :mod:`~waterseg.metrics.road`: KITTI-road MaxF / AvgPrec / PRE / REC / FPR / FNR / Acc (pixels or points)
+- :mod:`~waterseg.metrics.segmentation`: IoU per class, mIoU (dataset-wide and per-frame), pixel accuracy
+- :mod:`~waterseg.metrics.horizon`: horizon RMSD, roll / pitch / height errors
+- :mod:`~waterseg.metrics.mods`: MODS-style water edge and obstacle detection with a danger zone
+"""
+
+from waterseg.metrics.horizon import angle_error_deg, attitude_errors, episode_horizon_rmsd, horizon_rmsd
+from waterseg.metrics.mods import (
+    DetectionCounts,
+    danger_zone_mask,
+    edge_rows_from_polylines,
+    obstacle_detection,
+    water_edge_errors,
+)
+from waterseg.metrics.road import THRESHOLDS, RoadCounts, RoadMetrics, road_counts, road_metrics
+from waterseg.metrics.segmentation import (
+    SegmentationEvaluator,
+    binary_iou,
+    confusion_matrix,
+    iou_per_class,
+    mean_iou,
+    pixel_accuracy,
+)
+
+__all__ = [
+    "THRESHOLDS",
+    "DetectionCounts",
+    "RoadCounts",
+    "RoadMetrics",
+    "SegmentationEvaluator",
+    "angle_error_deg",
+    "attitude_errors",
+    "binary_iou",
+    "confusion_matrix",
+    "danger_zone_mask",
+    "edge_rows_from_polylines",
+    "episode_horizon_rmsd",
+    "horizon_rmsd",
+    "iou_per_class",
+    "mean_iou",
+    "obstacle_detection",
+    "pixel_accuracy",
+    "road_counts",
+    "road_metrics",
+    "water_edge_errors",
+]
