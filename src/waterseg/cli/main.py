@@ -204,6 +204,84 @@ def simulate(
     )
 
 
+@app.command("eval")
+@handle_errors
+def eval_cmd(
+    dataset: Annotated[
+        str,
+        typer.Option(
+            "--dataset",
+            help="mastr1325, oasis, lars, mods, modd2, kitti-road, kitti-object, kitti-raw, sim or folder.",
+        ),
+    ],
+    root: Annotated[Path, typer.Option("--root", help="Dataset root folder.")],
+    predictions: Annotated[
+        Path, typer.Option("--predictions", help="Folder of prediction PNGs (+ frames.jsonl).")
+    ],
+    json_out: Annotated[Path | None, typer.Option("--json", help="Write the metrics as JSON here.")] = None,
+    skip_bad: Annotated[bool, typer.Option("--skip-bad", help="Report and skip unreadable frames.")] = False,
+    skip_first: Annotated[int, typer.Option("--skip-first", help="Initialisation frames per sequence.")] = 0,
+    split: Annotated[
+        str | None, typer.Option("--split", help="Dataset split (LaRS val/train, KITTI training).")
+    ] = None,
+) -> None:
+    """Score predictions with the benchmarks' own metrics; prints a table and writes JSON."""
+    from rich.progress import Progress
+
+    from waterseg.evaluation import EvalOptions, evaluate
+    from waterseg.io import atomic_write_text
+
+    if not predictions.is_dir():
+        from waterseg.errors import DataError
+
+        raise DataError("predictions folder not found", predictions)
+    opts = {"split": split} if split else {}
+    with Progress(console=err_console, transient=True) as bar:
+        task = bar.add_task(f"eval {dataset}", total=None)
+        result = evaluate(
+            dataset,
+            root,
+            predictions,
+            EvalOptions(skip_bad=skip_bad, skip_first=skip_first),
+            progress=lambda _s: bar.advance(task),
+            **opts,
+        )
+    m = result["metrics"]
+    table = Table(title=f"waterseg eval: {dataset} ({m['frames_evaluated']} frames)")
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    seg = m["segmentation"]
+    rows = [
+        ("mIoU (water IoU per frame, mean over sequences)", m["miou"]),
+        ("mIoU dataset-wide (obstacle, water, sky)", seg["miou_dataset"]),
+        ("water IoU dataset-wide", seg["iou_dataset"]["water"]),
+        ("pixel accuracy dataset-wide", seg["pixel_accuracy_dataset"]),
+    ]
+    rows += [
+        (f"road {k} (%)", v)
+        for k, v in m["road"].items()
+        if k in ("MaxF", "AvgPrec", "PRE", "REC", "FPR", "FNR", "Acc")
+    ]
+    if "road_points" in m:
+        rows += [(f"points {k} (%)", m["road_points"][k]) for k in ("MaxF", "AvgPrec", "PRE")]
+    if "horizon_rmsd" in m:
+        rows.append(("horizon RMSD (px)", m["horizon_rmsd"]))
+    if "water_edge" in m:
+        rows.append(("water edge mean error (px)", m["water_edge"]["edge_mean_px"]))
+        rows.append(("water edge detected share", m["water_edge"]["edge_detected"]))
+        rows += [(f"obstacles {k}", m["obstacles"][k]) for k in ("TP", "FP", "FN", "F1")]
+    for name, value in rows:
+        table.add_row(name, f"{value:.4f}" if isinstance(value, float) else str(value))
+    console.print(table)
+    if m["frames_missing_prediction"]:
+        err_console.print(f"[yellow]warning:[/] {m['frames_missing_prediction']} frames have no prediction")
+    if m["frames_skipped"]:
+        err_console.print(f"[yellow]warning:[/] skipped {len(m['frames_skipped'])} unreadable frames")
+    if json_out is not None:
+        atomic_write_text(json_out, json.dumps(result, indent=2, default=float))
+        console.print(f"wrote {json_out}")
+
+
 @app.command("presets")
 def list_presets() -> None:
     """List the simulator's condition presets."""

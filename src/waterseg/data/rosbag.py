@@ -1,0 +1,246 @@
+"""Stereo images, CameraInfo and PointCloud2 from ROS 1 and ROS 2 bags (sqlite3 and MCAP), via rosbags.
+
+One facade (rosbags' AnyReader) over every bag format. The left image stream is the master: each left
+image is paired with the right image and the point cloud nearest in time within ``tolerance_ns``
+(header stamps; the bag's receive time when a stamp is zero). Frames without a partner inside the
+tolerance still come out, with that partner missing, so a dropped message degrades one frame only.
+Needs the ``ros`` extra.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from waterseg.calibration.ros import RosCameraInfo, stereo_from_ros
+from waterseg.errors import DataError, DependencyError
+from waterseg.types import StereoCalibration
+
+__all__ = ["BagFrame", "bag_topics", "decode_image", "decode_pointcloud2", "read_bag"]
+
+IMAGE_TYPES = {"sensor_msgs/msg/Image", "sensor_msgs/Image"}
+COMPRESSED_TYPES = {"sensor_msgs/msg/CompressedImage", "sensor_msgs/CompressedImage"}
+INFO_TYPES = {"sensor_msgs/msg/CameraInfo", "sensor_msgs/CameraInfo"}
+CLOUD_TYPES = {"sensor_msgs/msg/PointCloud2", "sensor_msgs/PointCloud2"}
+
+
+def _anyreader() -> Any:
+    try:
+        from rosbags.highlevel import AnyReader
+    except ImportError:
+        raise DependencyError("rosbags", "ros", "Reading ROS bags") from None
+    return AnyReader
+
+
+@dataclass
+class BagFrame:
+    """One synchronised frame. Images (H, W, 3) uint8 RGB; points (N, 4) float32 x, y, z, intensity."""
+
+    timestamp_ns: int
+    left: np.ndarray
+    right: np.ndarray | None = None
+    points: np.ndarray | None = None
+    left_info: RosCameraInfo | None = None
+    right_info: RosCameraInfo | None = None
+    offsets_ns: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def stereo_calibration(self) -> StereoCalibration | None:
+        if self.left_info is None or self.right_info is None:
+            return None
+        return stereo_from_ros(self.left_info, self.right_info)
+
+
+def bag_topics(path: str | Path) -> dict[str, str]:
+    """Topic -> message type of a bag (ROS 1 file, or ROS 2 folder / file)."""
+    AnyReader = _anyreader()
+    reader = _open(AnyReader, Path(path))
+    try:
+        return {c.topic: c.msgtype for c in reader.connections}
+    finally:
+        reader.close()
+
+
+def _open(AnyReader: Any, path: Path) -> Any:
+    if not path.exists():
+        raise DataError("bag not found", path)
+    try:
+        reader = AnyReader([path])
+        reader.open()
+    except Exception as exc:  # rosbags raises several reader errors; name the file and the cause
+        raise DataError(f"cannot open bag: {exc}", path) from None
+    return reader
+
+
+_ENCODINGS = {
+    "rgb8": (3, False),
+    "bgr8": (3, True),
+    "rgba8": (4, False),
+    "bgra8": (4, True),
+    "mono8": (1, False),
+    "8UC1": (1, False),
+    "8UC3": (3, True),
+}
+
+
+def decode_image(msg: Any, msgtype: str) -> np.ndarray:
+    """sensor_msgs Image (rgb8, bgr8, rgba8, bgra8, mono8, mono16) or CompressedImage -> (H, W, 3) RGB uint8."""
+    import cv2
+
+    if msgtype in COMPRESSED_TYPES:
+        img = cv2.imdecode(np.frombuffer(bytes(msg.data), np.uint8), cv2.IMREAD_COLOR)
+        if img is None:
+            raise ValueError(f"cannot decode CompressedImage ({msg.format})")
+        return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    h, w, enc = int(msg.height), int(msg.width), str(msg.encoding)
+    data = np.frombuffer(bytes(msg.data), np.uint8)
+    if enc in ("mono16", "16UC1"):
+        arr = data.view(">u2" if msg.is_bigendian else "<u2").reshape(h, int(msg.step) // 2)[:, :w]
+        grey = (arr >> 8).astype(np.uint8)
+        return np.repeat(grey[..., None], 3, axis=2)
+    if enc not in _ENCODINGS:
+        raise ValueError(f"unsupported image encoding {enc!r}")
+    ch, bgr = _ENCODINGS[enc]
+    arr = data.reshape(h, int(msg.step))[:, : w * ch].reshape(h, w, ch)
+    if ch == 1:
+        return np.repeat(arr, 3, axis=2)
+    rgb = arr[..., :3][..., ::-1] if bgr else arr[..., :3]
+    return np.ascontiguousarray(rgb)
+
+
+_PF_TYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
+
+
+def decode_pointcloud2(msg: Any) -> np.ndarray:
+    """PointCloud2 -> (N, 4) float32 x, y, z, intensity (0 when the cloud has no intensity); NaN points dropped."""
+    fields = {f.name: f for f in msg.fields}
+    for name in ("x", "y", "z"):
+        if name not in fields:
+            raise ValueError(f"PointCloud2 without field {name!r}")
+    endian = ">" if msg.is_bigendian else "<"
+    names, formats, offsets = [], [], []
+    for name in ("x", "y", "z", "intensity"):
+        f = fields.get(name) or (fields.get("reflectivity") if name == "intensity" else None)
+        if f is None:
+            continue
+        names.append(name)
+        formats.append(endian + _PF_TYPES[int(f.datatype)])
+        offsets.append(int(f.offset))
+    dt = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": int(msg.point_step)})
+    n = int(msg.width) * int(msg.height)
+    rec = np.frombuffer(bytes(msg.data), dtype=dt, count=n)
+    out = np.zeros((n, 4), np.float32)
+    for i, name in enumerate(("x", "y", "z", "intensity")):
+        if name in names:
+            out[:, i] = rec[name]
+    return out[np.all(np.isfinite(out[:, :3]), axis=1)]
+
+
+def _info(msg: Any) -> RosCameraInfo:
+    def field(name: str) -> np.ndarray:  # ROS 2 spells them d, k, r, p; ROS 1 D, K, R, P
+        value = getattr(msg, name, None)
+        return np.asarray(value if value is not None else getattr(msg, name.upper()), dtype=np.float64)
+
+    d = field("d")
+    return RosCameraInfo(
+        image_size=(int(msg.width), int(msg.height)),
+        K=field("k").reshape(3, 3),
+        D=d if d.size in (0, 4, 5, 8) else np.zeros(0),
+        R=field("r").reshape(3, 3),
+        P=field("p").reshape(3, 4),
+        distortion_model=str(msg.distortion_model),
+    )
+
+
+def _stamp(msg: Any, fallback: int) -> int:
+    header = getattr(msg, "header", None)
+    if header is None:
+        return fallback
+    st = header.stamp
+    ns = int(getattr(st, "sec", 0)) * 1_000_000_000 + int(getattr(st, "nanosec", getattr(st, "nsec", 0)))
+    return ns or fallback
+
+
+def read_bag(
+    path: str | Path,
+    left: str,
+    right: str | None = None,
+    points: str | None = None,
+    left_info: str | None = None,
+    right_info: str | None = None,
+    tolerance_ns: int = 20_000_000,
+) -> Iterator[BagFrame]:
+    """Synchronised frames from a bag. Topic names are the bag's (see :func:`bag_topics`).
+
+    A message that cannot be decoded is skipped for its topic (its frame then lacks it); an unknown topic
+    raises DataError listing the topics present.
+    """
+    AnyReader = _anyreader()
+    path = Path(path)
+    reader = _open(AnyReader, path)
+    try:
+        topics = {c.topic: c for c in reader.connections}
+        wanted = {
+            "left": left,
+            "right": right,
+            "points": points,
+            "left_info": left_info,
+            "right_info": right_info,
+        }
+        for role, topic in wanted.items():
+            if topic is not None and topic not in topics:
+                raise DataError(f"topic {topic!r} ({role}) not in the bag; it has {sorted(topics)}", path)
+        role_of = {t: r for r, t in wanted.items() if t is not None}
+        conns = [topics[t] for t in role_of]
+        pending: deque[tuple[int, np.ndarray]] = deque()
+        buffers: dict[str, deque[tuple[int, Any]]] = {r: deque() for r in ("right", "points")}
+        latest = {r: -1 for r in ("right", "points") if wanted[r] is not None}
+        infos: dict[str, RosCameraInfo] = {}
+
+        def emit(flush: bool) -> Iterator[BagFrame]:
+            while pending:
+                t, img = pending[0]
+                if not flush and any(latest[r] <= t + tolerance_ns for r in latest):
+                    return
+                pending.popleft()
+                frame = BagFrame(t, img, left_info=infos.get("left_info"), right_info=infos.get("right_info"))
+                for role in latest:
+                    buf = buffers[role]
+                    while buf and buf[0][0] < t - tolerance_ns:
+                        buf.popleft()
+                    if buf:
+                        j = int(np.argmin([abs(s - t) for s, _ in buf]))
+                        s, value = buf[j]
+                        if abs(s - t) <= tolerance_ns:
+                            setattr(frame, role, value)
+                            frame.offsets_ns[role] = s - t
+                yield frame
+
+        for conn, bag_t, raw in reader.messages(connections=conns):
+            role = role_of[conn.topic]
+            try:
+                msg = reader.deserialize(raw, conn.msgtype)
+                t = _stamp(msg, int(bag_t))
+                if role in ("left_info", "right_info"):
+                    infos[role] = _info(msg)
+                    continue
+                value = decode_pointcloud2(msg) if role == "points" else decode_image(msg, conn.msgtype)
+            except (ValueError, KeyError, AttributeError) as exc:
+                import warnings
+
+                warnings.warn(f"{path}: skipped a {conn.topic} message at {bag_t}: {exc}", stacklevel=2)
+                continue
+            if role == "left":
+                pending.append((t, value))
+            else:
+                buffers[role].append((t, value))
+                latest[role] = max(latest[role], t)
+            yield from emit(flush=False)
+        yield from emit(flush=True)
+    finally:
+        reader.close()

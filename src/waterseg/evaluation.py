@@ -1,0 +1,274 @@
+"""Score predictions against a dataset exactly as the benchmarks define it (``waterseg eval``).
+
+Predictions are found per frame, in this order: ``<pred>/<sequence>/<frame>.png``, ``<pred>/<frame>.png``,
+``<pred>/<id>.png`` (KITTI road: ``<pred>/<cat>_road_<id>.png``), and the MODS toolkit's
+``<pred>/<method>/<sequence>/<frame>.png`` when there is one method folder. An optional per-frame log
+``<pred>/frames.jsonl`` (one JSON object per line with ``id``, ``horizon`` {a, b, c} and optionally
+``attitude`` {roll_deg, pitch_deg, height} and ``status``) adds horizon and attitude errors.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import defaultdict
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from waterseg._version import __version__
+from waterseg.classes import Label
+from waterseg.data import Dataset, Sample, open_dataset
+from waterseg.data.predictions import read_prediction
+from waterseg.errors import DataError
+from waterseg.metrics import (
+    DetectionCounts,
+    RoadCounts,
+    SegmentationEvaluator,
+    attitude_errors,
+    binary_iou,
+    obstacle_detection,
+    road_metrics,
+    water_edge_errors,
+)
+from waterseg.metrics.horizon import horizon_sq_errors, summarize
+from waterseg.types import Attitude, HorizonLine
+
+__all__ = ["EvalOptions", "evaluate", "evaluate_dataset", "find_prediction", "read_frame_log"]
+
+
+@dataclass(frozen=True)
+class EvalOptions:
+    skip_bad: bool = False
+    skip_first: int = (
+        0  # frames at the start of each sequence left out of the "without initialisation" numbers
+    )
+    max_edge_distance: float = 20.0
+    min_overlap: float = 0.15
+    area_threshold: int = 25
+
+
+def find_prediction(pred_root: Path, sample: Sample, dataset: str) -> Path | None:
+    rec = sample.record
+    stem = Path(rec.image).stem if rec is not None and rec.image is not None else sample.id
+    cands = [
+        pred_root / sample.sequence / f"{stem}.png",
+        pred_root / f"{stem}.png",
+        pred_root / f"{sample.id.replace('/', '_')}.png",
+    ]
+    if rec is not None and "kitti_name" in rec.meta:
+        cands.insert(0, pred_root / f"{rec.meta['kitti_name']}.png")
+    if pred_root.is_dir():  # MODS style: <pred>/<method>/<sequence>/<frame>.png with one method folder
+        methods = [p for p in pred_root.iterdir() if p.is_dir() and (p / sample.sequence).is_dir()]
+        if len(methods) == 1:
+            cands.append(methods[0] / sample.sequence / f"{stem}.png")
+    for c in cands:
+        if c.is_file():
+            return c
+    return None
+
+
+def read_frame_log(path: Path) -> dict[str, dict[str, Any]]:
+    """id -> record of a JSON-lines frame log; malformed lines raise DataError naming the line."""
+    out: dict[str, dict[str, Any]] = {}
+    for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError as exc:
+            raise DataError(f"line {n}: invalid JSON ({exc.msg})", path) from None
+        key = str(rec.get("id", rec.get("frame", n - 1)))
+        out[key] = rec
+    return out
+
+
+def _horizon_points(sample: Sample) -> np.ndarray:
+    """The points a horizon estimate is scored against: the true horizon where the dataset knows it (the
+    simulator), every 8th column; else the annotated water line (MODD2's sea edge, as FusedWSS does)."""
+    if sample.horizon is not None:
+        w = sample.image.shape[1]
+        us = np.arange(0, w, 8, dtype=float)
+        return np.column_stack([us, np.asarray(sample.horizon.v_at(us))])
+    if sample.water_edge:
+        return np.concatenate([np.asarray(p, float).reshape(-1, 2) for p in sample.water_edge])
+    return np.zeros((0, 2))
+
+
+@dataclass
+class _SeqStats:
+    water_iou: list[float] = field(default_factory=list)
+    horizon_sq: list[np.ndarray] = field(default_factory=list)
+    horizon_rmsd: list[float] = field(default_factory=list)
+    failed: list[bool] = field(default_factory=list)
+    index: list[int] = field(default_factory=list)
+
+
+def evaluate_dataset(
+    ds: Dataset,
+    pred_root: Path,
+    options: EvalOptions = EvalOptions(),
+    progress: Callable[[Sample], None] | None = None,
+) -> dict[str, Any]:
+    """All metrics the dataset supports, dataset-wide and per sequence."""
+    pred_root = Path(pred_root)
+    log_path = pred_root / "frames.jsonl"
+    log = read_frame_log(log_path) if log_path.is_file() else {}
+    seg = SegmentationEvaluator()
+    road = RoadCounts()
+    point_road = RoadCounts()
+    det, det_dz = DetectionCounts(), DetectionCounts()
+    edges: list[dict[str, float]] = []
+    roll_err, pitch_err, height_err = [], [], []
+    per_seq: dict[str, _SeqStats] = defaultdict(_SeqStats)
+    skipped: list[dict[str, str]] = []
+    missing: list[str] = []
+    evaluated = 0
+
+    def on_skip(rec: Any, exc: Exception) -> None:
+        skipped.append({"id": rec.id, "error": str(exc)})
+
+    for sample in ds.iter(skip_bad=options.skip_bad, on_skip=on_skip):
+        if progress is not None:
+            progress(sample)
+        if sample.labels is None:
+            continue
+        path = find_prediction(pred_root, sample, ds.name)
+        if path is None:
+            missing.append(sample.id)
+            continue
+        try:
+            pred, prob = read_prediction(path)
+            if pred.shape != sample.labels.shape:
+                raise DataError(
+                    f"prediction is {pred.shape[1]}x{pred.shape[0]}, ground truth "
+                    f"{sample.labels.shape[1]}x{sample.labels.shape[0]}",
+                    path,
+                )
+        except DataError as exc:
+            if not options.skip_bad:
+                raise
+            skipped.append({"id": sample.id, "error": str(exc)})
+            continue
+        evaluated += 1
+        gt = sample.labels
+        valid = gt != Label.IGNORE
+        seg.update(pred, gt, sample.id)
+        water_prob = prob if prob is not None else (pred == Label.WATER).astype(np.float64)
+        road.update(water_prob, gt == Label.WATER, valid)
+        stats = per_seq[sample.sequence]
+        stats.index.append(sample.index)
+        stats.water_iou.append(binary_iou(pred == Label.WATER, gt == Label.WATER, valid))
+        entry = log.get(sample.id) or log.get(Path(path).stem) or {}
+        stats.failed.append(str(entry.get("status", "ok")) not in ("ok", ""))
+        if sample.water_edge:
+            e = water_edge_errors(pred, sample.water_edge, sample.obstacles, options.max_edge_distance)
+            edges.append(e)
+            a, b = obstacle_detection(
+                pred, sample.obstacles, sample.water_edge, None, options.min_overlap, options.area_threshold
+            )
+            det += a
+            det_dz += b
+        if (
+            sample.points is not None
+            and sample.point_labels is not None
+            and sample.lidar_calibration is not None
+        ):
+            from waterseg.geometry import project_lidar
+
+            proj = project_lidar(sample.points, sample.lidar_calibration)
+            v = proj.valid
+            point_prob = np.zeros(len(v))
+            point_prob[v] = water_prob[proj.pixels[v, 1], proj.pixels[v, 0]]
+            point_road.update(point_prob[v], sample.point_labels[v] == Label.WATER)
+        hz = entry.get("horizon")
+        if hz:
+            line = HorizonLine(float(hz["a"]), float(hz["b"]), float(hz["c"]))
+            sq = horizon_sq_errors(line, _horizon_points(sample))
+            if sq.size:
+                stats.horizon_sq.append(sq)
+                stats.horizon_rmsd.append(math.sqrt(float(sq.mean())))
+        att = entry.get("attitude")
+        if att and sample.attitude is not None:
+            est = Attitude.from_degrees(float(att["roll_deg"]), float(att["pitch_deg"]), float(att["height"]))
+            err = attitude_errors(est, sample.attitude)
+            roll_err.append(err["roll_deg"])
+            pitch_err.append(err["pitch_deg"])
+            height_err.append(err["height_m"])
+    result: dict[str, Any] = {
+        "frames_evaluated": evaluated,
+        "frames_missing_prediction": len(missing),
+        "frames_skipped": skipped,
+        "segmentation": seg.result(),
+        "road": road_metrics(road).as_dict(percent=True),
+    }
+    if point_road.positives + point_road.negatives:
+        result["road_points"] = road_metrics(point_road).as_dict(percent=True)
+    if edges:
+
+        def mean_of(key: str) -> float:
+            vals = [e[key] for e in edges if np.isfinite(e[key])]
+            return float(np.mean(vals)) if vals else float("nan")
+
+        result["water_edge"] = {
+            k: mean_of(k) for k in ("edge_mean_px", "edge_rmse_px", "edge_mean_mods_px", "edge_detected")
+        }
+        result["obstacles"] = det.as_dict()
+    if roll_err:
+        result["attitude"] = {
+            "roll_deg": summarize(roll_err),
+            "pitch_deg": summarize(pitch_err),
+            "height_m": summarize(height_err),
+        }
+    sequences = {}
+    all_sq = []
+    for name, st in per_seq.items():
+        ious = np.array(st.water_iou)
+        idx = np.array(st.index)
+        failed = np.array(st.failed)
+        after_init = idx >= options.skip_first
+        entry = {
+            "frames": int(ious.size),
+            "miou": float(ious.mean()) if ious.size else float("nan"),
+            "miou_without_init": float(ious[after_init].mean()) if after_init.any() else float("nan"),
+            "miou_without_failed": float(ious[~failed].mean()) if (~failed).any() else float("nan"),
+            "failed_frames": int(failed.sum()),
+        }
+        if st.horizon_rmsd:
+            pooled = np.concatenate(st.horizon_sq)
+            all_sq.append(pooled)
+            entry["horizon_rmsd"] = float(np.mean(st.horizon_rmsd))
+            entry["horizon_rmsd_pooled"] = float(math.sqrt(pooled.mean()))
+        sequences[name] = entry
+    result["sequences"] = sequences
+    seq_mious = [s["miou"] for s in sequences.values() if np.isfinite(s["miou"])]
+    result["miou"] = float(np.mean(seq_mious)) if seq_mious else float("nan")
+    rmsds = [s["horizon_rmsd"] for s in sequences.values() if "horizon_rmsd" in s]
+    if rmsds:
+        result["horizon_rmsd"] = float(np.mean(rmsds))
+    return result
+
+
+def evaluate(
+    dataset: str,
+    root: str | Path,
+    predictions: str | Path,
+    options: EvalOptions = EvalOptions(),
+    progress: Callable[[Sample], None] | None = None,
+    **dataset_options: Any,
+) -> dict[str, Any]:
+    """Open ``dataset`` at ``root`` and score ``predictions``; the result records config and version."""
+    ds = open_dataset(dataset, root, **dataset_options)
+    metrics = evaluate_dataset(ds, Path(predictions), options, progress)
+    return {
+        "waterseg_version": __version__,
+        "dataset": dataset,
+        "root": str(root),
+        "predictions": str(predictions),
+        "options": vars(options) | dataset_options,
+        "frames": len(ds),
+        "metrics": metrics,
+    }
