@@ -47,6 +47,7 @@ class EvalOptions:
         0  # frames at the start of each sequence left out of the "without initialisation" numbers
     )
     max_edge_distance: float = 20.0
+    danger_range: float = 15.0  # metres, as MODS
     min_overlap: float = 0.15
     area_threshold: int = 25
 
@@ -98,6 +99,21 @@ def _horizon_points(sample: Sample) -> np.ndarray:
     return np.zeros((0, 2))
 
 
+def _danger_zone(sample: Sample, range_m: float) -> np.ndarray | None:
+    """MODS's danger zone from the frame's attitude (IMU) and the left camera, when both are known."""
+    from waterseg.geometry.horizon import plane_from_attitude
+    from waterseg.metrics import danger_zone_mask
+    from waterseg.types import StereoCalibration
+
+    if sample.attitude is None or not isinstance(sample.calibration, StereoCalibration):
+        return None
+    h, w = sample.image.shape[:2]
+    K = sample.calibration.rectified.K
+    height = sample.attitude.height if sample.attitude.height > 0 else 0.7
+    att = Attitude(sample.attitude.roll, sample.attitude.pitch, height)
+    return danger_zone_mask(plane_from_attitude(att), K, (w, h), range_m)
+
+
 @dataclass
 class _SeqStats:
     water_iou: list[float] = field(default_factory=list)
@@ -127,6 +143,7 @@ def evaluate_dataset(
     skipped: list[dict[str, str]] = []
     missing: list[str] = []
     evaluated = 0
+    has_zone = False
 
     def on_skip(rec: Any, exc: Exception) -> None:
         skipped.append({"id": rec.id, "error": str(exc)})
@@ -217,6 +234,8 @@ def evaluate_dataset(
             k: mean_of(k) for k in ("edge_mean_px", "edge_rmse_px", "edge_mean_mods_px", "edge_detected")
         }
         result["obstacles"] = det.as_dict()
+        if has_zone:
+            result["obstacles_danger_zone"] = det_dz.as_dict()
     if roll_err:
         result["attitude"] = {
             "roll_deg": summarize(roll_err),

@@ -206,3 +206,41 @@ def test_unknown_dataset_and_missing_root(tmp_path):
         open_dataset("mastr1325", tmp_path)
     with pytest.raises(DataError, match="mods.json"):
         open_dataset("mods", tmp_path)
+
+
+def test_kitti_raw_drive(sim_data, tmp_path):
+    """A KITTI raw drive folder: image_02/data, velodyne_points/data, calibration in the date folder."""
+    import waterseg.calibration as cal
+    from waterseg.io import write_kitti_velodyne
+
+    _, frames = sim_data
+    date = tmp_path / "2011_09_26"
+    drive = date / "2011_09_26_drive_0001_sync"
+    f = frames[0]
+    write_image(drive / "image_02" / "data" / "0000000000.png", f.left)
+    write_kitti_velodyne(drive / "velodyne_points" / "data" / "0000000000.bin", f.points)
+    K = f.calibration.rectified.K
+    P = np.column_stack([K, np.zeros(3)])
+    camera = cal.KittiRawCamera(
+        K=K,
+        D=np.zeros(5),
+        R=np.eye(3),
+        T=np.zeros(3),
+        S=(160, 120),
+        S_rect=(160, 120),
+        R_rect=np.eye(3),
+        P_rect=P,
+    )
+    cal.write_kitti_raw_cam_to_cam(
+        date / "calib_cam_to_cam.txt", cal.KittiRawCamToCam(cameras={0: camera, 2: camera})
+    )
+    cal.write_kitti_raw_rigid(
+        date / "calib_velo_to_cam.txt", cal.KittiRawRigid(T=f.lidar_calibration.T_cam_lidar)
+    )
+    from waterseg.geometry import project_lidar
+
+    s = open_dataset("kitti-raw", drive)[0]
+    assert s.points.shape == f.points.shape and s.lidar_calibration.image_size == (160, 120)
+    got = project_lidar(s.points, s.lidar_calibration)
+    ref = project_lidar(f.points, f.lidar_calibration)
+    assert np.array_equal(got.valid, ref.valid)
