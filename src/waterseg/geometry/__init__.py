@@ -3,7 +3,7 @@
 from waterseg.geometry.camera import distort, project, undistort, unproject
 from waterseg.geometry.horizon import attitude_from_plane, horizon_from_plane, plane_from_attitude
 from waterseg.geometry.lidar import LidarProjection, gather, project_lidar, scatter, scatter_index
-from waterseg.geometry.plane import point_plane_distance
+from waterseg.geometry.plane import PlaneFit, fit_plane_lstsq, fit_plane_ransac, point_plane_distance
 from waterseg.geometry.stereo import (
     SGBM_PRESETS,
     RectificationMaps,
@@ -30,6 +30,7 @@ from waterseg.geometry.transforms import (
 __all__ = [
     "SGBM_PRESETS",
     "LidarProjection",
+    "PlaneFit",
     "RectificationMaps",
     "SGBMConfig",
     "StereoRectification",
@@ -42,6 +43,8 @@ __all__ = [
     "disparity_to_depth",
     "disparity_to_points",
     "distort",
+    "fit_plane_lstsq",
+    "fit_plane_ransac",
     "gather",
     "horizon_from_plane",
     "invert_transform",

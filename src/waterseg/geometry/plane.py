@@ -1,12 +1,22 @@
-"""Planes in 3D (pure numpy)."""
+"""Planes in 3D: signed distances and a fast, robust RANSAC fit (pure numpy).
+
+:func:`fit_plane_ransac` draws 3-point hypotheses, scores them with a truncated quadratic (MSAC) cost on a
+random subset of the points (the cost of a hypothesis does not grow with the cloud), adapts the number of
+hypotheses to the inlier ratio seen so far and a target confidence, then classifies every point once with
+the best hypothesis, refits by least squares on the inliers and repeats that classify / refit step a few
+times (local optimisation). Deterministic for a seed. Degenerate input returns a failed fit with a reason.
+"""
 
 from __future__ import annotations
+
+import math
+from dataclasses import dataclass
 
 import numpy as np
 
 from waterseg.types import Plane
 
-__all__ = ["point_plane_distance"]
+__all__ = ["PlaneFit", "fit_plane_lstsq", "fit_plane_ransac", "point_plane_distance"]
 
 
 def point_plane_distance(points: np.ndarray, plane: Plane) -> np.ndarray:
@@ -19,3 +29,176 @@ def point_plane_distance(points: np.ndarray, plane: Plane) -> np.ndarray:
     if pts.ndim < 1 or pts.shape[-1] != 3:
         raise ValueError(f"points must have shape (..., 3), got {pts.shape}")
     return pts @ plane.normal + plane.d
+
+
+@dataclass(frozen=True)
+class PlaneFit:
+    """Result of a plane fit. ``plane`` is None when ``success`` is False (``reason`` says why).
+
+    inliers: (N,) bool over the input points; iterations: hypotheses drawn; score: inlier share of the
+    finite points; rms: RMS distance of the inliers to the plane (metres).
+    """
+
+    plane: Plane | None
+    inliers: np.ndarray
+    iterations: int
+    score: float
+    rms: float = float("nan")
+    success: bool = True
+    reason: str = ""
+
+
+def _failed(n: int, reason: str, iterations: int = 0) -> PlaneFit:
+    return PlaneFit(None, np.zeros(n, bool), iterations, 0.0, float("nan"), False, reason)
+
+
+def fit_plane_lstsq(points: np.ndarray) -> tuple[np.ndarray, float, float] | None:
+    """Least-squares plane through points (M, 3): (unit normal, d, smallest eigenvalue ratio) or None.
+
+    The ratio (smallest / middle eigenvalue of the covariance) is ~0 for a plane and 1 for isotropic noise.
+    """
+    if points.shape[0] < 3:
+        return None
+    c = points.mean(axis=0)
+    q = points - c
+    cov = q.T @ q / points.shape[0]
+    w, v = np.linalg.eigh(cov)
+    if not np.all(np.isfinite(w)) or w[1] <= 1e-18:
+        return None  # collinear or coincident
+    n = v[:, 0]
+    return n, float(-n @ c), float(w[0] / w[1])
+
+
+def fit_plane_ransac(
+    points: np.ndarray,
+    threshold: float = 0.1,
+    *,
+    confidence: float = 0.999,
+    max_iterations: int = 1000,
+    min_iterations: int = 16,
+    score_subset: int = 2048,
+    batch: int = 32,
+    local_optimization: int = 3,
+    refine_subset: int = 16384,
+    final_refit: bool = True,
+    seed: int | None = 0,
+    rng: np.random.Generator | None = None,
+    orient_towards: np.ndarray | None = None,
+) -> PlaneFit:
+    """Fit a plane to points (N, 3) with outliers; NaN / inf rows are ignored (never inliers).
+
+    threshold: inlier distance (m). confidence: target probability of drawing one all-inlier sample.
+    score_subset: points used to score hypotheses. local_optimization: classify / least-squares refit rounds
+    after the best hypothesis, on ``refine_subset`` random points; then every point is classified, and with
+    ``final_refit`` the plane is refitted on (up to 2^16 of) all the inliers and every point classified again. The plane is oriented so that ``orient_towards`` (default: the
+    origin, i.e. the camera) lies on its positive side, which makes ``d`` the camera height for the water plane.
+    """
+    P = np.asarray(points, dtype=np.float64)
+    if P.ndim != 2 or P.shape[1] != 3:
+        raise ValueError(f"points must have shape (N, 3), got {P.shape}")
+    if threshold <= 0:
+        raise ValueError("threshold must be positive")
+    n_all = P.shape[0]
+    gen = rng if rng is not None else np.random.default_rng(seed)
+
+    def finite_rows(idx: np.ndarray) -> np.ndarray:
+        sub = P[idx]
+        return sub[np.isfinite(sub).all(axis=1)]
+
+    # subsets are drawn from all rows and NaN rows dropped; only a cloud that is mostly NaN needs a full scan
+    S = P if n_all <= score_subset else finite_rows(gen.integers(0, n_all, score_subset))
+    if S is P:
+        S = finite_rows(np.arange(n_all))
+    if S.shape[0] < max(3, min(score_subset, n_all) // 8):
+        finite_idx = np.flatnonzero(np.isfinite(P).all(axis=1))
+        if finite_idx.size < 3:
+            return _failed(n_all, f"fewer than 3 finite points ({finite_idx.size})")
+        S = (
+            P[finite_idx[gen.integers(0, finite_idx.size, min(score_subset, finite_idx.size))]]
+            if finite_idx.size > score_subset
+            else P[finite_idx]
+        )
+    m = S.shape[0]
+    thr2 = threshold * threshold
+    best_cost = math.inf
+    best: tuple[np.ndarray, float] | None = None
+    best_ratio = 0.0
+    needed = max_iterations
+    drawn = 0
+    degenerate = 0
+    log_fail = math.log(max(1e-12, 1.0 - confidence))
+    while drawn < needed:
+        k = min(batch, needed - drawn)
+        idx = gen.integers(0, m, (k, 3))
+        a, b, c = S[idx[:, 0]], S[idx[:, 1]], S[idx[:, 2]]
+        nrm = np.cross(b - a, c - a)
+        length = np.linalg.norm(nrm, axis=1)
+        ok = length > 1e-12 * (1.0 + np.abs(a).max(axis=1)) ** 2
+        drawn += k
+        degenerate += int((~ok).sum())
+        if not ok.any():
+            if degenerate >= max_iterations:
+                break
+            continue
+        nrm = nrm[ok] / length[ok, None]
+        d = -np.einsum("ij,ij->i", nrm, a[ok])
+        r = S @ nrm.T + d  # (m, h) residuals on the scoring subset
+        r2 = np.minimum(r * r, thr2)
+        cost = r2.sum(axis=0)
+        j = int(np.argmin(cost))
+        if cost[j] < best_cost:
+            best_cost = float(cost[j])
+            best = (nrm[j], float(d[j]))
+            best_ratio = float((r2[:, j] < thr2).mean())
+            if best_ratio >= 1.0:
+                needed = max(min_iterations, drawn)
+            elif best_ratio > 0:
+                k_needed = log_fail / math.log(1.0 - best_ratio**3)
+                needed = int(min(max_iterations, max(min_iterations, math.ceil(k_needed))))
+    if best is None:
+        return _failed(n_all, "all points are collinear or coincident", drawn)
+    normal, d0 = best
+    # local optimisation on a fixed subset (a least-squares fit on 2^14 inliers is as good as on all),
+    # then one classification of every point
+    if n_all <= max(score_subset, refine_subset):
+        L = finite_rows(np.arange(n_all))
+    else:  # a strided sample with a random start: uniform over the cloud and cache friendly
+        step = n_all // refine_subset
+        L = P[int(gen.integers(0, step)) :: step]
+        L = L[np.isfinite(L).all(axis=1)]
+    if L.shape[0] < 3:
+        L = S
+    inl_l = np.abs(L @ normal + d0) < threshold
+    for _ in range(local_optimization):
+        if np.count_nonzero(inl_l) < 3:
+            break
+        refit = fit_plane_lstsq(L[inl_l])
+        if refit is None:
+            break
+        normal, d0, _ = refit
+        new = np.abs(L @ normal + d0) < threshold
+        if np.array_equal(new, inl_l):
+            break
+        inl_l = new
+    resid_all = P @ normal + d0  # NaN rows stay NaN and are never inliers
+    inliers = np.abs(resid_all) < threshold
+    count = int(np.count_nonzero(inliers))
+    if final_refit and count >= 3:  # least squares on (up to 2^16 of) all the inliers, then reclassify
+        sel = np.flatnonzero(inliers)
+        if sel.size > 65536:
+            sel = sel[:: sel.size // 65536]
+        refit = fit_plane_lstsq(P[sel])
+        if refit is not None:
+            normal, d0, _ = refit
+            resid_all = P @ normal + d0
+            inliers = np.abs(resid_all) < threshold
+            count = int(np.count_nonzero(inliers))
+    n = int(np.count_nonzero(np.isfinite(resid_all)))
+    if count < 3:
+        return _failed(n_all, "no plane with at least 3 inliers", drawn)
+    target = np.zeros(3) if orient_towards is None else np.asarray(orient_towards, dtype=np.float64)
+    sign = 1.0 if normal @ target + d0 >= 0 else -1.0
+    resid = resid_all[inliers]
+    rms = float(np.sqrt(np.mean(resid * resid)))
+    nn = float(np.linalg.norm(normal))
+    return PlaneFit(Plane(sign * normal / nn, sign * d0 / nn), inliers, drawn, count / max(n, 1), rms)

@@ -1,0 +1,192 @@
+"""RWPS + NHLE on simulated sequences: temporal prior, validity check, fallbacks, recovery, determinism."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from waterseg import Attitude, ConfigError, Plane
+from waterseg.classes import Label
+from waterseg.geometry import compute_disparity, create_sgbm_config, disparity_to_points
+from waterseg.geometry.horizon import horizon_from_plane, plane_from_attitude
+from waterseg.sim import Simulator, create_config
+from waterseg.stereo import RWPS, RWPSStatus, create_rwps_config
+from waterseg.stereo.rwps import planes_agree, refine_in_disparity
+
+
+def _sim(preset="harbour-day", frames=40, seed=2, size=(320, 240)):
+    cfg = create_config(preset, frames=frames, seed=seed)
+    cfg = dataclasses.replace(
+        cfg,
+        lidar=dataclasses.replace(cfg.lidar, enabled=False),
+        camera=dataclasses.replace(cfg.camera, width=size[0], height=size[1]),
+    )
+    return Simulator(cfg)
+
+
+def _true_disparity(f):
+    return np.where(f.labels == Label.SKY, np.nan, f.disparity).astype(np.float32)
+
+
+def _hz_err(res, f):
+    u = np.arange(0, f.labels.shape[1], 8.0)
+    return float(np.sqrt(np.mean((res.horizon.v_at(u) - f.horizon.v_at(u)) ** 2)))
+
+
+@pytest.fixture(scope="module")
+def sequence():
+    sim = _sim()
+    return [sim.frame(i) for i in range(0, 40, 2)]
+
+
+def test_temporal_prior_follows_a_rolling_boat(sequence):
+    rwps = RWPS(create_rwps_config("waterseg", nominal_height=1.4))
+    rolls = []
+    for i, f in enumerate(sequence):
+        res = rwps.step_disparity(_true_disparity(f), f.calibration)
+        expect = RWPSStatus.INITIALISING if i < 5 else RWPSStatus.OK
+        assert res.status == expect
+        # NHLE from the plane: horizon, roll, pitch and height match the truth at every attitude
+        assert _hz_err(res, f) < 0.2
+        assert abs(res.attitude.roll_deg - f.attitude.roll_deg) < 0.02
+        assert abs(res.attitude.pitch_deg - f.attitude.pitch_deg) < 0.02
+        assert abs(res.attitude.height - f.attitude.height) < 0.005
+        water = f.labels == Label.WATER
+        assert (res.mask & water).sum() / water.sum() > 0.95
+        # the plane mask leaks only into what lies within the threshold of the water (boat bottoms, quay feet)
+        assert (res.mask & ~water).sum() < 0.02 * res.mask.sum()
+        rolls.append(f.attitude.roll_deg)
+        assert set(res.timings) >= {"candidates", "ransac", "validity", "mask_nhle", "points"}
+    assert np.ptp(rolls) > 2.0  # the sequence really rolls
+
+
+@pytest.mark.slow
+def test_rwps_on_sgbm_disparity():
+    sim = _sim(size=(640, 480))
+    rwps = RWPS(create_rwps_config("waterseg", nominal_height=1.4))
+    sgbm = create_sgbm_config("fusedwss-modd2", 640)
+    errs = []
+    for i in range(0, 30, 3):
+        f = sim.frame(i)
+        res = rwps.step_disparity(compute_disparity(f.left, f.right, sgbm), f.calibration)
+        errs.append(
+            (
+                _hz_err(res, f),
+                abs(res.attitude.roll_deg - f.attitude.roll_deg),
+                abs(res.attitude.height - f.attitude.height),
+            )
+        )
+    e = np.array(errs)
+    assert np.median(e[:, 0]) < 3.0 and np.median(e[:, 1]) < 0.3 and np.median(e[:, 2]) < 0.05
+
+
+def test_fallback_and_recovery_when_disparity_is_empty(sequence):
+    rwps = RWPS(create_rwps_config("waterseg", nominal_height=1.4, max_previous_age=3))
+    statuses = []
+    for i, f in enumerate(sequence):
+        disp = _true_disparity(f) if not 8 <= i < 13 else np.full(f.disparity.shape, np.nan, np.float32)
+        res = rwps.step_disparity(disp, f.calibration)
+        statuses.append(res.status)
+        if 8 <= i < 13:
+            assert res.candidates == 0 and res.fit is None
+    assert statuses[8:11] == [RWPSStatus.NO_POINTS] * 3
+    # the previous plane is kept for max_previous_age frames, then the nominal plane (from initialisation)
+    assert rwps.nominal_plane.d == pytest.approx(1.4, abs=0.2)
+    # the boat rolled past the 5 degree check during the gap: consistent fits re-lock the tracker
+    assert statuses[-1] == RWPSStatus.OK
+    relock = next(i for i in range(13, len(statuses)) if statuses[i] == RWPSStatus.OK)
+    assert relock <= 13 + 3 - 1
+
+
+def test_paper_preset_uses_the_nominal_plane():
+    sim = _sim(frames=12)
+    rwps = RWPS(create_rwps_config("fusedwss-paper", nominal_height=1.4))
+    for i in range(6):
+        f = sim.frame(i)
+        rwps.step_disparity(_true_disparity(f), f.calibration)
+    f = sim.frame(6)
+    res = rwps.step_disparity(np.full(f.disparity.shape, np.nan, np.float32), f.calibration)
+    assert res.status == RWPSStatus.NO_POINTS and res.plane == rwps.nominal_plane
+
+
+def test_reset_gives_bit_identical_results(sequence):
+    rwps = RWPS(create_rwps_config("waterseg", nominal_height=1.4))
+
+    def run():
+        out = []
+        for f in sequence[:8]:
+            r = rwps.step_disparity(_true_disparity(f), f.calibration)
+            out.append((r.plane.normal.copy(), r.plane.d, r.mask.copy(), r.status))
+        return out
+
+    a = run()
+    rwps.reset()
+    b = run()
+    for x, y in zip(a, b, strict=True):
+        assert np.array_equal(x[0], y[0]) and x[1] == y[1] and np.array_equal(x[2], y[2]) and x[3] == y[3]
+
+
+def test_quay_wall_filling_the_view_is_not_water():
+    """Most candidates lie on a vertical wall 6 m ahead: RANSAC finds the wall; the validity check rejects it."""
+    K = np.array([[300.0, 0, 160], [0, 300, 120], [0, 0, 1]])
+    h, w = 240, 320
+    level = Plane.horizontal(1.4)
+    rwps = RWPS(create_rwps_config("waterseg", nominal_source="config", nominal_height=1.4))
+    v, u = np.mgrid[0:h, 0:w].astype(float)
+    rays = np.stack([(u - 160) / 300, (v - 120) / 300, np.ones_like(u)], axis=-1)
+
+    def frame(wall: bool):
+        t_water = np.where(rays[..., 1] > 0, 1.4 / np.maximum(rays[..., 1], 1e-9), np.inf)
+        t = t_water.copy()
+        if wall:
+            t = np.minimum(t, 6.0)  # the wall plane z = 6 m
+        pts = rays * np.where(np.isfinite(t), t, np.nan)[..., None]
+        return pts
+
+    ok = rwps.step(frame(False), K)
+    assert ok.status == RWPSStatus.OK and planes_agree(ok.plane, level, 0.01, 0.1)
+    res = rwps.step(frame(True), K)
+    assert res.fit is not None and res.fit.success
+    assert np.degrees(res.fit.plane.angle_to(level)) > 45  # the fit found the wall ...
+    assert res.status in (RWPSStatus.PREVIOUS, RWPSStatus.NOMINAL)  # ... which the check rejected
+    assert planes_agree(res.plane, level, 0.01, 0.1)
+    wall_rows = rays[..., 1] * 6.0 < 1.4 - 0.15  # pixels of the wall more than the threshold above water
+    assert not res.mask[wall_rows].any()
+
+
+def test_imu_gives_the_horizon_when_stereo_has_nothing():
+    K = np.array([[300.0, 0, 160], [0, 300, 120], [0, 0, 1]])
+    rwps = RWPS(create_rwps_config("fusedwss-paper", nominal_source="imu", nominal_height=1.2))
+    empty = np.full((240, 320, 3), np.nan)
+    imu = Attitude.from_degrees(3.0, -2.0, 0.0)
+    res = rwps.step(empty, K, imu=imu)
+    assert res.status == RWPSStatus.NO_POINTS
+    assert res.attitude.roll_deg == pytest.approx(3.0) and res.attitude.pitch_deg == pytest.approx(-2.0)
+    expect = horizon_from_plane(plane_from_attitude(Attitude(imu.roll, imu.pitch, 1.2)), K)
+    assert res.horizon.v_at(10.0) == pytest.approx(expect.v_at(10.0))
+
+
+def test_refine_in_disparity_is_exact_for_a_plane():
+    sim = _sim(frames=3)
+    f = sim.frame(1)
+    water = f.labels == Label.WATER
+    v, u = np.nonzero(water)
+    uvd = np.column_stack([u, v, f.disparity[water]]).astype(float)
+    K = f.calibration.rectified.K
+    plane = refine_in_disparity(uvd, K, K[0, 0] * f.calibration.baseline)
+    assert plane is not None and planes_agree(plane, f.plane, 1e-4, 1e-3)
+    pts = disparity_to_points(_true_disparity(f), f.calibration.Q)
+    assert np.nanmax(np.abs(pts[water] @ plane.normal + plane.d)) < 1e-3
+
+
+def test_presets_and_config_errors():
+    assert create_rwps_config("fusedwss-paper").fallback == "nominal"
+    assert create_rwps_config("fusedwss-paper").check_tilt_deg == 5.0
+    with pytest.raises(ConfigError, match="unknown RWPS preset"):
+        create_rwps_config("nope")
+    with pytest.raises(ConfigError, match="ransac_n"):
+        create_rwps_config(ransac_n=4)
+    with pytest.raises(ValueError, match="points_cam"):
+        RWPS().step(np.zeros((10, 3)), np.eye(3))
