@@ -69,6 +69,22 @@ def fit_plane_lstsq(points: np.ndarray) -> tuple[np.ndarray, float, float] | Non
     return n, float(-n @ c), float(w[0] / w[1])
 
 
+def _weighted_lstsq(points: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, float, float] | None:
+    """Least-squares plane through points[mask] from moments (matrix products, no gather); finite points."""
+    count = int(np.count_nonzero(mask))
+    if count < 3:
+        return None
+    w = mask.astype(np.float64)
+    c = (w @ points) / count
+    q = points - c
+    cov = (q * w[:, None]).T @ q / count
+    evals, evecs = np.linalg.eigh(cov)
+    if not np.all(np.isfinite(evals)) or evals[1] <= 1e-18:
+        return None
+    n = evecs[:, 0]
+    return n, float(-n @ c), float(max(evals[0], 0.0))  # plane and the inliers' mean squared distance
+
+
 def fit_plane_ransac(
     points: np.ndarray,
     threshold: float = 0.1,
@@ -79,8 +95,8 @@ def fit_plane_ransac(
     score_subset: int = 2048,
     batch: int = 32,
     local_optimization: int = 3,
-    refine_subset: int = 16384,
-    final_refit: bool = True,
+    refine_subset: int = 32768,
+    final_refit: bool = False,
     seed: int | None = 0,
     rng: np.random.Generator | None = None,
     orient_towards: np.ndarray | None = None,
@@ -90,7 +106,7 @@ def fit_plane_ransac(
     threshold: inlier distance (m). confidence: target probability of drawing one all-inlier sample.
     score_subset: points used to score hypotheses. local_optimization: classify / least-squares refit rounds
     after the best hypothesis, on ``refine_subset`` random points; then every point is classified, and with
-    ``final_refit`` the plane is refitted on (up to 2^16 of) all the inliers and every point classified again. The plane is oriented so that ``orient_towards`` (default: the
+    ``final_refit`` the plane is refitted on all the inliers (up to 2^16 of them when rows are NaN) and every point classified again. The plane is oriented so that ``orient_towards`` (default: the
     origin, i.e. the camera) lies on its positive side, which makes ``d`` the camera height for the water plane.
     """
     P = np.asarray(points, dtype=np.float64)
@@ -158,24 +174,25 @@ def fit_plane_ransac(
     if best is None:
         return _failed(n_all, "all points are collinear or coincident", drawn)
     normal, d0 = best
-    # local optimisation on a fixed subset (a least-squares fit on 2^14 inliers is as good as on all),
+    # local optimisation on a fixed subset (a least-squares fit on 2^15 inliers is as good as on all),
     # then one classification of every point
     if n_all <= max(score_subset, refine_subset):
         L = finite_rows(np.arange(n_all))
     else:  # a strided sample with a random start: uniform over the cloud and cache friendly
         step = n_all // refine_subset
-        L = P[int(gen.integers(0, step)) :: step]
-        L = L[np.isfinite(L).all(axis=1)]
+        L = np.ascontiguousarray(P[int(gen.integers(0, step)) :: step])
+        fin = np.isfinite(L @ np.ones(3))
+        if not fin.all():
+            L = L[fin]
     if L.shape[0] < 3:
         L = S
     inl_l = np.abs(L @ normal + d0) < threshold
+    lo_ms = float("nan")
     for _ in range(local_optimization):
-        if np.count_nonzero(inl_l) < 3:
-            break
-        refit = fit_plane_lstsq(L[inl_l])
+        refit = _weighted_lstsq(L, inl_l)
         if refit is None:
             break
-        normal, d0, _ = refit
+        normal, d0, lo_ms = refit
         new = np.abs(L @ normal + d0) < threshold
         if np.array_equal(new, inl_l):
             break
@@ -183,22 +200,37 @@ def fit_plane_ransac(
     resid_all = P @ normal + d0  # NaN rows stay NaN and are never inliers
     inliers = np.abs(resid_all) < threshold
     count = int(np.count_nonzero(inliers))
-    if final_refit and count >= 3:  # least squares on (up to 2^16 of) all the inliers, then reclassify
-        sel = np.flatnonzero(inliers)
-        if sel.size > 65536:
-            sel = sel[:: sel.size // 65536]
-        refit = fit_plane_lstsq(P[sel])
+    n = int(np.count_nonzero(np.isfinite(resid_all)))
+    rms = float("nan")
+    if final_refit and count >= 3:  # least squares on all the inliers, then reclassify
+        if n == n_all:  # no NaN rows: inlier moments by two matrix products, without gathering the inliers
+            wgt = inliers.astype(np.float64)
+            c = (wgt @ P) / count
+            second = P.T @ (P * wgt[:, None]) / count
+            cov = second - np.outer(c, c)
+            evals, evecs = np.linalg.eigh(cov)
+            refit = (evecs[:, 0], float(-evecs[:, 0] @ c), 0.0) if evals[1] > 1e-18 else None
+            if refit is not None:
+                rms = math.sqrt(max(float(evals[0]), 0.0))
+        else:
+            sel = np.flatnonzero(inliers)
+            if sel.size > 65536:
+                sel = sel[:: sel.size // 65536]
+            refit = fit_plane_lstsq(P[sel])
         if refit is not None:
             normal, d0, _ = refit
             resid_all = P @ normal + d0
             inliers = np.abs(resid_all) < threshold
             count = int(np.count_nonzero(inliers))
-    n = int(np.count_nonzero(np.isfinite(resid_all)))
     if count < 3:
         return _failed(n_all, "no plane with at least 3 inliers", drawn)
     target = np.zeros(3) if orient_towards is None else np.asarray(orient_towards, dtype=np.float64)
     sign = 1.0 if normal @ target + d0 >= 0 else -1.0
-    resid = resid_all[inliers]
-    rms = float(np.sqrt(np.mean(resid * resid)))
+    if not math.isfinite(rms):
+        if math.isfinite(lo_ms):  # the local optimisation's inlier residual, measured on its subset
+            rms = math.sqrt(lo_ms)
+        else:
+            resid = resid_all[inliers]
+            rms = float(np.sqrt(np.mean(resid * resid)))
     nn = float(np.linalg.norm(normal))
     return PlaneFit(Plane(sign * normal / nn, sign * d0 / nn), inliers, drawn, count / max(n, 1), rms)
