@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from waterseg.classes import Label
+from waterseg.classes import LABEL_COLORS, Label
 from waterseg.errors import CalibrationError, DataError
 from waterseg.io import read_image, read_kitti_velodyne
 from waterseg.types import Attitude, HorizonLine, LidarCameraCalibration, StereoCalibration
@@ -94,7 +94,8 @@ def _mastr(path: Path, rec: FrameRecord) -> np.ndarray:
     return lab
 
 
-_MASTR_RGB = np.array([[255, 0, 0], [255, 127, 0], [255, 255, 0]], np.int32)  # obstacle, water, sky
+#: MaSTr1325's colour coding of obstacle, water, sky (the package's display colours)
+MASTR_RGB = np.array([LABEL_COLORS[Label.OBSTACLE], LABEL_COLORS[Label.WATER], LABEL_COLORS[Label.SKY]], np.int32)
 
 
 def decode_rgb(img: np.ndarray, colors: np.ndarray, tolerance: float = 0.0) -> np.ndarray:
@@ -112,7 +113,7 @@ def _mastr_rgb(path: Path, rec: FrameRecord) -> np.ndarray:
     img = read_image(path)
     if img.ndim != 3:
         raise DataError("expected an RGB colour-coded mask", path)
-    return decode_rgb(img, _MASTR_RGB, float(rec.meta.get("color_tolerance", 0.0)))
+    return decode_rgb(img, MASTR_RGB, float(rec.meta.get("color_tolerance", 0.0)))
 
 
 def _kitti_road(path: Path, rec: FrameRecord) -> np.ndarray:

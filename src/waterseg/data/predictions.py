@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from waterseg.classes import Label
-from waterseg.data.core import decode_rgb
+from waterseg.data.core import MASTR_RGB, decode_rgb
 from waterseg.errors import DataError
 from waterseg.io import read_image, write_image
 
@@ -29,7 +29,7 @@ __all__ = [
 #: RGB colours of obstacle, water, sky
 MODS_COLORS = np.array([[0, 0, 0], [255, 0, 0], [0, 255, 0]], np.uint8)
 LARS_COLORS = np.array([[247, 195, 37], [41, 167, 224], [90, 75, 164]], np.uint8)
-MASTR_COLORS = np.array([[255, 0, 0], [255, 127, 0], [255, 255, 0]], np.uint8)
+MASTR_COLORS = MASTR_RGB.astype(np.uint8)
 PALETTES = {"mods": MODS_COLORS, "lars": LARS_COLORS, "mastr": MASTR_COLORS}
 
 
