@@ -95,7 +95,9 @@ def _mastr(path: Path, rec: FrameRecord) -> np.ndarray:
 
 
 #: MaSTr1325's colour coding of obstacle, water, sky (the package's display colours)
-MASTR_RGB = np.array([LABEL_COLORS[Label.OBSTACLE], LABEL_COLORS[Label.WATER], LABEL_COLORS[Label.SKY]], np.int32)
+MASTR_RGB = np.array(
+    [LABEL_COLORS[Label.OBSTACLE], LABEL_COLORS[Label.WATER], LABEL_COLORS[Label.SKY]], np.int32
+)
 
 
 def decode_rgb(img: np.ndarray, colors: np.ndarray, tolerance: float = 0.0) -> np.ndarray:
