@@ -129,41 +129,11 @@ def test_eval_cli_writes_json_and_handles_bad_frames(layouts, tmp_path, capsys):
         write_image(pred / f"{s.id}.png", s.labels)
     (pred / "000001.png").write_bytes(b"not a png")
     out = tmp_path / "metrics.json"
-    assert (
-        main(["eval", "--dataset", "sim", "--root", str(root / "waterseg"), "--predictions", str(pred)]) == 3
-    )
+    base = ["eval", "--dataset", "sim", "--root", str(root / "waterseg"), "--predictions"]
+    assert main([*base, str(pred)]) == 3
     assert "000001.png" in capsys.readouterr().err
-    assert (
-        main(
-            [
-                "eval",
-                "--dataset",
-                "sim",
-                "--root",
-                str(root / "waterseg"),
-                "--predictions",
-                str(pred),
-                "--skip-bad",
-                "--json",
-                str(out),
-            ]
-        )
-        == 0
-    )
+    assert main([*base, str(pred), "--skip-bad", "--json", str(out)]) == 0
     data = json.loads(out.read_text())
     assert data["metrics"]["frames_evaluated"] == 2 and len(data["metrics"]["frames_skipped"]) == 1
     assert data["metrics"]["miou"] == 1.0 and data["dataset"] == "sim"
-    assert (
-        main(
-            [
-                "eval",
-                "--dataset",
-                "sim",
-                "--root",
-                str(root / "waterseg"),
-                "--predictions",
-                str(tmp_path / "none"),
-            ]
-        )
-        == 3
-    )
+    assert main([*base, str(tmp_path / "none")]) == 3

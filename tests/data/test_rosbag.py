@@ -106,15 +106,6 @@ def _write(path, kind):
         ts = get_typestore(Stores.ROS1_NOETIC)
         writer = Writer(path)
         serialize = ts.serialize_ros1
-        types = {
-            k: k
-            for k in (
-                "sensor_msgs/msg/Image",
-                "sensor_msgs/msg/CompressedImage",
-                "sensor_msgs/msg/CameraInfo",
-                "sensor_msgs/msg/PointCloud2",
-            )
-        }
     else:
         from rosbags.rosbag2 import StoragePlugin, Writer
 
@@ -122,26 +113,17 @@ def _write(path, kind):
         plugin = StoragePlugin.MCAP if kind == "mcap" else StoragePlugin.SQLITE3
         writer = Writer(path, version=9, storage_plugin=plugin)
         serialize = ts.serialize_cdr
-        types = {
-            k: k
-            for k in (
-                "sensor_msgs/msg/Image",
-                "sensor_msgs/msg/CompressedImage",
-                "sensor_msgs/msg/CameraInfo",
-                "sensor_msgs/msg/PointCloud2",
-            )
-        }
     with writer:
-        c_left = writer.add_connection("/left/image_raw", types["sensor_msgs/msg/Image"], typestore=ts)
+        c_left = writer.add_connection("/left/image_raw", "sensor_msgs/msg/Image", typestore=ts)
         c_right = writer.add_connection(
-            "/right/image_raw/compressed", types["sensor_msgs/msg/CompressedImage"], typestore=ts
+            "/right/image_raw/compressed", "sensor_msgs/msg/CompressedImage", typestore=ts
         )
-        c_li = writer.add_connection("/left/camera_info", types["sensor_msgs/msg/CameraInfo"], typestore=ts)
-        c_ri = writer.add_connection("/right/camera_info", types["sensor_msgs/msg/CameraInfo"], typestore=ts)
-        c_pts = writer.add_connection("/lidar/points", types["sensor_msgs/msg/PointCloud2"], typestore=ts)
+        c_li = writer.add_connection("/left/camera_info", "sensor_msgs/msg/CameraInfo", typestore=ts)
+        c_ri = writer.add_connection("/right/camera_info", "sensor_msgs/msg/CameraInfo", typestore=ts)
+        c_pts = writer.add_connection("/lidar/points", "sensor_msgs/msg/PointCloud2", typestore=ts)
 
         def put(conn, t, msg, msgtype):
-            writer.write(conn, t, serialize(msg, types[msgtype]))
+            writer.write(conn, t, serialize(msg, msgtype))
 
         put(c_li, 900_000_000, _info_msg(ts, 0.0), "sensor_msgs/msg/CameraInfo")
         put(c_ri, 900_000_000, _info_msg(ts, -200.0 * 0.12), "sensor_msgs/msg/CameraInfo")

@@ -5,9 +5,30 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-__all__ = ["Texture", "make_texture"]
+__all__ = ["Texture", "make_texture", "remap_points"]
 
 _MAX_COLS = 4096  # cv2.remap needs map sizes below 32767 per dimension
+
+
+def remap_points(img: np.ndarray, u: np.ndarray, v: np.ndarray, border: int) -> np.ndarray:
+    """Bilinear samples of ``img`` at pixel coordinates (N,) u, v: (N,) or (N, C) float32.
+
+    cv2.remap is the fast path but needs map sizes below 32767 per dimension, so the points are laid out
+    in rows of at most 4096.
+    """
+    n = int(u.size)
+    channels = img.shape[2:] if img.ndim == 3 else ()
+    if n == 0:
+        return np.zeros((0, *channels), np.float32)
+    cols = min(n, _MAX_COLS)
+    rows = -(-n // cols)
+    maps = []
+    for coord in (u, v):
+        buf = np.zeros(rows * cols, np.float32)
+        buf[:n] = np.ravel(coord)
+        maps.append(buf.reshape(rows, cols))
+    out = cv2.remap(img.astype(np.float32, copy=False), maps[0], maps[1], cv2.INTER_LINEAR, borderMode=border)
+    return out.reshape(rows * cols, *channels)[:n]
 
 
 class Texture:
@@ -31,22 +52,14 @@ class Texture:
 
     def _remap(self, img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         scale = np.float32(self.size / self.period)
-        shape = np.shape(x) + img.shape[2:]
-        n = int(np.size(x))
-        if n == 0:
-            return np.zeros(shape, np.float32)
-        rows = -(-n // _MAX_COLS)
-        cols = min(n, _MAX_COLS)
         size = np.float32(self.size)
-        maps = []
-        for coord in (x, y):
-            buf = np.zeros(rows * cols, np.float32)
-            np.multiply(np.ravel(coord), scale, out=buf[:n], casting="unsafe")
+
+        def texels(coord: np.ndarray) -> np.ndarray:
             # keep coordinates small so float32 keeps sub-texel precision; BORDER_WRAP does the rest
-            np.mod(buf[:n], size, out=buf[:n])
-            maps.append(buf.reshape(rows, cols))
-        out = cv2.remap(img, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
-        return out.reshape(rows * cols, -1)[:n].reshape(shape)
+            return np.mod((np.ravel(coord) * scale).astype(np.float32), size)
+
+        out = remap_points(img, texels(x), texels(y), cv2.BORDER_WRAP)
+        return out.reshape(np.shape(x) + img.shape[2:])
 
     def sample(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Texture values at world coordinates (x, y) (any equal shapes)."""

@@ -17,7 +17,7 @@ import numpy as np
 
 from waterseg.sim._linalg import dot3, rotate
 from waterseg.sim.config import ConditionConfig
-from waterseg.sim.noise import Texture
+from waterseg.sim.noise import Texture, remap_points
 from waterseg.sim.raycast import HILLS_ID, WATER_ID, Hits, cast_grid
 from waterseg.sim.scene import MATERIAL_NAMES, MATERIALS, Primitives, Scene
 
@@ -286,17 +286,7 @@ def shade_water(
 
 
 def _lookup(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    _h, _w = img.shape[:2]
-    n = u.size
-    cols = min(max(n, 1), 4096)
-    rows = -(-n // cols)
-    pad = rows * cols - n
-    mu = np.concatenate([u, np.zeros(pad)]).astype(np.float32).reshape(rows, cols)
-    mv = np.concatenate([v, np.zeros(pad)]).astype(np.float32).reshape(rows, cols)
-    out = cv2.remap(
-        img.astype(np.float32, copy=False), mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
-    )
-    return out.reshape(-1, 3)[:n]
+    return remap_points(img, u, v, cv2.BORDER_REPLICATE)
 
 
 def _fog(ctx: RenderContext, col: np.ndarray, dist: np.ndarray) -> np.ndarray:
