@@ -23,11 +23,25 @@ __all__ = [
     "ConfigError",
     "DataError",
     "DependencyError",
+    "FrameResult",
     "HorizonLine",
     "Label",
     "LidarCameraCalibration",
     "Plane",
     "StereoCalibration",
+    "StereoWaterSegmenter",
     "WatersegError",
     "__version__",
 ]
+
+
+def __getattr__(name: str) -> object:  # the pipelines load lazily: `import waterseg` stays light
+    if name == "StereoWaterSegmenter":
+        from waterseg.stereo.pipeline import StereoWaterSegmenter
+
+        return StereoWaterSegmenter
+    if name == "FrameResult":
+        from waterseg.results import FrameResult
+
+        return FrameResult
+    raise AttributeError(f"module 'waterseg' has no attribute {name!r}")

@@ -26,6 +26,10 @@ app = typer.Typer(
 )
 calib_app = typer.Typer(help="Inspect and convert calibration files.", no_args_is_help=True)
 app.add_typer(calib_app, name="calib")
+run_app = typer.Typer(
+    help="Run a pipeline over a sequence and write masks, logs, pictures.", no_args_is_help=True
+)
+app.add_typer(run_app, name="run")
 
 console = Console()
 err_console = Console(stderr=True)
@@ -280,6 +284,161 @@ def eval_cmd(
     if json_out is not None:
         atomic_write_text(json_out, json.dumps(result, indent=2, default=float))
         console.print(f"wrote {json_out}")
+
+
+def _progress_bar(description: str, total: int | None) -> Any:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    return Progress(
+        TextColumn(f"[bold]{escape(description)}[/]"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        TextColumn("{task.fields[status]}"),
+        console=err_console,
+        transient=False,
+    )
+
+
+@run_app.command("stereo")
+@handle_errors
+def run_stereo_cmd(
+    input: Annotated[
+        Path, typer.Option("--input", help="Sequence: MODD2 / simulator / left+right folders, or a ROS bag.")
+    ],
+    out: Annotated[Path, typer.Option("--out", help="Output folder.")],
+    calib: Annotated[
+        Path | None, typer.Option("--calib", help="Stereo calibration (default: the one in the layout).")
+    ] = None,
+    preset: Annotated[
+        str, typer.Option("--preset", help="Pipeline preset: waterseg, fusedwss-paper, fast.")
+    ] = "waterseg",
+    config: Annotated[
+        Path | None,
+        typer.Option("--config", help="A pipeline config YAML (e.g. a config.yaml written before)."),
+    ] = None,
+    proposer: Annotated[
+        str | None, typer.Option("--proposer", help="graph, fastsam or none (overrides the preset).")
+    ] = None,
+    proposer_weights: Annotated[
+        Path | None, typer.Option("--proposer-weights", help="Local FastSAM weights (.pt).")
+    ] = None,
+    rule: Annotated[str | None, typer.Option("--rule", help="Fusion rule: iou, coverage or point.")] = None,
+    camera_height: Annotated[
+        float | None, typer.Option("--camera-height", help="Nominal camera height above the water (m).")
+    ] = None,
+    layout: Annotated[str, typer.Option("--layout", help="auto, modd2, sim, stereo-folder or bag.")] = "auto",
+    mask_format: Annotated[
+        str, typer.Option("--mask-format", help="ids (waterseg eval), mods or lars.")
+    ] = "ids",
+    video: Annotated[str, typer.Option("--video", help="mp4, gif or none.")] = "mp4",
+    no_overlays: Annotated[
+        bool, typer.Option("--no-overlays", help="Skip overlay pictures (and the video).")
+    ] = False,
+    no_bev: Annotated[bool, typer.Option("--no-bev", help="Skip bird's-eye views.")] = False,
+    variants: Annotated[
+        bool, typer.Option("--variants", help="Also write RWPS-alone and point-prompt masks.")
+    ] = False,
+    resume: Annotated[
+        bool, typer.Option("--resume", help="Continue an interrupted run in the same --out.")
+    ] = False,
+    max_frames: Annotated[
+        int | None, typer.Option("--max-frames", min=1, help="Stop after this many frames.")
+    ] = None,
+    left_topic: Annotated[str | None, typer.Option("--left-topic", help="Bag: left image topic.")] = None,
+    right_topic: Annotated[str | None, typer.Option("--right-topic", help="Bag: right image topic.")] = None,
+) -> None:
+    """FusedWSS over a stereo sequence: masks, per-frame log, overlays, video, bird's-eye views, summary."""
+    import dataclasses
+
+    from waterseg.config import load_yaml
+    from waterseg.runner import run_stereo
+    from waterseg.stereo import StereoPipelineConfig, create_pipeline_config
+
+    cfg = load_yaml(StereoPipelineConfig, config) if config is not None else create_pipeline_config(preset)
+    if proposer is not None:
+        cfg = dataclasses.replace(cfg, proposer=proposer)  # type: ignore[arg-type]
+    if proposer_weights is not None:
+        cfg = dataclasses.replace(
+            cfg, fastsam=dataclasses.replace(cfg.fastsam, weights=str(proposer_weights))
+        )
+    if rule is not None:
+        cfg = dataclasses.replace(cfg, fusion=dataclasses.replace(cfg.fusion, rule=rule))  # type: ignore[arg-type]
+    if camera_height is not None:
+        cfg = dataclasses.replace(cfg, rwps=dataclasses.replace(cfg.rwps, nominal_height=camera_height))
+    counts: dict[str, int] = {}
+    with _progress_bar("run stereo", None) as bar:
+        task = bar.add_task("", total=max_frames, status="")
+
+        def step(ref: Any, result: Any) -> None:
+            counts[result.status] = counts.get(result.status, 0) + 1
+            bar.update(
+                task, advance=1, status=f"{result.status} {1000 * result.timings.get('total', 0):.0f} ms"
+            )
+
+        summary = run_stereo(
+            input,
+            out,
+            cfg,
+            layout=layout,
+            calib=calib,
+            topics={"left": left_topic, "right": right_topic},
+            mask_format=mask_format,
+            overlays=not no_overlays,
+            bev=not no_bev,
+            video="none" if no_overlays else video,
+            variants=variants,
+            resume=resume,
+            max_frames=max_frames,
+            progress=step,
+        )
+    fps = summary["frames_per_second"]
+    console.print(
+        f"{summary['frames']} frames ({summary['layout']}) -> {out}: "
+        + ", ".join(f"{k} {v}" for k, v in summary["statuses"].items())
+        + (f"; {fps:.1f} frames/s" if fps else "")
+    )
+    if summary["failed_frames"]:
+        err_console.print(
+            f"[yellow]warning:[/] {len(summary['failed_frames'])} frames failed; see {out / 'frames.jsonl'}"
+        )
+
+
+@app.command()
+@handle_errors
+def demo(
+    out: Annotated[
+        Path, typer.Option("--out", help="Output folder for the data, results and report.")
+    ] = Path("waterseg-demo"),
+    frames: Annotated[int, typer.Option("--frames", min=10, help="Frames to simulate.")] = 48,
+    size: Annotated[str, typer.Option("--size", help="Image size WIDTHxHEIGHT.")] = "640x480",
+    seed: Annotated[int, typer.Option("--seed", help="Random seed of the scene.")] = 3,
+    report_format: Annotated[str, typer.Option("--format", help="html or md.")] = "html",
+) -> None:
+    """Simulate a short harbour sequence with a calm-mirror stretch, run RWPS alone, the point-prompt baseline
+    and FusedWSS on it, score them, and write a self-contained report."""
+    from waterseg.demo import run_demo
+
+    w, h = _parse_size(size)
+    with _progress_bar("demo", None) as bar:
+        task = bar.add_task("", total=None, status="")
+        result = run_demo(
+            out,
+            frames=frames,
+            size=(w, h),
+            seed=seed,
+            report_format=report_format,
+            progress=lambda stage, i, n: bar.update(task, completed=i, total=n, status=stage),
+        )
+    table = Table(
+        title=f"waterseg demo: {frames} simulated frames, calm-mirror stretch {result['calm_span']}"
+    )
+    for col in ("method", "water mIoU", "mIoU calm", "horizon RMSD (px)"):
+        table.add_column(col, justify="right" if col != "method" else "left")
+    for name, m in result["methods"].items():
+        table.add_row(name, f"{m['miou']:.3f}", f"{m['miou_calm']:.3f}", f"{m['horizon_rmsd']:.2f}")
+    console.print(table)
+    console.print(f"pipeline {result['fps']:.1f} frames/s on this machine; report: {result['report']}")
 
 
 @app.command("presets")

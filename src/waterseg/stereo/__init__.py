@@ -1,5 +1,11 @@
-"""The stereo pipeline's geometric half: RWPS (water plane) and NHLE (horizon, attitude). No torch."""
+"""The stereo pipeline: RWPS (water plane), NHLE (horizon, attitude) and FusedWSS end to end. No torch."""
 
+from waterseg.stereo.pipeline import (
+    PIPELINE_PRESETS,
+    StereoPipelineConfig,
+    StereoWaterSegmenter,
+    create_pipeline_config,
+)
 from waterseg.stereo.rwps import (
     RWPS,
     RWPS_PRESETS,
@@ -11,11 +17,15 @@ from waterseg.stereo.rwps import (
 )
 
 __all__ = [
+    "PIPELINE_PRESETS",
     "RWPS",
     "RWPS_PRESETS",
     "RWPSConfig",
     "RWPSResult",
     "RWPSStatus",
+    "StereoPipelineConfig",
+    "StereoWaterSegmenter",
+    "create_pipeline_config",
     "create_rwps_config",
     "planes_agree",
 ]

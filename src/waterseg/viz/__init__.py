@@ -11,7 +11,17 @@ import numpy as np
 from waterseg.classes import colorize_labels
 from waterseg.types import HorizonLine
 
-__all__ = ["colorize_scalar", "contact_sheet", "draw_horizon", "draw_points", "label_text", "overlay_labels"]
+__all__ = [
+    "colorize_scalar",
+    "contact_sheet",
+    "draw_horizon",
+    "draw_points",
+    "label_text",
+    "overlay_labels",
+    "render_bev",
+    "render_result",
+    "write_video",
+]
 
 
 def overlay_labels(image: np.ndarray, labels: np.ndarray, alpha: float = 0.45) -> np.ndarray:
@@ -93,3 +103,6 @@ def contact_sheet(rows: list[list[np.ndarray]], gap: int = 4) -> np.ndarray:
         for j, img in enumerate(row):
             sheet[i * (h + gap) : i * (h + gap) + h, j * (w + gap) : j * (w + gap) + w] = img
     return sheet
+
+
+from waterseg.viz.results import render_bev, render_result, write_video  # noqa: E402

@@ -1,0 +1,54 @@
+"""Appearance: class-agnostic "segment everything" mask proposers behind one protocol and one registry.
+
+- ``graph``: offline, no weights: Felzenszwalb graph segmentation (or SLIC) + colour region merging.
+- ``fastsam``: FastSAM through ultralytics (optional extra ``fastsam``), weights from a local file.
+
+>>> from waterseg.appearance import create_proposer
+>>> proposer = create_proposer("graph", max_width=256)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any
+
+from waterseg.appearance.base import MaskProposer, Proposals, crop_rows
+from waterseg.appearance.fastsam import FastSAMConfig, FastSAMProposer
+from waterseg.appearance.graph import GraphProposer, GraphProposerConfig, merge_regions
+from waterseg.errors import ConfigError
+
+__all__ = [
+    "PROPOSERS",
+    "FastSAMConfig",
+    "FastSAMProposer",
+    "GraphProposer",
+    "GraphProposerConfig",
+    "MaskProposer",
+    "Proposals",
+    "create_proposer",
+    "crop_rows",
+    "merge_regions",
+]
+
+#: name -> (config class, proposer class)
+PROPOSERS: dict[str, tuple[type, Callable[[Any], MaskProposer]]] = {
+    "graph": (GraphProposerConfig, GraphProposer),
+    "fastsam": (FastSAMConfig, FastSAMProposer),
+}
+
+
+def create_proposer(name: str, config: Any = None, **overrides: Any) -> MaskProposer:
+    """Build the proposer ``name`` from its config (or its defaults) with keyword overrides."""
+    try:
+        config_cls, proposer_cls = PROPOSERS[name]
+    except KeyError:
+        raise ConfigError(f"unknown proposer {name!r}; choose one of {', '.join(PROPOSERS)}") from None
+    cfg = config if config is not None else config_cls()
+    if not isinstance(cfg, config_cls):
+        raise ConfigError(f"proposer {name!r} takes a {config_cls.__name__}, got {type(cfg).__name__}")
+    try:
+        cfg = dataclasses.replace(cfg, **overrides)  # type: ignore[type-var]
+    except TypeError as exc:
+        raise ConfigError(f"proposer {name!r}: {exc}") from None
+    return proposer_cls(cfg)

@@ -1,0 +1,139 @@
+"""Class-agnostic mask proposals: the common container and the proposer protocol."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from waterseg.types import HorizonLine
+
+__all__ = ["MaskProposer", "Proposals", "crop_rows"]
+
+
+@dataclass
+class Proposals:
+    """Segments of one (H, W) image at full resolution, in one of two forms:
+
+    - ``labels``: (H, W) int32 segment id per pixel, -1 where no segment covers the pixel (segments do
+      not overlap; the offline graph proposer), or
+    - ``masks``: (N, H, W) bool, possibly overlapping (FastSAM), with optional ``scores`` (N,).
+    """
+
+    shape: tuple[int, int]
+    labels: np.ndarray | None = None
+    masks: np.ndarray | None = None
+    scores: np.ndarray | None = None
+    count: int = 0
+    timings: dict[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if (self.labels is None) == (self.masks is None):
+            raise ValueError("Proposals need exactly one of labels (H, W) or masks (N, H, W)")
+        if self.labels is not None:
+            if self.labels.shape != self.shape:
+                raise ValueError(f"labels must have shape {self.shape}, got {self.labels.shape}")
+            self.labels = self.labels.astype(np.int32, copy=False)
+            self.count = int(self.labels.max()) + 1 if self.labels.size else 0
+        else:
+            assert self.masks is not None
+            if self.masks.ndim != 3 or self.masks.shape[1:] != self.shape:
+                raise ValueError(
+                    f"masks must have shape (N, {self.shape[0]}, {self.shape[1]}), got {self.masks.shape}"
+                )
+            self.masks = self.masks.astype(bool, copy=False)
+            self.count = int(self.masks.shape[0])
+
+    @classmethod
+    def empty(cls, shape: tuple[int, int]) -> Proposals:
+        return cls(shape, labels=np.full(shape, -1, np.int32))
+
+    def __len__(self) -> int:
+        return self.count
+
+    def areas(self) -> np.ndarray:
+        """(N,) pixels per segment."""
+        return self.overlaps(None)
+
+    def overlaps(self, mask: np.ndarray | None) -> np.ndarray:
+        """(N,) pixels of ``mask`` (H, W) bool inside each segment (all pixels when mask is None)."""
+        if self.labels is not None:
+            lab = self.labels if mask is None else self.labels[mask]
+            lab = lab[lab >= 0]
+            return np.bincount(lab.ravel(), minlength=self.count).astype(np.int64)
+        assert self.masks is not None
+        if mask is None:
+            return self.masks.reshape(self.count, -1).sum(axis=1).astype(np.int64)
+        return np.count_nonzero(self.masks & mask[None], axis=(1, 2)).astype(np.int64)
+
+    def union(self, selected: np.ndarray) -> np.ndarray:
+        """(H, W) bool union of the segments where ``selected`` (N,) bool is true."""
+        selected = np.asarray(selected, bool)
+        if self.labels is not None:
+            lut = np.zeros(self.count + 1, bool)
+            lut[:-1] = selected
+            return lut[self.labels]  # -1 indexes the trailing False
+        assert self.masks is not None
+        if not selected.any():
+            return np.zeros(self.shape, bool)
+        return np.asarray(np.any(self.masks[selected], axis=0))
+
+    def containing(self, u: int, v: int) -> np.ndarray:
+        """(N,) bool: the segments that contain pixel (u, v)."""
+        h, w = self.shape
+        out = np.zeros(self.count, bool)
+        if not (0 <= u < w and 0 <= v < h):
+            return out
+        if self.labels is not None:
+            k = int(self.labels[v, u])
+            if k >= 0:
+                out[k] = True
+            return out
+        assert self.masks is not None
+        return self.masks[:, v, u].copy()
+
+    def touching_bottom(self) -> np.ndarray:
+        """(N,) bool: segments with a pixel in the bottom row."""
+        out = np.zeros(self.count, bool)
+        if self.labels is not None:
+            row = self.labels[-1]
+            out[np.unique(row[row >= 0])] = True
+            return out
+        assert self.masks is not None
+        return np.asarray(self.masks[:, -1, :].any(axis=1))
+
+    def label_map(self) -> np.ndarray:
+        """(H, W) int32 segment ids for display; overlapping masks are painted largest first."""
+        if self.labels is not None:
+            return self.labels
+        out = np.full(self.shape, -1, np.int32)
+        assert self.masks is not None
+        for k in np.argsort(-self.areas(), kind="stable"):
+            out[self.masks[k]] = k
+        return out
+
+
+def crop_rows(horizon: HorizonLine | None, shape: tuple[int, int], margin_px: float) -> int:
+    """First image row of the region below ``horizon`` minus ``margin_px`` (FusedWSS crops 50 px above the
+    horizon); 0 without a horizon. The crop is a full-width band, so a rolled horizon is covered."""
+    if horizon is None:
+        return 0
+    h, w = shape
+    vs = np.asarray(horizon.v_at(np.array([0.0, w - 1.0])), float)
+    if not np.isfinite(vs).all():
+        return 0
+    top = math.floor(float(vs.min()) - margin_px)
+    return int(min(max(top, 0), h - 1))
+
+
+@runtime_checkable
+class MaskProposer(Protocol):
+    """Anything that turns an (H, W, 3) uint8 RGB image into class-agnostic segments."""
+
+    name: str
+
+    def propose(
+        self, image: np.ndarray, horizon: HorizonLine | None = None, margin_px: float = 50.0
+    ) -> Proposals: ...

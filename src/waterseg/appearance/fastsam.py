@@ -1,0 +1,117 @@
+"""FastSAM adapter (ultralytics, the optional ``fastsam`` extra, AGPL-3.0).
+
+FusedWSS runs FastSAM in "segment everything" mode on the image below the horizon minus 50 px, with
+retina masks, imgsz 1024, conf 0.4 and iou 0.9 (the FastSAM authors' settings); those are the defaults.
+Weights are a local file (FastSAM-s.pt / FastSAM-x.pt): nothing is downloaded. An ultralytics ``.pt``
+file is a pickle, so only load weights you trust.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from waterseg.appearance.base import Proposals, crop_rows
+from waterseg.errors import ConfigError, DataError, DependencyError
+from waterseg.types import HorizonLine
+
+__all__ = ["FastSAMConfig", "FastSAMProposer"]
+
+
+@dataclass(frozen=True)
+class FastSAMConfig:
+    weights: str | None = None  # local path of FastSAM-s.pt / FastSAM-x.pt (required)
+    imgsz: int = 1024
+    conf: float = 0.4
+    iou: float = 0.9
+    retina_masks: bool = True
+    max_det: int = 100
+    device: str = "cpu"  # "cpu", "cuda", "cuda:0", ...
+    half: bool = False
+
+    def __post_init__(self) -> None:
+        if self.imgsz < 32 or self.imgsz % 32:
+            raise ConfigError(f"fastsam: imgsz must be a positive multiple of 32, got {self.imgsz}")
+        if not (0 <= self.conf <= 1 and 0 <= self.iou <= 1):
+            raise ConfigError("fastsam: conf and iou must lie in [0, 1]")
+
+
+def _load_fastsam(weights: Path) -> Any:
+    os.environ.setdefault("YOLO_OFFLINE", "1")  # never reach for the network from a boat
+    try:
+        from ultralytics import FastSAM
+    except ImportError:
+        raise DependencyError("ultralytics", "fastsam", "The FastSAM proposer") from None
+    try:
+        return FastSAM(str(weights))
+    except Exception as exc:  # ultralytics raises many kinds for a bad file
+        raise DataError(f"cannot load FastSAM weights: {exc}", weights) from None
+
+
+class FastSAMProposer:
+    """``propose(image, horizon)`` -> overlapping masks (N, H, W) with confidences."""
+
+    name = "fastsam"
+
+    def __init__(self, config: FastSAMConfig | None = None) -> None:
+        self.config = config or FastSAMConfig()
+        if not self.config.weights:
+            raise ConfigError(
+                "the FastSAM proposer needs a local weights file (FastSAM-s.pt or FastSAM-x.pt): "
+                "set fastsam.weights / --proposer-weights PATH; waterseg downloads nothing"
+            )
+        path = Path(self.config.weights).expanduser()
+        if not path.is_file():
+            raise DataError("FastSAM weights file not found", path)
+        self._model = _load_fastsam(path)
+
+    def propose(
+        self, image: np.ndarray, horizon: HorizonLine | None = None, margin_px: float = 50.0
+    ) -> Proposals:
+        cfg = self.config
+        img = np.asarray(image)
+        if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+            raise ValueError(f"image must be (H, W, 3) uint8 RGB, got {img.shape} {img.dtype}")
+        h, w = img.shape[:2]
+        top = crop_rows(horizon, (h, w), margin_px)
+        crop_bgr = np.ascontiguousarray(img[top:, :, ::-1])  # ultralytics takes OpenCV's BGR arrays
+        t0 = time.perf_counter()
+        results = self._model(
+            crop_bgr,
+            device=cfg.device,
+            retina_masks=cfg.retina_masks,
+            imgsz=cfg.imgsz,
+            conf=cfg.conf,
+            iou=cfg.iou,
+            max_det=cfg.max_det,
+            half=cfg.half,
+            verbose=False,
+        )
+        t1 = time.perf_counter()
+        r = results[0]
+        if r.masks is None or len(r.masks) == 0:
+            out = Proposals((h, w), masks=np.zeros((0, h, w), bool), scores=np.zeros(0))
+            out.timings = {"model": t1 - t0, "masks": time.perf_counter() - t1}
+            return out
+        data = r.masks.data.cpu().numpy() > 0.5
+        n, mh, mw = data.shape
+        if (mh, mw) != (h - top, w):  # retina_masks=False gives masks at the network's size
+            import cv2
+
+            data = np.stack(
+                [
+                    cv2.resize(m.astype(np.uint8), (w, h - top), interpolation=cv2.INTER_NEAREST) > 0
+                    for m in data
+                ]
+            )
+        masks = np.zeros((n, h, w), bool)
+        masks[:, top:] = data
+        scores = r.boxes.conf.cpu().numpy().astype(np.float64) if r.boxes is not None else np.ones(n)
+        out = Proposals((h, w), masks=masks, scores=scores)
+        out.timings = {"model": t1 - t0, "masks": time.perf_counter() - t1}
+        return out

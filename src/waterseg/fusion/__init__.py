@@ -1,0 +1,29 @@
+"""FusedWSS fusion: segment selection against the plane mask, fallbacks, temporal filtering, and the
+outputs a USV consumes (connected obstacles, water edge)."""
+
+from waterseg.fusion.outputs import Obstacle, connected_obstacles, ground_range, water_edge
+from waterseg.fusion.select import (
+    FusionConfig,
+    FusionResult,
+    FusionStatus,
+    TemporalFilter,
+    below_horizon,
+    fuse,
+    point_prompt,
+    prompt_pixel,
+)
+
+__all__ = [
+    "FusionConfig",
+    "FusionResult",
+    "FusionStatus",
+    "Obstacle",
+    "TemporalFilter",
+    "below_horizon",
+    "connected_obstacles",
+    "fuse",
+    "ground_range",
+    "point_prompt",
+    "prompt_pixel",
+    "water_edge",
+]

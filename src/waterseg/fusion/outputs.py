@@ -1,0 +1,84 @@
+"""What a USV consumes from the fused masks: connected obstacles, the water edge, a bird's-eye view."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from waterseg.types import Plane
+
+__all__ = ["Obstacle", "connected_obstacles", "ground_range", "water_edge"]
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A connected obstacle region below the horizon. box = (x0, y0, x1, y1) inclusive pixels."""
+
+    id: int
+    box: tuple[int, int, int, int]
+    area: int
+    centroid: tuple[float, float]
+    distance_m: float | None = None  # along the water plane to the box's bottom centre, when known
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "id": self.id,
+            "box": list(self.box),
+            "area": self.area,
+            "centroid": [round(self.centroid[0], 2), round(self.centroid[1], 2)],
+            "distance_m": None if self.distance_m is None else round(self.distance_m, 3),
+        }
+
+
+def ground_range(u: np.ndarray, v: np.ndarray, plane: Plane, K: np.ndarray) -> np.ndarray:
+    """Horizontal distance (m) from the camera's foot point to where the rays of pixels (u, v) meet the
+    water plane; NaN for pixels at or above the horizon."""
+    uv1 = np.stack([np.asarray(u, float), np.asarray(v, float), np.ones(np.shape(u))], axis=-1)
+    rays = uv1 @ np.linalg.inv(K).T
+    n = np.asarray(plane.normal)
+    denom = rays @ n
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(denom < -1e-9, -plane.d / denom, np.nan)
+    pts = rays * t[..., None]
+    foot = -plane.d * n
+    diff = pts - foot
+    return np.asarray(np.linalg.norm(diff, axis=-1))
+
+
+def connected_obstacles(
+    obstacle: np.ndarray, min_area: int = 30, plane: Plane | None = None, K: np.ndarray | None = None
+) -> list[Obstacle]:
+    """8-connected regions of ``obstacle`` (H, W) bool with at least ``min_area`` pixels, largest first."""
+    n, _lab, stats, cents = cv2.connectedComponentsWithStats(obstacle.astype(np.uint8), connectivity=8)
+    out = []
+    keep = [k for k in range(1, n) if stats[k, cv2.CC_STAT_AREA] >= min_area]
+    keep.sort(key=lambda k: -int(stats[k, cv2.CC_STAT_AREA]))
+    for i, k in enumerate(keep):
+        x, y, w, h, a = (int(s) for s in stats[k])
+        dist = None
+        if plane is not None and K is not None:
+            r = float(ground_range(np.array(x + w / 2), np.array(y + h - 1.0), plane, K))
+            dist = r if np.isfinite(r) else None
+        out.append(
+            Obstacle(i + 1, (x, y, x + w - 1, y + h - 1), a, (float(cents[k][0]), float(cents[k][1])), dist)
+        )
+    return out
+
+
+def water_edge(water: np.ndarray) -> np.ndarray:
+    """(W,) int: per column, the top row of the water region connected to the bottom row (-1: none)."""
+    w = water.shape[1]
+    n, lab = cv2.connectedComponents(water.astype(np.uint8), connectivity=4)
+    bottom = np.unique(lab[-1])
+    bottom = bottom[bottom > 0]
+    if bottom.size == 0:
+        return np.full(w, -1, np.int32)
+    lut = np.zeros(n, bool)
+    lut[bottom] = True
+    region = lut[lab]
+    has = region.any(axis=0)
+    top = np.argmax(region, axis=0).astype(np.int32)
+    top[~has] = -1
+    return top

@@ -1,0 +1,205 @@
+"""FusedWSS mask selection and refinement: each appearance segment is classified against the plane mask.
+
+Rules (``FusionConfig.rule``):
+
+- ``iou`` (the paper): a segment whose IoU with the plane mask is above ``iou_threshold`` (0.1) is water,
+  at or below it an obstacle. Suits proposers that return whole objects (FastSAM).
+- ``coverage``: the share of the segment's pixels *with a 3D point* that lie on the plane; at or above
+  ``coverage_threshold`` water, below it an obstacle; a segment with too few 3D points (stereo failed
+  there: calm water, the strip only one camera sees) is left undecided. Suits over-segmenting proposers.
+- ``point``: the segments under a prompt pixel (bottom centre), ignoring the plane: the paper's
+  FastSAM-alone baseline.
+
+Water = union of water segments and the plane mask, minus obstacle segments. If no segment is water the
+plane mask alone is the answer; if there is no usable plane (none, or its mask covers less than
+``min_plane_coverage`` of the image below the horizon), the segments below the horizon that touch the
+bottom edge, and the status says so.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Literal
+
+import numpy as np
+
+from waterseg.appearance.base import Proposals
+from waterseg.errors import ConfigError
+from waterseg.types import HorizonLine
+
+__all__ = [
+    "FusionConfig",
+    "FusionResult",
+    "FusionStatus",
+    "TemporalFilter",
+    "below_horizon",
+    "fuse",
+    "point_prompt",
+    "prompt_pixel",
+]
+
+
+class FusionStatus(str, Enum):
+    FUSED = "fused"  # at least one segment was selected as water
+    PLANE_ONLY = "plane_only"  # no segment is water: the plane mask alone
+    NO_PROPOSALS = "no_proposals"  # the proposer returned nothing: the plane mask alone
+    APPEARANCE_ONLY = "appearance_only"  # no usable plane: bottom-touching segments below the horizon
+    POINT = "point_prompt"  # the point-prompt baseline
+    NOTHING = "nothing"  # neither a plane nor segments
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    rule: Literal["iou", "coverage", "point"] = "coverage"
+    iou_threshold: float = 0.1  # the paper's
+    coverage_threshold: float = 0.5
+    min_valid_fraction: float = 0.05  # coverage rule: below this share of 3D pixels a segment is undecided
+    min_valid_pixels: int = 20
+    min_plane_coverage: float = 0.05  # share of the image below the horizon the plane mask must cover
+    fallback: Literal["bottom", "plane"] = "bottom"  # without a usable plane
+    # a plane RWPS did not confirm this frame (previous / nominal kept) is used for the horizon only, not to
+    # select segments: a stale plane's mask agrees with little and would turn the water into obstacles
+    trust_fallback_plane: bool = False
+    prompt_offset_px: int = 4  # the point prompt sits this far above the bottom-centre pixel
+    temporal_frames: int = 1  # >1: majority vote of the water masks of the last N frames
+    min_obstacle_area: int = 30  # connected obstacles smaller than this (pixels) are not reported
+
+    def __post_init__(self) -> None:
+        if self.rule not in ("iou", "coverage", "point"):
+            raise ConfigError(f"fusion: unknown rule {self.rule!r} (iou, coverage or point)")
+        if not 0 <= self.iou_threshold < 1 or not 0 < self.coverage_threshold <= 1:
+            raise ConfigError("fusion: iou_threshold must be in [0, 1) and coverage_threshold in (0, 1]")
+        if self.temporal_frames < 1:
+            raise ConfigError("fusion: temporal_frames must be at least 1")
+
+
+@dataclass
+class FusionResult:
+    water: np.ndarray  # (H, W) bool
+    obstacle_segments: np.ndarray  # (H, W) bool, pixels of segments classified as obstacles
+    status: FusionStatus
+    water_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    obstacle_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    scores: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per segment: IoU or coverage
+
+
+def below_horizon(horizon: HorizonLine | None, shape: tuple[int, int]) -> np.ndarray:
+    """(H, W) bool: pixels strictly below the horizon (all pixels without one)."""
+    h, w = shape
+    if horizon is None:
+        return np.ones(shape, bool)
+    u = np.arange(w, dtype=np.float64)[None, :]
+    v = np.arange(h, dtype=np.float64)[:, None]
+    return np.asarray(horizon.signed_distance(u, v) > 0)
+
+
+def prompt_pixel(shape: tuple[int, int], offset_px: int = 4) -> tuple[int, int]:
+    """(u, v) of the point prompt: the bottom-centre pixel, ``offset_px`` rows up."""
+    h, w = shape
+    return w // 2, max(h - 1 - offset_px, 0)
+
+
+def point_prompt(proposals: Proposals, offset_px: int = 4) -> np.ndarray:
+    """The paper's FastSAM-alone baseline: the union of the segments under the bottom-centre prompt."""
+    u, v = prompt_pixel(proposals.shape, offset_px)
+    return proposals.union(proposals.containing(u, v))
+
+
+def fuse(
+    plane_mask: np.ndarray | None,
+    proposals: Proposals | None,
+    horizon: HorizonLine | None,
+    valid_3d: np.ndarray | None = None,
+    config: FusionConfig | None = None,
+) -> FusionResult:
+    """One frame's selection and refinement.
+
+    plane_mask: (H, W) bool RWPS water mask, or None when there is no plane.
+    proposals: segments of the same image (None or empty: none).
+    valid_3d: (H, W) bool pixels with a 3D point (finite disparity); the coverage rule needs it
+    (all pixels when None).
+    """
+    cfg = config or FusionConfig()
+    shape = proposals.shape if proposals is not None else None
+    if plane_mask is not None:
+        plane_mask = np.asarray(plane_mask, bool)
+        shape = plane_mask.shape
+    if shape is None:
+        raise ValueError("fuse needs a plane mask or proposals")
+    below = below_horizon(horizon, shape)
+    none = np.zeros(shape, bool)
+    have_props = proposals is not None and len(proposals) > 0
+    if cfg.rule == "point":
+        if not have_props:
+            return FusionResult(none, none.copy(), FusionStatus.NOTHING)
+        assert proposals is not None
+        u, v = prompt_pixel(shape, cfg.prompt_offset_px)
+        sel = proposals.containing(u, v)
+        return FusionResult(
+            proposals.union(sel), proposals.union(~sel), FusionStatus.POINT, np.flatnonzero(sel)
+        )
+    below_px = max(int(np.count_nonzero(below)), 1)
+    plane_ok = plane_mask is not None and np.count_nonzero(plane_mask) >= cfg.min_plane_coverage * below_px
+    if not plane_ok:
+        if have_props and cfg.fallback == "bottom":
+            assert proposals is not None
+            sel = proposals.touching_bottom()
+            water = proposals.union(sel) & below
+            return FusionResult(
+                water, proposals.union(~sel), FusionStatus.APPEARANCE_ONLY, np.flatnonzero(sel)
+            )
+        base = plane_mask if plane_mask is not None else none
+        return FusionResult(
+            base.copy(), none, FusionStatus.PLANE_ONLY if plane_mask is not None else FusionStatus.NOTHING
+        )
+    assert plane_mask is not None
+    if not have_props:
+        return FusionResult(plane_mask.copy(), none, FusionStatus.NO_PROPOSALS)
+    assert proposals is not None
+    area = proposals.areas().astype(np.float64)
+    if cfg.rule == "iou":
+        inter = proposals.overlaps(plane_mask).astype(np.float64)
+        union = area + float(np.count_nonzero(plane_mask)) - inter
+        score = np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
+        is_water = score > cfg.iou_threshold
+        is_obstacle = ~is_water
+    else:
+        valid = np.ones(shape, bool) if valid_3d is None else np.asarray(valid_3d, bool)
+        n_valid = proposals.overlaps(valid).astype(np.float64)
+        on_plane = proposals.overlaps(plane_mask & valid).astype(np.float64)
+        score = np.divide(on_plane, n_valid, out=np.zeros_like(on_plane), where=n_valid > 0)
+        decided = (n_valid >= cfg.min_valid_pixels) & (n_valid >= cfg.min_valid_fraction * area)
+        is_water = decided & (score >= cfg.coverage_threshold)
+        is_obstacle = decided & ~is_water
+    obstacle = proposals.union(is_obstacle)
+    if not is_water.any():  # the paper: the plane mask alone
+        return FusionResult(plane_mask.copy(), obstacle, FusionStatus.PLANE_ONLY, scores=score)
+    water = (proposals.union(is_water) | plane_mask) & ~obstacle & below
+    return FusionResult(
+        water, obstacle, FusionStatus.FUSED, np.flatnonzero(is_water), np.flatnonzero(is_obstacle), score
+    )
+
+
+class TemporalFilter:
+    """Majority vote over the water masks of the last ``frames`` frames; ``reset()`` per sequence."""
+
+    def __init__(self, frames: int = 1) -> None:
+        if frames < 1:
+            raise ValueError("frames must be at least 1")
+        self.frames = frames
+        self._history: deque[np.ndarray] = deque(maxlen=frames)
+
+    def reset(self) -> None:
+        self._history.clear()
+
+    def __call__(self, water: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Add this frame's mask; returns (filtered water mask, water probability in [0, 1] float32)."""
+        if self._history and self._history[-1].shape != water.shape:
+            self._history.clear()
+        self._history.append(np.asarray(water, bool))
+        if len(self._history) == 1:
+            return self._history[0].copy(), self._history[0].astype(np.float32)
+        prob = np.mean(np.stack(self._history), axis=0, dtype=np.float32)
+        return np.asarray(prob > 0.5), np.asarray(prob)

@@ -1,0 +1,409 @@
+"""``waterseg run stereo``: a whole sequence (folder layout or ROS bag) through the stereo pipeline, with
+every output a user needs, written atomically, resumable.
+
+Inputs (``layout``, detected when "auto"):
+- ``modd2``: video_data/<seq>/frames/NNNNNNNN{L,R}.jpg + calibration.yaml per sequence (MODD2, MODS-style);
+- ``sim``: the simulator's own layout (left/, right/, meta/, calibration/stereo.yaml);
+- ``stereo-folder``: left/ and right/ folders of images paired by sorted order (+ ``--calib`` or a
+  calibration.yaml / calib.yaml / calib.txt beside them);
+- ``bag``: a ROS 1 bag, ROS 2 folder or MCAP file (topics given or guessed from "left" / "right").
+
+Outputs in ``out``:
+- masks: ``<seq>/<frame>.png`` class ids 0 obstacle / 1 water / 2 sky (``mask_format="ids"``, what
+  ``waterseg eval --predictions out`` reads), or MODS colours ``<method>/<seq>/<frame>.png``, or LaRS
+  palette ``<frame>.png``;
+- ``frames.jsonl``: one JSON line per frame (id, status, stages, plane, horizon, attitude, obstacles,
+  stage timings), appended and flushed per frame;
+- ``overlays/<seq>/<frame>.jpg``, ``bev/<seq>/<frame>.png``, ``video.mp4`` (or .gif);
+- ``variants/{rwps,point}/<seq>/<frame>.png``: the RWPS-alone and point-prompt masks (``variants=True``);
+- ``config.yaml`` and ``summary.json`` (statuses, mean stage timings, frames per second, version).
+
+A frame that cannot be read or processed is logged with status "unreadable" / "failed" and an error,
+and the run goes on. ``resume=True`` keeps the frames already logged (and whose mask exists) and
+continues after them; the tracker is warmed up on the ``warmup`` frames before the first new one.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import time
+from collections import Counter, defaultdict
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from waterseg._version import __version__
+from waterseg.classes import Label
+from waterseg.config import dump_yaml, to_dict
+from waterseg.errors import ConfigError, DataError, WatersegError
+from waterseg.io import atomic_write_text, read_image, write_image
+from waterseg.results import FrameResult
+from waterseg.types import Attitude, StereoCalibration
+
+__all__ = ["LAYOUTS", "FrameRef", "detect_layout", "run_stereo", "stereo_frames"]
+
+LAYOUTS = ("auto", "modd2", "sim", "stereo-folder", "bag")
+_IMAGE = re.compile(r".*\.(png|jpg|jpeg|bmp|tif|tiff)$", re.IGNORECASE)
+_BAG_SUFFIXES = (".bag", ".mcap", ".db3")
+
+
+@dataclass
+class FrameRef:
+    """One frame of a source; ``load()`` reads it (raises DataError for a bad file)."""
+
+    id: str
+    sequence: str
+    stem: str
+    index: int
+    load: Callable[[], tuple[np.ndarray, np.ndarray, StereoCalibration | None, Attitude | None]]
+
+
+def detect_layout(path: Path) -> str:
+    if path.is_file() and path.suffix.lower() in _BAG_SUFFIXES:
+        return "bag"
+    if path.is_dir():
+        if (path / "metadata.yaml").is_file():
+            return "bag"
+        if (path / "video_data").is_dir():
+            return "modd2"
+        if (path / "meta").is_dir() and (path / "left").is_dir():
+            return "sim"
+        if (path / "left").is_dir() and (path / "right").is_dir():
+            return "stereo-folder"
+    if not path.exists():
+        raise DataError("input not found", path)
+    raise DataError(
+        "cannot tell the input's layout (expected a ROS bag, video_data/ (MODD2), the simulator's layout, "
+        "or left/ and right/ folders); pass --layout",
+        path,
+    )
+
+
+def _load_calibration(path: Path) -> StereoCalibration:
+    from waterseg.calibration import load_stereo
+    from waterseg.errors import CalibrationError
+
+    try:
+        return load_stereo(path)
+    except CalibrationError:
+        raise
+    except (OSError, ValueError) as exc:
+        raise DataError(f"cannot read calibration: {exc}", path) from None
+
+
+def _dataset_frames(name: str, root: Path, calib: StereoCalibration | None) -> Iterator[FrameRef]:
+    from waterseg.data import open_dataset
+
+    ds = open_dataset(name, root)
+    for rec in ds.records:
+        stem = Path(rec.image).stem if rec.image is not None else rec.id
+
+        def load(rec: Any = rec) -> tuple[np.ndarray, np.ndarray, StereoCalibration | None, Attitude | None]:
+            sample = ds.load(rec)
+            if sample.right is None:
+                raise DataError(f"frame {rec.id} has no right image", rec.image)
+            cal = calib if calib is not None else sample.calibration
+            return sample.image, sample.right, cal if isinstance(cal, StereoCalibration) else None, None
+
+        yield FrameRef(rec.id, rec.sequence, stem, rec.index, load)
+
+
+def _folder_frames(root: Path, calib: StereoCalibration | None) -> Iterator[FrameRef]:
+    lefts = sorted(p for p in (root / "left").iterdir() if _IMAGE.match(p.name))
+    rights = sorted(p for p in (root / "right").iterdir() if _IMAGE.match(p.name))
+    if not lefts:
+        raise DataError("no images in left/", root)
+    if len(lefts) != len(rights):
+        raise DataError(f"{len(lefts)} left but {len(rights)} right images", root)
+    if calib is None:
+        for name in ("calibration.yaml", "calib.yaml", "calib.txt", "calibration.txt"):
+            if (root / name).is_file():
+                calib = _load_calibration(root / name)
+                break
+    if calib is None:
+        raise ConfigError(f"{root}: no calibration found beside left/ and right/; pass --calib FILE")
+    for i, (lp, rp) in enumerate(zip(lefts, rights, strict=True)):
+
+        def load(
+            lp: Path = lp, rp: Path = rp
+        ) -> tuple[np.ndarray, np.ndarray, StereoCalibration | None, None]:
+            return read_image(lp), read_image(rp), calib, None
+
+        yield FrameRef(lp.stem, "", lp.stem, i, load)
+
+
+def _bag_frames(
+    path: Path, calib: StereoCalibration | None, topics: dict[str, str | None]
+) -> Iterator[FrameRef]:
+    from waterseg.data.rosbag import bag_topics, read_bag
+
+    found = bag_topics(path)
+    images = [t for t, ty in found.items() if ty.endswith(("/Image", "/CompressedImage"))]
+    infos = [t for t, ty in found.items() if ty.endswith("/CameraInfo")]
+
+    def guess(side: str, pool: list[str]) -> str | None:
+        hits = [t for t in pool if side in t.lower()]
+        return hits[0] if len(hits) == 1 else None
+
+    left = topics.get("left") or guess("left", images)
+    right = topics.get("right") or guess("right", images)
+    if left is None or right is None:
+        raise ConfigError(
+            f"{path}: cannot tell the left / right image topics among {images}; pass --left-topic/--right-topic"
+        )
+    li = topics.get("left_info") or (guess("left", infos) if calib is None else None)
+    ri = topics.get("right_info") or (guess("right", infos) if calib is None else None)
+    for i, frame in enumerate(read_bag(path, left, right, left_info=li, right_info=ri)):
+        stem = f"{i:06d}"
+
+        def load(frame: Any = frame) -> tuple[np.ndarray, np.ndarray, StereoCalibration | None, None]:
+            if frame.right is None:
+                raise DataError(
+                    f"bag frame at {frame.timestamp_ns} ns has no right image within the tolerance", path
+                )
+            return frame.left, frame.right, calib if calib is not None else frame.stereo_calibration, None
+
+        yield FrameRef(stem, path.stem, stem, i, load)
+
+
+def stereo_frames(
+    path: str | Path,
+    layout: str = "auto",
+    calib: str | Path | None = None,
+    topics: dict[str, str | None] | None = None,
+) -> tuple[str, Iterator[FrameRef]]:
+    """(layout, frames) of a stereo input; ``calib`` overrides the calibration found in the layout."""
+    path = Path(path)
+    if layout not in LAYOUTS:
+        raise ConfigError(f"unknown layout {layout!r}; choose one of {', '.join(LAYOUTS)}")
+    if layout == "auto":
+        layout = detect_layout(path)
+    cal = _load_calibration(Path(calib)) if calib is not None else None
+    if layout in ("modd2", "sim"):
+        return layout, _dataset_frames(layout, path, cal)
+    if layout == "stereo-folder":
+        return layout, _folder_frames(path, cal)
+    return layout, _bag_frames(path, cal, topics or {})
+
+
+# -- outputs -----------------------------------------------------------------------------------------
+
+
+def _rel(sequence: str, stem: str, ext: str) -> Path:
+    return Path(sequence) / f"{stem}{ext}" if sequence else Path(f"{stem}{ext}")
+
+
+def _mask_path(out: Path, ref: FrameRef, mask_format: str, method: str) -> Path:
+    if mask_format == "mods":
+        return out / method / _rel(ref.sequence, ref.stem, ".png")
+    if mask_format == "lars":
+        return out / f"{ref.stem}.png"
+    return out / _rel(ref.sequence, ref.stem, ".png")
+
+
+def _write_mask(path: Path, labels: np.ndarray, mask_format: str) -> None:
+    from waterseg.data.predictions import LARS_COLORS, MODS_COLORS, _colorize
+
+    if mask_format == "mods":
+        write_image(path, _colorize(labels, MODS_COLORS))
+    elif mask_format == "lars":
+        write_image(path, _colorize(labels, LARS_COLORS))
+    else:
+        write_image(path, labels)
+
+
+def _read_log(path: Path) -> list[dict[str, Any]]:
+    """The records of a frame log; a torn last line (an interrupted append) is dropped."""
+    if not path.is_file():
+        return []
+    out = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return out
+
+
+def run_stereo(
+    input: str | Path,
+    out: str | Path,
+    config: Any = None,
+    *,
+    layout: str = "auto",
+    calib: str | Path | None = None,
+    topics: dict[str, str | None] | None = None,
+    mask_format: str = "ids",
+    method: str = "waterseg",
+    overlays: bool = True,
+    bev: bool = True,
+    video: str = "mp4",
+    variants: bool = False,
+    resume: bool = False,
+    warmup: int = 10,
+    max_frames: int | None = None,
+    progress: Callable[[FrameRef, FrameResult], None] | None = None,
+) -> dict[str, Any]:
+    """Run the stereo pipeline over ``input`` and write everything to ``out``; returns the summary."""
+    import dataclasses
+
+    from waterseg.stereo.pipeline import StereoPipelineConfig, StereoWaterSegmenter
+    from waterseg.viz import render_bev, render_result, write_video
+
+    cfg: StereoPipelineConfig = config or StereoPipelineConfig()
+    if mask_format not in ("ids", "mods", "lars"):
+        raise ConfigError(f"unknown mask format {mask_format!r} (ids, mods or lars)")
+    if video not in ("mp4", "gif", "none"):
+        raise ConfigError(f"unknown video format {video!r} (mp4, gif or none)")
+    if variants and not cfg.variants:
+        cfg = dataclasses.replace(cfg, variants=True)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    layout, frames = stereo_frames(input, layout, calib, topics)
+    log_path = out / "frames.jsonl"
+    previous = _read_log(log_path) if resume else []
+    done = {
+        r["id"]: r
+        for r in previous
+        if r.get("status") in ("unreadable", "failed")
+        or _mask_path(out, _ref_of(r), mask_format, method).is_file()
+    }
+    kept = [r for r in previous if r.get("id") in done]
+    atomic_write_text(log_path, "".join(json.dumps(r) + "\n" for r in kept))
+    atomic_write_text(out / "config.yaml", dump_yaml(cfg))
+    seg: StereoWaterSegmenter | None = None
+    seg_calib: StereoCalibration | None = None
+    sequence: str | None = None
+    history: list[FrameRef] = []
+    records: list[dict[str, Any]] = list(kept)
+    overlay_files: list[str] = [str(r["overlay"]) for r in kept if r.get("overlay")]
+    t_start = time.perf_counter()
+    processed = 0
+    with log_path.open("a", encoding="utf-8") as log:
+        for n, ref in enumerate(frames):
+            if max_frames is not None and n >= max_frames:
+                break
+            if ref.sequence != sequence:
+                sequence = ref.sequence
+                history = []
+                if seg is not None:
+                    seg.reset()
+            if ref.id in done:
+                history.append(ref)
+                continue
+            try:
+                left, right, cal, imu = ref.load()
+                if cal is None:
+                    raise ConfigError(f"frame {ref.id}: no stereo calibration (pass --calib FILE)")
+            except (DataError, OSError) as exc:
+                rec = {
+                    "id": ref.id,
+                    "index": ref.index,
+                    "sequence": ref.sequence,
+                    "stem": ref.stem,
+                    "status": "unreadable",
+                    "error": str(exc),
+                }
+                log.write(json.dumps(rec) + "\n")
+                log.flush()
+                records.append(rec)
+                history.append(ref)
+                continue
+            if seg is None or cal != seg_calib:
+                seg = StereoWaterSegmenter(cal, cfg)
+                seg_calib = cal
+                if resume and history:  # rebuild the tracker state from the frames before this one
+                    for old in history[-warmup:]:
+                        try:
+                            l0, r0, _, i0 = old.load()
+                            seg.step(l0, r0, i0, old.id)
+                        except (WatersegError, ValueError, OSError):
+                            continue
+            t0 = time.perf_counter()
+            try:
+                result = seg.step(left, right, imu, ref.id)
+            except (WatersegError, ValueError) as exc:
+                result = FrameResult.failed(
+                    left.shape[:2], "failed", f"{type(exc).__name__}: {exc}", ref.index, ref.id
+                )
+            total = time.perf_counter() - t0
+            result.timings["total"] = total
+            result.index = ref.index
+            rec = result.log_record() | {"sequence": ref.sequence, "stem": ref.stem}
+            mask_path = _mask_path(out, ref, mask_format, method)
+            _write_mask(mask_path, result.labels, mask_format)
+            rec["mask"] = str(mask_path.relative_to(out))
+            if overlays:
+                p = out / "overlays" / _rel(ref.sequence, ref.stem, ".jpg")
+                write_image(p, render_result(left, result), jpeg_quality=90)
+                overlay_files.append(str(p.relative_to(out)))
+                rec["overlay"] = overlay_files[-1]
+            if bev and result.bev is not None:
+                p = out / "bev" / _rel(ref.sequence, ref.stem, ".png")
+                write_image(p, render_bev(result.bev))
+                rec["bev"] = str(p.relative_to(out))
+            if cfg.variants:
+                for name, mask in result.variants.items():
+                    lab = result.labels.copy()
+                    lab[lab == Label.WATER] = Label.OBSTACLE
+                    lab[mask] = Label.WATER
+                    _write_mask(out / "variants" / name / _rel(ref.sequence, ref.stem, ".png"), lab, "ids")
+            log.write(json.dumps(rec) + "\n")
+            log.flush()
+            records.append(rec)
+            history.append(ref)
+            processed += 1
+            if progress is not None:
+                progress(ref, result)
+    wall = time.perf_counter() - t_start
+    summary = _summary(records, cfg, layout, Path(input), out, wall, processed)
+    if video != "none" and overlay_files:
+        vpath = out / f"video.{video}"
+        try:
+            write_video([out / f for f in overlay_files], vpath)
+            summary["video"] = vpath.name
+        except (OSError, ValueError) as exc:
+            summary["video_error"] = str(exc)
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=float))
+    return summary
+
+
+def _ref_of(rec: dict[str, Any]) -> FrameRef:
+    stem = str(rec.get("stem", rec.get("id", "")))
+    return FrameRef(
+        str(rec.get("id", "")), str(rec.get("sequence", "")), stem, int(rec.get("index", 0)), _no_load
+    )
+
+
+def _no_load() -> tuple[np.ndarray, np.ndarray, StereoCalibration | None, Attitude | None]:
+    raise DataError("a frame rebuilt from the log has no images")
+
+
+def _summary(
+    records: list[dict[str, Any]], cfg: Any, layout: str, input: Path, out: Path, wall: float, processed: int
+) -> dict[str, Any]:
+    statuses = Counter(str(r.get("status")) for r in records)
+    stage_ms: dict[str, list[float]] = defaultdict(list)
+    for r in records:
+        for k, v in r.get("timings_ms", {}).items():
+            stage_ms[k].append(float(v))
+    mean_ms = {k: float(np.mean(v)) for k, v in stage_ms.items()}
+    total = mean_ms.get("total")
+    return {
+        "waterseg_version": __version__,
+        "input": str(input),
+        "layout": layout,
+        "output": str(out),
+        "frames": len(records),
+        "frames_processed_this_run": processed,
+        "statuses": dict(sorted(statuses.items())),
+        "failed_frames": [r["id"] for r in records if r.get("status") in ("unreadable", "failed")],
+        "mean_stage_ms": mean_ms,
+        "frames_per_second": (1000.0 / total) if total else None,
+        "wall_s_this_run": wall,
+        "config": to_dict(cfg),
+    }

@@ -1,0 +1,333 @@
+"""FusedWSS end to end: rectify -> SGBM disparity -> RWPS plane + NHLE -> mask proposals -> fusion ->
+labels, obstacles, water edge, bird's-eye view. Stereo only: this module never imports torch.
+
+>>> seg = StereoWaterSegmenter(calibration, create_pipeline_config("waterseg"))   # doctest: +SKIP
+>>> result = seg.step(left, right)                                                 # doctest: +SKIP
+>>> result.labels, result.horizon, result.attitude, result.status                  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import cv2
+import numpy as np
+
+from waterseg.appearance import FastSAMConfig, GraphProposerConfig, MaskProposer, Proposals, create_proposer
+from waterseg.classes import Label
+from waterseg.errors import ConfigError
+from waterseg.fusion import (
+    FusionConfig,
+    FusionStatus,
+    Obstacle,
+    TemporalFilter,
+    below_horizon,
+    connected_obstacles,
+    fuse,
+    ground_range,
+    point_prompt,
+    water_edge,
+)
+from waterseg.geometry.bev import BEVConfig, bev_grid
+from waterseg.geometry.stereo import (
+    SGBM_PRESETS,
+    compute_disparity,
+    create_sgbm,
+    create_sgbm_config,
+    rectification_maps,
+    rectify_pair,
+)
+from waterseg.results import FrameResult
+from waterseg.stereo.rwps import RWPS, RWPSConfig, RWPSStatus, create_rwps_config
+from waterseg.types import Attitude, Plane, StereoCalibration
+
+__all__ = [
+    "PIPELINE_PRESETS",
+    "StereoPipelineConfig",
+    "StereoWaterSegmenter",
+    "create_pipeline_config",
+]
+
+
+@dataclass(frozen=True)
+class StereoPipelineConfig:
+    """Every parameter of the stereo pipeline (recorded with results; YAML round trip)."""
+
+    sgbm: str = "fusedwss-modd2"  # SGBM preset (geometry.SGBM_PRESETS), sized to the image width
+    rwps: RWPSConfig = field(default_factory=RWPSConfig)
+    proposer: Literal["graph", "fastsam", "none"] = "graph"
+    graph: GraphProposerConfig = field(default_factory=GraphProposerConfig)
+    fastsam: FastSAMConfig = field(default_factory=FastSAMConfig)
+    crop_margin_px: float = 50.0  # proposals cover the image below the horizon minus this (FusedWSS: 50)
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+    bev: BEVConfig | None = field(default_factory=BEVConfig)
+    variants: bool = True  # also return the RWPS-alone and point-prompt water masks
+    output_frame: Literal["input", "rectified"] = (
+        "input"  # raw input pairs: masks mapped back to the raw image
+    )
+
+    def __post_init__(self) -> None:
+        if self.sgbm not in SGBM_PRESETS:
+            raise ConfigError(f"unknown SGBM preset {self.sgbm!r}; choose one of {', '.join(SGBM_PRESETS)}")
+        if self.proposer not in ("graph", "fastsam", "none"):
+            raise ConfigError(f"unknown proposer {self.proposer!r} (graph, fastsam or none)")
+
+
+#: "waterseg": offline graph proposer + coverage rule + the waterseg RWPS preset (the default);
+#: "fusedwss-paper": the paper's FastSAM + IoU 0.1 + paper RWPS (needs fastsam.weights);
+#: "fast": the fast SGBM preset and a smaller proposer resolution for small computers.
+PIPELINE_PRESETS: dict[str, StereoPipelineConfig] = {
+    "waterseg": StereoPipelineConfig(),
+    "fusedwss-paper": StereoPipelineConfig(
+        rwps=create_rwps_config("fusedwss-paper"),
+        proposer="fastsam",
+        fusion=FusionConfig(rule="iou", iou_threshold=0.1),
+    ),
+    "fast": StereoPipelineConfig(
+        sgbm="fast",
+        rwps=dataclasses.replace(RWPSConfig(), stride=3),
+        graph=GraphProposerConfig(max_width=256),
+    ),
+}
+
+
+def create_pipeline_config(name: str = "waterseg", **overrides: Any) -> StereoPipelineConfig:
+    """A preset with top-level overrides; nested ones by ``rwps={"nominal_height": 1.2}`` style dicts."""
+    try:
+        base = PIPELINE_PRESETS[name]
+    except KeyError:
+        raise ConfigError(
+            f"unknown pipeline preset {name!r}; choose one of {', '.join(PIPELINE_PRESETS)}"
+        ) from None
+    changes: dict[str, Any] = {}
+    for key, value in overrides.items():
+        if not hasattr(base, key):
+            raise ConfigError(f"pipeline config has no field {key!r}")
+        current = getattr(base, key)
+        if isinstance(value, dict) and dataclasses.is_dataclass(current):
+            try:
+                value = dataclasses.replace(current, **value)  # type: ignore[type-var]
+            except TypeError as exc:
+                raise ConfigError(f"pipeline config {key}: {exc}") from None
+        changes[key] = value
+    return dataclasses.replace(base, **changes)
+
+
+def _unrectify_maps(calib: StereoCalibration) -> tuple[np.ndarray, np.ndarray]:
+    """For every raw left pixel, its position in the rectified left image (for mapping masks back)."""
+    w, h = calib.left.image_size
+    vv, uu = np.mgrid[0:h, 0:w].astype(np.float32)
+    pts = np.stack([uu.ravel(), vv.ravel()], axis=1).reshape(-1, 1, 2)
+    dist = calib.left.distortion if calib.left.has_distortion else np.zeros(5)
+    assert calib.R1 is not None and calib.P1 is not None
+    rect = cv2.undistortPoints(pts, calib.left.K, dist, R=calib.R1, P=calib.P1).reshape(h, w, 2)
+    return rect[..., 0].astype(np.float32), rect[..., 1].astype(np.float32)
+
+
+class StereoWaterSegmenter:
+    """The FusedWSS pipeline with its temporal state. ``step(left, right)`` per frame, ``reset()`` per
+    sequence. Images are (H, W, 3) uint8 RGB as the cameras give them: rectified here when the
+    calibration says they are not."""
+
+    def __init__(
+        self,
+        calibration: StereoCalibration,
+        config: StereoPipelineConfig | None = None,
+        proposer: MaskProposer | None = None,
+    ) -> None:
+        self.calibration = calibration
+        self.config = config or StereoPipelineConfig()
+        cfg = self.config
+        self.rwps = RWPS(cfg.rwps)
+        if proposer is not None:
+            self.proposer: MaskProposer | None = proposer
+        elif cfg.proposer == "graph":
+            self.proposer = create_proposer("graph", cfg.graph)
+        elif cfg.proposer == "fastsam":
+            self.proposer = create_proposer("fastsam", cfg.fastsam)
+        else:
+            self.proposer = None
+        self._rectify = not calibration.is_rectified
+        self._maps = rectification_maps(calibration) if self._rectify else None
+        self._unmaps: tuple[np.ndarray, np.ndarray] | None = None
+        self._matcher: Any = None
+        self._matcher_width = -1
+        self._temporal = TemporalFilter(cfg.fusion.temporal_frames)
+        self._index = 0
+
+    def reset(self) -> None:
+        """Forget all temporal state (call at every new sequence)."""
+        self.rwps.reset()
+        self._temporal.reset()
+        self._index = 0
+
+    # -- steps -------------------------------------------------------------------------------------
+    def step(
+        self, left: np.ndarray, right: np.ndarray, imu: Attitude | None = None, id: str = ""
+    ) -> FrameResult:
+        """One stereo pair -> FrameResult."""
+        left = _check_image(left, "left")
+        right = _check_image(right, "right")
+        if left.shape != right.shape:
+            raise ValueError(f"left and right images differ in size: {left.shape} vs {right.shape}")
+        want = self.calibration.left.image_size
+        if (left.shape[1], left.shape[0]) != tuple(want):
+            raise ValueError(
+                f"images are {left.shape[1]}x{left.shape[0]} but the calibration is for {want[0]}x{want[1]}"
+            )
+        timings: dict[str, float] = {}
+        t = time.perf_counter()
+        if self._maps is not None:
+            left_r, right_r = rectify_pair(left, right, self._maps)
+        else:
+            left_r, right_r = left, right
+        timings["rectify"] = time.perf_counter() - t
+        t = time.perf_counter()
+        if self._matcher is None or self._matcher_width != left.shape[1]:
+            self._matcher = create_sgbm(create_sgbm_config(self.config.sgbm, left.shape[1]))
+            self._matcher_width = left.shape[1]
+        disparity = compute_disparity(left_r, right_r, matcher=self._matcher)
+        timings["disparity"] = time.perf_counter() - t
+        return self._finish(left_r, disparity, imu, id, timings, input_shape=left.shape[:2])
+
+    def step_disparity(
+        self, left: np.ndarray, disparity: np.ndarray, imu: Attitude | None = None, id: str = ""
+    ) -> FrameResult:
+        """One frame from the rectified left image and its disparity (H, W) float, NaN = invalid."""
+        left = _check_image(left, "left")
+        disparity = np.asarray(disparity, np.float32)
+        if disparity.shape != left.shape[:2]:
+            raise ValueError(f"disparity must have shape {left.shape[:2]}, got {disparity.shape}")
+        return self._finish(left, disparity, imu, id, {}, input_shape=None)
+
+    # -- internals ---------------------------------------------------------------------------------
+    def _finish(
+        self,
+        left: np.ndarray,
+        disparity: np.ndarray,
+        imu: Attitude | None,
+        id: str,
+        timings: dict[str, float],
+        input_shape: tuple[int, int] | None,
+    ) -> FrameResult:
+        cfg = self.config
+        shape = left.shape[:2]
+        t = time.perf_counter()
+        rw = self.rwps.step_disparity(disparity, self.calibration, imu)
+        timings["rwps"] = time.perf_counter() - t
+        stages = {"rwps": rw.status.value}
+        t = time.perf_counter()
+        proposals: Proposals | None = None
+        error = None
+        if self.proposer is not None:
+            try:
+                proposals = self.proposer.propose(left, rw.horizon, cfg.crop_margin_px)
+            except Exception as exc:  # a proposer failure degrades the frame, never ends the run
+                error = f"proposer: {type(exc).__name__}: {exc}"
+                stages["proposer"] = "failed"
+        timings["proposals"] = time.perf_counter() - t
+        t = time.perf_counter()
+        plane_mask = rw.mask
+        valid = np.isfinite(disparity)
+        usable = rw.ok or cfg.fusion.trust_fallback_plane or not proposals
+        fused = fuse(plane_mask if usable else None, proposals, rw.horizon, valid, cfg.fusion)
+        stages["fusion"] = fused.status.value
+        water, prob = self._temporal(fused.water)
+        below = below_horizon(rw.horizon, shape)
+        labels = np.where(below, np.uint8(Label.OBSTACLE), np.uint8(Label.SKY))
+        labels[fused.obstacle_segments] = Label.OBSTACLE  # segments that reach above the horizon
+        labels[water] = Label.WATER
+        variants: dict[str, np.ndarray] = {}
+        if cfg.variants:
+            variants["rwps"] = plane_mask
+            variants["point"] = (
+                point_prompt(proposals, cfg.fusion.prompt_offset_px) if proposals else plane_mask
+            )
+        timings["fusion"] = time.perf_counter() - t
+        t = time.perf_counter()
+        K = self.calibration.rectified.K
+        bev = bev_grid(labels, rw.plane, K, cfg.bev) if cfg.bev is not None else None
+        obstacle_mask = (labels == Label.OBSTACLE) & below
+        if input_shape is not None and self._rectify and cfg.output_frame == "input":
+            labels, prob, variants = self._to_input_frame(labels, prob, variants)
+            obstacle_mask = self._to_input_frame(obstacle_mask, prob, {})[0]
+            assert self._unmaps is not None
+            obstacles = connected_obstacles(obstacle_mask, cfg.fusion.min_obstacle_area)
+            obstacles = [_with_distance(o, rw.plane, K, self._unmaps) for o in obstacles]
+        else:
+            obstacles = connected_obstacles(obstacle_mask, cfg.fusion.min_obstacle_area, rw.plane, K)
+        edge = water_edge(labels == Label.WATER)
+        timings["outputs"] = time.perf_counter() - t
+        status = _overall_status(rw.status, fused.status, error)
+        result = FrameResult(
+            labels=labels,
+            water_prob=prob,
+            plane=rw.plane,
+            horizon=rw.horizon,
+            attitude=rw.attitude,
+            status=status,
+            stages=stages,
+            obstacles=obstacles,
+            water_edge=edge,
+            bev=bev,
+            timings=timings | {f"rwps_{k}": v for k, v in rw.timings.items()},
+            variants=variants,
+            error=error,
+            index=self._index,
+            id=id,
+        )
+        self._index += 1
+        return result
+
+    def _to_input_frame(
+        self, labels: np.ndarray, prob: np.ndarray, variants: dict[str, np.ndarray]
+    ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+        if self._unmaps is None:
+            self._unmaps = _unrectify_maps(self.calibration)
+        mx, my = self._unmaps
+
+        def back(a: np.ndarray, border: float) -> np.ndarray:
+            src = a.astype(np.uint8) if a.dtype == bool else a
+            out = cv2.remap(
+                src, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=border
+            )
+            return out.astype(bool) if a.dtype == bool else out
+
+        return (
+            back(labels, float(Label.OBSTACLE)),
+            back(prob, 0.0),
+            {k: back(v, 0.0) for k, v in variants.items()},
+        )
+
+
+def _with_distance(
+    o: Obstacle, plane: Plane, K: np.ndarray, unmaps: tuple[np.ndarray, np.ndarray]
+) -> Obstacle:
+    """Distance of a raw-frame obstacle: its bottom-centre pixel mapped into the rectified frame."""
+    x0, _, x1, y1 = o.box
+    u, v = (x0 + x1) // 2, y1
+    ur, vr = float(unmaps[0][v, u]), float(unmaps[1][v, u])
+    r = float(ground_range(np.array(ur), np.array(vr), plane, K))
+    return dataclasses.replace(o, distance_m=r if np.isfinite(r) else None)
+
+
+def _check_image(image: np.ndarray, name: str) -> np.ndarray:
+    img = np.asarray(image)
+    if img.ndim == 2:
+        img = np.repeat(img[..., None], 3, axis=2)
+    if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+        raise ValueError(f"{name} must be an (H, W, 3) uint8 RGB image, got {img.shape} {img.dtype}")
+    return img
+
+
+def _overall_status(rwps: RWPSStatus, fusion: FusionStatus, error: str | None) -> str:
+    if error is not None:
+        return "proposer_failed"
+    if rwps not in (RWPSStatus.OK, RWPSStatus.INITIALISING):
+        return rwps.value
+    if fusion in (FusionStatus.APPEARANCE_ONLY, FusionStatus.NOTHING):
+        return fusion.value
+    return rwps.value if rwps == RWPSStatus.INITIALISING else "ok"

@@ -1,0 +1,121 @@
+"""Pictures of pipeline results: the overlay of one frame, the bird's-eye view, videos."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from waterseg.classes import LABEL_COLORS, Label
+from waterseg.geometry.bev import BEVGrid
+from waterseg.io import read_image
+
+__all__ = ["render_bev", "render_result", "write_video"]
+
+
+def render_result(image: np.ndarray, result: object, text: str | None = None) -> np.ndarray:
+    """Water / obstacle / sky overlay, horizon line, obstacle boxes with distances, and a status line."""
+    from waterseg.viz import draw_horizon, label_text, overlay_labels
+
+    labels = result.labels  # type: ignore[attr-defined]
+    out = overlay_labels(image, labels, alpha=0.4)
+    edge = getattr(result, "water_edge", None)
+    if edge is not None:
+        cols = np.flatnonzero(edge >= 0)
+        out[edge[cols], cols] = (255, 255, 255)
+    for o in getattr(result, "obstacles", [])[:20]:
+        x0, y0, x1, y1 = o.box
+        cv2.rectangle(out, (x0, y0), (x1, y1), (255, 40, 40), 1)
+        if o.distance_m is not None:
+            cv2.putText(
+                out,
+                f"{o.distance_m:.0f}m",
+                (x0, max(y0 - 3, 8)),
+                cv2.FONT_HERSHEY_SIMPLEX,
+                0.35,
+                (255, 255, 255),
+                1,
+            )
+    horizon = getattr(result, "horizon", None)
+    if horizon is not None:
+        out = draw_horizon(out, horizon, thickness=1 if image.shape[1] <= 800 else 2)
+    if text is None:
+        att = getattr(result, "attitude", None)
+        text = f"{getattr(result, 'id', '')}  {getattr(result, 'status', '')}"
+        if att is not None:
+            text += f"  roll {att.roll_deg:+.1f}  pitch {att.pitch_deg:+.1f}  h {att.height:.2f} m"
+    return label_text(out, text, scale=0.4 if image.shape[1] <= 800 else 0.6)
+
+
+def render_bev(grid: BEVGrid, scale: int = 2) -> np.ndarray:
+    """The bird's-eye grid as RGB: water, obstacles, unknown grey; 10 m range rings; camera at the bottom."""
+    cells = grid.cells
+    out = np.full((*cells.shape, 3), 60, np.uint8)
+    for cls in (Label.OBSTACLE, Label.WATER, Label.SKY):
+        out[cells == cls] = LABEL_COLORS[cls]
+    out[cells == Label.SKY] = LABEL_COLORS[Label.OBSTACLE]  # beyond the horizon on the plane: not water
+    if scale > 1:
+        out = cv2.resize(out, (out.shape[1] * scale, out.shape[0] * scale), interpolation=cv2.INTER_NEAREST)
+    px = scale / grid.resolution_m
+    cx, cy = out.shape[1] / 2, out.shape[0]
+    for r in range(10, int(grid.forward_m) + 1, 10):
+        cv2.circle(out, (round(cx), round(cy)), round(r * px), (230, 230, 230), 1, cv2.LINE_AA)
+        cv2.putText(
+            out,
+            f"{r} m",
+            (round(cx) + 3, round(cy - r * px) + 12),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.35,
+            (230, 230, 230),
+            1,
+        )
+    cv2.drawMarker(out, (round(cx), out.shape[0] - 4), (255, 255, 255), cv2.MARKER_TRIANGLE_UP, 10, 2)
+    return out
+
+
+def write_video(
+    frames: Sequence[str | Path], path: str | Path, fps: float = 10.0, max_width: int = 960
+) -> Path:
+    """Write image files as an MP4 (OpenCV, mp4v) or, for a .gif path, an animated GIF; atomically.
+    Frames of another size are resized to the first frame's size."""
+    path = Path(path)
+    if not frames:
+        raise ValueError("no frames to write")
+    first = read_image(frames[0])
+    h, w = first.shape[:2]
+    if w > max_width:
+        h, w = round(h * max_width / w), max_width
+    h, w = h - h % 2, w - w % 2  # codecs want even sizes
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+
+    def load(p: str | Path) -> np.ndarray:
+        img = read_image(p)
+        if img.ndim == 2:
+            img = np.repeat(img[..., None], 3, axis=2)
+        return cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA) if img.shape[:2] != (h, w) else img
+
+    try:
+        if path.suffix.lower() == ".gif":
+            import imageio.v3 as iio
+
+            iio.imwrite(
+                tmp, np.stack([load(p) for p in frames]), extension=".gif", duration=1000 / fps, loop=0
+            )
+        else:
+            writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter.fourcc(*"mp4v"), fps, (w, h))
+            if not writer.isOpened():
+                raise OSError(f"OpenCV cannot write MP4 here; use a .gif path instead: {path}")
+            try:
+                for p in frames:
+                    writer.write(np.ascontiguousarray(load(p)[..., ::-1]))
+            finally:
+                writer.release()
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path

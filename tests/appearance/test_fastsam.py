@@ -1,0 +1,71 @@
+"""The FastSAM adapter through the real ultralytics code path, offline, with randomly initialised weights.
+
+A yolov8s-seg network (FastSAM's architecture family) is built from ultralytics' own model YAML with a
+fixed seed, its class biases raised so that random weights still produce detections, saved to a
+temporary .pt and loaded through the adapter. Needs the 'fastsam' extra (CI installs it)."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+from waterseg import ConfigError, DataError, HorizonLine
+from waterseg.appearance import FastSAMConfig, FastSAMProposer, create_proposer
+
+if not os.environ.get("CI"):  # in CI a missing extra is a failure, not a skip
+    pytest.importorskip("ultralytics", reason="the 'fastsam' extra (ultralytics) is not installed")
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def random_weights(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("fastsam")
+    os.environ["YOLO_OFFLINE"] = "1"
+    os.environ.setdefault("YOLO_CONFIG_DIR", str(tmp / "config"))
+    import torch
+    from ultralytics import YOLO
+
+    torch.manual_seed(0)
+    model = YOLO("yolov8s-seg.yaml")  # architecture from the package's YAML: no download
+    for branch in model.model.model[-1].cv3:  # class-logit convolutions of the Segment head
+        branch[-1].bias.data.fill_(4.0)
+    path = tmp / "random-yolov8s-seg.pt"
+    model.save(str(path))
+    return path
+
+
+def test_fastsam_adapter_offline(random_weights):
+    rng = np.random.default_rng(0)
+    img = rng.integers(0, 255, (240, 320, 3), dtype=np.uint8)
+    prop = create_proposer("fastsam", weights=str(random_weights), imgsz=320, max_det=20)
+    assert isinstance(prop, FastSAMProposer)
+    horizon = HorizonLine(0.0, 1.0, -100.0)
+    p = prop.propose(img, horizon, margin_px=30)
+    assert p.masks is not None
+    assert p.masks.shape[1:] == (240, 320) and 1 <= len(p) <= 20
+    assert not p.masks[:, :70].any()  # nothing above the crop (horizon 100 - margin 30)
+    assert p.scores is not None and p.scores.shape == (len(p),)
+    assert ((p.scores >= 0.4) & (p.scores <= 1)).all()  # the conf threshold held
+    assert {"model", "masks"} <= set(p.timings)
+
+
+def test_fastsam_adapter_non_retina_masks_are_resized(random_weights):
+    img = np.random.default_rng(1).integers(0, 255, (200, 300, 3), dtype=np.uint8)
+    p = create_proposer("fastsam", weights=str(random_weights), imgsz=256, retina_masks=False).propose(img)
+    assert p.masks is not None and p.masks.shape[1:] == (200, 300)
+
+
+def test_fastsam_adapter_errors(tmp_path):
+    with pytest.raises(ConfigError, match="local weights file"):
+        FastSAMProposer(FastSAMConfig())
+    with pytest.raises(DataError, match="not found"):
+        FastSAMProposer(FastSAMConfig(weights=str(tmp_path / "missing.pt")))
+    bad = tmp_path / "broken.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(DataError, match="broken.pt"):
+        FastSAMProposer(FastSAMConfig(weights=str(bad)))
+    with pytest.raises(ConfigError, match="multiple of 32"):
+        FastSAMConfig(imgsz=100)

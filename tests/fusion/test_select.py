@@ -1,0 +1,163 @@
+"""Selection rules, fallbacks and temporal filtering on hand-made masks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from waterseg import ConfigError, HorizonLine
+from waterseg.appearance import Proposals
+from waterseg.fusion import FusionConfig, FusionStatus, TemporalFilter, below_horizon, fuse, point_prompt
+
+H, W = 40, 60
+LEVEL = HorizonLine(0.0, 1.0, -10.0)  # horizon at v = 10
+
+
+def _scene():
+    """Water below row 10, a boat at rows 14-25, cols 20-34. The plane mask has a hole (stereo failed,
+    rows 30-39 cols 0-9) and leaks into the bottom of the boat (rows 22-25)."""
+    water = np.zeros((H, W), bool)
+    water[11:] = True
+    water[14:26, 20:35] = False
+    plane = water.copy()
+    plane[30:, :10] = False
+    plane[22:26, 20:35] = True
+    labels = np.full((H, W), -1, np.int32)
+    labels[:11] = 2  # sky/shore segment reaching above the horizon
+    labels[11:] = 0  # water
+    labels[14:26, 20:35] = 1  # boat
+    return water, plane, Proposals((H, W), labels=labels)
+
+
+def test_iou_rule_fills_holes_and_cuts_leaks():
+    water, plane, props = _scene()
+    r = fuse(plane, props, LEVEL, config=FusionConfig(rule="iou"))
+    assert r.status is FusionStatus.FUSED
+    np.testing.assert_array_equal(r.water, water)
+    assert list(r.water_ids) == [0] and sorted(r.obstacle_ids) == [1, 2]
+    assert r.obstacle_segments[20, 25] and not r.obstacle_segments[35, 5]
+
+
+def test_iou_threshold_is_strict():
+    plane = np.zeros((H, W), bool)
+    plane[30:] = True  # 600 px
+    lab = np.full((H, W), -1, np.int32)
+    lab[20:30, :] = 0  # 600 px, disjoint: IoU 0
+    lab[30:, :6] = 1  # 60 px inside the plane: IoU 60 / 600 = 0.1 exactly
+    lab[30:, 6:] = 2
+    props = Proposals((H, W), labels=lab)
+    r = fuse(plane, props, LEVEL, config=FusionConfig(rule="iou", iou_threshold=0.1))
+    assert r.scores[1] == pytest.approx(0.1)
+    assert 1 in r.obstacle_ids and 1 not in r.water_ids  # at the threshold: obstacle
+    assert 2 in r.water_ids
+
+
+def test_coverage_rule_handles_over_segmentation_and_missing_3d():
+    water, plane, _ = _scene()
+    lab = np.full((H, W), -1, np.int32)
+    lab[11:] = np.arange(W)[None, :] // 6  # water in 10 vertical strips
+    lab[14:26, 20:35] = 20  # boat
+    props = Proposals((H, W), labels=lab)
+    valid = np.ones((H, W), bool)
+    valid[30:, :10] = False  # no 3D where the plane mask has its hole
+    iou = fuse(plane, props, LEVEL, valid, FusionConfig(rule="iou"))
+    cov = fuse(plane, props, LEVEL, valid, FusionConfig(rule="coverage"))
+    assert cov.status is FusionStatus.FUSED
+    np.testing.assert_array_equal(cov.water, water)
+    assert 20 in cov.obstacle_ids
+    assert iou.water.sum() < cov.water.sum()  # each strip has IoU < 0.1 with the whole plane mask
+    # a segment with no 3D at all is undecided: neither water nor obstacle
+    valid2 = valid.copy()
+    valid2[11:, :6] = False
+    cov2 = fuse(plane, props, LEVEL, valid2, FusionConfig(rule="coverage"))
+    assert 0 not in cov2.water_ids and 0 not in cov2.obstacle_ids
+    np.testing.assert_array_equal(cov2.water[11:, :6], plane[11:, :6])
+
+
+def test_no_water_segment_gives_the_plane_mask_alone():
+    _, plane, _ = _scene()
+    lab = np.full((H, W), -1, np.int32)
+    lab[:5] = 0  # only a sky segment, far from the plane
+    r = fuse(plane, Proposals((H, W), labels=lab), LEVEL, config=FusionConfig(rule="iou"))
+    assert r.status is FusionStatus.PLANE_ONLY
+    np.testing.assert_array_equal(r.water, plane)
+
+
+def test_no_plane_uses_bottom_touching_segments_below_the_horizon():
+    water, _, props = _scene()
+    r = fuse(None, props, LEVEL)
+    assert r.status is FusionStatus.APPEARANCE_ONLY
+    np.testing.assert_array_equal(r.water, water)
+    sparse = np.zeros((H, W), bool)
+    sparse[35, 30] = True  # a plane mask covering < 5 % of the image below the horizon is no plane
+    assert fuse(sparse, props, LEVEL).status is FusionStatus.APPEARANCE_ONLY
+    r2 = fuse(sparse, props, LEVEL, config=FusionConfig(fallback="plane"))
+    assert r2.status is FusionStatus.PLANE_ONLY
+    np.testing.assert_array_equal(r2.water, sparse)
+
+
+def test_missing_inputs():
+    _, plane, _ = _scene()
+    r = fuse(plane, None, LEVEL)
+    assert r.status is FusionStatus.NO_PROPOSALS
+    np.testing.assert_array_equal(r.water, plane)
+    assert fuse(plane, Proposals.empty((H, W)), LEVEL).status is FusionStatus.NO_PROPOSALS
+    assert fuse(None, Proposals.empty((H, W)), LEVEL).status is FusionStatus.NOTHING
+    with pytest.raises(ValueError):
+        fuse(None, None, LEVEL)
+
+
+def test_point_prompt_baseline():
+    _, plane, props = _scene()
+    np.testing.assert_array_equal(point_prompt(props), props.labels == 0)
+    r = fuse(plane, props, LEVEL, config=FusionConfig(rule="point"))
+    assert r.status is FusionStatus.POINT
+    np.testing.assert_array_equal(r.water, props.labels == 0)
+    masks = np.zeros((2, H, W), bool)
+    masks[0, 30:, 20:40] = True
+    masks[1, 35:, 25:35] = True  # both contain the prompt (30, 35): their union
+    mp = Proposals((H, W), masks=masks)
+    np.testing.assert_array_equal(point_prompt(mp), masks[0])
+    assert fuse(plane, None, LEVEL, config=FusionConfig(rule="point")).status is FusionStatus.NOTHING
+
+
+def test_fastsam_style_overlapping_masks_with_iou_rule():
+    water, plane, _ = _scene()
+    masks = np.stack([water, np.zeros((H, W), bool)])
+    masks[1, 14:26, 20:35] = True  # the boat, whose bottom the plane mask leaks into
+    r = fuse(plane, Proposals((H, W), masks=masks), LEVEL, config=FusionConfig(rule="iou"))
+    np.testing.assert_array_equal(r.water, water)
+
+
+def test_below_horizon_and_config_checks():
+    b = below_horizon(LEVEL, (H, W))
+    assert not b[10].any() and b[11].all()
+    assert below_horizon(None, (H, W)).all()
+    with pytest.raises(ConfigError):
+        FusionConfig(rule="union")
+    with pytest.raises(ConfigError):
+        FusionConfig(iou_threshold=1.5)
+    with pytest.raises(ConfigError):
+        FusionConfig(temporal_frames=0)
+
+
+def test_temporal_majority_vote_and_reset():
+    f = TemporalFilter(3)
+    a = np.zeros((2, 2), bool)
+    b = np.ones((2, 2), bool)
+    m, p = f(a)
+    assert not m.any() and p.dtype == np.float32
+    f(b)
+    m, p = f(b)
+    assert m.all() and p[0, 0] == pytest.approx(2 / 3)
+    m, _ = f(a)  # history b, b, a
+    assert m.all()
+    m, _ = f(a)  # b, a, a
+    assert not m.any()
+    f.reset()
+    m, p = f(b)
+    assert m.all() and p[0, 0] == 1.0
+    m, _ = f(np.zeros((3, 3), bool))  # a new image size restarts the history
+    assert m.shape == (3, 3)
+    with pytest.raises(ValueError):
+        TemporalFilter(0)

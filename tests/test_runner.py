@@ -1,0 +1,315 @@
+"""`waterseg run stereo`, `waterseg eval` on its output, and `waterseg demo`, end to end in tmp_path."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from waterseg.cli.main import main
+from waterseg.io import read_image
+from waterseg.sim import create_config, generate, write_sequence
+
+pytestmark = pytest.mark.slow
+
+
+def _simulate(root, layout="waterseg", n=6, size=(320, 240), seed=2, preset="harbour-day"):
+    cfg = create_config(preset, frames=n, seed=seed)
+    cfg = dataclasses.replace(
+        cfg,
+        lidar=dataclasses.replace(cfg.lidar, enabled=False),
+        camera=dataclasses.replace(cfg.camera, width=size[0], height=size[1]),
+    )
+    write_sequence(root, cfg, layout, generate(cfg))
+    return cfg
+
+
+@pytest.fixture(scope="module")
+def sim_seq(tmp_path_factory):
+    root = tmp_path_factory.mktemp("seq") / "harbour"
+    cfg = _simulate(root)
+    return root, cfg
+
+
+def _log(out):
+    return [json.loads(line) for line in (out / "frames.jsonl").read_text().splitlines()]
+
+
+def test_run_stereo_with_a_corrupt_frame(sim_seq, tmp_path):
+    src, cfg = sim_seq
+    data = tmp_path / "harbour"
+    shutil.copytree(src, data)
+    (data / "left" / "000003.png").write_bytes(b"\x89PNG this is not an image")
+    out = tmp_path / "out"
+    rc = main(
+        [
+            "run",
+            "stereo",
+            "--input",
+            str(data),
+            "--out",
+            str(out),
+            "--camera-height",
+            str(cfg.camera.height_above_water),
+            "--variants",
+        ]
+    )
+    assert rc == 0
+    log = _log(out)
+    assert [r["id"] for r in log] == [f"{i:06d}" for i in range(6)]
+    bad = log[3]
+    assert bad["status"] == "unreadable" and "000003.png" in bad["error"]
+    assert not (out / "harbour" / "000003.png").exists()
+    for r in log[:3] + log[4:]:
+        assert r["status"] in ("ok", "initialising")
+        mask = read_image(out / "harbour" / f"{r['id']}.png")
+        assert mask.shape == (240, 320) and set(np.unique(mask)) <= {0, 1, 2}
+        assert (out / "overlays" / "harbour" / f"{r['id']}.jpg").is_file()
+        assert (out / "bev" / "harbour" / f"{r['id']}.png").is_file()
+        assert (out / "variants" / "rwps" / "harbour" / f"{r['id']}.png").is_file()
+        assert {"disparity", "rwps", "proposals", "fusion", "total"} <= set(r["timings_ms"])
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames"] == 6 and summary["failed_frames"] == ["000003"]
+    assert summary["statuses"]["unreadable"] == 1 and summary["frames_per_second"] > 0
+    assert summary["config"]["proposer"] == "graph" and summary["video"] == "video.mp4"
+    assert (out / "video.mp4").stat().st_size > 1000
+    assert (out / "config.yaml").is_file()
+    assert not list(out.rglob("*.tmp*"))  # nothing half-written is left behind
+    # the run is scored by waterseg eval (the sim layout knows the true horizon)
+    js = tmp_path / "eval.json"
+    assert (
+        main(
+            [
+                "eval",
+                "--dataset",
+                "sim",
+                "--root",
+                str(data),
+                "--predictions",
+                str(out),
+                "--json",
+                str(js),
+                "--skip-bad",
+            ]
+        )
+        == 0
+    )
+    m = json.loads(js.read_text())["metrics"]
+    assert m["frames_evaluated"] == 5 and m["miou"] > 0.9 and m["horizon_rmsd"] < 5.0
+
+
+def test_resume_continues_an_interrupted_run(sim_seq, tmp_path):
+    src, cfg = sim_seq
+    out = tmp_path / "out"
+    args = [
+        "run",
+        "stereo",
+        "--input",
+        str(src),
+        "--out",
+        str(out),
+        "--video",
+        "gif",
+        "--camera-height",
+        str(cfg.camera.height_above_water),
+    ]
+    assert main([*args, "--max-frames", "3"]) == 0
+    assert len(_log(out)) == 3
+    first = {r["id"]: read_image(out / "harbour" / f"{r['id']}.png") for r in _log(out)}
+    with (out / "frames.jsonl").open("a") as fh:
+        fh.write('{"id": "000003", "status": "o')  # a torn line from the interruption
+    assert main([*args, "--resume"]) == 0
+    log = _log(out)
+    assert [r["id"] for r in log] == [f"{i:06d}" for i in range(6)]  # each frame once, in order
+    for k, mask in first.items():  # the frames of the first run are kept as they were
+        np.testing.assert_array_equal(read_image(out / "harbour" / f"{k}.png"), mask)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames"] == 6 and summary["frames_processed_this_run"] == 3
+    assert (out / "video.gif").is_file()
+    # without --resume the run starts over
+    assert main([*args, "--max-frames", "2", "--video", "none"]) == 0
+    assert len(_log(out)) == 2
+
+
+def test_modd2_layout_run_and_eval(tmp_path):
+    data = tmp_path / "modd2"
+    cfg = _simulate(data, layout="modd2", n=5)
+    out = tmp_path / "pred"
+    assert (
+        main(
+            [
+                "run",
+                "stereo",
+                "--input",
+                str(data),
+                "--out",
+                str(out),
+                "--no-overlays",
+                "--no-bev",
+                "--camera-height",
+                str(cfg.camera.height_above_water),
+            ]
+        )
+        == 0
+    )
+    seq = next((data / "video_data").iterdir()).name
+    assert (out / seq / "00000001L.png").is_file()
+    js = tmp_path / "eval.json"
+    assert (
+        main(
+            [
+                "eval",
+                "--dataset",
+                "modd2",
+                "--root",
+                str(data),
+                "--predictions",
+                str(out),
+                "--json",
+                str(js),
+                "--skip-first",
+                "2",
+            ]
+        )
+        == 0
+    )
+    res = json.loads(js.read_text())["metrics"]
+    assert 0.9 < res["miou"] <= 1.0 and np.isfinite(res["horizon_rmsd"])
+    s = res["sequences"][seq]
+    assert {"miou", "miou_without_init", "miou_without_failed", "horizon_rmsd"} <= set(s)
+
+
+def test_stereo_folder_with_calib_and_mods_masks(sim_seq, tmp_path):
+    src, _cfg = sim_seq
+    data = tmp_path / "pairs"
+    (data / "left").mkdir(parents=True)
+    (data / "right").mkdir()
+    for i in range(3):
+        shutil.copy(src / "left" / f"{i:06d}.png", data / "left" / f"cam_{i:03d}.png")
+        shutil.copy(src / "right" / f"{i:06d}.png", data / "right" / f"cam_{i:03d}.png")
+    out = tmp_path / "out"
+    args = ["run", "stereo", "--input", str(data), "--out", str(out), "--video", "none"]
+    assert main(args) == 2  # no calibration: a clear config error
+    assert main([*args, "--calib", str(src / "calibration" / "stereo.yaml"), "--mask-format", "mods"]) == 0
+    mask = read_image(out / "waterseg" / "cam_002.png")
+    assert mask.shape == (240, 320, 3)  # MODS colours
+    assert {tuple(c) for c in mask.reshape(-1, 3)} <= {(0, 0, 0), (255, 0, 0), (0, 255, 0)}
+
+
+def test_run_errors(tmp_path):
+    assert main(["run", "stereo", "--input", str(tmp_path / "nope"), "--out", str(tmp_path / "o")]) == 3
+    (tmp_path / "empty").mkdir()
+    assert main(["run", "stereo", "--input", str(tmp_path / "empty"), "--out", str(tmp_path / "o")]) == 3
+    assert (
+        main(["run", "stereo", "--input", str(tmp_path), "--out", str(tmp_path / "o"), "--layout", "x"]) == 2
+    )
+    assert (
+        main(["run", "stereo", "--input", str(tmp_path), "--out", str(tmp_path / "o"), "--preset", "x"]) == 2
+    )
+
+
+def test_ros2_bag_input(sim_seq, tmp_path):
+    pytest.importorskip("rosbags", reason="the 'ros' extra (rosbags) is not installed")
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    src, cfg = sim_seq
+    from waterseg.calibration import load_stereo
+
+    cal = load_stereo(src / "calibration" / "stereo.yaml")
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    Image, Info = ts.types["sensor_msgs/msg/Image"], ts.types["sensor_msgs/msg/CameraInfo"]
+    Header, Time, Roi = (
+        ts.types["std_msgs/msg/Header"],
+        ts.types["builtin_interfaces/msg/Time"],
+        ts.types["sensor_msgs/msg/RegionOfInterest"],
+    )
+
+    def header(t):
+        return Header(stamp=Time(sec=t // 10**9, nanosec=t % 10**9), frame_id="cam")
+
+    def info(P):
+        return Info(
+            header=header(0),
+            height=240,
+            width=320,
+            distortion_model="plumb_bob",
+            d=np.zeros(5),
+            k=cal.left.K.reshape(-1),
+            r=np.eye(3).reshape(-1),
+            p=P.reshape(-1),
+            binning_x=0,
+            binning_y=0,
+            roi=Roi(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False),
+        )
+
+    bag = tmp_path / "bag"
+    with Writer(bag, version=9, storage_plugin=StoragePlugin.SQLITE3) as w:
+        conns = {
+            n: w.add_connection(f"/stereo/{n}/image_raw", "sensor_msgs/msg/Image", typestore=ts)
+            for n in ("left", "right")
+        }
+        infos = {
+            n: w.add_connection(f"/stereo/{n}/camera_info", "sensor_msgs/msg/CameraInfo", typestore=ts)
+            for n in ("left", "right")
+        }
+        w.write(infos["left"], 1, ts.serialize_cdr(info(cal.P1), "sensor_msgs/msg/CameraInfo"))
+        w.write(infos["right"], 1, ts.serialize_cdr(info(cal.P2), "sensor_msgs/msg/CameraInfo"))
+        for i in range(4):
+            t = 10**9 + i * 10**8
+            for n in ("left", "right"):
+                img = read_image(src / n / f"{i:06d}.png")
+                msg = Image(
+                    header=header(t),
+                    height=240,
+                    width=320,
+                    encoding="rgb8",
+                    is_bigendian=0,
+                    step=960,
+                    data=img.reshape(-1),
+                )
+                w.write(conns[n], t, ts.serialize_cdr(msg, "sensor_msgs/msg/Image"))
+    out = tmp_path / "out"
+    assert (
+        main(
+            [
+                "run",
+                "stereo",
+                "--input",
+                str(bag),
+                "--out",
+                str(out),
+                "--video",
+                "none",
+                "--camera-height",
+                str(cfg.camera.height_above_water),
+            ]
+        )
+        == 0
+    )
+    log = _log(out)
+    assert len(log) == 4 and all(r["status"] in ("ok", "initialising") for r in log)
+    assert (out / "bag" / "000003.png").is_file()
+
+
+def test_demo_writes_a_report(tmp_path):
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--frames", "12", "--size", "320x240"]) == 0
+    report = (out / "report.html").read_text()
+    assert "FusedWSS" in report and "RWPS alone" in report and "point prompt" in report
+    assert "data:image/png;base64," in report  # self-contained
+    res = json.loads((out / "demo.json").read_text())
+    assert set(res["methods"]) == {"RWPS alone", "point prompt", "FusedWSS"}
+    fused, rwps = res["methods"]["FusedWSS"], res["methods"]["RWPS alone"]
+    assert fused["miou"] > rwps["miou"] and fused["miou_calm"] > rwps["miou_calm"] + 0.15
+    assert res["calm_span"] == [4, 8] and len(res["per_frame_iou"]["FusedWSS"]) == 12
+    assert (out / "run" / "video.mp4").is_file()
+    assert (
+        main(["demo", "--out", str(tmp_path / "md"), "--frames", "10", "--size", "320x240", "--format", "md"])
+        == 0
+    )
+    md = (tmp_path / "md" / "report.md").read_text()
+    assert "| FusedWSS |" in md and (tmp_path / "md" / "report_files" / "iou_per_frame.png").is_file()
