@@ -34,6 +34,28 @@ def sim_seq(tmp_path_factory):
     return root, cfg
 
 
+def _run(src, out, *extra):
+    return main(["run", "stereo", "--input", str(src), "--out", str(out), *extra])
+
+
+def _eval(dataset, root, pred, js, *extra):
+    rc = main(
+        [
+            "eval",
+            "--dataset",
+            dataset,
+            "--root",
+            str(root),
+            "--predictions",
+            str(pred),
+            "--json",
+            str(js),
+            *extra,
+        ]
+    )
+    return rc, json.loads(js.read_text())["metrics"] if rc == 0 else None
+
+
 def _log(out):
     return [json.loads(line) for line in (out / "frames.jsonl").read_text().splitlines()]
 
@@ -44,20 +66,7 @@ def test_run_stereo_with_a_corrupt_frame(sim_seq, tmp_path):
     shutil.copytree(src, data)
     (data / "left" / "000003.png").write_bytes(b"\x89PNG this is not an image")
     out = tmp_path / "out"
-    rc = main(
-        [
-            "run",
-            "stereo",
-            "--input",
-            str(data),
-            "--out",
-            str(out),
-            "--camera-height",
-            str(cfg.camera.height_above_water),
-            "--variants",
-        ]
-    )
-    assert rc == 0
+    assert _run(data, out, "--camera-height", str(cfg.camera.height_above_water), "--variants") == 0
     log = _log(out)
     assert [r["id"] for r in log] == [f"{i:06d}" for i in range(6)]
     bad = log[3]
@@ -80,48 +89,22 @@ def test_run_stereo_with_a_corrupt_frame(sim_seq, tmp_path):
     assert not list(out.rglob("*.tmp*"))  # nothing half-written is left behind
     # the run is scored by waterseg eval (the sim layout knows the true horizon)
     js = tmp_path / "eval.json"
-    assert (
-        main(
-            [
-                "eval",
-                "--dataset",
-                "sim",
-                "--root",
-                str(data),
-                "--predictions",
-                str(out),
-                "--json",
-                str(js),
-                "--skip-bad",
-            ]
-        )
-        == 0
-    )
-    m = json.loads(js.read_text())["metrics"]
+    rc, metrics = _eval("sim", data, out, js, "--skip-bad")
+    assert rc == 0
+    m = metrics
     assert m["frames_evaluated"] == 5 and m["miou"] > 0.9 and m["horizon_rmsd"] < 5.0
 
 
 def test_resume_continues_an_interrupted_run(sim_seq, tmp_path):
     src, cfg = sim_seq
     out = tmp_path / "out"
-    args = [
-        "run",
-        "stereo",
-        "--input",
-        str(src),
-        "--out",
-        str(out),
-        "--video",
-        "gif",
-        "--camera-height",
-        str(cfg.camera.height_above_water),
-    ]
-    assert main([*args, "--max-frames", "3"]) == 0
+    args = ["--video", "gif", "--camera-height", str(cfg.camera.height_above_water)]
+    assert _run(src, out, *args, "--max-frames", "3") == 0
     assert len(_log(out)) == 3
     first = {r["id"]: read_image(out / "harbour" / f"{r['id']}.png") for r in _log(out)}
     with (out / "frames.jsonl").open("a") as fh:
         fh.write('{"id": "000003", "status": "o')  # a torn line from the interruption
-    assert main([*args, "--resume"]) == 0
+    assert _run(src, out, *args, "--resume") == 0
     log = _log(out)
     assert [r["id"] for r in log] == [f"{i:06d}" for i in range(6)]  # each frame once, in order
     for k, mask in first.items():  # the frames of the first run are kept as they were
@@ -130,7 +113,7 @@ def test_resume_continues_an_interrupted_run(sim_seq, tmp_path):
     assert summary["frames"] == 6 and summary["frames_processed_this_run"] == 3
     assert (out / "video.gif").is_file()
     # without --resume the run starts over
-    assert main([*args, "--max-frames", "2", "--video", "none"]) == 0
+    assert _run(src, out, *args, "--max-frames", "2", "--video", "none") == 0
     assert len(_log(out)) == 2
 
 
@@ -139,44 +122,15 @@ def test_modd2_layout_run_and_eval(tmp_path):
     cfg = _simulate(data, layout="modd2", n=5)
     out = tmp_path / "pred"
     assert (
-        main(
-            [
-                "run",
-                "stereo",
-                "--input",
-                str(data),
-                "--out",
-                str(out),
-                "--no-overlays",
-                "--no-bev",
-                "--camera-height",
-                str(cfg.camera.height_above_water),
-            ]
-        )
+        _run(data, out, "--no-overlays", "--no-bev", "--camera-height", str(cfg.camera.height_above_water))
         == 0
     )
     seq = next((data / "video_data").iterdir()).name
     assert (out / seq / "00000001L.png").is_file()
     js = tmp_path / "eval.json"
-    assert (
-        main(
-            [
-                "eval",
-                "--dataset",
-                "modd2",
-                "--root",
-                str(data),
-                "--predictions",
-                str(out),
-                "--json",
-                str(js),
-                "--skip-first",
-                "2",
-            ]
-        )
-        == 0
-    )
-    res = json.loads(js.read_text())["metrics"]
+    rc, metrics = _eval("modd2", data, out, js, "--skip-first", "2")
+    assert rc == 0
+    res = metrics
     assert 0.9 < res["miou"] <= 1.0 and np.isfinite(res["horizon_rmsd"])
     s = res["sequences"][seq]
     assert {"miou", "miou_without_init", "miou_without_failed", "horizon_rmsd"} <= set(s)
@@ -200,15 +154,13 @@ def test_stereo_folder_with_calib_and_mods_masks(sim_seq, tmp_path):
 
 
 def test_run_errors(tmp_path):
-    assert main(["run", "stereo", "--input", str(tmp_path / "nope"), "--out", str(tmp_path / "o")]) == 3
+    o = tmp_path / "o"
+    assert _run(tmp_path / "nope", o) == 3
     (tmp_path / "empty").mkdir()
-    assert main(["run", "stereo", "--input", str(tmp_path / "empty"), "--out", str(tmp_path / "o")]) == 3
-    assert (
-        main(["run", "stereo", "--input", str(tmp_path), "--out", str(tmp_path / "o"), "--layout", "x"]) == 2
-    )
-    assert (
-        main(["run", "stereo", "--input", str(tmp_path), "--out", str(tmp_path / "o"), "--preset", "x"]) == 2
-    )
+    assert _run(tmp_path / "empty", o) == 3
+    assert _run(tmp_path, o, "--layout", "x") == 2
+    assert _run(tmp_path, o, "--preset", "x") == 2
+    assert _run(tmp_path, o, "--mask-format", "x", "--layout", "stereo-folder") in (2, 3)
 
 
 def test_ros2_bag_input(sim_seq, tmp_path):
@@ -273,23 +225,7 @@ def test_ros2_bag_input(sim_seq, tmp_path):
                 )
                 w.write(conns[n], t, ts.serialize_cdr(msg, "sensor_msgs/msg/Image"))
     out = tmp_path / "out"
-    assert (
-        main(
-            [
-                "run",
-                "stereo",
-                "--input",
-                str(bag),
-                "--out",
-                str(out),
-                "--video",
-                "none",
-                "--camera-height",
-                str(cfg.camera.height_above_water),
-            ]
-        )
-        == 0
-    )
+    assert _run(bag, out, "--video", "none", "--camera-height", str(cfg.camera.height_above_water)) == 0
     log = _log(out)
     assert len(log) == 4 and all(r["status"] in ("ok", "initialising") for r in log)
     assert (out / "bag" / "000003.png").is_file()
@@ -313,3 +249,21 @@ def test_demo_writes_a_report(tmp_path):
     )
     md = (tmp_path / "md" / "report.md").read_text()
     assert "| FusedWSS |" in md and (tmp_path / "md" / "report_files" / "iou_per_frame.png").is_file()
+
+
+def test_config_file_reruns_the_same_pipeline(sim_seq, tmp_path):
+    src, cfg = sim_seq
+    out1, out2 = tmp_path / "a", tmp_path / "b"
+    common = ["--video", "none", "--no-overlays", "--no-bev", "--max-frames", "2"]
+    h = str(cfg.camera.height_above_water)
+    assert _run(src, out1, "--preset", "fast", "--camera-height", h, *common) == 0
+    assert _run(src, out2, "--config", str(out1 / "config.yaml"), *common) == 0
+    a, b = (json.loads((o / "summary.json").read_text())["config"] for o in (out1, out2))
+    assert a == b and a["sgbm"] == "fast" and a["rwps"]["nominal_height"] == cfg.camera.height_above_water
+    for r in _log(out1):
+        np.testing.assert_array_equal(
+            read_image(out1 / "harbour" / f"{r['id']}.png"), read_image(out2 / "harbour" / f"{r['id']}.png")
+        )
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("fusion:\n  rule: majority\n")
+    assert _run(src, tmp_path / "c", "--config", str(bad)) == 2

@@ -180,7 +180,7 @@ def evaluate_dataset(
         stats.index.append(sample.index)
         stats.water_iou.append(binary_iou(pred == Label.WATER, gt == Label.WATER, valid))
         entry = log.get(sample.id) or log.get(Path(path).stem) or {}
-        stats.failed.append(str(entry.get("status", "ok")) not in ("ok", ""))
+        stats.failed.append(str(entry.get("status", "ok")) not in ("ok", "initialising", ""))
         if sample.water_edge:
             e = water_edge_errors(pred, sample.water_edge, sample.obstacles, options.max_edge_distance)
             edges.append(e)

@@ -69,3 +69,31 @@ def test_fastsam_adapter_errors(tmp_path):
         FastSAMProposer(FastSAMConfig(weights=str(bad)))
     with pytest.raises(ConfigError, match="multiple of 32"):
         FastSAMConfig(imgsz=100)
+
+
+def test_paper_preset_runs_with_fastsam(random_weights):
+    import dataclasses
+
+    from waterseg import StereoWaterSegmenter
+    from waterseg.sim import Simulator, create_config
+    from waterseg.stereo import create_pipeline_config
+
+    cfg = create_config("harbour-day", frames=2, seed=1)
+    cfg = dataclasses.replace(
+        cfg,
+        lidar=dataclasses.replace(cfg.lidar, enabled=False),
+        camera=dataclasses.replace(cfg.camera, width=320, height=240),
+    )
+    sim = Simulator(cfg)
+    pipe = create_pipeline_config(
+        "fusedwss-paper",
+        fastsam={"weights": str(random_weights), "imgsz": 320},
+        rwps={"nominal_height": cfg.camera.height_above_water, "init_frames": 1},
+    )
+    seg = StereoWaterSegmenter(sim.frame(0).calibration, pipe)
+    for i in range(2):
+        f = sim.frame(i)
+        r = seg.step(f.left, f.right)
+        assert r.labels.shape == (240, 320)
+        assert r.stages["fusion"] in ("fused", "plane_only")  # random masks: selected or rejected, never lost
+        assert r.status in ("ok", "initialising")

@@ -10,7 +10,7 @@ import numpy as np
 
 from waterseg.types import HorizonLine
 
-__all__ = ["MaskProposer", "Proposals", "crop_rows"]
+__all__ = ["MaskProposer", "Proposals", "check_rgb", "crop_rows"]
 
 
 @dataclass
@@ -126,6 +126,14 @@ def crop_rows(horizon: HorizonLine | None, shape: tuple[int, int], margin_px: fl
         return 0
     top = math.floor(float(vs.min()) - margin_px)
     return int(min(max(top, 0), h - 1))
+
+
+def check_rgb(image: np.ndarray, name: str = "image") -> np.ndarray:
+    """``image`` as an array, checked to be (H, W, 3) uint8 RGB."""
+    img = np.asarray(image)
+    if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+        raise ValueError(f"{name} must be (H, W, 3) uint8 RGB, got {img.shape} {img.dtype}")
+    return img
 
 
 @runtime_checkable

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from waterseg.appearance.base import Proposals, crop_rows
+from waterseg.appearance.base import Proposals, check_rgb, crop_rows
 from waterseg.errors import ConfigError, DataError, DependencyError
 from waterseg.types import HorizonLine
 
@@ -74,9 +74,7 @@ class FastSAMProposer:
         self, image: np.ndarray, horizon: HorizonLine | None = None, margin_px: float = 50.0
     ) -> Proposals:
         cfg = self.config
-        img = np.asarray(image)
-        if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
-            raise ValueError(f"image must be (H, W, 3) uint8 RGB, got {img.shape} {img.dtype}")
+        img = check_rgb(image)
         h, w = img.shape[:2]
         top = crop_rows(horizon, (h, w), margin_px)
         crop_bgr = np.ascontiguousarray(img[top:, :, ::-1])  # ultralytics takes OpenCV's BGR arrays

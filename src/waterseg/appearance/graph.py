@@ -15,7 +15,7 @@ from typing import Literal
 import cv2
 import numpy as np
 
-from waterseg.appearance.base import Proposals, crop_rows
+from waterseg.appearance.base import Proposals, check_rgb, crop_rows
 from waterseg.errors import ConfigError
 from waterseg.types import HorizonLine
 
@@ -106,9 +106,7 @@ class GraphProposer:
         from skimage.segmentation import felzenszwalb, slic
 
         cfg = self.config
-        img = np.asarray(image)
-        if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
-            raise ValueError(f"image must be (H, W, 3) uint8 RGB, got {img.shape} {img.dtype}")
+        img = check_rgb(image)
         h, w = img.shape[:2]
         t0 = time.perf_counter()
         top = crop_rows(horizon, (h, w), margin_px)
