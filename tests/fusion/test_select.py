@@ -60,6 +60,7 @@ def test_coverage_rule_handles_over_segmentation_and_missing_3d():
     props = Proposals((H, W), labels=lab)
     valid = np.ones((H, W), bool)
     valid[30:, :10] = False  # no 3D where the plane mask has its hole
+    plane[22:24, 20:35] = False  # the leak covers 2 of the boat's 12 rows: coverage 1/6, an obstacle
     iou = fuse(plane, props, LEVEL, valid, FusionConfig(rule="iou"))
     cov = fuse(plane, props, LEVEL, valid, FusionConfig(rule="coverage"))
     assert cov.status is FusionStatus.FUSED
@@ -72,6 +73,26 @@ def test_coverage_rule_handles_over_segmentation_and_missing_3d():
     cov2 = fuse(plane, props, LEVEL, valid2, FusionConfig(rule="coverage"))
     assert 0 not in cov2.water_ids and 0 not in cov2.obstacle_ids
     np.testing.assert_array_equal(cov2.water[11:, :6], plane[11:, :6])
+
+
+def test_coverage_rule_leaves_mixed_segments_and_ignores_the_sky_part():
+    water, plane, _ = _scene()
+    lab = np.full((H, W), -1, np.int32)
+    lab[11:] = 0
+    lab[14:26, 20:35] = 1  # the boat, a third of whose rows the plane mask leaks into: mixed
+    lab[:11, :30] = 2
+    lab[30:, 30:] = 3  # bottom right water ...
+    lab[2:11, 30:] = 3  # ... merged with a strip of sky above the horizon (no 3D on the plane there)
+    props = Proposals((H, W), labels=lab)
+    r = fuse(plane, props, LEVEL, None, FusionConfig(rule="coverage", obstacle_threshold=0.2))
+    assert 1 not in r.water_ids and 1 not in r.obstacle_ids  # coverage 1/3: undecided
+    np.testing.assert_array_equal(r.water[14:26, 20:35], plane[14:26, 20:35])  # the plane mask decides there
+    assert 3 in r.water_ids  # judged by its part below the horizon only
+    assert not r.water[:11].any()
+    strict = fuse(plane, props, LEVEL, None, FusionConfig(rule="coverage", obstacle_threshold=0.5))
+    assert 1 in strict.obstacle_ids and not strict.water[14:26, 20:35].any()
+    with pytest.raises(ConfigError):
+        FusionConfig(obstacle_threshold=0.7)
 
 
 def test_no_water_segment_gives_the_plane_mask_alone():

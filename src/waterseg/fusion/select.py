@@ -5,8 +5,10 @@ Rules (``FusionConfig.rule``):
 - ``iou`` (the paper): a segment whose IoU with the plane mask is above ``iou_threshold`` (0.1) is water,
   at or below it an obstacle. Suits proposers that return whole objects (FastSAM).
 - ``coverage``: the share of the segment's pixels *with a 3D point* that lie on the plane; at or above
-  ``coverage_threshold`` water, below it an obstacle; a segment with too few 3D points (stereo failed
-  there: calm water, the strip only one camera sees) is left undecided. Suits over-segmenting proposers.
+  ``coverage_threshold`` water, below ``obstacle_threshold`` an obstacle, in between mixed and left
+  undecided (a segment that merged water with fog or shore); a segment with too few 3D points (stereo
+  failed there: calm water, the strip only one camera sees) is undecided too. Suits over-segmenting
+  proposers.
 - ``point``: the segments under a prompt pixel (bottom centre), ignoring the plane: the paper's
   FastSAM-alone baseline.
 
@@ -55,6 +57,9 @@ class FusionConfig:
     rule: Literal["iou", "coverage", "point"] = "coverage"
     iou_threshold: float = 0.1  # the paper's
     coverage_threshold: float = 0.5
+    # coverage rule: below this a decided segment is an obstacle; between it and coverage_threshold it is
+    # mixed (under-segmented: water merged with fog, shore or sky) and left undecided, keeping the plane mask
+    obstacle_threshold: float = 0.2
     min_valid_fraction: float = 0.05  # coverage rule: below this share of 3D pixels a segment is undecided
     min_valid_pixels: int = 20
     min_plane_coverage: float = 0.05  # share of the image below the horizon the plane mask must cover
@@ -71,6 +76,8 @@ class FusionConfig:
             raise ConfigError(f"fusion: unknown rule {self.rule!r} (iou, coverage or point)")
         if not 0 <= self.iou_threshold < 1 or not 0 < self.coverage_threshold <= 1:
             raise ConfigError("fusion: iou_threshold must be in [0, 1) and coverage_threshold in (0, 1]")
+        if not 0 <= self.obstacle_threshold <= self.coverage_threshold:
+            raise ConfigError("fusion: obstacle_threshold must be in [0, coverage_threshold]")
         if self.temporal_frames < 1:
             raise ConfigError("fusion: temporal_frames must be at least 1")
 
@@ -167,12 +174,13 @@ def fuse(
         is_obstacle = ~is_water
     else:
         valid = np.ones(shape, bool) if valid_3d is None else np.asarray(valid_3d, bool)
+        valid = valid & below  # water lies below the horizon: judge each segment by its part down there
         n_valid = proposals.overlaps(valid).astype(np.float64)
         on_plane = proposals.overlaps(plane_mask & valid).astype(np.float64)
         score = np.divide(on_plane, n_valid, out=np.zeros_like(on_plane), where=n_valid > 0)
         decided = (n_valid >= cfg.min_valid_pixels) & (n_valid >= cfg.min_valid_fraction * area)
         is_water = decided & (score >= cfg.coverage_threshold)
-        is_obstacle = decided & ~is_water
+        is_obstacle = decided & (score < cfg.obstacle_threshold)
     obstacle = proposals.union(is_obstacle)
     if not is_water.any():  # the paper: the plane mask alone
         return FusionResult(plane_mask.copy(), obstacle, FusionStatus.PLANE_ONLY, scores=score)

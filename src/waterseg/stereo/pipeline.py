@@ -238,7 +238,14 @@ class StereoWaterSegmenter:
         water, prob = self._temporal(fused.water)
         below = below_horizon(rw.horizon, shape)
         labels = np.where(below, np.uint8(Label.OBSTACLE), np.uint8(Label.SKY))
-        labels[fused.obstacle_segments] = Label.OBSTACLE  # segments that reach above the horizon
+        if proposals is not None and fused.obstacle_ids.size:
+            # obstacles that straddle the horizon (boats, quays) keep their part above it; segments lying
+            # wholly above it (sky in the crop band) stay sky
+            ids = fused.obstacle_ids
+            share_below = proposals.overlaps(below)[ids] / np.maximum(proposals.areas()[ids], 1)
+            sel = np.zeros(len(proposals), bool)
+            sel[ids[share_below >= 0.1]] = True
+            labels[proposals.union(sel)] = Label.OBSTACLE
         labels[water] = Label.WATER
         variants: dict[str, np.ndarray] = {}
         if cfg.variants:

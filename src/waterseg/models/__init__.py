@@ -1,0 +1,65 @@
+"""torch models of the camera + LiDAR method (needs the ``nn`` extra). Only models/, train/ and the LiDAR
+pipeline import torch.
+
+>>> from waterseg.models import create_model
+>>> model = create_model("cm-unet")                      # doctest: +SKIP
+>>> out = model({"image": ..., "points": ..., "pixels": ..., "valid": ...})   # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from waterseg.errors import ConfigError, DependencyError
+
+try:
+    import torch  # noqa: F401
+except ImportError:  # pragma: no cover - exercised without the extra
+    raise DependencyError("torch", "nn", "The camera + LiDAR networks") from None
+
+from waterseg.models.cm import CMModelConfig, CMNet
+from waterseg.models.fusion import IMAGE_FUSIONS, PREDICTION_FUSIONS, CBAM, CENFusion
+from waterseg.models.nets2d import NETS_2D, create_net2d
+from waterseg.models.pointnet2 import PointNet2Seg, farthest_point_sample, knn_group
+
+__all__ = [
+    "IMAGE_FUSIONS",
+    "MODELS",
+    "NETS_2D",
+    "PREDICTION_FUSIONS",
+    "CBAM",
+    "CENFusion",
+    "CMModelConfig",
+    "CMNet",
+    "PointNet2Seg",
+    "create_model",
+    "create_net2d",
+    "farthest_point_sample",
+    "knn_group",
+]
+
+#: architecture name -> model config fields (CM networks and their image-only twins)
+MODELS: dict[str, dict[str, Any]] = {
+    "cm-unet": {"net2d": "unet"},
+    "cm-fcn": {"net2d": "fcn"},
+    "cm-deeplabv3plus": {"net2d": "deeplabv3plus"},
+    "cm-smp-unet": {"net2d": "smp-unet"},
+    "unet": {"net2d": "unet", "point_branch": False},
+    "fcn": {"net2d": "fcn", "point_branch": False},
+    "deeplabv3plus": {"net2d": "deeplabv3plus", "point_branch": False},
+    "smp-unet": {"net2d": "smp-unet", "point_branch": False},
+}
+
+
+def create_model(arch: str, config: CMModelConfig | None = None, **overrides: Any) -> CMNet:
+    """Build ``arch`` (see :data:`MODELS`) from ``config`` (defaults) with keyword overrides."""
+    try:
+        fields = MODELS[arch]
+    except KeyError:
+        raise ConfigError(f"unknown architecture {arch!r}; choose one of {', '.join(MODELS)}") from None
+    try:
+        cfg = dataclasses.replace(config or CMModelConfig(), **{**fields, **overrides})
+    except TypeError as exc:
+        raise ConfigError(f"model config: {exc}") from None
+    return CMNet(cfg)

@@ -1,0 +1,143 @@
+"""The camera + LiDAR cross-modality network (CM-UNet / CM-FCN / CM-DeepLabV3+) and its image-only twin.
+
+Inputs (dict): ``image`` (B, 3, H, W) normalised RGB; ``points`` (B, N, 4) x, y, z in the camera frame +
+intensity; ``pixels`` (B, N, 2) long floor-projected (u, v); ``valid`` (B, N) bool (real points in the image).
+Outputs (dict): ``logits_2d`` O2D and ``logits_2d_refined`` (B, 2, H, W); with the 3D branch also
+``logits_3d`` O3D and ``logits_3d_refined`` (B, N, 2). Class 1 is water.
+
+Modules (the ablation switches): A ``image_to_points`` (2D-to-3D: image features F2D carried onto the
+points, the enhanced point cloud), B ``point_branch`` (PointNet++ on the points), C ``points_to_image``
+(3D-to-2D: F3D and the occupancy scattered into the image and fused with F2D by the image-wise fusion),
+D ``refine_2d`` and E ``refine_3d`` (uncertainty-aware prediction fusion).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from waterseg.errors import ConfigError
+from waterseg.models.fusion import (
+    IMAGE_FUSIONS,
+    PREDICTION_FUSIONS,
+    CENFusion,
+    UncertaintyFusion2D,
+    UncertaintyFusion3D,
+    create_image_fusion,
+)
+from waterseg.models.nets2d import NETS_2D, create_net2d
+from waterseg.models.pointnet2 import PointNet2Seg
+from waterseg.models.projection import gather_image_features, scatter_features
+
+__all__ = ["CMModelConfig", "CMNet"]
+
+
+@dataclass(frozen=True)
+class CMModelConfig:
+    net2d: str = "unet"
+    encoder_name: str = "resnet18"  # fcn / deeplabv3plus / smp-unet
+    encoder_weights: str | None = None  # None, a local file, or "imagenet" (online only)
+    unet_widths: tuple[int, ...] = (32, 64, 128, 256)
+    image_features: int = 32  # D_I, channels of F2D
+    point_features: int = 64  # channels of F3D
+    point_levels: tuple[tuple[int, int, tuple[int, ...]], ...] = (
+        (1024, 32, (32, 32, 64)),
+        (256, 32, (64, 64, 128)),
+        (64, 32, (128, 128, 256)),
+    )
+    fusion_channels: int = 32
+    image_fusion: str = "cen"
+    cen_threshold: float = 2e-2
+    prediction_fusion: str = "uncertainty"
+    dilation: int = 2  # radius (px) that densifies the projected O3D
+    classes: int = 2
+    image_to_points: bool = True  # A
+    point_branch: bool = True  # B (False: the image-only network)
+    points_to_image: bool = True  # C
+    refine_2d: bool = True  # D
+    refine_3d: bool = True  # E
+
+    def __post_init__(self) -> None:
+        if self.net2d not in NETS_2D:
+            raise ConfigError(f"unknown 2D network {self.net2d!r}; choose one of {', '.join(NETS_2D)}")
+        if self.image_fusion not in IMAGE_FUSIONS:
+            raise ConfigError(f"unknown image-wise fusion {self.image_fusion!r}; choose one of {', '.join(IMAGE_FUSIONS)}")
+        if self.prediction_fusion not in PREDICTION_FUSIONS:
+            raise ConfigError(
+                f"unknown prediction fusion {self.prediction_fusion!r}; choose one of {', '.join(PREDICTION_FUSIONS)}"
+            )
+
+
+def _stem(cin: int, cout: int) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(cin, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(True),
+        nn.Conv2d(cout, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(True),
+    )
+
+
+class CMNet(nn.Module):
+    def __init__(self, config: CMModelConfig | None = None) -> None:
+        super().__init__()
+        cfg = config or CMModelConfig()
+        self.config = cfg
+        k = cfg.classes
+        if not cfg.point_branch:  # the image-only network: the 2D network on RGB
+            self.net2d = create_net2d(cfg.net2d, 3, k, cfg.encoder_name, cfg.encoder_weights, cfg.unet_widths)
+            return
+        self.image_net = _stem(3, cfg.image_features)
+        point_in = 1 + (cfg.image_features if cfg.image_to_points else 0)  # intensity (+ F2D); xyz is separate
+        self.points = PointNet2Seg(point_in, k, cfg.point_levels, cfg.point_features)
+        net_in = cfg.image_features
+        if cfg.points_to_image:
+            self.fusion = create_image_fusion(
+                cfg.image_fusion, cfg.image_features, self.points.feature_dim + 1, cfg.fusion_channels, cfg.cen_threshold
+            )
+            net_in = cfg.fusion_channels
+        self.net2d = create_net2d(cfg.net2d, net_in, k, cfg.encoder_name, cfg.encoder_weights, cfg.unet_widths)
+        if cfg.refine_2d:
+            self.refine2d = UncertaintyFusion2D(k, rule=cfg.prediction_fusion)
+        if cfg.refine_3d:
+            self.refine3d = UncertaintyFusion3D(k, rule=cfg.prediction_fusion)
+
+    @property
+    def uses_points(self) -> bool:
+        return self.config.point_branch
+
+    def cen_modules(self) -> list[CENFusion]:
+        return [m for m in self.modules() if isinstance(m, CENFusion)]
+
+    def forward(self, inputs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        cfg = self.config
+        image = inputs["image"]
+        if not cfg.point_branch:
+            o2d = self.net2d(image)
+            return {"logits_2d": o2d, "logits_2d_refined": o2d}
+        points, pixels, valid = inputs["points"], inputs["pixels"], inputs["valid"]
+        h, w = image.shape[-2:]
+        f2d = self.image_net(image)
+        feats = points[..., 3:4]
+        if cfg.image_to_points:
+            feats = torch.cat([feats, gather_image_features(f2d, pixels, valid)], -1)
+        p = self.points(points[..., :3], feats, valid)
+        f3d, o3d = p["features"], p["logits"]
+        depth = points[..., 2]
+        x = f2d
+        if cfg.points_to_image:
+            proj, occ = scatter_features(f3d, pixels, depth, valid, (w, h))
+            x = self.fusion(f2d, torch.cat([proj, occ], 1))
+        o2d = self.net2d(x)
+        out = {"logits_2d": o2d, "logits_3d": o3d}
+        if cfg.refine_2d:
+            o3d_img, occ_d = scatter_features(o3d, pixels, depth, valid, (w, h), dilation=cfg.dilation)
+            out["logits_2d_refined"] = self.refine2d(o2d, o3d_img, occ_d)
+        else:
+            out["logits_2d_refined"] = o2d
+        if cfg.refine_3d:
+            o2d_pts = gather_image_features(o2d, pixels, valid)
+            out["logits_3d_refined"] = self.refine3d(o2d_pts, o3d)
+        else:
+            out["logits_3d_refined"] = o3d
+        return out
+

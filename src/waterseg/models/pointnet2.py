@@ -1,0 +1,183 @@
+"""PointNet++ segmentation in pure torch (Qi et al. 2017), batched over frames with a validity mask.
+
+Shapes: xyz (B, N, 3), features (B, N, C) or None, valid (B, N) bool (padding points are False).
+Set abstraction: farthest point sampling over the valid points -> k nearest valid neighbours (optionally
+limited to a ball radius: neighbours beyond it are replaced by the nearest one, as ball query pads) ->
+shared MLP on [relative xyz, features] -> max pool. Feature propagation: inverse-distance weighted
+interpolation from the 3 nearest coarse points, concatenated with the skip features, shared MLP.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+__all__ = [
+    "FeaturePropagation",
+    "PointNet2Seg",
+    "SetAbstraction",
+    "farthest_point_sample",
+    "index_points",
+    "knn_group",
+]
+
+
+def index_points(points: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """points (B, N, C), idx (B, ...) long -> (B, ..., C)."""
+    b = points.shape[0]
+    flat = idx.reshape(b, -1)
+    out = torch.gather(points, 1, flat.unsqueeze(-1).expand(-1, -1, points.shape[-1]))
+    return out.reshape(*idx.shape, points.shape[-1])
+
+
+@torch.no_grad()
+def farthest_point_sample(xyz: torch.Tensor, npoint: int, valid: torch.Tensor | None = None) -> torch.Tensor:
+    """(B, npoint) indices of farthest point sampling over the valid points, starting from the first valid
+    point (deterministic). Frames with fewer valid points than npoint repeat their points."""
+    b, n, _ = xyz.shape
+    device = xyz.device
+    if valid is None:
+        valid = torch.ones(b, n, dtype=torch.bool, device=device)
+    dist = torch.full((b, n), float("inf"), device=device)
+    dist = dist.masked_fill(~valid, -1.0)  # never picked while a valid point is left
+    first = torch.argmax(valid.to(torch.int8), dim=1)  # index of the first valid point (0 if none)
+    out = torch.empty(b, npoint, dtype=torch.long, device=device)
+    cur = first
+    ar = torch.arange(b, device=device)
+    for i in range(npoint):
+        out[:, i] = cur
+        c = xyz[ar, cur].unsqueeze(1)  # (B, 1, 3)
+        d = ((xyz - c) ** 2).sum(-1)
+        dist = torch.where(valid, torch.minimum(dist, d), dist)
+        cur = torch.argmax(dist, dim=1)
+    return out
+
+
+def knn_group(
+    query: torch.Tensor,
+    xyz: torch.Tensor,
+    k: int,
+    valid: torch.Tensor | None = None,
+    radius: float | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Indices (B, M, k) of the k nearest valid points of ``xyz`` (B, N, 3) to each query (B, M, 3), and
+    their squared distances. With ``radius``, neighbours beyond it are replaced by the nearest one."""
+    d = torch.cdist(query, xyz) ** 2  # (B, M, N)
+    if valid is not None:
+        d = d.masked_fill(~valid.unsqueeze(1), float("inf"))
+    k = min(k, xyz.shape[1])
+    dist, idx = torch.topk(d, k, dim=-1, largest=False, sorted=True)
+    if radius is not None:
+        far = dist > radius * radius
+        idx = torch.where(far, idx[..., :1].expand_as(idx), idx)
+        dist = torch.where(far, dist[..., :1].expand_as(dist), dist)
+    return idx, dist
+
+
+def _mlp(channels: Sequence[int], dim: int = 2) -> nn.Sequential:
+    conv = nn.Conv2d if dim == 2 else nn.Conv1d
+    bn = nn.BatchNorm2d if dim == 2 else nn.BatchNorm1d
+    layers: list[nn.Module] = []
+    for cin, cout in zip(channels[:-1], channels[1:], strict=True):
+        layers += [conv(cin, cout, 1, bias=False), bn(cout), nn.ReLU(inplace=True)]
+    return nn.Sequential(*layers)
+
+
+class SetAbstraction(nn.Module):
+    def __init__(self, npoint: int, k: int, in_channels: int, mlp: Sequence[int], radius: float | None = None):
+        super().__init__()
+        self.npoint, self.k, self.radius = npoint, k, radius
+        self.mlp = _mlp([in_channels + 3, *mlp])
+        self.out_channels = mlp[-1]
+
+    def forward(
+        self, xyz: torch.Tensor, features: torch.Tensor | None, valid: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        npoint = min(self.npoint, xyz.shape[1])
+        centre_idx = farthest_point_sample(xyz, npoint, valid)
+        centres = index_points(xyz, centre_idx)  # (B, M, 3)
+        centre_valid = torch.gather(valid, 1, centre_idx)
+        idx, _ = knn_group(centres, xyz, self.k, valid, self.radius)
+        grouped = index_points(xyz, idx) - centres.unsqueeze(2)  # (B, M, k, 3)
+        if features is not None:
+            grouped = torch.cat([grouped, index_points(features, idx)], dim=-1)
+        x = self.mlp(grouped.permute(0, 3, 1, 2))  # (B, C, M, k)
+        x = x.max(dim=-1).values.transpose(1, 2)  # (B, M, C)
+        return centres, x * centre_valid.unsqueeze(-1), centre_valid
+
+
+class FeaturePropagation(nn.Module):
+    def __init__(self, in_channels: int, mlp: Sequence[int]):
+        super().__init__()
+        self.mlp = _mlp([in_channels, *mlp], dim=1)
+        self.out_channels = mlp[-1]
+
+    def forward(
+        self,
+        xyz_fine: torch.Tensor,
+        xyz_coarse: torch.Tensor,
+        feat_fine: torch.Tensor | None,
+        feat_coarse: torch.Tensor,
+        valid_coarse: torch.Tensor,
+    ) -> torch.Tensor:
+        idx, d2 = knn_group(xyz_fine, xyz_coarse, 3, valid_coarse)
+        w = 1.0 / (d2.clamp_min(0) + 1e-8)
+        w = torch.where(torch.isfinite(d2), w, torch.zeros_like(w))
+        w = w / w.sum(-1, keepdim=True).clamp_min(1e-12)
+        interp = (index_points(feat_coarse, idx) * w.unsqueeze(-1)).sum(2)  # (B, N, C)
+        x = interp if feat_fine is None else torch.cat([feat_fine, interp], dim=-1)
+        return self.mlp(x.transpose(1, 2)).transpose(1, 2)
+
+
+class PointNet2Seg(nn.Module):
+    """Per-point features F3D (B, N, feature_dim) and logits O3D (B, N, classes).
+
+    levels: (npoint, k, mlp) per set-abstraction level; the decoder mirrors them."""
+
+    def __init__(
+        self,
+        in_channels: int,
+        classes: int = 2,
+        levels: Sequence[tuple[int, int, Sequence[int]]] = ((1024, 32, (32, 32, 64)), (256, 32, (64, 64, 128)),
+                                                              (64, 32, (128, 128, 256))),
+        feature_dim: int = 64,
+        radii: Sequence[float | None] | None = None,
+        dropout: float = 0.5,
+    ) -> None:
+        super().__init__()
+        self.in_channels = in_channels
+        radii = list(radii) if radii is not None else [None] * len(levels)
+        self.sa = nn.ModuleList()
+        chans = [in_channels]
+        c = in_channels
+        for (npoint, k, mlp), r in zip(levels, radii, strict=True):
+            sa = SetAbstraction(npoint, k, c, mlp, r)
+            self.sa.append(sa)
+            c = sa.out_channels
+            chans.append(c)
+        self.fp = nn.ModuleList()
+        for i in range(len(levels), 0, -1):
+            skip = chans[i - 1]
+            out = feature_dim if i == 1 else max(chans[i - 1], feature_dim)
+            fp = FeaturePropagation(c + skip, (max(c, out), out))
+            self.fp.append(fp)
+            c = out
+        self.feature_dim = c
+        self.head = nn.Sequential(nn.Dropout(dropout), nn.Linear(c, classes))
+
+    def forward(
+        self, xyz: torch.Tensor, features: torch.Tensor | None, valid: torch.Tensor
+    ) -> dict[str, torch.Tensor]:
+        levels = [(xyz, features, valid)]
+        for sa in self.sa:
+            x, f, v = levels[-1]
+            levels.append(sa(x, f, v))
+        x_c, f_c, v_c = levels[-1]
+        for j, fp in enumerate(self.fp):
+            x_f, f_f, v_f = levels[-2 - j]
+            f_c = fp(x_f, x_c, f_f, f_c, v_c)
+            x_c, v_c = x_f, v_f
+        f_c = f_c * valid.unsqueeze(-1)
+        return {"features": f_c, "logits": self.head(f_c)}

@@ -1,0 +1,32 @@
+"""Training and evaluation of the camera + LiDAR networks (needs the ``nn`` extra)."""
+
+from waterseg.train.data import AugmentConfig, CMFrames, prepare_frame, scaled_calibration
+from waterseg.train.loop import (
+    TRAIN_PRESETS,
+    TrainConfig,
+    class_weights,
+    cm_loss,
+    create_train_config,
+    evaluate_model,
+    load_checkpoint,
+    load_model,
+    save_model,
+    train,
+)
+
+__all__ = [
+    "TRAIN_PRESETS",
+    "AugmentConfig",
+    "CMFrames",
+    "TrainConfig",
+    "class_weights",
+    "cm_loss",
+    "create_train_config",
+    "evaluate_model",
+    "load_checkpoint",
+    "load_model",
+    "prepare_frame",
+    "save_model",
+    "scaled_calibration",
+    "train",
+]

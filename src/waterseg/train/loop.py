@@ -1,0 +1,413 @@
+"""Training and evaluation of the CM networks (CPU or GPU, single process or DDP through torchrun).
+
+Loss = w1 CE(O2D) + w2 CE(refined O2D) + w3 CE(O3D) + w4 CE(refined O3D) (class-weighted, ignore 255)
++ cen_l1 * sum |gamma| over the CEN channels designated sparse. Optimiser RAdam + Lookahead
+(pytorch-optimizer); learning rate warmed up linearly over ``warmup_epochs`` then multiplied by
+``lr_decay`` every ``lr_decay_every`` epochs. Every epoch: validation (2D and 3D KITTI-road metrics),
+a JSON line in ``log.jsonl``, ``last.pt`` and ``epoch_NNN.pt`` (model, optimiser, scheduler, RNG state,
+config) written atomically, ``best.pt`` when the refined 2D MaxF improves. ``resume=True`` continues
+from ``last.pt`` exactly (data order, augmentation and dropout are seeded per epoch). Checkpoints hold
+only tensors and plain containers, and are loaded with ``torch.load(weights_only=True)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from waterseg._version import __version__
+from waterseg.config import from_dict, to_dict
+from waterseg.errors import ConfigError, DataError
+from waterseg.io import atomic_write_bytes, atomic_write_text
+from waterseg.metrics import RoadCounts, road_metrics
+from waterseg.models.cm import CMModelConfig, CMNet
+from waterseg.train.data import AugmentConfig, CMFrames
+
+__all__ = [
+    "TRAIN_PRESETS",
+    "TrainConfig",
+    "class_weights",
+    "cm_loss",
+    "create_train_config",
+    "evaluate_model",
+    "load_checkpoint",
+    "load_model",
+    "save_model",
+    "train",
+]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    model: CMModelConfig = field(default_factory=CMModelConfig)
+    dataset: str = "kitti-object"  # layout of the train/ and val/ folders
+    size: tuple[int, int] = (320, 160)  # (width, height) the network sees
+    num_points: int = 4096
+    epochs: int = 10
+    batch_size: int = 4
+    lr: float = 0.01
+    warmup_epochs: float = 1.0
+    lr_decay: float = 0.9
+    lr_decay_every: int = 10
+    optimizer: str = "radam-lookahead"  # radam-lookahead, radam, adam, sgd
+    weight_decay: float = 1e-4
+    lookahead_k: int = 5
+    lookahead_alpha: float = 0.5
+    loss_weights: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)  # 2D, refined 2D, 3D, refined 3D
+    class_weights_2d: tuple[float, float] | None = None  # None: from the training set
+    class_weights_3d: tuple[float, float] | None = None
+    cen_l1: float = 1e-4
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    seed: int = 0
+    workers: int = 0
+    device: str = "auto"  # auto, cpu, cuda
+
+    def __post_init__(self) -> None:
+        if self.optimizer not in ("radam-lookahead", "radam", "adam", "sgd"):
+            raise ConfigError(f"unknown optimizer {self.optimizer!r}")
+        if self.epochs < 1 or self.batch_size < 1 or self.num_points < 16:
+            raise ConfigError("epochs >= 1, batch_size >= 1 and num_points >= 16 are required")
+
+
+_SMALL_POINTS = ((512, 16, (32, 32, 64)), (128, 16, (64, 64, 128)), (32, 16, (128, 128, 256)))
+_TINY_POINTS = ((128, 8, (16, 16, 32)), (32, 8, (32, 32, 64)), (8, 8, (64, 64, 64)))
+
+#: "cmws-paper": the paper's schedule (RAdam + Lookahead, lr 0.1 x 0.9 every 10 epochs, 64 epochs, batch 6)
+#: at 640x320 with 16k points; "cpu-small": a CPU-sized run; "cpu-tiny": seconds, for tests and smoke runs.
+TRAIN_PRESETS: dict[str, TrainConfig] = {
+    "cmws-paper": TrainConfig(size=(640, 320), num_points=16384, epochs=64, batch_size=6, lr=0.1, warmup_epochs=1.0),
+    "cpu-small": TrainConfig(
+        model=CMModelConfig(point_levels=_SMALL_POINTS, unet_widths=(24, 48, 96, 192), image_features=24, fusion_channels=24),
+        size=(320, 160), num_points=4096, epochs=12, batch_size=4, lr=0.01, lr_decay_every=4,
+    ),
+    "cpu-tiny": TrainConfig(
+        model=CMModelConfig(point_levels=_TINY_POINTS, unet_widths=(8, 16, 32), image_features=8, point_features=16,
+                            fusion_channels=8),
+        size=(96, 48), num_points=512, epochs=2, batch_size=2, lr=0.01,
+    ),
+}
+
+def create_train_config(preset: str = "cpu-small", arch: str | None = None, **overrides: Any) -> TrainConfig:
+    """A preset, optionally with another architecture (``cm-unet``, ``unet``, ...), and overrides;
+    ``model={...}`` / ``augment={...}`` dicts override nested fields."""
+    try:
+        cfg = TRAIN_PRESETS[preset]
+    except KeyError:
+        raise ConfigError(f"unknown training preset {preset!r}; choose one of {', '.join(TRAIN_PRESETS)}") from None
+    model_over = dict(overrides.pop("model", {}) or {})
+    if arch is not None:
+        from waterseg.models import MODELS
+
+        if arch not in MODELS:
+            raise ConfigError(f"unknown architecture {arch!r}; choose one of {', '.join(MODELS)}")
+        model_over = {**MODELS[arch], **model_over}
+    aug_over = overrides.pop("augment", None)
+    try:
+        model = dataclasses.replace(cfg.model, **model_over)
+        augment = dataclasses.replace(cfg.augment, **aug_over) if aug_over else cfg.augment
+        return dataclasses.replace(cfg, model=model, augment=augment, **overrides)
+    except TypeError as exc:
+        raise ConfigError(f"training config: {exc}") from None
+
+
+# -- loss --------------------------------------------------------------------------------------------
+
+
+def cm_loss(
+    out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], cfg: TrainConfig, model: nn.Module,
+    w2d: torch.Tensor | None = None, w3d: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, dict[str, float]]:
+    terms: dict[str, torch.Tensor] = {}
+    t2 = batch["target_2d"]
+    terms["2d"] = F.cross_entropy(out["logits_2d"], t2, weight=w2d, ignore_index=255)
+    terms["2d_refined"] = F.cross_entropy(out["logits_2d_refined"], t2, weight=w2d, ignore_index=255)
+    if "logits_3d" in out and "target_3d" in batch:
+        t3 = batch["target_3d"].reshape(-1)
+        if (t3 != 255).any():
+            terms["3d"] = F.cross_entropy(out["logits_3d"].reshape(-1, 2), t3, weight=w3d, ignore_index=255)
+            terms["3d_refined"] = F.cross_entropy(out["logits_3d_refined"].reshape(-1, 2), t3, weight=w3d, ignore_index=255)
+    weights = dict(zip(("2d", "2d_refined", "3d", "3d_refined"), cfg.loss_weights, strict=True))
+    total = sum(weights[k] * v for k, v in terms.items())
+    inner = model.module if hasattr(model, "module") else model
+    if cfg.cen_l1 > 0 and isinstance(inner, CMNet):
+        cens = inner.cen_modules()
+        if cens:
+            l1 = sum(c.l1_penalty() for c in cens)
+            terms["cen_l1"] = l1
+            total = total + cfg.cen_l1 * l1
+    assert isinstance(total, torch.Tensor)
+    return total, {k: float(v.detach()) for k, v in terms.items()}
+
+
+def class_weights(frames: CMFrames, key: str, limit: int = 200) -> tuple[float, float]:
+    """Inverse-log-frequency weights 1 / ln(1.02 + p_c) from up to ``limit`` training frames (ENet)."""
+    counts = np.zeros(2)
+    aug, frames.augment = frames.augment, None
+    try:
+        for i in range(min(len(frames), limit)):
+            t = frames[i].get(key)
+            if t is not None:
+                counts += np.bincount(t[t != 255].ravel(), minlength=2)[:2]
+    finally:
+        frames.augment = aug
+    if counts.sum() == 0:
+        return (1.0, 1.0)
+    p = counts / counts.sum()
+    w = 1.0 / np.log(1.02 + p)
+    return (float(w[0]), float(w[1]))
+
+
+# -- checkpoints -------------------------------------------------------------------------------------
+
+
+def _save(obj: dict[str, Any], path: Path) -> None:
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    """A checkpoint as saved by :func:`train` / :func:`save_model`; never unpickles arbitrary objects."""
+    p = Path(path)
+    if not p.is_file():
+        raise DataError("checkpoint not found", p)
+    try:
+        return dict(torch.load(p, map_location="cpu", weights_only=True))
+    except Exception as exc:
+        raise DataError(f"not a waterseg checkpoint (or an unsafe one): {type(exc).__name__}: {exc}", p) from None
+
+
+def save_model(model: CMNet, path: str | Path, meta: dict[str, Any] | None = None, half: bool = False) -> None:
+    """Weights + model config only (for inference / shipping); ``half`` stores float16 weights."""
+    state = {k: (v.half() if half and v.is_floating_point() else v) for k, v in model.state_dict().items()}
+    _save({"model": state, "model_config": json.dumps(to_dict(model.config)), "meta": json.dumps(meta or {}),
+           "waterseg_version": __version__}, Path(path))
+
+
+def load_model(path: str | Path, device: str = "cpu") -> tuple[CMNet, dict[str, Any]]:
+    ck = load_checkpoint(path)
+    try:
+        cfg = from_dict(CMModelConfig, json.loads(ck["model_config"]))
+        model = CMNet(cfg)
+        state = {k: v.float() if v.is_floating_point() else v for k, v in ck["model"].items()}
+        model.load_state_dict(state)
+    except (KeyError, RuntimeError, ValueError, TypeError) as exc:
+        raise DataError(f"checkpoint does not fit a CM model: {exc}", Path(path)) from None
+    model.to(device).eval()
+    meta = json.loads(ck.get("meta", "{}")) if isinstance(ck.get("meta"), str) else {}
+    return model, meta
+
+
+# -- training ----------------------------------------------------------------------------------------
+
+
+def _collate(items: list[dict[str, np.ndarray]]) -> dict[str, torch.Tensor]:
+    return {k: torch.from_numpy(np.stack([it[k] for it in items])) for k in items[0]}
+
+
+def _device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+def _optimizer(model: nn.Module, cfg: TrainConfig) -> torch.optim.Optimizer:
+    params = [p for p in model.parameters() if p.requires_grad]
+    if cfg.optimizer in ("radam-lookahead", "radam"):
+        from pytorch_optimizer import Lookahead, RAdam
+
+        base = RAdam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+        if cfg.optimizer == "radam":
+            return base
+        return Lookahead(base, k=cfg.lookahead_k, alpha=cfg.lookahead_alpha)
+    if cfg.optimizer == "adam":
+        return torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    return torch.optim.SGD(params, lr=cfg.lr, momentum=0.9, weight_decay=cfg.weight_decay)
+
+
+def _lr_lambda(cfg: TrainConfig, iters_per_epoch: int) -> Callable[[int], float]:
+    warm = max(int(cfg.warmup_epochs * iters_per_epoch), 0)
+
+    def f(it: int) -> float:
+        epoch = it // max(iters_per_epoch, 1)
+        decay = cfg.lr_decay ** (epoch // max(cfg.lr_decay_every, 1))
+        if warm and it < warm:
+            return decay * (0.1 + 0.9 * (it + 1) / warm)
+        return decay
+
+    return f
+
+
+@torch.no_grad()
+def evaluate_model(model: nn.Module, frames: CMFrames, batch_size: int = 4, device: torch.device | None = None) -> dict[str, Any]:
+    """KITTI-road metrics (%) of the 2D outputs (pixels) and 3D outputs (points) over ``frames``."""
+    device = device or torch.device("cpu")
+    model.eval()
+    counts = {k: RoadCounts() for k in ("2d", "2d_refined", "3d", "3d_refined")}
+    aug, frames.augment = frames.augment, None
+    try:
+        for start in range(0, len(frames), batch_size):
+            batch = _collate([frames[i] for i in range(start, min(start + batch_size, len(frames)))])
+            b = {k: v.to(device) for k, v in batch.items()}
+            out = model(b)
+            t2 = batch["target_2d"].numpy()
+            for key in ("2d", "2d_refined"):
+                prob = torch.softmax(out[f"logits_{key}"], 1)[:, 1].cpu().numpy()
+                valid = t2 != 255
+                counts[key].update(prob, t2 == 1, valid)
+            if "logits_3d" in out and "target_3d" in batch:
+                t3 = batch["target_3d"].numpy()
+                ok = t3 != 255
+                for key in ("3d", "3d_refined"):
+                    prob = torch.softmax(out[f"logits_{key}"], -1)[..., 1].cpu().numpy()
+                    counts[key].update(prob[ok], t3[ok] == 1)
+    finally:
+        frames.augment = aug
+    return {k: road_metrics(c).as_dict(percent=True) for k, c in counts.items() if c.positives + c.negatives}
+
+
+def _dist() -> tuple[int, int]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    return rank, world
+
+
+def train(
+    cfg: TrainConfig,
+    data: str | Path,
+    out: str | Path,
+    resume: bool = False,
+    progress: Callable[[str, int, int, dict[str, float]], None] | None = None,
+    val: str | Path | None = None,
+) -> dict[str, Any]:
+    """Train on ``data/train`` (or ``data`` itself), validate on ``data/val`` (or ``val``); returns the
+    last epoch's record. Under torchrun (WORLD_SIZE > 1) runs distributed: gloo on CPU, nccl on GPU."""
+    import torch.distributed as dist
+    from torch.utils.data import DataLoader, DistributedSampler, RandomSampler
+
+    data, out = Path(data), Path(out)
+    train_root = data / "train" if (data / "train").is_dir() else data
+    val_root = Path(val) if val is not None else (data / "val" if (data / "val").is_dir() else None)
+    rank, world = _dist()
+    device = _device(cfg.device)
+    if world > 1 and not dist.is_initialized():
+        if device.type == "cuda":
+            torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
+            device = torch.device("cuda", torch.cuda.current_device())
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+    torch.manual_seed(cfg.seed)
+    np.random.seed(cfg.seed)
+    train_frames = CMFrames(train_root, cfg.dataset, cfg.size, cfg.num_points, cfg.augment, cfg.seed)
+    val_frames = CMFrames(val_root, cfg.dataset, cfg.size, cfg.num_points, None, cfg.seed) if val_root else None
+    w2d = cfg.class_weights_2d or class_weights(train_frames, "target_2d")
+    w3d = cfg.class_weights_3d or class_weights(train_frames, "target_3d")
+    model: nn.Module = CMNet(cfg.model).to(device)
+    if world > 1:
+        model = nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+    opt = _optimizer(model, cfg)
+    per_rank = math.ceil(len(train_frames) / world)
+    iters = max(math.ceil(per_rank / cfg.batch_size), 1)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt.base_optimizer if hasattr(opt, "base_optimizer") else opt, _lr_lambda(cfg, iters))
+    out.mkdir(parents=True, exist_ok=True)
+    start_epoch = 0
+    best = -1.0
+    if resume and (out / "last.pt").is_file():
+        ck = load_checkpoint(out / "last.pt")
+        inner = model.module if hasattr(model, "module") else model
+        inner.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        sched.load_state_dict(ck["scheduler"])
+        torch.set_rng_state(ck["rng"])
+        start_epoch = int(ck["epoch"]) + 1
+        best = float(ck.get("best", -1.0))
+    if rank == 0:
+        atomic_write_text(out / "train_config.json", json.dumps(to_dict(cfg), indent=2))
+    wt2 = torch.tensor(w2d, dtype=torch.float32, device=device)
+    wt3 = torch.tensor(w3d, dtype=torch.float32, device=device)
+    record: dict[str, Any] = {}
+    log_path = out / "log.jsonl"
+    if rank == 0 and not resume:
+        atomic_write_text(log_path, "")
+    for epoch in range(start_epoch, cfg.epochs):
+        train_frames.epoch = epoch
+        gen = torch.Generator().manual_seed(cfg.seed * 1000 + epoch)
+        sampler: Any
+        if world > 1:
+            sampler = DistributedSampler(train_frames, num_replicas=world, rank=rank, shuffle=True, seed=cfg.seed)  # type: ignore[arg-type]
+            sampler.set_epoch(epoch)
+        else:
+            sampler = RandomSampler(train_frames, generator=gen)  # type: ignore[arg-type]
+        loader = DataLoader(train_frames, batch_size=cfg.batch_size, sampler=sampler, collate_fn=_collate,  # type: ignore[arg-type]
+                            num_workers=cfg.workers, drop_last=False)
+        model.train()
+        t0 = time.perf_counter()
+        sums: dict[str, float] = {}
+        seen = 0
+        for it, batch in enumerate(loader):
+            b = {k: v.to(device) for k, v in batch.items()}
+            outp = model(b)
+            loss, terms = cm_loss(outp, b, cfg, model, wt2, wt3)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            sched.step()
+            n = int(batch["image"].shape[0])
+            seen += n
+            for k, v in {"loss": float(loss.detach()), **terms}.items():
+                sums[k] = sums.get(k, 0.0) + v * n
+            if progress is not None and rank == 0:
+                progress("train", it + 1, len(loader), {"epoch": epoch, "loss": float(loss.detach())})
+        train_s = time.perf_counter() - t0
+        if world > 1:
+            dist.barrier()
+        if rank != 0:
+            continue
+        inner = model.module if hasattr(model, "module") else model
+        metrics = evaluate_model(inner, val_frames, cfg.batch_size, device) if val_frames is not None else {}
+        score = metrics.get("2d_refined", {}).get("MaxF", -1.0)
+        record = {
+            "epoch": epoch,
+            "lr": float(sched.get_last_lr()[0]),
+            "train": {k: v / max(seen, 1) for k, v in sums.items()},
+            "train_frames_per_s": seen * world / max(train_s, 1e-9),
+            "val": metrics,
+        }
+        with log_path.open("a", encoding="utf-8") as fh:
+            fh.write(json.dumps(record) + "\n")
+        is_best = score > best
+        best = max(best, score)
+        ck = {
+            "model": inner.state_dict(),
+            "optimizer": opt.state_dict(),
+            "scheduler": sched.state_dict(),
+            "rng": torch.get_rng_state(),
+            "epoch": epoch,
+            "best": best,
+            "model_config": json.dumps(to_dict(cfg.model)),
+            "train_config": json.dumps(to_dict(cfg)),
+            "meta": json.dumps({"epoch": epoch, "val": metrics, "class_weights_2d": w2d, "class_weights_3d": w3d}),
+            "waterseg_version": __version__,
+        }
+        _save(ck, out / f"epoch_{epoch:03d}.pt")
+        _save(ck, out / "last.pt")
+        if is_best:
+            _save(ck, out / "best.pt")
+        if progress is not None:
+            progress("epoch", epoch + 1, cfg.epochs, {"MaxF": score})
+    if world > 1:
+        dist.barrier()
+        dist.destroy_process_group()
+    return record
