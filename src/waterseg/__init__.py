@@ -27,6 +27,7 @@ __all__ = [
     "HorizonLine",
     "Label",
     "LidarCameraCalibration",
+    "LidarCameraWaterSegmenter",
     "Plane",
     "StereoCalibration",
     "StereoWaterSegmenter",
@@ -40,6 +41,10 @@ def __getattr__(name: str) -> object:  # the pipelines load lazily: `import wate
         from waterseg.stereo.pipeline import StereoWaterSegmenter
 
         return StereoWaterSegmenter
+    if name == "LidarCameraWaterSegmenter":
+        from waterseg.lidar.pipeline import LidarCameraWaterSegmenter
+
+        return LidarCameraWaterSegmenter
     if name == "FrameResult":
         from waterseg.results import FrameResult
 

@@ -45,6 +45,7 @@ class FrameResult:
     error: str | None = None
     index: int = 0
     id: str = ""
+    point_water_prob: np.ndarray | None = None  # (N,) per input LiDAR point (camera + LiDAR pipeline)
 
     @property
     def water(self) -> np.ndarray:
@@ -82,6 +83,9 @@ class FrameResult:
         rec["water_fraction"] = round(float(np.mean(self.labels == Label.WATER)), 6)
         rec["obstacles"] = [o.as_dict() for o in self.obstacles]
         rec["timings_ms"] = {k: round(v * 1000, 3) for k, v in self.timings.items()}
+        if self.point_water_prob is not None:
+            pp = self.point_water_prob[np.isfinite(self.point_water_prob)]
+            rec["points"] = {"scored": int(pp.size), "water": int(np.count_nonzero(pp >= 0.5))}
         if self.error:
             rec["error"] = self.error
         return rec

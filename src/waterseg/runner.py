@@ -44,11 +44,34 @@ from waterseg.io import atomic_write_text, read_image, write_image
 from waterseg.results import FrameResult
 from waterseg.types import Attitude, StereoCalibration
 
-__all__ = ["LAYOUTS", "FrameRef", "detect_layout", "run_stereo", "stereo_frames"]
+__all__ = [
+    "LAYOUTS",
+    "LIDAR_LAYOUTS",
+    "FrameData",
+    "FrameRef",
+    "detect_layout",
+    "lidar_frames",
+    "run_lidar",
+    "run_sequence",
+    "run_stereo",
+    "stereo_frames",
+]
 
 LAYOUTS = ("auto", "modd2", "sim", "stereo-folder", "bag")
 _IMAGE = re.compile(r".*\.(png|jpg|jpeg|bmp|tif|tiff)$", re.IGNORECASE)
 _BAG_SUFFIXES = (".bag", ".mcap", ".db3")
+
+
+@dataclass
+class FrameData:
+    """What a pipeline needs of one frame: the (left) image and, per pipeline, the right image or the
+    LiDAR points (N, 4), the calibration and an optional IMU attitude."""
+
+    image: np.ndarray
+    right: np.ndarray | None = None
+    points: np.ndarray | None = None
+    calibration: Any = None
+    imu: Attitude | None = None
 
 
 @dataclass
@@ -59,7 +82,7 @@ class FrameRef:
     sequence: str
     stem: str
     index: int
-    load: Callable[[], tuple[np.ndarray, np.ndarray, StereoCalibration | None, Attitude | None]]
+    load: Callable[[], FrameData]
 
 
 def detect_layout(path: Path) -> str:
@@ -102,12 +125,16 @@ def _dataset_frames(name: str, root: Path, calib: StereoCalibration | None) -> I
     for rec in ds.records:
         stem = Path(rec.image).stem if rec.image is not None else rec.id
 
-        def load(rec: Any = rec) -> tuple[np.ndarray, np.ndarray, StereoCalibration | None, Attitude | None]:
+        def load(rec: Any = rec) -> FrameData:
             sample = ds.load(rec)
             if sample.right is None:
                 raise DataError(f"frame {rec.id} has no right image", rec.image)
             cal = calib if calib is not None else sample.calibration
-            return sample.image, sample.right, cal if isinstance(cal, StereoCalibration) else None, None
+            return FrameData(
+                sample.image,
+                right=sample.right,
+                calibration=cal if isinstance(cal, StereoCalibration) else None,
+            )
 
         yield FrameRef(rec.id, rec.sequence, stem, rec.index, load)
 
@@ -128,10 +155,8 @@ def _folder_frames(root: Path, calib: StereoCalibration | None) -> Iterator[Fram
         raise ConfigError(f"{root}: no calibration found beside left/ and right/; pass --calib FILE")
     for i, (lp, rp) in enumerate(zip(lefts, rights, strict=True)):
 
-        def load(
-            lp: Path = lp, rp: Path = rp
-        ) -> tuple[np.ndarray, np.ndarray, StereoCalibration | None, None]:
-            return read_image(lp), read_image(rp), calib, None
+        def load(lp: Path = lp, rp: Path = rp) -> FrameData:
+            return FrameData(read_image(lp), right=read_image(rp), calibration=calib)
 
         yield FrameRef(lp.stem, "", lp.stem, i, load)
 
@@ -160,12 +185,16 @@ def _bag_frames(
     for i, frame in enumerate(read_bag(path, left, right, left_info=li, right_info=ri)):
         stem = f"{i:06d}"
 
-        def load(frame: Any = frame) -> tuple[np.ndarray, np.ndarray, StereoCalibration | None, None]:
+        def load(frame: Any = frame) -> FrameData:
             if frame.right is None:
                 raise DataError(
                     f"bag frame at {frame.timestamp_ns} ns has no right image within the tolerance", path
                 )
-            return frame.left, frame.right, calib if calib is not None else frame.stereo_calibration, None
+            return FrameData(
+                frame.left,
+                right=frame.right,
+                calibration=calib if calib is not None else frame.stereo_calibration,
+            )
 
         yield FrameRef(stem, path.stem, stem, i, load)
 
@@ -237,33 +266,181 @@ def run_stereo(
     layout: str = "auto",
     calib: str | Path | None = None,
     topics: dict[str, str | None] | None = None,
+    variants: bool = False,
+    **options: Any,
+) -> dict[str, Any]:
+    """Run the stereo pipeline over ``input`` and write everything to ``out``; returns the summary.
+    Options: mask_format, method, overlays, bev, video, resume, warmup, max_frames, progress."""
+    import dataclasses
+
+    from waterseg.stereo.pipeline import StereoPipelineConfig, StereoWaterSegmenter
+
+    cfg: StereoPipelineConfig = config or StereoPipelineConfig()
+    if variants and not cfg.variants:
+        cfg = dataclasses.replace(cfg, variants=True)
+    layout, frames = stereo_frames(input, layout, calib, topics)
+
+    def make(cal: Any) -> Any:
+        if not isinstance(cal, StereoCalibration):
+            raise ConfigError("no stereo calibration for this frame (pass --calib FILE)")
+        return StereoWaterSegmenter(cal, cfg)
+
+    def step(seg: Any, data: FrameData, id: str) -> FrameResult:
+        if data.right is None:
+            raise DataError(f"frame {id} has no right image")
+        return seg.step(data.image, data.right, data.imu, id)
+
+    return run_sequence(frames, make, step, out, cfg, layout, Path(input), **options)
+
+
+LIDAR_LAYOUTS = ("auto", "kitti-object", "kitti-raw", "bag")
+
+
+def _load_lidar_calibration(path: Path) -> Any:
+    from waterseg.calibration import load_lidar_camera
+
+    return load_lidar_camera(path)
+
+
+def lidar_frames(
+    path: str | Path,
+    layout: str = "auto",
+    calib: str | Path | None = None,
+    topics: dict[str, str | None] | None = None,
+) -> tuple[str, Iterator[FrameRef]]:
+    """(layout, frames) of a camera + LiDAR input: KITTI object (and the simulator's kitti layout), a KITTI
+    raw drive, or a bag with an image and a PointCloud2 topic (``calib`` then required)."""
+    path = Path(path)
+    if layout not in LIDAR_LAYOUTS:
+        raise ConfigError(f"unknown layout {layout!r}; choose one of {', '.join(LIDAR_LAYOUTS)}")
+    if layout == "auto":
+        if (path.is_file() and path.suffix.lower() in _BAG_SUFFIXES) or (path / "metadata.yaml").is_file():
+            layout = "bag"
+        elif (path / "image_02").is_dir() and (path / "velodyne_points").is_dir():
+            layout = "kitti-raw"
+        elif path.is_dir() and ((path / "image_2").is_dir() or (path / "training" / "image_2").is_dir()):
+            layout = "kitti-object"
+        elif not path.exists():
+            raise DataError("input not found", path)
+        else:
+            raise DataError(
+                "cannot tell the input's layout (KITTI object / raw or a ROS bag); pass --layout", path
+            )
+    cal = _load_lidar_calibration(Path(calib)) if calib is not None else None
+    if layout == "bag":
+        if cal is None:
+            raise ConfigError(f"{path}: a bag needs --calib (the LiDAR-to-camera calibration)")
+        return layout, _bag_lidar_frames(path, cal, topics or {})
+    from waterseg.data import open_dataset
+
+    ds = open_dataset(layout, path)
+
+    def gen() -> Iterator[FrameRef]:
+        for rec in ds.records:
+            stem = Path(rec.image).stem if rec.image is not None else rec.id
+
+            def load(rec: Any = rec) -> FrameData:
+                sample = ds.load(rec)
+                if sample.points is None:
+                    raise DataError(f"frame {rec.id} has no LiDAR scan", rec.image)
+                c = (
+                    cal.with_image_size((sample.image.shape[1], sample.image.shape[0]))
+                    if cal
+                    else sample.lidar_calibration
+                )
+                return FrameData(sample.image, points=sample.points, calibration=c)
+
+            yield FrameRef(rec.id, rec.sequence, stem, rec.index, load)
+
+    return layout, gen()
+
+
+def _bag_lidar_frames(path: Path, calib: Any, topics: dict[str, str | None]) -> Iterator[FrameRef]:
+    from waterseg.data.rosbag import bag_topics, read_bag
+
+    found = bag_topics(path)
+    images = [t for t, ty in found.items() if ty.endswith(("/Image", "/CompressedImage"))]
+    clouds = [t for t, ty in found.items() if ty.endswith("/PointCloud2")]
+    image = topics.get("left") or (images[0] if len(images) == 1 else None)
+    cloud = topics.get("points") or (clouds[0] if len(clouds) == 1 else None)
+    if image is None or cloud is None:
+        raise ConfigError(f"{path}: pass --image-topic and --points-topic (images {images}, clouds {clouds})")
+    for i, frame in enumerate(read_bag(path, image, points=cloud)):
+        stem = f"{i:06d}"
+
+        def load(frame: Any = frame) -> FrameData:
+            if frame.points is None:
+                raise DataError(
+                    f"bag frame at {frame.timestamp_ns} ns has no point cloud within the tolerance", path
+                )
+            c = calib.with_image_size((frame.left.shape[1], frame.left.shape[0]))
+            return FrameData(frame.left, points=frame.points, calibration=c)
+
+        yield FrameRef(stem, path.stem, stem, i, load)
+
+
+def run_lidar(
+    input: str | Path,
+    out: str | Path,
+    checkpoint: str | Path,
+    *,
+    layout: str = "auto",
+    calib: str | Path | None = None,
+    topics: dict[str, str | None] | None = None,
+    device: str = "cpu",
+    **options: Any,
+) -> dict[str, Any]:
+    """The camera + LiDAR network over ``input``: the same outputs as :func:`run_stereo` (no bird's-eye
+    view: there is no water plane)."""
+    from waterseg.lidar import LidarCameraWaterSegmenter
+
+    layout, frames = lidar_frames(input, layout, calib, topics)
+    info = {"checkpoint": str(checkpoint), "device": device}
+
+    def make(cal: Any) -> Any:
+        if cal is None:
+            raise ConfigError("no LiDAR-to-camera calibration for this frame (pass --calib FILE)")
+        return LidarCameraWaterSegmenter(checkpoint, cal, device=device)
+
+    def step(seg: Any, data: FrameData, id: str) -> FrameResult:
+        if data.points is None:
+            raise DataError(f"frame {id} has no LiDAR points")
+        return seg.step(data.image, data.points, id)
+
+    options.setdefault("bev", False)
+    return run_sequence(frames, make, step, out, info, layout, Path(input), **options)
+
+
+def run_sequence(
+    frames: Any,
+    make: Callable[[Any], Any],
+    step: Callable[[Any, FrameData, str], FrameResult],
+    out: str | Path,
+    cfg: Any,
+    layout: str,
+    input: Path,
+    *,
     mask_format: str = "ids",
     method: str = "waterseg",
     overlays: bool = True,
     bev: bool = True,
     video: str = "mp4",
-    variants: bool = False,
     resume: bool = False,
     warmup: int = 10,
     max_frames: int | None = None,
     progress: Callable[[FrameRef, FrameResult], None] | None = None,
 ) -> dict[str, Any]:
-    """Run the stereo pipeline over ``input`` and write everything to ``out``; returns the summary."""
-    import dataclasses
-
-    from waterseg.stereo.pipeline import StereoPipelineConfig, StereoWaterSegmenter
+    """The loop every ``waterseg run`` shares: frames -> ``step(make(calibration), data, id)`` -> sinks.
+    ``make`` builds a pipeline for a calibration (again when the calibration changes); a pipeline with
+    ``reset()`` is reset at each new sequence."""
     from waterseg.viz import render_bev, render_result, write_video
 
-    cfg: StereoPipelineConfig = config or StereoPipelineConfig()
     if mask_format not in ("ids", "mods", "lars"):
         raise ConfigError(f"unknown mask format {mask_format!r} (ids, mods or lars)")
     if video not in ("mp4", "gif", "none"):
         raise ConfigError(f"unknown video format {video!r} (mp4, gif or none)")
-    if variants and not cfg.variants:
-        cfg = dataclasses.replace(cfg, variants=True)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    layout, frames = stereo_frames(input, layout, calib, topics)
     log_path = out / "frames.jsonl"
     previous = _read_log(log_path) if resume else []
     done = {
@@ -275,8 +452,8 @@ def run_stereo(
     kept = [r for r in previous if r.get("id") in done]
     atomic_write_text(log_path, "".join(json.dumps(r) + "\n" for r in kept))
     atomic_write_text(out / "config.yaml", dump_yaml(cfg))
-    seg: StereoWaterSegmenter | None = None
-    seg_calib: StereoCalibration | None = None
+    seg: Any = None
+    seg_calib: Any = None
     sequence: str | None = None
     history: list[FrameRef] = []
     records: list[dict[str, Any]] = list(kept)
@@ -290,15 +467,22 @@ def run_stereo(
             if ref.sequence != sequence:
                 sequence = ref.sequence
                 history = []
-                if seg is not None:
+                if seg is not None and hasattr(seg, "reset"):
                     seg.reset()
             if ref.id in done:
                 history.append(ref)
                 continue
             try:
-                left, right, cal, imu = ref.load()
-                if cal is None:
-                    raise ConfigError(f"frame {ref.id}: no stereo calibration (pass --calib FILE)")
+                data = ref.load()
+                if seg is None or data.calibration != seg_calib:
+                    seg = make(data.calibration)
+                    seg_calib = data.calibration
+                    if resume and history:  # rebuild the temporal state from the frames before this one
+                        for old in history[-warmup:]:
+                            try:
+                                step(seg, old.load(), old.id)
+                            except (WatersegError, ValueError, OSError):
+                                continue
             except (DataError, OSError) as exc:
                 rec = {
                     "id": ref.id,
@@ -313,25 +497,14 @@ def run_stereo(
                 records.append(rec)
                 history.append(ref)
                 continue
-            if seg is None or cal != seg_calib:
-                seg = StereoWaterSegmenter(cal, cfg)
-                seg_calib = cal
-                if resume and history:  # rebuild the tracker state from the frames before this one
-                    for old in history[-warmup:]:
-                        try:
-                            l0, r0, _, i0 = old.load()
-                            seg.step(l0, r0, i0, old.id)
-                        except (WatersegError, ValueError, OSError):
-                            continue
             t0 = time.perf_counter()
             try:
-                result = seg.step(left, right, imu, ref.id)
+                result = step(seg, data, ref.id)
             except (WatersegError, ValueError) as exc:
                 result = FrameResult.failed(
-                    left.shape[:2], "failed", f"{type(exc).__name__}: {exc}", ref.index, ref.id
+                    data.image.shape[:2], "failed", f"{type(exc).__name__}: {exc}", ref.index, ref.id
                 )
-            total = time.perf_counter() - t0
-            result.timings["total"] = total
+            result.timings["total"] = time.perf_counter() - t0
             result.index = ref.index
             rec = result.log_record() | {"sequence": ref.sequence, "stem": ref.stem}
             mask_path = _mask_path(out, ref, mask_format, method)
@@ -339,19 +512,18 @@ def run_stereo(
             rec["mask"] = str(mask_path.relative_to(out))
             if overlays:
                 p = out / "overlays" / _rel(ref.sequence, ref.stem, ".jpg")
-                write_image(p, render_result(left, result), jpeg_quality=90)
+                write_image(p, render_result(data.image, result), jpeg_quality=90)
                 overlay_files.append(str(p.relative_to(out)))
                 rec["overlay"] = overlay_files[-1]
             if bev and result.bev is not None:
                 p = out / "bev" / _rel(ref.sequence, ref.stem, ".png")
                 write_image(p, render_bev(result.bev))
                 rec["bev"] = str(p.relative_to(out))
-            if cfg.variants:
-                for name, mask in result.variants.items():
-                    lab = result.labels.copy()
-                    lab[lab == Label.WATER] = Label.OBSTACLE
-                    lab[mask] = Label.WATER
-                    _write_mask(out / "variants" / name / _rel(ref.sequence, ref.stem, ".png"), lab, "ids")
+            for name, mask in result.variants.items():
+                lab = result.labels.copy()
+                lab[lab == Label.WATER] = Label.OBSTACLE
+                lab[mask] = Label.WATER
+                _write_mask(out / "variants" / name / _rel(ref.sequence, ref.stem, ".png"), lab, "ids")
             log.write(json.dumps(rec) + "\n")
             log.flush()
             records.append(rec)
@@ -360,7 +532,7 @@ def run_stereo(
             if progress is not None:
                 progress(ref, result)
     wall = time.perf_counter() - t_start
-    summary = _summary(records, cfg, layout, Path(input), out, wall, processed)
+    summary = _summary(records, cfg, layout, input, out, wall, processed)
     if video != "none" and overlay_files:
         vpath = out / f"video.{video}"
         try:
@@ -379,7 +551,7 @@ def _ref_of(rec: dict[str, Any]) -> FrameRef:
     )
 
 
-def _no_load() -> tuple[np.ndarray, np.ndarray, StereoCalibration | None, Attitude | None]:
+def _no_load() -> FrameData:
     raise DataError("a frame rebuilt from the log has no images")
 
 

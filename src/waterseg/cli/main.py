@@ -26,6 +26,8 @@ app = typer.Typer(
 )
 calib_app = typer.Typer(help="Inspect and convert calibration files.", no_args_is_help=True)
 app.add_typer(calib_app, name="calib")
+train_app = typer.Typer(help="Train the camera + LiDAR networks (needs the nn extra).", no_args_is_help=True)
+app.add_typer(train_app, name="train")
 run_app = typer.Typer(
     help="Run a pipeline over a sequence and write masks, logs, pictures.", no_args_is_help=True
 )
@@ -402,6 +404,138 @@ def run_stereo_cmd(
         err_console.print(
             f"[yellow]warning:[/] {len(summary['failed_frames'])} frames failed; see {out / 'frames.jsonl'}"
         )
+
+
+@run_app.command("lidar")
+@handle_errors
+def run_lidar_cmd(
+    input: Annotated[
+        Path,
+        typer.Option(
+            "--input", help="KITTI object / raw layout (or the simulator's kitti layout), or a ROS bag."
+        ),
+    ],
+    out: Annotated[Path, typer.Option("--out", help="Output folder.")],
+    checkpoint: Annotated[
+        Path, typer.Option("--checkpoint", help="A checkpoint from `waterseg train cm` (or an export).")
+    ],
+    calib: Annotated[
+        Path | None, typer.Option("--calib", help="LiDAR-to-camera calibration (default: the layout's).")
+    ] = None,
+    layout: Annotated[str, typer.Option("--layout", help="auto, kitti-object, kitti-raw or bag.")] = "auto",
+    device: Annotated[str, typer.Option("--device", help="cpu, cuda, cuda:0, ...")] = "cpu",
+    mask_format: Annotated[
+        str, typer.Option("--mask-format", help="ids (waterseg eval), mods or lars.")
+    ] = "ids",
+    video: Annotated[str, typer.Option("--video", help="mp4, gif or none.")] = "mp4",
+    no_overlays: Annotated[
+        bool, typer.Option("--no-overlays", help="Skip overlay pictures (and the video).")
+    ] = False,
+    resume: Annotated[
+        bool, typer.Option("--resume", help="Continue an interrupted run in the same --out.")
+    ] = False,
+    max_frames: Annotated[
+        int | None, typer.Option("--max-frames", min=1, help="Stop after this many frames.")
+    ] = None,
+    image_topic: Annotated[str | None, typer.Option("--image-topic", help="Bag: image topic.")] = None,
+    points_topic: Annotated[
+        str | None, typer.Option("--points-topic", help="Bag: PointCloud2 topic.")
+    ] = None,
+) -> None:
+    """The camera + LiDAR network over a sequence: masks, per-frame log, overlays, video, summary."""
+    from waterseg.runner import run_lidar
+
+    with _progress_bar("run lidar", None) as bar:
+        task = bar.add_task("", total=max_frames, status="")
+
+        def step(ref: Any, result: Any) -> None:
+            bar.update(
+                task, advance=1, status=f"{result.status} {1000 * result.timings.get('total', 0):.0f} ms"
+            )
+
+        summary = run_lidar(
+            input,
+            out,
+            checkpoint,
+            layout=layout,
+            calib=calib,
+            device=device,
+            topics={"left": image_topic, "points": points_topic},
+            mask_format=mask_format,
+            overlays=not no_overlays,
+            video="none" if no_overlays else video,
+            resume=resume,
+            max_frames=max_frames,
+            progress=step,
+        )
+    fps = summary["frames_per_second"]
+    console.print(
+        f"{summary['frames']} frames ({summary['layout']}) -> {out}: "
+        + ", ".join(f"{k} {v}" for k, v in summary["statuses"].items())
+        + (f"; {fps:.1f} frames/s" if fps else "")
+    )
+
+
+@train_app.command("cm")
+@handle_errors
+def train_cm_cmd(
+    data: Annotated[
+        Path, typer.Option("--data", help="Folder with train/ and val/ (kitti layout with LiDAR labels).")
+    ],
+    out: Annotated[Path, typer.Option("--out", help="Output folder (checkpoints, log.jsonl).")],
+    preset: Annotated[str, typer.Option("--preset", help="cmws-paper, cpu-small or cpu-tiny.")] = "cpu-small",
+    arch: Annotated[
+        str | None,
+        typer.Option("--arch", help="cm-unet, cm-fcn, cm-deeplabv3plus, unet, fcn, deeplabv3plus, ..."),
+    ] = None,
+    epochs: Annotated[
+        int | None, typer.Option("--epochs", min=1, help="Override the preset's epochs.")
+    ] = None,
+    batch_size: Annotated[
+        int | None, typer.Option("--batch-size", min=1, help="Override the batch size.")
+    ] = None,
+    lr: Annotated[float | None, typer.Option("--lr", help="Override the learning rate.")] = None,
+    seed: Annotated[int | None, typer.Option("--seed", help="Random seed.")] = None,
+    device: Annotated[str, typer.Option("--device", help="auto, cpu or cuda.")] = "auto",
+    workers: Annotated[int, typer.Option("--workers", min=0, help="DataLoader workers.")] = 0,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue from OUT/last.pt.")] = False,
+    export: Annotated[
+        Path | None, typer.Option("--export", help="Also write the best model, weights only, here.")
+    ] = None,
+) -> None:
+    """Train a CM network (or its image-only twin). Under torchrun it trains distributed (gloo / nccl)."""
+    from waterseg.train import create_train_config, load_model, save_model, train
+
+    over: dict[str, Any] = {"device": device, "workers": workers}
+    for k, v in (("epochs", epochs), ("batch_size", batch_size), ("lr", lr), ("seed", seed)):
+        if v is not None:
+            over[k] = v
+    cfg = create_train_config(preset, arch, **over)
+    with _progress_bar("train cm", None) as bar:
+        task = bar.add_task("", total=None, status="")
+
+        def prog(stage: str, i: int, n: int, info: dict[str, float]) -> None:
+            if stage == "train":
+                bar.update(
+                    task,
+                    completed=i,
+                    total=n,
+                    status=f"epoch {int(info['epoch']) + 1}/{cfg.epochs} loss {info['loss']:.3f}",
+                )
+            else:
+                bar.console.print(f"epoch {i}/{n}: val MaxF (refined 2D) {info['MaxF']:.2f}")
+
+        rec = train(cfg, data, out, resume=resume, progress=prog)
+    if export is not None and (out / "best.pt").is_file():
+        model, meta = load_model(out / "best.pt")
+        save_model(
+            model, export, {"train_config": {"size": list(cfg.size), "num_points": cfg.num_points}, **meta}
+        )
+        console.print(f"exported {export}")
+    val = rec.get("val", {})
+    if val:
+        console.print("val: " + ", ".join(f"{k} MaxF {v['MaxF']:.2f}" for k, v in val.items()))
+    console.print(f"checkpoints in {out}")
 
 
 @app.command()

@@ -19,16 +19,16 @@ except ImportError:  # pragma: no cover - exercised without the extra
     raise DependencyError("torch", "nn", "The camera + LiDAR networks") from None
 
 from waterseg.models.cm import CMModelConfig, CMNet
-from waterseg.models.fusion import IMAGE_FUSIONS, PREDICTION_FUSIONS, CBAM, CENFusion
+from waterseg.models.fusion import CBAM, IMAGE_FUSIONS, PREDICTION_FUSIONS, CENFusion
 from waterseg.models.nets2d import NETS_2D, create_net2d
 from waterseg.models.pointnet2 import PointNet2Seg, farthest_point_sample, knn_group
 
 __all__ = [
+    "CBAM",
     "IMAGE_FUSIONS",
     "MODELS",
     "NETS_2D",
     "PREDICTION_FUSIONS",
-    "CBAM",
     "CENFusion",
     "CMModelConfig",
     "CMNet",

@@ -63,7 +63,9 @@ class CMModelConfig:
         if self.net2d not in NETS_2D:
             raise ConfigError(f"unknown 2D network {self.net2d!r}; choose one of {', '.join(NETS_2D)}")
         if self.image_fusion not in IMAGE_FUSIONS:
-            raise ConfigError(f"unknown image-wise fusion {self.image_fusion!r}; choose one of {', '.join(IMAGE_FUSIONS)}")
+            raise ConfigError(
+                f"unknown image-wise fusion {self.image_fusion!r}; choose one of {', '.join(IMAGE_FUSIONS)}"
+            )
         if self.prediction_fusion not in PREDICTION_FUSIONS:
             raise ConfigError(
                 f"unknown prediction fusion {self.prediction_fusion!r}; choose one of {', '.join(PREDICTION_FUSIONS)}"
@@ -72,8 +74,12 @@ class CMModelConfig:
 
 def _stem(cin: int, cout: int) -> nn.Sequential:
     return nn.Sequential(
-        nn.Conv2d(cin, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(True),
-        nn.Conv2d(cout, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(True),
+        nn.Conv2d(cin, cout, 3, padding=1, bias=False),
+        nn.BatchNorm2d(cout),
+        nn.ReLU(True),
+        nn.Conv2d(cout, cout, 3, padding=1, bias=False),
+        nn.BatchNorm2d(cout),
+        nn.ReLU(True),
     )
 
 
@@ -87,15 +93,23 @@ class CMNet(nn.Module):
             self.net2d = create_net2d(cfg.net2d, 3, k, cfg.encoder_name, cfg.encoder_weights, cfg.unet_widths)
             return
         self.image_net = _stem(3, cfg.image_features)
-        point_in = 1 + (cfg.image_features if cfg.image_to_points else 0)  # intensity (+ F2D); xyz is separate
+        point_in = 1 + (
+            cfg.image_features if cfg.image_to_points else 0
+        )  # intensity (+ F2D); xyz is separate
         self.points = PointNet2Seg(point_in, k, cfg.point_levels, cfg.point_features)
         net_in = cfg.image_features
         if cfg.points_to_image:
             self.fusion = create_image_fusion(
-                cfg.image_fusion, cfg.image_features, self.points.feature_dim + 1, cfg.fusion_channels, cfg.cen_threshold
+                cfg.image_fusion,
+                cfg.image_features,
+                self.points.feature_dim + 1,
+                cfg.fusion_channels,
+                cfg.cen_threshold,
             )
             net_in = cfg.fusion_channels
-        self.net2d = create_net2d(cfg.net2d, net_in, k, cfg.encoder_name, cfg.encoder_weights, cfg.unet_widths)
+        self.net2d = create_net2d(
+            cfg.net2d, net_in, k, cfg.encoder_name, cfg.encoder_weights, cfg.unet_widths
+        )
         if cfg.refine_2d:
             self.refine2d = UncertaintyFusion2D(k, rule=cfg.prediction_fusion)
         if cfg.refine_3d:
@@ -140,4 +154,3 @@ class CMNet(nn.Module):
         else:
             out["logits_3d_refined"] = o3d
         return out
-

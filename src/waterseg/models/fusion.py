@@ -13,14 +13,16 @@ Prediction fusion (uncertainty-aware): refined 2D = domain weight (2) x spatial 
 
 from __future__ import annotations
 
+import itertools
+
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 __all__ = [
+    "CBAM",
     "IMAGE_FUSIONS",
     "PREDICTION_FUSIONS",
-    "CBAM",
     "CENFusion",
     "UncertaintyFusion2D",
     "UncertaintyFusion3D",
@@ -29,7 +31,9 @@ __all__ = [
 
 
 def _conv_bn(cin: int, cout: int, k: int = 3) -> nn.Sequential:
-    return nn.Sequential(nn.Conv2d(cin, cout, k, padding=k // 2, bias=False), nn.BatchNorm2d(cout), nn.ReLU(True))
+    return nn.Sequential(
+        nn.Conv2d(cin, cout, k, padding=k // 2, bias=False), nn.BatchNorm2d(cout), nn.ReLU(True)
+    )
 
 
 class _Align(nn.Module):
@@ -63,7 +67,9 @@ class CBAM(nn.Module):
     def __init__(self, channels: int, reduction: int = 8) -> None:
         super().__init__()
         hidden = max(channels // reduction, 4)
-        self.mlp = nn.Sequential(nn.Conv2d(channels, hidden, 1), nn.ReLU(True), nn.Conv2d(hidden, channels, 1))
+        self.mlp = nn.Sequential(
+            nn.Conv2d(channels, hidden, 1), nn.ReLU(True), nn.Conv2d(hidden, channels, 1)
+        )
         self.spatial = nn.Conv2d(2, 1, 7, padding=3)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -89,17 +95,28 @@ class CENFusion(nn.Module):
 
     def __init__(self, c2: int, c3: int, out: int, threshold: float = 2e-2) -> None:
         super().__init__()
-        self.conv = nn.ModuleList([nn.Conv2d(c2, out, 3, padding=1, bias=False), nn.Conv2d(c3, out, 3, padding=1, bias=False)])
+        self.conv = nn.ModuleList(
+            [nn.Conv2d(c2, out, 3, padding=1, bias=False), nn.Conv2d(c3, out, 3, padding=1, bias=False)]
+        )
         self.bn = nn.ModuleList([nn.BatchNorm2d(out), nn.BatchNorm2d(out)])
         self.threshold = threshold
         self.out_channels = out
         half = out // 2
         # the channels whose gammas get the L1 penalty: the first half of the image's, the second of LiDAR's
-        self.register_buffer("sparse_mask", torch.stack([torch.arange(out) < half, torch.arange(out) >= half]), persistent=False)
+        self.register_buffer(
+            "sparse_mask",
+            torch.stack([torch.arange(out) < half, torch.arange(out) >= half]),
+            persistent=False,
+        )
+
+    def _gamma(self, m: int) -> torch.Tensor:
+        bn = self.bn[m]
+        assert isinstance(bn, nn.BatchNorm2d)
+        return bn.weight
 
     def exchange_masks(self) -> tuple[torch.Tensor, torch.Tensor]:
         """(out,) bool per modality: channels that take the other modality's channel."""
-        return self.bn[0].weight.abs() < self.threshold, self.bn[1].weight.abs() < self.threshold
+        return self._gamma(0).abs() < self.threshold, self._gamma(1).abs() < self.threshold
 
     def forward(self, x2: torch.Tensor, x3: torch.Tensor) -> torch.Tensor:
         y2 = self.bn[0](self.conv[0](x2))
@@ -110,8 +127,8 @@ class CENFusion(nn.Module):
         return F.relu(e2) + F.relu(e3)
 
     def l1_penalty(self) -> torch.Tensor:
-        mask = self.sparse_mask
-        return self.bn[0].weight.abs()[mask[0]].sum() + self.bn[1].weight.abs()[mask[1]].sum()
+        mask: torch.Tensor = self.sparse_mask  # type: ignore[assignment]
+        return self._gamma(0).abs()[mask[0]].sum() + self._gamma(1).abs()[mask[1]].sum()
 
 
 IMAGE_FUSIONS = ("max", "sum", "concat", "cbam", "cen")
@@ -151,7 +168,10 @@ class UncertaintyFusion2D(nn.Module):
         self.rule = rule
         self.domain = nn.Parameter(torch.zeros(2))
         self.spatial = nn.Sequential(
-            nn.Conv2d(2 * classes + 1, hidden, 3, padding=1), nn.BatchNorm2d(hidden), nn.ReLU(True), nn.Conv2d(hidden, 2, 1)
+            nn.Conv2d(2 * classes + 1, hidden, 3, padding=1),
+            nn.BatchNorm2d(hidden),
+            nn.ReLU(True),
+            nn.Conv2d(hidden, 2, 1),
         )
 
     def forward(self, o2d: torch.Tensor, o3d: torch.Tensor, occupancy: torch.Tensor) -> torch.Tensor:
@@ -172,7 +192,7 @@ class UncertaintyFusion3D(nn.Module):
         self.rule = rule
         dims = [2 * classes, 64, 128, 64]
         layers: list[nn.Module] = []
-        for a, b in zip(dims[:-1], dims[1:], strict=True):
+        for a, b in itertools.pairwise(dims):
             layers += [nn.Linear(a, b), nn.BatchNorm1d(b), nn.ReLU(True), nn.Dropout(dropout)]
         layers.append(nn.Linear(64, 2))
         self.mlp = nn.Sequential(*layers)

@@ -14,6 +14,7 @@ Inputs of any size are padded to a multiple of the network's stride and cropped 
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -23,36 +24,51 @@ from torch import nn
 
 from waterseg.errors import ConfigError, DataError
 
-__all__ = ["NETS_2D", "FCN", "ResUNet", "create_net2d"]
+__all__ = ["FCN", "NETS_2D", "ResUNet", "create_net2d"]
 
 
 class ResBlock(nn.Module):
     def __init__(self, cin: int, cout: int) -> None:
         super().__init__()
         self.body = nn.Sequential(
-            nn.Conv2d(cin, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(True),
-            nn.Conv2d(cout, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout),
+            nn.Conv2d(cin, cout, 3, padding=1, bias=False),
+            nn.BatchNorm2d(cout),
+            nn.ReLU(True),
+            nn.Conv2d(cout, cout, 3, padding=1, bias=False),
+            nn.BatchNorm2d(cout),
         )
-        self.short = nn.Identity() if cin == cout else nn.Sequential(nn.Conv2d(cin, cout, 1, bias=False), nn.BatchNorm2d(cout))
+        self.short = (
+            nn.Identity()
+            if cin == cout
+            else nn.Sequential(nn.Conv2d(cin, cout, 1, bias=False), nn.BatchNorm2d(cout))
+        )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return F.relu(self.body(x) + self.short(x))
 
 
 class ResUNet(nn.Module):
-    def __init__(self, in_channels: int, classes: int = 2, widths: Sequence[int] = (32, 64, 128, 256)) -> None:
+    def __init__(
+        self, in_channels: int, classes: int = 2, widths: Sequence[int] = (32, 64, 128, 256)
+    ) -> None:
         super().__init__()
         self.stride = 2 ** (len(widths) - 1)
         self.stem = ResBlock(in_channels, widths[0])
         self.down = nn.ModuleList()
         self.enc = nn.ModuleList()
-        for a, b in zip(widths[:-1], widths[1:], strict=True):
-            self.down.append(nn.Sequential(nn.Conv2d(a, a, 2, stride=2, bias=False), nn.BatchNorm2d(a), nn.ReLU(True)))
+        for a, b in itertools.pairwise(widths):
+            self.down.append(
+                nn.Sequential(nn.Conv2d(a, a, 2, stride=2, bias=False), nn.BatchNorm2d(a), nn.ReLU(True))
+            )
             self.enc.append(ResBlock(a, b))
         self.up = nn.ModuleList()
         self.dec = nn.ModuleList()
         for a, b in zip(widths[::-1][:-1], widths[::-1][1:], strict=True):
-            self.up.append(nn.Sequential(nn.ConvTranspose2d(a, b, 2, stride=2, bias=False), nn.BatchNorm2d(b), nn.ReLU(True)))
+            self.up.append(
+                nn.Sequential(
+                    nn.ConvTranspose2d(a, b, 2, stride=2, bias=False), nn.BatchNorm2d(b), nn.ReLU(True)
+                )
+            )
             self.dec.append(ResBlock(2 * b, b))
         self.head = nn.Conv2d(widths[0], classes, 1)
 
@@ -70,7 +86,13 @@ class ResUNet(nn.Module):
 class FCN(nn.Module):
     """FCN-8s head on an smp encoder."""
 
-    def __init__(self, in_channels: int, classes: int = 2, encoder_name: str = "resnet18", encoder_weights: str | None = None):
+    def __init__(
+        self,
+        in_channels: int,
+        classes: int = 2,
+        encoder_name: str = "resnet18",
+        encoder_weights: str | None = None,
+    ):
         super().__init__()
         from segmentation_models_pytorch.encoders import get_encoder
 
@@ -88,12 +110,19 @@ class FCN(nn.Module):
 
 
 class _SMP(nn.Module):
-    def __init__(self, arch: str, in_channels: int, classes: int, encoder_name: str, encoder_weights: str | None):
+    def __init__(
+        self, arch: str, in_channels: int, classes: int, encoder_name: str, encoder_weights: str | None
+    ):
         super().__init__()
         import segmentation_models_pytorch as smp
 
         cls = {"deeplabv3plus": smp.DeepLabV3Plus, "smp-unet": smp.Unet}[arch]
-        self.net = cls(encoder_name=encoder_name, encoder_weights=encoder_weights, in_channels=in_channels, classes=classes)
+        self.net = cls(
+            encoder_name=encoder_name,
+            encoder_weights=encoder_weights,
+            in_channels=in_channels,
+            classes=classes,
+        )
         self.encoder = self.net.encoder
         self.stride = 32 if arch == "smp-unet" else 16
 

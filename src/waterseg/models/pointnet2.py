@@ -9,6 +9,7 @@ interpolation from the 3 nearest coarse points, concatenated with the skip featu
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 
 import torch
@@ -80,13 +81,15 @@ def _mlp(channels: Sequence[int], dim: int = 2) -> nn.Sequential:
     conv = nn.Conv2d if dim == 2 else nn.Conv1d
     bn = nn.BatchNorm2d if dim == 2 else nn.BatchNorm1d
     layers: list[nn.Module] = []
-    for cin, cout in zip(channels[:-1], channels[1:], strict=True):
+    for cin, cout in itertools.pairwise(channels):
         layers += [conv(cin, cout, 1, bias=False), bn(cout), nn.ReLU(inplace=True)]
     return nn.Sequential(*layers)
 
 
 class SetAbstraction(nn.Module):
-    def __init__(self, npoint: int, k: int, in_channels: int, mlp: Sequence[int], radius: float | None = None):
+    def __init__(
+        self, npoint: int, k: int, in_channels: int, mlp: Sequence[int], radius: float | None = None
+    ):
         super().__init__()
         self.npoint, self.k, self.radius = npoint, k, radius
         self.mlp = _mlp([in_channels + 3, *mlp])
@@ -140,8 +143,11 @@ class PointNet2Seg(nn.Module):
         self,
         in_channels: int,
         classes: int = 2,
-        levels: Sequence[tuple[int, int, Sequence[int]]] = ((1024, 32, (32, 32, 64)), (256, 32, (64, 64, 128)),
-                                                              (64, 32, (128, 128, 256))),
+        levels: Sequence[tuple[int, int, Sequence[int]]] = (
+            (1024, 32, (32, 32, 64)),
+            (256, 32, (64, 64, 128)),
+            (64, 32, (128, 128, 256)),
+        ),
         feature_dim: int = 64,
         radii: Sequence[float | None] | None = None,
         dropout: float = 0.5,
@@ -179,5 +185,6 @@ class PointNet2Seg(nn.Module):
             x_f, f_f, v_f = levels[-2 - j]
             f_c = fp(x_f, x_c, f_f, f_c, v_c)
             x_c, v_c = x_f, v_f
+        assert f_c is not None
         f_c = f_c * valid.unsqueeze(-1)
         return {"features": f_c, "logits": self.head(f_c)}

@@ -10,7 +10,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-__all__ = ["dilate_index", "gather_image_features", "gather_map", "scatter_index", "scatter_features"]
+__all__ = ["dilate_index", "gather_image_features", "gather_map", "scatter_features", "scatter_index"]
 
 
 def gather_image_features(feat: torch.Tensor, pixels: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
@@ -48,13 +48,17 @@ def scatter_index(
     best = torch.full((b, h * w), n, dtype=torch.long, device=depth.device)
     best = best.scatter_reduce(1, flat, key, reduce="amin", include_self=True)
     # rank -> point index
-    order = torch.sort(torch.where(valid, depth, torch.full_like(depth, float("inf"))), dim=1, stable=True).indices
+    order = torch.sort(
+        torch.where(valid, depth, torch.full_like(depth, float("inf"))), dim=1, stable=True
+    ).indices
     order = torch.cat([order, torch.full((b, 1), -1, dtype=torch.long, device=depth.device)], dim=1)
     return torch.gather(order, 1, best).reshape(b, h, w)
 
 
 @torch.no_grad()
-def dilate_index(index: torch.Tensor, depth: torch.Tensor, valid: torch.Tensor, radius: int = 1) -> torch.Tensor:
+def dilate_index(
+    index: torch.Tensor, depth: torch.Tensor, valid: torch.Tensor, radius: int = 1
+) -> torch.Tensor:
     """Fill empty pixels (-1) of a scatter index map (B, H, W) with the nearest-depth point in the
     (2 radius + 1)^2 window (as geometry.scatter_index's dilation); occupied pixels keep their point."""
     if radius <= 0:
@@ -69,7 +73,9 @@ def dilate_index(index: torch.Tensor, depth: torch.Tensor, valid: torch.Tensor, 
     pad = radius
     win = -F.max_pool2d(-key, kernel, stride=1, padding=pad)  # window minimum of the rank
     win = win.reshape(b, -1).long()
-    order = torch.sort(torch.where(valid, depth, torch.full_like(depth, float("inf"))), dim=1, stable=True).indices
+    order = torch.sort(
+        torch.where(valid, depth, torch.full_like(depth, float("inf"))), dim=1, stable=True
+    ).indices
     order = torch.cat([order, torch.full((b, 1), -1, dtype=torch.long, device=depth.device)], dim=1)
     filled = torch.gather(order, 1, win.clamp(max=n)).reshape(b, h, w)
     return torch.where(index >= 0, index, filled)
@@ -87,7 +93,11 @@ def gather_map(values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
 
 
 def scatter_features(
-    values: torch.Tensor, pixels: torch.Tensor, depth: torch.Tensor, valid: torch.Tensor, size: tuple[int, int],
+    values: torch.Tensor,
+    pixels: torch.Tensor,
+    depth: torch.Tensor,
+    valid: torch.Tensor,
+    size: tuple[int, int],
     dilation: int = 0,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """values (B, N, C) -> (B, C, H, W) image of the nearest point's values, and the (B, 1, H, W) occupancy.

@@ -22,7 +22,14 @@ from waterseg.geometry import project_lidar
 from waterseg.geometry.transforms import apply_transform
 from waterseg.types import LidarCameraCalibration
 
-__all__ = ["IMAGENET_MEAN", "IMAGENET_STD", "AugmentConfig", "CMFrames", "prepare_frame", "scaled_calibration"]
+__all__ = [
+    "IMAGENET_MEAN",
+    "IMAGENET_STD",
+    "AugmentConfig",
+    "CMFrames",
+    "prepare_frame",
+    "scaled_calibration",
+]
 
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], np.float32)
 IMAGENET_STD = np.array([0.229, 0.224, 0.225], np.float32)
@@ -38,7 +45,9 @@ class AugmentConfig:
     intensity_jitter: float = 0.05
 
 
-def scaled_calibration(calib: LidarCameraCalibration, src: tuple[int, int], dst: tuple[int, int]) -> LidarCameraCalibration:
+def scaled_calibration(
+    calib: LidarCameraCalibration, src: tuple[int, int], dst: tuple[int, int]
+) -> LidarCameraCalibration:
     """The calibration of an image resized from ``src`` to ``dst`` (width, height): P rows scaled."""
     sx, sy = dst[0] / src[0], dst[1] / src[1]
     S = np.diag([sx, sy, 1.0])
@@ -90,7 +99,11 @@ def prepare_frame(
     rgb = rgb.astype(np.float32) / 255.0
     target_2d = None
     if labels is not None:
-        lab = cv2.resize(np.asarray(labels, np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) if src != (w, h) else labels
+        lab = (
+            cv2.resize(np.asarray(labels, np.uint8), (w, h), interpolation=cv2.INTER_NEAREST)
+            if src != (w, h)
+            else labels
+        )
         target_2d = np.where(lab == Label.WATER, 1, np.where(lab == Label.IGNORE, IGNORE, 0)).astype(np.int64)
     target_3d = None
     if point_labels is not None:
@@ -156,8 +169,18 @@ class CMFrames:
     def __getitem__(self, i: int) -> dict[str, np.ndarray]:
         s = self.ds[i]
         if s.points is None or s.lidar_calibration is None:
-            raise DataError(f"frame {s.id} has no LiDAR points or LiDAR calibration", s.record.image if s.record else None)
+            raise DataError(
+                f"frame {s.id} has no LiDAR points or LiDAR calibration", s.record.image if s.record else None
+            )
         rng = np.random.default_rng([self.seed, self.epoch, i]) if self.augment is not None else None
         return prepare_frame(
-            s.image, s.points, s.lidar_calibration, self.size, self.num_points, s.labels, s.point_labels, rng, self.augment
+            s.image,
+            s.points,
+            s.lidar_calibration,
+            self.size,
+            self.num_points,
+            s.labels,
+            s.point_labels,
+            rng,
+            self.augment,
         )

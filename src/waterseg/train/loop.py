@@ -88,17 +88,36 @@ _TINY_POINTS = ((128, 8, (16, 16, 32)), (32, 8, (32, 32, 64)), (8, 8, (64, 64, 6
 #: "cmws-paper": the paper's schedule (RAdam + Lookahead, lr 0.1 x 0.9 every 10 epochs, 64 epochs, batch 6)
 #: at 640x320 with 16k points; "cpu-small": a CPU-sized run; "cpu-tiny": seconds, for tests and smoke runs.
 TRAIN_PRESETS: dict[str, TrainConfig] = {
-    "cmws-paper": TrainConfig(size=(640, 320), num_points=16384, epochs=64, batch_size=6, lr=0.1, warmup_epochs=1.0),
+    "cmws-paper": TrainConfig(
+        size=(640, 320), num_points=16384, epochs=64, batch_size=6, lr=0.1, warmup_epochs=1.0
+    ),
     "cpu-small": TrainConfig(
-        model=CMModelConfig(point_levels=_SMALL_POINTS, unet_widths=(24, 48, 96, 192), image_features=24, fusion_channels=24),
-        size=(320, 160), num_points=4096, epochs=12, batch_size=4, lr=0.01, lr_decay_every=4,
+        model=CMModelConfig(
+            point_levels=_SMALL_POINTS, unet_widths=(24, 48, 96, 192), image_features=24, fusion_channels=24
+        ),
+        size=(320, 160),
+        num_points=4096,
+        epochs=12,
+        batch_size=4,
+        lr=0.01,
+        lr_decay_every=4,
     ),
     "cpu-tiny": TrainConfig(
-        model=CMModelConfig(point_levels=_TINY_POINTS, unet_widths=(8, 16, 32), image_features=8, point_features=16,
-                            fusion_channels=8),
-        size=(96, 48), num_points=512, epochs=2, batch_size=2, lr=0.01,
+        model=CMModelConfig(
+            point_levels=_TINY_POINTS,
+            unet_widths=(8, 16, 32),
+            image_features=8,
+            point_features=16,
+            fusion_channels=8,
+        ),
+        size=(96, 48),
+        num_points=512,
+        epochs=2,
+        batch_size=2,
+        lr=0.01,
     ),
 }
+
 
 def create_train_config(preset: str = "cpu-small", arch: str | None = None, **overrides: Any) -> TrainConfig:
     """A preset, optionally with another architecture (``cm-unet``, ``unet``, ...), and overrides;
@@ -106,7 +125,9 @@ def create_train_config(preset: str = "cpu-small", arch: str | None = None, **ov
     try:
         cfg = TRAIN_PRESETS[preset]
     except KeyError:
-        raise ConfigError(f"unknown training preset {preset!r}; choose one of {', '.join(TRAIN_PRESETS)}") from None
+        raise ConfigError(
+            f"unknown training preset {preset!r}; choose one of {', '.join(TRAIN_PRESETS)}"
+        ) from None
     model_over = dict(overrides.pop("model", {}) or {})
     if arch is not None:
         from waterseg.models import MODELS
@@ -127,8 +148,12 @@ def create_train_config(preset: str = "cpu-small", arch: str | None = None, **ov
 
 
 def cm_loss(
-    out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], cfg: TrainConfig, model: nn.Module,
-    w2d: torch.Tensor | None = None, w3d: torch.Tensor | None = None,
+    out: dict[str, torch.Tensor],
+    batch: dict[str, torch.Tensor],
+    cfg: TrainConfig,
+    model: nn.Module,
+    w2d: torch.Tensor | None = None,
+    w3d: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, dict[str, float]]:
     terms: dict[str, torch.Tensor] = {}
     t2 = batch["target_2d"]
@@ -138,18 +163,25 @@ def cm_loss(
         t3 = batch["target_3d"].reshape(-1)
         if (t3 != 255).any():
             terms["3d"] = F.cross_entropy(out["logits_3d"].reshape(-1, 2), t3, weight=w3d, ignore_index=255)
-            terms["3d_refined"] = F.cross_entropy(out["logits_3d_refined"].reshape(-1, 2), t3, weight=w3d, ignore_index=255)
+            terms["3d_refined"] = F.cross_entropy(
+                out["logits_3d_refined"].reshape(-1, 2), t3, weight=w3d, ignore_index=255
+            )
     weights = dict(zip(("2d", "2d_refined", "3d", "3d_refined"), cfg.loss_weights, strict=True))
-    total = sum(weights[k] * v for k, v in terms.items())
-    inner = model.module if hasattr(model, "module") else model
-    if cfg.cen_l1 > 0 and isinstance(inner, CMNet):
-        cens = inner.cen_modules()
-        if cens:
-            l1 = sum(c.l1_penalty() for c in cens)
-            terms["cen_l1"] = l1
-            total = total + cfg.cen_l1 * l1
-    assert isinstance(total, torch.Tensor)
+    total = torch.stack([weights[k] * v for k, v in terms.items()]).sum()
+    inner = _unwrap(model)
+    cens = inner.cen_modules() if cfg.cen_l1 > 0 else []
+    if cens:
+        l1 = torch.stack([c.l1_penalty() for c in cens]).sum()
+        terms["cen_l1"] = l1
+        total = total + cfg.cen_l1 * l1
     return total, {k: float(v.detach()) for k, v in terms.items()}
+
+
+def _unwrap(model: nn.Module) -> CMNet:
+    """The CMNet inside a DistributedDataParallel wrapper (or the model itself)."""
+    inner = model.module if isinstance(model, nn.parallel.DistributedDataParallel) else model
+    assert isinstance(inner, CMNet)
+    return inner
 
 
 def class_weights(frames: CMFrames, key: str, limit: int = 200) -> tuple[float, float]:
@@ -187,14 +219,25 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     try:
         return dict(torch.load(p, map_location="cpu", weights_only=True))
     except Exception as exc:
-        raise DataError(f"not a waterseg checkpoint (or an unsafe one): {type(exc).__name__}: {exc}", p) from None
+        raise DataError(
+            f"not a waterseg checkpoint (or an unsafe one): {type(exc).__name__}: {exc}", p
+        ) from None
 
 
-def save_model(model: CMNet, path: str | Path, meta: dict[str, Any] | None = None, half: bool = False) -> None:
+def save_model(
+    model: CMNet, path: str | Path, meta: dict[str, Any] | None = None, half: bool = False
+) -> None:
     """Weights + model config only (for inference / shipping); ``half`` stores float16 weights."""
     state = {k: (v.half() if half and v.is_floating_point() else v) for k, v in model.state_dict().items()}
-    _save({"model": state, "model_config": json.dumps(to_dict(model.config)), "meta": json.dumps(meta or {}),
-           "waterseg_version": __version__}, Path(path))
+    _save(
+        {
+            "model": state,
+            "model_config": json.dumps(to_dict(model.config)),
+            "meta": json.dumps(meta or {}),
+            "waterseg_version": __version__,
+        },
+        Path(path),
+    )
 
 
 def load_model(path: str | Path, device: str = "cpu") -> tuple[CMNet, dict[str, Any]]:
@@ -252,7 +295,9 @@ def _lr_lambda(cfg: TrainConfig, iters_per_epoch: int) -> Callable[[int], float]
 
 
 @torch.no_grad()
-def evaluate_model(model: nn.Module, frames: CMFrames, batch_size: int = 4, device: torch.device | None = None) -> dict[str, Any]:
+def evaluate_model(
+    model: nn.Module, frames: CMFrames, batch_size: int = 4, device: torch.device | None = None
+) -> dict[str, Any]:
     """KITTI-road metrics (%) of the 2D outputs (pixels) and 3D outputs (points) over ``frames``."""
     device = device or torch.device("cpu")
     model.eval()
@@ -309,25 +354,29 @@ def train(
             device = torch.device("cuda", torch.cuda.current_device())
         dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
     torch.manual_seed(cfg.seed)
-    np.random.seed(cfg.seed)
-    train_frames = CMFrames(train_root, cfg.dataset, cfg.size, cfg.num_points, cfg.augment, cfg.seed)
-    val_frames = CMFrames(val_root, cfg.dataset, cfg.size, cfg.num_points, None, cfg.seed) if val_root else None
+    train_frames: Any = CMFrames(train_root, cfg.dataset, cfg.size, cfg.num_points, cfg.augment, cfg.seed)
+    val_frames = (
+        CMFrames(val_root, cfg.dataset, cfg.size, cfg.num_points, None, cfg.seed) if val_root else None
+    )
     w2d = cfg.class_weights_2d or class_weights(train_frames, "target_2d")
     w3d = cfg.class_weights_3d or class_weights(train_frames, "target_3d")
     model: nn.Module = CMNet(cfg.model).to(device)
     if world > 1:
-        model = nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+        model = nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None
+        )
     opt = _optimizer(model, cfg)
     per_rank = math.ceil(len(train_frames) / world)
     iters = max(math.ceil(per_rank / cfg.batch_size), 1)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt.base_optimizer if hasattr(opt, "base_optimizer") else opt, _lr_lambda(cfg, iters))
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt.base_optimizer if hasattr(opt, "base_optimizer") else opt, _lr_lambda(cfg, iters)
+    )
     out.mkdir(parents=True, exist_ok=True)
     start_epoch = 0
     best = -1.0
     if resume and (out / "last.pt").is_file():
         ck = load_checkpoint(out / "last.pt")
-        inner = model.module if hasattr(model, "module") else model
-        inner.load_state_dict(ck["model"])
+        _unwrap(model).load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
         sched.load_state_dict(ck["scheduler"])
         torch.set_rng_state(ck["rng"])
@@ -346,12 +395,20 @@ def train(
         gen = torch.Generator().manual_seed(cfg.seed * 1000 + epoch)
         sampler: Any
         if world > 1:
-            sampler = DistributedSampler(train_frames, num_replicas=world, rank=rank, shuffle=True, seed=cfg.seed)  # type: ignore[arg-type]
+            sampler = DistributedSampler(
+                train_frames, num_replicas=world, rank=rank, shuffle=True, seed=cfg.seed
+            )
             sampler.set_epoch(epoch)
         else:
-            sampler = RandomSampler(train_frames, generator=gen)  # type: ignore[arg-type]
-        loader = DataLoader(train_frames, batch_size=cfg.batch_size, sampler=sampler, collate_fn=_collate,  # type: ignore[arg-type]
-                            num_workers=cfg.workers, drop_last=False)
+            sampler = RandomSampler(train_frames, generator=gen)
+        loader: Any = DataLoader(
+            train_frames,
+            batch_size=cfg.batch_size,
+            sampler=sampler,
+            collate_fn=_collate,
+            num_workers=cfg.workers,
+            drop_last=False,
+        )
         model.train()
         t0 = time.perf_counter()
         sums: dict[str, float] = {}
@@ -375,7 +432,7 @@ def train(
             dist.barrier()
         if rank != 0:
             continue
-        inner = model.module if hasattr(model, "module") else model
+        inner = _unwrap(model)
         metrics = evaluate_model(inner, val_frames, cfg.batch_size, device) if val_frames is not None else {}
         score = metrics.get("2d_refined", {}).get("MaxF", -1.0)
         record = {
@@ -398,7 +455,9 @@ def train(
             "best": best,
             "model_config": json.dumps(to_dict(cfg.model)),
             "train_config": json.dumps(to_dict(cfg)),
-            "meta": json.dumps({"epoch": epoch, "val": metrics, "class_weights_2d": w2d, "class_weights_3d": w3d}),
+            "meta": json.dumps(
+                {"epoch": epoch, "val": metrics, "class_weights_2d": w2d, "class_weights_3d": w3d}
+            ),
             "waterseg_version": __version__,
         }
         _save(ck, out / f"epoch_{epoch:03d}.pt")

@@ -1,0 +1,112 @@
+"""``LidarCameraWaterSegmenter(checkpoint, calibration).step(image, points) -> FrameResult``.
+
+The image is resized to the network's size, the points that project into it are sampled (evenly, so
+results are repeatable) to the network's point count, the network runs, and the refined 2D water
+probability is resized back to the input image; labels are water where it is at least ``threshold``,
+obstacle elsewhere (the CM networks are binary). The refined 3D water probability of every input point
+is in ``FrameResult.point_water_prob`` (NaN for points outside the image or not sampled).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from waterseg.classes import Label
+from waterseg.errors import ConfigError
+from waterseg.fusion import connected_obstacles, water_edge
+from waterseg.results import FrameResult
+from waterseg.types import LidarCameraCalibration
+
+__all__ = ["LidarCameraWaterSegmenter"]
+
+
+class LidarCameraWaterSegmenter:
+    def __init__(
+        self,
+        checkpoint: str | Path,
+        calibration: LidarCameraCalibration,
+        device: str = "cpu",
+        size: tuple[int, int] | None = None,
+        num_points: int | None = None,
+        threshold: float = 0.5,
+    ) -> None:
+        import torch
+
+        from waterseg.train.loop import load_checkpoint, load_model
+
+        self._torch = torch
+        self.model, meta = load_model(checkpoint, device)
+        ck = load_checkpoint(checkpoint)
+        train_cfg = json.loads(ck["train_config"]) if isinstance(ck.get("train_config"), str) else {}
+        train_cfg |= meta.get("train_config", {}) if isinstance(meta.get("train_config"), dict) else {}
+        self.size = tuple(size or train_cfg.get("size") or (320, 160))
+        self.num_points = int(num_points or train_cfg.get("num_points") or 4096)
+        if not isinstance(calibration, LidarCameraCalibration):
+            raise ConfigError("the camera + LiDAR pipeline needs a LidarCameraCalibration")
+        self.calibration = calibration
+        self.device = device
+        self.threshold = threshold
+        self._index = 0
+
+    def reset(self) -> None:
+        self._index = 0  # the network has no temporal state
+
+    def step(self, image: np.ndarray, points: np.ndarray, id: str = "") -> FrameResult:
+        """image (H, W, 3) uint8 RGB; points (N, 3+) float LiDAR frame (x, y, z[, intensity])."""
+        from waterseg.train.data import prepare_frame
+
+        torch = self._torch
+        img = np.asarray(image)
+        if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+            raise ValueError(f"image must be an (H, W, 3) uint8 RGB image, got {img.shape} {img.dtype}")
+        pts = np.asarray(points)
+        if pts.ndim != 2 or pts.shape[1] < 3:
+            raise ValueError(f"points must have shape (N, 3+), got {pts.shape}")
+        h, w = img.shape[:2]
+        timings: dict[str, float] = {}
+        t = time.perf_counter()
+        cal = (
+            self.calibration
+            if self.calibration.image_size == (w, h)
+            else self.calibration.with_image_size((w, h))
+        )
+        frame = prepare_frame(img, pts, cal, self.size, self.num_points)
+        batch = {k: torch.from_numpy(v[None]).to(self.device) for k, v in frame.items() if k != "index"}
+        timings["prepare"] = time.perf_counter() - t
+        t = time.perf_counter()
+        with torch.no_grad():
+            out = self.model(batch)
+        prob_small = torch.softmax(out["logits_2d_refined"], 1)[0, 1].cpu().numpy().astype(np.float32)
+        point_prob = None
+        if "logits_3d_refined" in out:
+            point_prob = torch.softmax(out["logits_3d_refined"], -1)[0, :, 1].cpu().numpy()
+        timings["network"] = time.perf_counter() - t
+        t = time.perf_counter()
+        prob = cv2.resize(prob_small, (w, h), interpolation=cv2.INTER_LINEAR)
+        labels = np.where(prob >= self.threshold, np.uint8(Label.WATER), np.uint8(Label.OBSTACLE))
+        per_point = np.full(pts.shape[0], np.nan, np.float32)
+        if point_prob is not None:
+            idx = frame["index"]
+            ok = idx >= 0
+            per_point[idx[ok]] = point_prob[ok]
+        obstacles = connected_obstacles(labels == Label.OBSTACLE, 30)
+        result = FrameResult(
+            labels=labels,
+            water_prob=prob,
+            status="ok",
+            stages={"network": type(self.model.net2d).__name__},
+            obstacles=obstacles,
+            water_edge=water_edge(labels == Label.WATER),
+            timings=timings,
+            index=self._index,
+            id=id,
+        )
+        result.point_water_prob = per_point
+        timings["outputs"] = time.perf_counter() - t
+        self._index += 1
+        return result

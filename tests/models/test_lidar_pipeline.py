@@ -1,0 +1,155 @@
+"""The camera + LiDAR pipeline: `waterseg train cm`, `waterseg run lidar`, `waterseg eval` end to end, and
+the real KITTI frames through `run lidar` with a randomly initialised model."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from tests.conftest import realdata_path  # noqa: E402
+from tests.models.conftest import tiny_config  # noqa: E402
+from waterseg import ConfigError, DataError, LidarCameraWaterSegmenter  # noqa: E402
+from waterseg.cli.main import main  # noqa: E402
+from waterseg.io import read_image  # noqa: E402
+from waterseg.models import CMNet  # noqa: E402
+from waterseg.train import save_model  # noqa: E402
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def random_model(tmp_path_factory):
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("model") / "random-cm-unet.pt"
+    # enough points for a whole KITTI scan inside image_2, so the projection can be checked exactly
+    save_model(CMNet(tiny_config()), path, {"train_config": {"size": [160, 48], "num_points": 24000}})
+    return path
+
+
+@pytest.mark.realdata
+def test_real_kitti_frames_through_run_lidar(random_model, tmp_path):
+    root = realdata_path("kitti-object")
+    out = tmp_path / "out"
+    assert (
+        main(
+            [
+                "run",
+                "lidar",
+                "--input",
+                str(root),
+                "--out",
+                str(out),
+                "--checkpoint",
+                str(random_model),
+                "--video",
+                "none",
+            ]
+        )
+        == 0
+    )
+    log = [json.loads(line) for line in (out / "frames.jsonl").read_text().splitlines()]
+    assert [r["id"] for r in log] == ["000000", "000001", "000002"]
+    # every point inside image_2 was scored: the checked counts of the real data README
+    assert [r["points"]["scored"] for r in log] == [20285, 18630, 20210]
+    for r in log:
+        assert r["status"] == "ok"
+        img = read_image(root / "image_2" / f"{r['id']}.png")
+        mask = read_image(out / "kitti" / f"{r['id']}.png")
+        assert mask.shape == img.shape[:2] and set(np.unique(mask)) <= {0, 1}
+
+
+def test_segmenter_step_and_errors(random_model):
+    from waterseg.data import open_dataset
+    from waterseg.sim import create_config, generate
+
+    frame = next(iter(generate(create_config("harbour-day", frames=1, seed=4))))
+    seg = LidarCameraWaterSegmenter(random_model, frame.lidar_calibration, num_points=2048)
+    r = seg.step(frame.left, frame.points)
+    assert r.labels.shape == frame.labels.shape and r.water_prob.dtype == np.float32
+    assert r.point_water_prob is not None and r.point_water_prob.shape == (frame.points.shape[0],)
+    ok = np.isfinite(r.point_water_prob)
+    assert 0 < ok.sum() <= 2048 and ((r.point_water_prob[ok] >= 0) & (r.point_water_prob[ok] <= 1)).all()
+    assert {"prepare", "network", "outputs"} <= set(r.timings)
+    again = seg.step(frame.left, frame.points)
+    np.testing.assert_array_equal(r.water_prob, again.water_prob)  # deterministic
+    with pytest.raises(ValueError, match="points"):
+        seg.step(frame.left, frame.points[:, :2])
+    with pytest.raises(ConfigError):
+        LidarCameraWaterSegmenter(random_model, frame.calibration)  # a stereo calibration
+    with pytest.raises(DataError):
+        LidarCameraWaterSegmenter(random_model.parent / "missing.pt", frame.lidar_calibration)
+    _ = open_dataset
+
+
+def test_train_run_and_eval_cli(cm_data, tmp_path):
+    run = tmp_path / "train"
+    model = tmp_path / "model.pt"
+    assert (
+        main(
+            [
+                "train",
+                "cm",
+                "--data",
+                str(cm_data),
+                "--out",
+                str(run),
+                "--preset",
+                "cpu-tiny",
+                "--epochs",
+                "1",
+                "--export",
+                str(model),
+                "--device",
+                "cpu",
+            ]
+        )
+        == 0
+    )
+    assert model.is_file() and model.stat().st_size < 10e6
+    out = tmp_path / "pred"
+    val = cm_data / "val"
+    assert (
+        main(
+            [
+                "run",
+                "lidar",
+                "--input",
+                str(val),
+                "--out",
+                str(out),
+                "--checkpoint",
+                str(model),
+                "--video",
+                "gif",
+            ]
+        )
+        == 0
+    )
+    assert (out / "video.gif").is_file()
+    js = tmp_path / "eval.json"
+    assert (
+        main(
+            [
+                "eval",
+                "--dataset",
+                "kitti-object",
+                "--root",
+                str(val),
+                "--predictions",
+                str(out),
+                "--json",
+                str(js),
+            ]
+        )
+        == 0
+    )
+    m = json.loads(js.read_text())["metrics"]
+    assert m["frames_evaluated"] == 2
+    for k in ("MaxF", "AvgPrec", "PRE", "REC", "FPR", "FNR", "Acc"):
+        assert k in m["road"]
+    assert "road_points" in m and "MaxF" in m["road_points"]
+    assert main(["train", "cm", "--data", str(cm_data), "--out", str(run), "--preset", "nope"]) == 2
