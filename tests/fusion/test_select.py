@@ -76,7 +76,7 @@ def test_coverage_rule_handles_over_segmentation_and_missing_3d():
 
 
 def test_coverage_rule_leaves_mixed_segments_and_ignores_the_sky_part():
-    water, plane, _ = _scene()
+    _, plane, _ = _scene()
     lab = np.full((H, W), -1, np.int32)
     lab[11:] = 0
     lab[14:26, 20:35] = 1  # the boat, a third of whose rows the plane mask leaks into: mixed
