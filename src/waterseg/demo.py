@@ -214,6 +214,10 @@ def run_demo(
         "evaluation": evaluation["metrics"],
         "per_frame_iou": per,
     }
+    if progress:
+        progress("camera + LiDAR", 0, 1)
+    lidar = _lidar_part(out, seed)
+    result["lidar"] = {k: v for k, v in lidar.items() if k != "picture"}
     chart = _chart({k: per[k] for k in METHODS}, calm)
     bev_files = sorted((run_dir / "bev").rglob("*.png"))
     bev = read_image(bev_files[len(bev_files) // 4]) if bev_files else None
@@ -221,6 +225,8 @@ def run_demo(
     pictures = {"iou_per_frame": chart, **{f"frame_{k}": v for k, v in panels.items()}}
     if bev is not None:
         pictures["birds_eye_view"] = bev
+    if "picture" in lidar:
+        pictures["lidar_frame"] = lidar["picture"]
     if report_format == "html":
         atomic_write_text(report, _html(result, pictures, summary))
     else:
@@ -230,6 +236,46 @@ def run_demo(
     result["report"] = str(report)
     atomic_write_text(out / "demo.json", json.dumps(result, indent=2, default=float))
     return result
+
+
+#: the camera + LiDAR checkpoint shipped with waterseg (trained by waterseg on simulator data: docs/benchmarks.md)
+SHIPPED_CM = Path(__file__).resolve().parent / "weights" / "cm-unet-sim.pt"
+
+
+def _lidar_part(out: Path, seed: int, frames: int = 6) -> dict[str, Any]:
+    """The camera + LiDAR pipeline on a short simulated foggy sequence with the shipped checkpoint."""
+    import importlib.util
+
+    if importlib.util.find_spec("torch") is None:
+        return {
+            "skipped": "the camera + LiDAR pipeline needs the nn extra: pip install -c constraints.txt '.[nn]'"
+        }
+    if not SHIPPED_CM.is_file():
+        return {"skipped": f"no shipped checkpoint at {SHIPPED_CM}"}
+    from waterseg.evaluation import evaluate
+    from waterseg.runner import run_lidar
+    from waterseg.sim import create_config, generate, write_sequence
+
+    cfg = create_config("fog", frames=frames, seed=seed + 7)
+    cfg = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, width=640, height=320))
+    data = out / "data" / "lidar-fog"
+    write_sequence(data, cfg, "kitti", generate(cfg))
+    run_dir = out / "run-lidar"
+    summary = run_lidar(data, run_dir, SHIPPED_CM, video="none")
+    ev = evaluate("kitti-object", data, run_dir)["metrics"]
+    over = sorted((run_dir / "overlays").rglob("*.jpg"))
+    res: dict[str, Any] = {
+        "frames": frames,
+        "preset": "fog",
+        "checkpoint": SHIPPED_CM.name,
+        "miou": ev["miou"],
+        "maxf_2d": ev["road"]["MaxF"],
+        "maxf_points": ev.get("road_points", {}).get("MaxF"),
+        "fps": summary["frames_per_second"],
+    }
+    if over:
+        res["picture"] = read_image(over[len(over) // 2])
+    return res
 
 
 def _rows(result: dict[str, Any]) -> list[tuple[str, str, str, str, str]]:
@@ -247,7 +293,21 @@ _CAPTIONS = {
     "frame_normal": "A frame with wind ripples: water blue, errors red.",
     "frame_calm": "A calm-mirror frame: the plane mask fails; FusedWSS falls back to the appearance segments.",
     "birds_eye_view": "Bird's-eye view of navigable water from the plane (10 m rings; grey: outside the view).",
+    "lidar_frame": "Camera + LiDAR network (CM-UNet, the checkpoint shipped with waterseg) on a foggy frame.",
 }
+
+
+def _lidar_text(result: dict[str, Any]) -> str:
+    lid = result.get("lidar", {})
+    if "skipped" in lid:
+        return f"Camera + LiDAR pipeline: skipped ({lid['skipped']})."
+    mp = lid.get("maxf_points")
+    return (
+        f"Camera + LiDAR pipeline (CM-UNet, {lid['checkpoint']}) on {lid['frames']} simulated foggy frames: "
+        f"water mIoU {lid['miou']:.3f}, KITTI-road MaxF {lid['maxf_2d']:.2f} %"
+        + (f", per LiDAR point {mp:.2f} %" if mp is not None else "")
+        + f", {lid['fps']:.1f} frames/s."
+    )
 
 
 def _intro(result: dict[str, Any], summary: dict[str, Any]) -> str:
@@ -283,6 +343,7 @@ td:first-child{{text-align:left}}img{{max-width:100%}}figure{{margin:1.5em 0}}</
 <p>Scored against the simulator's exact labels (IoU of the water class per frame, mean over the sequence;
 horizon against the true horizon every 8 columns). <code>waterseg eval --dataset sim</code> on the same
 outputs gives mIoU {result["evaluation"]["miou"]:.4f}.</p>
+<p>{html.escape(_lidar_text(result))}</p>
 {figs}
 <p>Outputs: run/ (masks, frames.jsonl, overlays, bird's-eye views, video.mp4, summary.json), data/ (the simulated sequence), demo.json.</p>
 </body></html>
@@ -297,6 +358,8 @@ def _markdown(result: dict[str, Any], names: list[str], summary: dict[str, Any])
     lines += [
         "",
         f"`waterseg eval --dataset sim` on the same outputs: mIoU {result['evaluation']['miou']:.4f}.",
+        "",
+        _lidar_text(result),
         "",
     ]
     for n in names:

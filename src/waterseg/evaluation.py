@@ -72,6 +72,20 @@ def find_prediction(pred_root: Path, sample: Sample, dataset: str) -> Path | Non
     return None
 
 
+def _point_predictions(pred_root: Path, sample: Sample, n: int) -> np.ndarray | None:
+    """Per-point water probabilities written by `waterseg run lidar` (points/<seq>/<frame>.bin, float32,
+    NaN = not scored), or None."""
+    rec = sample.record
+    stem = Path(rec.image).stem if rec is not None and rec.image is not None else sample.id
+    for c in (pred_root / "points" / sample.sequence / f"{stem}.bin", pred_root / "points" / f"{stem}.bin"):
+        if c.is_file():
+            arr = np.fromfile(c, dtype="<f4").astype(np.float64)
+            if arr.size != n:
+                raise DataError(f"{arr.size} point predictions for {n} points", c)
+            return arr
+    return None
+
+
 def read_frame_log(path: Path) -> dict[str, dict[str, Any]]:
     """id -> record of a JSON-lines frame log; malformed lines raise DataError naming the line."""
     out: dict[str, dict[str, Any]] = {}
@@ -144,6 +158,7 @@ def evaluate_dataset(
     missing: list[str] = []
     evaluated = 0
     has_zone = False
+    point_sources = {"network": 0, "pixels": 0}
 
     def on_skip(rec: Any, exc: Exception) -> None:
         skipped.append({"id": rec.id, "error": str(exc)})
@@ -200,6 +215,12 @@ def evaluate_dataset(
             v = proj.valid
             point_prob = np.zeros(len(v))
             point_prob[v] = water_prob[proj.pixels[v, 1], proj.pixels[v, 0]]
+            own = _point_predictions(pred_root, sample, len(v))
+            if own is not None:  # the network's per-point answer where it gave one, the pixel's elsewhere
+                point_prob = np.where(np.isfinite(own), own, point_prob)
+                point_sources["network"] += 1
+            else:
+                point_sources["pixels"] += 1
             point_road.update(point_prob[v], sample.point_labels[v] == Label.WATER)
         hz = entry.get("horizon")
         if hz:
@@ -224,6 +245,7 @@ def evaluate_dataset(
     }
     if point_road.positives + point_road.negatives:
         result["road_points"] = road_metrics(point_road).as_dict(percent=True)
+        result["road_points_frames_by_source"] = point_sources
     if edges:
 
         def mean_of(key: str) -> float:

@@ -40,7 +40,7 @@ from waterseg._version import __version__
 from waterseg.classes import Label
 from waterseg.config import dump_yaml, to_dict
 from waterseg.errors import ConfigError, DataError, WatersegError
-from waterseg.io import atomic_write_text, read_image, write_image
+from waterseg.io import atomic_write_bytes, atomic_write_text, read_image, write_image
 from waterseg.results import FrameResult
 from waterseg.types import Attitude, StereoCalibration
 
@@ -519,6 +519,12 @@ def run_sequence(
                 p = out / "bev" / _rel(ref.sequence, ref.stem, ".png")
                 write_image(p, render_bev(result.bev))
                 rec["bev"] = str(p.relative_to(out))
+            if (
+                result.point_water_prob is not None
+            ):  # the network's own per-point answer (waterseg eval reads it)
+                p = out / "points" / _rel(ref.sequence, ref.stem, ".bin")
+                atomic_write_bytes(p, np.asarray(result.point_water_prob, "<f4").tobytes())
+                rec["points_file"] = str(p.relative_to(out))
             for name, mask in result.variants.items():
                 lab = result.labels.copy()
                 lab[lab == Label.WATER] = Label.OBSTACLE

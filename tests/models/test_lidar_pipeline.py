@@ -153,3 +153,63 @@ def test_train_run_and_eval_cli(cm_data, tmp_path):
         assert k in m["road"]
     assert "road_points" in m and "MaxF" in m["road_points"]
     assert main(["train", "cm", "--data", str(cm_data), "--out", str(run), "--preset", "nope"]) == 2
+
+
+def test_eval_uses_the_networks_point_predictions(cm_data, random_model, tmp_path):
+    out = tmp_path / "pred"
+    val = cm_data / "val"
+    assert (
+        main(
+            [
+                "run",
+                "lidar",
+                "--input",
+                str(val),
+                "--out",
+                str(out),
+                "--checkpoint",
+                str(random_model),
+                "--video",
+                "none",
+                "--no-overlays",
+            ]
+        )
+        == 0
+    )
+    files = sorted((out / "points").rglob("*.bin"))
+    assert len(files) == 2
+    js = tmp_path / "e.json"
+    assert (
+        main(
+            [
+                "eval",
+                "--dataset",
+                "kitti-object",
+                "--root",
+                str(val),
+                "--predictions",
+                str(out),
+                "--json",
+                str(js),
+            ]
+        )
+        == 0
+    )
+    m = json.loads(js.read_text())["metrics"]
+    assert m["road_points_frames_by_source"] == {"network": 2, "pixels": 0}
+    files[0].write_bytes(b"\x00" * 12)  # a truncated file names itself
+    assert main(["eval", "--dataset", "kitti-object", "--root", str(val), "--predictions", str(out)]) == 3
+
+
+def test_ablation_grid_writes_its_table(cm_data, tmp_path):
+    from waterseg.train.ablate import TABLES, ablate
+
+    res = ablate(4, cm_data, tmp_path, "cpu-tiny", epochs=1, size=(64, 32), num_points=256)
+    assert [r["row"] for r in res["rows"]] == [t[0] for t in TABLES[4]]
+    md = (tmp_path / "table4" / "table.md").read_text()
+    assert "prediction uncertainty" in md and "2D MaxF" in md
+    for r in res["rows"]:
+        assert r["2d"]["MaxF"] is not None and r["3d"]["MaxF"] is not None
+    again = ablate(4, cm_data, tmp_path, "cpu-tiny", epochs=1)  # results are kept: nothing retrains
+    assert again["rows"] == res["rows"]
+    assert main(["ablate", "--table", "9", "--data", str(cm_data), "--out", str(tmp_path)]) == 2

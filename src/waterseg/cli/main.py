@@ -540,6 +540,38 @@ def train_cm_cmd(
 
 @app.command()
 @handle_errors
+def ablate(
+    table: Annotated[
+        int,
+        typer.Option(
+            "--table", help="1: 2D networks, 2: modules, 3: image-wise fusion, 4: prediction fusion."
+        ),
+    ],
+    data: Annotated[
+        Path, typer.Option("--data", help="Folder with train/ and val/ (kitti layout with LiDAR labels).")
+    ],
+    out: Annotated[Path, typer.Option("--out", help="Output folder (one training run per row).")] = Path(
+        "ablations"
+    ),
+    preset: Annotated[str, typer.Option("--preset", help="Training preset of every row.")] = "cpu-small",
+    epochs: Annotated[
+        int | None, typer.Option("--epochs", min=1, help="Override the preset's epochs.")
+    ] = None,
+    device: Annotated[str, typer.Option("--device", help="auto, cpu or cuda.")] = "auto",
+) -> None:
+    """Run one of the CM paper's experiment grids and write its table (markdown + JSON)."""
+    from waterseg.train.ablate import ablate as run_ablation
+
+    over: dict[str, Any] = {"device": device}
+    if epochs is not None:
+        over["epochs"] = epochs
+    res = run_ablation(table, data, out, preset, progress=lambda s: err_console.print(s), **over)
+    typer.echo(res["markdown"])
+    console.print(f"wrote {out / f'table{table}'}")
+
+
+@app.command()
+@handle_errors
 def demo(
     out: Annotated[
         Path, typer.Option("--out", help="Output folder for the data, results and report.")
@@ -572,7 +604,10 @@ def demo(
     for name, m in result["methods"].items():
         table.add_row(name, f"{m['miou']:.3f}", f"{m['miou_calm']:.3f}", f"{m['horizon_rmsd']:.2f}")
     console.print(table)
-    console.print(f"pipeline {result['fps']:.1f} frames/s on this machine; report: {result['report']}")
+    from waterseg.demo import _lidar_text
+
+    console.print(_lidar_text(result), highlight=False)
+    console.print(f"stereo pipeline {result['fps']:.1f} frames/s on this machine; report: {result['report']}")
 
 
 @app.command("presets")

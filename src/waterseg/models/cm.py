@@ -13,6 +13,7 @@ D ``refine_2d`` and E ``refine_3d`` (uncertainty-aware prediction fusion).
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import torch
@@ -88,6 +89,7 @@ class CMNet(nn.Module):
         super().__init__()
         cfg = config or CMModelConfig()
         self.config = cfg
+        self.timings: dict[str, float] | None = None
         k = cfg.classes
         if not cfg.point_branch:  # the image-only network: the 2D network on RGB
             self.net2d = create_net2d(cfg.net2d, 3, k, cfg.encoder_name, cfg.encoder_weights, cfg.unet_widths)
@@ -115,6 +117,17 @@ class CMNet(nn.Module):
         if cfg.refine_3d:
             self.refine3d = UncertaintyFusion3D(k, rule=cfg.prediction_fusion)
 
+    #: set ``profile = True`` to record each stage's seconds of the last forward in ``timings``
+    profile: bool = False
+
+    def _tick(self, name: str, t0: list[float]) -> None:
+        if self.profile:
+            if self.timings is None:
+                self.timings = {}
+            now = time.perf_counter()
+            self.timings[name] = now - t0[0]
+            t0[0] = now
+
     @property
     def uses_points(self) -> bool:
         return self.config.point_branch
@@ -125,23 +138,31 @@ class CMNet(nn.Module):
     def forward(self, inputs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         cfg = self.config
         image = inputs["image"]
+        self.timings = None
+        t0 = [time.perf_counter()]
         if not cfg.point_branch:
             o2d = self.net2d(image)
+            self._tick("net2d", t0)
             return {"logits_2d": o2d, "logits_2d_refined": o2d}
         points, pixels, valid = inputs["points"], inputs["pixels"], inputs["valid"]
         h, w = image.shape[-2:]
         f2d = self.image_net(image)
+        self._tick("image_features", t0)
         feats = points[..., 3:4]
         if cfg.image_to_points:
             feats = torch.cat([feats, gather_image_features(f2d, pixels, valid)], -1)
+        self._tick("2d_to_3d", t0)
         p = self.points(points[..., :3], feats, valid)
         f3d, o3d = p["features"], p["logits"]
+        self._tick("pointnet2", t0)
         depth = points[..., 2]
         x = f2d
         if cfg.points_to_image:
             proj, occ = scatter_features(f3d, pixels, depth, valid, (w, h))
             x = self.fusion(f2d, torch.cat([proj, occ], 1))
+        self._tick("3d_to_2d_fusion", t0)
         o2d = self.net2d(x)
+        self._tick("net2d", t0)
         out = {"logits_2d": o2d, "logits_3d": o3d}
         if cfg.refine_2d:
             o3d_img, occ_d = scatter_features(o3d, pixels, depth, valid, (w, h), dilation=cfg.dilation)
@@ -153,4 +174,5 @@ class CMNet(nn.Module):
             out["logits_3d_refined"] = self.refine3d(o2d_pts, o3d)
         else:
             out["logits_3d_refined"] = o3d
+        self._tick("prediction_fusion", t0)
         return out

@@ -157,17 +157,26 @@ class CMFrames:
     ) -> None:
         from waterseg.data import open_dataset
 
-        self.ds = open_dataset(dataset, root, **options)
-        if len(self.ds) == 0:
-            raise DataError("no frames", Path(root))
+        root = Path(root)
+        # a folder of several sequences (one sub-folder each) or one sequence
+        subdirs = sorted(p for p in root.iterdir() if p.is_dir()) if root.is_dir() else []
+        own = any(
+            (root / n).is_dir() for n in ("image_2", "training", "testing", "image_02", "video_data", "meta")
+        )
+        roots = [root] if own or not subdirs else subdirs
+        self.datasets = [open_dataset(dataset, r, **options) for r in roots]
+        self.index = [(k, i) for k, ds in enumerate(self.datasets) for i in range(len(ds))]
+        if not self.index:
+            raise DataError("no frames", root)
         self.size, self.num_points, self.augment, self.seed = size, num_points, augment, seed
         self.epoch = 0
 
     def __len__(self) -> int:
-        return len(self.ds)
+        return len(self.index)
 
     def __getitem__(self, i: int) -> dict[str, np.ndarray]:
-        s = self.ds[i]
+        k, j = self.index[i]
+        s = self.datasets[k][j]
         if s.points is None or s.lidar_calibration is None:
             raise DataError(
                 f"frame {s.id} has no LiDAR points or LiDAR calibration", s.record.image if s.record else None
