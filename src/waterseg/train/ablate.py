@@ -23,6 +23,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from waterseg.config import to_dict
 from waterseg.errors import ConfigError
 from waterseg.io import atomic_write_text
 
@@ -81,9 +82,16 @@ def ablate(
         if result_path.is_file():
             rows.append(json.loads(result_path.read_text()))
             continue
+        cfg = create_train_config(preset, arch, model=model_over, **overrides)
+        signature = json.dumps(to_dict(cfg), sort_keys=True, default=str)  # the whole run's configuration
+        same = _find_same(out.parent, signature)
+        if same is not None:  # the same run is a row of another table: reuse it
+            row = {**same, "row": name, "reused_from": same.get("row")}
+            atomic_write_text(result_path, json.dumps(row, indent=2))
+            rows.append(row)
+            continue
         if progress:
             progress(f"table {table}: {name}")
-        cfg = create_train_config(preset, arch, model=model_over, **overrides)
         t0 = time.perf_counter()
         last = train(cfg, data, row_dir, resume=(row_dir / "last.pt").is_file())
         wall = time.perf_counter() - t0
@@ -108,6 +116,7 @@ def ablate(
             "train_frames_per_s": last.get("train_frames_per_s"),
             "epochs": cfg.epochs,
             "preset": preset,
+            "signature": signature,
         }
         atomic_write_text(result_path, json.dumps(row, indent=2))
         rows.append(row)
@@ -115,6 +124,17 @@ def ablate(
     atomic_write_text(out / "table.md", md)
     atomic_write_text(out / "table.json", json.dumps({"table": table, "rows": rows}, indent=2))
     return {"rows": rows, "markdown": md}
+
+
+def _find_same(root: Path, signature: str) -> dict[str, Any] | None:
+    for path in sorted(root.glob("table*/*/result.json")):
+        try:
+            row = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError):
+            continue
+        if row.get("signature") == signature and "reused_from" not in row:
+            return dict(row)
+    return None
 
 
 def _fmt(v: Any) -> str:

@@ -82,7 +82,7 @@ class TrainConfig:
             raise ConfigError("epochs >= 1, batch_size >= 1 and num_points >= 16 are required")
 
 
-_SMALL_POINTS = ((512, 16, (32, 32, 64)), (128, 16, (64, 64, 128)), (32, 16, (128, 128, 256)))
+_SMALL_POINTS = ((256, 16, (16, 16, 32)), (64, 16, (32, 32, 64)), (16, 16, (64, 64, 128)))
 _TINY_POINTS = ((128, 8, (16, 16, 32)), (32, 8, (32, 32, 64)), (8, 8, (64, 64, 64)))
 
 #: "cmws-paper": the paper's schedule (RAdam + Lookahead, lr 0.1 x 0.9 every 10 epochs, 64 epochs, batch 6)
@@ -93,14 +93,18 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
     ),
     "cpu-small": TrainConfig(
         model=CMModelConfig(
-            point_levels=_SMALL_POINTS, unet_widths=(24, 48, 96, 192), image_features=24, fusion_channels=24
+            point_levels=_SMALL_POINTS,
+            unet_widths=(16, 32, 64, 128),
+            image_features=16,
+            point_features=32,
+            fusion_channels=16,
         ),
-        size=(320, 160),
-        num_points=4096,
-        epochs=12,
+        size=(256, 128),
+        num_points=2048,
+        epochs=6,
         batch_size=4,
         lr=0.01,
-        lr_decay_every=4,
+        lr_decay_every=3,
     ),
     "cpu-tiny": TrainConfig(
         model=CMModelConfig(
