@@ -70,9 +70,17 @@ def test_coverage_rule_handles_over_segmentation_and_missing_3d():
     # a segment with no 3D at all is undecided: neither water nor obstacle
     valid2 = valid.copy()
     valid2[11:, :6] = False
-    cov2 = fuse(plane, props, LEVEL, valid2, FusionConfig(rule="coverage"))
+    cov2 = fuse(plane, props, LEVEL, valid2, FusionConfig(rule="coverage", bottom_prior=False))
     assert 0 not in cov2.water_ids and 0 not in cov2.obstacle_ids
     np.testing.assert_array_equal(cov2.water[11:, :6], plane[11:, :6])
+    # with the bottom prior the boat floats on it: an undecided bottom-touching segment is water
+    cov3 = fuse(plane, props, LEVEL, valid2, FusionConfig(rule="coverage"))
+    assert 0 in cov3.water_ids and cov3.water[11:, :6].all()
+    # ... but not one the 3D points call an obstacle
+    plane2 = plane.copy()
+    plane2[11:, :6] = False
+    cov4 = fuse(plane2, props, LEVEL, valid, FusionConfig(rule="coverage"))
+    assert 0 in cov4.obstacle_ids and not cov4.water[11:, :6].any()
 
 
 def test_coverage_rule_leaves_mixed_segments_and_ignores_the_sky_part():

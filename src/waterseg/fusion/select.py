@@ -60,6 +60,9 @@ class FusionConfig:
     # coverage rule: below this a decided segment is an obstacle; between it and coverage_threshold it is
     # mixed (under-segmented: water merged with fog, shore or sky) and left undecided, keeping the plane mask
     obstacle_threshold: float = 0.2
+    # coverage rule: a segment touching the bottom edge that the 3D points do not call an obstacle is water
+    # (stereo is sparse and noisy at night and in glare, but the boat always floats on what is below it)
+    bottom_prior: bool = True
     min_valid_fraction: float = 0.05  # coverage rule: below this share of 3D pixels a segment is undecided
     min_valid_pixels: int = 20
     min_plane_coverage: float = 0.05  # share of the image below the horizon the plane mask must cover
@@ -181,6 +184,8 @@ def fuse(
         decided = (n_valid >= cfg.min_valid_pixels) & (n_valid >= cfg.min_valid_fraction * area)
         is_water = decided & (score >= cfg.coverage_threshold)
         is_obstacle = decided & (score < cfg.obstacle_threshold)
+        if cfg.bottom_prior:  # the boat floats: a bottom-touching segment is water unless 3D says obstacle
+            is_water |= proposals.touching_bottom() & ~is_obstacle
     obstacle = proposals.union(is_obstacle)
     if not is_water.any():  # the paper: the plane mask alone
         return FusionResult(plane_mask.copy(), obstacle, FusionStatus.PLANE_ONLY, scores=score)
