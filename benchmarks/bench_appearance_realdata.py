@@ -56,7 +56,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--root", type=Path, default=ROOT)
     ap.add_argument("--method", default="felzenszwalb", choices=["felzenszwalb", "slic"])
-    ap.add_argument("--max-width", type=int, default=320)
+    ap.add_argument("--max-width", type=int, default=256)
     args = ap.parse_args()
     if not args.root.is_dir():
         sys.exit(f"{args.root} not found (it lives in ../shared/realdata beside the repository)")

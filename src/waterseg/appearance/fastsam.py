@@ -87,8 +87,8 @@ class FastSAMProposer:
             conf=cfg.conf,
             iou=cfg.iou,
             max_det=cfg.max_det,
-            half=cfg.half,
             verbose=False,
+            **({"half": True} if cfg.half else {}),
         )
         t1 = time.perf_counter()
         r = results[0]

@@ -25,7 +25,7 @@ __all__ = ["GraphProposer", "GraphProposerConfig", "merge_regions"]
 @dataclass(frozen=True)
 class GraphProposerConfig:
     method: Literal["felzenszwalb", "slic"] = "felzenszwalb"
-    max_width: int = 320  # working resolution (columns); the segments are scaled back up
+    max_width: int = 256  # working resolution (columns); the segments are scaled back up
     scale: float = 200.0  # Felzenszwalb: larger = larger segments
     sigma: float = 0.8  # Felzenszwalb pre-smoothing
     min_size: int = 40  # Felzenszwalb: smallest segment at the working resolution (pixels)

@@ -89,7 +89,7 @@ PIPELINE_PRESETS: dict[str, StereoPipelineConfig] = {
     "fast": StereoPipelineConfig(
         sgbm="fast",
         rwps=dataclasses.replace(RWPSConfig(), stride=3),
-        graph=GraphProposerConfig(max_width=256),
+        graph=GraphProposerConfig(max_width=192),
     ),
 }
 
