@@ -17,6 +17,7 @@ import time
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from waterseg.errors import ConfigError
@@ -53,6 +54,9 @@ class CMModelConfig:
     cen_threshold: float = 2e-2
     prediction_fusion: str = "uncertainty"
     dilation: int = 2  # radius (px) that densifies the projected O3D
+    # the image side (features, fusion, 2D network, prediction fusion) runs at 1 / image_stride of the
+    # input resolution and its logits are upsampled back (CPU presets); 1 = the paper's full resolution
+    image_stride: int = 1
     classes: int = 2
     image_to_points: bool = True  # A
     point_branch: bool = True  # B (False: the image-only network)
@@ -67,15 +71,17 @@ class CMModelConfig:
             raise ConfigError(
                 f"unknown image-wise fusion {self.image_fusion!r}; choose one of {', '.join(IMAGE_FUSIONS)}"
             )
+        if self.image_stride not in (1, 2, 4):
+            raise ConfigError(f"image_stride must be 1, 2 or 4, got {self.image_stride}")
         if self.prediction_fusion not in PREDICTION_FUSIONS:
             raise ConfigError(
                 f"unknown prediction fusion {self.prediction_fusion!r}; choose one of {', '.join(PREDICTION_FUSIONS)}"
             )
 
 
-def _stem(cin: int, cout: int) -> nn.Sequential:
+def _stem(cin: int, cout: int, stride: int = 1) -> nn.Sequential:
     return nn.Sequential(
-        nn.Conv2d(cin, cout, 3, padding=1, bias=False),
+        nn.Conv2d(cin, cout, 3, stride=stride, padding=1, bias=False),
         nn.BatchNorm2d(cout),
         nn.ReLU(True),
         nn.Conv2d(cout, cout, 3, padding=1, bias=False),
@@ -94,7 +100,7 @@ class CMNet(nn.Module):
         if not cfg.point_branch:  # the image-only network: the 2D network on RGB
             self.net2d = create_net2d(cfg.net2d, 3, k, cfg.encoder_name, cfg.encoder_weights, cfg.unet_widths)
             return
-        self.image_net = _stem(3, cfg.image_features)
+        self.image_net = _stem(3, cfg.image_features, cfg.image_stride)
         point_in = 1 + (
             cfg.image_features if cfg.image_to_points else 0
         )  # intensity (+ F2D); xyz is separate
@@ -140,17 +146,21 @@ class CMNet(nn.Module):
         image = inputs["image"]
         self.timings = None
         t0 = [time.perf_counter()]
+        s = cfg.image_stride
+        h, w = image.shape[-2:]
         if not cfg.point_branch:
-            o2d = self.net2d(image)
+            x = image if s == 1 else F.avg_pool2d(image, s, ceil_mode=True)
+            o2d = self._up(self.net2d(x), h, w)
             self._tick("net2d", t0)
             return {"logits_2d": o2d, "logits_2d_refined": o2d}
         points, pixels, valid = inputs["points"], inputs["pixels"], inputs["valid"]
-        h, w = image.shape[-2:]
         f2d = self.image_net(image)
+        hs, ws = f2d.shape[-2:]
+        pix = pixels if s == 1 else torch.div(pixels, s, rounding_mode="floor")
         self._tick("image_features", t0)
         feats = points[..., 3:4]
         if cfg.image_to_points:
-            feats = torch.cat([feats, gather_image_features(f2d, pixels, valid)], -1)
+            feats = torch.cat([feats, gather_image_features(f2d, pix, valid)], -1)
         self._tick("2d_to_3d", t0)
         p = self.points(points[..., :3], feats, valid)
         f3d, o3d = p["features"], p["logits"]
@@ -158,21 +168,28 @@ class CMNet(nn.Module):
         depth = points[..., 2]
         x = f2d
         if cfg.points_to_image:
-            proj, occ = scatter_features(f3d, pixels, depth, valid, (w, h))
+            proj, occ = scatter_features(f3d, pix, depth, valid, (ws, hs))
             x = self.fusion(f2d, torch.cat([proj, occ], 1))
         self._tick("3d_to_2d_fusion", t0)
         o2d = self.net2d(x)
         self._tick("net2d", t0)
-        out = {"logits_2d": o2d, "logits_3d": o3d}
+        out = {"logits_3d": o3d}
+        refined = o2d
         if cfg.refine_2d:
-            o3d_img, occ_d = scatter_features(o3d, pixels, depth, valid, (w, h), dilation=cfg.dilation)
-            out["logits_2d_refined"] = self.refine2d(o2d, o3d_img, occ_d)
-        else:
-            out["logits_2d_refined"] = o2d
+            o3d_img, occ_d = scatter_features(o3d, pix, depth, valid, (ws, hs), dilation=cfg.dilation)
+            refined = self.refine2d(o2d, o3d_img, occ_d)
         if cfg.refine_3d:
-            o2d_pts = gather_image_features(o2d, pixels, valid)
+            o2d_pts = gather_image_features(o2d, pix, valid)
             out["logits_3d_refined"] = self.refine3d(o2d_pts, o3d)
         else:
             out["logits_3d_refined"] = o3d
+        out["logits_2d"] = self._up(o2d, h, w)
+        out["logits_2d_refined"] = self._up(refined, h, w)
         self._tick("prediction_fusion", t0)
         return out
+
+    @staticmethod
+    def _up(x: torch.Tensor, h: int, w: int) -> torch.Tensor:
+        if x.shape[-2:] == (h, w):
+            return x
+        return F.interpolate(x, size=(h, w), mode="bilinear", align_corners=False)

@@ -41,19 +41,28 @@ def farthest_point_sample(xyz: torch.Tensor, npoint: int, valid: torch.Tensor | 
     device = xyz.device
     if valid is None:
         valid = torch.ones(b, n, dtype=torch.bool, device=device)
-    dist = torch.full((b, n), float("inf"), device=device)
-    dist = dist.masked_fill(~valid, -1.0)  # never picked while a valid point is left
+    # invalid points start at -1: the running minimum with a squared distance (>= 0) keeps them there,
+    # so they are never picked while a valid point is left
+    dist = torch.full((b, n), float("inf"), device=device, dtype=xyz.dtype).masked_fill(~valid, -1.0)
     first = torch.argmax(valid.to(torch.int8), dim=1)  # index of the first valid point (0 if none)
-    out = torch.empty(b, npoint, dtype=torch.long, device=device)
+    picked = []
     cur = first
-    ar = torch.arange(b, device=device)
-    for i in range(npoint):
-        out[:, i] = cur
-        c = xyz[ar, cur].unsqueeze(1)  # (B, 1, 3)
-        d = ((xyz - c) ** 2).sum(-1)
-        dist = torch.where(valid, torch.minimum(dist, d), dist)
+    diff = torch.empty_like(xyz)
+    gidx = torch.empty(b, 1, 3, dtype=torch.long, device=device)
+    for _ in range(npoint):
+        picked.append(cur)
+        centre = torch.gather(xyz, 1, gidx.copy_(cur.view(b, 1, 1).expand(b, 1, 3)))
+        torch.sub(xyz, centre, out=diff)
+        dist = torch.minimum(dist, diff.square_().sum(-1))
         cur = torch.argmax(dist, dim=1)
-    return out
+    return torch.stack(picked, 1)
+
+
+def _sq_dist(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """(B, M, N) squared distances |a_i - b_j|^2 by one batched matrix product (clamped at 0)."""
+    aa = (a * a).sum(-1, keepdim=True)
+    bb = (b * b).sum(-1).unsqueeze(1)
+    return torch.baddbmm(aa + bb, a, b.transpose(1, 2), alpha=-2.0).clamp_min_(0.0)
 
 
 def knn_group(
@@ -65,8 +74,8 @@ def knn_group(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Indices (B, M, k) of the k nearest valid points of ``xyz`` (B, N, 3) to each query (B, M, 3), and
     their squared distances. With ``radius``, neighbours beyond it are replaced by the nearest one."""
-    d = torch.cdist(query, xyz) ** 2  # (B, M, N)
-    if valid is not None:
+    d = _sq_dist(query, xyz)  # (B, M, N)
+    if valid is not None and not bool(valid.all()):
         d = d.masked_fill(~valid.unsqueeze(1), float("inf"))
     k = min(k, xyz.shape[1])
     dist, idx = torch.topk(d, k, dim=-1, largest=False, sorted=True)
@@ -87,6 +96,9 @@ def _mlp(channels: Sequence[int], dim: int = 2) -> nn.Sequential:
 
 
 class SetAbstraction(nn.Module):
+    #: farthest point sampling runs over at most about this many (evenly spaced) points; 0 = all
+    fps_candidates = 2048
+
     def __init__(
         self, npoint: int, k: int, in_channels: int, mlp: Sequence[int], radius: float | None = None
     ):
@@ -98,8 +110,13 @@ class SetAbstraction(nn.Module):
     def forward(
         self, xyz: torch.Tensor, features: torch.Tensor | None, valid: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        npoint = min(self.npoint, xyz.shape[1])
-        centre_idx = farthest_point_sample(xyz, npoint, valid)
+        n = xyz.shape[1]
+        npoint = min(self.npoint, n)
+        step = max(n // self.fps_candidates, 1) if self.fps_candidates else 1
+        if step > 1:  # FPS over an evenly spaced subset: the centres only need to cover the scene
+            centre_idx = farthest_point_sample(xyz[:, ::step], npoint, valid[:, ::step]) * step
+        else:
+            centre_idx = farthest_point_sample(xyz, npoint, valid)
         centres = index_points(xyz, centre_idx)  # (B, M, 3)
         centre_valid = torch.gather(valid, 1, centre_idx)
         idx, _ = knn_group(centres, xyz, self.k, valid, self.radius)

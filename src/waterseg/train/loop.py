@@ -98,13 +98,14 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
             image_features=16,
             point_features=32,
             fusion_channels=16,
+            image_stride=2,
         ),
-        size=(256, 128),
+        size=(320, 160),
         num_points=2048,
-        epochs=6,
+        epochs=10,
         batch_size=4,
         lr=0.01,
-        lr_decay_every=3,
+        lr_decay_every=4,
     ),
     "cpu-tiny": TrainConfig(
         model=CMModelConfig(
