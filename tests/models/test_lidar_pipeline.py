@@ -213,3 +213,72 @@ def test_ablation_grid_writes_its_table(cm_data, tmp_path):
     again = ablate(4, cm_data, tmp_path, "cpu-tiny", epochs=1)  # results are kept: nothing retrains
     assert again["rows"] == res["rows"]
     assert main(["ablate", "--table", "9", "--data", str(cm_data), "--out", str(tmp_path)]) == 2
+
+
+def test_run_lidar_from_a_ros2_bag(cm_data, random_model, tmp_path):
+    pytest.importorskip("rosbags", reason="the 'ros' extra (rosbags) is not installed")
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from waterseg.io import read_kitti_velodyne
+
+    base = cm_data / "val" / "training"
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    Image, PC2, Field = (ts.types[f"sensor_msgs/msg/{n}"] for n in ("Image", "PointCloud2", "PointField"))
+    Header, Time = ts.types["std_msgs/msg/Header"], ts.types["builtin_interfaces/msg/Time"]
+
+    def header(t):
+        return Header(stamp=Time(sec=t // 10**9, nanosec=t % 10**9), frame_id="x")
+
+    bag = tmp_path / "bag"
+    with Writer(bag, version=9, storage_plugin=StoragePlugin.SQLITE3) as w:
+        c_img = w.add_connection("/camera/image", "sensor_msgs/msg/Image", typestore=ts)
+        c_pts = w.add_connection("/lidar/points", "sensor_msgs/msg/PointCloud2", typestore=ts)
+        fields = [
+            Field(name=n, offset=4 * i, datatype=7, count=1)
+            for i, n in enumerate(("x", "y", "z", "intensity"))
+        ]
+        for i in range(2):
+            t = 10**9 + i * 10**8
+            img = read_image(base / "image_2" / f"{i:06d}.png")
+            h, w_ = img.shape[:2]
+            msg = Image(
+                header=header(t),
+                height=h,
+                width=w_,
+                encoding="rgb8",
+                is_bigendian=0,
+                step=3 * w_,
+                data=img.reshape(-1),
+            )
+            w.write(c_img, t, ts.serialize_cdr(msg, "sensor_msgs/msg/Image"))
+            pts = np.ascontiguousarray(read_kitti_velodyne(base / "velodyne" / f"{i:06d}.bin"), "<f4")
+            cloud = PC2(
+                header=header(t + 5_000_000),
+                height=1,
+                width=len(pts),
+                fields=fields,
+                is_bigendian=False,
+                point_step=16,
+                row_step=16 * len(pts),
+                data=pts.view(np.uint8).reshape(-1),
+                is_dense=True,
+            )
+            w.write(c_pts, t + 5_000_000, ts.serialize_cdr(cloud, "sensor_msgs/msg/PointCloud2"))
+    out = tmp_path / "out"
+    args = [
+        "run",
+        "lidar",
+        "--input",
+        str(bag),
+        "--out",
+        str(out),
+        "--checkpoint",
+        str(random_model),
+        "--video",
+        "none",
+    ]
+    assert main(args) == 2  # a bag carries no LiDAR-to-camera calibration: --calib is required
+    assert main([*args, "--calib", str(base / "calib" / "000000.txt")]) == 0
+    log = [json.loads(line) for line in (out / "frames.jsonl").read_text().splitlines()]
+    assert len(log) == 2 and all(r["status"] == "ok" and r["points"]["scored"] > 0 for r in log)

@@ -602,7 +602,8 @@ def demo(
     for col in ("method", "water mIoU", "mIoU calm", "horizon RMSD (px)"):
         table.add_column(col, justify="right" if col != "method" else "left")
     for name, m in result["methods"].items():
-        table.add_row(name, f"{m['miou']:.3f}", f"{m['miou_calm']:.3f}", f"{m['horizon_rmsd']:.2f}")
+        hz = m["horizon_rmsd"]
+        table.add_row(name, f"{m['miou']:.3f}", f"{m['miou_calm']:.3f}", "-" if hz != hz else f"{hz:.2f}")
     console.print(table)
     from waterseg.demo import _lidar_text
 
