@@ -146,3 +146,28 @@ def test_prediction_fusion_rules():
     w = f3(p2, p3)
     assert w.shape == (2, 7, 2)
     torch.testing.assert_close(UncertaintyFusion3D(rule="mean")(p2, p3), (p2 + p3) / 2)
+
+
+def test_encoder_weights_from_a_local_file(tmp_path):
+    from waterseg import ConfigError, DataError
+    from waterseg.models.nets2d import create_net2d
+
+    torch.manual_seed(1)
+    donor = create_net2d("deeplabv3plus", 3)
+    path = tmp_path / "encoder.pt"
+    torch.save(donor.inner.encoder.state_dict(), path)
+    torch.manual_seed(2)
+    net = create_net2d("deeplabv3plus", 3, encoder_weights=str(path))
+    for k, v in donor.inner.encoder.state_dict().items():
+        assert torch.equal(net.inner.encoder.state_dict()[k], v), k
+    fcn = create_net2d("fcn", 3, encoder_weights=str(path))  # the same resnet18 encoder fits the FCN
+    assert torch.equal(fcn.inner.encoder.conv1.weight, donor.inner.encoder.conv1.weight)
+    with pytest.raises(DataError, match="not found"):
+        create_net2d("fcn", 3, encoder_weights=str(tmp_path / "nope.pt"))
+    (tmp_path / "junk.pt").write_bytes(b"junk")
+    with pytest.raises(DataError, match="junk.pt"):
+        create_net2d("fcn", 3, encoder_weights=str(tmp_path / "junk.pt"))
+    with pytest.raises(ConfigError, match="no pretrained encoder"):
+        create_net2d("unet", 3, encoder_weights=str(path))
+    with pytest.raises(ConfigError):
+        create_net2d("segformer", 3)

@@ -162,9 +162,14 @@ def _load_encoder_weights(model: nn.Module, path: str) -> None:
     encoder = getattr(model, "encoder", None)
     if encoder is None:
         raise ConfigError("this 2D network has no pretrained encoder to load weights into")
-    missing, unexpected = encoder.load_state_dict(state, strict=False)
-    if len(missing) == len(encoder.state_dict()):
-        raise DataError(f"no encoder weights matched (unexpected keys such as {list(unexpected)[:3]})", p)
+    if not isinstance(state, dict):
+        raise DataError("expected a state dict of the encoder", p)
+    own = encoder.state_dict()
+    matched = {k: v for k, v in state.items() if k in own and getattr(v, "shape", None) == own[k].shape}
+    if not matched:
+        raise DataError(f"no encoder weights matched (keys such as {list(state)[:3]})", p)
+    own.update(matched)
+    nn.Module.load_state_dict(encoder, own)
 
 
 def create_net2d(
