@@ -21,6 +21,18 @@ from waterseg.train import save_model  # noqa: E402
 pytestmark = pytest.mark.slow
 
 
+def _run(input, out, checkpoint, *extra):
+    return main(
+        ["run", "lidar", "--input", str(input), "--out", str(out), "--checkpoint", str(checkpoint), *extra]
+    )
+
+
+def _eval(root, pred, *extra):
+    return main(
+        ["eval", "--dataset", "kitti-object", "--root", str(root), "--predictions", str(pred), *extra]
+    )
+
+
 @pytest.fixture(scope="module")
 def random_model(tmp_path_factory):
     torch.manual_seed(0)
@@ -34,23 +46,7 @@ def random_model(tmp_path_factory):
 def test_real_kitti_frames_through_run_lidar(random_model, tmp_path):
     root = realdata_path("kitti-object")
     out = tmp_path / "out"
-    assert (
-        main(
-            [
-                "run",
-                "lidar",
-                "--input",
-                str(root),
-                "--out",
-                str(out),
-                "--checkpoint",
-                str(random_model),
-                "--video",
-                "none",
-            ]
-        )
-        == 0
-    )
+    assert _run(root, out, random_model, "--video", "none") == 0
     log = [json.loads(line) for line in (out / "frames.jsonl").read_text().splitlines()]
     assert [r["id"] for r in log] == ["000000", "000001", "000002"]
     # every point inside image_2 was scored: the checked counts of the real data README
@@ -112,41 +108,10 @@ def test_train_run_and_eval_cli(cm_data, tmp_path):
     assert model.is_file() and model.stat().st_size < 10e6
     out = tmp_path / "pred"
     val = cm_data / "val"
-    assert (
-        main(
-            [
-                "run",
-                "lidar",
-                "--input",
-                str(val),
-                "--out",
-                str(out),
-                "--checkpoint",
-                str(model),
-                "--video",
-                "gif",
-            ]
-        )
-        == 0
-    )
+    assert _run(val, out, model, "--video", "gif") == 0
     assert (out / "video.gif").is_file()
     js = tmp_path / "eval.json"
-    assert (
-        main(
-            [
-                "eval",
-                "--dataset",
-                "kitti-object",
-                "--root",
-                str(val),
-                "--predictions",
-                str(out),
-                "--json",
-                str(js),
-            ]
-        )
-        == 0
-    )
+    assert _eval(val, out, "--json", str(js)) == 0
     m = json.loads(js.read_text())["metrics"]
     assert m["frames_evaluated"] == 2
     for k in ("MaxF", "AvgPrec", "PRE", "REC", "FPR", "FNR", "Acc"):
@@ -158,47 +123,15 @@ def test_train_run_and_eval_cli(cm_data, tmp_path):
 def test_eval_uses_the_networks_point_predictions(cm_data, random_model, tmp_path):
     out = tmp_path / "pred"
     val = cm_data / "val"
-    assert (
-        main(
-            [
-                "run",
-                "lidar",
-                "--input",
-                str(val),
-                "--out",
-                str(out),
-                "--checkpoint",
-                str(random_model),
-                "--video",
-                "none",
-                "--no-overlays",
-            ]
-        )
-        == 0
-    )
+    assert _run(val, out, random_model, "--video", "none", "--no-overlays") == 0
     files = sorted((out / "points").rglob("*.bin"))
     assert len(files) == 2
     js = tmp_path / "e.json"
-    assert (
-        main(
-            [
-                "eval",
-                "--dataset",
-                "kitti-object",
-                "--root",
-                str(val),
-                "--predictions",
-                str(out),
-                "--json",
-                str(js),
-            ]
-        )
-        == 0
-    )
+    assert _eval(val, out, "--json", str(js)) == 0
     m = json.loads(js.read_text())["metrics"]
     assert m["road_points_frames_by_source"] == {"network": 2, "pixels": 0}
     files[0].write_bytes(b"\x00" * 12)  # a truncated file names itself
-    assert main(["eval", "--dataset", "kitti-object", "--root", str(val), "--predictions", str(out)]) == 3
+    assert _eval(val, out) == 3
 
 
 def test_ablation_grid_writes_its_table(cm_data, tmp_path):
@@ -266,19 +199,7 @@ def test_run_lidar_from_a_ros2_bag(cm_data, random_model, tmp_path):
             )
             w.write(c_pts, t + 5_000_000, ts.serialize_cdr(cloud, "sensor_msgs/msg/PointCloud2"))
     out = tmp_path / "out"
-    args = [
-        "run",
-        "lidar",
-        "--input",
-        str(bag),
-        "--out",
-        str(out),
-        "--checkpoint",
-        str(random_model),
-        "--video",
-        "none",
-    ]
-    assert main(args) == 2  # a bag carries no LiDAR-to-camera calibration: --calib is required
-    assert main([*args, "--calib", str(base / "calib" / "000000.txt")]) == 0
+    assert _run(bag, out, random_model, "--video", "none") == 2  # a bag has no LiDAR calibration: --calib
+    assert _run(bag, out, random_model, "--video", "none", "--calib", str(base / "calib" / "000000.txt")) == 0
     log = [json.loads(line) for line in (out / "frames.jsonl").read_text().splitlines()]
     assert len(log) == 2 and all(r["status"] == "ok" and r["points"]["scored"] > 0 for r in log)

@@ -302,6 +302,43 @@ def _progress_bar(description: str, total: int | None) -> Any:
     )
 
 
+def _run_with_progress(
+    title: str,
+    fn: Callable[..., dict[str, Any]],
+    out: Path,
+    *args: Any,
+    **kwargs: Any,
+) -> dict[str, Any]:
+    """Run ``fn(*args, progress=..., **kwargs)`` (a runner) under a progress bar and print its summary."""
+    with _progress_bar(title, None) as bar:
+        task = bar.add_task("", total=kwargs.get("max_frames"), status="")
+
+        def step(ref: Any, result: Any) -> None:
+            ms = 1000 * result.timings.get("total", 0)
+            bar.update(task, advance=1, status=f"{result.status} {ms:.0f} ms")
+
+        summary = fn(*args, progress=step, **kwargs)
+    fps = summary["frames_per_second"]
+    console.print(
+        f"{summary['frames']} frames ({summary['layout']}) -> {out}: "
+        + ", ".join(f"{k} {v}" for k, v in summary["statuses"].items())
+        + (f"; {fps:.1f} frames/s" if fps else "")
+    )
+    if summary["failed_frames"]:
+        err_console.print(
+            f"[yellow]warning:[/] {len(summary['failed_frames'])} frames failed; see {out / 'frames.jsonl'}"
+        )
+    return summary
+
+
+# options shared by the `run` commands
+MaskFormatOpt = Annotated[str, typer.Option("--mask-format", help="ids (waterseg eval), mods or lars.")]
+VideoOpt = Annotated[str, typer.Option("--video", help="mp4, gif or none.")]
+NoOverlaysOpt = Annotated[bool, typer.Option("--no-overlays", help="Skip overlay pictures (and the video).")]
+ResumeOpt = Annotated[bool, typer.Option("--resume", help="Continue an interrupted run in the same --out.")]
+MaxFramesOpt = Annotated[int | None, typer.Option("--max-frames", min=1, help="Stop after this many frames.")]
+
+
 @run_app.command("stereo")
 @handle_errors
 def run_stereo_cmd(
@@ -330,23 +367,15 @@ def run_stereo_cmd(
         float | None, typer.Option("--camera-height", help="Nominal camera height above the water (m).")
     ] = None,
     layout: Annotated[str, typer.Option("--layout", help="auto, modd2, sim, stereo-folder or bag.")] = "auto",
-    mask_format: Annotated[
-        str, typer.Option("--mask-format", help="ids (waterseg eval), mods or lars.")
-    ] = "ids",
-    video: Annotated[str, typer.Option("--video", help="mp4, gif or none.")] = "mp4",
-    no_overlays: Annotated[
-        bool, typer.Option("--no-overlays", help="Skip overlay pictures (and the video).")
-    ] = False,
+    mask_format: MaskFormatOpt = "ids",
+    video: VideoOpt = "mp4",
+    no_overlays: NoOverlaysOpt = False,
     no_bev: Annotated[bool, typer.Option("--no-bev", help="Skip bird's-eye views.")] = False,
     variants: Annotated[
         bool, typer.Option("--variants", help="Also write RWPS-alone and point-prompt masks.")
     ] = False,
-    resume: Annotated[
-        bool, typer.Option("--resume", help="Continue an interrupted run in the same --out.")
-    ] = False,
-    max_frames: Annotated[
-        int | None, typer.Option("--max-frames", min=1, help="Stop after this many frames.")
-    ] = None,
+    resume: ResumeOpt = False,
+    max_frames: MaxFramesOpt = None,
     left_topic: Annotated[str | None, typer.Option("--left-topic", help="Bag: left image topic.")] = None,
     right_topic: Annotated[str | None, typer.Option("--right-topic", help="Bag: right image topic.")] = None,
 ) -> None:
@@ -368,42 +397,24 @@ def run_stereo_cmd(
         cfg = dataclasses.replace(cfg, fusion=dataclasses.replace(cfg.fusion, rule=rule))  # type: ignore[arg-type]
     if camera_height is not None:
         cfg = dataclasses.replace(cfg, rwps=dataclasses.replace(cfg.rwps, nominal_height=camera_height))
-    counts: dict[str, int] = {}
-    with _progress_bar("run stereo", None) as bar:
-        task = bar.add_task("", total=max_frames, status="")
-
-        def step(ref: Any, result: Any) -> None:
-            counts[result.status] = counts.get(result.status, 0) + 1
-            bar.update(
-                task, advance=1, status=f"{result.status} {1000 * result.timings.get('total', 0):.0f} ms"
-            )
-
-        summary = run_stereo(
-            input,
-            out,
-            cfg,
-            layout=layout,
-            calib=calib,
-            topics={"left": left_topic, "right": right_topic},
-            mask_format=mask_format,
-            overlays=not no_overlays,
-            bev=not no_bev,
-            video="none" if no_overlays else video,
-            variants=variants,
-            resume=resume,
-            max_frames=max_frames,
-            progress=step,
-        )
-    fps = summary["frames_per_second"]
-    console.print(
-        f"{summary['frames']} frames ({summary['layout']}) -> {out}: "
-        + ", ".join(f"{k} {v}" for k, v in summary["statuses"].items())
-        + (f"; {fps:.1f} frames/s" if fps else "")
+    _run_with_progress(
+        "run stereo",
+        run_stereo,
+        out,
+        input,
+        out,
+        cfg,
+        layout=layout,
+        calib=calib,
+        topics={"left": left_topic, "right": right_topic},
+        mask_format=mask_format,
+        overlays=not no_overlays,
+        bev=not no_bev,
+        video="none" if no_overlays else video,
+        variants=variants,
+        resume=resume,
+        max_frames=max_frames,
     )
-    if summary["failed_frames"]:
-        err_console.print(
-            f"[yellow]warning:[/] {len(summary['failed_frames'])} frames failed; see {out / 'frames.jsonl'}"
-        )
 
 
 @run_app.command("lidar")
@@ -424,19 +435,11 @@ def run_lidar_cmd(
     ] = None,
     layout: Annotated[str, typer.Option("--layout", help="auto, kitti-object, kitti-raw or bag.")] = "auto",
     device: Annotated[str, typer.Option("--device", help="cpu, cuda, cuda:0, ...")] = "cpu",
-    mask_format: Annotated[
-        str, typer.Option("--mask-format", help="ids (waterseg eval), mods or lars.")
-    ] = "ids",
-    video: Annotated[str, typer.Option("--video", help="mp4, gif or none.")] = "mp4",
-    no_overlays: Annotated[
-        bool, typer.Option("--no-overlays", help="Skip overlay pictures (and the video).")
-    ] = False,
-    resume: Annotated[
-        bool, typer.Option("--resume", help="Continue an interrupted run in the same --out.")
-    ] = False,
-    max_frames: Annotated[
-        int | None, typer.Option("--max-frames", min=1, help="Stop after this many frames.")
-    ] = None,
+    mask_format: MaskFormatOpt = "ids",
+    video: VideoOpt = "mp4",
+    no_overlays: NoOverlaysOpt = False,
+    resume: ResumeOpt = False,
+    max_frames: MaxFramesOpt = None,
     image_topic: Annotated[str | None, typer.Option("--image-topic", help="Bag: image topic.")] = None,
     points_topic: Annotated[
         str | None, typer.Option("--points-topic", help="Bag: PointCloud2 topic.")
@@ -445,34 +448,22 @@ def run_lidar_cmd(
     """The camera + LiDAR network over a sequence: masks, per-frame log, overlays, video, summary."""
     from waterseg.runner import run_lidar
 
-    with _progress_bar("run lidar", None) as bar:
-        task = bar.add_task("", total=max_frames, status="")
-
-        def step(ref: Any, result: Any) -> None:
-            bar.update(
-                task, advance=1, status=f"{result.status} {1000 * result.timings.get('total', 0):.0f} ms"
-            )
-
-        summary = run_lidar(
-            input,
-            out,
-            checkpoint,
-            layout=layout,
-            calib=calib,
-            device=device,
-            topics={"left": image_topic, "points": points_topic},
-            mask_format=mask_format,
-            overlays=not no_overlays,
-            video="none" if no_overlays else video,
-            resume=resume,
-            max_frames=max_frames,
-            progress=step,
-        )
-    fps = summary["frames_per_second"]
-    console.print(
-        f"{summary['frames']} frames ({summary['layout']}) -> {out}: "
-        + ", ".join(f"{k} {v}" for k, v in summary["statuses"].items())
-        + (f"; {fps:.1f} frames/s" if fps else "")
+    _run_with_progress(
+        "run lidar",
+        run_lidar,
+        out,
+        input,
+        out,
+        checkpoint,
+        layout=layout,
+        calib=calib,
+        device=device,
+        topics={"left": image_topic, "points": points_topic},
+        mask_format=mask_format,
+        overlays=not no_overlays,
+        video="none" if no_overlays else video,
+        resume=resume,
+        max_frames=max_frames,
     )
 
 
