@@ -4,9 +4,10 @@ stage, and training throughput, on this machine's CPU.
     python benchmarks/bench_cm.py [--tables 1,2,3,4] [--train-frames 24] [--val-frames 8] [--epochs 12]
                                   [--preset cpu-small] [--work DIR] [--timing-only]
 
-Data: for each of harbour-day, open-sea, overexposed, glitter, fog and night, a training sequence and a
-validation sequence (other seeds) are simulated at 640x320 in the kitti layout (image, LiDAR scan with
-per-point labels). Every table row trains with the same preset and is scored on the validation split
+Data (``--split shift``, the default): training sequences of harbour-day, open-sea, dusk and rain,
+validation sequences of overexposed, glitter, fog and night (conditions unseen in training), simulated
+at 640x320 in the kitti layout (image, LiDAR scan with per-point labels); ``--split mixed`` puts all of
+harbour-day, open-sea, overexposed, glitter, fog and night in both splits (other seeds). Every table row trains with the same preset and is scored on the validation split
 (``waterseg.train.ablate``). Timing: each 2D network's CM model and image-only twin, randomly
 initialised, at 320x640 with 16384 points, batch 1, median of 5 runs after 2 warm-ups, stage by stage.
 Prints tables; writes benchmarks/results/cm.json.
@@ -27,13 +28,22 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import write_json
 
 PRESETS = ("harbour-day", "open-sea", "overexposed", "glitter", "fog", "night")
+#: "shift": train in good conditions, validate in the adverse ones (unseen in training); "mixed": every
+#: condition in both splits (the image-only networks saturate there: UNet reached 99.3 % MaxF)
+SPLITS = {
+    "shift": {
+        "train": ("harbour-day", "open-sea", "dusk", "rain"),
+        "val": ("overexposed", "glitter", "fog", "night"),
+    },
+    "mixed": {"train": PRESETS, "val": PRESETS},
+}
 
 
-def make_data(root: Path, n_train: int, n_val: int, seed: int) -> None:
+def make_data(root: Path, n_train: int, n_val: int, seed: int, split_name: str = "shift") -> None:
     from waterseg.sim import create_config, generate, write_sequence
 
     for split, n, s0 in (("train", n_train, seed), ("val", n_val, seed + 100)):
-        for k, preset in enumerate(PRESETS):
+        for k, preset in enumerate(SPLITS[split_name][split]):
             dst = root / split / preset
             if (dst / "training" / "calib").is_dir() and len(
                 list((dst / "training" / "calib").iterdir())
@@ -111,6 +121,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--work", type=Path, default=Path(__file__).resolve().parent / "results" / "cm_work")
     ap.add_argument("--timing-only", action="store_true")
+    ap.add_argument("--split", default="shift", choices=sorted(SPLITS))
     args = ap.parse_args()
     out: dict = {"args": {k: str(v) for k, v in vars(args).items()}}
     print("inference at 320x640 with 16384 points, batch 1:")
@@ -120,12 +131,13 @@ def main() -> None:
         from waterseg.train.ablate import ablate
 
         t0 = time.perf_counter()
-        make_data(args.work / "data", args.train_frames, args.val_frames, args.seed)
+        data = args.work / f"data-{args.split}"
+        make_data(data, args.train_frames, args.val_frames, args.seed, args.split)
         out["data_s"] = time.perf_counter() - t0
         over = {"epochs": args.epochs} if args.epochs else {}
         out["tables"] = {}
         for t in (int(x) for x in args.tables.split(",")):
-            res = ablate(t, args.work / "data", args.work / "runs", args.preset, progress=print, **over)
+            res = ablate(t, data, args.work / f"runs-{args.split}", args.preset, progress=print, **over)
             print(res["markdown"], flush=True)
             out["tables"][t] = res["rows"]
             write_json("cm", out | {"partial": True})
