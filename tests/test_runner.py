@@ -247,7 +247,11 @@ def test_demo_writes_a_report(tmp_path):
     if "skipped" in lidar:  # without the nn extra the demo says how to get the camera + LiDAR part
         assert "nn extra" in lidar["skipped"] and "Camera + LiDAR pipeline: skipped" in report
     else:  # the shipped checkpoint on simulated fog
-        assert 0.5 < lidar["miou"] <= 1.0 and lidar["maxf_2d"] > 80 and "Camera + LiDAR pipeline (CM-UNet" in report
+        assert (
+            0.5 < lidar["miou"] <= 1.0
+            and lidar["maxf_2d"] > 80
+            and "Camera + LiDAR pipeline (CM-UNet" in report
+        )
     assert (
         main(["demo", "--out", str(tmp_path / "md"), "--frames", "10", "--size", "320x240", "--format", "md"])
         == 0
