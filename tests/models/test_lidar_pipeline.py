@@ -153,11 +153,12 @@ def test_run_lidar_from_a_ros2_bag(cm_data, random_model, tmp_path):
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
+    from tests.data.test_rosbag import _cloud_msg
     from waterseg.io import read_kitti_velodyne
 
     base = cm_data / "val" / "training"
     ts = get_typestore(Stores.ROS2_HUMBLE)
-    Image, PC2, Field = (ts.types[f"sensor_msgs/msg/{n}"] for n in ("Image", "PointCloud2", "PointField"))
+    Image = ts.types["sensor_msgs/msg/Image"]
     Header, Time = ts.types["std_msgs/msg/Header"], ts.types["builtin_interfaces/msg/Time"]
 
     def header(t):
@@ -167,10 +168,6 @@ def test_run_lidar_from_a_ros2_bag(cm_data, random_model, tmp_path):
     with Writer(bag, version=9, storage_plugin=StoragePlugin.SQLITE3) as w:
         c_img = w.add_connection("/camera/image", "sensor_msgs/msg/Image", typestore=ts)
         c_pts = w.add_connection("/lidar/points", "sensor_msgs/msg/PointCloud2", typestore=ts)
-        fields = [
-            Field(name=n, offset=4 * i, datatype=7, count=1)
-            for i, n in enumerate(("x", "y", "z", "intensity"))
-        ]
         for i in range(2):
             t = 10**9 + i * 10**8
             img = read_image(base / "image_2" / f"{i:06d}.png")
@@ -186,17 +183,7 @@ def test_run_lidar_from_a_ros2_bag(cm_data, random_model, tmp_path):
             )
             w.write(c_img, t, ts.serialize_cdr(msg, "sensor_msgs/msg/Image"))
             pts = np.ascontiguousarray(read_kitti_velodyne(base / "velodyne" / f"{i:06d}.bin"), "<f4")
-            cloud = PC2(
-                header=header(t + 5_000_000),
-                height=1,
-                width=len(pts),
-                fields=fields,
-                is_bigendian=False,
-                point_step=16,
-                row_step=16 * len(pts),
-                data=pts.view(np.uint8).reshape(-1),
-                is_dense=True,
-            )
+            cloud = _cloud_msg(ts, t + 5_000_000, pts)
             w.write(c_pts, t + 5_000_000, ts.serialize_cdr(cloud, "sensor_msgs/msg/PointCloud2"))
     out = tmp_path / "out"
     assert _run(bag, out, random_model, "--video", "none") == 2  # a bag has no LiDAR calibration: --calib
