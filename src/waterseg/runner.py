@@ -58,6 +58,9 @@ __all__ = [
 ]
 
 LAYOUTS = ("auto", "modd2", "sim", "stereo-folder", "bag")
+#: ids: <seq>/<frame>.png class ids (waterseg eval); mods: MODS colours under <method>/; lars: LaRS palette;
+#: kitti: KITTI-road <cat>_road_<id>.png water probabilities 0-255
+MASK_FORMATS = ("ids", "mods", "lars", "kitti")
 _IMAGE = re.compile(r".*\.(png|jpg|jpeg|bmp|tif|tiff)$", re.IGNORECASE)
 _BAG_SUFFIXES = (".bag", ".mcap", ".db3")
 
@@ -83,6 +86,7 @@ class FrameRef:
     stem: str
     index: int
     load: Callable[[], FrameData]
+    kitti_name: str | None = None  # <cat>_road_<id>, for the KITTI-road mask format
 
 
 def detect_layout(path: Path) -> str:
@@ -231,13 +235,20 @@ def _mask_path(out: Path, ref: FrameRef, mask_format: str, method: str) -> Path:
         return out / method / _rel(ref.sequence, ref.stem, ".png")
     if mask_format == "lars":
         return out / f"{ref.stem}.png"
+    if mask_format == "kitti":
+        return out / f"{ref.kitti_name or 'um_road_' + ref.stem}.png"
     return out / _rel(ref.sequence, ref.stem, ".png")
 
 
-def _write_mask(path: Path, labels: np.ndarray, mask_format: str) -> None:
+def _write_mask(
+    path: Path, labels: np.ndarray, mask_format: str, water_prob: np.ndarray | None = None
+) -> None:
     from waterseg.data.predictions import LARS_COLORS, MODS_COLORS, _colorize
 
-    if mask_format == "mods":
+    if mask_format == "kitti":  # the KITTI-road devkit reads the water (road) probability as 0-255 grey
+        p = water_prob if water_prob is not None else (labels == Label.WATER).astype(np.float32)
+        write_image(path, np.clip(np.rint(np.asarray(p, np.float64) * 255), 0, 255).astype(np.uint8))
+    elif mask_format == "mods":
         write_image(path, _colorize(labels, MODS_COLORS))
     elif mask_format == "lars":
         write_image(path, _colorize(labels, LARS_COLORS))
@@ -350,7 +361,7 @@ def lidar_frames(
                 )
                 return FrameData(sample.image, points=sample.points, calibration=c)
 
-            yield FrameRef(rec.id, rec.sequence, stem, rec.index, load)
+            yield FrameRef(rec.id, rec.sequence, stem, rec.index, load, rec.meta.get("kitti_name"))
 
     return layout, gen()
 
@@ -435,20 +446,22 @@ def run_sequence(
     ``reset()`` is reset at each new sequence."""
     from waterseg.viz import render_bev, render_result, write_video
 
-    if mask_format not in ("ids", "mods", "lars"):
-        raise ConfigError(f"unknown mask format {mask_format!r} (ids, mods or lars)")
+    if mask_format not in MASK_FORMATS:
+        raise ConfigError(f"unknown mask format {mask_format!r} ({', '.join(MASK_FORMATS)})")
     if video not in ("mp4", "gif", "none"):
         raise ConfigError(f"unknown video format {video!r} (mp4, gif or none)")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     log_path = out / "frames.jsonl"
     previous = _read_log(log_path) if resume else []
-    done = {
-        r["id"]: r
-        for r in previous
-        if r.get("status") in ("unreadable", "failed")
-        or _mask_path(out, _ref_of(r), mask_format, method).is_file()
-    }
+
+    def finished(r: dict[str, Any]) -> bool:
+        if r.get("status") in ("unreadable", "failed"):
+            return True
+        mask = out / str(r["mask"]) if r.get("mask") else _mask_path(out, _ref_of(r), mask_format, method)
+        return mask.is_file()
+
+    done = {r["id"]: r for r in previous if finished(r)}
     kept = [r for r in previous if r.get("id") in done]
     atomic_write_text(log_path, "".join(json.dumps(r) + "\n" for r in kept))
     atomic_write_text(out / "config.yaml", dump_yaml(cfg))
@@ -508,7 +521,7 @@ def run_sequence(
             result.index = ref.index
             rec = result.log_record() | {"sequence": ref.sequence, "stem": ref.stem}
             mask_path = _mask_path(out, ref, mask_format, method)
-            _write_mask(mask_path, result.labels, mask_format)
+            _write_mask(mask_path, result.labels, mask_format, result.water_prob)
             rec["mask"] = str(mask_path.relative_to(out))
             if overlays:
                 p = out / "overlays" / _rel(ref.sequence, ref.stem, ".jpg")

@@ -190,3 +190,21 @@ def test_run_lidar_from_a_ros2_bag(cm_data, random_model, tmp_path):
     assert _run(bag, out, random_model, "--video", "none", "--calib", str(base / "calib" / "000000.txt")) == 0
     log = [json.loads(line) for line in (out / "frames.jsonl").read_text().splitlines()]
     assert len(log) == 2 and all(r["status"] == "ok" and r["points"]["scored"] > 0 for r in log)
+
+
+def test_run_lidar_writes_kitti_road_submissions(cm_data, random_model, tmp_path):
+    val = cm_data / "val"
+    out = tmp_path / "kitti"
+    assert _run(val, out, random_model, "--video", "none", "--no-overlays", "--mask-format", "kitti") == 0
+    files = sorted(p.name for p in out.glob("um_road_*.png"))
+    assert files == ["um_road_000000.png", "um_road_000001.png"]
+    prob = read_image(out / files[0])
+    assert prob.ndim == 2 and prob.dtype == np.uint8
+    js = tmp_path / "e.json"
+    assert _eval(val, out, "--json", str(js)) == 0  # the devkit names are found
+    assert json.loads(js.read_text())["metrics"]["frames_evaluated"] == 2
+    assert (
+        _run(val, out, random_model, "--video", "none", "--no-overlays", "--mask-format", "kitti", "--resume")
+        == 0
+    )
+    assert json.loads((out / "summary.json").read_text())["frames_processed_this_run"] == 0

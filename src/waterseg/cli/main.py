@@ -332,7 +332,9 @@ def _run_with_progress(
 
 
 # options shared by the `run` commands
-MaskFormatOpt = Annotated[str, typer.Option("--mask-format", help="ids (waterseg eval), mods or lars.")]
+MaskFormatOpt = Annotated[
+    str, typer.Option("--mask-format", help="ids (waterseg eval), mods, lars or kitti (road probabilities).")
+]
 VideoOpt = Annotated[str, typer.Option("--video", help="mp4, gif or none.")]
 NoOverlaysOpt = Annotated[bool, typer.Option("--no-overlays", help="Skip overlay pictures (and the video).")]
 ResumeOpt = Annotated[bool, typer.Option("--resume", help="Continue an interrupted run in the same --out.")]
