@@ -125,6 +125,21 @@ def test_no_plane_uses_bottom_touching_segments_below_the_horizon():
     np.testing.assert_array_equal(r2.water, sparse)
 
 
+def test_mirrored_points_make_segments_water_without_a_plane():
+    water, _, _ = _scene()
+    lab = np.full((H, W), -1, np.int32)
+    lab[11:] = 0
+    lab[14:26, 20:35] = 1  # a reflection of a building, not touching the bottom
+    props = Proposals((H, W), labels=lab)
+    mirrored = np.zeros((H, W), bool)
+    mirrored[14:26, 20:35] = True  # its stereo points lie under the water plane
+    plain = fuse(None, props, LEVEL)
+    assert not plain.water[20, 25]
+    r = fuse(None, props, LEVEL, None, None, mirrored)
+    assert r.status is FusionStatus.APPEARANCE_ONLY and set(r.water_ids) == {0, 1}
+    assert r.water[11:].all()
+
+
 def test_missing_inputs():
     _, plane, _ = _scene()
     r = fuse(plane, None, LEVEL)

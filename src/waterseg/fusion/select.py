@@ -123,8 +123,13 @@ def fuse(
     horizon: HorizonLine | None,
     valid_3d: np.ndarray | None = None,
     config: FusionConfig | None = None,
+    mirrored: np.ndarray | None = None,
 ) -> FusionResult:
     """One frame's selection and refinement.
+
+    mirrored: (H, W) bool pixels whose 3D point lies clearly *below* the water plane (kept or nominal):
+    stereo matched a reflection, which no real obstacle produces. Without a usable plane, segments whose
+    3D pixels below the horizon are mostly mirrored are water too (calm mirrors).
 
     plane_mask: (H, W) bool RWPS water mask, or None when there is no plane.
     proposals: segments of the same image (None or empty: none).
@@ -156,6 +161,12 @@ def fuse(
         if have_props and cfg.fallback == "bottom":
             assert proposals is not None
             sel = proposals.touching_bottom()
+            if mirrored is not None:
+                valid = (np.ones(shape, bool) if valid_3d is None else np.asarray(valid_3d, bool)) & below
+                n_valid = proposals.overlaps(valid).astype(np.float64)
+                n_mirror = proposals.overlaps(np.asarray(mirrored, bool) & valid).astype(np.float64)
+                share = np.divide(n_mirror, n_valid, out=np.zeros_like(n_mirror), where=n_valid > 0)
+                sel = sel | ((n_valid >= cfg.min_valid_pixels) & (share >= cfg.coverage_threshold))
             water = proposals.union(sel) & below
             return FusionResult(
                 water, proposals.union(~sel), FusionStatus.APPEARANCE_ONLY, np.flatnonzero(sel)

@@ -37,6 +37,7 @@ from waterseg.geometry.stereo import (
     compute_disparity,
     create_sgbm,
     create_sgbm_config,
+    disparity_to_points,
     rectification_maps,
     rectify_pair,
 )
@@ -65,6 +66,9 @@ class StereoPipelineConfig:
     fusion: FusionConfig = field(default_factory=FusionConfig)
     bev: BEVConfig | None = field(default_factory=BEVConfig)
     variants: bool = True  # also return the RWPS-alone and point-prompt water masks
+    # without a confirmed plane, segments whose stereo points lie this far below the kept plane (m) are
+    # reflections, i.e. water; 0 disables the cue
+    mirror_depth: float = 0.3
     output_frame: Literal["input", "rectified"] = (
         "input"  # raw input pairs: masks mapped back to the raw image
     )
@@ -233,7 +237,16 @@ class StereoWaterSegmenter:
         plane_mask = rw.mask
         valid = np.isfinite(disparity)
         usable = rw.ok or cfg.fusion.trust_fallback_plane or not proposals
-        fused = fuse(plane_mask if usable else None, proposals, rw.horizon, valid, cfg.fusion)
+        mirrored = None
+        if not usable and cfg.mirror_depth > 0:  # reflections put stereo points under the water surface
+            assert self.calibration.Q is not None
+            pts = disparity_to_points(disparity, self.calibration.Q)
+            n = rw.plane.normal
+            with np.errstate(invalid="ignore"):
+                mirrored = (
+                    pts[..., 0] * n[0] + pts[..., 1] * n[1] + pts[..., 2] * n[2] + rw.plane.d
+                ) < -cfg.mirror_depth
+        fused = fuse(plane_mask if usable else None, proposals, rw.horizon, valid, cfg.fusion, mirrored)
         stages["fusion"] = fused.status.value
         water, prob = self._temporal(fused.water)
         below = below_horizon(rw.horizon, shape)
