@@ -126,7 +126,6 @@ def test_no_plane_uses_bottom_touching_segments_below_the_horizon():
 
 
 def test_mirrored_points_make_segments_water_without_a_plane():
-    water, _, _ = _scene()
     lab = np.full((H, W), -1, np.int32)
     lab[11:] = 0
     lab[14:26, 20:35] = 1  # a reflection of a building, not touching the bottom
