@@ -122,25 +122,31 @@ def _load_calibration(path: Path) -> StereoCalibration:
         raise DataError(f"cannot read calibration: {exc}", path) from None
 
 
-def _dataset_frames(name: str, root: Path, calib: StereoCalibration | None) -> Iterator[FrameRef]:
-    from waterseg.data import open_dataset
-
-    ds = open_dataset(name, root)
+def _record_frames(ds: Any, to_data: Callable[[Any], FrameData]) -> Iterator[FrameRef]:
+    """One FrameRef per record of a Dataset; ``to_data(sample)`` makes the pipeline's FrameData."""
     for rec in ds.records:
         stem = Path(rec.image).stem if rec.image is not None else rec.id
 
         def load(rec: Any = rec) -> FrameData:
-            sample = ds.load(rec)
-            if sample.right is None:
-                raise DataError(f"frame {rec.id} has no right image", rec.image)
-            cal = calib if calib is not None else sample.calibration
-            return FrameData(
-                sample.image,
-                right=sample.right,
-                calibration=cal if isinstance(cal, StereoCalibration) else None,
-            )
+            return to_data(ds.load(rec))
 
-        yield FrameRef(rec.id, rec.sequence, stem, rec.index, load)
+        yield FrameRef(rec.id, rec.sequence, stem, rec.index, load, rec.meta.get("kitti_name"))
+
+
+def _dataset_frames(name: str, root: Path, calib: StereoCalibration | None) -> Iterator[FrameRef]:
+    from waterseg.data import open_dataset
+
+    def to_data(sample: Any) -> FrameData:
+        if sample.right is None:
+            raise DataError(
+                f"frame {sample.id} has no right image", sample.record.image if sample.record else None
+            )
+        cal = calib if calib is not None else sample.calibration
+        return FrameData(
+            sample.image, right=sample.right, calibration=cal if isinstance(cal, StereoCalibration) else None
+        )
+
+    return _record_frames(open_dataset(name, root), to_data)
 
 
 def _folder_frames(root: Path, calib: StereoCalibration | None) -> Iterator[FrameRef]:
@@ -346,24 +352,16 @@ def lidar_frames(
 
     ds = open_dataset(layout, path)
 
-    def gen() -> Iterator[FrameRef]:
-        for rec in ds.records:
-            stem = Path(rec.image).stem if rec.image is not None else rec.id
+    def to_data(sample: Any) -> FrameData:
+        if sample.points is None:
+            raise DataError(
+                f"frame {sample.id} has no LiDAR scan", sample.record.image if sample.record else None
+            )
+        size = (sample.image.shape[1], sample.image.shape[0])
+        c = cal.with_image_size(size) if cal else sample.lidar_calibration
+        return FrameData(sample.image, points=sample.points, calibration=c)
 
-            def load(rec: Any = rec) -> FrameData:
-                sample = ds.load(rec)
-                if sample.points is None:
-                    raise DataError(f"frame {rec.id} has no LiDAR scan", rec.image)
-                c = (
-                    cal.with_image_size((sample.image.shape[1], sample.image.shape[0]))
-                    if cal
-                    else sample.lidar_calibration
-                )
-                return FrameData(sample.image, points=sample.points, calibration=c)
-
-            yield FrameRef(rec.id, rec.sequence, stem, rec.index, load, rec.meta.get("kitti_name"))
-
-    return layout, gen()
+    return layout, _record_frames(ds, to_data)
 
 
 def _bag_lidar_frames(path: Path, calib: Any, topics: dict[str, str | None]) -> Iterator[FrameRef]:

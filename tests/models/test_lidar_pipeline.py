@@ -59,7 +59,6 @@ def test_real_kitti_frames_through_run_lidar(random_model, tmp_path):
 
 
 def test_segmenter_step_and_errors(random_model):
-    from waterseg.data import open_dataset
     from waterseg.sim import create_config, generate
 
     frame = next(iter(generate(create_config("harbour-day", frames=1, seed=4))))
@@ -78,7 +77,6 @@ def test_segmenter_step_and_errors(random_model):
         LidarCameraWaterSegmenter(random_model, frame.calibration)  # a stereo calibration
     with pytest.raises(DataError):
         LidarCameraWaterSegmenter(random_model.parent / "missing.pt", frame.lidar_calibration)
-    _ = open_dataset
 
 
 def test_train_run_and_eval_cli(cm_data, tmp_path):

@@ -9,9 +9,9 @@ is in ``FrameResult.point_water_prob`` (NaN for points outside the image or not 
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -37,13 +37,12 @@ class LidarCameraWaterSegmenter:
     ) -> None:
         import torch
 
-        from waterseg.train.loop import load_checkpoint, load_model
+        from waterseg.train.loop import load_model
 
         self._torch = torch
         self.model, meta = load_model(checkpoint, device)
-        ck = load_checkpoint(checkpoint)
-        train_cfg = json.loads(ck["train_config"]) if isinstance(ck.get("train_config"), str) else {}
-        train_cfg |= meta.get("train_config", {}) if isinstance(meta.get("train_config"), dict) else {}
+        tc = meta.get("train_config")
+        train_cfg: dict[str, Any] = tc if isinstance(tc, dict) else {}
         self.size = tuple(size or train_cfg.get("size") or (320, 160))
         self.num_points = int(num_points or train_cfg.get("num_points") or 4096)
         if not isinstance(calibration, LidarCameraCalibration):

@@ -37,7 +37,6 @@ from waterseg.geometry.stereo import (
     compute_disparity,
     create_sgbm,
     create_sgbm_config,
-    disparity_to_points,
     rectification_maps,
     rectify_pair,
 )
@@ -239,8 +238,8 @@ class StereoWaterSegmenter:
         usable = rw.ok or cfg.fusion.trust_fallback_plane or not proposals
         mirrored = None
         if not usable and cfg.mirror_depth > 0:  # reflections put stereo points under the water surface
-            assert self.calibration.Q is not None
-            pts = disparity_to_points(disparity, self.calibration.Q)
+            pts = rw.points
+            assert pts is not None
             n = rw.plane.normal
             with np.errstate(invalid="ignore"):
                 mirrored = (

@@ -118,6 +118,7 @@ class RWPSResult:
     fit: PlaneFit | None = None
     candidates: int = 0
     timings: dict[str, float] = field(default_factory=dict)
+    points: np.ndarray | None = None  # (H, W, 3) the camera-frame points the frame was fitted on
 
     @property
     def ok(self) -> bool:
@@ -252,7 +253,7 @@ class RWPS:
         self._prev_mask = mask
         self._prev_horizon = horizon
         self._frame += 1
-        return RWPSResult(plane, mask, horizon, attitude, status, fit, int(cand_pts.shape[0]), timings)
+        return RWPSResult(plane, mask, horizon, attitude, status, fit, int(cand_pts.shape[0]), timings, pts)
 
     # -- internals -------------------------------------------------------------------------------
     def _accept(self, fit: PlaneFit | None, imu: Attitude | None) -> tuple[Plane, RWPSStatus]:

@@ -70,7 +70,7 @@ def ablate(
     **overrides: Any,
 ) -> dict[str, Any]:
     """Train and score every row of ``table``; returns {"rows": [...], "markdown": str}."""
-    from waterseg.train.loop import create_train_config, evaluate_model, load_model, train
+    from waterseg.train.loop import create_train_config, load_checkpoint, train
 
     if table not in TABLES:
         raise ConfigError(f"unknown table {table}; choose one of {sorted(TABLES)}")
@@ -97,14 +97,8 @@ def ablate(
         wall = time.perf_counter() - t0
         best = row_dir / "best.pt"
         val = last.get("val", {})
-        if best.is_file():
-            from waterseg.train.data import CMFrames
-
-            data_p = Path(data)
-            val_root = data_p / "val" if (data_p / "val").is_dir() else data_p
-            frames = CMFrames(val_root, cfg.dataset, cfg.size, cfg.num_points, None, cfg.seed)
-            model, _ = load_model(best)
-            val = evaluate_model(model, frames, cfg.batch_size)
+        if best.is_file():  # the best epoch was validated while training: its metrics are in its meta
+            val = json.loads(load_checkpoint(best)["meta"]).get("val", val)
         row = {
             "row": name,
             "arch": arch,

@@ -256,6 +256,8 @@ def load_model(path: str | Path, device: str = "cpu") -> tuple[CMNet, dict[str, 
         raise DataError(f"checkpoint does not fit a CM model: {exc}", Path(path)) from None
     model.to(device).eval()
     meta = json.loads(ck.get("meta", "{}")) if isinstance(ck.get("meta"), str) else {}
+    if isinstance(ck.get("train_config"), str):  # a training checkpoint (an export keeps it in meta)
+        meta.setdefault("train_config", json.loads(ck["train_config"]))
     return model, meta
 
 
