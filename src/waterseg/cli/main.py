@@ -600,7 +600,7 @@ def demo(
     console.print(table)
     from waterseg.demo import _lidar_text
 
-    console.print(_lidar_text(result), highlight=False)
+    console.print(_lidar_text(result), highlight=False, markup=False)
     console.print(f"stereo pipeline {result['fps']:.1f} frames/s on this machine; report: {result['report']}")
 
 
