@@ -99,11 +99,20 @@ def test_train_run_and_eval_cli(cm_data, tmp_path):
                 str(model),
                 "--device",
                 "cpu",
+                "--set",
+                "augment.degrade=0.5",
+                "--set",
+                "augment.degrade_kinds=[haze, blur]",
+                "--set",
+                "model.image_fusion=sum",
             ]
         )
         == 0
     )
     assert model.is_file() and model.stat().st_size < 10e6
+    used = json.loads((run / "train_config.json").read_text())
+    assert used["augment"]["degrade"] == 0.5 and used["augment"]["degrade_kinds"] == ["haze", "blur"]
+    assert used["model"]["image_fusion"] == "sum" and used["epochs"] == 1
     out = tmp_path / "pred"
     val = cm_data / "val"
     assert _run(val, out, model, "--video", "gif") == 0
@@ -116,6 +125,8 @@ def test_train_run_and_eval_cli(cm_data, tmp_path):
         assert k in m["road"]
     assert "road_points" in m and "MaxF" in m["road_points"]
     assert main(["train", "cm", "--data", str(cm_data), "--out", str(run), "--preset", "nope"]) == 2
+    for bad in ("augment.degrade", "augment.degrade=3", "augment.sepia=1", ".x=1"):
+        assert main(["train", "cm", "--data", str(cm_data), "--out", str(run), "--set", bad]) == 2, bad
 
 
 def test_eval_uses_the_networks_point_predictions(cm_data, random_model, tmp_path):
@@ -144,6 +155,36 @@ def test_ablation_grid_writes_its_table(cm_data, tmp_path):
     again = ablate(4, cm_data, tmp_path, "cpu-tiny", epochs=1)  # results are kept: nothing retrains
     assert again["rows"] == res["rows"]
     assert main(["ablate", "--table", "9", "--data", str(cm_data), "--out", str(tmp_path)]) == 2
+
+
+def test_ablation_over_seeds_reports_mean_and_spread(cm_data, tmp_path):
+    from waterseg.train.ablate import _slug, ablate
+
+    kw = dict(epochs=1, size=(64, 32), num_points=256)
+    res = ablate(2, cm_data, tmp_path, "cpu-tiny", seeds=[0, 1], **kw)
+    rows = res["rows"]
+    assert len(rows) == 5
+    for r in rows:
+        assert r["seeds"] == [0, 1] and [x["seed"] for x in r["runs"]] == [0, 1]
+        per_seed = [
+            json.loads((tmp_path / "table2" / _slug(r["row"]) / f"seed-{s}" / "result.json").read_text())
+            for s in (0, 1)
+        ]
+        assert [p["seed"] for p in per_seed] == [0, 1]
+        vals = [p["2d"]["MaxF"] for p in per_seed]
+        assert r["2d"]["MaxF"] == pytest.approx(sum(vals) / 2)
+        assert r["2d_std"]["MaxF"] == pytest.approx(abs(vals[0] - vals[1]) / 2)
+    assert rows[0]["3d"] is None and rows[0]["3d_std"] is None  # image-only row
+    assert rows[2]["3d_unrefined"]["MaxF"] is not None
+    # seeds really differ (different initialisation and data order)
+    assert rows[1]["runs"][0] != rows[1]["runs"][1]
+    md = (tmp_path / "table2" / "table.md").read_text()
+    assert "mean ± std over seeds 0, 1" in md and " ± " in md and "3D MaxF unrefined" in md
+    again = ablate(2, cm_data, tmp_path, "cpu-tiny", seeds=[0, 1], **kw)  # kept: nothing retrains
+    assert again["rows"] == rows
+    out = tmp_path / "cli"
+    args = ["ablate", "--table", "4", "--data", str(cm_data), "--out", str(out), "--preset", "cpu-tiny"]
+    assert main([*args, "--epochs", "1", "--seeds", "0,x"]) == 2
 
 
 def test_run_lidar_from_a_ros2_bag(cm_data, random_model, tmp_path):

@@ -152,6 +152,45 @@ def _parse_size(size: str) -> tuple[int, int]:
     return w, h
 
 
+def _parse_sets(items: list[str] | None) -> dict[str, Any]:
+    """``--set key=value`` (dotted keys into nested sections, YAML values) as nested override dicts:
+    ``augment.degrade=0.5`` -> {"augment": {"degrade": 0.5}}."""
+    import yaml
+
+    from waterseg.errors import ConfigError
+
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, raw = item.partition("=")
+        parts = key.strip().split(".")
+        if not sep or not all(parts):
+            raise ConfigError(f"--set wants KEY=VALUE (e.g. augment.degrade=0.5), got {item!r}")
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"--set {key}: cannot read the value {raw!r}: {exc}") from None
+        if isinstance(value, list):
+            value = tuple(tuple(v) if isinstance(v, list) else v for v in value)
+        node = out
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"--set {key}: {part} is set to a value and a section at once")
+        node[parts[-1]] = value
+    return out
+
+
+def _parse_seeds(seeds: str | None) -> list[int] | None:
+    from waterseg.errors import ConfigError
+
+    if not seeds:
+        return None
+    try:
+        return [int(v) for v in seeds.split(",") if v.strip()]
+    except ValueError:
+        raise ConfigError(f"--seeds must be comma-separated integers (e.g. 0,1,2), got {seeds!r}") from None
+
+
 @app.command()
 @handle_errors
 def simulate(
@@ -495,11 +534,19 @@ def train_cm_cmd(
     export: Annotated[
         Path | None, typer.Option("--export", help="Also write the best model, weights only, here.")
     ] = None,
+    sets: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--set",
+            help="Override any training field, KEY=VALUE, repeatable: augment.degrade=0.5, "
+            "model.image_fusion=sum, num_points=4096.",
+        ),
+    ] = None,
 ) -> None:
     """Train a CM network (or its image-only twin). Under torchrun it trains distributed (gloo / nccl)."""
     from waterseg.train import create_train_config, load_model, save_model, train
 
-    over: dict[str, Any] = {"device": device, "workers": workers}
+    over: dict[str, Any] = {**_parse_sets(sets), "device": device, "workers": workers}
     for k, v in (("epochs", epochs), ("batch_size", batch_size), ("lr", lr), ("seed", seed)):
         if v is not None:
             over[k] = v
@@ -551,14 +598,27 @@ def ablate(
         int | None, typer.Option("--epochs", min=1, help="Override the preset's epochs.")
     ] = None,
     device: Annotated[str, typer.Option("--device", help="auto, cpu or cuda.")] = "auto",
+    seeds: Annotated[
+        str | None,
+        typer.Option("--seeds", help="Train every row once per seed (0,1,2) and report mean ± std."),
+    ] = None,
+    sets: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--set",
+            help="Override a training field of every row, KEY=VALUE, repeatable (augment.degrade=0.5).",
+        ),
+    ] = None,
 ) -> None:
     """Run one of the CM paper's experiment grids and write its table (markdown + JSON)."""
     from waterseg.train.ablate import ablate as run_ablation
 
-    over: dict[str, Any] = {"device": device}
+    over: dict[str, Any] = {**_parse_sets(sets), "device": device}
     if epochs is not None:
         over["epochs"] = epochs
-    res = run_ablation(table, data, out, preset, progress=lambda s: err_console.print(s), **over)
+    res = run_ablation(
+        table, data, out, preset, progress=lambda s: err_console.print(s), seeds=_parse_seeds(seeds), **over
+    )
     typer.echo(res["markdown"])
     console.print(f"wrote {out / f'table{table}'}")
 

@@ -1,6 +1,13 @@
 """Training and evaluation of the camera + LiDAR networks (needs the ``nn`` extra)."""
 
-from waterseg.train.data import AugmentConfig, CMFrames, prepare_frame, scaled_calibration
+from waterseg.train.data import (
+    DEGRADATIONS,
+    AugmentConfig,
+    CMFrames,
+    degrade_image,
+    prepare_frame,
+    scaled_calibration,
+)
 from waterseg.train.loop import (
     TRAIN_PRESETS,
     TrainConfig,
@@ -15,6 +22,7 @@ from waterseg.train.loop import (
 )
 
 __all__ = [
+    "DEGRADATIONS",
     "TRAIN_PRESETS",
     "AugmentConfig",
     "CMFrames",
@@ -22,6 +30,7 @@ __all__ = [
     "class_weights",
     "cm_loss",
     "create_train_config",
+    "degrade_image",
     "evaluate_model",
     "load_checkpoint",
     "load_model",

@@ -19,9 +19,11 @@ from __future__ import annotations
 import json
 import re
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from waterseg.config import to_dict
 from waterseg.errors import ConfigError
@@ -67,51 +69,52 @@ def ablate(
     out: str | Path,
     preset: str = "cpu-small",
     progress: Callable[[str], None] | None = None,
+    seeds: Sequence[int] | None = None,
     **overrides: Any,
 ) -> dict[str, Any]:
-    """Train and score every row of ``table``; returns {"rows": [...], "markdown": str}."""
-    from waterseg.train.loop import create_train_config, load_checkpoint, train
+    """Train and score every row of ``table``; returns {"rows": [...], "markdown": str}.
 
+    ``seeds``: train every row once per seed (in ``<row>/seed-<s>/``) and report the mean with the
+    standard deviation over seeds (``"2d_std"``, ``"3d_std"``) and every seed's result (``"runs"``); one
+    seed or None (the preset's seed) trains in ``<row>/`` as before. ``overrides`` go to every row's
+    training config (``model={...}`` is merged under the row's own module switches, which win).
+    """
     if table not in TABLES:
         raise ConfigError(f"unknown table {table}; choose one of {sorted(TABLES)}")
+    seeds = list(dict.fromkeys(seeds)) if seeds else []
+    if any(not isinstance(s, int) or isinstance(s, bool) for s in seeds):
+        raise ConfigError(f"seeds must be integers, got {seeds}")
     out = Path(out) / f"table{table}"
+    user_model = dict(overrides.pop("model", {}) or {})
     rows = []
     for name, arch, model_over in TABLES[table]:
         row_dir = out / _slug(name)
+        model = {**user_model, **model_over}
+        if len(seeds) <= 1:
+            extra = {"seed": seeds[0]} if seeds else {}
+            rows.append(
+                _run_row(name, arch, model, data, out, row_dir, preset, progress, {**overrides, **extra})
+            )
+            continue
         result_path = row_dir / "result.json"
-        if result_path.is_file():
+        if result_path.is_file() and json.loads(result_path.read_text()).get("seeds") == seeds:
             rows.append(json.loads(result_path.read_text()))
             continue
-        cfg = create_train_config(preset, arch, model=model_over, **overrides)
-        signature = json.dumps(to_dict(cfg), sort_keys=True, default=str)  # the whole run's configuration
-        same = _find_same(out.parent, signature)
-        if same is not None:  # the same run is a row of another table: reuse it
-            row = {**same, "row": name, "reused_from": same.get("row")}
-            atomic_write_text(result_path, json.dumps(row, indent=2))
-            rows.append(row)
-            continue
-        if progress:
-            progress(f"table {table}: {name}")
-        t0 = time.perf_counter()
-        last = train(cfg, data, row_dir, resume=(row_dir / "last.pt").is_file())
-        wall = time.perf_counter() - t0
-        best = row_dir / "best.pt"
-        val = last.get("val", {})
-        if best.is_file():  # the best epoch was validated while training: its metrics are in its meta
-            val = json.loads(load_checkpoint(best)["meta"]).get("val", val)
-        row = {
-            "row": name,
-            "arch": arch,
-            "model": model_over,
-            "2d": {k: val.get("2d_refined", {}).get(k) for k in _2D_KEYS},
-            "3d": {k: val.get("3d_refined", {}).get(k) for k in _3D_KEYS} if "3d_refined" in val else None,
-            "3d_unrefined": {k: val.get("3d", {}).get(k) for k in _3D_KEYS} if "3d" in val else None,
-            "train_s": wall,
-            "train_frames_per_s": last.get("train_frames_per_s"),
-            "epochs": cfg.epochs,
-            "preset": preset,
-            "signature": signature,
-        }
+        runs = [
+            _run_row(
+                name,
+                arch,
+                model,
+                data,
+                out,
+                row_dir / f"seed-{s}",
+                preset,
+                progress,
+                {**overrides, "seed": s},
+            )
+            for s in seeds
+        ]
+        row = _aggregate(runs, seeds)
         atomic_write_text(result_path, json.dumps(row, indent=2))
         rows.append(row)
     md = _markdown(table, rows)
@@ -120,26 +123,123 @@ def ablate(
     return {"rows": rows, "markdown": md}
 
 
+def _run_row(
+    name: str,
+    arch: str,
+    model_over: dict[str, Any],
+    data: str | Path,
+    table_dir: Path,
+    row_dir: Path,
+    preset: str,
+    progress: Callable[[str], None] | None,
+    overrides: dict[str, Any],
+) -> dict[str, Any]:
+    """One training run of a row (kept in ``row_dir/result.json``; an identical run elsewhere is reused)."""
+    from waterseg.train.loop import create_train_config, load_checkpoint, train
+
+    result_path = row_dir / "result.json"
+    if result_path.is_file():
+        return dict(json.loads(result_path.read_text()))
+    cfg = create_train_config(preset, arch, model=model_over, **overrides)
+    signature = json.dumps(to_dict(cfg), sort_keys=True, default=str)  # the whole run's configuration
+    same = _find_same(table_dir.parent, signature)
+    if same is not None:  # the same run is a row of another table: reuse it
+        row = {**same, "row": name, "reused_from": same.get("row")}
+        atomic_write_text(result_path, json.dumps(row, indent=2))
+        return row
+    if progress:
+        progress(f"{table_dir.name}: {name} (seed {cfg.seed})")
+    t0 = time.perf_counter()
+    last = train(cfg, data, row_dir, resume=(row_dir / "last.pt").is_file())
+    wall = time.perf_counter() - t0
+    best = row_dir / "best.pt"
+    val = last.get("val", {})
+    if best.is_file():  # the best epoch was validated while training: its metrics are in its meta
+        val = json.loads(load_checkpoint(best)["meta"]).get("val", val)
+    row = {
+        "row": name,
+        "arch": arch,
+        "model": model_over,
+        "seed": cfg.seed,
+        "2d": {k: val.get("2d_refined", {}).get(k) for k in _2D_KEYS},
+        "3d": {k: val.get("3d_refined", {}).get(k) for k in _3D_KEYS} if "3d_refined" in val else None,
+        "3d_unrefined": {k: val.get("3d", {}).get(k) for k in _3D_KEYS} if "3d" in val else None,
+        "train_s": wall,
+        "train_frames_per_s": last.get("train_frames_per_s"),
+        "epochs": cfg.epochs,
+        "preset": preset,
+        "signature": signature,
+    }
+    atomic_write_text(result_path, json.dumps(row, indent=2))
+    return row
+
+
+def _aggregate(runs: list[dict[str, Any]], seeds: list[int]) -> dict[str, Any]:
+    """Mean and standard deviation (over seeds, ddof 0) of every metric of a row's runs."""
+    first = runs[0]
+    row: dict[str, Any] = {k: first.get(k) for k in ("row", "arch", "model", "epochs", "preset")}
+    row["seeds"] = seeds
+    for part, keys in (("2d", _2D_KEYS), ("3d", _3D_KEYS), ("3d_unrefined", _3D_KEYS)):
+        if first.get(part) is None:
+            row[part] = row[f"{part}_std"] = None
+            continue
+        mean, std = {}, {}
+        for k in keys:
+            vals = [r[part][k] for r in runs if r.get(part) and r[part].get(k) is not None]
+            mean[k] = float(np.mean(vals)) if vals else None
+            std[k] = float(np.std(vals)) if vals else None
+        row[part], row[f"{part}_std"] = mean, std
+    for k in ("train_s", "train_frames_per_s"):
+        vals = [r[k] for r in runs if r.get(k) is not None]
+        row[k] = float(np.mean(vals)) if vals else None
+    row["runs"] = [
+        {
+            "seed": s,
+            "2d_MaxF": r["2d"]["MaxF"],
+            "3d_MaxF": (r.get("3d") or {}).get("MaxF"),
+            "3d_unrefined_MaxF": (r.get("3d_unrefined") or {}).get("MaxF"),
+        }
+        for s, r in zip(seeds, runs, strict=True)
+    ]
+    return row
+
+
 def _find_same(root: Path, signature: str) -> dict[str, Any] | None:
-    for path in sorted(root.glob("table*/*/result.json")):
+    for path in sorted([*root.glob("table*/*/result.json"), *root.glob("table*/*/seed-*/result.json")]):
         try:
             row = json.loads(path.read_text())
         except (OSError, json.JSONDecodeError):
             continue
-        if row.get("signature") == signature and "reused_from" not in row:
+        if row.get("signature") == signature and "reused_from" not in row and "seeds" not in row:
             return dict(row)
     return None
 
 
-def _fmt(v: Any) -> str:
-    return "-" if v is None else f"{v:.2f}"
+def _fmt(v: Any, sd: Any = None) -> str:
+    if v is None:
+        return "-"
+    return f"{v:.2f}" if sd is None else f"{v:.2f} ± {sd:.2f}"
 
 
 def _markdown(table: int, rows: list[dict[str, Any]]) -> str:
-    head = ["row", *(f"2D {k}" for k in _2D_KEYS), *(f"3D {k}" for k in _3D_KEYS)]
-    lines = [f"Table {table}", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    head = [
+        "row",
+        *(f"2D {k}" for k in _2D_KEYS),
+        *(f"3D {k}" for k in _3D_KEYS),
+        "3D MaxF unrefined",
+    ]
+    seeds = next((r["seeds"] for r in rows if r.get("seeds")), None)
+    title = f"Table {table}" + (f" (mean ± std over seeds {', '.join(map(str, seeds))})" if seeds else "")
+    lines = [title, "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        d3 = r["3d"] or {}
-        cells = [r["row"], *(_fmt(r["2d"][k]) for k in _2D_KEYS), *(_fmt(d3.get(k)) for k in _3D_KEYS)]
+        d2, s2 = r["2d"], r.get("2d_std") or {}
+        d3, s3 = r.get("3d") or {}, r.get("3d_std") or {}
+        u3, su3 = r.get("3d_unrefined") or {}, r.get("3d_unrefined_std") or {}
+        cells = [
+            r["row"],
+            *(_fmt(d2.get(k), s2.get(k)) for k in _2D_KEYS),
+            *(_fmt(d3.get(k), s3.get(k)) for k in _3D_KEYS),
+            _fmt(u3.get("MaxF"), su3.get("MaxF")),
+        ]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

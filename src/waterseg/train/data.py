@@ -17,16 +17,18 @@ import cv2
 import numpy as np
 
 from waterseg.classes import Label
-from waterseg.errors import DataError
+from waterseg.errors import ConfigError, DataError
 from waterseg.geometry import project_lidar
 from waterseg.geometry.transforms import apply_transform
 from waterseg.types import LidarCameraCalibration
 
 __all__ = [
+    "DEGRADATIONS",
     "IMAGENET_MEAN",
     "IMAGENET_STD",
     "AugmentConfig",
     "CMFrames",
+    "degrade_image",
     "prepare_frame",
     "scaled_calibration",
 ]
@@ -36,6 +38,40 @@ IMAGENET_STD = np.array([0.229, 0.224, 0.225], np.float32)
 IGNORE = 255
 
 
+#: camera degradations of the ImageNet-C kind (generic, not the simulator's renderer): a saturated sensor,
+#: a dark and noisy one, haze thickening towards the top of the image, sensor noise, defocus blur
+DEGRADATIONS = ("overexpose", "underexpose", "haze", "noise", "blur")
+
+
+def degrade_image(rgb: np.ndarray, kind: str, rng: np.random.Generator) -> np.ndarray:
+    """One camera degradation of an (H, W, 3) float image in [0, 1], strength drawn from ``rng``.
+
+    overexpose: gain 1.6-3.5 and a lifted black level, clipped (a sensor saturating in sun and glare);
+    underexpose: gain 0.08-0.35, gamma 1-1.6 and shot-like noise (night); haze: blend towards a grey
+    airlight 0.55-0.95 with transmission falling from the bottom row to the top (fog, far is thicker);
+    noise: Gaussian, sigma 0.03-0.10; blur: Gaussian, sigma 1-3 px (defocus, spray on the lens).
+    """
+    h, w = rgb.shape[:2]
+    out: np.ndarray
+    if kind == "overexpose":
+        out = rgb * rng.uniform(1.6, 3.5) + rng.uniform(0.0, 0.25)
+    elif kind == "underexpose":
+        dark = (rgb * rng.uniform(0.08, 0.35)) ** rng.uniform(1.0, 1.6)
+        out = dark + rng.normal(0.0, rng.uniform(0.01, 0.04), rgb.shape) * np.sqrt(dark + 0.02)
+    elif kind == "haze":
+        airlight = rng.uniform(0.55, 0.95) * np.array([1.0, 1.0, 1.0]) + rng.uniform(-0.04, 0.04, 3)
+        t_top, t_bottom = rng.uniform(0.05, 0.4), rng.uniform(0.4, 0.9)
+        t = np.linspace(t_top, t_bottom, h)[:, None, None]
+        out = rgb * t + airlight * (1.0 - t)
+    elif kind == "noise":
+        out = rgb + rng.normal(0.0, rng.uniform(0.03, 0.10), rgb.shape)
+    elif kind == "blur":
+        out = cv2.GaussianBlur(np.ascontiguousarray(rgb), (0, 0), rng.uniform(1.0, 3.0))
+    else:
+        raise ConfigError(f"unknown degradation {kind!r}; choose from {', '.join(DEGRADATIONS)}")
+    return np.clip(out, 0.0, 1.0).astype(np.float32)
+
+
 @dataclass(frozen=True)
 class AugmentConfig:
     hflip: float = 0.5  # probability of a horizontal flip (image, labels, pixels and point x together)
@@ -43,6 +79,21 @@ class AugmentConfig:
     contrast: float = 0.2
     point_jitter: float = 0.01  # m, Gaussian noise on point coordinates
     intensity_jitter: float = 0.05
+    #: probability that the image (never the LiDAR) gets one sensor degradation drawn from
+    #: ``degrade_kinds`` (see :func:`degrade_image`): the camera fails in ways the LiDAR does not, so the
+    #: fused network learns when to lean on the points. 0 (the paper) turns it off.
+    degrade: float = 0.0
+    degrade_kinds: tuple[str, ...] = DEGRADATIONS
+
+    def __post_init__(self) -> None:
+        for name in ("hflip", "degrade"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ConfigError(f"augment.{name} must be a probability in [0, 1]")
+        unknown = sorted(set(self.degrade_kinds) - set(DEGRADATIONS))
+        if unknown or (self.degrade > 0 and not self.degrade_kinds):
+            raise ConfigError(
+                f"augment.degrade_kinds: unknown {unknown or 'empty list'}; choose from {', '.join(DEGRADATIONS)}"
+            )
 
 
 def scaled_calibration(
@@ -124,6 +175,9 @@ def prepare_frame(
         con = 1 + rng.uniform(-augment.contrast, augment.contrast)
         mean = rgb.mean()
         rgb = np.clip((rgb - mean) * con + mean * gain, 0, 1)
+        if augment.degrade > 0 and rng.random() < augment.degrade:
+            kind = augment.degrade_kinds[int(rng.integers(len(augment.degrade_kinds)))]
+            rgb = degrade_image(rgb, kind, rng)
         out_pts[:n, :3] += rng.normal(0, augment.point_jitter, (n, 3)).astype(np.float32)
         out_pts[:n, 3] += rng.normal(0, augment.intensity_jitter, n).astype(np.float32)
     norm = (rgb - IMAGENET_MEAN) / IMAGENET_STD
