@@ -1,8 +1,9 @@
 """The camera + LiDAR (CM) networks on simulated data: the paper's four tables, inference time stage by
 stage, and training throughput, on this machine's CPU.
 
-    python benchmarks/bench_cm.py [--tables 1,2,3,4] [--train-frames 24] [--val-frames 8] [--epochs 12]
-                                  [--preset cpu-small] [--work DIR] [--timing-only]
+    python benchmarks/bench_cm.py [--tables 1,2,3,4] [--seeds 0,1,2] [--train-frames 24] [--val-frames 8]
+                                  [--epochs 12] [--preset cpu-small] [--degrade P] [--work DIR]
+                                  [--timing-only | --no-timing]
 
 Data (``--split shift``, the default): training sequences of harbour-day, open-sea, dusk and rain,
 validation sequences of overexposed, glitter, fog and night (conditions unseen in training), simulated
@@ -122,11 +123,16 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=Path(__file__).resolve().parent / "results" / "cm_work")
     ap.add_argument("--timing-only", action="store_true")
     ap.add_argument("--split", default="shift", choices=sorted(SPLITS))
+    ap.add_argument("--seeds", default="0", help="train every row once per seed (0,1,2): mean ± std")
+    ap.add_argument("--degrade", type=float, default=None, help="camera degradation probability (preset's)")
+    ap.add_argument("--no-timing", action="store_true", help="skip the inference timing")
     args = ap.parse_args()
+    seeds = [int(s) for s in args.seeds.split(",")]
     out: dict = {"args": {k: str(v) for k, v in vars(args).items()}}
-    print("inference at 320x640 with 16384 points, batch 1:")
-    out["timing"] = timing(args.preset)
-    write_json("cm", out | {"partial": True})
+    if not args.no_timing:
+        print("inference at 320x640 with 16384 points, batch 1:")
+        out["timing"] = timing(args.preset)
+        write_json("cm", out | {"partial": True})
     if not args.timing_only:
         from waterseg.train.ablate import ablate
 
@@ -134,10 +140,14 @@ def main() -> None:
         data = args.work / f"data-{args.split}"
         make_data(data, args.train_frames, args.val_frames, args.seed, args.split)
         out["data_s"] = time.perf_counter() - t0
-        over = {"epochs": args.epochs} if args.epochs else {}
+        over: dict = {"epochs": args.epochs} if args.epochs else {}
+        tag = f"runs-{args.split}-{args.preset}"
+        if args.degrade is not None:
+            over["augment"] = {"degrade": args.degrade}
+            tag += f"-degrade{args.degrade:g}"
         out["tables"] = {}
         for t in (int(x) for x in args.tables.split(",")):
-            res = ablate(t, data, args.work / f"runs-{args.split}", args.preset, progress=print, **over)
+            res = ablate(t, data, args.work / tag, args.preset, progress=print, seeds=seeds, **over)
             print(res["markdown"], flush=True)
             out["tables"][t] = res["rows"]
             write_json("cm", out | {"partial": True})

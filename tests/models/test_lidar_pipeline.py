@@ -176,6 +176,7 @@ def test_ablation_over_seeds_reports_mean_and_spread(cm_data, tmp_path):
         assert r["2d_std"]["MaxF"] == pytest.approx(abs(vals[0] - vals[1]) / 2)
     assert rows[0]["3d"] is None and rows[0]["3d_std"] is None  # image-only row
     assert rows[2]["3d_unrefined"]["MaxF"] is not None
+    assert rows[2]["last3"]["3d_unrefined_MaxF"] is not None and rows[0]["last3"]["3d_MaxF"] is None
     # seeds really differ (different initialisation and data order)
     assert rows[1]["runs"][0] != rows[1]["runs"][1]
     md = (tmp_path / "table2" / "table.md").read_text()

@@ -138,10 +138,16 @@ def _run_row(
     from waterseg.train.loop import create_train_config, load_checkpoint, train
 
     result_path = row_dir / "result.json"
-    if result_path.is_file():
-        return dict(json.loads(result_path.read_text()))
     cfg = create_train_config(preset, arch, model=model_over, **overrides)
     signature = json.dumps(to_dict(cfg), sort_keys=True, default=str)  # the whole run's configuration
+    if result_path.is_file():
+        kept = dict(json.loads(result_path.read_text()))
+        if kept.get("signature") != signature:
+            raise ConfigError(
+                f"{result_path} holds a run of another configuration (preset, overrides or code defaults "
+                "changed); choose another --out or delete that row to retrain it"
+            )
+        return kept
     same = _find_same(table_dir.parent, signature)
     if same is not None:  # the same run is a row of another table: reuse it
         row = {**same, "row": name, "reused_from": same.get("row")}
@@ -164,6 +170,8 @@ def _run_row(
         "2d": {k: val.get("2d_refined", {}).get(k) for k in _2D_KEYS},
         "3d": {k: val.get("3d_refined", {}).get(k) for k in _3D_KEYS} if "3d_refined" in val else None,
         "3d_unrefined": {k: val.get("3d", {}).get(k) for k in _3D_KEYS} if "3d" in val else None,
+        # the best epoch is chosen on the validation split; the mean of the last three epochs is not
+        "last3": _last_epochs(row_dir / "log.jsonl", 3),
         "train_s": wall,
         "train_frames_per_s": last.get("train_frames_per_s"),
         "epochs": cfg.epochs,
@@ -172,6 +180,22 @@ def _run_row(
     }
     atomic_write_text(result_path, json.dumps(row, indent=2))
     return row
+
+
+def _last_epochs(log: Path, k: int) -> dict[str, float | None]:
+    """Mean validation MaxF of the last ``k`` epochs in a training log (refined 2D, refined and unrefined 3D)."""
+    recs = []
+    for line in log.read_text().splitlines() if log.is_file() else []:
+        try:
+            recs.append(json.loads(line).get("val") or {})
+        except json.JSONDecodeError:
+            continue
+    recs = recs[-k:]
+    out: dict[str, float | None] = {}
+    for name, key in (("2d_MaxF", "2d_refined"), ("3d_MaxF", "3d_refined"), ("3d_unrefined_MaxF", "3d")):
+        vals = [r[key]["MaxF"] for r in recs if key in r]
+        out[name] = float(np.mean(vals)) if vals else None
+    return out
 
 
 def _aggregate(runs: list[dict[str, Any]], seeds: list[int]) -> dict[str, Any]:
@@ -189,6 +213,12 @@ def _aggregate(runs: list[dict[str, Any]], seeds: list[int]) -> dict[str, Any]:
             mean[k] = float(np.mean(vals)) if vals else None
             std[k] = float(np.std(vals)) if vals else None
         row[part], row[f"{part}_std"] = mean, std
+    row["last3"] = {
+        k: float(np.mean(vals))
+        if (vals := [r["last3"][k] for r in runs if r.get("last3", {}).get(k) is not None])
+        else None
+        for k in ("2d_MaxF", "3d_MaxF", "3d_unrefined_MaxF")
+    }
     for k in ("train_s", "train_frames_per_s"):
         vals = [r[k] for r in runs if r.get(k) is not None]
         row[k] = float(np.mean(vals)) if vals else None
@@ -227,6 +257,8 @@ def _markdown(table: int, rows: list[dict[str, Any]]) -> str:
         *(f"2D {k}" for k in _2D_KEYS),
         *(f"3D {k}" for k in _3D_KEYS),
         "3D MaxF unrefined",
+        "2D MaxF last 3",
+        "3D MaxF unrefined last 3",
     ]
     seeds = next((r["seeds"] for r in rows if r.get("seeds")), None)
     title = f"Table {table}" + (f" (mean ± std over seeds {', '.join(map(str, seeds))})" if seeds else "")
@@ -240,6 +272,8 @@ def _markdown(table: int, rows: list[dict[str, Any]]) -> str:
             *(_fmt(d2.get(k), s2.get(k)) for k in _2D_KEYS),
             *(_fmt(d3.get(k), s3.get(k)) for k in _3D_KEYS),
             _fmt(u3.get("MaxF"), su3.get("MaxF")),
+            _fmt((r.get("last3") or {}).get("2d_MaxF")),
+            _fmt((r.get("last3") or {}).get("3d_unrefined_MaxF")),
         ]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

@@ -51,7 +51,7 @@ def degrade_image(rgb: np.ndarray, kind: str, rng: np.random.Generator) -> np.nd
     airlight 0.55-0.95 with transmission falling from the bottom row to the top (fog, far is thicker);
     noise: Gaussian, sigma 0.03-0.10; blur: Gaussian, sigma 1-3 px (defocus, spray on the lens).
     """
-    h, w = rgb.shape[:2]
+    h = rgb.shape[0]
     out: np.ndarray
     if kind == "overexpose":
         out = rgb * rng.uniform(1.6, 3.5) + rng.uniform(0.0, 0.25)

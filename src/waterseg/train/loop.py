@@ -86,7 +86,9 @@ _SMALL_POINTS = ((256, 16, (16, 16, 32)), (64, 16, (32, 32, 64)), (16, 16, (64, 
 _TINY_POINTS = ((128, 8, (16, 16, 32)), (32, 8, (32, 32, 64)), (8, 8, (64, 64, 64)))
 
 #: "cmws-paper": the paper's schedule (RAdam + Lookahead, lr 0.1 x 0.9 every 10 epochs, 64 epochs, batch 6)
-#: at 640x320 with 16k points; "cpu-small": a CPU-sized run; "cpu-tiny": seconds, for tests and smoke runs.
+#: at 640x320 with 16k points and the paper's augmentation; "cpu-small": a CPU-sized run that also degrades
+#: the camera image of half the frames (over / under exposure, haze, noise, blur; the LiDAR is left as it is);
+#: "cpu-tiny": seconds, for tests and smoke runs.
 TRAIN_PRESETS: dict[str, TrainConfig] = {
     "cmws-paper": TrainConfig(
         size=(640, 320), num_points=16384, epochs=64, batch_size=6, lr=0.1, warmup_epochs=1.0
@@ -106,6 +108,7 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
         batch_size=4,
         lr=0.01,
         lr_decay_every=4,
+        augment=AugmentConfig(degrade=0.5),  # half the frames with a camera degradation (docs/benchmarks.md)
     ),
     "cpu-tiny": TrainConfig(
         model=CMModelConfig(
