@@ -152,8 +152,10 @@ def test_ablation_grid_writes_its_table(cm_data, tmp_path):
     assert "prediction uncertainty" in md and "2D MaxF" in md
     for r in res["rows"]:
         assert r["2d"]["MaxF"] is not None and r["3d"]["MaxF"] is not None
-    again = ablate(4, cm_data, tmp_path, "cpu-tiny", epochs=1)  # results are kept: nothing retrains
-    assert again["rows"] == res["rows"]
+    again = ablate(4, cm_data, tmp_path, "cpu-tiny", epochs=1, size=(64, 32), num_points=256)
+    assert again["rows"] == res["rows"]  # results are kept: nothing retrains
+    with pytest.raises(ConfigError, match="another configuration"):  # a stale row is never passed off
+        ablate(4, cm_data, tmp_path, "cpu-tiny", epochs=2, size=(64, 32), num_points=256)
     assert main(["ablate", "--table", "9", "--data", str(cm_data), "--out", str(tmp_path)]) == 2
 
 
