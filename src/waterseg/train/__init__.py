@@ -17,6 +17,7 @@ from waterseg.train.loop import (
     evaluate_model,
     load_checkpoint,
     load_model,
+    model_counts,
     save_model,
     train,
 )
@@ -34,6 +35,7 @@ __all__ = [
     "evaluate_model",
     "load_checkpoint",
     "load_model",
+    "model_counts",
     "prepare_frame",
     "save_model",
     "scaled_calibration",

@@ -309,6 +309,15 @@ def evaluate_model(
     model: nn.Module, frames: CMFrames, batch_size: int = 4, device: torch.device | None = None
 ) -> dict[str, Any]:
     """KITTI-road metrics (%) of the 2D outputs (pixels) and 3D outputs (points) over ``frames``."""
+    counts = model_counts(model, frames, batch_size, device)
+    return {k: road_metrics(c).as_dict(percent=True) for k, c in counts.items() if c.positives + c.negatives}
+
+
+def model_counts(
+    model: nn.Module, frames: CMFrames, batch_size: int = 4, device: torch.device | None = None
+) -> dict[str, RoadCounts]:
+    """The KITTI-road counts behind :func:`evaluate_model` ("2d", "2d_refined", "3d", "3d_refined"): add the
+    counts of several sets and score the sum with ``road_metrics`` to pool them."""
     device = device or torch.device("cpu")
     model.eval()
     counts = {k: RoadCounts() for k in ("2d", "2d_refined", "3d", "3d_refined")}
@@ -317,7 +326,8 @@ def evaluate_model(
         for start in range(0, len(frames), batch_size):
             batch = _collate([frames[i] for i in range(start, min(start + batch_size, len(frames)))])
             b = {k: v.to(device) for k, v in batch.items()}
-            out = model(b)
+            with torch.inference_mode():  # no autograd graph for validation
+                out = model(b)
             t2 = batch["target_2d"].numpy()
             for key in ("2d", "2d_refined"):
                 prob = torch.softmax(out[f"logits_{key}"], 1)[:, 1].cpu().numpy()
@@ -331,7 +341,7 @@ def evaluate_model(
                     counts[key].update(prob[ok], t3[ok] == 1)
     finally:
         frames.augment = aug
-    return {k: road_metrics(c).as_dict(percent=True) for k, c in counts.items() if c.positives + c.negatives}
+    return counts
 
 
 def _dist() -> tuple[int, int]:
