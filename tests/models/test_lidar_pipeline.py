@@ -105,11 +105,14 @@ def test_train_run_and_eval_cli(cm_data, tmp_path):
                 "augment.degrade_kinds=[haze, blur]",
                 "--set",
                 "model.image_fusion=sum",
+                "--half",
             ]
         )
         == 0
     )
     assert model.is_file() and model.stat().st_size < 10e6
+    stored = torch.load(model, weights_only=True)["model"]
+    assert {v.dtype for v in stored.values() if v.is_floating_point()} == {torch.float16}
     used = json.loads((run / "train_config.json").read_text())
     assert used["augment"]["degrade"] == 0.5 and used["augment"]["degrade_kinds"] == ["haze", "blur"]
     assert used["model"]["image_fusion"] == "sum" and used["epochs"] == 1

@@ -70,6 +70,30 @@ def test_class_weights_favour_the_rare_class(cm_data):
     assert w3[1] > w3[0]  # the LiDAR sees little water: water points weigh more
 
 
+def test_counts_of_parts_pool_to_the_whole_and_match_evaluate(cm_data):
+    from waterseg.metrics import road_metrics
+    from waterseg.train import evaluate_model, model_counts
+
+    torch.manual_seed(0)
+    model = CMNet(tiny_config())
+    whole = CMFrames(cm_data / "train", "kitti-object", (64, 32), 256)
+    metrics = evaluate_model(model, whole)
+    counts = model_counts(model, whole, batch_size=3)  # another batching: same counts
+    for key in ("2d", "2d_refined", "3d", "3d_refined"):
+        assert road_metrics(counts[key]).as_dict(percent=True) == pytest.approx(metrics[key])
+    # two halves of the set (frames 0-1 and 2-3 by index), pooled, give the whole set's counts
+    halves = []
+    for idx in ([0, 1], [2, 3]):
+        part = CMFrames(cm_data / "train", "kitti-object", (64, 32), 256)
+        part.index = [part.index[i] for i in idx]
+        halves.append(model_counts(model, part))
+    for key in counts:
+        pooled = halves[0][key] + halves[1][key]
+        assert pooled.positives == counts[key].positives and pooled.negatives == counts[key].negatives
+        assert road_metrics(pooled).max_f == pytest.approx(road_metrics(counts[key]).max_f)
+    assert not torch.is_grad_enabled() or all(p.grad is None for p in model.parameters())
+
+
 def _cfg(**kw):
     return create_train_config(
         "cpu-tiny", **{"size": (64, 32), "num_points": 256, "epochs": 2, "batch_size": 2, **kw}

@@ -534,6 +534,9 @@ def train_cm_cmd(
     export: Annotated[
         Path | None, typer.Option("--export", help="Also write the best model, weights only, here.")
     ] = None,
+    half: Annotated[
+        bool, typer.Option("--half", help="Store the exported weights as float16 (half the file size).")
+    ] = False,
     sets: Annotated[
         list[str] | None,
         typer.Option(
@@ -569,7 +572,10 @@ def train_cm_cmd(
     if export is not None and (out / "best.pt").is_file():
         model, meta = load_model(out / "best.pt")
         save_model(
-            model, export, {"train_config": {"size": list(cfg.size), "num_points": cfg.num_points}, **meta}
+            model,
+            export,
+            {"train_config": {"size": list(cfg.size), "num_points": cfg.num_points}, **meta},
+            half=half,
         )
         console.print(f"exported {export}")
     val = rec.get("val", {})
