@@ -17,11 +17,12 @@ pytestmark = pytest.mark.slow
 class ModelContract:
     net2d = "unet"
     point_branch = True
+    extra: dict = {}
     sizes = ((48, 64), (37, 50))
 
     def make(self) -> CMNet:
         torch.manual_seed(0)
-        return CMNet(tiny_config(net2d=self.net2d, point_branch=self.point_branch))
+        return CMNet(tiny_config(net2d=self.net2d, point_branch=self.point_branch, **self.extra))
 
     def test_forward_backward(self):
         model = self.make().train()
@@ -70,6 +71,10 @@ class ModelContract:
 
 class TestCMUNet(ModelContract):
     pass
+
+
+class TestCMUNetWithImageContext(ModelContract):
+    extra = {"image_context": 2, "image_stride": 2}
 
 
 class TestCMFCN(ModelContract):

@@ -57,6 +57,9 @@ class CMModelConfig:
     # the image side (features, fusion, 2D network, prediction fusion) runs at 1 / image_stride of the
     # input resolution and its logits are upsampled back (CPU presets); 1 = the paper's full resolution
     image_stride: int = 1
+    #: extra residual 3x3 layers in the image feature network, dilated 2, 4, 8, ...: widen what each point's
+    #: F2D sees beyond the stem's 5x5 window (0: the stem alone)
+    image_context: int = 0
     classes: int = 2
     image_to_points: bool = True  # A
     point_branch: bool = True  # B (False: the image-only network)
@@ -73,21 +76,37 @@ class CMModelConfig:
             )
         if self.image_stride not in (1, 2, 4):
             raise ConfigError(f"image_stride must be 1, 2 or 4, got {self.image_stride}")
+        if not 0 <= self.image_context <= 6:
+            raise ConfigError(f"image_context must be in 0..6, got {self.image_context}")
         if self.prediction_fusion not in PREDICTION_FUSIONS:
             raise ConfigError(
                 f"unknown prediction fusion {self.prediction_fusion!r}; choose one of {', '.join(PREDICTION_FUSIONS)}"
             )
 
 
-def _stem(cin: int, cout: int, stride: int = 1) -> nn.Sequential:
-    return nn.Sequential(
+def _stem(cin: int, cout: int, stride: int = 1, context: int = 0) -> nn.Sequential:
+    layers: list[nn.Module] = [
         nn.Conv2d(cin, cout, 3, stride=stride, padding=1, bias=False),
         nn.BatchNorm2d(cout),
         nn.ReLU(True),
         nn.Conv2d(cout, cout, 3, padding=1, bias=False),
         nn.BatchNorm2d(cout),
         nn.ReLU(True),
-    )
+    ]
+    layers += [_Context(cout, 2 ** (i + 1)) for i in range(context)]
+    return nn.Sequential(*layers)
+
+
+class _Context(nn.Module):
+    """A residual dilated 3x3 convolution (BN, ReLU): more image context at the same resolution."""
+
+    def __init__(self, c: int, dilation: int) -> None:
+        super().__init__()
+        self.conv = nn.Conv2d(c, c, 3, padding=dilation, dilation=dilation, bias=False)
+        self.bn = nn.BatchNorm2d(c)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.relu(x + self.bn(self.conv(x)))
 
 
 class CMNet(nn.Module):
@@ -100,7 +119,7 @@ class CMNet(nn.Module):
         if not cfg.point_branch:  # the image-only network: the 2D network on RGB
             self.net2d = create_net2d(cfg.net2d, 3, k, cfg.encoder_name, cfg.encoder_weights, cfg.unet_widths)
             return
-        self.image_net = _stem(3, cfg.image_features, cfg.image_stride)
+        self.image_net = _stem(3, cfg.image_features, cfg.image_stride, cfg.image_context)
         point_in = 1 + (
             cfg.image_features if cfg.image_to_points else 0
         )  # intensity (+ F2D); xyz is separate
