@@ -17,12 +17,12 @@ pytestmark = pytest.mark.slow
 class ModelContract:
     net2d = "unet"
     point_branch = True
-    extra: dict = {}
+    extra: tuple[tuple[str, object], ...] = ()  # extra model config fields
     sizes = ((48, 64), (37, 50))
 
     def make(self) -> CMNet:
         torch.manual_seed(0)
-        return CMNet(tiny_config(net2d=self.net2d, point_branch=self.point_branch, **self.extra))
+        return CMNet(tiny_config(net2d=self.net2d, point_branch=self.point_branch, **dict(self.extra)))
 
     def test_forward_backward(self):
         model = self.make().train()
@@ -74,7 +74,7 @@ class TestCMUNet(ModelContract):
 
 
 class TestCMUNetWithImageContext(ModelContract):
-    extra = {"image_context": 2, "image_stride": 2}
+    extra = (("image_context", 2), ("image_stride", 2))
 
 
 class TestCMFCN(ModelContract):
