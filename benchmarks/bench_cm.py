@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import sys
 import time
 from pathlib import Path
@@ -26,7 +27,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import write_json
+from _common import RESULTS, write_json
 
 PRESETS = ("harbour-day", "open-sea", "overexposed", "glitter", "fog", "night")
 #: "shift": train in good conditions, validate in the adverse ones (unseen in training); "mixed": every
@@ -55,14 +56,9 @@ def make_data(root: Path, n_train: int, n_val: int, seed: int, split_name: str =
             write_sequence(dst, cfg, "kitti", generate(cfg))
 
 
-def timing(preset: str, runs: int = 5) -> list[dict]:
+def _timing_batch() -> dict:
     import torch
 
-    from waterseg.models import CMNet
-    from waterseg.train import create_train_config
-
-    torch.set_num_threads(torch.get_num_threads())
-    rows = []
     h, w, n = 320, 640, 16384
     g = torch.Generator().manual_seed(0)
     batch = {
@@ -80,6 +76,18 @@ def timing(preset: str, runs: int = 5) -> list[dict]:
         ),
         "valid": torch.ones(1, n, dtype=torch.bool),
     }
+    return batch
+
+
+def timing(preset: str, runs: int = 5) -> list[dict]:
+    import torch
+
+    from waterseg.models import CMNet
+    from waterseg.train import create_train_config
+
+    torch.set_num_threads(torch.get_num_threads())
+    rows = []
+    batch = _timing_batch()
     for arch in ("cm-unet", "unet", "cm-fcn", "fcn", "cm-deeplabv3plus", "deeplabv3plus"):
         cfg = create_train_config(preset, arch)
         model = CMNet(cfg.model).eval()
@@ -98,18 +106,48 @@ def timing(preset: str, runs: int = 5) -> list[dict]:
         row = {
             "arch": arch,
             "total_ms": 1000 * float(np.median(totals)),
+            "min_ms": 1000 * float(np.min(totals)),
+            "max_ms": 1000 * float(np.max(totals)),
             "stages_ms": {k: 1000 * float(np.median(v)) for k, v in stages.items()},
             "params_m": sum(p.numel() for p in model.parameters()) / 1e6,
             "threads": torch.get_num_threads(),
         }
         rows.append(row)
         print(
-            f"{arch:<18} {row['total_ms']:>8.1f} ms  "
+            f"{arch:<18} {row['total_ms']:>8.1f} ms ({row['min_ms']:.0f}-{row['max_ms']:.0f})  "
             + "  ".join(f"{k} {v:.1f}" for k, v in row["stages_ms"].items())
             + f"  ({row['params_m']:.2f} M params)",
             flush=True,
         )
     return rows
+
+
+def profile(preset: str, arch: str = "cm-unet", runs: int = 3, top: int = 8) -> list[dict]:
+    """The torch profiler's heaviest operators (self CPU ms per forward) of ``arch`` on the timing input."""
+    import torch
+    from torch.profiler import ProfilerActivity
+    from torch.profiler import profile as torch_profile
+
+    from waterseg.models import CMNet
+    from waterseg.train import create_train_config
+
+    model = CMNet(create_train_config(preset, arch).model).eval()
+    batch = _timing_batch()
+    with torch.no_grad():
+        for _ in range(2):
+            model(batch)
+        with torch_profile(activities=[ProfilerActivity.CPU]) as prof:
+            for _ in range(runs):
+                model(batch)
+    ops = sorted(prof.key_averages(), key=lambda e: e.self_cpu_time_total, reverse=True)[:top]
+    rows = [
+        {"op": e.key, "self_ms": e.self_cpu_time_total / 1000 / runs, "calls": e.count // runs} for e in ops
+    ]
+    total = sum(e.self_cpu_time_total for e in prof.key_averages()) / 1000 / runs
+    print(f"{arch} under the profiler: {total:.1f} ms per forward; heaviest operators (self ms per forward):")
+    for r in rows:
+        print(f"  {r['op']:<32} {r['self_ms']:7.2f}  ({r['calls']} calls)")
+    return [{"op": "total", "self_ms": total, "calls": 1}, *rows]
 
 
 def main() -> None:
@@ -126,12 +164,25 @@ def main() -> None:
     ap.add_argument("--seeds", default="0", help="train every row once per seed (0,1,2): mean ± std")
     ap.add_argument("--degrade", type=float, default=None, help="camera degradation probability (preset's)")
     ap.add_argument("--no-timing", action="store_true", help="skip the inference timing")
+    ap.add_argument("--profile", action="store_true", help="also profile CM-UNet's operators")
     args = ap.parse_args()
     seeds = [int(s) for s in args.seeds.split(",")]
     out: dict = {"args": {k: str(v) for k, v in vars(args).items()}}
+    prev = RESULTS / "cm.json"
+    if prev.is_file():  # a part this run does not redo is kept, with the arguments of the run that made it
+        kept = json.loads(prev.read_text())
+        parts = (("timing", "profile") if args.no_timing else ()) + (
+            ("tables", "data_s") if args.timing_only else ()
+        )
+        for k in parts:
+            if k in kept:
+                out[k] = kept[k]
+                out[f"{k}_args"] = kept.get(f"{k}_args", kept.get("args"))
     if not args.no_timing:
-        print("inference at 320x640 with 16384 points, batch 1:")
+        print("inference at 320x640 with 16384 points, batch 1, median (min-max) of 5 runs:")
         out["timing"] = timing(args.preset)
+        if args.profile:
+            out["profile"] = profile(args.preset)
         write_json("cm", out | {"partial": True})
     if not args.timing_only:
         from waterseg.train.ablate import ablate

@@ -1,6 +1,6 @@
 """How the image-only and the camera + LiDAR networks hold up as the adverse conditions get worse.
 
-    python benchmarks/bench_cm_severity.py [--runs DIR] [--levels 0,1,2,3] [--frames 8]
+    python benchmarks/bench_cm_severity.py [--runs DIR] [--levels 0,1,2,3] [--frames 8] [--name NAME]
 
 Takes the networks Table 1 of ``bench_cm.py`` trained (every seed's best epoch, chosen on the ordinary
 validation split) and scores them, without retraining, on the same validation scenes rendered at rising
@@ -67,7 +67,6 @@ def make_level(root: Path, level: int, frames: int, seed: int) -> Path:
 
 def score(model_path: Path, level_root: Path) -> dict[str, dict[str, float]]:
     """Refined 2D and unrefined / refined 3D MaxF per condition and pooled."""
-    from waterseg.metrics import road_metrics
     from waterseg.train import CMFrames, load_model, model_counts
 
     model, meta = load_model(model_path)
@@ -77,14 +76,16 @@ def score(model_path: Path, level_root: Path) -> dict[str, dict[str, float]]:
     out: dict[str, dict[str, float]] = {}
     for seq in sorted(p for p in level_root.iterdir() if p.is_dir()):
         counts = model_counts(model, CMFrames(seq, size=size, num_points=n))
-        out[seq.name] = _maxf(counts, road_metrics)
+        out[seq.name] = _maxf(counts)
         for k, c in counts.items():
             pooled[k] = pooled[k] + c if k in pooled else c
-    out["all"] = _maxf(pooled, road_metrics)
+    out["all"] = _maxf(pooled)
     return out
 
 
-def _maxf(counts: dict, road_metrics) -> dict[str, float]:
+def _maxf(counts: dict) -> dict[str, float]:
+    from waterseg.metrics import road_metrics
+
     res = {}
     for key, name in (("2d_refined", "2d"), ("3d", "3d_unrefined"), ("3d_refined", "3d")):
         c = counts.get(key)
@@ -100,7 +101,10 @@ def main() -> None:
     ap.add_argument("--levels", default="0,1,2,3")
     ap.add_argument("--frames", type=int, default=8, help="per condition (bench_cm.py's --val-frames)")
     ap.add_argument("--seed", type=int, default=1, help="bench_cm.py's --seed")
+    ap.add_argument("--name", default="cm_severity", help="results file benchmarks/results/NAME.json")
     args = ap.parse_args()
+    from waterseg.train.ablate import _slug
+
     levels = [int(v) for v in args.levels.split(",")]
     table = json.loads((args.runs / "table1" / "table.json").read_text())
     nets = {r["row"]: r for r in table["rows"]}
@@ -117,16 +121,10 @@ def main() -> None:
             per_net[name] = {"seeds": seeds, "runs": runs}
             print(f"level {level} {name:<15} " + _fmt_runs(runs, "all", "2d"), flush=True)
         results["levels"][level] = per_net
-        write_json("cm_severity", results | {"partial": True})
+        write_json(args.name, results | {"partial": True})
     _print_tables(results, levels)
-    path = write_json("cm_severity", results)
+    path = write_json(args.name, results)
     print(f"wrote {path}")
-
-
-def _slug(name: str) -> str:
-    from waterseg.train.ablate import _slug as slug
-
-    return slug(name)
 
 
 def _vals(runs: list[dict], cond: str, key: str) -> list[float]:

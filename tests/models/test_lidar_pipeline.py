@@ -157,6 +157,14 @@ def test_ablation_grid_writes_its_table(cm_data, tmp_path):
         assert r["2d"]["MaxF"] is not None and r["3d"]["MaxF"] is not None
     again = ablate(4, cm_data, tmp_path, "cpu-tiny", epochs=1, size=(64, 32), num_points=256)
     assert again["rows"] == res["rows"]  # results are kept: nothing retrains
+    # a run kept before a config field existed (that field at its default) is still the same run
+    kept = tmp_path / "table4" / "prediction-max" / "result.json"
+    row = json.loads(kept.read_text())
+    sig = json.loads(row["signature"])
+    del sig["model"]["image_context"], sig["augment"]["degrade_kinds"]
+    row["signature"] = json.dumps(sig)
+    kept.write_text(json.dumps(row))
+    assert ablate(4, cm_data, tmp_path, "cpu-tiny", epochs=1, size=(64, 32), num_points=256)["rows"][0] == row
     with pytest.raises(ConfigError, match="another configuration"):  # a stale row is never passed off
         ablate(4, cm_data, tmp_path, "cpu-tiny", epochs=2, size=(64, 32), num_points=256)
     assert main(["ablate", "--table", "9", "--data", str(cm_data), "--out", str(tmp_path)]) == 2

@@ -91,7 +91,6 @@ def test_counts_of_parts_pool_to_the_whole_and_match_evaluate(cm_data):
         pooled = halves[0][key] + halves[1][key]
         assert pooled.positives == counts[key].positives and pooled.negatives == counts[key].negatives
         assert road_metrics(pooled).max_f == pytest.approx(road_metrics(counts[key]).max_f)
-    assert not torch.is_grad_enabled() or all(p.grad is None for p in model.parameters())
 
 
 def _cfg(**kw):

@@ -379,6 +379,20 @@ NoOverlaysOpt = Annotated[bool, typer.Option("--no-overlays", help="Skip overlay
 ResumeOpt = Annotated[bool, typer.Option("--resume", help="Continue an interrupted run in the same --out.")]
 MaxFramesOpt = Annotated[int | None, typer.Option("--max-frames", min=1, help="Stop after this many frames.")]
 
+# options shared by `train cm` and `ablate`
+CMDataOpt = Annotated[
+    Path, typer.Option("--data", help="Folder with train/ and val/ (kitti layout with LiDAR labels).")
+]
+EpochsOpt = Annotated[int | None, typer.Option("--epochs", min=1, help="Override the preset's epochs.")]
+SetOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--set",
+        help="Override a training field (of every row), KEY=VALUE, repeatable: augment.degrade=0.5, "
+        "model.image_fusion=sum, num_points=4096.",
+    ),
+]
+
 
 @run_app.command("stereo")
 @handle_errors
@@ -511,18 +525,14 @@ def run_lidar_cmd(
 @train_app.command("cm")
 @handle_errors
 def train_cm_cmd(
-    data: Annotated[
-        Path, typer.Option("--data", help="Folder with train/ and val/ (kitti layout with LiDAR labels).")
-    ],
+    data: CMDataOpt,
     out: Annotated[Path, typer.Option("--out", help="Output folder (checkpoints, log.jsonl).")],
     preset: Annotated[str, typer.Option("--preset", help="cmws-paper, cpu-small or cpu-tiny.")] = "cpu-small",
     arch: Annotated[
         str | None,
         typer.Option("--arch", help="cm-unet, cm-fcn, cm-deeplabv3plus, unet, fcn, deeplabv3plus, ..."),
     ] = None,
-    epochs: Annotated[
-        int | None, typer.Option("--epochs", min=1, help="Override the preset's epochs.")
-    ] = None,
+    epochs: EpochsOpt = None,
     batch_size: Annotated[
         int | None, typer.Option("--batch-size", min=1, help="Override the batch size.")
     ] = None,
@@ -537,14 +547,7 @@ def train_cm_cmd(
     half: Annotated[
         bool, typer.Option("--half", help="Store the exported weights as float16 (half the file size).")
     ] = False,
-    sets: Annotated[
-        list[str] | None,
-        typer.Option(
-            "--set",
-            help="Override any training field, KEY=VALUE, repeatable: augment.degrade=0.5, "
-            "model.image_fusion=sum, num_points=4096.",
-        ),
-    ] = None,
+    sets: SetOpt = None,
 ) -> None:
     """Train a CM network (or its image-only twin). Under torchrun it trains distributed (gloo / nccl)."""
     from waterseg.train import create_train_config, load_model, save_model, train
@@ -593,28 +596,18 @@ def ablate(
             "--table", help="1: 2D networks, 2: modules, 3: image-wise fusion, 4: prediction fusion."
         ),
     ],
-    data: Annotated[
-        Path, typer.Option("--data", help="Folder with train/ and val/ (kitti layout with LiDAR labels).")
-    ],
+    data: CMDataOpt,
     out: Annotated[Path, typer.Option("--out", help="Output folder (one training run per row).")] = Path(
         "ablations"
     ),
     preset: Annotated[str, typer.Option("--preset", help="Training preset of every row.")] = "cpu-small",
-    epochs: Annotated[
-        int | None, typer.Option("--epochs", min=1, help="Override the preset's epochs.")
-    ] = None,
+    epochs: EpochsOpt = None,
     device: Annotated[str, typer.Option("--device", help="auto, cpu or cuda.")] = "auto",
     seeds: Annotated[
         str | None,
         typer.Option("--seeds", help="Train every row once per seed (0,1,2) and report mean ± std."),
     ] = None,
-    sets: Annotated[
-        list[str] | None,
-        typer.Option(
-            "--set",
-            help="Override a training field of every row, KEY=VALUE, repeatable (augment.degrade=0.5).",
-        ),
-    ] = None,
+    sets: SetOpt = None,
 ) -> None:
     """Run one of the CM paper's experiment grids and write its table (markdown + JSON)."""
     from waterseg.train.ablate import ablate as run_ablation

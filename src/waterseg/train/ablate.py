@@ -21,13 +21,16 @@ import re
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from waterseg.config import to_dict
+from waterseg.config import from_dict, to_dict
 from waterseg.errors import ConfigError
 from waterseg.io import atomic_write_text
+
+if TYPE_CHECKING:
+    from waterseg.train.loop import TrainConfig
 
 __all__ = ["TABLES", "ablate"]
 
@@ -96,11 +99,7 @@ def ablate(
                 _run_row(name, arch, model, data, out, row_dir, preset, progress, {**overrides, **extra})
             )
             continue
-        result_path = row_dir / "result.json"
-        if result_path.is_file() and json.loads(result_path.read_text()).get("seeds") == seeds:
-            rows.append(json.loads(result_path.read_text()))
-            continue
-        runs = [
+        runs = [  # each seed's run is kept (and checked against the configuration) in its own folder
             _run_row(
                 name,
                 arch,
@@ -115,7 +114,7 @@ def ablate(
             for s in seeds
         ]
         row = _aggregate(runs, seeds)
-        atomic_write_text(result_path, json.dumps(row, indent=2))
+        atomic_write_text(row_dir / "result.json", json.dumps(row, indent=2))
         rows.append(row)
     md = _markdown(table, rows)
     atomic_write_text(out / "table.md", md)
@@ -142,13 +141,13 @@ def _run_row(
     signature = json.dumps(to_dict(cfg), sort_keys=True, default=str)  # the whole run's configuration
     if result_path.is_file():
         kept = dict(json.loads(result_path.read_text()))
-        if kept.get("signature") != signature:
+        if not _same_config(kept.get("signature"), cfg):
             raise ConfigError(
                 f"{result_path} holds a run of another configuration (preset, overrides or code defaults "
                 "changed); choose another --out or delete that row to retrain it"
             )
         return kept
-    same = _find_same(table_dir.parent, signature)
+    same = _find_same(table_dir.parent, cfg)
     if same is not None:  # the same run is a row of another table: reuse it
         row = {**same, "row": name, "reused_from": same.get("row")}
         atomic_write_text(result_path, json.dumps(row, indent=2))
@@ -234,13 +233,26 @@ def _aggregate(runs: list[dict[str, Any]], seeds: list[int]) -> dict[str, Any]:
     return row
 
 
-def _find_same(root: Path, signature: str) -> dict[str, Any] | None:
+def _same_config(signature: str | None, cfg: TrainConfig) -> bool:
+    """Whether a kept run's signature is ``cfg``: read with today's defaults, so a field added to the
+    config since (at its default) does not make an identical run look different."""
+    from waterseg.train.loop import TrainConfig
+
+    if not signature:
+        return False
+    try:
+        return from_dict(TrainConfig, json.loads(signature)) == cfg
+    except (ConfigError, ValueError, TypeError):  # a field removed or renamed since: another config
+        return False
+
+
+def _find_same(root: Path, cfg: TrainConfig) -> dict[str, Any] | None:
     for path in sorted([*root.glob("table*/*/result.json"), *root.glob("table*/*/seed-*/result.json")]):
         try:
             row = json.loads(path.read_text())
         except (OSError, json.JSONDecodeError):
             continue
-        if row.get("signature") == signature and "reused_from" not in row and "seeds" not in row:
+        if "reused_from" not in row and "seeds" not in row and _same_config(row.get("signature"), cfg):
             return dict(row)
     return None
 
