@@ -6,7 +6,7 @@ from enum import IntEnum
 
 import numpy as np
 
-__all__ = ["LABEL_COLORS", "Label", "colorize_labels"]
+__all__ = ["DISPLAY_COLORS", "LABEL_COLORS", "Label", "colorize_labels"]
 
 
 class Label(IntEnum):
@@ -27,12 +27,25 @@ LABEL_COLORS: dict[Label, tuple[int, int, int]] = {
 }
 
 
-def colorize_labels(labels: np.ndarray) -> np.ndarray:
-    """Map an (H, W) uint8 label map to an (H, W, 3) uint8 RGB image; unknown values become black."""
+#: The one display palette (overlays, bird's-eye views, legends, report, video): LaRS's colours, which
+#: stay apart on real photos (obstacle yellow, water blue, sky purple).
+DISPLAY_COLORS: dict[Label, tuple[int, int, int]] = {
+    Label.OBSTACLE: (247, 195, 37),
+    Label.WATER: (41, 167, 224),
+    Label.SKY: (90, 75, 164),
+    Label.IGNORE: (0, 0, 0),
+}
+
+
+def colorize_labels(
+    labels: np.ndarray, palette: dict[Label, tuple[int, int, int]] | None = None
+) -> np.ndarray:
+    """Map an (H, W) uint8 label map to an (H, W, 3) uint8 RGB image (``palette``: default the MaSTr1325
+    coding of LABEL_COLORS); unknown values become black."""
     labels = np.asarray(labels)
     if labels.ndim != 2:
         raise ValueError(f"labels must be (H, W), got shape {labels.shape}")
     lut = np.zeros((256, 3), dtype=np.uint8)
-    for label, color in LABEL_COLORS.items():
+    for label, color in (palette or LABEL_COLORS).items():
         lut[int(label)] = color
     return lut[labels.astype(np.uint8)]

@@ -141,10 +141,16 @@ def load_yaml(cls: type[T], text_or_path: str | Path) -> T:
         where = str(text_or_path)
     else:
         text, where = text_or_path, ""
+    from waterseg._yaml import YAMLTooLarge, load_bounded
+
     try:
-        data = yaml.safe_load(text)
+        data = load_bounded(text)
+    except (YAMLTooLarge, RecursionError) as exc:
+        raise ConfigError(f"{where}: {exc or 'nested too deeply'}") from None
     except yaml.YAMLError as exc:
-        raise ConfigError(f"{where}: invalid YAML: {exc}") from None
+        raise ConfigError(
+            f"{where}: invalid YAML: {getattr(exc, 'problem', None) or type(exc).__name__}"
+        ) from None
     if data is None:
         data = {}
     if not isinstance(data, dict):

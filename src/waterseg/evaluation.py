@@ -57,6 +57,7 @@ def find_prediction(pred_root: Path, sample: Sample, dataset: str) -> Path | Non
     stem = Path(rec.image).stem if rec is not None and rec.image is not None else sample.id
     cands = [
         pred_root / sample.sequence / f"{stem}.png",
+        pred_root / "masks" / sample.sequence / f"{stem}.png",  # `waterseg run mono` over a dataset root
         pred_root / f"{stem}.png",
         pred_root / f"{sample.id.replace('/', '_')}.png",
     ]

@@ -42,7 +42,7 @@ from waterseg.config import dump_yaml, to_dict
 from waterseg.errors import ConfigError, DataError, WatersegError
 from waterseg.io import atomic_write_bytes, atomic_write_text, read_image, write_image
 from waterseg.results import FrameResult
-from waterseg.types import Attitude, StereoCalibration
+from waterseg.types import Attitude, HorizonLine, StereoCalibration
 
 __all__ = [
     "LAYOUTS",
@@ -51,7 +51,9 @@ __all__ = [
     "FrameRef",
     "detect_layout",
     "lidar_frames",
+    "mono_frames",
     "run_lidar",
+    "run_mono",
     "run_sequence",
     "run_stereo",
     "stereo_frames",
@@ -75,6 +77,7 @@ class FrameData:
     points: np.ndarray | None = None
     calibration: Any = None
     imu: Attitude | None = None
+    horizon: HorizonLine | None = None  # an IMU horizon in the image's pixels (mono)
 
 
 @dataclass
@@ -420,6 +423,181 @@ def run_lidar(
     return run_sequence(frames, make, step, out, info, layout, Path(input), **options)
 
 
+# -- single camera ----------------------------------------------------------------------------------
+
+#: folders of a dataset root that hold labels or IMU masks, not camera images (skipped by a folder input)
+_LABEL_DIR = re.compile(
+    r"(^|.*/)(masks?|labels?|imus?|semantic_masks|panoptic_masks|annotations|[^/]*_masks?|ground_?truth)(/.*)?$",
+    re.IGNORECASE,
+)
+_VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg")
+
+
+def _imu_lookup(imu: Path | None) -> Callable[[str], HorizonLine | None]:
+    """stem -> the horizon of ``imu/<stem>.png`` (WaSR's IMU masks: non-zero below the horizon), if any."""
+    if imu is None:
+        return lambda stem: None
+    if not imu.is_dir():
+        raise DataError("IMU mask folder not found", imu)
+    from waterseg.pipelines.mono import imu_horizon_from_mask
+
+    def get(stem: str) -> HorizonLine | None:
+        for ext in (".png", ".jpg", ".bmp"):
+            p = imu / f"{stem}{ext}"
+            if p.is_file():
+                return imu_horizon_from_mask(p)
+        return None
+
+    return get
+
+
+def _video_frames(path: Path) -> Iterator[FrameRef]:
+    import cv2
+
+    cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        raise DataError("cannot open video (corrupt or unsupported codec)", path)
+    expected = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+    ok, first = cap.read()
+    if not ok or first is None:
+        cap.release()
+        raise DataError("cannot decode any frame of the video (corrupt or unsupported codec)", path)
+    return _iter_video(cap, first, expected, path)
+
+
+def _iter_video(cap: Any, first: np.ndarray, expected: int, path: Path) -> Iterator[FrameRef]:
+    import cv2
+
+    i = 0
+    frame: np.ndarray | None = first
+    try:
+        while frame is not None:
+            rgb = cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
+            stem = f"{i:06d}"
+
+            def load(rgb: np.ndarray = rgb) -> FrameData:
+                return FrameData(rgb)
+
+            yield FrameRef(stem, "", stem, i, load)
+            i += 1
+            ok, frame = cap.read()
+            if not ok:
+                frame = None
+        if expected and i < expected - 1:  # the container promised more: the rest did not decode
+            stem = f"{i:06d}"
+
+            def broken() -> FrameData:
+                raise DataError(f"frame {i} of {expected} (and those after it) could not be decoded", path)
+
+            yield FrameRef(stem, "", stem, i, broken)
+    finally:
+        cap.release()
+
+
+def mono_frames(
+    path: str | Path, topic: str | None = None, imu: str | Path | None = None
+) -> tuple[str, Iterator[FrameRef], int | None]:
+    """(kind, frames, count) of a single-camera input: an image file, a folder of images (recursive; a
+    sub-folder is a sequence), a video file, or a ROS bag (``topic``, or its one image topic). ``imu``: a
+    folder of IMU horizon masks by image stem."""
+    path = Path(path)
+    if not path.exists():
+        raise DataError("input not found", path)
+    horizon_of = _imu_lookup(Path(imu) if imu is not None else None)
+    if path.is_file() and _IMAGE.match(path.name):
+
+        def one() -> Iterator[FrameRef]:
+            def load() -> FrameData:
+                return FrameData(read_image(path), horizon=horizon_of(path.stem))
+
+            yield FrameRef(path.stem, "", path.stem, 0, load)
+
+        return "image", one(), 1
+    if path.is_dir() and not (path / "metadata.yaml").is_file():
+        files = sorted(
+            p
+            for p in path.rglob("*")
+            if p.is_file()
+            and _IMAGE.match(p.name)
+            and not _LABEL_DIR.match(p.relative_to(path).parent.as_posix())
+        )
+        if not files:
+            raise DataError("no images found (png, jpg, bmp, tif) in the folder or below it", path)
+
+        def many() -> Iterator[FrameRef]:
+            for i, f in enumerate(files):
+                rel = f.relative_to(path)
+                seq = rel.parent.as_posix() if rel.parent != Path(".") else ""
+
+                def load(f: Path = f) -> FrameData:
+                    return FrameData(read_image(f), horizon=horizon_of(f.stem))
+
+                yield FrameRef(rel.with_suffix("").as_posix(), seq, f.stem, i, load)
+
+        return "folder", many(), len(files)
+    if path.is_file() and path.suffix.lower() in _VIDEO_SUFFIXES:
+        import cv2
+
+        cap = cv2.VideoCapture(str(path))
+        count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0) if cap.isOpened() else 0
+        cap.release()
+        return "video", _video_frames(path), count or None
+    if (path.is_file() and path.suffix.lower() in _BAG_SUFFIXES) or (path / "metadata.yaml").is_file():
+        return "bag", _bag_mono_frames(path, topic), None
+    raise DataError("not an image, a folder of images, a video file or a ROS bag", path)
+
+
+def _bag_mono_frames(path: Path, topic: str | None) -> Iterator[FrameRef]:
+    from waterseg.data.rosbag import bag_topics, read_bag
+
+    found = bag_topics(path)
+    images = [t for t, ty in found.items() if ty.endswith(("/Image", "/CompressedImage"))]
+    if topic is None:
+        if len(images) != 1:
+            raise ConfigError(f"{path}: the bag has image topics {images}; pass --topic")
+        topic = images[0]
+    for i, frame in enumerate(read_bag(path, topic)):
+        stem = f"{i:06d}"
+
+        def load(frame: Any = frame) -> FrameData:
+            if frame.left is None:
+                raise DataError(f"bag frame at {frame.timestamp_ns} ns could not be decoded", path)
+            return FrameData(frame.left)
+
+        yield FrameRef(stem, "", stem, i, load)
+
+
+def run_mono(
+    input: str | Path,
+    out: str | Path,
+    config: Any = None,
+    *,
+    topic: str | None = None,
+    imu: str | Path | None = None,
+    **options: Any,
+) -> dict[str, Any]:
+    """The learned appearance network over a single-camera input (see :func:`mono_frames`): class-id
+    masks at ``out/masks/<path relative to the input>.png`` (a single image: ``out/masks/<stem>.png``; video
+    and bag frames: ``out/masks/<6-digit index>.png``), water probabilities under ``water_prob/``, overlays,
+    frames.jsonl, a video and summary.json, as the other runs."""
+    from waterseg.pipelines.mono import MonoPipelineConfig, MonoWaterSegmenter
+
+    cfg: MonoPipelineConfig = config or MonoPipelineConfig()
+    kind, frames, _count = mono_frames(input, topic, imu)
+    seg = MonoWaterSegmenter(cfg)  # built before the first frame: a bad checkpoint is a set-up error
+
+    def make(cal: Any) -> Any:
+        return seg
+
+    def step(s: Any, data: FrameData, id: str) -> FrameResult:
+        return s.step(data.image, data.horizon, id)
+
+    options.setdefault("bev", False)
+    options.setdefault("water_prob", True)
+    options.setdefault("mask_dir", "masks")
+    return run_sequence(frames, make, step, out, cfg, kind, Path(input), **options)
+
+
 def run_sequence(
     frames: Any,
     make: Callable[[Any], Any],
@@ -438,6 +616,8 @@ def run_sequence(
     warmup: int = 10,
     max_frames: int | None = None,
     progress: Callable[[FrameRef, FrameResult], None] | None = None,
+    mask_dir: str = "",
+    water_prob: bool = False,
 ) -> dict[str, Any]:
     """The loop every ``waterseg run`` shares: frames -> ``step(make(calibration), data, id)`` -> sinks.
     ``make`` builds a pipeline for a calibration (again when the calibration changes); a pipeline with
@@ -456,7 +636,11 @@ def run_sequence(
     def finished(r: dict[str, Any]) -> bool:
         if r.get("status") in ("unreadable", "failed"):
             return True
-        mask = out / str(r["mask"]) if r.get("mask") else _mask_path(out, _ref_of(r), mask_format, method)
+        mask = (
+            out / str(r["mask"])
+            if r.get("mask")
+            else _mask_path(out / mask_dir, _ref_of(r), mask_format, method)
+        )
         return mask.is_file()
 
     done = {r["id"]: r for r in previous if finished(r)}
@@ -485,15 +669,6 @@ def run_sequence(
                 continue
             try:
                 data = ref.load()
-                if seg is None or data.calibration != seg_calib:
-                    seg = make(data.calibration)
-                    seg_calib = data.calibration
-                    if resume and history:  # rebuild the temporal state from the frames before this one
-                        for old in history[-warmup:]:
-                            try:
-                                step(seg, old.load(), old.id)
-                            except (WatersegError, ValueError, OSError):
-                                continue
             except (DataError, OSError) as exc:
                 rec = {
                     "id": ref.id,
@@ -508,6 +683,17 @@ def run_sequence(
                 records.append(rec)
                 history.append(ref)
                 continue
+            if seg is None or data.calibration != seg_calib:
+                # building the pipeline is set-up: a missing or unsafe weights file, a missing calibration
+                # end the run here with their error instead of failing every frame alike
+                seg = make(data.calibration)
+                seg_calib = data.calibration
+                if resume and history:  # rebuild the temporal state from the frames before this one
+                    for old in history[-warmup:]:
+                        try:
+                            step(seg, old.load(), old.id)
+                        except (WatersegError, ValueError, OSError):
+                            continue
             t0 = time.perf_counter()
             try:
                 result = step(seg, data, ref.id)
@@ -518,7 +704,7 @@ def run_sequence(
             result.timings["total"] = time.perf_counter() - t0
             result.index = ref.index
             rec = result.log_record() | {"sequence": ref.sequence, "stem": ref.stem}
-            mask_path = _mask_path(out, ref, mask_format, method)
+            mask_path = _mask_path(out / mask_dir, ref, mask_format, method)
             _write_mask(mask_path, result.labels, mask_format, result.water_prob)
             rec["mask"] = str(mask_path.relative_to(out))
             if overlays:
@@ -526,6 +712,10 @@ def run_sequence(
                 write_image(p, render_result(data.image, result), jpeg_quality=90)
                 overlay_files.append(str(p.relative_to(out)))
                 rec["overlay"] = overlay_files[-1]
+            if water_prob:
+                p = out / "water_prob" / _rel(ref.sequence, ref.stem, ".png")
+                write_image(p, np.clip(np.rint(result.water_prob * 255), 0, 255).astype(np.uint8))
+                rec["water_prob"] = str(p.relative_to(out))
             if bev and result.bev is not None:
                 p = out / "bev" / _rel(ref.sequence, ref.stem, ".png")
                 write_image(p, render_bev(result.bev))
@@ -591,6 +781,7 @@ def _summary(
         "frames_processed_this_run": processed,
         "statuses": dict(sorted(statuses.items())),
         "failed_frames": [r["id"] for r in records if r.get("status") in ("unreadable", "failed")],
+        "frames_succeeded": sum(1 for r in records if r.get("status") not in ("unreadable", "failed")),
         "mean_stage_ms": mean_ms,
         "frames_per_second": (1000.0 / total) if total else None,
         "wall_s_this_run": wall,

@@ -2,6 +2,9 @@
 
 - ``graph``: offline, no weights: Felzenszwalb graph segmentation (or SLIC) + colour region merging.
 - ``fastsam``: FastSAM through ultralytics (optional extra ``fastsam``), weights from a local file.
+- ``learned``: regions of the learned obstacle / water / sky network (``nn`` extra; shipped weights).
+
+``LearnedSegmenter`` gives that network's per-pixel class probabilities (``predict(image, horizon=None)``).
 
 >>> from waterseg.appearance import create_proposer
 >>> proposer = create_proposer("graph", max_width=256)
@@ -16,6 +19,7 @@ from typing import Any
 from waterseg.appearance.base import MaskProposer, Proposals, crop_rows
 from waterseg.appearance.fastsam import FastSAMConfig, FastSAMProposer
 from waterseg.appearance.graph import GraphProposer, GraphProposerConfig, merge_regions
+from waterseg.appearance.learned import LearnedProposer, LearnedProposerConfig, LearnedSegmenter
 from waterseg.errors import ConfigError
 
 __all__ = [
@@ -24,6 +28,9 @@ __all__ = [
     "FastSAMProposer",
     "GraphProposer",
     "GraphProposerConfig",
+    "LearnedProposer",
+    "LearnedProposerConfig",
+    "LearnedSegmenter",
     "MaskProposer",
     "Proposals",
     "create_proposer",
@@ -35,6 +42,7 @@ __all__ = [
 PROPOSERS: dict[str, tuple[type, Callable[[Any], MaskProposer]]] = {
     "graph": (GraphProposerConfig, GraphProposer),
     "fastsam": (FastSAMConfig, FastSAMProposer),
+    "learned": (LearnedProposerConfig, LearnedProposer),
 }
 
 

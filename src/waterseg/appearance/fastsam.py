@@ -3,7 +3,11 @@
 FusedWSS runs FastSAM in "segment everything" mode on the image below the horizon minus 50 px, with
 retina masks, imgsz 1024, conf 0.4 and iou 0.9 (the FastSAM authors' settings); those are the defaults.
 Weights are a local file (FastSAM-s.pt / FastSAM-x.pt): nothing is downloaded. An ultralytics ``.pt``
-file is a pickle, so only load weights you trust.
+file is a pickle, which ultralytics unpickles in full. So before it does, :func:`check_ultralytics_weights`
+reads the names of every class and function the pickle would call (without running any of it) and refuses
+the file unless each one is on an allowlist: torch's own modules and tensor rebuilders, ultralytics' network
+modules, and a few plain containers. ``trust_weights=True`` (``--trust-weights``) skips the check, for a
+file you made yourself.
 """
 
 from __future__ import annotations
@@ -20,7 +24,77 @@ from waterseg.appearance.base import Proposals, check_rgb, crop_rows
 from waterseg.errors import ConfigError, DataError, DependencyError
 from waterseg.types import HorizonLine
 
-__all__ = ["FastSAMConfig", "FastSAMProposer"]
+__all__ = ["ALLOWED_PICKLE_GLOBALS", "FastSAMConfig", "FastSAMProposer", "check_ultralytics_weights"]
+
+#: what a real ultralytics checkpoint's pickle may name: module prefixes (classes inside them) and exact names
+ALLOWED_PICKLE_GLOBALS: tuple[str, ...] = (
+    "torch.nn.modules.",
+    "ultralytics.nn.modules.",
+    "ultralytics.nn.tasks.",
+    "torch._utils._rebuild_",
+    "torch.FloatStorage",
+    "torch.HalfStorage",
+    "torch.LongStorage",
+    "torch.IntStorage",
+    "torch.BoolStorage",
+    "torch.storage.UntypedStorage",
+    "torch.Size",
+    "torch.float16",
+    "torch.float32",
+    "collections.OrderedDict",
+    "builtins.set",
+    "__builtin__.set",
+    "ultralytics.utils.IterableSimpleNamespace",
+    "ultralytics.yolo.utils.IterableSimpleNamespace",
+    "types.SimpleNamespace",
+    "pathlib.PosixPath",
+    "pathlib.WindowsPath",
+)
+_EXACT = {g for g in ALLOWED_PICKLE_GLOBALS if not g.endswith((".", "_"))}
+_PREFIXES = tuple(g for g in ALLOWED_PICKLE_GLOBALS if g.endswith((".", "_")))
+
+
+def _allowed(name: str) -> bool:
+    if name in _EXACT:
+        return True
+    if not name.startswith(_PREFIXES):
+        return False
+    if name.startswith("torch._utils._rebuild_"):
+        return True
+    # a class of an allowed module, never a function of it (e.g. a module-level helper with side effects)
+    module, _, attr = name.rpartition(".")
+    import importlib
+
+    try:
+        obj = getattr(importlib.import_module(module), attr)
+    except (ImportError, AttributeError):
+        return False
+    return isinstance(obj, type)
+
+
+def check_ultralytics_weights(path: Path) -> None:
+    """Refuse (DataError naming the file) an ultralytics checkpoint whose pickle names anything beyond
+    :data:`ALLOWED_PICKLE_GLOBALS`; nothing in the file is executed to find out."""
+    try:
+        from torch.serialization import get_unsafe_globals_in_checkpoint
+    except ImportError:
+        raise DependencyError("torch", "fastsam", "Checking FastSAM weights") from None
+    try:
+        names = get_unsafe_globals_in_checkpoint(str(path))
+    except Exception as exc:
+        raise DataError(
+            f"not a torch checkpoint archive, refused without unpickling it ({type(exc).__name__}: {exc}); "
+            "pass --trust-weights only for a file you made yourself",
+            path,
+        ) from None
+    bad = sorted(n for n in names if not _allowed(n))
+    if bad:
+        shown = ", ".join(bad[:5]) + (f" and {len(bad) - 5} more" if len(bad) > 5 else "")
+        raise DataError(
+            f"refusing to load: the pickle calls {shown}, which a FastSAM checkpoint never holds "
+            "(it could run code); pass --trust-weights only for a file you made yourself",
+            path,
+        )
 
 
 @dataclass(frozen=True)
@@ -33,6 +107,7 @@ class FastSAMConfig:
     max_det: int = 100
     device: str = "cpu"  # "cpu", "cuda", "cuda:0", ...
     half: bool = False
+    trust_weights: bool = False  # skip the allowlist check of the pickle (only for files you made)
 
     def __post_init__(self) -> None:
         if self.imgsz < 32 or self.imgsz % 32:
@@ -68,6 +143,8 @@ class FastSAMProposer:
         path = Path(self.config.weights).expanduser()
         if not path.is_file():
             raise DataError("FastSAM weights file not found", path)
+        if not self.config.trust_weights:
+            check_ultralytics_weights(path)
         self._model = _load_fastsam(path)
 
     def propose(

@@ -15,10 +15,19 @@ __all__ = ["check_rotation", "format_numbers", "numbers", "read_key_values", "re
 ROTATION_TOL = 1e-4
 
 
+#: no calibration file is larger than this (real ones are a few kB)
+MAX_CALIBRATION_BYTES = 1 << 20
+
+
 def read_text(path: str | Path) -> str:
-    """The file's text; CalibrationError when missing, unreadable or not UTF-8 text."""
+    """The file's text; CalibrationError when missing, unreadable, over 1 MiB or not UTF-8 text."""
     p = Path(path)
     try:
+        size = p.stat().st_size
+        if size > MAX_CALIBRATION_BYTES:
+            raise CalibrationError(
+                f"file is {size} bytes; a calibration is at most {MAX_CALIBRATION_BYTES} bytes", p
+            )
         data = p.read_bytes()
     except FileNotFoundError:
         raise CalibrationError("file not found", p) from None

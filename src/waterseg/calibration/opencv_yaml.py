@@ -21,6 +21,7 @@ from typing import Any, Literal
 import numpy as np
 import yaml
 
+from waterseg._yaml import SAFE_LOADER, YAMLTooLarge, load_bounded
 from waterseg.calibration._parse import check_camera_matrix, check_rotation, numbers, read_text
 from waterseg.errors import CalibrationError
 from waterseg.io import atomic_write_text
@@ -36,7 +37,7 @@ class _OpenCVMatrix(dict[str, Any]):
     """Marker for a mapping tagged !!opencv-matrix."""
 
 
-class _Loader(yaml.SafeLoader):
+class _Loader(SAFE_LOADER):
     pass
 
 
@@ -55,7 +56,11 @@ def read_opencv_yaml(path: str | Path) -> dict[str, Any]:
     p = Path(path)
     text = _DIRECTIVE.sub("", read_text(p), count=1)
     try:
-        doc = yaml.load(text, Loader=_Loader)
+        doc = load_bounded(text, _Loader)
+    except YAMLTooLarge as exc:
+        raise CalibrationError(str(exc), p) from None
+    except RecursionError:
+        raise CalibrationError("nested too deeply", p) from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark is not None else ""

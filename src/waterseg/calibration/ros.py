@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from waterseg._yaml import YAMLTooLarge, load_bounded
 from waterseg.calibration._parse import check_camera_matrix, check_rotation, numbers, read_text
 from waterseg.errors import CalibrationError
 from waterseg.io import atomic_write_text
@@ -70,7 +71,11 @@ def read_ros_camera_info(path: str | Path) -> RosCameraInfo:
     """Read a camera_calibration_parsers CameraInfo YAML file."""
     p = Path(path)
     try:
-        doc = yaml.safe_load(read_text(p))
+        doc = load_bounded(read_text(p))
+    except YAMLTooLarge as exc:
+        raise CalibrationError(str(exc), p) from None
+    except RecursionError:
+        raise CalibrationError("nested too deeply", p) from None
     except yaml.YAMLError as exc:
         raise CalibrationError(f"invalid YAML: {getattr(exc, 'problem', exc)}", p) from None
     if not isinstance(doc, dict):

@@ -26,7 +26,10 @@ app = typer.Typer(
 )
 calib_app = typer.Typer(help="Inspect and convert calibration files.", no_args_is_help=True)
 app.add_typer(calib_app, name="calib")
-train_app = typer.Typer(help="Train the camera + LiDAR networks (needs the nn extra).", no_args_is_help=True)
+train_app = typer.Typer(
+    help="Train the camera + LiDAR networks or the appearance network (needs the nn extra).",
+    no_args_is_help=True,
+)
 app.add_typer(train_app, name="train")
 run_app = typer.Typer(
     help="Run a pipeline over a sequence and write masks, logs, pictures.", no_args_is_help=True
@@ -363,6 +366,18 @@ def _run_with_progress(
         + ", ".join(f"{k} {v}" for k, v in summary["statuses"].items())
         + (f"; {fps:.1f} frames/s" if fps else "")
     )
+    if summary["frames"] and not summary["frames_succeeded"]:
+        first = summary["failed_frames"][0] if summary["failed_frames"] else "?"
+        err_console.print(
+            f"[bold red]error:[/] every frame failed ({summary['frames']}); see {out / 'frames.jsonl'} "
+            f"(first: {escape(str(first))})",
+            highlight=False,
+            soft_wrap=True,
+        )
+        raise typer.Exit(1)
+    if not summary["frames"]:
+        err_console.print("[bold red]error:[/] the input has no frames", highlight=False)
+        raise typer.Exit(1)
     if summary["failed_frames"]:
         err_console.print(
             f"[yellow]warning:[/] {len(summary['failed_frames'])} frames failed; see {out / 'frames.jsonl'}"
@@ -417,6 +432,13 @@ def run_stereo_cmd(
     proposer_weights: Annotated[
         Path | None, typer.Option("--proposer-weights", help="Local FastSAM weights (.pt).")
     ] = None,
+    trust_weights: Annotated[
+        bool,
+        typer.Option(
+            "--trust-weights",
+            help="Load --proposer-weights without the allowlist check of its pickle (only a file you made).",
+        ),
+    ] = False,
     rule: Annotated[str | None, typer.Option("--rule", help="Fusion rule: iou, coverage or point.")] = None,
     camera_height: Annotated[
         float | None, typer.Option("--camera-height", help="Nominal camera height above the water (m).")
@@ -448,6 +470,8 @@ def run_stereo_cmd(
         cfg = dataclasses.replace(
             cfg, fastsam=dataclasses.replace(cfg.fastsam, weights=str(proposer_weights))
         )
+    if trust_weights:
+        cfg = dataclasses.replace(cfg, fastsam=dataclasses.replace(cfg.fastsam, trust_weights=True))
     if rule is not None:
         cfg = dataclasses.replace(cfg, fusion=dataclasses.replace(cfg.fusion, rule=rule))  # type: ignore[arg-type]
     if camera_height is not None:
@@ -522,6 +546,68 @@ def run_lidar_cmd(
     )
 
 
+@run_app.command("mono")
+@handle_errors
+def run_mono_cmd(
+    input: Annotated[
+        Path,
+        typer.Option("--input", help="An image, a folder of images (recursive), a video file or a ROS bag."),
+    ],
+    out: Annotated[Path, typer.Option("--out", help="Output folder.")],
+    weights: Annotated[
+        Path | None,
+        typer.Option("--weights", help="Appearance checkpoint (default: the weights waterseg ships)."),
+    ] = None,
+    topic: Annotated[str | None, typer.Option("--topic", help="Bag: the image topic.")] = None,
+    imu: Annotated[
+        Path | None,
+        typer.Option("--imu", help="Folder of IMU horizon masks by image stem (non-zero below the horizon)."),
+    ] = None,
+    size: Annotated[
+        str | None, typer.Option("--size", help="WIDTHxHEIGHT the network runs at (multiples of 32).")
+    ] = None,
+    smoothing: Annotated[
+        float | None,
+        typer.Option(
+            "--smoothing", min=0.0, max=1.0, help="Weight of the new frame (1: no temporal smoothing)."
+        ),
+    ] = None,
+    device: Annotated[str, typer.Option("--device", help="cpu, cuda, cuda:0, ...")] = "cpu",
+    mask_format: MaskFormatOpt = "ids",
+    video: VideoOpt = "mp4",
+    no_overlays: NoOverlaysOpt = False,
+    resume: ResumeOpt = False,
+    max_frames: MaxFramesOpt = None,
+) -> None:
+    """The learned obstacle / water / sky network on a single camera: masks, water probability, overlays,
+    horizon, obstacles, per-frame log, video, summary."""
+    import dataclasses
+
+    from waterseg.pipelines.mono import MonoPipelineConfig
+    from waterseg.runner import run_mono
+
+    cfg = MonoPipelineConfig(weights=str(weights) if weights is not None else None, device=device)
+    if size is not None:
+        cfg = dataclasses.replace(cfg, size=_parse_size(size))
+    if smoothing is not None:
+        cfg = dataclasses.replace(cfg, smoothing=smoothing)
+    _run_with_progress(
+        "run mono",
+        run_mono,
+        out,
+        input,
+        out,
+        cfg,
+        topic=topic,
+        imu=imu,
+        mask_format=mask_format,
+        overlays=not no_overlays,
+        video="none" if no_overlays else video,
+        resume=resume,
+        max_frames=max_frames,
+    )
+
+
 @train_app.command("cm")
 @handle_errors
 def train_cm_cmd(
@@ -584,6 +670,90 @@ def train_cm_cmd(
     val = rec.get("val", {})
     if val:
         console.print("val: " + ", ".join(f"{k} MaxF {v['MaxF']:.2f}" for k, v in val.items()))
+    console.print(f"checkpoints in {out}")
+
+
+@train_app.command("appearance")
+@handle_errors
+def train_appearance_cmd(
+    data: Annotated[
+        list[str],
+        typer.Option(
+            "--data",
+            help="Labelled data as LAYOUT:PATH, repeatable (layouts: oasis, mastr1325, lars, folder, sim).",
+        ),
+    ],
+    out: Annotated[Path, typer.Option("--out", help="Output folder (checkpoints, log.jsonl).")],
+    preset: Annotated[
+        str, typer.Option("--preset", help="Training preset: cpu, baseline, paper, tiny.")
+    ] = "cpu",
+    config: Annotated[
+        Path | None,
+        typer.Option("--config", help="A training config YAML (e.g. a train_config written before)."),
+    ] = None,
+    val: Annotated[
+        list[str] | None, typer.Option("--val", help="Validation data as LAYOUT:PATH (best.pt by water IoU).")
+    ] = None,
+    epochs: EpochsOpt = None,
+    sim_frames: Annotated[
+        int | None, typer.Option("--sim-frames", min=0, help="Simulator frames rendered and mixed in.")
+    ] = None,
+    seed: Annotated[int | None, typer.Option("--seed", help="Random seed.")] = None,
+    device: Annotated[str, typer.Option("--device", help="auto, cpu or cuda.")] = "auto",
+    workers: Annotated[int, typer.Option("--workers", min=0, help="DataLoader workers.")] = 0,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue from OUT/last.pt.")] = False,
+    export: Annotated[
+        Path | None, typer.Option("--export", help="Also write the final model, weights only, here.")
+    ] = None,
+    half: Annotated[bool, typer.Option("--half", help="Store the exported weights as float16.")] = False,
+    sets: SetOpt = None,
+) -> None:
+    """Train the obstacle / water / sky network on real photos (+ simulator frames) from the ImageNet start."""
+    from waterseg.config import load_yaml
+    from waterseg.train.appearance import (
+        AppearanceTrainConfig,
+        create_appearance_config,
+        export_appearance,
+        load_labelled,
+        render_sim_frames,
+        resolve_device,
+        train_appearance,
+    )
+
+    over: dict[str, Any] = {**_parse_sets(sets), "device": device, "workers": workers}
+    for k, v in (("epochs", epochs), ("seed", seed), ("sim_frames", sim_frames)):
+        if v is not None:
+            over[k] = v
+    base = load_yaml(AppearanceTrainConfig, config) if config is not None else None
+    cfg = create_appearance_config(preset, base, **over)
+    resolve_device(cfg.device)
+    items = load_labelled(data)
+    val_items = load_labelled(val) if val else None
+    if cfg.sim_frames:
+        console.print(f"rendering {cfg.sim_frames} simulator frames")
+        items = [*items, *render_sim_frames(cfg.sim_frames, (512, 384), cfg.sim_seed)]
+    console.print(
+        f"training on {len(items)} frames" + (f", validating on {len(val_items)}" if val_items else "")
+    )
+    with _progress_bar("train appearance", None) as bar:
+        task = bar.add_task("", total=None, status="")
+
+        def prog(stage: str, i: int, n: int, info: dict[str, float]) -> None:
+            if stage == "train":
+                bar.update(
+                    task,
+                    completed=i,
+                    total=n,
+                    status=f"epoch {int(info['epoch']) + 1}/{cfg.epochs} loss {info['loss']:.3f}",
+                )
+            elif val_items:
+                bar.console.print(f"epoch {i}/{n}: val water IoU {info['water_iou']:.4f}")
+
+        train_appearance(cfg, items, out, val_items=val_items, resume=resume, progress=prog)
+    if export is not None:
+        src = out / ("best.pt" if val_items and (out / "best.pt").is_file() else "last.pt")
+        export_appearance(src, export, half=half, data=data)
+        console.print(f"exported {export}")
     console.print(f"checkpoints in {out}")
 
 

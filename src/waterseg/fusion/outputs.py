@@ -21,6 +21,7 @@ class Obstacle:
     area: int
     centroid: tuple[float, float]
     distance_m: float | None = None  # along the water plane to the box's bottom centre, when known
+    contact: tuple[float, float] | None = None  # (u, v) lowest pixel of the region that sits on water
 
     def as_dict(self) -> dict[str, object]:
         return {
@@ -29,6 +30,9 @@ class Obstacle:
             "area": self.area,
             "centroid": [round(self.centroid[0], 2), round(self.centroid[1], 2)],
             "distance_m": None if self.distance_m is None else round(self.distance_m, 3),
+            "contact": None
+            if self.contact is None
+            else [round(self.contact[0], 2), round(self.contact[1], 2)],
         }
 
 
@@ -48,10 +52,30 @@ def ground_range(u: np.ndarray, v: np.ndarray, plane: Plane, K: np.ndarray) -> n
 
 
 def connected_obstacles(
-    obstacle: np.ndarray, min_area: int = 30, plane: Plane | None = None, K: np.ndarray | None = None
+    obstacle: np.ndarray,
+    min_area: int = 30,
+    plane: Plane | None = None,
+    K: np.ndarray | None = None,
+    water: np.ndarray | None = None,
 ) -> list[Obstacle]:
-    """8-connected regions of ``obstacle`` (H, W) bool with at least ``min_area`` pixels, largest first."""
+    """8-connected regions of ``obstacle`` (H, W) bool with at least ``min_area`` pixels, largest first.
+    With ``water`` (H, W) bool, each region's contact point is its lowest pixel with water right below it
+    (the median column of that row), None where it touches no water."""
     n, _lab, stats, cents = cv2.connectedComponentsWithStats(obstacle.astype(np.uint8), connectivity=8)
+    contact: dict[int, tuple[float, float]] = {}
+    if water is not None and n > 1:
+        on_water = np.zeros(obstacle.shape, bool)
+        on_water[:-1] = water[1:]
+        vs, us = np.nonzero(on_water & (_lab > 0))
+        ks = _lab[vs, us]
+        if ks.size:
+            order = np.lexsort((us, -vs, ks))  # per region: lowest row first
+            ks, vs, us = ks[order], vs[order], us[order]
+            starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
+            for s0, s1 in zip(starts, np.r_[starts[1:], ks.size], strict=True):
+                row = vs[s0]
+                same = us[s0:s1][vs[s0:s1] == row]
+                contact[int(ks[s0])] = (float(np.median(same)), float(row))
     out = []
     keep = [k for k in range(1, n) if stats[k, cv2.CC_STAT_AREA] >= min_area]
     keep.sort(key=lambda k: -int(stats[k, cv2.CC_STAT_AREA]))
@@ -62,7 +86,14 @@ def connected_obstacles(
             r = float(ground_range(np.array(x + w / 2), np.array(y + h - 1.0), plane, K))
             dist = r if np.isfinite(r) else None
         out.append(
-            Obstacle(i + 1, (x, y, x + w - 1, y + h - 1), a, (float(cents[k][0]), float(cents[k][1])), dist)
+            Obstacle(
+                i + 1,
+                (x, y, x + w - 1, y + h - 1),
+                a,
+                (float(cents[k][0]), float(cents[k][1])),
+                dist,
+                contact.get(k),
+            )
         )
     return out
 

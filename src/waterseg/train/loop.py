@@ -13,7 +13,6 @@ only tensors and plain containers, and are loaded with ``torch.load(weights_only
 from __future__ import annotations
 
 import dataclasses
-import io
 import json
 import math
 import os
@@ -31,8 +30,9 @@ from torch import nn
 from waterseg._version import __version__
 from waterseg.config import from_dict, to_dict
 from waterseg.errors import ConfigError, DataError
-from waterseg.io import atomic_write_bytes, atomic_write_text
+from waterseg.io import atomic_write_text
 from waterseg.metrics import RoadCounts, road_metrics
+from waterseg.models.checkpoint import load_checkpoint, save_checkpoint
 from waterseg.models.cm import CMModelConfig, CMNet
 from waterseg.train.data import AugmentConfig, CMFrames
 
@@ -214,22 +214,7 @@ def class_weights(frames: CMFrames, key: str, limit: int = 200) -> tuple[float, 
 
 
 def _save(obj: dict[str, Any], path: Path) -> None:
-    buf = io.BytesIO()
-    torch.save(obj, buf)
-    atomic_write_bytes(path, buf.getvalue())
-
-
-def load_checkpoint(path: str | Path) -> dict[str, Any]:
-    """A checkpoint as saved by :func:`train` / :func:`save_model`; never unpickles arbitrary objects."""
-    p = Path(path)
-    if not p.is_file():
-        raise DataError("checkpoint not found", p)
-    try:
-        return dict(torch.load(p, map_location="cpu", weights_only=True))
-    except Exception as exc:
-        raise DataError(
-            f"not a waterseg checkpoint (or an unsafe one): {type(exc).__name__}: {exc}", p
-        ) from None
+    save_checkpoint(obj, path)
 
 
 def save_model(

@@ -8,7 +8,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from waterseg.classes import colorize_labels
+from waterseg.classes import DISPLAY_COLORS, colorize_labels
 from waterseg.types import HorizonLine
 
 __all__ = [
@@ -25,8 +25,9 @@ __all__ = [
 
 
 def overlay_labels(image: np.ndarray, labels: np.ndarray, alpha: float = 0.45) -> np.ndarray:
-    """Blend the label colours (MaSTr coding) over ``image``; IGNORE pixels stay as they are."""
-    colors = colorize_labels(labels).astype(np.float32)
+    """Blend the display colours (:data:`waterseg.classes.DISPLAY_COLORS`) over ``image``; IGNORE pixels
+    stay as they are."""
+    colors = colorize_labels(labels, DISPLAY_COLORS).astype(np.float32)
     out = image.astype(np.float32)
     mask = labels != 255
     out[mask] = (1 - alpha) * out[mask] + alpha * colors[mask]

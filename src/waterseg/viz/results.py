@@ -9,11 +9,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from waterseg.classes import LABEL_COLORS, Label
+from waterseg.classes import DISPLAY_COLORS, Label
 from waterseg.geometry.bev import BEVGrid
 from waterseg.io import read_image
 
-__all__ = ["render_bev", "render_result", "write_video"]
+__all__ = ["draw_legend", "render_bev", "render_result", "write_video"]
 
 
 def render_result(image: np.ndarray, result: object, text: str | None = None) -> np.ndarray:
@@ -47,7 +47,38 @@ def render_result(image: np.ndarray, result: object, text: str | None = None) ->
         text = f"{getattr(result, 'id', '')}  {getattr(result, 'status', '')}"
         if att is not None:
             text += f"  roll {att.roll_deg:+.1f}  pitch {att.pitch_deg:+.1f}  h {att.height:.2f} m"
-    return label_text(out, text, scale=0.4 if image.shape[1] <= 800 else 0.6)
+    out = label_text(out, text, scale=0.4 if image.shape[1] <= 800 else 0.6)
+    if getattr(result, "status", "") == "camera_degraded":
+        cv2.putText(
+            out,
+            "CAMERA DEGRADED: no water",
+            (8, out.shape[0] // 2),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.7 if image.shape[1] <= 800 else 1.1,
+            (255, 60, 60),
+            2,
+            cv2.LINE_AA,
+        )
+    return draw_legend(out)
+
+
+def draw_legend(image: np.ndarray) -> np.ndarray:
+    """The class legend (obstacle, water, sky in the overlay colours) in the bottom-left corner."""
+    out = image.copy()
+    h, w = out.shape[:2]
+    scale = 0.35 if w <= 800 else 0.55
+    box = 8 if w <= 800 else 12
+    y = h - 6
+    x = 6
+    for cls, name in ((Label.OBSTACLE, "obstacle"), (Label.WATER, "water"), (Label.SKY, "sky")):
+        (tw, _th), _ = cv2.getTextSize(name, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
+        cv2.rectangle(out, (x - 2, y - box - 2), (x + box + tw + 6, y + 2), (0, 0, 0), -1)
+        cv2.rectangle(out, (x, y - box), (x + box, y), tuple(int(c) for c in DISPLAY_COLORS[cls]), -1)
+        cv2.putText(
+            out, name, (x + box + 3, y - 1), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 1, cv2.LINE_AA
+        )
+        x += box + tw + 12
+    return out
 
 
 def render_bev(grid: BEVGrid, scale: int = 2) -> np.ndarray:
@@ -55,8 +86,8 @@ def render_bev(grid: BEVGrid, scale: int = 2) -> np.ndarray:
     cells = grid.cells
     out = np.full((*cells.shape, 3), 60, np.uint8)
     for cls in (Label.OBSTACLE, Label.WATER, Label.SKY):
-        out[cells == cls] = LABEL_COLORS[cls]
-    out[cells == Label.SKY] = LABEL_COLORS[Label.OBSTACLE]  # beyond the horizon on the plane: not water
+        out[cells == cls] = DISPLAY_COLORS[cls]
+    out[cells == Label.SKY] = DISPLAY_COLORS[Label.OBSTACLE]  # beyond the horizon on the plane: not water
     if scale > 1:
         out = cv2.resize(out, (out.shape[1] * scale, out.shape[0] * scale), interpolation=cv2.INTER_NEAREST)
     px = scale / grid.resolution_m

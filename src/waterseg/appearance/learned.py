@@ -1,0 +1,166 @@
+"""The learned obstacle / water / sky segmenter at inference (``nn`` extra), and a proposer built on it.
+
+>>> seg = LearnedSegmenter()                       # the weights waterseg ships   # doctest: +SKIP
+>>> prob = seg.predict(image)                      # (H, W, 3) float32: OBSTACLE, WATER, SKY
+>>> prob = seg.predict(image, horizon=imu_horizon) # with the horizon prior
+
+torch is imported when a segmenter is built, never at import of this module, so the stereo pipeline's
+no-torch path stays intact.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from waterseg.appearance.base import Proposals, check_rgb, crop_rows
+from waterseg.appearance.prior import prior_map
+from waterseg.errors import ConfigError, DataError, DependencyError
+from waterseg.types import HorizonLine
+
+__all__ = [
+    "SHIPPED_APPEARANCE_WEIGHTS",
+    "LearnedProposer",
+    "LearnedProposerConfig",
+    "LearnedSegmenter",
+    "shipped_appearance_weights",
+]
+
+#: the file name of the appearance network waterseg ships in ``waterseg/weights``
+SHIPPED_APPEARANCE_WEIGHTS = "appearance-lite0-fpn.pt"
+
+
+def shipped_appearance_weights() -> Path:
+    """Path of the appearance weights inside the installed package (DataError when missing)."""
+    p = Path(str(resources.files("waterseg") / "weights" / SHIPPED_APPEARANCE_WEIGHTS))
+    if not p.is_file():
+        raise DataError("the shipped appearance weights are missing from this install", p)
+    return p
+
+
+class LearnedSegmenter:
+    """Per-pixel class probabilities from the learned network. ``checkpoint``: a file written by
+    ``waterseg train appearance`` (``last.pt``, ``best.pt`` or an ``--export``); None: the shipped weights.
+    ``size``: (width, height) the network runs at (default: the checkpoint's recorded inference size, else
+    512x384); the output is resized back to the input image."""
+
+    def __init__(
+        self,
+        checkpoint: str | Path | None = None,
+        *,
+        device: str = "cpu",
+        size: tuple[int, int] | None = None,
+        threads: int | None = None,
+    ) -> None:
+        try:
+            import torch
+        except ImportError:
+            raise DependencyError("torch", "nn", "The learned appearance network") from None
+        from waterseg.config import from_dict
+        from waterseg.models.appearance import AppearanceNet, AppearanceNetConfig
+        from waterseg.models.checkpoint import load_checkpoint
+
+        path = Path(checkpoint) if checkpoint is not None else shipped_appearance_weights()
+        ck = load_checkpoint(path)
+        try:
+            cfg = from_dict(AppearanceNetConfig, json.loads(ck["model_config"]))
+            model = AppearanceNet(cfg)
+            model.load_state_dict(
+                {k: v.float() if v.is_floating_point() else v for k, v in ck["model"].items()}
+            )
+        except (KeyError, RuntimeError, ValueError, TypeError) as exc:
+            raise DataError(
+                f"not an appearance-network checkpoint: {type(exc).__name__}: {exc}", path
+            ) from None
+        meta = json.loads(ck["meta"]) if isinstance(ck.get("meta"), str) else {}
+        if device.startswith("cuda") and not torch.cuda.is_available():
+            raise ConfigError(f"--device {device}: no CUDA device is available here (use cpu)")
+        if threads:
+            torch.set_num_threads(int(threads))
+        self.torch = torch
+        self.device = torch.device(device)
+        self.model = model.to(self.device).eval()
+        self.config = cfg
+        self.meta = meta
+        self.path = path
+        w, h = size or tuple(meta.get("inference_size", (512, 384)))
+        if w % 32 or h % 32:
+            raise ConfigError(f"the appearance network runs at multiples of 32, got {w}x{h}")
+        self.size = (int(w), int(h))
+
+    @property
+    def uses_prior(self) -> bool:
+        return bool(self.config.prior)
+
+    def predict(self, image: np.ndarray, horizon: HorizonLine | None = None) -> np.ndarray:
+        """(H, W, 3) float32 probabilities (OBSTACLE, WATER, SKY) for an (H, W, 3) uint8 RGB image;
+        ``horizon`` (in the image's pixels) fills the prior channel when the network has one."""
+        img = check_rgb(image)
+        h, w = img.shape[:2]
+        W, H = self.size
+        x = cv2.resize(img, (W, H), interpolation=cv2.INTER_AREA if w > W else cv2.INTER_LINEAR)
+        torch = self.torch
+        batch = {
+            "image": torch.from_numpy(x.transpose(2, 0, 1).astype(np.float32) / 255.0)[None].to(self.device)
+        }
+        if self.config.prior and horizon is not None:
+            scaled = HorizonLine.from_points(
+                (0.0, float(horizon.v_at(0.0)) * H / h),
+                (W - 1.0, float(horizon.v_at((W - 1.0) * w / W)) * H / h),
+            )
+            batch["prior"] = torch.from_numpy(prior_map(scaled, (H, W)))[None, None].to(self.device)
+        with torch.inference_mode():
+            prob = torch.softmax(self.model(batch)["logits"].float(), 1)[0].cpu().numpy().transpose(1, 2, 0)
+        if (w, h) != (W, H):
+            prob = cv2.resize(prob, (w, h), interpolation=cv2.INTER_LINEAR)
+            prob /= np.maximum(prob.sum(axis=2, keepdims=True), 1e-6)
+        return np.ascontiguousarray(prob, dtype=np.float32)
+
+
+@dataclass(frozen=True)
+class LearnedProposerConfig:
+    """The learned network as a mask proposer: its regions (connected components of each predicted class)
+    are the segments. ``weights``: a checkpoint (None: the shipped one); ``min_area``: smaller regions join
+    their neighbour."""
+
+    weights: str | None = None
+    device: str = "cpu"
+    min_area: int = 64
+
+
+class LearnedProposer:
+    """Segments = connected regions of the learned network's argmax (below the horizon crop)."""
+
+    name = "learned"
+
+    def __init__(self, config: LearnedProposerConfig | None = None) -> None:
+        self.config = config or LearnedProposerConfig()
+        self.segmenter = LearnedSegmenter(self.config.weights, device=self.config.device)
+        self.last_prob: np.ndarray | None = None
+
+    def propose(
+        self, image: np.ndarray, horizon: HorizonLine | None = None, margin_px: float = 50.0
+    ) -> Proposals:
+        img = check_rgb(image)
+        h, w = img.shape[:2]
+        prob = self.segmenter.predict(img, horizon)
+        self.last_prob = prob
+        cls = prob.argmax(axis=2).astype(np.uint8)
+        top = crop_rows(horizon, (h, w), margin_px)
+        labels = np.full((h, w), -1, np.int32)
+        nxt = 0
+        for c in range(prob.shape[2]):
+            n, comp, stats, _ = cv2.connectedComponentsWithStats(
+                (cls[top:] == c).astype(np.uint8), connectivity=4
+            )
+            for k in range(1, n):
+                if stats[k, cv2.CC_STAT_AREA] < self.config.min_area:
+                    continue
+                labels[top:][comp == k] = nxt
+                nxt += 1
+        return Proposals((h, w), labels=labels)

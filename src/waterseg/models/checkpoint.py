@@ -1,0 +1,40 @@
+"""Checkpoints: plain tensors and containers only, written atomically, read with ``weights_only=True``.
+
+Inference code (pipelines, export) loads weights from here; it never imports training code.
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from waterseg.errors import DataError
+from waterseg.io import atomic_write_bytes
+
+__all__ = ["load_checkpoint", "save_checkpoint"]
+
+
+def save_checkpoint(obj: dict[str, Any], path: str | Path) -> None:
+    """``obj`` (tensors, numbers, strings, lists, dicts) to ``path``, atomically."""
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    atomic_write_bytes(Path(path), buf.getvalue())
+
+
+def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    """A checkpoint as saved by waterseg; never unpickles anything beyond plain tensors and containers."""
+    p = Path(path)
+    if not p.is_file():
+        raise DataError("checkpoint not found", p)
+    try:
+        obj = torch.load(p, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise DataError(
+            f"not a waterseg checkpoint (or an unsafe one): {type(exc).__name__}: {exc}", p
+        ) from None
+    if not isinstance(obj, dict):
+        raise DataError(f"not a waterseg checkpoint: a {type(obj).__name__}, not a dict", p)
+    return dict(obj)

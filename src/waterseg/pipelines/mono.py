@@ -1,0 +1,167 @@
+"""The single-camera pipeline (``waterseg run mono``): the learned appearance network on one image stream.
+
+Per frame: a camera-health check (all-black, all-white, flat or frozen frames get ``camera_degraded`` and
+no confident water), the network's class probabilities (with the IMU horizon as its prior when one is
+given), temporal smoothing of the probabilities (an exponential average, reset at a cut or a new
+sequence), labels, the horizon (the IMU's when given; else a robust line fit to where water meets sky;
+the stage says ``hidden`` where shore hides it), obstacles as connected non-water regions below the
+horizon with their contact point on the water edge, and the water edge per column.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from waterseg.appearance.prior import horizon_from_labels
+from waterseg.classes import Label
+from waterseg.fusion.outputs import connected_obstacles, water_edge
+from waterseg.results import FrameResult
+from waterseg.types import HorizonLine
+
+__all__ = ["MonoPipelineConfig", "MonoWaterSegmenter", "camera_health", "imu_horizon_from_mask"]
+
+
+@dataclass(frozen=True)
+class MonoPipelineConfig:
+    """weights: an appearance checkpoint (None: the shipped one); size: (width, height) the network runs at
+    (None: the checkpoint's); smoothing: weight of the new frame in the probability average (1: none);
+    cut_threshold: mean absolute thumbnail change (0-255) that resets the average; min_obstacle_area in px."""
+
+    weights: str | None = None
+    device: str = "cpu"
+    size: tuple[int, int] | None = None
+    smoothing: float = 0.6
+    cut_threshold: float = 20.0
+    min_obstacle_area: int = 30
+    dark_level: float = 8.0
+    bright_level: float = 247.0
+    flat_std: float = 2.0
+    frozen_frames: int = 3
+    use_prior: bool = True
+
+
+def camera_health(
+    image: np.ndarray, dark: float = 8.0, bright: float = 247.0, flat: float = 2.0
+) -> str | None:
+    """Why an image cannot be trusted ("black", "white", "flat") or None."""
+    small = cv2.resize(image, (64, 48), interpolation=cv2.INTER_AREA).astype(np.float32)
+    m, s = float(small.mean()), float(small.std())
+    if m < dark and s < 4 * flat:
+        return "black"
+    if m > bright and s < 4 * flat:
+        return "white"
+    if s < flat:
+        return "flat"
+    return None
+
+
+class MonoWaterSegmenter:
+    """``step(image, imu_horizon=None, id="")`` -> FrameResult; ``reset()`` at a new sequence."""
+
+    def __init__(self, config: MonoPipelineConfig | None = None) -> None:
+        from waterseg.appearance.learned import LearnedSegmenter
+
+        self.config = cfg = config or MonoPipelineConfig()
+        self.segmenter = LearnedSegmenter(cfg.weights, device=cfg.device, size=cfg.size)
+        self.reset()
+
+    def reset(self) -> None:
+        self._prob: np.ndarray | None = None
+        self._thumb: np.ndarray | None = None
+        self._same = 0
+
+    def step(self, image: np.ndarray, imu_horizon: HorizonLine | None = None, id: str = "") -> FrameResult:
+        cfg = self.config
+        t0 = time.perf_counter()
+        img = np.asarray(image)
+        if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+            raise ValueError(f"image must be (H, W, 3) uint8 RGB, got {img.shape} {img.dtype}")
+        h, w = img.shape[:2]
+        stages: dict[str, str] = {}
+        thumb = cv2.resize(img, (32, 24), interpolation=cv2.INTER_AREA).astype(np.float32)
+        change = float(np.abs(thumb - self._thumb).mean()) if self._thumb is not None else None
+        cut = (
+            change is None
+            or change > cfg.cut_threshold
+            or self._prob is None
+            or self._prob.shape[:2] != (h, w)
+        )
+        self._same = self._same + 1 if change is not None and change < 0.05 else 0
+        self._thumb = thumb
+        why = camera_health(img, cfg.dark_level, cfg.bright_level, cfg.flat_std)
+        if why is None and self._same >= cfg.frozen_frames:
+            why = "frozen"
+        if why is not None:  # no confident water: everything is an obstacle, probability 0
+            self._prob = None
+            res = FrameResult(
+                np.zeros((h, w), np.uint8),
+                np.zeros((h, w), np.float32),
+                horizon=imu_horizon,
+                status="camera_degraded",
+                stages={"camera": why},
+                error=f"camera image is {why}",
+                id=id,
+            )
+            res.timings["network"] = 0.0
+            return res
+        stages["camera"] = "ok"
+        t1 = time.perf_counter()
+        prob = self.segmenter.predict(img, imu_horizon if cfg.use_prior else None)
+        t_net = time.perf_counter() - t1
+        if cut:
+            stages["temporal"] = "reset"
+        else:
+            assert self._prob is not None
+            a = cfg.smoothing
+            prob = a * prob + (1 - a) * self._prob
+            stages["temporal"] = "smoothed"
+        self._prob = prob
+        labels = prob.argmax(axis=2).astype(np.uint8)
+        if imu_horizon is not None:
+            horizon: HorizonLine | None = imu_horizon
+            stages["horizon"] = "imu"
+        else:
+            horizon = horizon_from_labels(labels)
+            stages["horizon"] = "water_sky_boundary" if horizon is not None else "hidden"
+        below = np.ones((h, w), bool)
+        if horizon is not None:
+            vv, uu = np.mgrid[0:h, 0:w]
+            below = horizon.signed_distance(uu + 0.5, vv + 0.5) > 0
+        water = labels == Label.WATER
+        obstacles = connected_obstacles(
+            (labels == Label.OBSTACLE) & below, cfg.min_obstacle_area, water=water
+        )
+        edge = water_edge(water)
+        res = FrameResult(
+            labels,
+            np.ascontiguousarray(prob[..., Label.WATER], np.float32),
+            horizon=horizon,
+            status="ok",
+            stages=stages,
+            obstacles=obstacles,
+            water_edge=edge,
+            id=id,
+        )
+        res.timings["network"] = t_net
+        res.timings["post"] = time.perf_counter() - t0 - t_net
+        return res
+
+
+def imu_horizon_from_mask(path: str | Path) -> HorizonLine | None:
+    """The horizon of an IMU mask (1 or 255 below the horizon, 0 above; WaSR's ``imus/*.png``): a line
+    fitted to the first below-horizon row of each column."""
+    from waterseg.appearance.prior import fit_horizon_line
+    from waterseg.io import read_image
+
+    m = read_image(path, grey=True) > 0
+    _h, w = m.shape
+    has = m.any(axis=0)
+    cols = np.flatnonzero(has)
+    rows = np.argmax(m[:, cols], axis=0).astype(float)
+    keep = rows > 0  # a column below the horizon from the top row on says nothing
+    return fit_horizon_line(cols[keep], rows[keep], w, min_points=max(10, w // 20))

@@ -1,0 +1,240 @@
+"""Grouped k-fold cross-validation of the appearance network, a protocol that cannot flatter.
+
+Near-duplicate frames never straddle folds: frames are grouped by union-find over (a) consecutive frames of
+one type (file numbers at most ``max_gap`` apart) that also look alike, and (b) any two frames, across types,
+whose thumbnails are nearly the same (the same scene in other weather). Groups go to folds greedily, largest
+first, balancing each type's frames across folds. The groups and folds are written with the results.
+
+Each fold trains in ``out/fold-K`` (resumable: a finished fold is kept, an interrupted one continues from its
+``last.pt``), and is scored on its held-out frames at their own resolution: water IoU (mean per image),
+mIoU over obstacle / water / sky (pooled over the frames), obstacle recall, and the water-edge error in px
+(mean over columns of |predicted - true top of the water connected to the bottom|), per type and overall.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections import defaultdict
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from waterseg.appearance.prior import water_top
+from waterseg.classes import Label
+from waterseg.config import to_dict
+from waterseg.io import atomic_write_text
+from waterseg.metrics import confusion_matrix, iou_per_class
+
+__all__ = ["assign_folds", "near_duplicate_groups", "score_predictions", "thumbnail"]
+
+
+def thumbnail(image: np.ndarray, size: tuple[int, int] = (32, 24)) -> np.ndarray:
+    """A small, contrast-normalised colour thumbnail (a near-duplicate descriptor)."""
+    t = cv2.resize(image, size, interpolation=cv2.INTER_AREA).astype(np.float32)
+    t = np.asarray(cv2.GaussianBlur(t, (3, 3), 0), np.float32)
+    return ((t - t.mean()) / (t.std() + 1e-6)).ravel()
+
+
+def near_duplicate_groups(
+    images: Sequence[np.ndarray],
+    ids: Sequence[str],
+    types: Sequence[str],
+    *,
+    max_gap: int = 3,
+    consecutive_threshold: float = 0.5,
+    duplicate_threshold: float = 0.3,
+) -> list[int]:
+    """A group id per frame (see the module docstring); distances are mean absolute differences of
+    :func:`thumbnail` descriptors."""
+    n = len(images)
+    desc = np.stack([thumbnail(im) for im in images]) if n else np.zeros((0, 1))
+    parent = list(range(n))
+
+    def find(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    def union(i: int, j: int) -> None:
+        a, b = find(i), find(j)
+        if a != b:
+            parent[max(a, b)] = min(a, b)
+
+    nums = [_number(i) for i in ids]
+    for i in range(n):
+        d = np.abs(desc - desc[i]).mean(axis=1)
+        for j in range(i + 1, n):
+            same_run = (
+                types[i] == types[j]
+                and nums[i] is not None
+                and nums[j] is not None
+                and abs(nums[i] - nums[j]) <= max_gap  # type: ignore[operator]
+            )
+            if (same_run and d[j] < consecutive_threshold) or d[j] < duplicate_threshold:
+                union(i, j)
+    roots: dict[int, int] = {}
+    return [roots.setdefault(find(i), len(roots)) for i in range(n)]
+
+
+def _number(frame_id: str) -> int | None:
+    m = re.search(r"(\d+)\D*$", frame_id)
+    return int(m.group(1)) if m else None
+
+
+def assign_folds(groups: Sequence[int], types: Sequence[str], k: int = 5) -> list[int]:
+    """A fold per frame: whole groups, largest first, each to the fold with the fewest frames of the
+    group's main type (then the fewest frames)."""
+    members: dict[int, list[int]] = defaultdict(list)
+    for i, g in enumerate(groups):
+        members[g].append(i)
+    per_type = np.zeros((k, len(set(types)) or 1), np.int64)
+    type_ix = {t: j for j, t in enumerate(sorted(set(types)))}
+    total = np.zeros(k, np.int64)
+    fold = [0] * len(groups)
+    for _g, idx in sorted(members.items(), key=lambda kv: (-len(kv[1]), kv[0])):
+        main = max({types[i] for i in idx}, key=lambda t: sum(types[i] == t for i in idx))
+        col = type_ix[main]
+        f = int(np.lexsort((total, per_type[:, col]))[0])
+        for i in idx:
+            fold[i] = f
+            per_type[f, type_ix[types[i]]] += 1
+        total[f] += len(idx)
+    return fold
+
+
+def _edge_error(pred: np.ndarray, gt: np.ndarray) -> float:
+    """Mean over the columns with a true water edge of |predicted - true| top-of-water row (px); a column
+    where the prediction has no water connected to the bottom counts as the true row's distance to the
+    bottom."""
+    gu, gv = water_top(gt)
+    if gu.size == 0:
+        return float("nan")
+    pu, pv = water_top(np.where(gt == Label.IGNORE, Label.IGNORE, pred).astype(np.uint8))
+    h = gt.shape[0]
+    prow = np.full(gt.shape[1], float(h))
+    prow[pu.astype(int)] = pv
+    return float(np.mean(np.abs(prow[gu.astype(int)] - gv)))
+
+
+def score_predictions(
+    preds: Sequence[np.ndarray], gts: Sequence[np.ndarray], types: Sequence[str]
+) -> dict[str, dict[str, float]]:
+    """Per type and "overall": water IoU (mean per image), mIoU (pooled), IoU per class, obstacle recall
+    (pooled), water-edge error in px (mean per image), frames."""
+    by: dict[str, list[int]] = defaultdict(list)
+    for i, t in enumerate(types):
+        by[t].append(i)
+        by["overall"].append(i)
+    out: dict[str, dict[str, float]] = {}
+    for t, idx in sorted(by.items()):
+        conf = np.zeros((3, 4), np.int64)
+        wiou, edge = [], []
+        for i in idx:
+            p, g = preds[i], gts[i]
+            conf += confusion_matrix(p, g, 3)
+            valid = g != Label.IGNORE
+            pw, gw = (p == Label.WATER) & valid, (g == Label.WATER) & valid
+            u = np.count_nonzero(pw | gw)
+            wiou.append(np.count_nonzero(pw & gw) / u if u else 1.0)
+            e = _edge_error(p, g)
+            if np.isfinite(e):
+                edge.append(e)
+        ious = iou_per_class(conf)
+        obst = conf[0, :3].sum()
+        out[t] = {
+            "frames": float(len(idx)),
+            "water_iou": float(np.mean(wiou)),
+            "miou": float(np.nanmean(ious)),
+            "iou_obstacle": float(ious[0]),
+            "iou_water": float(ious[1]),
+            "iou_sky": float(ious[2]),
+            "obstacle_recall": float(conf[0, 0] / obst) if obst else float("nan"),
+            "water_edge_px": float(np.mean(edge)) if edge else float("nan"),
+        }
+    return out
+
+
+def cross_validate(
+    cfg: Any,
+    items: Sequence[Any],
+    out: str | Path,
+    *,
+    k: int = 5,
+    extra_train: Sequence[Any] = (),
+    use_prior: bool = False,
+    progress: Callable[[str, int, int, dict[str, float]], None] | None = None,
+    log: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Grouped ``k``-fold cross-validation of ``cfg`` on ``items`` (LabelledImage; ``extra_train`` frames,
+    e.g. simulator frames, join every fold's training set). Resumable; writes ``out/cv.json``."""
+    import torch
+
+    from waterseg.models.appearance import AppearanceNet
+    from waterseg.models.checkpoint import load_checkpoint
+    from waterseg.train.appearance import predict_items, train_appearance
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    ids = [it.id for it in items]
+    types = [it.group for it in items]
+    groups = near_duplicate_groups([it.image for it in items], ids, types)
+    folds = assign_folds(groups, types, k)
+    atomic_write_text(
+        out / "folds.json",
+        json.dumps(
+            {"groups": dict(zip(ids, groups, strict=True)), "folds": dict(zip(ids, folds, strict=True))},
+            indent=1,
+        ),
+    )
+    preds: list[np.ndarray | None] = [None] * len(items)
+    fold_scores = []
+    for f in range(k):
+        test = [i for i in range(len(items)) if folds[i] == f]
+        train = [items[i] for i in range(len(items)) if folds[i] != f]
+        fdir = out / f"fold-{f}"
+        done = fdir / "done.json"
+        last = fdir / "last.pt"
+        finished = False
+        if last.is_file():
+            ck = load_checkpoint(last)
+            finished = int(ck["epoch"]) + 1 >= cfg.epochs
+        if not finished:
+            if log:
+                log(
+                    f"fold {f + 1}/{k}: training on {len(train)} + {len(extra_train)} frames, {len(test)} held out"
+                )
+            train_appearance(cfg, [*train, *extra_train], fdir, resume=last.is_file(), progress=progress)
+        model = AppearanceNet(cfg.model)
+        state = load_checkpoint(last)["model"]
+        model.load_state_dict(state)
+        probs = predict_items(
+            model, [items[i] for i in test], cfg, use_prior=use_prior, device=torch.device("cpu")
+        )
+        fp = [p.argmax(-1).astype(np.uint8) for p in probs]
+        for i, p in zip(test, fp, strict=True):
+            preds[i] = p
+        s = score_predictions(fp, [items[i].labels for i in test], [types[i] for i in test])
+        fold_scores.append(s["overall"])
+        atomic_write_text(done, json.dumps(s, indent=1))
+    assert all(p is not None for p in preds)
+    total = score_predictions([p for p in preds if p is not None], [it.labels for it in items], types)
+    result = {
+        "k": k,
+        "groups": len(set(groups)),
+        "use_prior": use_prior,
+        "extra_train_frames": len(extra_train),
+        "scores": total,
+        "folds": fold_scores,
+        "config": to_dict(cfg),
+    }
+    atomic_write_text(out / "cv.json", json.dumps(result, indent=1, default=_nan_null))
+    return result
+
+
+def _nan_null(x: Any) -> Any:
+    return None

@@ -1,0 +1,184 @@
+"""`waterseg run mono` end to end on an image, a folder, a video and a bag; bad input; camera health."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from waterseg import DataError, Label  # noqa: E402
+from waterseg.cli.main import main  # noqa: E402
+from waterseg.models.appearance import AppearanceNet, AppearanceNetConfig, save_appearance  # noqa: E402
+from waterseg.pipelines.mono import MonoPipelineConfig, MonoWaterSegmenter, camera_health  # noqa: E402
+from waterseg.runner import mono_frames, run_mono  # noqa: E402
+from waterseg.types import HorizonLine  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory):
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("w") / "app.pt"
+    save_appearance(
+        AppearanceNet(AppearanceNetConfig(decoder_channels=64)), path, {"inference_size": [64, 64]}
+    )
+    return path
+
+
+def _photo(seed: int, h: int = 48, w: int = 64) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    img = np.zeros((h, w, 3), np.uint8)
+    img[: h // 2] = (170, 190, 220)
+    img[h // 2 :] = (30, 70, 120)
+    return np.clip(img + rng.normal(0, 12, img.shape), 0, 255).astype(np.uint8)
+
+
+def _cfg(weights):
+    return MonoPipelineConfig(weights=str(weights), size=(64, 64))
+
+
+def _log(out):
+    return [json.loads(line) for line in (out / "frames.jsonl").read_text().splitlines()]
+
+
+def test_single_image(tmp_path, weights):
+    img = tmp_path / "shot.jpg"
+    cv2.imwrite(str(img), _photo(0)[..., ::-1])
+    s = run_mono(img, tmp_path / "out", _cfg(weights))
+    mask = cv2.imread(str(tmp_path / "out" / "masks" / "shot.png"), cv2.IMREAD_UNCHANGED)
+    assert mask.shape == (48, 64) and mask.dtype == np.uint8 and set(np.unique(mask)) <= {0, 1, 2}
+    assert (tmp_path / "out" / "water_prob" / "shot.png").is_file()
+    assert (tmp_path / "out" / "overlays" / "shot.jpg").is_file()
+    assert s["frames"] == 1 and s["frames_succeeded"] == 1
+    rec = _log(tmp_path / "out")[0]
+    assert rec["status"] == "ok" and rec["stages"]["camera"] == "ok" and "horizon" in rec["stages"]
+
+
+def test_folder_is_recursive_keeps_relative_paths_and_skips_label_folders(tmp_path, weights):
+    root = tmp_path / "in"
+    for rel in ("a/001.png", "a/002.png", "b/c/003.jpg"):
+        p = root / rel
+        p.parent.mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(p), _photo(len(rel))[..., ::-1])
+    (root / "a_mask").mkdir()
+    cv2.imwrite(str(root / "a_mask" / "001m.png"), np.zeros((48, 64), np.uint8))
+    out = tmp_path / "out"
+    s = run_mono(root, out, _cfg(weights), video="none")
+    assert s["frames"] == 3
+    for rel in ("a/001.png", "a/002.png", "b/c/003.png"):
+        assert (out / "masks" / rel).is_file(), rel
+    assert not (out / "masks" / "a_mask").exists()
+    # a new sub-folder is a new sequence: the temporal average starts again
+    stages = {r["id"]: r["stages"]["temporal"] for r in _log(out)}
+    assert stages["a/001"] == "reset" and stages["b/c/003"] == "reset"
+
+
+def _write_video(path, frames, fourcc="MJPG"):
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*fourcc), 5.0, (64, 48))
+    assert vw.isOpened()
+    for f in frames:
+        vw.write(f[..., ::-1])
+    vw.release()
+
+
+def test_video_frames_and_temporal_smoothing(tmp_path, weights):
+    vid = tmp_path / "clip.avi"
+    _write_video(vid, [_photo(0)] * 2 + [_photo(1)] * 2)
+    out = tmp_path / "out"
+    s = run_mono(vid, out, _cfg(weights))
+    assert s["frames"] == 4 and s["layout"] == "video"
+    assert sorted(p.name for p in (out / "masks").iterdir()) == [f"{i:06d}.png" for i in range(4)]
+    log = _log(out)
+    assert log[0]["stages"]["temporal"] == "reset" and log[1]["stages"]["temporal"] == "smoothed"
+    assert (out / "video.mp4").is_file()
+
+
+def test_corrupt_video_is_one_clear_error(tmp_path, weights, capsys):
+    bad = tmp_path / "broken.mp4"
+    bad.write_bytes(b"\x00\x00\x00\x18ftypmp42" + b"garbage" * 100)
+    rc = main(["run", "mono", "--input", str(bad), "--out", str(tmp_path / "o"), "--weights", str(weights)])
+    err = capsys.readouterr().err
+    assert rc != 0 and "broken.mp4" in err and "Traceback" not in err
+    with pytest.raises(DataError, match="broken.mp4"):
+        list(mono_frames(bad)[1])
+
+
+def test_bad_image_in_a_folder_degrades_that_frame_and_the_run_goes_on(tmp_path, weights):
+    root = tmp_path / "in"
+    root.mkdir()
+    cv2.imwrite(str(root / "000.png"), _photo(0)[..., ::-1])
+    (root / "001.png").write_bytes(b"this is not a PNG")
+    cv2.imwrite(str(root / "002.png"), _photo(2)[..., ::-1])
+    s = run_mono(root, tmp_path / "out", _cfg(weights), video="none")
+    st = {r["id"]: r["status"] for r in _log(tmp_path / "out")}
+    assert st == {"000": "ok", "001": "unreadable", "002": "ok"}
+    assert s["failed_frames"] == ["001"]
+
+
+def test_not_an_image_input_is_one_clear_error(tmp_path, weights, capsys):
+    txt = tmp_path / "notes.txt"
+    txt.write_text("hello")
+    rc = main(["run", "mono", "--input", str(txt), "--out", str(tmp_path / "o"), "--weights", str(weights)])
+    err = capsys.readouterr().err
+    assert rc != 0 and "notes.txt" in err and "Traceback" not in err
+
+
+def test_every_frame_failed_exits_non_zero(tmp_path, weights, capsys):
+    root = tmp_path / "in"
+    root.mkdir()
+    for i in range(2):
+        (root / f"{i}.png").write_bytes(b"corrupt")
+    rc = main(["run", "mono", "--input", str(root), "--out", str(tmp_path / "o"), "--weights", str(weights)])
+    assert rc == 1 and "every frame failed" in capsys.readouterr().err
+
+
+def test_bag_input(tmp_path, weights):
+    pytest.importorskip("rosbags")
+    from tests.data.test_rosbag import _write
+
+    bag = tmp_path / "bag"
+    _write(bag, "mcap")
+    with pytest.raises(Exception, match="--topic"):
+        list(mono_frames(bag)[1])
+    s = run_mono(bag, tmp_path / "out", _cfg(weights), topic="/left/image_raw", video="none")
+    assert s["frames"] >= 3 and s["layout"] == "bag"
+    assert (tmp_path / "out" / "masks" / "000000.png").is_file()
+
+
+def test_camera_degraded_frames_have_no_confident_water(weights):
+    seg = MonoWaterSegmenter(_cfg(weights))
+    for img, why in (
+        (np.zeros((48, 64, 3), np.uint8), "black"),
+        (np.full((48, 64, 3), 255, np.uint8), "white"),
+    ):
+        r = seg.step(img)
+        assert r.status == "camera_degraded" and r.stages["camera"] == why
+        assert r.water_prob.max() == 0 and not (r.labels == Label.WATER).any()
+    seg.reset()
+    frame = _photo(5)
+    statuses = [seg.step(frame).status for _ in range(5)]
+    assert statuses[:3] == ["ok"] * 3 and statuses[-1] == "camera_degraded"  # frozen
+    assert camera_health(_photo(1)) is None
+
+
+def test_imu_horizon_is_used_and_reported(weights):
+    seg = MonoWaterSegmenter(_cfg(weights))
+    hz = HorizonLine(0.0, 1.0, -24.0)
+    r = seg.step(_photo(0), hz)
+    assert r.horizon == hz and r.stages["horizon"] == "imu"
+    # obstacles are below the horizon only, each with a contact point on the water when it touches water
+    for o in r.obstacles:
+        assert o.box[3] >= 24
+
+
+@pytest.mark.realdata
+def test_run_mono_on_real_usv_frames_with_imu(tmp_path, weights):
+    from tests.conftest import realdata_path
+
+    root = realdata_path("wasr-examples")
+    s = run_mono(root / "images", tmp_path / "out", _cfg(weights), imu=root / "imus", video="none")
+    assert s["frames"] == 6
+    assert all(r["stages"]["horizon"] == "imu" for r in _log(tmp_path / "out"))
