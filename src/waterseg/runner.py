@@ -404,6 +404,7 @@ def run_lidar(
 ) -> dict[str, Any]:
     """The camera + LiDAR network over ``input``: the same outputs as :func:`run_stereo` (no bird's-eye
     view: there is no water plane)."""
+    import waterseg.models  # noqa: F401 - without torch: a DependencyError naming the nn extra, first
     from waterseg.lidar import LidarCameraWaterSegmenter
 
     layout, frames = lidar_frames(input, layout, calib, topics)

@@ -65,6 +65,8 @@ class LearnedSegmenter:
         from waterseg.models.appearance import AppearanceNet, AppearanceNetConfig
         from waterseg.models.checkpoint import load_checkpoint
 
+        if device.startswith("cuda") and not torch.cuda.is_available():
+            raise ConfigError(f"--device {device}: no CUDA device is available here (use cpu)")
         path = Path(checkpoint) if checkpoint is not None else shipped_appearance_weights()
         ck = load_checkpoint(path)
         try:
@@ -78,8 +80,6 @@ class LearnedSegmenter:
                 f"not an appearance-network checkpoint: {type(exc).__name__}: {exc}", path
             ) from None
         meta = json.loads(ck["meta"]) if isinstance(ck.get("meta"), str) else {}
-        if device.startswith("cuda") and not torch.cuda.is_available():
-            raise ConfigError(f"--device {device}: no CUDA device is available here (use cpu)")
         if threads:
             torch.set_num_threads(int(threads))
         self.torch = torch

@@ -1,4 +1,12 @@
-"""Training and evaluation of the camera + LiDAR networks (needs the ``nn`` extra)."""
+"""Training and evaluation of the camera + LiDAR networks and the appearance network (needs the ``nn``
+extra)."""
+
+from waterseg.errors import DependencyError
+
+try:
+    import torch  # noqa: F401
+except ImportError:  # pragma: no cover - exercised without the extra
+    raise DependencyError("torch", "nn", "Training") from None
 
 from waterseg.train.data import (
     DEGRADATIONS,
