@@ -112,9 +112,17 @@ def test_resume_continues_an_interrupted_run(sim_seq, tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["frames"] == 6 and summary["frames_processed_this_run"] == 3
     assert (out / "video.gif").is_file()
-    # without --resume the run starts over
-    assert _run(src, out, *args, "--max-frames", "2", "--video", "none") == 0
+    # without --resume an earlier run is never mixed in: refused, or replaced with --overwrite
+    assert _run(src, out, *args, "--max-frames", "2", "--video", "none") == 2
+    assert len(_log(out)) == 6
+    (out / "notes.txt").write_text("a user's own file")
+    assert _run(src, out, *args, "--max-frames", "2", "--video", "none", "--overwrite") == 0
     assert len(_log(out)) == 2
+    assert sorted(p.name for p in (out / "harbour").iterdir()) == [
+        "000000.png",
+        "000001.png",
+    ]  # no stale masks
+    assert (out / "notes.txt").is_file() and not (out / "video.gif").exists()
 
 
 def test_modd2_layout_run_and_eval(tmp_path):

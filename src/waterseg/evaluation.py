@@ -102,6 +102,11 @@ def read_frame_log(path: Path) -> dict[str, dict[str, Any]]:
     return out
 
 
+def _stem(sample: Sample) -> str:
+    rec = sample.record
+    return Path(rec.image).stem if rec is not None and rec.image is not None else sample.id
+
+
 def _horizon_points(sample: Sample) -> np.ndarray:
     """The points a horizon estimate is scored against: the true horizon where the dataset knows it (the
     simulator), every 8th column; else the annotated water line (MODD2's sea edge, as FusedWSS does)."""
@@ -148,6 +153,8 @@ def evaluate_dataset(
     pred_root = Path(pred_root)
     log_path = pred_root / "frames.jsonl"
     log = read_frame_log(log_path) if log_path.is_file() else {}
+    by_stem = {(str(r.get("sequence", "")), str(r.get("stem", ""))): r for r in log.values() if r.get("stem")}
+    run_log = any("mask" in r for r in log.values())  # written by `waterseg run` (not a horizon-only log)
     seg = SegmentationEvaluator()
     road = RoadCounts()
     point_road = RoadCounts()
@@ -169,7 +176,13 @@ def evaluate_dataset(
             progress(sample)
         if sample.labels is None:
             continue
-        path = find_prediction(pred_root, sample, ds.name)
+        if run_log:  # a waterseg run: only the frames it logged, at the mask path it logged
+            rec_log = log.get(sample.id) or by_stem.get((sample.sequence, _stem(sample)))
+            path = pred_root / str(rec_log["mask"]) if rec_log and rec_log.get("mask") else None
+            if path is not None and not path.is_file():
+                path = None
+        else:
+            path = find_prediction(pred_root, sample, ds.name)
         if path is None:
             missing.append(sample.id)
             continue
@@ -304,7 +317,14 @@ def evaluate(
 ) -> dict[str, Any]:
     """Open ``dataset`` at ``root`` and score ``predictions``; the result records config and version."""
     ds = open_dataset(dataset, root, **dataset_options)
-    metrics = evaluate_dataset(ds, Path(predictions), options, progress)
+    pred = Path(predictions)
+    if not pred.is_dir():
+        raise DataError("predictions folder not found", pred)
+    metrics = evaluate_dataset(ds, pred, options, progress)
+    if not metrics["frames_evaluated"]:
+        raise DataError(
+            f"no prediction matched any of the {len(ds)} frames of {dataset}{_why_none(pred, dataset)}", pred
+        )
     return {
         "waterseg_version": __version__,
         "dataset": dataset,
@@ -314,3 +334,19 @@ def evaluate(
         "frames": len(ds),
         "metrics": metrics,
     }
+
+
+def _why_none(pred: Path, dataset: str) -> str:
+    """A hint for an evaluation that matched nothing."""
+    log_path = pred / "frames.jsonl"
+    if not any(pred.iterdir()):
+        return " (the folder is empty)"
+    if log_path.is_file():
+        log = read_frame_log(log_path)
+        if not log:
+            return " (its frames.jsonl lists no frame)"
+        masks = [str(r.get("mask", "")) for r in log.values()]
+        if dataset == "kitti-road" and not any("_road_" in m for m in masks):
+            return "; the run wrote class-id masks: run it again with --mask-format kitti"
+        return f"; its frames.jsonl lists {len(log)} frames, e.g. {next(iter(log))!r}, none of them this dataset's"
+    return " (expected <sequence>/<frame>.png, <frame>.png or a waterseg run's frames.jsonl)"

@@ -619,6 +619,7 @@ def run_sequence(
     progress: Callable[[FrameRef, FrameResult], None] | None = None,
     mask_dir: str = "",
     water_prob: bool = False,
+    overwrite: bool = False,
 ) -> dict[str, Any]:
     """The loop every ``waterseg run`` shares: frames -> ``step(make(calibration), data, id)`` -> sinks.
     ``make`` builds a pipeline for a calibration (again when the calibration changes); a pipeline with
@@ -630,19 +631,20 @@ def run_sequence(
     if video not in ("mp4", "gif", "none"):
         raise ConfigError(f"unknown video format {video!r} (mp4, gif or none)")
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    _prepare_output(out, resume, overwrite)
     log_path = out / "frames.jsonl"
     previous = _read_log(log_path) if resume else []
 
     def finished(r: dict[str, Any]) -> bool:
+        """A kept frame: processed (an unreadable / failed one is tried again) with a whole mask."""
         if r.get("status") in ("unreadable", "failed"):
-            return True
+            return False
         mask = (
             out / str(r["mask"])
             if r.get("mask")
             else _mask_path(out / mask_dir, _ref_of(r), mask_format, method)
         )
-        return mask.is_file()
+        return _whole_image(mask)
 
     done = {r["id"]: r for r in previous if finished(r)}
     kept = [r for r in previous if r.get("id") in done]
@@ -656,100 +658,152 @@ def run_sequence(
     overlay_files: list[str] = [str(r["overlay"]) for r in kept if r.get("overlay")]
     t_start = time.perf_counter()
     processed = 0
-    with log_path.open("a", encoding="utf-8") as log:
-        for n, ref in enumerate(frames):
-            if max_frames is not None and n >= max_frames:
-                break
-            if ref.sequence != sequence:
-                sequence = ref.sequence
-                history = []
-                if seg is not None and hasattr(seg, "reset"):
-                    seg.reset()
-            if ref.id in done:
-                history.append(ref)
-                continue
-            try:
-                data = ref.load()
-            except (DataError, OSError) as exc:
-                rec = {
-                    "id": ref.id,
-                    "index": ref.index,
-                    "sequence": ref.sequence,
-                    "stem": ref.stem,
-                    "status": "unreadable",
-                    "error": str(exc),
-                }
+    try:
+        with log_path.open("a", encoding="utf-8") as log:
+            for n, ref in enumerate(frames):
+                if max_frames is not None and n >= max_frames:
+                    break
+                if ref.sequence != sequence:
+                    sequence = ref.sequence
+                    history = []
+                    if seg is not None and hasattr(seg, "reset"):
+                        seg.reset()
+                if ref.id in done:
+                    history.append(ref)
+                    continue
+                try:
+                    data = ref.load()
+                except (DataError, OSError) as exc:
+                    rec = {
+                        "id": ref.id,
+                        "index": ref.index,
+                        "sequence": ref.sequence,
+                        "stem": ref.stem,
+                        "status": "unreadable",
+                        "error": str(exc),
+                    }
+                    log.write(json.dumps(rec) + "\n")
+                    log.flush()
+                    records.append(rec)
+                    history.append(ref)
+                    continue
+                if seg is None or data.calibration != seg_calib:
+                    # building the pipeline is set-up: a missing or unsafe weights file, a missing calibration
+                    # end the run here with their error instead of failing every frame alike
+                    seg = make(data.calibration)
+                    seg_calib = data.calibration
+                    if resume and history:  # rebuild the temporal state from the frames before this one
+                        for old in history[-warmup:]:
+                            try:
+                                step(seg, old.load(), old.id)
+                            except (WatersegError, ValueError, OSError):
+                                continue
+                t0 = time.perf_counter()
+                try:
+                    result = step(seg, data, ref.id)
+                except (WatersegError, ValueError) as exc:
+                    result = FrameResult.failed(
+                        data.image.shape[:2], "failed", f"{type(exc).__name__}: {exc}", ref.index, ref.id
+                    )
+                result.timings["total"] = time.perf_counter() - t0
+                result.index = ref.index
+                rec = result.log_record() | {"sequence": ref.sequence, "stem": ref.stem}
+                mask_path = _mask_path(out / mask_dir, ref, mask_format, method)
+                _write_mask(mask_path, result.labels, mask_format, result.water_prob)
+                rec["mask"] = str(mask_path.relative_to(out))
+                if overlays:
+                    p = out / "overlays" / _rel(ref.sequence, ref.stem, ".jpg")
+                    write_image(p, render_result(data.image, result), jpeg_quality=90)
+                    overlay_files.append(str(p.relative_to(out)))
+                    rec["overlay"] = overlay_files[-1]
+                if water_prob:
+                    p = out / "water_prob" / _rel(ref.sequence, ref.stem, ".png")
+                    write_image(p, np.clip(np.rint(result.water_prob * 255), 0, 255).astype(np.uint8))
+                    rec["water_prob"] = str(p.relative_to(out))
+                if bev and result.bev is not None:
+                    p = out / "bev" / _rel(ref.sequence, ref.stem, ".png")
+                    write_image(p, render_bev(result.bev))
+                    rec["bev"] = str(p.relative_to(out))
+                if (
+                    result.point_water_prob is not None
+                ):  # the network's own per-point answer (waterseg eval reads it)
+                    p = out / "points" / _rel(ref.sequence, ref.stem, ".bin")
+                    atomic_write_bytes(p, np.asarray(result.point_water_prob, "<f4").tobytes())
+                    rec["points_file"] = str(p.relative_to(out))
+                for name, mask in result.variants.items():
+                    lab = result.labels.copy()
+                    lab[lab == Label.WATER] = Label.OBSTACLE
+                    lab[mask] = Label.WATER
+                    _write_mask(out / "variants" / name / _rel(ref.sequence, ref.stem, ".png"), lab, "ids")
                 log.write(json.dumps(rec) + "\n")
                 log.flush()
                 records.append(rec)
                 history.append(ref)
-                continue
-            if seg is None or data.calibration != seg_calib:
-                # building the pipeline is set-up: a missing or unsafe weights file, a missing calibration
-                # end the run here with their error instead of failing every frame alike
-                seg = make(data.calibration)
-                seg_calib = data.calibration
-                if resume and history:  # rebuild the temporal state from the frames before this one
-                    for old in history[-warmup:]:
-                        try:
-                            step(seg, old.load(), old.id)
-                        except (WatersegError, ValueError, OSError):
-                            continue
-            t0 = time.perf_counter()
-            try:
-                result = step(seg, data, ref.id)
-            except (WatersegError, ValueError) as exc:
-                result = FrameResult.failed(
-                    data.image.shape[:2], "failed", f"{type(exc).__name__}: {exc}", ref.index, ref.id
-                )
-            result.timings["total"] = time.perf_counter() - t0
-            result.index = ref.index
-            rec = result.log_record() | {"sequence": ref.sequence, "stem": ref.stem}
-            mask_path = _mask_path(out / mask_dir, ref, mask_format, method)
-            _write_mask(mask_path, result.labels, mask_format, result.water_prob)
-            rec["mask"] = str(mask_path.relative_to(out))
-            if overlays:
-                p = out / "overlays" / _rel(ref.sequence, ref.stem, ".jpg")
-                write_image(p, render_result(data.image, result), jpeg_quality=90)
-                overlay_files.append(str(p.relative_to(out)))
-                rec["overlay"] = overlay_files[-1]
-            if water_prob:
-                p = out / "water_prob" / _rel(ref.sequence, ref.stem, ".png")
-                write_image(p, np.clip(np.rint(result.water_prob * 255), 0, 255).astype(np.uint8))
-                rec["water_prob"] = str(p.relative_to(out))
-            if bev and result.bev is not None:
-                p = out / "bev" / _rel(ref.sequence, ref.stem, ".png")
-                write_image(p, render_bev(result.bev))
-                rec["bev"] = str(p.relative_to(out))
-            if (
-                result.point_water_prob is not None
-            ):  # the network's own per-point answer (waterseg eval reads it)
-                p = out / "points" / _rel(ref.sequence, ref.stem, ".bin")
-                atomic_write_bytes(p, np.asarray(result.point_water_prob, "<f4").tobytes())
-                rec["points_file"] = str(p.relative_to(out))
-            for name, mask in result.variants.items():
-                lab = result.labels.copy()
-                lab[lab == Label.WATER] = Label.OBSTACLE
-                lab[mask] = Label.WATER
-                _write_mask(out / "variants" / name / _rel(ref.sequence, ref.stem, ".png"), lab, "ids")
-            log.write(json.dumps(rec) + "\n")
-            log.flush()
-            records.append(rec)
-            history.append(ref)
-            processed += 1
-            if progress is not None:
-                progress(ref, result)
+                processed += 1
+                if progress is not None:
+                    progress(ref, result)
+    except WatersegError:
+        if not records:  # a set-up error before the first frame leaves no run behind
+            log_path.unlink(missing_ok=True)
+            (out / "config.yaml").unlink(missing_ok=True)
+        raise
     wall = time.perf_counter() - t_start
     summary = _summary(records, cfg, layout, input, out, wall, processed)
-    if video != "none" and overlay_files:
+    present = [out / f for f in overlay_files if (out / f).is_file()]
+    if len(present) < len(overlay_files):
+        summary["overlays_missing"] = len(overlay_files) - len(present)
+    if video != "none" and present:
         vpath = out / f"video.{video}"
         try:
-            write_video([out / f for f in overlay_files], vpath)
+            write_video(present, vpath)
             summary["video"] = vpath.name
-        except (OSError, ValueError) as exc:
+        except (OSError, ValueError, DataError) as exc:
             summary["video_error"] = str(exc)
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=float))
     return summary
+
+
+#: what a run writes in its output folder (``overwrite`` removes exactly these, never anything else)
+_OUTPUT_KEYS = ("mask", "overlay", "bev", "water_prob", "points_file")
+_OUTPUT_FILES = ("frames.jsonl", "summary.json", "config.yaml", "video.mp4", "video.gif")
+
+
+def _prepare_output(out: Path, resume: bool, overwrite: bool) -> None:
+    """Create ``out``; refuse to mix runs: a folder holding an earlier run needs ``resume`` (continue it) or
+    ``overwrite`` (remove that run's own files first)."""
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out} is a file, not a folder")
+    log = out / "frames.jsonl"
+    if log.is_file() and not resume:
+        if not overwrite:
+            raise ConfigError(
+                f"--out {out} holds an earlier run (frames.jsonl); pass --resume to continue it or "
+                "--overwrite to replace it"
+            )
+        for rec in _read_log(log):
+            for key in _OUTPUT_KEYS:
+                if rec.get(key):
+                    p = (out / str(rec[key])).resolve()
+                    if p.is_file() and out.resolve() in p.parents:
+                        p.unlink()
+        for name in _OUTPUT_FILES:
+            (out / name).unlink(missing_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".waterseg-write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise DataError(f"cannot write the output folder ({exc.strerror or exc})", out) from None
+
+
+def _whole_image(path: Path) -> bool:
+    """The file is there, not empty, and decodes (a truncated PNG does not)."""
+    if not path.is_file() or path.stat().st_size == 0:
+        return False
+    import cv2
+
+    return cv2.imread(str(path), cv2.IMREAD_UNCHANGED) is not None
 
 
 def _ref_of(rec: dict[str, Any]) -> FrameRef:

@@ -392,6 +392,9 @@ MaskFormatOpt = Annotated[
 VideoOpt = Annotated[str, typer.Option("--video", help="mp4, gif or none.")]
 NoOverlaysOpt = Annotated[bool, typer.Option("--no-overlays", help="Skip overlay pictures (and the video).")]
 ResumeOpt = Annotated[bool, typer.Option("--resume", help="Continue an interrupted run in the same --out.")]
+OverwriteOpt = Annotated[
+    bool, typer.Option("--overwrite", help="Replace an earlier run in --out (removes only its own files).")
+]
 MaxFramesOpt = Annotated[int | None, typer.Option("--max-frames", min=1, help="Stop after this many frames.")]
 
 # options shared by `train cm` and `ablate`
@@ -452,6 +455,7 @@ def run_stereo_cmd(
         bool, typer.Option("--variants", help="Also write RWPS-alone and point-prompt masks.")
     ] = False,
     resume: ResumeOpt = False,
+    overwrite: OverwriteOpt = False,
     max_frames: MaxFramesOpt = None,
     left_topic: Annotated[str | None, typer.Option("--left-topic", help="Bag: left image topic.")] = None,
     right_topic: Annotated[str | None, typer.Option("--right-topic", help="Bag: right image topic.")] = None,
@@ -492,6 +496,7 @@ def run_stereo_cmd(
         video="none" if no_overlays else video,
         variants=variants,
         resume=resume,
+        overwrite=overwrite,
         max_frames=max_frames,
     )
 
@@ -518,6 +523,7 @@ def run_lidar_cmd(
     video: VideoOpt = "mp4",
     no_overlays: NoOverlaysOpt = False,
     resume: ResumeOpt = False,
+    overwrite: OverwriteOpt = False,
     max_frames: MaxFramesOpt = None,
     image_topic: Annotated[str | None, typer.Option("--image-topic", help="Bag: image topic.")] = None,
     points_topic: Annotated[
@@ -542,6 +548,7 @@ def run_lidar_cmd(
         overlays=not no_overlays,
         video="none" if no_overlays else video,
         resume=resume,
+        overwrite=overwrite,
         max_frames=max_frames,
     )
 
@@ -577,6 +584,7 @@ def run_mono_cmd(
     video: VideoOpt = "mp4",
     no_overlays: NoOverlaysOpt = False,
     resume: ResumeOpt = False,
+    overwrite: OverwriteOpt = False,
     max_frames: MaxFramesOpt = None,
 ) -> None:
     """The learned obstacle / water / sky network on a single camera: masks, water probability, overlays,
@@ -604,6 +612,7 @@ def run_mono_cmd(
         overlays=not no_overlays,
         video="none" if no_overlays else video,
         resume=resume,
+        overwrite=overwrite,
         max_frames=max_frames,
     )
 
@@ -895,7 +904,7 @@ def main(argv: list[str] | None = None) -> int:
                     typer.echo(ctx.get_help(), err=True)
                 return 2
             if isinstance(exc, getattr(mod, "ClickException", ())):
-                exc.show()
+                exc.show()  # type: ignore[attr-defined]
                 return int(getattr(exc, "exit_code", 2) or 2)
         if isinstance(exc, WatersegError):
             err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)

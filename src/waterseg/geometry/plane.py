@@ -112,8 +112,24 @@ def fit_plane_ransac(
     P = np.asarray(points, dtype=np.float64)
     if P.ndim != 2 or P.shape[1] != 3:
         raise ValueError(f"points must have shape (N, 3), got {P.shape}")
-    if threshold <= 0:
-        raise ValueError("threshold must be positive")
+    if not (np.isfinite(threshold) and threshold > 0):
+        raise ValueError(f"threshold must be a positive finite distance, got {threshold}")
+    if not (np.isfinite(confidence) and 0 < confidence < 1):
+        raise ValueError(f"confidence must lie in (0, 1), got {confidence}")
+    for name, value, low in (
+        ("max_iterations", max_iterations, 1),
+        ("min_iterations", min_iterations, 0),
+        ("score_subset", score_subset, 3),
+        ("batch", batch, 1),
+        ("local_optimization", local_optimization, 0),
+        ("refine_subset", refine_subset, 3),
+    ):
+        if int(value) != value or value < low:
+            raise ValueError(f"{name} must be an integer >= {low}, got {value}")
+    if min_iterations > max_iterations:
+        raise ValueError(
+            f"min_iterations ({min_iterations}) must not exceed max_iterations ({max_iterations})"
+        )
     n_all = P.shape[0]
     gen = rng if rng is not None else np.random.default_rng(seed)
 

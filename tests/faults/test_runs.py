@@ -1,0 +1,138 @@
+"""Fault injection on runs: resume retries what failed and redoes broken outputs, a missing overlay does not
+stop the summary, an output folder is never shared by two runs, eval scores only a run's own frames."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from waterseg.cli.main import main  # noqa: E402
+from waterseg.errors import ConfigError, DataError  # noqa: E402
+from waterseg.models.appearance import AppearanceNet, AppearanceNetConfig, save_appearance  # noqa: E402
+from waterseg.pipelines.mono import MonoPipelineConfig  # noqa: E402
+from waterseg.runner import run_mono  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def cfg(tmp_path_factory):
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("w") / "app.pt"
+    save_appearance(AppearanceNet(AppearanceNetConfig(decoder_channels=64)), path)
+    return MonoPipelineConfig(weights=str(path), size=(64, 64))
+
+
+def _images(root, n=4, bad=()):
+    root.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(0)
+    for i in range(n):
+        p = root / f"{i:03d}.png"
+        if i in bad:
+            p.write_bytes(b"broken")
+        else:
+            cv2.imwrite(str(p), rng.integers(0, 255, (40, 56, 3), dtype=np.uint8))
+    return root
+
+
+def _log(out):
+    return [json.loads(line) for line in (out / "frames.jsonl").read_text().splitlines()]
+
+
+def test_resume_retries_unreadable_frames_once_fixed(tmp_path, cfg):
+    src = _images(tmp_path / "in", bad=(1,))
+    out = tmp_path / "out"
+    run_mono(src, out, cfg, video="none")
+    assert {r["id"]: r["status"] for r in _log(out)}["001"] == "unreadable"
+    _images(tmp_path / "in")  # the cause is fixed
+    s = run_mono(src, out, cfg, video="none", resume=True)
+    assert {r["status"] for r in _log(out)} == {"ok"} and s["frames_processed_this_run"] == 1
+
+
+def test_resume_redoes_empty_and_truncated_masks(tmp_path, cfg):
+    src = _images(tmp_path / "in")
+    out = tmp_path / "out"
+    run_mono(src, out, cfg, video="none")
+    (out / "masks" / "000.png").write_bytes(b"")
+    data = (out / "masks" / "002.png").read_bytes()
+    (out / "masks" / "002.png").write_bytes(data[: len(data) // 2])
+    s = run_mono(src, out, cfg, video="none", resume=True)
+    assert s["frames_processed_this_run"] == 2 and s["frames"] == 4
+    for k in ("000", "002"):
+        assert cv2.imread(str(out / "masks" / f"{k}.png"), cv2.IMREAD_UNCHANGED) is not None
+
+
+def test_missing_overlay_of_a_kept_frame_does_not_stop_the_summary(tmp_path, cfg):
+    src = _images(tmp_path / "in")
+    out = tmp_path / "out"
+    run_mono(src, out, cfg, max_frames=3)
+    (out / "overlays" / "001.jpg").unlink()
+    s = run_mono(src, out, cfg, resume=True)
+    assert (out / "summary.json").is_file() and s["frames"] == 4
+    assert s["overlays_missing"] == 1 and s.get("video") == "video.mp4"
+
+
+def test_an_output_folder_is_never_shared_by_two_runs(tmp_path, cfg):
+    src = _images(tmp_path / "in", n=5)
+    out = tmp_path / "out"
+    run_mono(src, out, cfg, video="none")
+    with pytest.raises(ConfigError, match="--resume.*--overwrite"):
+        run_mono(src, out, cfg, video="none", max_frames=2)
+    run_mono(src, out, cfg, video="none", max_frames=2, overwrite=True)
+    assert sorted(p.name for p in (out / "masks").iterdir()) == ["000.png", "001.png"]
+
+
+def test_out_is_a_file_or_read_only(tmp_path, cfg, capsys, monkeypatch):
+    src = _images(tmp_path / "in", n=1)
+    f = tmp_path / "file"
+    f.write_text("x")
+    with pytest.raises(ConfigError, match="is a file"):
+        run_mono(src, f, cfg)
+    import pathlib
+
+    real_write = pathlib.Path.write_bytes
+
+    def read_only(self, data):  # as on a read-only file system (root can write through chmod 0500)
+        if self.parent.name == "ro":
+            raise PermissionError(13, "Read-only file system")
+        return real_write(self, data)
+
+    monkeypatch.setattr(pathlib.Path, "write_bytes", read_only)
+    with pytest.raises(DataError, match="cannot write the output folder"):
+        run_mono(src, tmp_path / "ro", cfg)
+    rc = main(["run", "mono", "--input", str(src), "--out", str(tmp_path / "ro"), "--weights", cfg.weights])
+    err = capsys.readouterr().err
+    assert rc == 3 and "Read-only" in err and "Traceback" not in err
+
+
+def test_eval_scores_only_the_frames_the_run_logged(tmp_path, cfg, capsys):
+    """Stale masks beside a run's own are never scored; an eval that matches nothing exits non-zero."""
+    src = tmp_path / "ds"
+    lab = np.zeros((40, 56), np.uint8)
+    lab[20:] = 1
+    for i in range(3):
+        (src / "images").mkdir(parents=True, exist_ok=True)
+        (src / "masks").mkdir(exist_ok=True)
+        cv2.imwrite(str(src / "images" / f"{i}.png"), np.full((40, 56, 3), 100, np.uint8))
+        cv2.imwrite(str(src / "masks" / f"{i}.png"), lab)
+    out = tmp_path / "out"
+    run_mono(src / "images" / "0.png", out, cfg, video="none")
+    (out / "masks" / "1.png").parent.mkdir(exist_ok=True)
+    cv2.imwrite(str(out / "masks" / "1.png"), lab)  # a stale mask of another run
+    js = tmp_path / "m.json"
+    assert (
+        main(
+            ["eval", "--dataset", "folder", "--root", str(src), "--predictions", str(out), "--json", str(js)]
+        )
+        == 0
+    )
+    res = json.loads(js.read_text())
+    assert res["metrics"]["frames_evaluated"] == 1
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    rc = main(["eval", "--dataset", "folder", "--root", str(src), "--predictions", str(empty)])
+    err = capsys.readouterr().err
+    assert rc != 0 and "no prediction matched" in err and "empty" in err
