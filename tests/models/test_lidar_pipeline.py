@@ -3,6 +3,8 @@ the real KITTI frames through `run lidar` with a randomly initialised model."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import json
 
 import numpy as np
@@ -56,6 +58,38 @@ def test_real_kitti_frames_through_run_lidar(random_model, tmp_path):
         img = read_image(root / "image_2" / f"{r['id']}.png")
         mask = read_image(out / "kitti" / f"{r['id']}.png")
         assert mask.shape == img.shape[:2] and set(np.unique(mask)) <= {0, 1}
+        assert r["stages"]["network"] == "cm-unet"  # an architecture name, not an internal class
+        h, w = img.shape[:2]
+        for o in r["obstacles"]:  # regions that sit on the water (road), never one box over the image
+            x0, y0, x1, y1 = o["box"]
+            assert o["contact"] is not None
+            assert (x1 - x0 + 1) * (y1 - y0 + 1) < 0.5 * w * h
+
+
+@pytest.mark.realdata
+def test_real_kitti_obstacles_are_regions_on_the_road_from_the_shipped_model(tmp_path):
+    """The shipped CM-UNet on the real KITTI frames: no obstacle spans the whole image (it used to)."""
+    from waterseg.lidar import LidarCameraWaterSegmenter
+    from waterseg.lidar.pipeline import obstacles_on_water
+
+    root = realdata_path("kitti-object")
+    import waterseg.calibration as cal
+    from waterseg.io import read_kitti_velodyne
+
+    seg = LidarCameraWaterSegmenter(
+        Path(__file__).resolve().parents[2] / "src" / "waterseg" / "weights" / "cm-unet-sim.pt",
+        cal.load(root / "calib" / "000000.txt").lidar_camera(2),
+    )
+    img = read_image(root / "image_2" / "000000.png")
+    r = seg.step(img, read_kitti_velodyne(root / "velodyne" / "000000.bin"))
+    h, w = img.shape[:2]
+    assert all((o.box[2] - o.box[0]) * (o.box[3] - o.box[1]) < 0.5 * w * h for o in r.obstacles)
+    # a synthetic check of the rule: sky / far shore above the water is not an obstacle, a hull on it is
+    lab = np.zeros((60, 80), np.uint8)
+    lab[30:] = 1
+    lab[22:36, 30:45] = 0
+    obs = obstacles_on_water(lab, min_area=10)
+    assert len(obs) == 1 and obs[0].box == (30, 30, 44, 35) and obs[0].contact == (37.0, 35.0)
 
 
 def test_segmenter_step_and_errors(random_model):

@@ -9,6 +9,8 @@ is in ``FrameResult.point_water_prob`` (NaN for points outside the image or not 
 
 from __future__ import annotations
 
+import dataclasses
+
 import time
 from pathlib import Path
 from typing import Any
@@ -19,6 +21,7 @@ import numpy as np
 from waterseg.classes import Label
 from waterseg.errors import ConfigError
 from waterseg.fusion import connected_obstacles, water_edge
+from waterseg.fusion.outputs import Obstacle
 from waterseg.results import FrameResult
 from waterseg.types import LidarCameraCalibration
 
@@ -41,6 +44,8 @@ class LidarCameraWaterSegmenter:
 
         self._torch = torch
         self.model, meta = load_model(checkpoint, device)
+        cfg = self.model.config
+        self._arch = ("cm-" if cfg.point_branch else "") + str(cfg.net2d)
         tc = meta.get("train_config")
         train_cfg: dict[str, Any] = tc if isinstance(tc, dict) else {}
         self.size = tuple(size or train_cfg.get("size") or (320, 160))
@@ -93,12 +98,12 @@ class LidarCameraWaterSegmenter:
             idx = frame["index"]
             ok = idx >= 0
             per_point[idx[ok]] = point_prob[ok]
-        obstacles = connected_obstacles(labels == Label.OBSTACLE, 30)
+        obstacles = obstacles_on_water(labels)
         result = FrameResult(
             labels=labels,
             water_prob=prob,
             status="ok",
-            stages={"network": type(self.model.net2d).__name__},
+            stages={"network": self._arch},
             obstacles=obstacles,
             water_edge=water_edge(labels == Label.WATER),
             timings=timings,
@@ -109,3 +114,22 @@ class LidarCameraWaterSegmenter:
         timings["outputs"] = time.perf_counter() - t
         self._index += 1
         return result
+
+
+def obstacles_on_water(labels: np.ndarray, min_area: int = 30) -> list[Obstacle]:
+    """Obstacles as every pipeline means them: connected non-water regions below the horizon that sit on
+    the water, each with its contact point. A binary (water / not water) network has no sky class, so the
+    horizon here is a robust line along the top of the water; regions wholly above it (sky, far shore) are
+    not obstacles."""
+    from waterseg.appearance.prior import horizon_from_labels
+
+    h, w = labels.shape
+    water = labels == Label.WATER
+    below = np.ones((h, w), bool)
+    top = horizon_from_labels(labels, sky_only=False)
+    if top is not None:
+        vv, uu = np.mgrid[0:h, 0:w]
+        below = top.signed_distance(uu + 0.5, vv + 0.5) > 0.0
+    found = connected_obstacles(~water & below, min_area, water=water)
+    out = [o for o in found if o.contact is not None]
+    return [dataclasses.replace(o, id=i + 1) for i, o in enumerate(out)]
