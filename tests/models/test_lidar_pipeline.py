@@ -3,9 +3,8 @@ the real KITTI frames through `run lidar` with a randomly initialised model."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest

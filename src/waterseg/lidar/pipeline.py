@@ -10,7 +10,6 @@ is in ``FrameResult.point_water_prob`` (NaN for points outside the image or not 
 from __future__ import annotations
 
 import dataclasses
-
 import time
 from pathlib import Path
 from typing import Any
