@@ -11,7 +11,6 @@ from __future__ import annotations
 import base64
 import dataclasses
 import html
-import json
 import math
 from collections.abc import Callable
 from pathlib import Path
@@ -23,7 +22,7 @@ import numpy as np
 from waterseg._version import __version__
 from waterseg.classes import Label
 from waterseg.errors import ConfigError
-from waterseg.io import atomic_write_text, read_image, write_image
+from waterseg.io import atomic_write_text, dumps_json, read_image, write_image
 
 __all__ = ["run_demo"]
 
@@ -234,7 +233,7 @@ def run_demo(
             write_image(out / "report_files" / f"{name}.png", img)
         atomic_write_text(report, _markdown(result, list(pictures), summary))
     result["report"] = str(report)
-    atomic_write_text(out / "demo.json", json.dumps(result, indent=2, default=float))
+    atomic_write_text(out / "demo.json", dumps_json(result, indent=2))
     return result
 
 

@@ -17,8 +17,11 @@ __all__ = [
     "atomic_open",
     "atomic_write_bytes",
     "atomic_write_text",
+    "dumps_json",
+    "json_safe",
     "read_image",
     "read_kitti_velodyne",
+    "truncate_log",
     "write_image",
     "write_kitti_velodyne",
 ]
@@ -128,3 +131,47 @@ def write_kitti_velodyne(path: str | Path, points: np.ndarray) -> None:
     if pts.ndim != 2 or pts.shape[1] != 4:
         raise ValueError(f"points must be (N, 4) x, y, z, intensity, got {pts.shape}")
     atomic_write_bytes(path, pts.astype("<f4").tobytes())
+
+
+def truncate_log(path: str | Path, last_epoch: int) -> None:
+    """Keep only the log lines of epochs <= ``last_epoch`` (a kill between a log line and its checkpoint
+    must not leave an epoch twice after resume); a torn last line is dropped."""
+    import json
+
+    path = Path(path)
+    if not path.is_file():
+        return
+    keep = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if int(rec.get("epoch", -1)) <= last_epoch:
+            keep.append(json.dumps(rec))
+    atomic_write_text(path, "".join(k + "\n" for k in keep))
+
+
+def json_safe(obj: object) -> object:
+    """``obj`` with NaN / inf floats as None (JSON null) and numpy scalars and arrays as plain Python, so
+    every JSON file waterseg writes is standard JSON."""
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_safe(obj.tolist())
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def dumps_json(obj: object, **kwargs: object) -> str:
+    """``json.dumps`` of :func:`json_safe` (NaN written as null, never as the non-standard NaN)."""
+    import json
+
+    return json.dumps(json_safe(obj), allow_nan=False, **kwargs)  # type: ignore[arg-type]

@@ -40,7 +40,7 @@ from waterseg._version import __version__
 from waterseg.classes import Label
 from waterseg.config import dump_yaml, to_dict
 from waterseg.errors import ConfigError, DataError, WatersegError
-from waterseg.io import atomic_write_bytes, atomic_write_text, read_image, write_image
+from waterseg.io import atomic_write_bytes, atomic_write_text, dumps_json, read_image, write_image
 from waterseg.results import FrameResult
 from waterseg.types import Attitude, HorizonLine, StereoCalibration
 
@@ -648,7 +648,7 @@ def run_sequence(
 
     done = {r["id"]: r for r in previous if finished(r)}
     kept = [r for r in previous if r.get("id") in done]
-    atomic_write_text(log_path, "".join(json.dumps(r) + "\n" for r in kept))
+    atomic_write_text(log_path, "".join(dumps_json(r) + "\n" for r in kept))
     atomic_write_text(out / "config.yaml", dump_yaml(cfg))
     seg: Any = None
     seg_calib: Any = None
@@ -682,7 +682,7 @@ def run_sequence(
                         "status": "unreadable",
                         "error": str(exc),
                     }
-                    log.write(json.dumps(rec) + "\n")
+                    log.write(dumps_json(rec) + "\n")
                     log.flush()
                     records.append(rec)
                     history.append(ref)
@@ -735,7 +735,7 @@ def run_sequence(
                     lab[lab == Label.WATER] = Label.OBSTACLE
                     lab[mask] = Label.WATER
                     _write_mask(out / "variants" / name / _rel(ref.sequence, ref.stem, ".png"), lab, "ids")
-                log.write(json.dumps(rec) + "\n")
+                log.write(dumps_json(rec) + "\n")
                 log.flush()
                 records.append(rec)
                 history.append(ref)
@@ -759,7 +759,7 @@ def run_sequence(
             summary["video"] = vpath.name
         except (OSError, ValueError, DataError) as exc:
             summary["video_error"] = str(exc)
-    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=float))
+    atomic_write_text(out / "summary.json", dumps_json(summary, indent=2))
     return summary
 
 

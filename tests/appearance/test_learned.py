@@ -28,8 +28,8 @@ from waterseg.train.appearance import (  # noqa: E402
     create_appearance_config,
     export_appearance,
     train_appearance,
-    truncate_log,
 )
+from waterseg.io import truncate_log  # noqa: E402
 from waterseg.types import HorizonLine  # noqa: E402
 
 

@@ -136,3 +136,59 @@ def test_eval_scores_only_the_frames_the_run_logged(tmp_path, cfg, capsys):
     rc = main(["eval", "--dataset", "folder", "--root", str(src), "--predictions", str(empty)])
     err = capsys.readouterr().err
     assert rc != 0 and "no prediction matched" in err and "empty" in err
+
+
+def _strict(text):
+    def refuse(name):
+        raise AssertionError(f"non-standard JSON constant {name}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_json_outputs_never_hold_nan(tmp_path, cfg):
+    from waterseg.io import dumps_json
+
+    assert _strict(dumps_json({"a": float("nan"), "b": [np.float32(1.5), np.inf], "c": np.arange(2)})) == {
+        "a": None,
+        "b": [1.5, None],
+        "c": [0, 1],
+    }
+    src = tmp_path / "ds"
+    (src / "images").mkdir(parents=True)
+    (src / "masks").mkdir()
+    cv2.imwrite(str(src / "images" / "0.png"), np.full((40, 56, 3), 90, np.uint8))
+    cv2.imwrite(str(src / "masks" / "0.png"), np.ones((40, 56), np.uint8))  # water only: obstacle IoU is NaN
+    out = tmp_path / "out"
+    run_mono(src / "images", out, cfg, video="none")
+    js = tmp_path / "m.json"
+    assert (
+        main(
+            ["eval", "--dataset", "folder", "--root", str(src), "--predictions", str(out), "--json", str(js)]
+        )
+        == 0
+    )
+    _strict(js.read_text())
+    _strict((out / "summary.json").read_text())
+    for line in (out / "frames.jsonl").read_text().splitlines():
+        _strict(line)
+
+
+def test_gif_is_streamed_not_stacked(tmp_path, monkeypatch):
+    """--video gif writes frame by frame: np.stack of the whole sequence is never built."""
+    from waterseg.io import write_image
+    from waterseg.viz import write_video
+
+    files = []
+    for i in range(6):
+        write_image(tmp_path / f"{i}.png", np.full((24, 32, 3), 40 * i, np.uint8))
+        files.append(tmp_path / f"{i}.png")
+
+    def no_stack(*a, **k):
+        raise AssertionError("the GIF writer stacked every frame in memory")
+
+    monkeypatch.setattr(np, "stack", no_stack)
+    write_video(files, tmp_path / "v.gif")
+    monkeypatch.undo()
+    import imageio.v3 as iio
+
+    assert iio.imread(tmp_path / "v.gif", index=None).shape[0] == 6

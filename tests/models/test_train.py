@@ -112,13 +112,16 @@ def test_train_writes_checkpoints_log_and_resumes_exactly(cm_data, tmp_path):
     # one epoch, then resume for the second: the same weights as the uninterrupted run
     part = tmp_path / "part"
     train(_cfg(epochs=1), cm_data, part)
+    # killed between the next epoch's log line and its checkpoint: the log runs one epoch ahead
+    with (part / "log.jsonl").open("a") as fh:
+        fh.write(json.dumps({"epoch": 1, "train": {}}) + "\n")
     rec2 = train(_cfg(), cm_data, part, resume=True)
     assert rec2["epoch"] == 1
     a = load_checkpoint(full / "last.pt")["model"]
     b = load_checkpoint(part / "last.pt")["model"]
     for k in a:
         assert torch.equal(a[k], b[k]), k
-    assert len((part / "log.jsonl").read_text().splitlines()) == 2
+    assert [json.loads(line)["epoch"] for line in (part / "log.jsonl").read_text().splitlines()] == [0, 1]
 
 
 @pytest.mark.filterwarnings("ignore:Detected pickle protocol")

@@ -277,7 +277,7 @@ def eval_cmd(
     from rich.progress import Progress
 
     from waterseg.evaluation import EvalOptions, evaluate
-    from waterseg.io import atomic_write_text
+    from waterseg.io import atomic_write_text, dumps_json
 
     if not predictions.is_dir():
         from waterseg.errors import DataError
@@ -326,7 +326,7 @@ def eval_cmd(
     if m["frames_skipped"]:
         err_console.print(f"[yellow]warning:[/] skipped {len(m['frames_skipped'])} unreadable frames")
     if json_out is not None:
-        atomic_write_text(json_out, json.dumps(result, indent=2, default=float))
+        atomic_write_text(json_out, dumps_json(result, indent=2))
         console.print(f"wrote {json_out}")
 
 

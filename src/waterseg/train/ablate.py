@@ -27,7 +27,7 @@ import numpy as np
 
 from waterseg.config import from_dict, to_dict
 from waterseg.errors import ConfigError
-from waterseg.io import atomic_write_text
+from waterseg.io import atomic_write_text, dumps_json
 
 if TYPE_CHECKING:
     from waterseg.train.loop import TrainConfig
@@ -114,11 +114,11 @@ def ablate(
             for s in seeds
         ]
         row = _aggregate(runs, seeds)
-        atomic_write_text(row_dir / "result.json", json.dumps(row, indent=2))
+        atomic_write_text(row_dir / "result.json", dumps_json(row, indent=2))
         rows.append(row)
     md = _markdown(table, rows)
     atomic_write_text(out / "table.md", md)
-    atomic_write_text(out / "table.json", json.dumps({"table": table, "rows": rows}, indent=2))
+    atomic_write_text(out / "table.json", dumps_json({"table": table, "rows": rows}, indent=2))
     return {"rows": rows, "markdown": md}
 
 
@@ -150,7 +150,7 @@ def _run_row(
     same = _find_same(table_dir.parent, cfg)
     if same is not None:  # the same run is a row of another table: reuse it
         row = {**same, "row": name, "reused_from": same.get("row")}
-        atomic_write_text(result_path, json.dumps(row, indent=2))
+        atomic_write_text(result_path, dumps_json(row, indent=2))
         return row
     if progress:
         progress(f"{table_dir.name}: {name} (seed {cfg.seed})")
@@ -177,7 +177,7 @@ def _run_row(
         "preset": preset,
         "signature": signature,
     }
-    atomic_write_text(result_path, json.dumps(row, indent=2))
+    atomic_write_text(result_path, dumps_json(row, indent=2))
     return row
 
 

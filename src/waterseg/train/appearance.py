@@ -37,7 +37,7 @@ from waterseg.appearance.prior import horizon_from_labels, prior_map
 from waterseg.classes import Label
 from waterseg.config import to_dict
 from waterseg.errors import ConfigError, DataError
-from waterseg.io import atomic_write_text
+from waterseg.io import atomic_write_text, dumps_json, truncate_log
 from waterseg.models.appearance import AppearanceNet, AppearanceNetConfig, load_imagenet_encoder
 from waterseg.models.checkpoint import load_checkpoint, save_checkpoint
 from waterseg.types import HorizonLine
@@ -655,7 +655,7 @@ def train_appearance(
             "val": val,
         }
         with log_path.open("a", encoding="utf-8") as fh:
-            fh.write(json.dumps(record) + "\n")
+            fh.write(dumps_json(record) + "\n")
         is_best = score > best
         best = max(best, score)
         ck = {
@@ -668,7 +668,7 @@ def train_appearance(
             "kind": "appearance",
             "model_config": json.dumps(to_dict(cfg.model)),
             "train_config": json.dumps(to_dict(cfg)),
-            "meta": json.dumps({"epoch": epoch, "val": val}),
+            "meta": dumps_json({"epoch": epoch, "val": val}),
             "waterseg_version": __version__,
         }
         save_checkpoint(ck, out / "last.pt")
@@ -688,22 +688,6 @@ def _water_iou(pred: np.ndarray, gt: np.ndarray) -> float:
     g = (gt == Label.WATER) & valid
     union = np.count_nonzero(p | g)
     return float(np.count_nonzero(p & g) / union) if union else 1.0
-
-
-def truncate_log(path: Path, last_epoch: int) -> None:
-    """Keep only the log lines of epochs <= ``last_epoch`` (a kill between a log line and its checkpoint
-    must not leave an epoch twice after resume); a torn last line is dropped."""
-    if not path.is_file():
-        return
-    keep = []
-    for line in path.read_text(encoding="utf-8").splitlines():
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError:
-            continue
-        if int(rec.get("epoch", -1)) <= last_epoch:
-            keep.append(json.dumps(rec))
-    atomic_write_text(path, "".join(k + "\n" for k in keep))
 
 
 def export_appearance(

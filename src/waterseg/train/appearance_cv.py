@@ -26,7 +26,7 @@ import numpy as np
 from waterseg.appearance.prior import water_top
 from waterseg.classes import Label
 from waterseg.config import to_dict
-from waterseg.io import atomic_write_text
+from waterseg.io import atomic_write_text, dumps_json
 from waterseg.metrics import confusion_matrix, iou_per_class
 
 __all__ = ["assign_folds", "near_duplicate_groups", "score_predictions", "thumbnail"]
@@ -220,7 +220,7 @@ def cross_validate(
             preds[i] = p
         s = score_predictions(fp, [items[i].labels for i in test], [types[i] for i in test])
         fold_scores.append(s["overall"])
-        atomic_write_text(done, json.dumps(s, indent=1))
+        atomic_write_text(done, dumps_json(s, indent=1))
     assert all(p is not None for p in preds)
     total = score_predictions([p for p in preds if p is not None], [it.labels for it in items], types)
     result = {
@@ -232,9 +232,5 @@ def cross_validate(
         "folds": fold_scores,
         "config": to_dict(cfg),
     }
-    atomic_write_text(out / "cv.json", json.dumps(result, indent=1, default=_nan_null))
+    atomic_write_text(out / "cv.json", dumps_json(result, indent=1))
     return result
-
-
-def _nan_null(x: Any) -> Any:
-    return None

@@ -30,7 +30,7 @@ from torch import nn
 from waterseg._version import __version__
 from waterseg.config import from_dict, to_dict
 from waterseg.errors import ConfigError, DataError
-from waterseg.io import atomic_write_text
+from waterseg.io import atomic_write_text, dumps_json, truncate_log
 from waterseg.metrics import RoadCounts, road_metrics
 from waterseg.models.checkpoint import load_checkpoint, save_checkpoint
 from waterseg.models.cm import CMModelConfig, CMNet
@@ -387,6 +387,8 @@ def train(
         torch.set_rng_state(ck["rng"])
         start_epoch = int(ck["epoch"]) + 1
         best = float(ck.get("best", -1.0))
+        if rank == 0:  # a kill between an epoch's log line and its checkpoint must not repeat that epoch
+            truncate_log(out / "log.jsonl", int(ck["epoch"]))
     if rank == 0:
         atomic_write_text(out / "train_config.json", json.dumps(to_dict(cfg), indent=2))
     wt2 = torch.tensor(w2d, dtype=torch.float32, device=device)
@@ -448,7 +450,7 @@ def train(
             "val": metrics,
         }
         with log_path.open("a", encoding="utf-8") as fh:
-            fh.write(json.dumps(record) + "\n")
+            fh.write(dumps_json(record) + "\n")
         is_best = score > best
         best = max(best, score)
         ck = {

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -131,11 +132,13 @@ def write_video(
 
     try:
         if path.suffix.lower() == ".gif":
-            import imageio.v3 as iio
+            import imageio.v2 as iio2
 
-            iio.imwrite(
-                tmp, np.stack([load(p) for p in frames]), extension=".gif", duration=1000 / fps, loop=0
-            )
+            # streamed frame by frame: memory stays at one frame, not the whole sequence
+            gif: Any = iio2.get_writer(tmp, format="GIF", mode="I", duration=1000 / fps, loop=0)
+            with gif:
+                for p in frames:
+                    gif.append_data(load(p))
         else:
             writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter.fourcc(*"mp4v"), fps, (w, h))
             if not writer.isOpened():
