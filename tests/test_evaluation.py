@@ -48,9 +48,16 @@ def test_prediction_writers_roundtrip(tmp_path):
     assert (tmp_path / "me" / "seq1" / "0001.png").is_file()
     prob = np.array([[0.0, 0.49, 0.5], [1.0, 0.7, 0.2]])
     path = write_kitti_road_prediction(tmp_path / "road", "um_road_000001", prob)
-    got, p = read_prediction(path)
+    got, p = read_prediction(path, "probability")
     assert path.name == "um_road_000001.png" and np.allclose(p, np.rint(prob * 255) / 255)
     assert got.tolist() == [[O, O, W], [W, W, O]]
+    # a hard KITTI-road map (only 0 and 255) is a probability map too, as the devkit reads it: never
+    # guessed to be class ids from its values
+    hard = write_kitti_road_prediction(tmp_path / "road", "um_road_000002", (lab == W).astype(float))
+    got, p = read_prediction(hard, "probability")
+    assert p is not None and set(np.unique(p)) == {0.0, 1.0} and np.array_equal(got == W, lab == W)
+    with pytest.raises(DataError, match="class id"):
+        read_prediction(path)  # 0-255 values read as ids: refused, not guessed
     bad = tmp_path / "bad.png"
     write_image(bad, np.full((2, 2, 3), 77, np.uint8))
     with pytest.raises(DataError, match="palette"):

@@ -23,7 +23,7 @@ from waterseg._version import __version__
 from waterseg.classes import Label
 from waterseg.data import Dataset, Sample, open_dataset
 from waterseg.data.predictions import read_prediction
-from waterseg.errors import DataError
+from waterseg.errors import ConfigError, DataError
 from waterseg.metrics import (
     DetectionCounts,
     RoadCounts,
@@ -50,6 +50,13 @@ class EvalOptions:
     danger_range: float = 15.0  # metres, as MODS
     min_overlap: float = 0.15
     area_threshold: int = 25
+    #: how grey prediction files are read: "ids", "probability", or "auto": what the run logged
+    #: (--mask-format kitti: probabilities), else probabilities for the KITTI layouts (as the devkit), else ids
+    mask_format: str = "auto"
+
+    def __post_init__(self) -> None:
+        if self.mask_format not in ("auto", "ids", "probability"):
+            raise ConfigError(f"unknown mask format {self.mask_format!r} (auto, ids or probability)")
 
 
 def find_prediction(pred_root: Path, sample: Sample, dataset: str) -> Path | None:
@@ -100,6 +107,14 @@ def read_frame_log(path: Path) -> dict[str, dict[str, Any]]:
         key = str(rec.get("id", rec.get("frame", n - 1)))
         out[key] = rec
     return out
+
+
+def _grey_format(options: EvalOptions, dataset: str, rec: dict[str, Any] | None) -> str:
+    if options.mask_format != "auto":
+        return options.mask_format
+    if rec is not None and rec.get("mask_format"):
+        return "probability" if rec["mask_format"] == "kitti" else "ids"
+    return "probability" if dataset.startswith("kitti") else "ids"
 
 
 def _stem(sample: Sample) -> str:
@@ -176,6 +191,7 @@ def evaluate_dataset(
             progress(sample)
         if sample.labels is None:
             continue
+        rec_log = None
         if run_log:  # a waterseg run: only the frames it logged, at the mask path it logged
             rec_log = log.get(sample.id) or by_stem.get((sample.sequence, _stem(sample)))
             path = pred_root / str(rec_log["mask"]) if rec_log and rec_log.get("mask") else None
@@ -187,7 +203,7 @@ def evaluate_dataset(
             missing.append(sample.id)
             continue
         try:
-            pred, prob = read_prediction(path)
+            pred, prob = read_prediction(path, _grey_format(options, ds.name, rec_log if run_log else None))
             if pred.shape != sample.labels.shape:
                 raise DataError(
                     f"prediction is {pred.shape[1]}x{pred.shape[0]}, ground truth "

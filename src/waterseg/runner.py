@@ -711,6 +711,7 @@ def run_sequence(
                 mask_path = _mask_path(out / mask_dir, ref, mask_format, method)
                 _write_mask(mask_path, result.labels, mask_format, result.water_prob)
                 rec["mask"] = str(mask_path.relative_to(out))
+                rec["mask_format"] = mask_format
                 if overlays:
                     p = out / "overlays" / _rel(ref.sequence, ref.stem, ".jpg")
                     write_image(p, render_result(data.image, result), jpeg_quality=90)

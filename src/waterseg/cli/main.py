@@ -269,6 +269,13 @@ def eval_cmd(
     json_out: Annotated[Path | None, typer.Option("--json", help="Write the metrics as JSON here.")] = None,
     skip_bad: Annotated[bool, typer.Option("--skip-bad", help="Report and skip unreadable frames.")] = False,
     skip_first: Annotated[int, typer.Option("--skip-first", help="Initialisation frames per sequence.")] = 0,
+    mask_format: Annotated[
+        str,
+        typer.Option(
+            "--mask-format",
+            help="Grey predictions are: auto (what the run logged; kitti-road: probabilities), ids or probability.",
+        ),
+    ] = "auto",
     split: Annotated[
         str | None, typer.Option("--split", help="Dataset split (LaRS val/train, KITTI training).")
     ] = None,
@@ -290,7 +297,7 @@ def eval_cmd(
             dataset,
             root,
             predictions,
-            EvalOptions(skip_bad=skip_bad, skip_first=skip_first),
+            EvalOptions(skip_bad=skip_bad, skip_first=skip_first, mask_format=mask_format),
             progress=lambda _s: bar.advance(task),
             **opts,
         )

@@ -20,6 +20,7 @@ from waterseg.io import read_image, write_image
 __all__ = [
     "LARS_COLORS",
     "MODS_COLORS",
+    "GREY_FORMATS",
     "read_prediction",
     "write_kitti_road_prediction",
     "write_lars_prediction",
@@ -81,20 +82,34 @@ def write_kitti_road_prediction(root: str | Path, kitti_name: str, water_prob: n
     return path
 
 
-def read_prediction(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
-    """Labels (H, W) uint8 and, when the file is a probability map, the water probability (H, W) in [0, 1].
+#: how a grey prediction file is read: class ids, or a 0-255 water probability (the KITTI-road devkit's
+#: reading of every grey PNG, including maps that hold only 0 and 255)
+GREY_FORMATS = ("ids", "probability")
 
-    Grey files with values in {0, 1, 2, 255} are class ids; other grey files are 0-255 water probabilities
-    (labels: water where p >= 0.5, obstacle elsewhere); colour files are decoded with whichever known
-    palette (MODS, LaRS, MaSTr) explains all their pixels.
+
+def read_prediction(path: Path, grey: str = "ids") -> tuple[np.ndarray, np.ndarray | None]:
+    """Labels (H, W) uint8 and, for a probability map, the water probability (H, W) in [0, 1].
+
+    A grey file is read as ``grey`` says, never guessed from its values: ``"ids"`` (0 obstacle, 1 water,
+    2 sky, 255 ignore; another value is a DataError) or ``"probability"`` (value / 255; labels water where
+    p >= 0.5, obstacle elsewhere). Colour files are decoded with whichever known palette (MODS, LaRS,
+    MaSTr) explains all their pixels.
     """
+    if grey not in GREY_FORMATS:
+        raise ValueError(f"grey must be one of {GREY_FORMATS}, got {grey!r}")
     img = read_image(path)
     if img.ndim == 2:
-        values = set(np.unique(img).tolist())
-        if values <= {0, 1, 2, 255}:
-            return img.astype(np.uint8), None
-        prob = img.astype(np.float64) / 255.0
-        return np.where(prob >= 0.5, Label.WATER, Label.OBSTACLE).astype(np.uint8), prob
+        if grey == "probability":
+            prob = img.astype(np.float64) / (65535.0 if img.dtype == np.uint16 else 255.0)
+            return np.where(prob >= 0.5, Label.WATER, Label.OBSTACLE).astype(np.uint8), prob
+        bad = set(np.unique(img).tolist()) - {0, 1, 2, 255}
+        if bad:
+            raise DataError(
+                f"grey prediction holds values {sorted(bad)[:5]} that are no class id (0, 1, 2, 255); "
+                "for a water-probability map use --mask-format probability",
+                path,
+            )
+        return img.astype(np.uint8), None
     for colors in PALETTES.values():
         lab = decode_rgb(img, colors.astype(np.int32))
         if not np.any(lab == Label.IGNORE):
