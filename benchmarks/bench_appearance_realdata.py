@@ -10,12 +10,14 @@ No stereo there, so no plane: per image (122 real photos, 512x384, labels obstac
 - oracle selection: every segment whose majority is water is selected: the best any selection rule could
   do with these segments (the proposer's own ceiling).
 Water IoU per image (ignore pixels excluded), mean per type (1 day, 2 adverse weather, 3 night) and
-overall; proposer time per image. Prints a table; writes benchmarks/results/appearance_realdata.json.
+overall; proposer time per image. The learned network's cross-validated rows (from
+benchmarks/results/appearance_cv*.json, written by bench_appearance_cv.py) are printed in the same table. Prints a table; writes benchmarks/results/appearance_realdata.json.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from collections import defaultdict
@@ -25,7 +27,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import write_json
+from _common import RESULTS, write_json
 
 from waterseg.appearance import GraphProposer, GraphProposerConfig
 from waterseg.classes import Label
@@ -93,6 +95,18 @@ def main() -> None:
     for k in methods:
         table[k] = {t: float(np.mean(per_type[t][k])) for t in types}
         print(f"{k:<32} " + " ".join(f"{table[k][t]:>8.3f}" for t in types))
+    # the learned network's grouped 5-fold cross-validation (bench_appearance_cv.py), in the same table
+    learned = {}
+    for name in ("appearance_cv", "appearance_cv_baseline"):
+        cv = RESULTS / f"{name}.json"
+        if cv.is_file():
+            for run, r in json.loads(cv.read_text())["runs"].items():
+                sc = r["scores"]
+                row = {t if t != "overall" else "all": sc[t]["water_iou"] for t in sc}
+                learned[f"learned: {run} (5-fold CV)"] = row
+                print(
+                    f"{'learned: ' + run:<32} " + " ".join(f"{row.get(t, float('nan')):>8.3f}" for t in types)
+                )
     counts = {t: len(per_type[t][methods[0]]) for t in types}
     print("images:", counts, f"proposer median {1000 * np.median(times):.1f} ms per image")
     path = write_json(
@@ -101,6 +115,7 @@ def main() -> None:
             "root": str(args.root),
             "proposer": vars(prop.config),
             "water_iou_mean": table,
+            "learned_cross_validated": learned,
             "images": counts,
             "proposer_median_ms": 1000 * float(np.median(times)),
         },

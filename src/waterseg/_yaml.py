@@ -13,28 +13,60 @@ from typing import Any
 
 import yaml
 
-__all__ = ["MAX_YAML_VALUES", "SAFE_LOADER", "YAMLTooLarge", "expanded_size", "load_bounded"]
+__all__ = [
+    "MAX_YAML_DEPTH",
+    "MAX_YAML_VALUES",
+    "SAFE_LOADER",
+    "YAMLTooLarge",
+    "expanded_size",
+    "load_bounded",
+]
 
 #: the most values (scalars, list items, mapping entries) an expanded document may hold
 MAX_YAML_VALUES = 1_000_000
+#: the deepest nesting a document may have (calibrations and configs nest a few levels)
+MAX_YAML_DEPTH = 64
 
-#: the fastest safe loader PyYAML offers here (libyaml's when installed)
-SAFE_LOADER: type = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+_BASE: type = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+class _StrictSafeLoader(_BASE):  # type: ignore[misc,valid-type]
+    """The safe loader (libyaml's when installed), except that a number written with underscores
+    ("2_2_8.5", which YAML 1.1 reads as 228.5) stays a string, so a reader refuses it by name."""
+
+
+def _number_or_text(kind: str) -> Any:
+    base = yaml.SafeLoader.yaml_constructors[f"tag:yaml.org,2002:{kind}"]
+
+    def construct(loader: Any, node: Any) -> Any:
+        if "_" in str(node.value):
+            return str(node.value)
+        return base(loader, node)
+
+    return construct
+
+
+for _kind in ("int", "float"):
+    _StrictSafeLoader.add_constructor(f"tag:yaml.org,2002:{_kind}", _number_or_text(_kind))
+
+#: the loader every user-given YAML file goes through
+SAFE_LOADER: type = _StrictSafeLoader
 
 
 class YAMLTooLarge(ValueError):
     """The document expands (through aliases) to more values than allowed."""
 
 
-def expanded_size(obj: Any, limit: int = MAX_YAML_VALUES) -> int:
+def expanded_size(obj: Any, limit: int = MAX_YAML_VALUES, max_depth: int = MAX_YAML_DEPTH) -> int:
     """Values of ``obj`` with every shared reference counted each time it appears (an alias expanded),
-    computed over the unique objects only; stops with YAMLTooLarge once past ``limit``."""
+    computed over the unique objects only; YAMLTooLarge once past ``limit`` values or ``max_depth`` levels
+    of nesting (iterative: deep nesting never reaches Python's recursion limit)."""
     memo: dict[int, int] = {}
-    # iterative post-order over the DAG (deep nesting must not hit the recursion limit)
-    stack: list[tuple[Any, bool]] = [(obj, False)]
+    stack: list[tuple[Any, bool, int]] = [(obj, False, 0)]
     on_path: set[int] = set()
+    containers = (dict, list, tuple, set)
     while stack:
-        node, done = stack.pop()
+        node, done, depth = stack.pop()
         key = id(node)
         if isinstance(node, dict):
             children: list[Any] = [*node.keys(), *node.values()]
@@ -46,7 +78,7 @@ def expanded_size(obj: Any, limit: int = MAX_YAML_VALUES) -> int:
             on_path.discard(key)
             total = 1
             for c in children:
-                total += memo.get(id(c), 1) if isinstance(c, dict | list | tuple | set) else 1
+                total += memo.get(id(c), 1) if isinstance(c, containers) else 1
                 if total > limit:
                     raise YAMLTooLarge(f"the document expands to more than {limit} values (nested aliases?)")
             memo[key] = total
@@ -55,10 +87,12 @@ def expanded_size(obj: Any, limit: int = MAX_YAML_VALUES) -> int:
             continue
         if key in on_path:  # a recursive alias: infinite when expanded
             raise YAMLTooLarge("the document refers to itself (a recursive alias)")
+        if depth > max_depth:
+            raise YAMLTooLarge(f"the document is nested deeper than {max_depth} levels")
         on_path.add(key)
-        stack.append((node, True))
+        stack.append((node, True, depth))
         stack.extend(
-            (c, False) for c in children if isinstance(c, dict | list | tuple | set) and id(c) not in memo
+            (c, False, depth + 1) for c in children if isinstance(c, containers) and id(c) not in memo
         )
     return memo.get(id(obj), 1)
 

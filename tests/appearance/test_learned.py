@@ -14,6 +14,7 @@ from waterseg import Label  # noqa: E402
 from waterseg.appearance import LearnedProposer, LearnedProposerConfig, LearnedSegmenter, create_proposer  # noqa: E402
 from waterseg.appearance.prior import horizon_from_labels, prior_map  # noqa: E402
 from waterseg.errors import ConfigError, DataError  # noqa: E402
+from waterseg.io import truncate_log  # noqa: E402
 from waterseg.models.appearance import (  # noqa: E402
     AppearanceNet,
     AppearanceNetConfig,
@@ -29,7 +30,6 @@ from waterseg.train.appearance import (  # noqa: E402
     export_appearance,
     train_appearance,
 )
-from waterseg.io import truncate_log  # noqa: E402
 from waterseg.types import HorizonLine  # noqa: E402
 
 

@@ -24,6 +24,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import cv2
+
 from waterseg.calibration._parse import read_text
 from waterseg.calibration.kitti import (
     KittiObjectCalibration,
@@ -120,11 +122,29 @@ def detect_format(path: str | Path) -> str:
         return "opencv-yaml"
     if keys & {"K", "K1"}:
         return "plain"
+    # nothing matched: name the most likely format and the keys it lacks
+    best = max(_SIGNATURES, key=lambda kv: (len(keys & kv[1]) / len(kv[1]), -len(kv[1])))
+    have = keys & best[1]
+    if have:
+        missing = ", ".join(sorted(best[1] - keys))
+        raise CalibrationError(
+            f"looks like a {best[0]} calibration but lacks {missing}", p, sorted(best[1] - keys)[0]
+        )
     raise CalibrationError(
         "unrecognised calibration format (expected OpenCV YAML, KITTI object/road/raw, ROS CameraInfo "
         "or plain K/R/T text)",
         p,
     )
+
+
+#: (format, the keys that identify it) for naming what an unrecognised file lacks
+_SIGNATURES: tuple[tuple[str, set[str]], ...] = (
+    ("kitti-object", {"P0", "P1", "P2", "P3", "R0_rect", "Tr_velo_to_cam"}),
+    ("kitti-road", {"P0", "P1", "P2", "P3", "R0_rect", "Tr_velo_to_cam", "Tr_cam_to_road"}),
+    ("ros-camera-info", {"camera_matrix", "image_width", "image_height", "distortion_coefficients"}),
+    ("opencv-yaml", {"M1", "M2", "D1", "D2", "R", "T", "imageSize"}),
+    ("kitti-raw-rigid", {"R", "T", "calib_time"}),
+)
 
 
 def load(path: str | Path, format: str | None = None) -> Any:
@@ -135,7 +155,17 @@ def load(path: str | Path, format: str | None = None) -> Any:
         reader = FORMATS[name]
     except KeyError:
         raise CalibrationError(f"unknown format {name!r}; choose one of {sorted(FORMATS)}", p) from None
-    return reader(p)
+    try:
+        return reader(p)
+    except CalibrationError:
+        raise
+    except RecursionError:
+        raise CalibrationError("nested too deeply", p) from None
+    except (ValueError, TypeError, OverflowError, ArithmeticError, KeyError, IndexError, cv2.error) as exc:
+        # any other failure of a malformed file is still a calibration error naming the file
+        raise CalibrationError(
+            f"malformed {name} calibration ({type(exc).__name__}: {str(exc)[:200]})", p
+        ) from None
 
 
 def load_stereo(

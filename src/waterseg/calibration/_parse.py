@@ -102,8 +102,14 @@ def numbers(
     for tok in tokens:
         if isinstance(tok, bool):
             raise CalibrationError(f"{tok!r} is not a number", path, key)
+        if isinstance(tok, str) and "_" in tok:  # float() reads "2_2_8.5" as 228.5: no calibration means that
+            raise CalibrationError(f"{tok[:30]!r} is not a number", path, key)
         try:
             x = float(tok)  # type: ignore[arg-type]
+        except OverflowError:
+            raise CalibrationError(
+                f"{str(tok)[:30]!r}... is too large to be a number here", path, key
+            ) from None
         except (TypeError, ValueError):
             raise CalibrationError(f"{str(tok)[:30]!r} is not a number", path, key) from None
         if not math.isfinite(x):
@@ -125,6 +131,8 @@ def numbers(
 
 def check_rotation(R: np.ndarray, path: str | Path, key: str) -> np.ndarray:
     """Raise CalibrationError unless R (3, 3) is orthonormal with determinant +1."""
+    if np.abs(R).max() > 2.0:  # no rotation entry exceeds 1; also keeps R^T R from overflowing
+        raise CalibrationError("rotation is not orthonormal (an entry exceeds 1)", path, key)
     err = float(np.abs(R.T @ R - np.eye(3)).max())
     if err > ROTATION_TOL:
         raise CalibrationError(f"rotation is not orthonormal (max |R^T R - I| = {err:.2e})", path, key)

@@ -70,17 +70,27 @@ def read_opencv_yaml(path: str | Path) -> dict[str, Any]:
     return {str(k): (_matrix(v, p, str(k)) if isinstance(v, _OpenCVMatrix) else v) for k, v in doc.items()}
 
 
+_MAX_DIM = 64  # no calibration matrix has a side longer than this
+_MAX_IMAGE_SIDE = 100_000  # pixels
+
+
 def _matrix(node: dict[str, Any], path: Path, key: str) -> np.ndarray:
     if "sizes" in node:
         sizes = node["sizes"]
-        if not isinstance(sizes, list) or not all(isinstance(s, int) for s in sizes):
-            raise CalibrationError("'sizes' must be a list of integers", path, key)
+        if (
+            not isinstance(sizes, list)
+            or not sizes
+            or not all(isinstance(s, int) and not isinstance(s, bool) and 0 < s <= _MAX_DIM for s in sizes)
+        ):
+            raise CalibrationError(f"'sizes' must be a list of integers in 1..{_MAX_DIM}", path, key)
         shape = tuple(sizes)
     else:
         rows, cols = node.get("rows"), node.get("cols")
-        if not isinstance(rows, int) or not isinstance(cols, int) or rows < 0 or cols < 0:
-            raise CalibrationError("matrix needs integer 'rows' and 'cols'", path, key)
-        shape = (rows, cols)
+        if not all(
+            isinstance(v, int) and not isinstance(v, bool) and 0 < v <= _MAX_DIM for v in (rows, cols)
+        ):
+            raise CalibrationError(f"matrix needs integer 'rows' and 'cols' in 1..{_MAX_DIM}", path, key)
+        shape = (int(rows), int(cols))  # type: ignore[arg-type]
     if "data" not in node:
         raise CalibrationError("matrix has no 'data'", path, key)
     data = node["data"]
@@ -122,9 +132,17 @@ def _image_size(doc: dict[str, Any], path: Path) -> tuple[int, int]:
         if key in doc:
             value = doc[key]
             arr = value.ravel() if isinstance(value, np.ndarray) else numbers({key: value}, key, path)
-            if arr.size != 2 or np.any(arr <= 0) or np.any(arr != np.round(arr)):
+            if (
+                arr.size != 2
+                or np.any(arr <= 0)
+                or np.any(arr != np.round(arr))
+                or np.any(arr > _MAX_IMAGE_SIDE)
+            ):
                 raise CalibrationError(
-                    f"expected two positive integers (width, height), got {arr.tolist()}", path, key
+                    f"expected two positive integers up to {_MAX_IMAGE_SIDE} (width, height), got "
+                    f"{[float(v) for v in arr.ravel()[:4]]}",
+                    path,
+                    key,
                 )
             return (int(arr[0]), int(arr[1]))
     if "image_width" in doc and "image_height" in doc:
@@ -164,6 +182,8 @@ def read_opencv_stereo(path: str | Path, translation_unit: TranslationUnit = "au
         rect["R2"] = check_rotation(_get(doc, "R2", p, (3, 3)), p, "R2")
         P1 = _get(doc, "P1", p, (3, 4)).copy()
         P2 = _get(doc, "P2", p, (3, 4)).copy()
+        for name, Pm in (("P1", P1), ("P2", P2)):  # a stored rectification is used as it is: check it now
+            check_camera_matrix(Pm[:, :3], p, name)
         Q = _get(doc, "Q", p, (4, 4)).copy()
         P1[:, 3] *= s
         P2[:, 3] *= s

@@ -18,9 +18,9 @@ from waterseg.errors import DataError
 from waterseg.io import read_image, write_image
 
 __all__ = [
+    "GREY_FORMATS",
     "LARS_COLORS",
     "MODS_COLORS",
-    "GREY_FORMATS",
     "read_prediction",
     "write_kitti_road_prediction",
     "write_lars_prediction",

@@ -120,11 +120,29 @@ class AppearanceTrainConfig:
 #: flips / scale crops / colour jitter, no prior, 25 epochs at 384x288); "paper": full resolution on a GPU;
 #: "tiny": seconds, for tests.
 APPEARANCE_PRESETS: dict[str, AppearanceTrainConfig] = {
-    "cpu": AppearanceTrainConfig(model=AppearanceNetConfig(decoder_channels=64)),
+    "cpu": AppearanceTrainConfig(
+        model=AppearanceNetConfig(decoder_channels=64),
+        batch_size=4,
+        encoder_lr_scale=1.0,
+        augment=AppearanceAugment(
+            scale=(0.6, 1.0),
+            roll_deg=3.0,
+            colour=0.6,
+            exposure=0.2,
+            blur=0.15,
+            noise=0.2,
+            jpeg=0.2,
+            glare=0.1,
+            fog=0.1,
+            rain=0.05,
+            night=0.1,
+        ),
+    ),
     "baseline": AppearanceTrainConfig(
         model=AppearanceNetConfig(decoder_channels=64, prior=False),
         loss="ce",
         balance=False,
+        encoder_lr_scale=1.0,
         augment=AppearanceAugment(plain=True),
         prior_dropout=1.0,
     ),
@@ -133,6 +151,7 @@ APPEARANCE_PRESETS: dict[str, AppearanceTrainConfig] = {
         size=(512, 384),
         epochs=100,
         batch_size=12,
+        encoder_lr_scale=1.0,
         sim_frames=1000,
     ),
     "tiny": AppearanceTrainConfig(
