@@ -30,7 +30,7 @@ MAX_YAML_DEPTH = 64
 _BASE: type = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
 
-class _StrictSafeLoader(_BASE):  # type: ignore[misc,valid-type]
+class _StrictSafeLoader(_BASE):
     """The safe loader (libyaml's when installed), except that a number written with underscores
     ("2_2_8.5", which YAML 1.1 reads as 228.5) stays a string, so a reader refuses it by name."""
 
