@@ -308,6 +308,13 @@ def run_stereo(
     def step(seg: Any, data: FrameData, id: str) -> FrameResult:
         if data.right is None:
             raise DataError(f"frame {id} has no right image")
+        want = tuple(seg.calibration.image_size)
+        got = (data.image.shape[1], data.image.shape[0])
+        if want != got:  # a set-up error: every frame would fail alike
+            raise ConfigError(
+                f"the calibration is for {want[0]}x{want[1]} images but frame {id} is {got[0]}x{got[1]}; "
+                "pass the calibration of this camera (--calib)"
+            )
         return seg.step(data.image, data.right, data.imu, id)
 
     return run_sequence(frames, make, step, out, cfg, layout, Path(input), **options)
@@ -701,6 +708,8 @@ def run_sequence(
                 t0 = time.perf_counter()
                 try:
                     result = step(seg, data, ref.id)
+                except ConfigError:
+                    raise  # a set-up error (a calibration that does not fit the images): end the run
                 except (WatersegError, ValueError) as exc:
                     result = FrameResult.failed(
                         data.image.shape[:2], "failed", f"{type(exc).__name__}: {exc}", ref.index, ref.id

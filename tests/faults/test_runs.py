@@ -192,3 +192,37 @@ def test_gif_is_streamed_not_stacked(tmp_path, monkeypatch):
     import imageio.v3 as iio
 
     assert iio.imread(tmp_path / "v.gif", index=None).shape[0] == 6
+
+
+def test_dead_stereo_camera_is_camera_degraded_with_no_water():
+    from tests.stereo.test_pipeline import _config, _frames
+    from waterseg import StereoWaterSegmenter
+
+    sim_cfg, frames = _frames(n=2, size=(160, 120))
+    seg = StereoWaterSegmenter(frames[0].calibration, _config(sim_cfg))
+    assert seg.step(frames[0].left, frames[0].right).status != "camera_degraded"
+    for img, why in ((np.zeros_like(frames[0].left), "black"), (np.full_like(frames[0].left, 255), "white")):
+        r = seg.step(img, img)
+        assert r.status == "camera_degraded" and r.stages["camera"] == why
+        assert r.water_prob.max() == 0 and not r.water.any()
+    seg.reset()
+    statuses = [seg.step(frames[1].left, frames[1].right).status for _ in range(4)]  # a frozen feed
+    assert statuses[0] != "camera_degraded" and statuses[-1] == "camera_degraded"
+
+
+def test_stereo_calibration_that_does_not_fit_is_a_set_up_error(tmp_path, capsys):
+    from tests.test_runner import _simulate
+
+    src = tmp_path / "seq"
+    _simulate(src, n=3, size=(160, 120))
+    other = tmp_path / "other"
+    _simulate(other, n=1, size=(320, 240))
+    rc = main(
+        [
+            "run", "stereo", "--input", str(src), "--out", str(tmp_path / "out"),
+            "--calib", str(other / "calibration" / "stereo.yaml"), "--video", "none",
+        ]
+    )  # fmt: skip
+    err = capsys.readouterr().err
+    assert rc == 2 and "320x240" in err and "160x120" in err and "Traceback" not in err
+    assert not (tmp_path / "out" / "frames.jsonl").exists()  # found before the first frame: no run left

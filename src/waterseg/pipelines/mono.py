@@ -20,6 +20,7 @@ import numpy as np
 from waterseg.appearance.prior import horizon_from_labels
 from waterseg.classes import Label
 from waterseg.fusion.outputs import connected_obstacles, water_edge
+from waterseg.pipelines.health import camera_health
 from waterseg.results import FrameResult
 from waterseg.types import HorizonLine
 
@@ -43,21 +44,6 @@ class MonoPipelineConfig:
     flat_std: float = 2.0
     frozen_frames: int = 3
     use_prior: bool = True
-
-
-def camera_health(
-    image: np.ndarray, dark: float = 8.0, bright: float = 247.0, flat: float = 2.0
-) -> str | None:
-    """Why an image cannot be trusted ("black", "white", "flat") or None."""
-    small = cv2.resize(image, (64, 48), interpolation=cv2.INTER_AREA).astype(np.float32)
-    m, s = float(small.mean()), float(small.std())
-    if m < dark and s < 4 * flat:
-        return "black"
-    if m > bright and s < 4 * flat:
-        return "white"
-    if s < flat:
-        return "flat"
-    return None
 
 
 class MonoWaterSegmenter:

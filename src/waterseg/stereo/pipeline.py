@@ -40,6 +40,7 @@ from waterseg.geometry.stereo import (
     rectification_maps,
     rectify_pair,
 )
+from waterseg.pipelines.health import FrozenDetector, camera_health
 from waterseg.results import FrameResult
 from waterseg.stereo.rwps import RWPS, RWPSConfig, RWPSStatus, create_rwps_config
 from waterseg.types import Attitude, Plane, StereoCalibration
@@ -159,12 +160,14 @@ class StereoWaterSegmenter:
         self._matcher: Any = None
         self._matcher_width = -1
         self._temporal = TemporalFilter(cfg.fusion.temporal_frames)
+        self._frozen = FrozenDetector()
         self._index = 0
 
     def reset(self) -> None:
         """Forget all temporal state (call at every new sequence)."""
         self.rwps.reset()
         self._temporal.reset()
+        self._frozen.reset()
         self._index = 0
 
     # -- steps -------------------------------------------------------------------------------------
@@ -180,6 +183,20 @@ class StereoWaterSegmenter:
         if (left.shape[1], left.shape[0]) != tuple(want):
             raise ValueError(
                 f"images are {left.shape[1]}x{left.shape[0]} but the calibration is for {want[0]}x{want[1]}"
+            )
+        why = camera_health(left)
+        if why is None and self._frozen.update(left):
+            why = "frozen"
+        if why is not None:  # a dead camera: no confident water (everything obstacle, probability 0)
+            self._index += 1
+            return FrameResult(
+                np.zeros(left.shape[:2], np.uint8),
+                np.zeros(left.shape[:2], np.float32),
+                status="camera_degraded",
+                stages={"camera": why},
+                error=f"camera image is {why}",
+                index=self._index - 1,
+                id=id,
             )
         timings: dict[str, float] = {}
         t = time.perf_counter()
