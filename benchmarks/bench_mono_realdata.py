@@ -10,7 +10,7 @@
   obstacle recall and the water-edge error (px), with and without the prior from the labels' horizon.
 - wasr-t-sequence (85 consecutive USV frames, no labels): temporal flicker (share of pixels whose label
   changes between consecutive frames) with and without the temporal smoothing, and frames per second.
-Overlays of each set are written to --out for a person to look at. Prints a table; writes
+Overlays of each set are written to --out (git-ignored: pictures of the real data stay out of the repository) for a person to look at. Prints a table; writes
 benchmarks/results/mono_realdata.json.
 """
 

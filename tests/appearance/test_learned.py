@@ -230,3 +230,27 @@ def test_export_keeps_config_and_is_half(tmp_path):
     meta = json.loads(ck["meta"])
     assert meta["data"] == ["synthetic"] and meta["classes"] == ["obstacle", "water", "sky"]
     assert LearnedSegmenter(tmp_path / "e.pt", size=(96, 64)).predict(items[0].image).shape == (64, 96, 3)
+
+
+@pytest.mark.realdata
+@pytest.mark.slow
+def test_shipped_weights_segment_independent_real_photos():
+    """The weights waterseg ships, on MaSTr1325 frames (another source than the training photos): water
+    IoU well above the graph proposer's 0.87-0.91 ceiling on oasis-dev."""
+    from tests.conftest import realdata_path
+    from waterseg.data.core import MASTR_RGB, decode_rgb
+    from waterseg.io import read_image
+
+    root = realdata_path("mastr1325-samples")
+    seg = LearnedSegmenter()  # the shipped file, no download
+    assert seg.path.name == "appearance-lite0-fpn.pt" and seg.uses_prior
+    assert seg.path.stat().st_size < 10 * 2**20
+    for img_path in sorted(root.glob("Base_*.jpg")):
+        gt = decode_rgb(
+            read_image(root / img_path.name.replace("Base_", "Mask_").replace(".jpg", ".png")), MASTR_RGB
+        )
+        pred = seg.predict(read_image(img_path)).argmax(-1)
+        v = gt != Label.IGNORE
+        inter = np.count_nonzero((pred == Label.WATER) & (gt == Label.WATER) & v)
+        union = np.count_nonzero(((pred == Label.WATER) | (gt == Label.WATER)) & v)
+        assert inter / union > 0.95, img_path.name

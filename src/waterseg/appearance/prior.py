@@ -12,7 +12,7 @@ import numpy as np
 from waterseg.classes import Label
 from waterseg.types import HorizonLine
 
-__all__ = ["fit_horizon_line", "horizon_from_labels", "prior_map", "water_top"]
+__all__ = ["fit_horizon_line", "horizon_from_labels", "prior_map", "shore_line_from_labels", "water_top"]
 
 
 def prior_map(horizon: HorizonLine | None, shape: tuple[int, int]) -> np.ndarray:
@@ -74,7 +74,8 @@ def fit_horizon_line(
 def horizon_from_labels(labels: np.ndarray, *, sky_only: bool = True) -> HorizonLine | None:
     """The horizon a label map implies: a robust line through the columns where water meets sky directly
     (``sky_only``; the sea horizon), or through the top of the water in every column. None when too few
-    columns show it (a shore hides it)."""
+    columns show it (a shore hides it), or when the line is not a horizon: more than 1 % of the water lies
+    more than 3 px above it."""
     lab = np.asarray(labels)
     h, w = lab.shape
     u, v = water_top(lab)
@@ -82,4 +83,26 @@ def horizon_from_labels(labels: np.ndarray, *, sky_only: bool = True) -> Horizon
         above = np.clip(v.astype(int) - 1, 0, h - 1)
         sky = lab[above, u.astype(int)] == Label.SKY
         u, v = u[sky], v[sky]
-    return fit_horizon_line(u, v, w, min_points=max(10, w // 20))
+    line = fit_horizon_line(u, v, w, min_points=max(10, w // 20))
+    if line is None:
+        return None
+    water = lab == Label.WATER
+    if water.any():
+        vv, uu = np.nonzero(water)
+        if np.mean(line.signed_distance(uu + 0.5, vv + 0.5) < -3.0) > 0.01:
+            return None
+    return line
+
+
+def shore_line_from_labels(labels: np.ndarray, max_residual_px: float = 3.0) -> HorizonLine | None:
+    """Where shore hides the sea horizon: a robust line along the top of the water in every column, kept
+    only when the water's edge is that straight (median residual at most ``max_residual_px``): a far,
+    level shore, just below the true horizon."""
+    lab = np.asarray(labels)
+    w = lab.shape[1]
+    u, v = water_top(lab)
+    line = fit_horizon_line(u, v, w, min_points=max(10, w // 4))
+    if line is None:
+        return None
+    r = np.abs(np.asarray(line.v_at(u)) - v)
+    return line if float(np.median(r)) <= max_residual_px else None

@@ -3,8 +3,8 @@
 Per frame: a camera-health check (all-black, all-white, flat or frozen frames get ``camera_degraded`` and
 no confident water), the network's class probabilities (with the IMU horizon as its prior when one is
 given), temporal smoothing of the probabilities (an exponential average, reset at a cut or a new
-sequence), labels, the horizon (the IMU's when given; else a robust line fit to where water meets sky;
-the stage says ``hidden`` where shore hides it), obstacles as connected non-water regions below the
+sequence), labels, the horizon (the IMU's when given; else a robust line fit to where water meets sky,
+else to a straight far shore line; the stage says which, or ``hidden`` when neither holds), obstacles as connected non-water regions below the
 horizon with their contact point on the water edge, and the water edge per column.
 """
 
@@ -17,7 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from waterseg.appearance.prior import horizon_from_labels
+from waterseg.appearance.prior import horizon_from_labels, shore_line_from_labels
 from waterseg.classes import Label
 from waterseg.fusion.outputs import connected_obstacles, water_edge
 from waterseg.pipelines.health import camera_health
@@ -44,6 +44,8 @@ class MonoPipelineConfig:
     flat_std: float = 2.0
     frozen_frames: int = 3
     use_prior: bool = True
+    min_water_blob: float = 0.001  # water blobs smaller than this share of the image, off the bottom edge,
+    # take their next most likely class (speckles on hulls and along ridges)
 
 
 class MonoWaterSegmenter:
@@ -107,13 +109,16 @@ class MonoWaterSegmenter:
             prob = a * prob + (1 - a) * self._prob
             stages["temporal"] = "smoothed"
         self._prob = prob
-        labels = prob.argmax(axis=2).astype(np.uint8)
+        labels = _clean_labels(prob, cfg.min_water_blob)
         if imu_horizon is not None:
             horizon: HorizonLine | None = imu_horizon
             stages["horizon"] = "imu"
         else:
             horizon = horizon_from_labels(labels)
-            stages["horizon"] = "water_sky_boundary" if horizon is not None else "hidden"
+            stages["horizon"] = "water_sky_boundary"
+            if horizon is None:  # shore hides the sea horizon: a straight, far shore line is close to it
+                horizon = shore_line_from_labels(labels)
+                stages["horizon"] = "shore_line" if horizon is not None else "hidden"
         below = np.ones((h, w), bool)
         if horizon is not None:
             vv, uu = np.mgrid[0:h, 0:w]
@@ -122,7 +127,9 @@ class MonoWaterSegmenter:
         obstacles = connected_obstacles(
             (labels == Label.OBSTACLE) & below, cfg.min_obstacle_area, water=water
         )
-        edge = water_edge(water)
+        # the edge of the water body: thin threads (anti-aliased ridges read as water) do not carry it
+        body = cv2.morphologyEx(water.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) > 0
+        edge = water_edge(body & below)
         res = FrameResult(
             labels,
             np.ascontiguousarray(prob[..., Label.WATER], np.float32),
@@ -136,6 +143,29 @@ class MonoWaterSegmenter:
         res.timings["network"] = t_net
         res.timings["post"] = time.perf_counter() - t0 - t_net
         return res
+
+
+def _clean_labels(prob: np.ndarray, min_share: float) -> np.ndarray:
+    """argmax labels, with small water blobs that do not reach the bottom of the image given their next most
+    likely class."""
+    labels = prob.argmax(axis=2).astype(np.uint8)
+    if min_share <= 0:
+        return labels
+    water = (labels == Label.WATER).astype(np.uint8)
+    n, comp, stats, _ = cv2.connectedComponentsWithStats(water, connectivity=4)
+    if n <= 1:
+        return labels
+    h, w = labels.shape
+    bottom = np.zeros(n, bool)
+    bottom[np.unique(comp[-1])] = True
+    small = (stats[:, cv2.CC_STAT_AREA] < min_share * h * w) & ~bottom
+    small[0] = False
+    if small.any():
+        drop = small[comp]
+        other = prob.copy()
+        other[..., Label.WATER] = -1.0
+        labels[drop] = other[drop].argmax(axis=1).astype(np.uint8)
+    return labels
 
 
 def imu_horizon_from_mask(path: str | Path) -> HorizonLine | None:

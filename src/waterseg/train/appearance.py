@@ -20,7 +20,6 @@ import dataclasses
 import json
 import math
 import os
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,6 +39,7 @@ from waterseg.errors import ConfigError, DataError
 from waterseg.io import atomic_write_text, dumps_json, truncate_log
 from waterseg.models.appearance import AppearanceNet, AppearanceNetConfig, load_imagenet_encoder
 from waterseg.models.checkpoint import load_checkpoint, save_checkpoint
+from waterseg.train._epoch import train_epoch
 from waterseg.types import HorizonLine
 
 __all__ = [
@@ -633,24 +633,14 @@ def train_appearance(
             frames, batch_size=cfg.batch_size, sampler=sampler, collate_fn=_collate, num_workers=cfg.workers
         )
         model.train()
-        t0 = time.perf_counter()
-        sums: dict[str, float] = {}
-        seen = 0
-        for it, batch in enumerate(loader):
-            b = {k: v.to(device) for k, v in batch.items()}
+
+        def loss_fn(b: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
             logits = model({"image": b["image"], "prior": b["prior"]})["logits"]
-            loss, terms = appearance_loss(logits, b["target"], cfg, weights)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            sched.step()
-            n = int(b["image"].shape[0])
-            seen += n
-            for k, v in {"loss": float(loss.detach()), **terms}.items():
-                sums[k] = sums.get(k, 0.0) + v * n
-            if progress is not None and rank == 0:
-                progress("train", it + 1, len(loader), {"epoch": epoch, "loss": float(loss.detach())})
-        train_s = time.perf_counter() - t0
+            return appearance_loss(logits, b["target"], cfg, weights)
+
+        means, seen, train_s = train_epoch(
+            loader, loss_fn, opt, sched, device, epoch=epoch, progress=progress, rank=rank
+        )
         if world > 1:
             dist.barrier()
         if rank != 0:
@@ -669,7 +659,7 @@ def train_appearance(
         record = {
             "epoch": epoch,
             "lr": float(sched.get_last_lr()[-1]),
-            "train": {k: v / max(seen, 1) for k, v in sums.items()},
+            "train": means,
             "train_frames_per_s": seen * world / max(train_s, 1e-9),
             "val": val,
         }

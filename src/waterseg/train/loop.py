@@ -16,7 +16,6 @@ import dataclasses
 import json
 import math
 import os
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,6 +33,7 @@ from waterseg.io import atomic_write_text, dumps_json, truncate_log
 from waterseg.metrics import RoadCounts, road_metrics
 from waterseg.models.checkpoint import load_checkpoint, save_checkpoint
 from waterseg.models.cm import CMModelConfig, CMNet
+from waterseg.train._epoch import train_epoch
 from waterseg.train.data import AugmentConfig, CMFrames
 
 __all__ = [
@@ -417,24 +417,13 @@ def train(
             drop_last=False,
         )
         model.train()
-        t0 = time.perf_counter()
-        sums: dict[str, float] = {}
-        seen = 0
-        for it, batch in enumerate(loader):
-            b = {k: v.to(device) for k, v in batch.items()}
-            outp = model(b)
-            loss, terms = cm_loss(outp, b, cfg, model, wt2, wt3)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            sched.step()
-            n = int(batch["image"].shape[0])
-            seen += n
-            for k, v in {"loss": float(loss.detach()), **terms}.items():
-                sums[k] = sums.get(k, 0.0) + v * n
-            if progress is not None and rank == 0:
-                progress("train", it + 1, len(loader), {"epoch": epoch, "loss": float(loss.detach())})
-        train_s = time.perf_counter() - t0
+
+        def loss_fn(b: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
+            return cm_loss(model(b), b, cfg, model, wt2, wt3)
+
+        means, seen, train_s = train_epoch(
+            loader, loss_fn, opt, sched, device, epoch=epoch, progress=progress, rank=rank
+        )
         if world > 1:
             dist.barrier()
         if rank != 0:
@@ -445,7 +434,7 @@ def train(
         record = {
             "epoch": epoch,
             "lr": float(sched.get_last_lr()[0]),
-            "train": {k: v / max(seen, 1) for k, v in sums.items()},
+            "train": means,
             "train_frames_per_s": seen * world / max(train_s, 1e-9),
             "val": metrics,
         }
