@@ -120,12 +120,13 @@ def obstacles_on_water(labels: np.ndarray, min_area: int = 30) -> list[Obstacle]
     the water, each with its contact point. A binary (water / not water) network has no sky class, so the
     horizon here is a robust line along the top of the water; regions wholly above it (sky, far shore) are
     not obstacles."""
-    from waterseg.appearance.prior import horizon_from_labels
+    from waterseg.appearance.prior import fit_horizon_line, water_top
 
     h, w = labels.shape
     water = labels == Label.WATER
     below = np.ones((h, w), bool)
-    top = horizon_from_labels(labels, sky_only=False)
+    u, v = water_top(labels)
+    top = fit_horizon_line(u, v, w, min_points=max(10, w // 20))
     if top is not None:
         vv, uu = np.mgrid[0:h, 0:w]
         below = top.signed_distance(uu + 0.5, vv + 0.5) > 0.0

@@ -1,0 +1,90 @@
+"""The appearance network's tables for docs/benchmarks.md, as markdown, from the results the other scripts
+wrote (nothing is recomputed):
+
+    python benchmarks/appearance_report.py
+
+- benchmarks/results/appearance_cv.json, appearance_cv_baseline.json (bench_appearance_cv.py): the grouped
+  5-fold cross-validation per type, with the folds each run finished;
+- benchmarks/results/appearance_realdata.json (bench_appearance_realdata.py): the graph proposer's rows;
+- benchmarks/results/appearance_speed.json (bench_appearance_speed.py): CPU speed and peak memory.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _common import RESULTS
+
+TYPES = (("type1", "day"), ("type2", "adverse"), ("type3", "night"), ("overall", "all"))
+
+
+def _f(x: object, d: int = 3) -> str:
+    return "-" if x is None else f"{x:.{d}f}"  # type: ignore[str-format]
+
+
+def _partial(work: Path) -> dict:
+    """Scores over the finished folds: per-image means weighted by each fold's frames (exact for water IoU,
+    obstacle recall and the edge error up to pooling; mIoU is the frame-weighted mean of the folds')."""
+    done = [json.loads(p.read_text()) for p in sorted(work.glob("fold-*/done.json"))]
+    scores: dict[str, dict[str, float | None]] = {}
+    for t, _ in TYPES:
+        rows = [d[t] for d in done if t in d]
+        n = sum(r["frames"] for r in rows)
+        scores[t] = {
+            k: (sum(r[k] * r["frames"] for r in rows if r.get(k) is not None) / n if n else None)
+            for k in ("water_iou", "miou", "obstacle_recall", "water_edge_px")
+        }
+    return {"scores": scores, "folds": [d["overall"] for d in done]}
+
+
+def main() -> None:
+    runs: dict[str, dict] = {}
+    for name in ("appearance_cv", "appearance_cv_baseline"):
+        p = RESULTS / f"{name}.json"
+        if p.is_file():
+            runs.update(json.loads(p.read_text())["runs"])
+    for work in sorted((RESULTS / "appearance_cv").glob("*/folds.json")):
+        run = work.parent.name
+        if run not in runs:  # an unfinished cross-validation: the folds it finished, frame-weighted
+            runs[f"{run} (unfinished)"] = _partial(work.parent)
+    print(
+        "| method | folds | water IoU day | adverse | night | all | mIoU all | obstacle recall | water edge px (day / adv / night) |"
+    )
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for run, r in runs.items():
+        s = r["scores"]
+        folds = len(r.get("folds", [])) or r.get("k", "-")
+        edge = " / ".join(_f(s.get(t, {}).get("water_edge_px"), 1) for t, _ in TYPES[:3])
+        print(
+            f"| learned: {run} | {folds} | "
+            + " | ".join(_f(s.get(t, {}).get("water_iou")) for t, _ in TYPES)
+            + f" | {_f(s['overall'].get('miou'))} | {_f(s['overall'].get('obstacle_recall'))} | {edge} |"
+        )
+    g = RESULTS / "appearance_realdata.json"
+    if g.is_file():
+        table = json.loads(g.read_text())["water_iou_mean"]
+        for k, row in table.items():
+            print(
+                f"| graph proposer: {k} | - | "
+                + " | ".join(_f(row.get(t if t != "overall" else "all")) for t, _ in TYPES)
+                + " | - | - | - |"
+            )
+    sp = RESULTS / "appearance_speed.json"
+    if sp.is_file():
+        d = json.loads(sp.read_text())
+        print(
+            f"\n| method ({d['size'][0]}x{d['size'][1]}, {d['threads']} threads) | mean ms | median ms | p90 ms | peak RSS MB |"
+        )
+        print("|---|---:|---:|---:|---:|")
+        for m, r in d["methods"].items():
+            print(
+                f"| {m} | {r['mean_ms']:.1f} | {r['median_ms']:.1f} | {r['p90_ms']:.1f} | {r['peak_rss_mb']:.0f} |"
+            )
+
+
+if __name__ == "__main__":
+    main()
