@@ -63,7 +63,9 @@ def run_preset(preset: str, frames: int, size: tuple[int, int], seed: int, pipel
     pipe = create_pipeline_config(pipeline, rwps={"nominal_height": cfg.camera.height_above_water})
     out = work / preset / "pred"
     t0 = time.perf_counter()
-    summary = run_stereo(root, out, pipe, variants=True, overlays=False, bev=False, video="none")
+    summary = run_stereo(
+        root, out, pipe, variants=True, overlays=False, bev=False, video="none", overwrite=True
+    )
     t_run = time.perf_counter() - t0
     seq = next((root / "video_data").iterdir()).name
     res: dict = {

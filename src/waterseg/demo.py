@@ -151,7 +151,9 @@ def run_demo(
         if progress:
             progress("segmenting", done[0], frames)
 
-    summary = run_stereo(data, run_dir, pipe_cfg, variants=True, video="mp4", progress=run_step)
+    summary = run_stereo(
+        data, run_dir, pipe_cfg, variants=True, video="mp4", progress=run_step, overwrite=True
+    )
     if progress:
         progress("scoring", frames, frames)
     evaluation = evaluate("sim", data, run_dir)
@@ -260,7 +262,7 @@ def _lidar_part(out: Path, seed: int, frames: int = 6) -> dict[str, Any]:
     data = out / "data" / "lidar-fog"
     write_sequence(data, cfg, "kitti", generate(cfg))
     run_dir = out / "run-lidar"
-    summary = run_lidar(data, run_dir, SHIPPED_CM, video="none")
+    summary = run_lidar(data, run_dir, SHIPPED_CM, video="none", overwrite=True)
     ev = evaluate("kitti-object", data, run_dir)["metrics"]
     over = sorted((run_dir / "overlays").rglob("*.jpg"))
     res: dict[str, Any] = {
