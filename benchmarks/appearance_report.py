@@ -26,10 +26,14 @@ def _f(x: object, d: int = 3) -> str:
     return "-" if x is None else f"{x:.{d}f}"  # type: ignore[str-format]
 
 
-def _partial(work: Path) -> dict:
+def _partial(work: Path, only: set[str] | None = None) -> dict:
     """Scores over the finished folds: per-image means weighted by each fold's frames (exact for water IoU,
     obstacle recall and the edge error up to pooling; mIoU is the frame-weighted mean of the folds')."""
-    done = [json.loads(p.read_text()) for p in sorted(work.glob("fold-*/done.json"))]
+    done = [
+        json.loads(p.read_text())
+        for p in sorted(work.glob("fold-*/done.json"))
+        if only is None or p.parent.name in only
+    ]
     scores: dict[str, dict[str, float | None]] = {}
     for t, _ in TYPES:
         rows = [d[t] for d in done if t in d]
@@ -47,10 +51,14 @@ def main() -> None:
         p = RESULTS / f"{name}.json"
         if p.is_file():
             runs.update(json.loads(p.read_text())["runs"])
-    for work in sorted((RESULTS / "appearance_cv").glob("*/folds.json")):
-        run = work.parent.name
+    works = {w.parent.name: w.parent for w in sorted((RESULTS / "appearance_cv").glob("*/folds.json"))}
+    for run, work in works.items():
         if run not in runs:  # an unfinished cross-validation: the folds it finished, frame-weighted
-            runs[f"{run} (unfinished)"] = _partial(work.parent)
+            finished = {p.parent.name for p in work.glob("fold-*/done.json")}
+            runs[f"{run} ({len(finished)} of 5 folds)"] = _partial(work)
+            for other, owork in works.items():  # the others on the same folds, for a paired comparison
+                if other != run:
+                    runs[f"{other} (the same {len(finished)} folds)"] = _partial(owork, finished)
     print(
         "| method | folds | water IoU day | adverse | night | all | mIoU all | obstacle recall | water edge px (day / adv / night) |"
     )

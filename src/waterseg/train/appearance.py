@@ -86,7 +86,7 @@ class AppearanceTrainConfig:
     epochs: int = 25
     batch_size: int = 8
     lr: float = 2e-3
-    encoder_lr_scale: float = 0.3
+    encoder_lr_scale: float = 1.0
     weight_decay: float = 1e-4
     warmup_epochs: float = 1.0
     loss: str = "ce+focal"  # ce, ce+focal
