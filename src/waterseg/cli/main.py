@@ -404,6 +404,15 @@ OverwriteOpt = Annotated[
 ]
 MaxFramesOpt = Annotated[int | None, typer.Option("--max-frames", min=1, help="Stop after this many frames.")]
 
+# options shared by the training commands (`train cm`, `train appearance`)
+SeedOpt = Annotated[int | None, typer.Option("--seed", help="Random seed.")]
+TrainDeviceOpt = Annotated[str, typer.Option("--device", help="auto, cpu or cuda.")]
+WorkersOpt = Annotated[int, typer.Option("--workers", min=0, help="DataLoader workers.")]
+TrainResumeOpt = Annotated[bool, typer.Option("--resume", help="Continue from OUT/last.pt.")]
+HalfOpt = Annotated[
+    bool, typer.Option("--half", help="Store the exported weights as float16 (half the file size).")
+]
+
 # options shared by `train cm` and `ablate`
 CMDataOpt = Annotated[
     Path, typer.Option("--data", help="Folder with train/ and val/ (kitti layout with LiDAR labels).")
@@ -639,16 +648,14 @@ def train_cm_cmd(
         int | None, typer.Option("--batch-size", min=1, help="Override the batch size.")
     ] = None,
     lr: Annotated[float | None, typer.Option("--lr", help="Override the learning rate.")] = None,
-    seed: Annotated[int | None, typer.Option("--seed", help="Random seed.")] = None,
-    device: Annotated[str, typer.Option("--device", help="auto, cpu or cuda.")] = "auto",
-    workers: Annotated[int, typer.Option("--workers", min=0, help="DataLoader workers.")] = 0,
-    resume: Annotated[bool, typer.Option("--resume", help="Continue from OUT/last.pt.")] = False,
+    seed: SeedOpt = None,
+    device: TrainDeviceOpt = "auto",
+    workers: WorkersOpt = 0,
+    resume: TrainResumeOpt = False,
     export: Annotated[
         Path | None, typer.Option("--export", help="Also write the best model, weights only, here.")
     ] = None,
-    half: Annotated[
-        bool, typer.Option("--half", help="Store the exported weights as float16 (half the file size).")
-    ] = False,
+    half: HalfOpt = False,
     sets: SetOpt = None,
 ) -> None:
     """Train a CM network (or its image-only twin). Under torchrun it trains distributed (gloo / nccl)."""
@@ -714,14 +721,14 @@ def train_appearance_cmd(
     sim_frames: Annotated[
         int | None, typer.Option("--sim-frames", min=0, help="Simulator frames rendered and mixed in.")
     ] = None,
-    seed: Annotated[int | None, typer.Option("--seed", help="Random seed.")] = None,
-    device: Annotated[str, typer.Option("--device", help="auto, cpu or cuda.")] = "auto",
-    workers: Annotated[int, typer.Option("--workers", min=0, help="DataLoader workers.")] = 0,
-    resume: Annotated[bool, typer.Option("--resume", help="Continue from OUT/last.pt.")] = False,
+    seed: SeedOpt = None,
+    device: TrainDeviceOpt = "auto",
+    workers: WorkersOpt = 0,
+    resume: TrainResumeOpt = False,
     export: Annotated[
         Path | None, typer.Option("--export", help="Also write the final model, weights only, here.")
     ] = None,
-    half: Annotated[bool, typer.Option("--half", help="Store the exported weights as float16.")] = False,
+    half: HalfOpt = False,
     sets: SetOpt = None,
 ) -> None:
     """Train the obstacle / water / sky network on real photos (+ simulator frames) from the ImageNet start."""
@@ -788,7 +795,7 @@ def ablate(
     ),
     preset: Annotated[str, typer.Option("--preset", help="Training preset of every row.")] = "cpu-small",
     epochs: EpochsOpt = None,
-    device: Annotated[str, typer.Option("--device", help="auto, cpu or cuda.")] = "auto",
+    device: TrainDeviceOpt = "auto",
     seeds: Annotated[
         str | None,
         typer.Option("--seeds", help="Train every row once per seed (0,1,2) and report mean ± std."),

@@ -141,18 +141,11 @@ def imagenet_lite0_path() -> Path:
 
 
 def _tensors(path: Path) -> list[torch.Tensor]:
-    if not path.is_file():
-        raise DataError("encoder weights not found", path)
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:
-        raise DataError(
-            f"not a plain tensor file (or an unsafe one): {type(exc).__name__}: {exc}", path
-        ) from None
-    if isinstance(state, dict) and "state_dict" in state and isinstance(state["state_dict"], dict):
+    from waterseg.models.checkpoint import load_checkpoint
+
+    state: Any = load_checkpoint(path)  # plain tensors only (weights_only=True); DataError names the file
+    if "state_dict" in state and isinstance(state["state_dict"], dict):
         state = state["state_dict"]
-    if not isinstance(state, dict):
-        raise DataError("expected a state dict of tensors", path)
     return [
         v for k, v in state.items() if isinstance(v, torch.Tensor) and not k.endswith("num_batches_tracked")
     ]
