@@ -351,6 +351,27 @@ def _progress_bar(description: str, total: int | None) -> Any:
     )
 
 
+def _epoch_progress(
+    bar: Any, epochs: int, epoch_line: Callable[[int, int, dict[str, float]], str] | None
+) -> Callable[[str, int, int, dict[str, float]], None]:
+    """A training loop's progress callback on ``bar``: batches advance the bar (epoch and loss as its
+    status); at each epoch's end ``epoch_line`` (when given) prints one line."""
+    task = bar.add_task("", total=None, status="")
+
+    def prog(stage: str, i: int, n: int, info: dict[str, float]) -> None:
+        if stage == "train":
+            bar.update(
+                task,
+                completed=i,
+                total=n,
+                status=f"epoch {int(info['epoch']) + 1}/{epochs} loss {info['loss']:.3f}",
+            )
+        elif epoch_line is not None:
+            bar.console.print(f"epoch {i}/{n}: {epoch_line(i, n, info)}")
+
+    return prog
+
+
 def _run_with_progress(
     title: str,
     fn: Callable[..., dict[str, Any]],
@@ -667,19 +688,9 @@ def train_cm_cmd(
             over[k] = v
     cfg = create_train_config(preset, arch, **over)
     with _progress_bar("train cm", None) as bar:
-        task = bar.add_task("", total=None, status="")
-
-        def prog(stage: str, i: int, n: int, info: dict[str, float]) -> None:
-            if stage == "train":
-                bar.update(
-                    task,
-                    completed=i,
-                    total=n,
-                    status=f"epoch {int(info['epoch']) + 1}/{cfg.epochs} loss {info['loss']:.3f}",
-                )
-            else:
-                bar.console.print(f"epoch {i}/{n}: val MaxF (refined 2D) {info['MaxF']:.2f}")
-
+        prog = _epoch_progress(
+            bar, cfg.epochs, lambda i, n, info: f"val MaxF (refined 2D) {info['MaxF']:.2f}"
+        )
         rec = train(cfg, data, out, resume=resume, progress=prog)
     if export is not None and (out / "best.pt").is_file():
         model, meta = load_model(out / "best.pt")
@@ -759,19 +770,11 @@ def train_appearance_cmd(
         f"training on {len(items)} frames" + (f", validating on {len(val_items)}" if val_items else "")
     )
     with _progress_bar("train appearance", None) as bar:
-        task = bar.add_task("", total=None, status="")
-
-        def prog(stage: str, i: int, n: int, info: dict[str, float]) -> None:
-            if stage == "train":
-                bar.update(
-                    task,
-                    completed=i,
-                    total=n,
-                    status=f"epoch {int(info['epoch']) + 1}/{cfg.epochs} loss {info['loss']:.3f}",
-                )
-            elif val_items:
-                bar.console.print(f"epoch {i}/{n}: val water IoU {info['water_iou']:.4f}")
-
+        prog = _epoch_progress(
+            bar,
+            cfg.epochs,
+            (lambda i, n, info: f"val water IoU {info['water_iou']:.4f}") if val_items else None,
+        )
         train_appearance(cfg, items, out, val_items=val_items, resume=resume, progress=prog)
     if export is not None:
         src = out / ("best.pt" if val_items and (out / "best.pt").is_file() else "last.pt")
