@@ -2,7 +2,8 @@
 
     python benchmarks/bench_rwps.py [--frames 200] [--size 1280x960] [--presets a,b] [--seed 1]
 
-For each preset: horizon RMSD (px, true horizon sampled every 8 columns), median |roll|, |pitch| error
+For each preset: horizon RMSD (px; waterseg.metrics.horizon's one definition: the per-frame RMSD against the
+true horizon every 8 columns, averaged over frames; the pooled RMSD is kept as ``horizon_rmsd_pooled_px``), median |roll|, |pitch| error
 (deg), median |height| error (m), water IoU of the RWPS mask alone, and the share of frames per status,
 for the "waterseg" and "fusedwss-paper" RWPS presets on the same disparity. Also a calm-mirror
 recovery run (harbour-day with frames 60-120 mirror-calm): the frames until the horizon error is below
@@ -27,7 +28,7 @@ from _common import write_json
 
 from waterseg.classes import Label
 from waterseg.geometry import compute_disparity, create_sgbm, create_sgbm_config
-from waterseg.metrics import binary_iou
+from waterseg.metrics import binary_iou, horizon_reference_points, horizon_rmsd
 from waterseg.sim import PRESETS, Simulator, create_config
 from waterseg.stereo import RWPS, create_rwps_config
 
@@ -54,7 +55,6 @@ def run(preset: str, frames: int, size: tuple[int, int], seed: int, calm_spans=(
         for n in RWPS_NAMES
     }
     t_sgbm = []
-    us = np.arange(0, size[0], 8.0)
     for i in range(frames):
         f = sim.frame(i)
         t0 = time.perf_counter()
@@ -66,7 +66,7 @@ def run(preset: str, frames: int, size: tuple[int, int], seed: int, calm_spans=(
             res = tracker.step_disparity(disp, f.calibration)
             per[name]["t"].append(time.perf_counter() - t0)
             p = per[name]
-            p["hz"].append(float(np.sqrt(np.mean((res.horizon.v_at(us) - f.horizon.v_at(us)) ** 2))))
+            p["hz"].append(horizon_rmsd(res.horizon, horizon_reference_points(f.horizon, size[0])))
             p["roll"].append(abs(res.attitude.roll_deg - f.attitude.roll_deg))
             p["pitch"].append(abs(res.attitude.pitch_deg - f.attitude.pitch_deg))
             p["height"].append(abs(res.attitude.height - f.attitude.height))
@@ -81,8 +81,8 @@ def run(preset: str, frames: int, size: tuple[int, int], seed: int, calm_spans=(
     for name, p in per.items():
         counts = Counter(p["status"])
         out[name] = {
-            "horizon_rmsd_px": float(np.sqrt(np.mean(np.square(p["hz"])))),
-            "horizon_rmsd_frame_mean_px": float(np.mean(p["hz"])),
+            "horizon_rmsd_px": float(np.mean(p["hz"])),
+            "horizon_rmsd_pooled_px": float(np.sqrt(np.mean(np.square(p["hz"])))),
             "roll_err_median_deg": float(np.median(p["roll"])),
             "pitch_err_median_deg": float(np.median(p["pitch"])),
             "height_err_median_m": float(np.median(p["height"])),
@@ -105,7 +105,7 @@ def recovery(frames: int, size: tuple[int, int], seed: int) -> dict:
         out[name] = {
             "share_of_calm_frames_over_3px": bad_in_calm,
             "frames_to_recover_after_calm": int(after[0]) if after.size else None,
-            "horizon_rmsd_in_calm_px": float(np.sqrt(np.mean(hz[a:b] ** 2))),
+            "horizon_rmsd_in_calm_px": float(np.mean(hz[a:b])),
         }
     return out
 

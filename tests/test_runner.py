@@ -251,6 +251,14 @@ def test_demo_writes_a_report(tmp_path):
     assert fused["miou"] > rwps["miou"] and fused["miou_calm"] > rwps["miou_calm"] + 0.15
     assert res["calm_span"] == [4, 8] and len(res["per_frame_iou"]["FusedWSS"]) == 12
     assert (out / "run" / "video.mp4").is_file()
+    # one horizon RMSD: the demo's number is eval's on the same outputs, and the per-frame mean
+    assert fused["horizon_rmsd"] == pytest.approx(res["evaluation"]["horizon_rmsd"])
+    assert rwps["horizon_rmsd"] == fused["horizon_rmsd"]
+    assert res["evaluation"]["horizon_rmsd"] <= res["evaluation"]["horizon_rmsd_pooled"]
+    from waterseg.evaluation import evaluate
+
+    again = evaluate("sim", out / "data" / "harbour-calm", out / "run")["metrics"]
+    assert again["horizon_rmsd"] == pytest.approx(fused["horizon_rmsd"])
     lidar = res["lidar"]
     if "skipped" in lidar:  # without the nn extra the demo says how to get the camera + LiDAR part
         assert "nn extra" in lidar["skipped"] and "Camera + LiDAR pipeline: skipped" in report

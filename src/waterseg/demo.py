@@ -116,7 +116,7 @@ def run_demo(
     """Simulate, run, score, report. Returns the metrics (also written to ``out/demo.json``)."""
     from waterseg.data import open_dataset
     from waterseg.evaluation import evaluate
-    from waterseg.runner import _read_log, run_stereo
+    from waterseg.runner import run_stereo
     from waterseg.sim import create_config, generate, write_sequence
     from waterseg.stereo import create_pipeline_config
 
@@ -158,9 +158,7 @@ def run_demo(
         progress("scoring", frames, frames)
     evaluation = evaluate("sim", data, run_dir)
     ds = open_dataset("sim", data)
-    log = {r["id"]: r for r in _read_log(run_dir / "frames.jsonl")}
     per: dict[str, list[float]] = {k: [] for k in METHODS}
-    hz: list[float] = []
     panels: dict[str, np.ndarray] = {}
     pick = {"normal": calm[0] // 2, "calm": (calm[0] + calm[1]) // 2}
     for sample in ds:
@@ -175,23 +173,13 @@ def run_demo(
         }
         for name, m in masks.items():
             per[name].append(_iou(m, gt))
-        rec = log.get(sample.id, {})
-        if rec.get("horizon") and sample.horizon is not None:
-            from waterseg.types import HorizonLine
-
-            line = HorizonLine(**rec["horizon"])
-            us = np.arange(0, gt.shape[1], 8.0)
-            hz.append(
-                float(
-                    np.sqrt(np.mean((np.asarray(line.v_at(us)) - np.asarray(sample.horizon.v_at(us))) ** 2))
-                )
-            )
         for tag, idx in pick.items():
             if sample.index == idx:
                 panels[tag] = _panel(sample.image, masks, gt)
     in_calm = np.zeros(frames, bool)
     in_calm[calm[0] : calm[1]] = True
-    hz_rmsd = float(np.sqrt(np.mean(np.square(hz)))) if hz else float("nan")
+    # the one horizon RMSD (waterseg.metrics.horizon): eval's number on these very outputs
+    hz_rmsd = float(evaluation["metrics"].get("horizon_rmsd", float("nan")))
     methods = {}
     for name, vals in per.items():
         v = np.asarray(vals)
@@ -287,7 +275,13 @@ def _rows(result: dict[str, Any]) -> list[tuple[str, str, str, str, str]]:
     return rows
 
 
-_HEAD = ("method", "water mIoU", "mIoU outside calm", "mIoU in calm stretch", "horizon RMSD (px)")
+_HEAD = (
+    "method",
+    "water mIoU",
+    "mIoU outside calm",
+    "mIoU in calm stretch",
+    "horizon RMSD (px, mean per frame)",
+)
 _CAPTIONS = {
     "iou_per_frame": "Water IoU per frame; the shaded band is the calm-mirror stretch, where stereo matches "
     "reflections and the plane mask collapses.",

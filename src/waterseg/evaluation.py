@@ -34,7 +34,7 @@ from waterseg.metrics import (
     road_metrics,
     water_edge_errors,
 )
-from waterseg.metrics.horizon import horizon_sq_errors, summarize
+from waterseg.metrics.horizon import horizon_reference_points, horizon_sq_errors, summarize
 from waterseg.types import Attitude, HorizonLine
 
 __all__ = ["EvalOptions", "evaluate", "evaluate_dataset", "find_prediction", "read_frame_log"]
@@ -126,9 +126,7 @@ def _horizon_points(sample: Sample) -> np.ndarray:
     """The points a horizon estimate is scored against: the true horizon where the dataset knows it (the
     simulator), every 8th column; else the annotated water line (MODD2's sea edge, as FusedWSS does)."""
     if sample.horizon is not None:
-        w = sample.image.shape[1]
-        us = np.arange(0, w, 8, dtype=float)
-        return np.column_stack([us, np.asarray(sample.horizon.v_at(us))])
+        return horizon_reference_points(sample.horizon, sample.image.shape[1])
     if sample.water_edge:
         return np.concatenate([np.asarray(p, float).reshape(-1, 2) for p in sample.water_edge])
     return np.zeros((0, 2))
@@ -320,6 +318,7 @@ def evaluate_dataset(
     rmsds = [s["horizon_rmsd"] for s in sequences.values() if "horizon_rmsd" in s]
     if rmsds:
         result["horizon_rmsd"] = float(np.mean(rmsds))
+        result["horizon_rmsd_pooled"] = float(math.sqrt(np.concatenate(all_sq).mean()))
     return result
 
 

@@ -53,6 +53,13 @@ def test_kitti_road_has_cam_to_road(tmp_path):
     c = cal.load(_write(tmp_path, "kitti-road"))
     assert isinstance(c, cal.KittiRoadCalibration)
     assert c.T_cam_to_road[1, 3] == pytest.approx(-1.65)
+    plane = c.road_plane()  # road frame y = 0, seen from the rectified camera 0: 1.65 m below it
+    assert plane.d == pytest.approx(1.65)
+    np.testing.assert_allclose(plane.normal, -(c.R0_rect @ c.T_cam_to_road[1, :3]), atol=1e-12)
+    road_point = np.linalg.inv(c.T_cam_to_road) @ [3.0, 0.0, 20.0, 1.0]  # unrectified camera 0
+    assert plane.normal @ (c.R0_rect @ road_point[:3]) + plane.d == pytest.approx(0.0, abs=1e-6)  # 7 digits
+    with pytest.raises(ValueError, match="Tr_cam_to_road"):
+        cal.KittiRoadCalibration(P=c.P, R0_rect=c.R0_rect, T_velo_to_cam=c.T_velo_to_cam).road_plane()
 
 
 def test_kitti_raw_cam_to_cam(tmp_path):

@@ -15,6 +15,7 @@ from waterseg.metrics import (
     confusion_matrix,
     danger_zone_mask,
     episode_horizon_rmsd,
+    horizon_reference_points,
     horizon_rmsd,
     iou_per_class,
     mean_iou,
@@ -98,6 +99,9 @@ def test_horizon_rmsd_and_attitude():
     assert ep["frames"] == 2 and ep["frames_missing"] == 1
     assert ep["rmsd_frame_mean"] == pytest.approx((math.sqrt(25 / 3) + 2) / 2)
     assert ep["rmsd_pooled"] == pytest.approx(math.sqrt((25 + 4) / 4))
+    ref = horizon_reference_points(line, 20)  # every 8th column of a 20 px wide image
+    np.testing.assert_allclose(ref[:, 0], [0, 8, 16])
+    assert horizon_rmsd(line, ref) == pytest.approx(0.0, abs=1e-9)
     err = attitude_errors(Attitude.from_degrees(179, 1, 1.5), Attitude.from_degrees(-179, -1, 1.4))
     assert err["roll_deg"] == pytest.approx(-2) and err["pitch_deg"] == pytest.approx(2)
     assert err["height_m"] == pytest.approx(0.1)

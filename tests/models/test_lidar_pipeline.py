@@ -112,6 +112,22 @@ def test_segmenter_step_and_errors(random_model):
         LidarCameraWaterSegmenter(random_model.parent / "missing.pt", frame.lidar_calibration)
 
 
+def test_dead_camera_is_camera_degraded_with_no_water(random_model):
+    from waterseg.sim import create_config, generate
+
+    frames = list(generate(create_config("harbour-day", frames=2, seed=4)))
+    seg = LidarCameraWaterSegmenter(random_model, frames[0].lidar_calibration, num_points=2048)
+    assert seg.step(frames[0].left, frames[0].points).status == "ok"
+    for img, why in ((np.zeros_like(frames[0].left), "black"), (np.full_like(frames[0].left, 255), "white")):
+        r = seg.step(img, frames[0].points)
+        assert r.status == "camera_degraded" and r.stages["camera"] == why
+        assert r.water_prob.max() == 0 and not r.water.any() and r.obstacles == []
+        assert r.point_water_prob.shape == (len(frames[0].points),) and np.isnan(r.point_water_prob).all()
+    seg.reset()
+    statuses = [seg.step(frames[1].left, frames[1].points).status for _ in range(4)]  # a frozen camera
+    assert statuses[:3] == ["ok"] * 3 and statuses[-1] == "camera_degraded"
+
+
 def test_train_run_and_eval_cli(cm_data, tmp_path):
     run = tmp_path / "train"
     model = tmp_path / "model.pt"

@@ -2,7 +2,8 @@
 
 Object (``calib/NNNNNN.txt``): P0-P3 (3x4 rectified projections), R0_rect (3x3), Tr_velo_to_cam and
 Tr_imu_to_velo (3x4). The tracking benchmark's spellings R_rect, Tr_velo_cam, Tr_imu_velo are
-accepted. Road adds Tr_cam_to_road (3x4). LiDAR points project into camera i with
+accepted. Road adds Tr_cam_to_road (3x4, unrectified camera 0 -> road frame; see
+:class:`KittiRoadCalibration`). LiDAR points project into camera i with
 ``P_i @ R0_rect @ Tr_velo_to_cam`` (homogeneous), which :meth:`KittiObjectCalibration.lidar_camera`
 packs into a :class:`~waterseg.types.LidarCameraCalibration`.
 """
@@ -24,7 +25,7 @@ from waterseg.calibration._parse import (
 )
 from waterseg.errors import CalibrationError
 from waterseg.io import atomic_write_text
-from waterseg.types import CameraIntrinsics, LidarCameraCalibration, StereoCalibration, _ArrayValue
+from waterseg.types import CameraIntrinsics, LidarCameraCalibration, Plane, StereoCalibration, _ArrayValue
 
 __all__ = [
     "KittiObjectCalibration",
@@ -113,9 +114,28 @@ class KittiObjectCalibration(_ArrayValue):
 
 @dataclass(frozen=True, eq=False)
 class KittiRoadCalibration(KittiObjectCalibration):
-    """A KITTI road calibration: the object keys plus T_cam_to_road (4, 4), camera-0 rect -> road frame."""
+    """A KITTI road calibration: the object keys plus ``T_cam_to_road`` (4, 4).
+
+    ``T_cam_to_road`` is the rigid transform from the **unrectified** camera-0 frame to the road frame, as
+    the road devkit uses it: a road point X (homogeneous, road frame) projects into image 2 with
+    ``P2 @ R0_rect @ inv(T_cam_to_road) @ X``. The road frame's axes follow the camera's (x right, y down,
+    z forward) and the road surface is its plane y = 0 (the devkit's bird's-eye view keeps the road
+    frame's x and z). :meth:`road_plane` gives that plane in the rectified camera-0 frame, the frame
+    every P_i projects from.
+    """
 
     T_cam_to_road: np.ndarray | None = None
+
+    def road_plane(self) -> Plane:
+        """The road surface (road frame y = 0) in the rectified camera-0 frame, in waterseg's convention:
+        the unit normal points from the road towards the camera and ``d`` is the camera's height above the
+        road, so ``horizon_from_plane(calib.road_plane(), calib.P[2][:, :3])`` is image 2's horizon."""
+        if self.T_cam_to_road is None:
+            raise ValueError("this calibration has no Tr_cam_to_road")
+        T = np.asarray(self.T_cam_to_road, dtype=np.float64)
+        # y_road = T[1, :3] . X_cam + T[1, 3] and X_cam = R0_rect^T X_rect (R0_rect: unrectified -> rectified)
+        normal_rect = np.asarray(self.R0_rect, dtype=np.float64) @ T[1, :3]
+        return Plane.from_coefficients(*normal_rect, T[1, 3])
 
 
 def _read_object_entries(path: Path, entries: dict[str, str]) -> dict[str, object]:

@@ -320,7 +320,7 @@ def eval_cmd(
     if "road_points" in m:
         rows += [(f"points {k} (%)", m["road_points"][k]) for k in ("MaxF", "AvgPrec", "PRE")]
     if "horizon_rmsd" in m:
-        rows.append(("horizon RMSD (px)", m["horizon_rmsd"]))
+        rows.append(("horizon RMSD (px, mean per frame)", m["horizon_rmsd"]))
     if "water_edge" in m:
         rows.append(("water edge mean error (px)", m["water_edge"]["edge_mean_px"]))
         rows.append(("water edge detected share", m["water_edge"]["edge_detected"]))
@@ -847,7 +847,7 @@ def demo(
     table = Table(
         title=f"waterseg demo: {frames} simulated frames, calm-mirror stretch {result['calm_span']}"
     )
-    for col in ("method", "water mIoU", "mIoU calm", "horizon RMSD (px)"):
+    for col in ("method", "water mIoU", "mIoU calm", "horizon RMSD (px, mean per frame)"):
         table.add_column(col, justify="right" if col != "method" else "left")
     for name, m in result["methods"].items():
         hz = m["horizon_rmsd"]

@@ -5,6 +5,11 @@ results are repeatable) to the network's point count, the network runs, and the 
 probability is resized back to the input image; labels are water where it is at least ``threshold``,
 obstacle elsewhere (the CM networks are binary). The refined 3D water probability of every input point
 is in ``FrameResult.point_water_prob`` (NaN for points outside the image or not sampled).
+
+A frame whose camera image cannot be trusted (all black, all white, flat, or the same image three times in
+a row: :mod:`waterseg.pipelines.health`) is not given to the network, which fuses image features into
+every point: it gets status ``camera_degraded``, no confident water (probability 0 everywhere, every point
+NaN) and ``stages["camera"]`` says why.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ from waterseg.classes import Label
 from waterseg.errors import ConfigError
 from waterseg.fusion import connected_obstacles, water_edge
 from waterseg.fusion.outputs import Obstacle
+from waterseg.pipelines.health import FrozenDetector, camera_health
 from waterseg.results import FrameResult
 from waterseg.types import LidarCameraCalibration
 
@@ -55,9 +61,11 @@ class LidarCameraWaterSegmenter:
         self.device = device
         self.threshold = threshold
         self._index = 0
+        self._frozen = FrozenDetector()
 
     def reset(self) -> None:
-        self._index = 0  # the network has no temporal state
+        self._index = 0  # the network has no temporal state; the frozen-camera count restarts
+        self._frozen.reset()
 
     def step(self, image: np.ndarray, points: np.ndarray, id: str = "") -> FrameResult:
         """image (H, W, 3) uint8 RGB; points (N, 3+) float LiDAR frame (x, y, z[, intensity])."""
@@ -71,6 +79,22 @@ class LidarCameraWaterSegmenter:
         if pts.ndim != 2 or pts.shape[1] < 3:
             raise ValueError(f"points must have shape (N, 3+), got {pts.shape}")
         h, w = img.shape[:2]
+        why = camera_health(img)
+        if why is None and self._frozen.update(img):
+            why = "frozen"
+        if why is not None:
+            result = FrameResult(
+                np.full((h, w), Label.OBSTACLE, np.uint8),
+                np.zeros((h, w), np.float32),
+                status="camera_degraded",
+                stages={"camera": why, "network": self._arch},
+                error=f"camera image is {why}",
+                index=self._index,
+                id=id,
+            )
+            result.point_water_prob = np.full(pts.shape[0], np.nan, np.float32)
+            self._index += 1
+            return result
         timings: dict[str, float] = {}
         t = time.perf_counter()
         cal = (

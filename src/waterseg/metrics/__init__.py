@@ -2,11 +2,17 @@
 
 - :mod:`~waterseg.metrics.road`: KITTI-road MaxF / AvgPrec / PRE / REC / FPR / FNR / Acc (pixels or points)
 - :mod:`~waterseg.metrics.segmentation`: IoU per class, mIoU (dataset-wide and per-frame), pixel accuracy
-- :mod:`~waterseg.metrics.horizon`: horizon RMSD, roll / pitch / height errors
+- :mod:`~waterseg.metrics.horizon`: horizon RMSD (one definition: mean of per-frame RMSDs), roll / pitch / height errors
 - :mod:`~waterseg.metrics.mods`: MODS-style water edge and obstacle detection with a danger zone
 """
 
-from waterseg.metrics.horizon import angle_error_deg, attitude_errors, episode_horizon_rmsd, horizon_rmsd
+from waterseg.metrics.horizon import (
+    angle_error_deg,
+    attitude_errors,
+    episode_horizon_rmsd,
+    horizon_reference_points,
+    horizon_rmsd,
+)
 from waterseg.metrics.mods import (
     DetectionCounts,
     danger_zone_mask,
@@ -37,6 +43,7 @@ __all__ = [
     "danger_zone_mask",
     "edge_rows_from_polylines",
     "episode_horizon_rmsd",
+    "horizon_reference_points",
     "horizon_rmsd",
     "iou_per_class",
     "mean_iou",

@@ -1,9 +1,11 @@
 """Horizon and attitude errors.
 
-Horizon RMSD (FusedWSS): the root mean square of the vertical pixel distance between the estimated
-horizon line and the annotated water-line points of a frame. Per episode we report both the mean of the
-per-frame RMSDs (``rmsd_frame_mean``, as the paper's tables) and the RMSD pooled over every annotated
-point of the episode (``rmsd_pooled``).
+Horizon RMSD, the one definition waterseg reports everywhere (``eval``, the demo, the benchmarks): per
+frame, the root mean square of the vertical pixel distance between the estimated horizon line and the
+frame's reference points (the true horizon every 8th column where it is known, as in the simulator; else
+the annotated water line, MODD2's sea edge); then the **mean of those per-frame RMSDs** over the frames of
+an episode (FusedWSS's tables), and the mean over episodes. The RMSD pooled over every point of an
+episode is reported beside it, always under its own name (``rmsd_pooled`` / ``horizon_rmsd_pooled``).
 """
 
 from __future__ import annotations
@@ -15,7 +17,22 @@ import numpy as np
 
 from waterseg.types import Attitude, HorizonLine
 
-__all__ = ["angle_error_deg", "attitude_errors", "episode_horizon_rmsd", "horizon_rmsd", "horizon_sq_errors"]
+__all__ = [
+    "angle_error_deg",
+    "attitude_errors",
+    "episode_horizon_rmsd",
+    "horizon_reference_points",
+    "horizon_rmsd",
+    "horizon_sq_errors",
+]
+
+REFERENCE_STEP_PX = 8
+
+
+def horizon_reference_points(line: HorizonLine, width: int, step: int = REFERENCE_STEP_PX) -> np.ndarray:
+    """(K, 2) points (u, v) of a known true horizon every ``step`` columns of an image ``width`` wide."""
+    us = np.arange(0, width, step, dtype=np.float64)
+    return np.column_stack([us, np.asarray(line.v_at(us), dtype=np.float64)])
 
 
 def horizon_sq_errors(line: HorizonLine, points: np.ndarray) -> np.ndarray:
