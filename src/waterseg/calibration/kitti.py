@@ -135,7 +135,8 @@ class KittiRoadCalibration(KittiObjectCalibration):
         T = np.asarray(self.T_cam_to_road, dtype=np.float64)
         # y_road = T[1, :3] . X_cam + T[1, 3] and X_cam = R0_rect^T X_rect (R0_rect: unrectified -> rectified)
         normal_rect = np.asarray(self.R0_rect, dtype=np.float64) @ T[1, :3]
-        return Plane.from_coefficients(*normal_rect, T[1, 3])
+        a, b, c = (float(v) for v in normal_rect)
+        return Plane.from_coefficients(a, b, c, float(T[1, 3]))
 
 
 def _read_object_entries(path: Path, entries: dict[str, str]) -> dict[str, object]:
