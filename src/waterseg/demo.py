@@ -2,107 +2,31 @@
 scored against the simulator's exact ground truth, with a self-contained report.
 
 Steps: simulate (the simulator's layout, LiDAR off) -> ``run_stereo`` with the RWPS-alone and
-point-prompt variants -> ``waterseg.evaluation.evaluate`` and per-frame IoU -> report.html (pictures
-embedded) or report.md (pictures beside it).
+point-prompt variants -> ``waterseg.evaluation.evaluate`` of the run and of each variant (every number in
+the report is eval's, per frame and overall) -> report.html (pictures embedded) or report.md (pictures
+beside it), built with :mod:`waterseg.viz.report`.
 """
 
 from __future__ import annotations
 
-import base64
 import dataclasses
-import html
 import math
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
 from waterseg._version import __version__
 from waterseg.classes import Label
+from waterseg.data.predictions import read_prediction
 from waterseg.errors import ConfigError
 from waterseg.io import atomic_write_text, dumps_json, read_image, write_image
+from waterseg.viz.report import Report, method_panel, series_chart
 
-__all__ = ["run_demo"]
+__all__ = ["lidar_summary_text", "run_demo"]
 
 METHODS = {"RWPS alone": "rwps", "point prompt": "point", "FusedWSS": "fused"}
-
-
-def _iou(pred: np.ndarray, gt: np.ndarray) -> float:
-    from waterseg.metrics import binary_iou
-
-    return binary_iou(pred, gt == Label.WATER, gt != Label.IGNORE)
-
-
-def _chart(
-    series: dict[str, list[float]], calm: tuple[int, int], size: tuple[int, int] = (720, 260)
-) -> np.ndarray:
-    """Per-frame IoU lines, the calm stretch shaded (drawn with OpenCV, no plotting library)."""
-    w, h = size
-    img = np.full((h, w, 3), 255, np.uint8)
-    x0, x1, y0, y1 = 50, w - 150, 15, h - 30
-    n = max(len(next(iter(series.values()))), 2)
-
-    def px(i: float, v: float) -> tuple[int, int]:
-        return round(x0 + (x1 - x0) * i / (n - 1)), round(y1 - (y1 - y0) * v)
-
-    cv2.rectangle(
-        img, (px(calm[0], 0)[0], y0), (px(max(calm[1] - 1, calm[0]), 0)[0], y1), (225, 235, 250), -1
-    )
-    for v in (0.0, 0.25, 0.5, 0.75, 1.0):
-        y = px(0, v)[1]
-        cv2.line(img, (x0, y), (x1, y), (220, 220, 220), 1)
-        cv2.putText(img, f"{v:.2f}", (5, y + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (80, 80, 80), 1, cv2.LINE_AA)
-    colors = [(200, 60, 60), (60, 160, 60), (40, 90, 220)]
-    for k, (name, vals) in enumerate(series.items()):
-        pts = np.array([px(i, v if math.isfinite(v) else 0.0) for i, v in enumerate(vals)], np.int32)
-        cv2.polylines(img, [pts], False, colors[k % 3], 2, cv2.LINE_AA)
-        cv2.putText(
-            img,
-            name,
-            (x1 + 10, y0 + 20 + 22 * k),
-            cv2.FONT_HERSHEY_SIMPLEX,
-            0.5,
-            colors[k % 3],
-            1,
-            cv2.LINE_AA,
-        )
-    cv2.putText(img, "frame", (x1 - 40, h - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (80, 80, 80), 1, cv2.LINE_AA)
-    cv2.putText(
-        img,
-        "calm",
-        (px(calm[0], 0)[0] + 3, y0 + 14),
-        cv2.FONT_HERSHEY_SIMPLEX,
-        0.4,
-        (90, 90, 160),
-        1,
-        cv2.LINE_AA,
-    )
-    return img
-
-
-def _panel(image: np.ndarray, masks: dict[str, np.ndarray], gt: np.ndarray) -> np.ndarray:
-    """[input | each method's water over the image, with its IoU]."""
-    from waterseg.viz import contact_sheet, label_text
-
-    tiles = [label_text(image, "input")]
-    for name, m in masks.items():
-        over = image.astype(np.float32)
-        over[m] = 0.55 * over[m] + 0.45 * np.array([40, 110, 255], np.float32)
-        wrong = m != (gt == Label.WATER)
-        over[wrong & (gt != Label.IGNORE)] = 0.5 * over[wrong & (gt != Label.IGNORE)] + 0.5 * np.array(
-            [255, 40, 40]
-        )
-        tiles.append(label_text(over.astype(np.uint8), f"{name}: IoU {_iou(m, gt):.3f}"))
-    half = [cv2.resize(t, (t.shape[1] // 2, t.shape[0] // 2), interpolation=cv2.INTER_AREA) for t in tiles]
-    return contact_sheet([half[:2], half[2:]])
-
-
-def _png_b64(img: np.ndarray) -> str:
-    ok, buf = cv2.imencode(".png", np.ascontiguousarray(img[..., ::-1]))
-    assert ok
-    return base64.b64encode(buf.tobytes()).decode("ascii")
 
 
 def run_demo(
@@ -156,40 +80,44 @@ def run_demo(
     )
     if progress:
         progress("scoring", frames, frames)
+    # every number comes from waterseg.evaluation (what `waterseg eval --dataset sim` reports), per method:
+    # the FusedWSS run and its RWPS-alone / point-prompt variant masks
     evaluation = evaluate("sim", data, run_dir)
-    ds = open_dataset("sim", data)
-    per: dict[str, list[float]] = {k: [] for k in METHODS}
-    panels: dict[str, np.ndarray] = {}
-    pick = {"normal": calm[0] // 2, "calm": (calm[0] + calm[1]) // 2}
-    for sample in ds:
-        gt = sample.labels
-        assert gt is not None
-        masks = {
-            "RWPS alone": read_image(run_dir / "variants" / "rwps" / sample.sequence / f"{sample.id}.png")
-            == Label.WATER,
-            "point prompt": read_image(run_dir / "variants" / "point" / sample.sequence / f"{sample.id}.png")
-            == Label.WATER,
-            "FusedWSS": read_image(run_dir / sample.sequence / f"{sample.id}.png") == Label.WATER,
-        }
-        for name, m in masks.items():
-            per[name].append(_iou(m, gt))
-        for tag, idx in pick.items():
-            if sample.index == idx:
-                panels[tag] = _panel(sample.image, masks, gt)
-    in_calm = np.zeros(frames, bool)
-    in_calm[calm[0] : calm[1]] = True
-    # the one horizon RMSD (waterseg.metrics.horizon): eval's number on these very outputs
-    hz_rmsd = float(evaluation["metrics"].get("horizon_rmsd", float("nan")))
+    scored = {"FusedWSS": evaluation}
+    for name in ("RWPS alone", "point prompt"):
+        scored[name] = evaluate("sim", data, run_dir / "variants" / METHODS[name])
+    per_frame = {name: ev["metrics"]["per_frame"] for name, ev in scored.items()}
+    per = {name: [f["water_iou"] for f in frames_] for name, frames_ in per_frame.items()}
+    index = np.array([f["index"] for f in per_frame["FusedWSS"]])
+    in_calm = (index >= calm[0]) & (index < calm[1])
+    m = evaluation["metrics"]
+    hz_rmsd = float(m.get("horizon_rmsd", float("nan")))  # the one horizon RMSD (waterseg.metrics.horizon)
     methods = {}
-    for name, vals in per.items():
-        v = np.asarray(vals)
+    for name in METHODS:
+        v = np.asarray(per[name])
+        obstacle = scored[name]["metrics"]["segmentation"]["iou_dataset"].get("obstacle", float("nan"))
         methods[name] = {
             "miou": float(v.mean()),
-            "miou_calm": float(v[in_calm[: v.size]].mean()),
-            "miou_outside_calm": float(v[~in_calm[: v.size]].mean()),
+            "miou_calm": float(v[in_calm].mean()),
+            "miou_outside_calm": float(v[~in_calm].mean()),
+            "obstacle_iou": float(obstacle),
             # the point-prompt baseline is appearance alone: it has no plane, so no horizon of its own
             "horizon_rmsd": hz_rmsd if name != "point prompt" else float("nan"),
         }
+    ds = open_dataset("sim", data)
+    panels: dict[str, np.ndarray] = {}
+    pick = {"normal": calm[0] // 2, "calm": (calm[0] + calm[1]) // 2}
+    for tag, idx in pick.items():
+        k = int(np.flatnonzero(index == idx)[0])
+        sample = ds[k]
+        assert sample.labels is not None
+        masks = {}
+        for name in METHODS:
+            f = per_frame[name][k]
+            root = run_dir if name == "FusedWSS" else run_dir / "variants" / METHODS[name]
+            labels, _ = read_prediction(root / f["prediction"])
+            masks[name] = (labels == Label.WATER, float(f["water_iou"]))
+        panels[tag] = method_panel(sample.image, masks, sample.labels)
     result: dict[str, Any] = {
         "waterseg_version": __version__,
         "frames": frames,
@@ -197,17 +125,18 @@ def run_demo(
         "seed": seed,
         "calm_span": list(calm),
         "methods": methods,
+        "attitude": m.get("attitude"),
         "fps": summary["frames_per_second"] or float("nan"),
         "mean_stage_ms": summary["mean_stage_ms"],
         "statuses": summary["statuses"],
-        "evaluation": evaluation["metrics"],
+        "evaluation": {k: v for k, v in m.items() if k != "per_frame"},
         "per_frame_iou": per,
     }
     if progress:
         progress("camera + LiDAR", 0, 1)
     lidar = _lidar_part(out, seed)
     result["lidar"] = {k: v for k, v in lidar.items() if k != "picture"}
-    chart = _chart({k: per[k] for k in METHODS}, calm)
+    chart = series_chart({k: per[k] for k in METHODS}, calm, "calm")
     bev_files = sorted((run_dir / "bev").rglob("*.png"))
     bev = read_image(bev_files[len(bev_files) // 4]) if bev_files else None
     report = out / f"report.{report_format}"
@@ -216,12 +145,13 @@ def run_demo(
         pictures["birds_eye_view"] = bev
     if "picture" in lidar:
         pictures["lidar_frame"] = lidar["picture"]
+    page = _report(result, pictures, summary)
     if report_format == "html":
-        atomic_write_text(report, _html(result, pictures, summary))
+        atomic_write_text(report, page.html())
     else:
         for name, img in pictures.items():
             write_image(out / "report_files" / f"{name}.png", img)
-        atomic_write_text(report, _markdown(result, list(pictures), summary))
+        atomic_write_text(report, page.markdown("report_files"))
     result["report"] = str(report)
     atomic_write_text(out / "demo.json", dumps_json(result, indent=2))
     return result
@@ -267,12 +197,22 @@ def _lidar_part(out: Path, seed: int, frames: int = 6) -> dict[str, Any]:
     return res
 
 
-def _rows(result: dict[str, Any]) -> list[tuple[str, str, str, str, str]]:
-    rows = []
-    for name, m in result["methods"].items():
-        hz = "-" if not math.isfinite(m["horizon_rmsd"]) else f"{m['horizon_rmsd']:.2f}"
-        rows.append((name, f"{m['miou']:.3f}", f"{m['miou_outside_calm']:.3f}", f"{m['miou_calm']:.3f}", hz))
-    return rows
+def _fmt(v: Any, digits: int = 3) -> str:
+    return "-" if v is None or not math.isfinite(float(v)) else f"{float(v):.{digits}f}"
+
+
+def _rows(result: dict[str, Any]) -> list[tuple[str, ...]]:
+    return [
+        (
+            name,
+            _fmt(m["miou"]),
+            _fmt(m["miou_outside_calm"]),
+            _fmt(m["miou_calm"]),
+            _fmt(m["obstacle_iou"]),
+            _fmt(m["horizon_rmsd"], 2),
+        )
+        for name, m in result["methods"].items()
+    ]
 
 
 _HEAD = (
@@ -280,19 +220,21 @@ _HEAD = (
     "water mIoU",
     "mIoU outside calm",
     "mIoU in calm stretch",
+    "obstacle IoU",
     "horizon RMSD (px, mean per frame)",
 )
 _CAPTIONS = {
     "iou_per_frame": "Water IoU per frame; the shaded band is the calm-mirror stretch, where stereo matches "
     "reflections and the plane mask collapses.",
-    "frame_normal": "A frame with wind ripples: water blue, errors red.",
+    "frame_normal": "A frame with wind ripples: water in the display palette's water colour, errors red.",
     "frame_calm": "A calm-mirror frame: the plane mask fails; FusedWSS falls back to the appearance segments.",
     "birds_eye_view": "Bird's-eye view of navigable water from the plane (10 m rings; grey: outside the view).",
     "lidar_frame": "Camera + LiDAR network (CM-UNet, the checkpoint shipped with waterseg) on a foggy frame.",
 }
 
 
-def _lidar_text(result: dict[str, Any]) -> str:
+def lidar_summary_text(result: dict[str, Any]) -> str:
+    """One sentence on the demo's camera + LiDAR part (or why it was skipped)."""
     lid = result.get("lidar", {})
     if "skipped" in lid:
         return f"Camera + LiDAR pipeline: skipped ({lid['skipped']})."
@@ -305,6 +247,17 @@ def _lidar_text(result: dict[str, Any]) -> str:
     )
 
 
+def _attitude_text(result: dict[str, Any]) -> str:
+    att = result.get("attitude")
+    if not att:
+        return ""
+    return (
+        f"Attitude from the water plane against the simulator's truth (median absolute error): roll "
+        f"{_fmt(att['roll_deg']['median'])} deg, pitch {_fmt(att['pitch_deg']['median'])} deg, camera height "
+        f"{_fmt(att['height_m']['median'])} m."
+    )
+
+
 def _intro(result: dict[str, Any], summary: dict[str, Any]) -> str:
     ms = summary["mean_stage_ms"]
     stages = ", ".join(
@@ -313,6 +266,7 @@ def _intro(result: dict[str, Any], summary: dict[str, Any]) -> str:
         if k in ("disparity", "rwps", "proposals", "fusion", "outputs")
     )
     return (
+        f"waterseg {result['waterseg_version']}. "
         f"{result['frames']} simulated harbour frames at {result['size']} (seed {result['seed']}), mirror-calm water "
         f"in frames {result['calm_span'][0]}-{result['calm_span'][1] - 1}. Pipeline preset 'waterseg' (offline graph "
         f"proposer, coverage rule). {result['fps']:.1f} frames/s on this machine ({stages}). "
@@ -320,43 +274,21 @@ def _intro(result: dict[str, Any], summary: dict[str, Any]) -> str:
     )
 
 
-def _html(result: dict[str, Any], pictures: dict[str, np.ndarray], summary: dict[str, Any]) -> str:
-    rows = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in _rows(result))
-    head = "".join(f"<th>{html.escape(h)}</th>" for h in _HEAD)
-    figs = "".join(
-        f'<figure><img alt="{k}" src="data:image/png;base64,{_png_b64(v)}"/><figcaption>'
-        f"{html.escape(_CAPTIONS.get(k, k))}</figcaption></figure>"
-        for k, v in pictures.items()
+def _report(result: dict[str, Any], pictures: dict[str, np.ndarray], summary: dict[str, Any]) -> Report:
+    scored = (
+        "Every number is waterseg eval's on the run's outputs (waterseg eval --dataset sim: mIoU "
+        f"{result['evaluation']['miou']:.4f}): water IoU per frame, mean over the sequence; obstacle IoU "
+        "over the sequence; horizon RMSD against the true horizon every 8 columns, mean per frame."
     )
-    return f"""<!doctype html>
-<html lang="en"><head><meta charset="utf-8"/><title>waterseg demo</title>
-<style>body{{font-family:sans-serif;max-width:1000px;margin:2em auto;color:#222}}
-table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:4px 10px;text-align:right}}
-td:first-child{{text-align:left}}img{{max-width:100%}}figure{{margin:1.5em 0}}</style></head>
-<body><h1>waterseg demo</h1><p>waterseg {html.escape(result["waterseg_version"])}. {html.escape(_intro(result, summary))}</p>
-<table><tr>{head}</tr>{rows}</table>
-<p>Scored against the simulator's exact labels (IoU of the water class per frame, mean over the sequence;
-horizon against the true horizon every 8 columns). <code>waterseg eval --dataset sim</code> on the same
-outputs gives mIoU {result["evaluation"]["miou"]:.4f}.</p>
-<p>{html.escape(_lidar_text(result))}</p>
-{figs}
-<p>Outputs: run/ (masks, frames.jsonl, overlays, bird's-eye views, video.mp4, summary.json), data/ (the simulated sequence), demo.json.</p>
-</body></html>
-"""
-
-
-def _markdown(result: dict[str, Any], names: list[str], summary: dict[str, Any]) -> str:
-    lines = ["# waterseg demo", "", f"waterseg {result['waterseg_version']}. {_intro(result, summary)}", ""]
-    lines.append("| " + " | ".join(_HEAD) + " |")
-    lines.append("|" + "---|" * len(_HEAD))
-    lines += ["| " + " | ".join(r) + " |" for r in _rows(result)]
-    lines += [
-        "",
-        f"`waterseg eval --dataset sim` on the same outputs: mIoU {result['evaluation']['miou']:.4f}.",
-        "",
-        _lidar_text(result),
-        "",
-    ]
-    for n in names:
-        lines += [f"![{n}](report_files/{n}.png)", "", _CAPTIONS.get(n, n), ""]
-    return "\n".join(lines)
+    return Report(
+        "waterseg demo",
+        paragraphs=[_intro(result, summary)],
+        tables=[(_HEAD, _rows(result))],  # type: ignore[list-item]
+        pictures=pictures,
+        captions=_CAPTIONS,
+        notes=[p for p in (scored, _attitude_text(result), lidar_summary_text(result)) if p]
+        + [
+            "Outputs: run/ (masks, frames.jsonl, overlays, bird's-eye views, video.mp4, summary.json), data/ "
+            "(the simulated sequence), demo.json."
+        ],
+    )

@@ -22,7 +22,7 @@ import numpy as np
 from waterseg._version import __version__
 from waterseg.classes import Label
 from waterseg.data import Dataset, Sample, open_dataset
-from waterseg.data.predictions import read_prediction
+from waterseg.data.predictions import frame_path, prediction_candidates, read_prediction
 from waterseg.errors import ConfigError, DataError
 from waterseg.metrics import (
     DetectionCounts,
@@ -34,7 +34,13 @@ from waterseg.metrics import (
     road_metrics,
     water_edge_errors,
 )
-from waterseg.metrics.horizon import horizon_reference_points, horizon_sq_errors, summarize
+from waterseg.metrics.horizon import (
+    episode_horizon_rmsd,
+    horizon_reference_points,
+    horizon_rmsd,
+    horizon_sq_errors,
+    summarize,
+)
 from waterseg.types import Attitude, HorizonLine
 
 __all__ = ["EvalOptions", "evaluate", "evaluate_dataset", "find_prediction", "read_frame_log"]
@@ -60,32 +66,31 @@ class EvalOptions:
 
 
 def find_prediction(pred_root: Path, sample: Sample, dataset: str) -> Path | None:
+    """The prediction file of ``sample`` in a predictions folder that is not a waterseg run (a run's
+    frames.jsonl names its masks): the first of :func:`waterseg.data.predictions.prediction_candidates`."""
     rec = sample.record
-    stem = Path(rec.image).stem if rec is not None and rec.image is not None else sample.id
-    cands = [
-        pred_root / sample.sequence / f"{stem}.png",
-        pred_root / "masks" / sample.sequence / f"{stem}.png",  # `waterseg run mono` over a dataset root
-        pred_root / f"{stem}.png",
-        pred_root / f"{sample.id.replace('/', '_')}.png",
-    ]
-    if rec is not None and "kitti_name" in rec.meta:
-        cands.insert(0, pred_root / f"{rec.meta['kitti_name']}.png")
-    if pred_root.is_dir():  # MODS style: <pred>/<method>/<sequence>/<frame>.png with one method folder
-        methods = [p for p in pred_root.iterdir() if p.is_dir() and (p / sample.sequence).is_dir()]
-        if len(methods) == 1:
-            cands.append(methods[0] / sample.sequence / f"{stem}.png")
-    for c in cands:
+    kitti_name = rec.meta.get("kitti_name") if rec is not None else None
+    for c in prediction_candidates(pred_root, sample.sequence, _stem(sample), sample.id, kitti_name):
         if c.is_file():
             return c
     return None
 
 
+def _relative(path: Path, root: Path) -> str:
+    try:
+        return str(Path(path).relative_to(root))
+    except ValueError:
+        return str(path)
+
+
 def _point_predictions(pred_root: Path, sample: Sample, n: int) -> np.ndarray | None:
     """Per-point water probabilities written by `waterseg run lidar` (points/<seq>/<frame>.bin, float32,
     NaN = not scored), or None."""
-    rec = sample.record
-    stem = Path(rec.image).stem if rec is not None and rec.image is not None else sample.id
-    for c in (pred_root / "points" / sample.sequence / f"{stem}.bin", pred_root / "points" / f"{stem}.bin"):
+    stem = _stem(sample)
+    for c in (
+        frame_path(pred_root / "points", sample.sequence, stem, ".bin"),
+        pred_root / "points" / f"{stem}.bin",
+    ):
         if c.is_file():
             arr = np.fromfile(c, dtype="<f4").astype(np.float64)
             if arr.size != n:
@@ -150,8 +155,8 @@ def _danger_zone(sample: Sample, range_m: float) -> np.ndarray | None:
 @dataclass
 class _SeqStats:
     water_iou: list[float] = field(default_factory=list)
-    horizon_sq: list[np.ndarray] = field(default_factory=list)
-    horizon_rmsd: list[float] = field(default_factory=list)
+    horizon_lines: list[HorizonLine] = field(default_factory=list)
+    horizon_points: list[np.ndarray] = field(default_factory=list)
     failed: list[bool] = field(default_factory=list)
     index: list[int] = field(default_factory=list)
 
@@ -180,6 +185,7 @@ def evaluate_dataset(
     evaluated = 0
     has_zone = False
     point_sources = {"network": 0, "pixels": 0}
+    per_frame: list[dict[str, Any]] = []
 
     def on_skip(rec: Any, exc: Exception) -> None:
         skipped.append({"id": rec.id, "error": str(exc)})
@@ -221,17 +227,33 @@ def evaluate_dataset(
         road.update(water_prob, gt == Label.WATER, valid)
         stats = per_seq[sample.sequence]
         stats.index.append(sample.index)
-        stats.water_iou.append(binary_iou(pred == Label.WATER, gt == Label.WATER, valid))
+        water_iou = binary_iou(pred == Label.WATER, gt == Label.WATER, valid)
+        stats.water_iou.append(water_iou)
         entry = log.get(sample.id) or log.get(Path(path).stem) or {}
-        stats.failed.append(str(entry.get("status", "ok")) not in ("ok", "initialising", ""))
+        status = str(entry.get("status", "ok"))
+        stats.failed.append(status not in ("ok", "initialising", ""))
+        frame_rec: dict[str, Any] = {
+            "id": sample.id,
+            "sequence": sample.sequence,
+            "index": sample.index,
+            "prediction": _relative(path, pred_root),
+            "status": status,
+            "water_iou": water_iou,
+            "obstacle_iou": binary_iou(pred == Label.OBSTACLE, gt == Label.OBSTACLE, valid),
+        }
+        per_frame.append(frame_rec)
         if sample.water_edge:
             e = water_edge_errors(pred, sample.water_edge, sample.obstacles, options.max_edge_distance)
             edges.append(e)
+            zone = _danger_zone(sample, options.danger_range)
+            has_zone = has_zone or zone is not None
             a, b = obstacle_detection(
-                pred, sample.obstacles, sample.water_edge, None, options.min_overlap, options.area_threshold
+                pred, sample.obstacles, sample.water_edge, zone, options.min_overlap, options.area_threshold
             )
             det += a
             det_dz += b
+            frame_rec["water_edge_px"] = e["edge_mean_px"]
+            frame_rec["obstacles"] = {"TP": a.tp, "FP": a.fp, "FN": a.fn}
         if (
             sample.points is not None
             and sample.point_labels is not None
@@ -253,14 +275,16 @@ def evaluate_dataset(
         hz = entry.get("horizon")
         if hz:
             line = HorizonLine(float(hz["a"]), float(hz["b"]), float(hz["c"]))
-            sq = horizon_sq_errors(line, _horizon_points(sample))
-            if sq.size:
-                stats.horizon_sq.append(sq)
-                stats.horizon_rmsd.append(math.sqrt(float(sq.mean())))
+            pts = _horizon_points(sample)
+            if pts.size:
+                stats.horizon_lines.append(line)
+                stats.horizon_points.append(pts)
+                frame_rec["horizon_rmsd"] = horizon_rmsd(line, pts)
         att = entry.get("attitude")
         if att and sample.attitude is not None:
             est = Attitude.from_degrees(float(att["roll_deg"]), float(att["pitch_deg"]), float(att["height"]))
             err = attitude_errors(est, sample.attitude)
+            frame_rec["attitude_errors"] = err
             roll_err.append(err["roll_deg"])
             pitch_err.append(err["pitch_deg"])
             height_err.append(err["height_m"])
@@ -306,13 +330,17 @@ def evaluate_dataset(
             "miou_without_failed": float(ious[~failed].mean()) if (~failed).any() else float("nan"),
             "failed_frames": int(failed.sum()),
         }
-        if st.horizon_rmsd:
-            pooled = np.concatenate(st.horizon_sq)
-            all_sq.append(pooled)
-            entry["horizon_rmsd"] = float(np.mean(st.horizon_rmsd))
-            entry["horizon_rmsd_pooled"] = float(math.sqrt(pooled.mean()))
+        if st.horizon_lines:  # the one definition: waterseg.metrics.horizon
+            ep = episode_horizon_rmsd(st.horizon_lines, st.horizon_points)
+            all_sq += [
+                horizon_sq_errors(ln, pts)
+                for ln, pts in zip(st.horizon_lines, st.horizon_points, strict=True)
+            ]
+            entry["horizon_rmsd"] = ep["rmsd_frame_mean"]
+            entry["horizon_rmsd_pooled"] = ep["rmsd_pooled"]
         sequences[name] = entry
     result["sequences"] = sequences
+    result["per_frame"] = per_frame
     seq_mious = [s["miou"] for s in sequences.values() if np.isfinite(s["miou"])]
     result["miou"] = float(np.mean(seq_mious)) if seq_mious else float("nan")
     rmsds = [s["horizon_rmsd"] for s in sequences.values() if "horizon_rmsd" in s]

@@ -853,9 +853,9 @@ def demo(
         hz = m["horizon_rmsd"]
         table.add_row(name, f"{m['miou']:.3f}", f"{m['miou_calm']:.3f}", "-" if hz != hz else f"{hz:.2f}")
     console.print(table)
-    from waterseg.demo import _lidar_text
+    from waterseg.demo import lidar_summary_text
 
-    console.print(_lidar_text(result), highlight=False, markup=False)
+    console.print(lidar_summary_text(result), highlight=False, markup=False)
     console.print(f"stereo pipeline {result['fps']:.1f} frames/s on this machine; report: {result['report']}")
 
 

@@ -1,9 +1,16 @@
-"""Write predictions in the layouts the benchmark toolkits read, and read predictions back.
+"""The one home of prediction files: their names, writing them in the layouts the benchmark toolkits read,
+finding them, and reading them back.
 
-- MODS: ``<root>/<method>/<sequence>/<frame>.png`` colour coded with the toolkit's default INPUT_COLORS
-  (obstacle (0, 0, 0), water (255, 0, 0), sky (0, 255, 0); ``seq_first`` swaps method and sequence).
-- LaRS: ``<root>/<name>.png`` colour coded with the LaRS palette, or class ids 0 / 1 / 2.
-- KITTI road: ``<root>/<cat>_road_<id>.png``, the water probability as 0-255 grey, as the devkit expects.
+``waterseg run`` (through its masks sink), ``waterseg eval`` and the demo all name files through
+:func:`prediction_path` / :func:`frame_path`; the ``mask_format`` of a run says which layout:
+
+- ``ids``: ``<root>/<sequence>/<frame>.png`` class ids 0 obstacle / 1 water / 2 sky (``waterseg eval``);
+- ``mods``: ``<root>/<method>/<sequence>/<frame>.png`` colour coded with the toolkit's default
+  INPUT_COLORS (obstacle (0, 0, 0), water (255, 0, 0), sky (0, 255, 0); ``seq_first`` swaps method and
+  sequence);
+- ``lars``: ``<root>/<name>.png`` colour coded with the LaRS palette (or class ids 0 / 1 / 2);
+- ``kitti`` (road): ``<root>/<cat>_road_<id>.png``, the water probability as 0-255 grey, as the devkit
+  expects.
 """
 
 from __future__ import annotations
@@ -20,11 +27,17 @@ from waterseg.io import read_image, write_image
 __all__ = [
     "GREY_FORMATS",
     "LARS_COLORS",
+    "MASK_FORMATS",
     "MODS_COLORS",
+    "colorize",
+    "frame_path",
+    "prediction_candidates",
+    "prediction_path",
     "read_prediction",
     "write_kitti_road_prediction",
     "write_lars_prediction",
     "write_mods_prediction",
+    "write_prediction",
 ]
 
 #: RGB colours of obstacle, water, sky
@@ -34,12 +47,93 @@ MASTR_COLORS = MASTR_RGB.astype(np.uint8)
 PALETTES = {"mods": MODS_COLORS, "lars": LARS_COLORS, "mastr": MASTR_COLORS}
 
 
-def _colorize(labels: np.ndarray, colors: np.ndarray) -> np.ndarray:
+#: the mask formats a run can write (see the module docstring)
+MASK_FORMATS = ("ids", "mods", "lars", "kitti")
+
+
+def colorize(labels: np.ndarray, colors: np.ndarray) -> np.ndarray:
+    """(H, W) class ids -> (H, W, 3) RGB in a benchmark's palette ((3, 3): obstacle, water, sky)."""
     lab = np.asarray(labels)
     out = np.zeros((*lab.shape, 3), np.uint8)
     for cls in (Label.OBSTACLE, Label.WATER, Label.SKY):
         out[lab == cls] = colors[int(cls)]
     return out
+
+
+def frame_path(root: str | Path, sequence: str, stem: str, ext: str) -> Path:
+    """``<root>/<sequence>/<stem><ext>`` (no sequence folder when ``sequence`` is empty): where every
+    per-frame file of a run (overlays, bird's-eye views, water probabilities, points) goes."""
+    return Path(root) / sequence / f"{stem}{ext}" if sequence else Path(root) / f"{stem}{ext}"
+
+
+def prediction_path(
+    root: str | Path,
+    sequence: str,
+    stem: str,
+    mask_format: str = "ids",
+    method: str = "waterseg",
+    kitti_name: str | None = None,
+) -> Path:
+    """Where a frame's mask goes in ``mask_format`` (see the module docstring)."""
+    if mask_format == "mods":
+        return frame_path(Path(root) / method, sequence, stem, ".png")
+    if mask_format == "lars":
+        return Path(root) / f"{stem}.png"
+    if mask_format == "kitti":
+        return Path(root) / f"{kitti_name or 'um_road_' + stem}.png"
+    if mask_format == "ids":
+        return frame_path(root, sequence, stem, ".png")
+    raise ValueError(f"unknown mask format {mask_format!r} ({', '.join(MASK_FORMATS)})")
+
+
+def write_prediction(
+    path: str | Path, labels: np.ndarray, mask_format: str = "ids", water_prob: np.ndarray | None = None
+) -> Path:
+    """Write one mask as ``mask_format`` wants it: class ids, MODS or LaRS colours, or (kitti) the water
+    probability as 0-255 grey (the hard labels' water when no probability is given)."""
+    path = Path(path)
+    if mask_format == "kitti":  # the KITTI-road devkit reads the water (road) probability as 0-255 grey
+        p = water_prob if water_prob is not None else (np.asarray(labels) == Label.WATER).astype(np.float32)
+        write_image(path, _probability_png(p))
+    elif mask_format == "mods":
+        write_image(path, colorize(labels, MODS_COLORS))
+    elif mask_format == "lars":
+        write_image(path, colorize(labels, LARS_COLORS))
+    elif mask_format == "ids":
+        write_image(path, np.asarray(labels, np.uint8))
+    else:
+        raise ValueError(f"unknown mask format {mask_format!r} ({', '.join(MASK_FORMATS)})")
+    return path
+
+
+def _probability_png(p: np.ndarray) -> np.ndarray:
+    a = np.asarray(p)
+    if a.dtype == np.uint8:
+        return a
+    return np.clip(np.rint(np.asarray(a, np.float64) * 255), 0, 255).astype(np.uint8)
+
+
+def prediction_candidates(
+    root: str | Path, sequence: str, stem: str, id: str | None = None, kitti_name: str | None = None
+) -> list[Path]:
+    """Where a prediction of a frame may be, most specific first, for a predictions folder written by any
+    tool: the KITTI devkit name, ``<sequence>/<stem>.png``, ``masks/<sequence>/<stem>.png`` (``run mono``
+    over a dataset root), ``<stem>.png``, ``<id with / as _>.png``, and MODS's
+    ``<method>/<sequence>/<stem>.png`` when one method folder holds the sequence."""
+    root = Path(root)
+    cands = [] if kitti_name is None else [root / f"{kitti_name}.png"]
+    cands += [
+        frame_path(root, sequence, stem, ".png"),
+        frame_path(root / "masks", sequence, stem, ".png"),
+        root / f"{stem}.png",
+    ]
+    if id is not None:
+        cands.append(root / f"{id.replace('/', '_')}.png")
+    if root.is_dir():
+        methods = [p for p in root.iterdir() if p.is_dir() and (p / sequence).is_dir()]
+        if len(methods) == 1:
+            cands.append(frame_path(methods[0], sequence, stem, ".png"))
+    return cands
 
 
 def write_mods_prediction(
@@ -51,15 +145,18 @@ def write_mods_prediction(
     seq_first: bool = False,
     colors: np.ndarray = MODS_COLORS,
 ) -> Path:
-    path = Path(root) / (f"{sequence}/{method}" if seq_first else f"{method}/{sequence}") / f"{frame}.png"
-    write_image(path, _colorize(labels, colors))
+    if seq_first:
+        path = Path(root) / sequence / method / f"{frame}.png"
+    else:
+        path = prediction_path(root, sequence, frame, "mods", method)
+    write_image(path, colorize(labels, colors))
     return path
 
 
 def write_lars_prediction(root: str | Path, name: str, labels: np.ndarray, mode: str = "color") -> Path:
-    path = Path(root) / f"{name}.png"
+    path = prediction_path(root, "", name, "lars")
     if mode == "color":
-        write_image(path, _colorize(labels, LARS_COLORS))
+        write_image(path, colorize(labels, LARS_COLORS))
     elif mode == "labels":
         lab = np.asarray(labels, np.uint8).copy()
         lab[lab > 2] = 255
@@ -71,14 +168,8 @@ def write_lars_prediction(root: str | Path, name: str, labels: np.ndarray, mode:
 
 def write_kitti_road_prediction(root: str | Path, kitti_name: str, water_prob: np.ndarray) -> Path:
     """kitti_name like 'um_road_000000'; water_prob (H, W) in [0, 1] (or uint8 0-255)."""
-    p = np.asarray(water_prob)
-    img = (
-        p
-        if p.dtype == np.uint8
-        else np.clip(np.rint(np.asarray(p, np.float64) * 255), 0, 255).astype(np.uint8)
-    )
     path = Path(root) / f"{kitti_name}.png"
-    write_image(path, img)
+    write_image(path, _probability_png(water_prob))
     return path
 
 

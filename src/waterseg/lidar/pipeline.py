@@ -26,6 +26,7 @@ from waterseg.classes import Label
 from waterseg.errors import ConfigError
 from waterseg.fusion import connected_obstacles, water_edge
 from waterseg.fusion.outputs import Obstacle
+from waterseg.lidar.inputs import prepare_frame
 from waterseg.pipelines.health import FrozenDetector, camera_health
 from waterseg.results import FrameResult
 from waterseg.types import LidarCameraCalibration
@@ -45,7 +46,7 @@ class LidarCameraWaterSegmenter:
     ) -> None:
         import torch
 
-        from waterseg.train.loop import load_model
+        from waterseg.models.checkpoint import load_model
 
         self._torch = torch
         self.model, meta = load_model(checkpoint, device)
@@ -69,8 +70,6 @@ class LidarCameraWaterSegmenter:
 
     def step(self, image: np.ndarray, points: np.ndarray, id: str = "") -> FrameResult:
         """image (H, W, 3) uint8 RGB; points (N, 3+) float LiDAR frame (x, y, z[, intensity])."""
-        from waterseg.train.data import prepare_frame
-
         torch = self._torch
         img = np.asarray(image)
         if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:

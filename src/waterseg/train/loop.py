@@ -27,11 +27,11 @@ import torch.nn.functional as F
 from torch import nn
 
 from waterseg._version import __version__
-from waterseg.config import from_dict, to_dict
-from waterseg.errors import ConfigError, DataError
+from waterseg.config import to_dict
+from waterseg.errors import ConfigError
 from waterseg.io import atomic_write_text, dumps_json, truncate_log
 from waterseg.metrics import RoadCounts, road_metrics
-from waterseg.models.checkpoint import load_checkpoint, save_checkpoint
+from waterseg.models.checkpoint import load_checkpoint, load_model, save_checkpoint
 from waterseg.models.cm import CMModelConfig, CMNet
 from waterseg.train._epoch import train_epoch
 from waterseg.train.data import AugmentConfig, CMFrames
@@ -231,22 +231,6 @@ def save_model(
         },
         Path(path),
     )
-
-
-def load_model(path: str | Path, device: str = "cpu") -> tuple[CMNet, dict[str, Any]]:
-    ck = load_checkpoint(path)
-    try:
-        cfg = from_dict(CMModelConfig, json.loads(ck["model_config"]))
-        model = CMNet(cfg)
-        state = {k: v.float() if v.is_floating_point() else v for k, v in ck["model"].items()}
-        model.load_state_dict(state)
-    except (KeyError, RuntimeError, ValueError, TypeError) as exc:
-        raise DataError(f"checkpoint does not fit a CM model: {exc}", Path(path)) from None
-    model.to(device).eval()
-    meta = json.loads(ck.get("meta", "{}")) if isinstance(ck.get("meta"), str) else {}
-    if isinstance(ck.get("train_config"), str):  # a training checkpoint (an export keeps it in meta)
-        meta.setdefault("train_config", json.loads(ck["train_config"]))
-    return model, meta
 
 
 # -- training ----------------------------------------------------------------------------------------

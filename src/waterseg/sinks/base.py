@@ -1,0 +1,80 @@
+"""What a sink is, and the registry of sinks.
+
+A sink receives every processed frame of a run (``write``) and the run's end (``finish``). It writes its
+files under the run's output folder (atomically, through :mod:`waterseg.io`) and records their paths,
+relative to the output folder, in the frame's frames.jsonl record under its ``keys``: that is how
+``--resume`` checks them and ``--overwrite`` removes exactly them. A new output format is one
+:class:`Sink` subclass plus :func:`register_sink`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar, TypeVar
+
+from waterseg.errors import ConfigError
+from waterseg.results import FrameResult
+from waterseg.sources.base import Frame, FrameRef
+
+__all__ = ["SINKS", "RunContext", "Sink", "create_sink", "register_sink", "sink_names"]
+
+
+@dataclass(frozen=True)
+class RunContext:
+    """What every sink knows of the run: the output folder, the mask format and method name (MODS), and
+    the sub-folder masks go to (``run mono``: ``masks``)."""
+
+    out: Path
+    mask_format: str = "ids"
+    method: str = "waterseg"
+    mask_dir: str = ""
+    input: Path | None = None
+    layout: str = ""
+
+
+class Sink:
+    """Base class of the run's outputs. ``name``: the registry name; ``keys``: the frames.jsonl keys whose
+    values are the paths (or ``{name: path}`` maps) of the files this sink wrote for a frame."""
+
+    name: ClassVar[str] = ""
+    keys: ClassVar[tuple[str, ...]] = ()
+
+    def start(self, ctx: RunContext) -> None:
+        """Called once before the first frame."""
+
+    def write(
+        self, ctx: RunContext, ref: FrameRef, frame: Frame, result: FrameResult, rec: dict[str, Any]
+    ) -> None:
+        """One processed frame: write files, add their relative paths to ``rec``."""
+
+    def finish(self, ctx: RunContext, records: list[dict[str, Any]], summary: dict[str, Any]) -> None:
+        """The run's end: every record (kept and new, in order); may add keys to ``summary``."""
+
+
+S = TypeVar("S", bound=type[Sink])
+
+#: name -> Sink class, in registration order
+SINKS: dict[str, type[Sink]] = {}
+
+
+def register_sink(cls: S) -> S:
+    """Class decorator: register a :class:`Sink` subclass under its ``name``."""
+    if not cls.name:
+        raise ValueError(f"{cls.__name__} has no name")
+    SINKS[cls.name] = cls
+    return cls
+
+
+def sink_names() -> tuple[str, ...]:
+    return tuple(SINKS)
+
+
+def create_sink(name: str, **options: Any) -> Sink:
+    """The registered sink ``name`` built with ``options``."""
+    try:
+        cls: Callable[..., Sink] = SINKS[name]
+    except KeyError:
+        raise ConfigError(f"unknown output {name!r}; choose from {', '.join(SINKS)}") from None
+    return cls(**options)

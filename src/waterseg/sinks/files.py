@@ -1,0 +1,180 @@
+"""The built-in sinks: masks in each benchmark's layout, overlays, water probabilities, bird's-eye views,
+per-point probabilities, the pipeline's variant masks, and the video made of the overlays."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from waterseg.classes import Label
+from waterseg.data.predictions import MASK_FORMATS, frame_path, prediction_path, write_prediction
+from waterseg.errors import ConfigError, DataError
+from waterseg.io import atomic_write_bytes, write_image
+from waterseg.results import FrameResult
+from waterseg.sinks.base import RunContext, Sink, register_sink
+from waterseg.sources.base import Frame, FrameRef
+
+__all__ = [
+    "VIDEO_FORMATS",
+    "BevSink",
+    "MaskSink",
+    "OverlaySink",
+    "PointsSink",
+    "VariantsSink",
+    "VideoSink",
+    "WaterProbSink",
+    "mask_path",
+]
+
+VIDEO_FORMATS = ("mp4", "gif", "none")
+
+
+def mask_path(ctx: RunContext, sequence: str, stem: str, kitti_name: str | None = None) -> Path:
+    """Where the run's mask of a frame goes (``data.predictions`` names it)."""
+    return prediction_path(ctx.out / ctx.mask_dir, sequence, stem, ctx.mask_format, ctx.method, kitti_name)
+
+
+@register_sink
+class MaskSink(Sink):
+    """The segmentation in the run's mask format (always written: resume and eval read it)."""
+
+    name = "masks"
+    keys = ("mask",)
+
+    def start(self, ctx: RunContext) -> None:
+        if ctx.mask_format not in MASK_FORMATS:
+            raise ConfigError(f"unknown mask format {ctx.mask_format!r} ({', '.join(MASK_FORMATS)})")
+
+    def write(
+        self, ctx: RunContext, ref: FrameRef, frame: Frame, result: FrameResult, rec: dict[str, Any]
+    ) -> None:
+        path = mask_path(ctx, ref.sequence, ref.stem, ref.kitti_name)
+        write_prediction(path, result.labels, ctx.mask_format, result.water_prob)
+        rec["mask"] = str(path.relative_to(ctx.out))
+        rec["mask_format"] = ctx.mask_format
+
+
+@register_sink
+class OverlaySink(Sink):
+    """``overlays/<seq>/<frame>.jpg``: the image with the segmentation, horizon, obstacles, legend."""
+
+    name = "overlays"
+    keys = ("overlay",)
+
+    def __init__(self, jpeg_quality: int = 90) -> None:
+        self.jpeg_quality = jpeg_quality
+
+    def write(
+        self, ctx: RunContext, ref: FrameRef, frame: Frame, result: FrameResult, rec: dict[str, Any]
+    ) -> None:
+        from waterseg.viz import render_result
+
+        p = frame_path(ctx.out / "overlays", ref.sequence, ref.stem, ".jpg")
+        write_image(p, render_result(frame.image, result), jpeg_quality=self.jpeg_quality)
+        rec["overlay"] = str(p.relative_to(ctx.out))
+
+
+@register_sink
+class WaterProbSink(Sink):
+    """``water_prob/<seq>/<frame>.png``: the water probability as 0-255 grey."""
+
+    name = "water_prob"
+    keys = ("water_prob",)
+
+    def write(
+        self, ctx: RunContext, ref: FrameRef, frame: Frame, result: FrameResult, rec: dict[str, Any]
+    ) -> None:
+        p = frame_path(ctx.out / "water_prob", ref.sequence, ref.stem, ".png")
+        write_image(p, np.clip(np.rint(result.water_prob * 255), 0, 255).astype(np.uint8))
+        rec["water_prob"] = str(p.relative_to(ctx.out))
+
+
+@register_sink
+class BevSink(Sink):
+    """``bev/<seq>/<frame>.png``: the bird's-eye view, for pipelines with a water plane."""
+
+    name = "bev"
+    keys = ("bev",)
+
+    def write(
+        self, ctx: RunContext, ref: FrameRef, frame: Frame, result: FrameResult, rec: dict[str, Any]
+    ) -> None:
+        if result.bev is None:
+            return
+        from waterseg.viz import render_bev
+
+        p = frame_path(ctx.out / "bev", ref.sequence, ref.stem, ".png")
+        write_image(p, render_bev(result.bev))
+        rec["bev"] = str(p.relative_to(ctx.out))
+
+
+@register_sink
+class PointsSink(Sink):
+    """``points/<seq>/<frame>.bin``: the network's own per-point water probability (float32 little endian,
+    NaN where not scored), which ``waterseg eval`` prefers to the pixels' for the 3D metrics."""
+
+    name = "points"
+    keys = ("points_file",)
+
+    def write(
+        self, ctx: RunContext, ref: FrameRef, frame: Frame, result: FrameResult, rec: dict[str, Any]
+    ) -> None:
+        if result.point_water_prob is None:
+            return
+        p = frame_path(ctx.out / "points", ref.sequence, ref.stem, ".bin")
+        atomic_write_bytes(p, np.asarray(result.point_water_prob, "<f4").tobytes())
+        rec["points_file"] = str(p.relative_to(ctx.out))
+
+
+@register_sink
+class VariantsSink(Sink):
+    """``variants/<name>/<seq>/<frame>.png``: class ids of the pipeline's variant water masks (the stereo
+    pipeline's RWPS-alone and point-prompt masks), the pipeline's own non-water labels elsewhere."""
+
+    name = "variants"
+    keys = ("variants",)
+
+    def write(
+        self, ctx: RunContext, ref: FrameRef, frame: Frame, result: FrameResult, rec: dict[str, Any]
+    ) -> None:
+        if not result.variants:
+            return
+        paths = {}
+        for name, mask in result.variants.items():
+            lab = result.labels.copy()
+            lab[lab == Label.WATER] = Label.OBSTACLE
+            lab[mask] = Label.WATER
+            p = write_prediction(frame_path(ctx.out / "variants" / name, ref.sequence, ref.stem, ".png"), lab)
+            paths[name] = str(p.relative_to(ctx.out))
+        rec["variants"] = paths
+
+
+@register_sink
+class VideoSink(Sink):
+    """``video.mp4`` (or ``.gif``) of the run's overlays, in frame order, at the end of the run."""
+
+    name = "video"
+    keys = ()
+
+    def __init__(self, format: str = "mp4") -> None:
+        if format not in VIDEO_FORMATS:
+            raise ConfigError(f"unknown video format {format!r} ({', '.join(VIDEO_FORMATS)})")
+        self.format = format
+
+    def finish(self, ctx: RunContext, records: list[dict[str, Any]], summary: dict[str, Any]) -> None:
+        from waterseg.viz import write_video
+
+        files = [ctx.out / str(r["overlay"]) for r in records if r.get("overlay")]
+        present = [f for f in files if f.is_file()]
+        if len(present) < len(files):
+            summary["overlays_missing"] = len(files) - len(present)
+        if self.format == "none" or not present:
+            return
+        path = ctx.out / f"video.{self.format}"
+        try:
+            write_video(present, path)
+            summary["video"] = path.name
+        except (OSError, ValueError, DataError) as exc:
+            summary["video_error"] = str(exc)
