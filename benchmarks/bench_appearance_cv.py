@@ -34,6 +34,11 @@ def main() -> None:
     ap.add_argument("--root", type=Path, default=ROOT)
     ap.add_argument("--runs", default="cpu,baseline", help="comma list of PRESET, PRESET+sim, sim-only")
     ap.add_argument("--folds", type=int, default=5)
+    ap.add_argument(
+        "--only-folds",
+        default=None,
+        help="comma list of fold indices (0-based) to run and score, e.g. 0,1 (a paired comparison on fewer folds)",
+    )
     ap.add_argument("--epochs", type=int, default=None)
     ap.add_argument("--sim-frames", type=int, default=200)
     ap.add_argument("--prior", action="store_true", help="also score with the labels' horizon as the prior")
@@ -46,6 +51,8 @@ def main() -> None:
     out_path = RESULTS / f"{args.name}.json"
     results = json.loads(out_path.read_text())["runs"] if out_path.is_file() else {}
     sim_cache = None
+    only = [int(v) for v in args.only_folds.split(",")] if args.only_folds else None
+    suffix = f" (folds {','.join(str(f + 1) for f in only)} of {args.folds})" if only else ""
     for run in args.runs.split(","):
         preset = run.replace("+sim", "").replace("sim-only", "cpu")
         cfg = create_appearance_config(preset)
@@ -83,6 +90,7 @@ def main() -> None:
                 k=args.folds,
                 extra_train=extra,
                 log=lambda m: print(m, flush=True),
+                only_folds=only,
             )
             if args.prior and cfg.model.prior:
                 pres = cross_validate(
@@ -90,7 +98,9 @@ def main() -> None:
                 )
                 results[f"{run} (labels' horizon as prior)"] = {"scores": pres["scores"], "k": args.folds}
         res["wall_s"] = time.perf_counter() - t0
-        results[run] = {k: v for k, v in res.items() if k != "config"} | {"config": res.get("config")}
+        results[run + ("" if run == "sim-only" else suffix)] = {
+            k: v for k, v in res.items() if k != "config"
+        } | {"config": res.get("config")}
         write_json(args.name, {"root": str(args.root), "runs": _clean(results)})
     print(f"{'run':34s} {'type':8s} {'water IoU':>9s} {'mIoU':>6s} {'obst rec':>8s} {'edge px':>7s}")
     for run, r in results.items():

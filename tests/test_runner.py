@@ -79,6 +79,7 @@ def test_run_stereo_with_a_corrupt_frame(sim_seq, tmp_path):
         assert (out / "overlays" / "harbour" / f"{r['id']}.jpg").is_file()
         assert (out / "bev" / "harbour" / f"{r['id']}.png").is_file()
         assert (out / "variants" / "rwps" / "harbour" / f"{r['id']}.png").is_file()
+        assert r["variants"] == {n: f"variants/{n}/harbour/{r['id']}.png" for n in ("rwps", "point")}
         assert {"disparity", "rwps", "proposals", "fusion", "total"} <= set(r["timings_ms"])
     summary = json.loads((out / "summary.json").read_text())
     assert summary["frames"] == 6 and summary["failed_frames"] == ["000003"]
@@ -292,3 +293,31 @@ def test_config_file_reruns_the_same_pipeline(sim_seq, tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("fusion:\n  rule: majority\n")
     assert _run(src, tmp_path / "c", "--config", str(bad)) == 2
+
+
+def test_run_stereo_config_from_preset_file_and_set(sim_seq, tmp_path, capsys):
+    """--preset, --config and --set build one config (the flags are named keys of it); --set reaches every
+    nested field and an unknown key is one usage line; without --variants no variant masks are written."""
+    src, cfg = sim_seq
+    out = tmp_path / "a"
+    common = ["--video", "none", "--no-overlays", "--no-bev", "--max-frames", "2"]
+    args = ["--preset", "fast", "--set", f"rwps.nominal_height={cfg.camera.height_above_water}"]
+    assert _run(src, out, *args, "--set", "fusion.rule=iou", "--rule", "point", *common) == 0
+    used = json.loads((out / "summary.json").read_text())["config"]
+    assert used["sgbm"] == "fast" and used["rwps"]["nominal_height"] == cfg.camera.height_above_water
+    assert used["fusion"]["rule"] == "iou"  # --set comes after the convenience flags
+    assert not (out / "variants").exists() and all("variants" not in r for r in _log(out))
+    capsys.readouterr()
+    assert _run(src, tmp_path / "b", "--set", "rwps.bogus=1", *common) == 2
+    err = capsys.readouterr().err
+    assert "bogus" in err and "Traceback" not in err and len(err.strip().splitlines()) <= 3
+    assert _run(src, tmp_path / "c", "--preset", "nope", *common) == 2
+    assert "unknown pipeline preset 'nope'" in capsys.readouterr().err
+    assert _run(src, tmp_path / "d", "--proposer", "none", "--proposer-weights", str(src), *common) == 2
+
+
+def test_stereo_folder_without_left_is_one_line(tmp_path, capsys):
+    (tmp_path / "right").mkdir()
+    assert _run(tmp_path, tmp_path / "o", "--layout", "stereo-folder") == 3
+    err = capsys.readouterr().err
+    assert "no left/ folder" in err and "Traceback" not in err

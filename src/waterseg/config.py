@@ -10,6 +10,7 @@ import dataclasses
 import enum
 import types
 import typing
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -17,7 +18,7 @@ import yaml
 
 from waterseg.errors import ConfigError
 
-__all__ = ["dump_yaml", "from_dict", "load_yaml", "to_dict"]
+__all__ = ["apply_overrides", "dump_yaml", "from_dict", "load_yaml", "resolve_config", "to_dict"]
 
 T = TypeVar("T")
 
@@ -156,3 +157,43 @@ def load_yaml(cls: type[T], text_or_path: str | Path) -> T:
     if not isinstance(data, dict):
         raise ConfigError(f"{where}: expected a mapping at the top level")
     return from_dict(cls, data, "")
+
+
+def _merge(base: dict[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = to_dict(value)
+    return out
+
+
+def apply_overrides(cfg: T, overrides: Mapping[str, Any] | None, where: str = "") -> T:
+    """``cfg`` with nested overrides (``{"rwps": {"nominal_height": 1.2}}``, as ``--set rwps.nominal_height=1.2``
+    gives), each value converted and checked as a YAML file's would be; an unknown key is a ConfigError
+    naming it."""
+    if not overrides:
+        return cfg
+    return from_dict(type(cfg), _merge(to_dict(cfg), overrides), where)
+
+
+def resolve_config(
+    cls: type[T],
+    presets: Mapping[str, T],
+    preset: str | None = None,
+    config: str | Path | None = None,
+    overrides: Mapping[str, Any] | None = None,
+    kind: str = "",
+) -> T:
+    """The config a command runs with: a YAML file (``config``) or a named preset, then ``overrides``.
+    Every ``run`` and ``train`` command builds its config here (``--config``, ``--preset``, ``--set``)."""
+    if config is not None:
+        base = load_yaml(cls, Path(config))
+    else:
+        name = preset if preset is not None else next(iter(presets))
+        if name not in presets:
+            what = f"{kind} preset" if kind else "preset"
+            raise ConfigError(f"unknown {what} {name!r}; choose one of {', '.join(presets)}")
+        base = presets[name]
+    return apply_overrides(base, overrides, cls.__name__)

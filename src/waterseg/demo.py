@@ -158,7 +158,7 @@ def run_demo(
 
 
 #: the camera + LiDAR checkpoint shipped with waterseg (trained by waterseg on simulator data: docs/benchmarks.md)
-SHIPPED_CM = Path(__file__).resolve().parent / "weights" / "cm-unet-sim.pt"
+SHIPPED_CM = Path(__file__).resolve().parent / "weights" / "cm-unet-sim.pt"  # = lidar.SHIPPED_CHECKPOINT
 
 
 def _lidar_part(out: Path, seed: int, frames: int = 6) -> dict[str, Any]:

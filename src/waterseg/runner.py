@@ -150,7 +150,8 @@ def run_stereo(
     **options: Any,
 ) -> dict[str, Any]:
     """Run the stereo pipeline over ``input`` and write everything to ``out``; returns the summary.
-    Options: mask_format, method, overlays, bev, video, resume, warmup, max_frames, progress."""
+    Options: mask_format, method, overlays, bev, video, resume, warmup, max_frames, progress, overwrite,
+    sinks; ``variants`` also writes the RWPS-alone and point-prompt masks under ``variants/``."""
     import dataclasses
 
     from waterseg.stereo.pipeline import StereoPipelineConfig, StereoWaterSegmenter
@@ -177,32 +178,41 @@ def run_stereo(
             )
         return seg.step(data.image, data.right, data.imu, id)
 
-    return run_sequence(frames, make, step, out, cfg, layout, Path(input), **options)
+    return run_sequence(frames, make, step, out, cfg, layout, Path(input), variants=variants, **options)
 
 
 def run_lidar(
     input: str | Path,
     out: str | Path,
-    checkpoint: str | Path,
+    config: Any = None,
     *,
     layout: str = "auto",
     calib: str | Path | None = None,
     topics: dict[str, str | None] | None = None,
-    device: str = "cpu",
+    device: str | None = None,
     **options: Any,
 ) -> dict[str, Any]:
     """The camera + LiDAR network over ``input``: the same outputs as :func:`run_stereo` (no bird's-eye
-    view: there is no water plane)."""
-    import waterseg.models  # noqa: F401 - without torch: a DependencyError naming the nn extra, first
-    from waterseg.lidar import LidarCameraWaterSegmenter
+    view: there is no water plane). ``config``: a :class:`~waterseg.lidar.LidarPipelineConfig`, or a
+    checkpoint path (None: the shipped checkpoint)."""
+    import dataclasses
 
+    import waterseg.models  # noqa: F401 - without torch: a DependencyError naming the nn extra, first
+    from waterseg.lidar import LidarCameraWaterSegmenter, LidarPipelineConfig
+
+    cfg = (
+        config
+        if isinstance(config, LidarPipelineConfig)
+        else LidarPipelineConfig(checkpoint=str(config) if config is not None else None)
+    )
+    if device is not None:
+        cfg = dataclasses.replace(cfg, device=device)
     layout, frames = lidar_frames(input, layout, calib, topics)
-    info = {"checkpoint": str(checkpoint), "device": device}
 
     def make(cal: Any) -> Any:
         if cal is None:
             raise ConfigError("no LiDAR-to-camera calibration for this frame (pass --calib FILE)")
-        return LidarCameraWaterSegmenter(checkpoint, cal, device=device)
+        return LidarCameraWaterSegmenter.from_config(cfg, cal)
 
     def step(seg: Any, data: Frame, id: str) -> FrameResult:
         if data.points is None:
@@ -210,7 +220,7 @@ def run_lidar(
         return seg.step(data.image, data.points, id)
 
     options.setdefault("bev", False)
-    return run_sequence(frames, make, step, out, info, layout, Path(input), **options)
+    return run_sequence(frames, make, step, out, cfg, layout, Path(input), **options)
 
 
 def run_mono(
@@ -245,14 +255,16 @@ def run_mono(
     return run_sequence(frames, make, step, out, cfg, kind, Path(input), **options)
 
 
-def _default_sinks(overlays: bool, bev: bool, water_prob: bool, video: str) -> list[Sink]:
-    """The sinks the ``run`` options ask for (masks, points and variants always: each writes only what a
-    frame has)."""
+def _default_sinks(overlays: bool, bev: bool, water_prob: bool, video: str, variants: bool) -> list[Sink]:
+    """The sinks the ``run`` options ask for (masks and points always: points writes only what a frame
+    has)."""
     names = ["masks"]
     names += ["overlays"] if overlays else []
     names += ["water_prob"] if water_prob else []
     names += ["bev"] if bev else []
-    sinks = [create_sink(n) for n in (*names, "points", "variants")]
+    names += ["points"]
+    names += ["variants"] if variants else []
+    sinks = [create_sink(n) for n in names]
     sinks.append(create_sink("video", format=video))
     return sinks
 
@@ -278,6 +290,7 @@ def run_sequence(
     mask_dir: str = "",
     water_prob: bool = False,
     overwrite: bool = False,
+    variants: bool = False,
     sinks: Sequence[Sink] | None = None,
 ) -> dict[str, Any]:
     """The loop every ``waterseg run`` shares: frames -> ``step(make(calibration), frame, id)`` -> sinks.
@@ -292,7 +305,7 @@ def run_sequence(
         raise ConfigError(f"unknown video format {video!r} ({', '.join(VIDEO_FORMATS)})")
     out = Path(out)
     ctx = RunContext(out, mask_format, method, mask_dir, input, layout)
-    all_sinks = _default_sinks(overlays, bev, water_prob, video) + list(sinks or [])
+    all_sinks = _default_sinks(overlays, bev, water_prob, video, variants) + list(sinks or [])
     for sink in all_sinks:
         sink.start(ctx)
     _prepare_output(out, resume, overwrite)

@@ -15,19 +15,23 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
-from typing import Any
+from typing import Any, NamedTuple
 
+import cv2
 import numpy as np
 
-from waterseg._checks import as_image_size, frozen_array
+from waterseg._checks import as_image_size, check_array, frozen_array
 
 __all__ = [
+    "ArrayValue",
     "Attitude",
     "CameraIntrinsics",
     "HorizonLine",
     "LidarCameraCalibration",
     "Plane",
     "StereoCalibration",
+    "StereoRectification",
+    "stereo_rectify",
 ]
 
 _ROTATION_TOL = 1e-4
@@ -39,7 +43,7 @@ def _values_equal(a: Any, b: Any) -> bool:
     return bool(a == b)
 
 
-class _ArrayValue:
+class ArrayValue:
     """Mixin: dataclass equality by value for fields that may hold arrays."""
 
     def __eq__(self, other: object) -> bool:
@@ -82,7 +86,7 @@ def _distortion(value: object, name: str = "distortion") -> np.ndarray:
 
 
 @dataclass(frozen=True, eq=False)
-class CameraIntrinsics(_ArrayValue):
+class CameraIntrinsics(ArrayValue):
     """A pinhole camera with OpenCV radial-tangential distortion.
 
     K: (3, 3) camera matrix. distortion: (0|4|5|8,) OpenCV coefficients (empty = none).
@@ -144,8 +148,43 @@ class CameraIntrinsics(_ArrayValue):
         return CameraIntrinsics(K=S @ self.K, image_size=(w, h), distortion=self.distortion)
 
 
+class StereoRectification(NamedTuple):
+    """Output of cv2.stereoRectify: R1, R2 (3, 3), P1, P2 (3, 4), Q (4, 4)."""
+
+    R1: np.ndarray
+    R2: np.ndarray
+    P1: np.ndarray
+    P2: np.ndarray
+    Q: np.ndarray
+
+
+def stereo_rectify(
+    left: CameraIntrinsics, right: CameraIntrinsics, R: np.ndarray, T: np.ndarray, alpha: float = 0.0
+) -> StereoRectification:
+    """Rectifying rotations and projections of a calibrated pair (cv2.stereoRectify, zero disparity at infinity).
+
+    R (3, 3), T (3,): left-to-right extrinsics (X_r = R X_l + T), metres.
+    """
+    R = check_array(R, "R", (3, 3), finite=True)
+    T = check_array(np.asarray(T, dtype=np.float64).reshape(3), "T", (3,), finite=True)
+    d1 = left.distortion if left.has_distortion else np.zeros(5)
+    d2 = right.distortion if right.has_distortion else np.zeros(5)
+    R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(
+        left.K,
+        d1,
+        right.K,
+        d2,
+        left.image_size,
+        R,
+        T.reshape(3, 1),
+        flags=cv2.CALIB_ZERO_DISPARITY,
+        alpha=alpha,
+    )
+    return StereoRectification(R1, R2, P1, P2, Q)
+
+
 @dataclass(frozen=True, eq=False)
-class StereoCalibration(_ArrayValue):
+class StereoCalibration(ArrayValue):
     """A calibrated stereo pair in OpenCV's convention.
 
     ``R`` (3, 3) and ``T`` (3,) map left-camera points to the right camera: X_r = R X_l + T, in
@@ -174,8 +213,6 @@ class StereoCalibration(_ArrayValue):
         _set(self, "T", T)
         given = [self.R1, self.R2, self.P1, self.P2, self.Q]
         if any(v is None for v in given):
-            from waterseg.geometry.stereo import stereo_rectify
-
             rect = stereo_rectify(self.left, self.right, R, T)
             given = [rect.R1, rect.R2, rect.P1, rect.P2, rect.Q]
         for name, value, shape in zip(
@@ -217,7 +254,7 @@ class StereoCalibration(_ArrayValue):
 
 
 @dataclass(frozen=True, eq=False)
-class LidarCameraCalibration(_ArrayValue):
+class LidarCameraCalibration(ArrayValue):
     """Projection of LiDAR points into one camera.
 
     P: (3, 4) projection matrix of the (rectified) camera, e.g. KITTI's P2.
@@ -257,7 +294,7 @@ class LidarCameraCalibration(_ArrayValue):
 
 
 @dataclass(frozen=True, eq=False)
-class Plane(_ArrayValue):
+class Plane(ArrayValue):
     """The plane ``normal . X + d = 0`` with a unit normal.
 
     For the water plane in the camera frame, the normal points up (from the water to the
@@ -305,9 +342,12 @@ class Plane(_ArrayValue):
         return abs(self.d)
 
     def signed_distance(self, points: np.ndarray) -> np.ndarray:
-        from waterseg.geometry.plane import point_plane_distance
-
-        return point_plane_distance(points, self)
+        """Signed distance ``normal . X + d`` of points (..., 3) in the plane's frame; positive on the side
+        the normal points to (for the water plane: above the water, where the camera is)."""
+        pts = np.asarray(points, dtype=np.float64)
+        if pts.ndim < 1 or pts.shape[-1] != 3:
+            raise ValueError(f"points must have shape (..., 3), got {pts.shape}")
+        return pts @ self.normal + self.d
 
     def angle_to(self, other: Plane) -> float:
         """Angle in radians between the two normals (orientation-independent), in [0, pi/2]."""

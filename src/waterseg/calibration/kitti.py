@@ -25,7 +25,7 @@ from waterseg.calibration._parse import (
 )
 from waterseg.errors import CalibrationError
 from waterseg.io import atomic_write_text
-from waterseg.types import CameraIntrinsics, LidarCameraCalibration, Plane, StereoCalibration, _ArrayValue
+from waterseg.types import ArrayValue, CameraIntrinsics, LidarCameraCalibration, Plane, StereoCalibration
 
 __all__ = [
     "KittiObjectCalibration",
@@ -72,7 +72,7 @@ def _rigid_rows(T: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True, eq=False)
-class KittiObjectCalibration(_ArrayValue):
+class KittiObjectCalibration(ArrayValue):
     """A KITTI object/tracking calibration. P: (4, 3, 4) for cameras 0-3; R0_rect (3, 3); T_* (4, 4)."""
 
     P: np.ndarray
@@ -180,7 +180,7 @@ def write_kitti_object(path: str | Path, calib: KittiObjectCalibration) -> None:
 
 
 @dataclass(frozen=True, eq=False)
-class KittiRawCamera(_ArrayValue):
+class KittiRawCamera(ArrayValue):
     """One camera of calib_cam_to_cam.txt: raw K, D, R, T (to camera 0), size S, and its rectification."""
 
     K: np.ndarray
@@ -202,7 +202,7 @@ class KittiRawCamera(_ArrayValue):
 
 
 @dataclass(frozen=True, eq=False)
-class KittiRawCamToCam(_ArrayValue):
+class KittiRawCamToCam(ArrayValue):
     """KITTI raw ``calib_cam_to_cam.txt``: cameras indexed by their number (00-03)."""
 
     cameras: dict[int, KittiRawCamera]
@@ -300,7 +300,7 @@ def write_kitti_raw_cam_to_cam(path: str | Path, calib: KittiRawCamToCam) -> Non
 
 
 @dataclass(frozen=True, eq=False)
-class KittiRawRigid(_ArrayValue):
+class KittiRawRigid(ArrayValue):
     """KITTI raw ``calib_velo_to_cam.txt`` or ``calib_imu_to_velo.txt``: T (4, 4) from R and T."""
 
     T: np.ndarray

@@ -30,13 +30,13 @@ from waterseg.calibration._parse import (
 )
 from waterseg.errors import CalibrationError
 from waterseg.io import atomic_write_text
-from waterseg.types import CameraIntrinsics, StereoCalibration, _ArrayValue
+from waterseg.types import ArrayValue, CameraIntrinsics, StereoCalibration
 
 __all__ = ["PlainCalibration", "read_plain", "write_plain"]
 
 
 @dataclass(frozen=True, eq=False)
-class PlainCalibration(_ArrayValue):
+class PlainCalibration(ArrayValue):
     """K (3, 3), D (n,), R (3, 3), T (3,), optional second camera K2, D2, and image_size."""
 
     K: np.ndarray

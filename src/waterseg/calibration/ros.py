@@ -18,7 +18,7 @@ from waterseg._yaml import YAMLTooLarge, load_bounded
 from waterseg.calibration._parse import check_camera_matrix, check_rotation, numbers, read_text
 from waterseg.errors import CalibrationError
 from waterseg.io import atomic_write_text
-from waterseg.types import CameraIntrinsics, StereoCalibration, _ArrayValue
+from waterseg.types import ArrayValue, CameraIntrinsics, StereoCalibration
 
 __all__ = ["RosCameraInfo", "read_ros_camera_info", "stereo_from_ros", "write_ros_camera_info"]
 
@@ -26,7 +26,7 @@ _MODELS = {"plumb_bob": (5,), "rational_polynomial": (8,), "none": (0,), "": (0,
 
 
 @dataclass(frozen=True, eq=False)
-class RosCameraInfo(_ArrayValue):
+class RosCameraInfo(ArrayValue):
     """sensor_msgs/CameraInfo as stored in YAML. K, R (3, 3); P (3, 4); D (n,)."""
 
     image_size: tuple[int, int]

@@ -28,6 +28,7 @@ from typing import Literal
 import numpy as np
 
 from waterseg.appearance.base import Proposals
+from waterseg.classes import Label
 from waterseg.errors import ConfigError
 from waterseg.types import HorizonLine
 
@@ -37,6 +38,7 @@ __all__ = [
     "FusionStatus",
     "TemporalFilter",
     "below_horizon",
+    "compose_labels",
     "fuse",
     "point_prompt",
     "prompt_pixel",
@@ -227,3 +229,25 @@ class TemporalFilter:
             return self._history[0].copy(), self._history[0].astype(np.float32)
         prob = np.mean(np.stack(self._history), axis=0, dtype=np.float32)
         return np.asarray(prob > 0.5), np.asarray(prob)
+
+
+def compose_labels(
+    water: np.ndarray,
+    horizon: HorizonLine | None,
+    proposals: Proposals | None = None,
+    obstacle_ids: np.ndarray | None = None,
+    straddle_share: float = 0.1,
+) -> np.ndarray:
+    """The label map of a fused frame: sky above the horizon, obstacle below it, water where ``water``;
+    obstacle segments that straddle the horizon (boats, quays) keep their part above it when at least
+    ``straddle_share`` of them lies below; segments wholly above it (sky in the crop band) stay sky."""
+    below = below_horizon(horizon, water.shape)
+    labels = np.where(below, np.uint8(Label.OBSTACLE), np.uint8(Label.SKY))
+    if proposals is not None and obstacle_ids is not None and obstacle_ids.size:
+        ids = obstacle_ids
+        share_below = proposals.overlaps(below)[ids] / np.maximum(proposals.areas()[ids], 1)
+        sel = np.zeros(len(proposals), bool)
+        sel[ids[share_below >= straddle_share]] = True
+        labels[proposals.union(sel)] = Label.OBSTACLE
+    labels[water] = Label.WATER
+    return labels

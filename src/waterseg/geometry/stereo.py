@@ -15,9 +15,10 @@ import numpy as np
 
 from waterseg._checks import check_array
 from waterseg.errors import ConfigError
+from waterseg.types import StereoRectification, stereo_rectify
 
 if TYPE_CHECKING:
-    from waterseg.types import CameraIntrinsics, StereoCalibration
+    from waterseg.types import StereoCalibration
 
 __all__ = [
     "SGBM_PRESETS",
@@ -36,16 +37,6 @@ __all__ = [
 ]
 
 
-class StereoRectification(NamedTuple):
-    """Output of cv2.stereoRectify: R1, R2 (3, 3), P1, P2 (3, 4), Q (4, 4)."""
-
-    R1: np.ndarray
-    R2: np.ndarray
-    P1: np.ndarray
-    P2: np.ndarray
-    Q: np.ndarray
-
-
 class RectificationMaps(NamedTuple):
     """Pixel maps for cv2.remap, each (H, W) float32."""
 
@@ -53,31 +44,6 @@ class RectificationMaps(NamedTuple):
     left_y: np.ndarray
     right_x: np.ndarray
     right_y: np.ndarray
-
-
-def stereo_rectify(
-    left: CameraIntrinsics, right: CameraIntrinsics, R: np.ndarray, T: np.ndarray, alpha: float = 0.0
-) -> StereoRectification:
-    """Rectifying rotations and projections of a calibrated pair (cv2.stereoRectify, zero disparity at infinity).
-
-    R (3, 3), T (3,): left-to-right extrinsics (X_r = R X_l + T), metres.
-    """
-    R = check_array(R, "R", (3, 3), finite=True)
-    T = check_array(np.asarray(T, dtype=np.float64).reshape(3), "T", (3,), finite=True)
-    d1 = left.distortion if left.has_distortion else np.zeros(5)
-    d2 = right.distortion if right.has_distortion else np.zeros(5)
-    R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(
-        left.K,
-        d1,
-        right.K,
-        d2,
-        left.image_size,
-        R,
-        T.reshape(3, 1),
-        flags=cv2.CALIB_ZERO_DISPARITY,
-        alpha=alpha,
-    )
-    return StereoRectification(R1, R2, P1, P2, Q)
 
 
 def rectification_maps(calib: StereoCalibration) -> RectificationMaps:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +32,31 @@ from waterseg.pipelines.health import FrozenDetector, camera_health
 from waterseg.results import FrameResult
 from waterseg.types import LidarCameraCalibration
 
-__all__ = ["LidarCameraWaterSegmenter"]
+__all__ = ["LIDAR_PRESETS", "SHIPPED_CHECKPOINT", "LidarCameraWaterSegmenter", "LidarPipelineConfig"]
+
+#: the camera + LiDAR checkpoint shipped with waterseg (CM-UNet trained by waterseg on simulator data)
+SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[1] / "weights" / "cm-unet-sim.pt"
+
+
+@dataclass(frozen=True)
+class LidarPipelineConfig:
+    """checkpoint: a ``train cm`` checkpoint or export (None: the one waterseg ships); size (width, height)
+    and num_points: the network's input (None: what the checkpoint was trained with); threshold: the water
+    probability from which a pixel is water."""
+
+    checkpoint: str | None = None
+    device: str = "cpu"
+    size: tuple[int, int] | None = None
+    num_points: int | None = None
+    threshold: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.threshold < 1.0:
+            raise ConfigError(f"threshold must lie in (0, 1), got {self.threshold}")
+
+
+#: "default": the shipped checkpoint at its training size
+LIDAR_PRESETS: dict[str, LidarPipelineConfig] = {"default": LidarPipelineConfig()}
 
 
 class LidarCameraWaterSegmenter:
@@ -61,8 +86,28 @@ class LidarCameraWaterSegmenter:
         self.calibration = calibration
         self.device = device
         self.threshold = threshold
+        self.config = LidarPipelineConfig(
+            str(checkpoint),
+            device,
+            tuple(self.size),
+            self.num_points,
+            threshold,
+        )
         self._index = 0
         self._frozen = FrozenDetector()
+
+    @classmethod
+    def from_config(
+        cls, config: LidarPipelineConfig, calibration: LidarCameraCalibration
+    ) -> LidarCameraWaterSegmenter:
+        return cls(
+            config.checkpoint or SHIPPED_CHECKPOINT,
+            calibration,
+            device=config.device,
+            size=config.size,
+            num_points=config.num_points,
+            threshold=config.threshold,
+        )
 
     def reset(self) -> None:
         self._index = 0  # the network has no temporal state; the frozen-camera count restarts

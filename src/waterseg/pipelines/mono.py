@@ -24,7 +24,13 @@ from waterseg.pipelines.health import camera_health
 from waterseg.results import FrameResult
 from waterseg.types import HorizonLine
 
-__all__ = ["MonoPipelineConfig", "MonoWaterSegmenter", "camera_health", "imu_horizon_from_mask"]
+__all__ = [
+    "MONO_PRESETS",
+    "MonoPipelineConfig",
+    "MonoWaterSegmenter",
+    "camera_health",
+    "imu_horizon_from_mask",
+]
 
 
 @dataclass(frozen=True)
@@ -46,6 +52,15 @@ class MonoPipelineConfig:
     use_prior: bool = True
     min_water_blob: float = 0.001  # water blobs smaller than this share of the image, off the bottom edge,
     # take their next most likely class (speckles on hulls and along ridges)
+
+
+#: "default": the shipped weights at the checkpoint's inference size with temporal smoothing; "fast": a
+#: smaller input (384x288) for small computers; "single-frame": no temporal smoothing (frames scored alone)
+MONO_PRESETS: dict[str, MonoPipelineConfig] = {
+    "default": MonoPipelineConfig(),
+    "fast": MonoPipelineConfig(size=(384, 288)),
+    "single-frame": MonoPipelineConfig(smoothing=1.0),
+}
 
 
 class MonoWaterSegmenter:

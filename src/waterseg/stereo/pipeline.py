@@ -9,14 +9,21 @@ labels, obstacles, water edge, bird's-eye view. Stereo only: this module never i
 from __future__ import annotations
 
 import dataclasses
-import time
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import cv2
 import numpy as np
 
-from waterseg.appearance import FastSAMConfig, GraphProposerConfig, MaskProposer, Proposals, create_proposer
+from waterseg.appearance import (
+    PROPOSERS,
+    FastSAMConfig,
+    GraphProposerConfig,
+    LearnedProposerConfig,
+    MaskProposer,
+    Proposals,
+    create_proposer,
+)
 from waterseg.classes import Label
 from waterseg.errors import ConfigError
 from waterseg.fusion import (
@@ -25,6 +32,7 @@ from waterseg.fusion import (
     Obstacle,
     TemporalFilter,
     below_horizon,
+    compose_labels,
     connected_obstacles,
     fuse,
     ground_range,
@@ -43,6 +51,7 @@ from waterseg.geometry.stereo import (
 from waterseg.pipelines.health import FrozenDetector, camera_health
 from waterseg.results import FrameResult
 from waterseg.stereo.rwps import RWPS, RWPSConfig, RWPSStatus, create_rwps_config
+from waterseg.timing import Stopwatch
 from waterseg.types import Attitude, Plane, StereoCalibration
 
 __all__ = [
@@ -59,9 +68,12 @@ class StereoPipelineConfig:
 
     sgbm: str = "fusedwss-modd2"  # SGBM preset (geometry.SGBM_PRESETS), sized to the image width
     rwps: RWPSConfig = field(default_factory=RWPSConfig)
-    proposer: Literal["graph", "fastsam", "none"] = "graph"
+    #: a registered proposer (waterseg.appearance.PROPOSERS) or "none"; its config is the field of the
+    #: same name below
+    proposer: str = "graph"
     graph: GraphProposerConfig = field(default_factory=GraphProposerConfig)
     fastsam: FastSAMConfig = field(default_factory=FastSAMConfig)
+    learned: LearnedProposerConfig = field(default_factory=LearnedProposerConfig)
     crop_margin_px: float = 50.0  # proposals cover the image below the horizon minus this (FusedWSS: 50)
     fusion: FusionConfig = field(default_factory=FusionConfig)
     bev: BEVConfig | None = field(default_factory=BEVConfig)
@@ -76,8 +88,8 @@ class StereoPipelineConfig:
     def __post_init__(self) -> None:
         if self.sgbm not in SGBM_PRESETS:
             raise ConfigError(f"unknown SGBM preset {self.sgbm!r}; choose one of {', '.join(SGBM_PRESETS)}")
-        if self.proposer not in ("graph", "fastsam", "none"):
-            raise ConfigError(f"unknown proposer {self.proposer!r} (graph, fastsam or none)")
+        if self.proposer != "none" and (self.proposer not in PROPOSERS or not hasattr(self, self.proposer)):
+            raise ConfigError(f"unknown proposer {self.proposer!r} ({', '.join((*PROPOSERS, 'none'))})")
 
 
 #: "waterseg": offline graph proposer + coverage rule + the waterseg RWPS preset (the default);
@@ -148,10 +160,8 @@ class StereoWaterSegmenter:
         self.rwps = RWPS(cfg.rwps)
         if proposer is not None:
             self.proposer: MaskProposer | None = proposer
-        elif cfg.proposer == "graph":
-            self.proposer = create_proposer("graph", cfg.graph)
-        elif cfg.proposer == "fastsam":
-            self.proposer = create_proposer("fastsam", cfg.fastsam)
+        elif cfg.proposer != "none":  # looked up by its registered name, its config by the same name
+            self.proposer = create_proposer(cfg.proposer, getattr(cfg, cfg.proposer))
         else:
             self.proposer = None
         self._rectify = not calibration.is_rectified
@@ -198,20 +208,18 @@ class StereoWaterSegmenter:
                 index=self._index - 1,
                 id=id,
             )
-        timings: dict[str, float] = {}
-        t = time.perf_counter()
-        if self._maps is not None:
-            left_r, right_r = rectify_pair(left, right, self._maps)
-        else:
-            left_r, right_r = left, right
-        timings["rectify"] = time.perf_counter() - t
-        t = time.perf_counter()
-        if self._matcher is None or self._matcher_width != left.shape[1]:
-            self._matcher = create_sgbm(create_sgbm_config(self.config.sgbm, left.shape[1]))
-            self._matcher_width = left.shape[1]
-        disparity = compute_disparity(left_r, right_r, matcher=self._matcher)
-        timings["disparity"] = time.perf_counter() - t
-        return self._finish(left_r, disparity, imu, id, timings, input_shape=left.shape[:2])
+        sw = Stopwatch()
+        with sw("rectify"):
+            if self._maps is not None:
+                left_r, right_r = rectify_pair(left, right, self._maps)
+            else:
+                left_r, right_r = left, right
+        with sw("disparity"):
+            if self._matcher is None or self._matcher_width != left.shape[1]:
+                self._matcher = create_sgbm(create_sgbm_config(self.config.sgbm, left.shape[1]))
+                self._matcher_width = left.shape[1]
+            disparity = compute_disparity(left_r, right_r, matcher=self._matcher)
+        return self._finish(left_r, disparity, imu, id, sw.timings, input_shape=left.shape[:2])
 
     def step_disparity(
         self, left: np.ndarray, disparity: np.ndarray, imu: Attitude | None = None, id: str = ""
@@ -234,69 +242,52 @@ class StereoWaterSegmenter:
         input_shape: tuple[int, int] | None,
     ) -> FrameResult:
         cfg = self.config
-        shape = left.shape[:2]
-        t = time.perf_counter()
-        rw = self.rwps.step_disparity(disparity, self.calibration, imu)
-        timings["rwps"] = time.perf_counter() - t
+        sw = Stopwatch(timings)
+        with sw("rwps"):
+            rw = self.rwps.step_disparity(disparity, self.calibration, imu)
         stages = {"rwps": rw.status.value}
-        t = time.perf_counter()
         proposals: Proposals | None = None
         error = None
-        if self.proposer is not None:
-            try:
-                proposals = self.proposer.propose(left, rw.horizon, cfg.crop_margin_px)
-            except Exception as exc:  # a proposer failure degrades the frame, never ends the run
-                error = f"proposer: {type(exc).__name__}: {exc}"
-                stages["proposer"] = "failed"
-        timings["proposals"] = time.perf_counter() - t
-        t = time.perf_counter()
-        plane_mask = rw.mask
-        valid = np.isfinite(disparity)
-        usable = rw.ok or cfg.fusion.trust_fallback_plane or not proposals
-        mirrored = None
-        if not usable and cfg.mirror_depth > 0:  # reflections put stereo points under the water surface
-            pts = rw.points
-            assert pts is not None
-            n = rw.plane.normal
-            with np.errstate(invalid="ignore"):
-                mirrored = (
-                    pts[..., 0] * n[0] + pts[..., 1] * n[1] + pts[..., 2] * n[2] + rw.plane.d
-                ) < -cfg.mirror_depth
-        fused = fuse(plane_mask if usable else None, proposals, rw.horizon, valid, cfg.fusion, mirrored)
-        stages["fusion"] = fused.status.value
-        water, prob = self._temporal(fused.water)
-        below = below_horizon(rw.horizon, shape)
-        labels = np.where(below, np.uint8(Label.OBSTACLE), np.uint8(Label.SKY))
-        if proposals is not None and fused.obstacle_ids.size:
-            # obstacles that straddle the horizon (boats, quays) keep their part above it; segments lying
-            # wholly above it (sky in the crop band) stay sky
-            ids = fused.obstacle_ids
-            share_below = proposals.overlaps(below)[ids] / np.maximum(proposals.areas()[ids], 1)
-            sel = np.zeros(len(proposals), bool)
-            sel[ids[share_below >= 0.1]] = True
-            labels[proposals.union(sel)] = Label.OBSTACLE
-        labels[water] = Label.WATER
-        variants: dict[str, np.ndarray] = {}
-        if cfg.variants:
-            variants["rwps"] = plane_mask
-            variants["point"] = (
-                point_prompt(proposals, cfg.fusion.prompt_offset_px) if proposals else plane_mask
-            )
-        timings["fusion"] = time.perf_counter() - t
-        t = time.perf_counter()
-        K = self.calibration.rectified.K
-        bev = bev_grid(labels, rw.plane, K, cfg.bev) if cfg.bev is not None else None
-        obstacle_mask = (labels == Label.OBSTACLE) & below
-        if input_shape is not None and self._rectify and cfg.output_frame == "input":
-            labels, prob, variants = self._to_input_frame(labels, prob, variants)
-            obstacle_mask = self._to_input_frame(obstacle_mask, prob, {})[0]
-            assert self._unmaps is not None
-            obstacles = connected_obstacles(obstacle_mask, cfg.fusion.min_obstacle_area)
-            obstacles = [_with_distance(o, rw.plane, K, self._unmaps) for o in obstacles]
-        else:
-            obstacles = connected_obstacles(obstacle_mask, cfg.fusion.min_obstacle_area, rw.plane, K)
-        edge = water_edge(labels == Label.WATER)
-        timings["outputs"] = time.perf_counter() - t
+        with sw("proposals"):
+            if self.proposer is not None:
+                try:
+                    proposals = self.proposer.propose(left, rw.horizon, cfg.crop_margin_px)
+                except Exception as exc:  # a proposer failure degrades the frame, never ends the run
+                    error = f"proposer: {type(exc).__name__}: {exc}"
+                    stages["proposer"] = "failed"
+        with sw("fusion"):
+            plane_mask = rw.mask
+            valid = np.isfinite(disparity)
+            usable = rw.ok or cfg.fusion.trust_fallback_plane or not proposals
+            mirrored = None
+            if not usable and cfg.mirror_depth > 0:  # reflections put stereo points under the water surface
+                assert rw.points is not None
+                with np.errstate(invalid="ignore"):
+                    mirrored = rw.plane.signed_distance(rw.points) < -cfg.mirror_depth
+            fused = fuse(plane_mask if usable else None, proposals, rw.horizon, valid, cfg.fusion, mirrored)
+            stages["fusion"] = fused.status.value
+            water, prob = self._temporal(fused.water)
+            labels = compose_labels(water, rw.horizon, proposals, fused.obstacle_ids)
+            variants: dict[str, np.ndarray] = {}
+            if cfg.variants:
+                variants["rwps"] = plane_mask
+                variants["point"] = (
+                    point_prompt(proposals, cfg.fusion.prompt_offset_px) if proposals else plane_mask
+                )
+        with sw("outputs"):
+            below = below_horizon(rw.horizon, labels.shape)
+            K = self.calibration.rectified.K
+            bev = bev_grid(labels, rw.plane, K, cfg.bev) if cfg.bev is not None else None
+            obstacle_mask = (labels == Label.OBSTACLE) & below
+            if input_shape is not None and self._rectify and cfg.output_frame == "input":
+                labels, prob, variants = self._to_input_frame(labels, prob, variants)
+                obstacle_mask = self._to_input_frame(obstacle_mask, prob, {})[0]
+                assert self._unmaps is not None
+                obstacles = connected_obstacles(obstacle_mask, cfg.fusion.min_obstacle_area)
+                obstacles = [_with_distance(o, rw.plane, K, self._unmaps) for o in obstacles]
+            else:
+                obstacles = connected_obstacles(obstacle_mask, cfg.fusion.min_obstacle_area, rw.plane, K)
+            edge = water_edge(labels == Label.WATER)
         status = _overall_status(rw.status, fused.status, error)
         result = FrameResult(
             labels=labels,

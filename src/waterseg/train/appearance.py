@@ -169,7 +169,7 @@ def create_appearance_config(
 ) -> AppearanceTrainConfig:
     """A preset (or ``base``) with overrides; nested dicts (``model={...}``, ``augment={...}``) override
     nested fields, so ``--set model.decoder=unet`` works as it reads."""
-    from waterseg.config import from_dict
+    from waterseg.config import apply_overrides
 
     if base is None:
         try:
@@ -178,18 +178,7 @@ def create_appearance_config(
             raise ConfigError(
                 f"unknown appearance training preset {preset!r}; choose one of {', '.join(APPEARANCE_PRESETS)}"
             ) from None
-    if not overrides:
-        return base
-    return from_dict(AppearanceTrainConfig, _merge(to_dict(base), overrides), "appearance training config")
-
-
-def _merge(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
-    out = dict(a)
-    for k, v in b.items():
-        if dataclasses.is_dataclass(v) and not isinstance(v, type):
-            v = to_dict(v)
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
+    return apply_overrides(base, overrides, "appearance training config")
 
 
 # -- data ---------------------------------------------------------------------------------------------

@@ -169,9 +169,12 @@ def cross_validate(
     use_prior: bool = False,
     progress: Callable[[str, int, int, dict[str, float]], None] | None = None,
     log: Callable[[str], None] | None = None,
+    only_folds: Sequence[int] | None = None,
 ) -> dict[str, Any]:
     """Grouped ``k``-fold cross-validation of ``cfg`` on ``items`` (LabelledImage; ``extra_train`` frames,
-    e.g. simulator frames, join every fold's training set). Resumable; writes ``out/cv.json``."""
+    e.g. simulator frames, join every fold's training set). Resumable; writes ``out/cv.json``.
+    ``only_folds``: run and score only these folds (their held-out frames), for a paired comparison of
+    two recipes on the same folds when all k would take too long."""
     import torch
 
     from waterseg.models.appearance import AppearanceNet
@@ -193,7 +196,10 @@ def cross_validate(
     )
     preds: list[np.ndarray | None] = [None] * len(items)
     fold_scores = []
-    for f in range(k):
+    run_folds = list(range(k)) if only_folds is None else sorted(set(only_folds))
+    if any(not 0 <= f < k for f in run_folds):
+        raise ValueError(f"only_folds must lie in 0..{k - 1}, got {list(only_folds or [])}")
+    for f in run_folds:
         test = [i for i in range(len(items)) if folds[i] == f]
         train = [items[i] for i in range(len(items)) if folds[i] != f]
         fdir = out / f"fold-{f}"
@@ -221,10 +227,17 @@ def cross_validate(
         s = score_predictions(fp, [items[i].labels for i in test], [types[i] for i in test])
         fold_scores.append(s["overall"])
         atomic_write_text(done, dumps_json(s, indent=1))
-    assert all(p is not None for p in preds)
-    total = score_predictions([p for p in preds if p is not None], [it.labels for it in items], types)
+    scored = [i for i in range(len(items)) if folds[i] in run_folds]
+    assert all(preds[i] is not None for i in scored)
+    total = score_predictions(
+        [preds[i] for i in scored],  # type: ignore[misc]
+        [items[i].labels for i in scored],
+        [types[i] for i in scored],
+    )
     result = {
         "k": k,
+        "folds_run": run_folds,
+        "frames_scored": len(scored),
         "groups": len(set(groups)),
         "use_prior": use_prior,
         "extra_train_frames": len(extra_train),
@@ -232,5 +245,6 @@ def cross_validate(
         "folds": fold_scores,
         "config": to_dict(cfg),
     }
-    atomic_write_text(out / "cv.json", dumps_json(result, indent=1))
+    name = "cv.json" if only_folds is None else f"cv-folds-{'-'.join(map(str, run_folds))}.json"
+    atomic_write_text(out / name, dumps_json(result, indent=1))
     return result

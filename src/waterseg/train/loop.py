@@ -127,15 +127,21 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
 }
 
 
-def create_train_config(preset: str = "cpu-small", arch: str | None = None, **overrides: Any) -> TrainConfig:
-    """A preset, optionally with another architecture (``cm-unet``, ``unet``, ...), and overrides;
-    ``model={...}`` / ``augment={...}`` dicts override nested fields."""
-    try:
-        cfg = TRAIN_PRESETS[preset]
-    except KeyError:
-        raise ConfigError(
-            f"unknown training preset {preset!r}; choose one of {', '.join(TRAIN_PRESETS)}"
-        ) from None
+def create_train_config(
+    preset: str = "cpu-small", arch: str | None = None, base: TrainConfig | None = None, **overrides: Any
+) -> TrainConfig:
+    """A preset (or ``base``, e.g. a train_config.json / YAML read back), optionally with another
+    architecture (``cm-unet``, ``unet``, ...), and overrides; ``model={...}`` / ``augment={...}`` dicts
+    override nested fields."""
+    if base is not None:
+        cfg = base
+    else:
+        try:
+            cfg = TRAIN_PRESETS[preset]
+        except KeyError:
+            raise ConfigError(
+                f"unknown training preset {preset!r}; choose one of {', '.join(TRAIN_PRESETS)}"
+            ) from None
     model_over = dict(overrides.pop("model", {}) or {})
     if arch is not None:
         from waterseg.models import MODELS

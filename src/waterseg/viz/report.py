@@ -60,7 +60,7 @@ def series_chart(
 def method_panel(image: np.ndarray, masks: dict[str, tuple[np.ndarray, float]], gt: np.ndarray) -> np.ndarray:
     """[input | each method's water over the image (the display palette's water colour), its errors
     against ``gt`` in red, and its score]: ``masks`` maps a method to (water mask, IoU)."""
-    from waterseg.viz import contact_sheet, label_text
+    from waterseg.viz.draw import contact_sheet, label_text
 
     water = np.array(DISPLAY_COLORS[Label.WATER], np.float32)
     scored = gt != Label.IGNORE

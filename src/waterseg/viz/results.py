@@ -19,7 +19,7 @@ __all__ = ["draw_legend", "render_bev", "render_result", "write_video"]
 
 def render_result(image: np.ndarray, result: object, text: str | None = None) -> np.ndarray:
     """Water / obstacle / sky overlay, horizon line, obstacle boxes with distances, and a status line."""
-    from waterseg.viz import draw_horizon, label_text, overlay_labels
+    from waterseg.viz.draw import draw_horizon, label_text, overlay_labels
 
     labels = result.labels  # type: ignore[attr-defined]
     out = overlay_labels(image, labels, alpha=0.4)

@@ -1,0 +1,278 @@
+"""What every command group of the CLI shares: the typer apps, the consoles, one-line errors, the shared
+options, parsing helpers, progress bars, and the config every run / train command is built from
+(``--preset``, ``--config``, ``--set``)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from functools import wraps
+from pathlib import Path
+from typing import Annotated, Any, TypeVar
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+
+from waterseg._version import __version__
+from waterseg.data.predictions import MASK_FORMATS
+from waterseg.errors import WatersegError
+from waterseg.sinks.files import VIDEO_FORMATS
+
+app = typer.Typer(
+    name="waterseg",
+    help="Navigable water, obstacles, horizon and attitude for unmanned surface vessels.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+calib_app = typer.Typer(help="Inspect and convert calibration files.", no_args_is_help=True)
+app.add_typer(calib_app, name="calib")
+train_app = typer.Typer(
+    help="Train the camera + LiDAR networks or the appearance network (needs the nn extra).",
+    no_args_is_help=True,
+)
+app.add_typer(train_app, name="train")
+run_app = typer.Typer(
+    help="Run a pipeline over a sequence and write masks, logs, pictures.", no_args_is_help=True
+)
+app.add_typer(run_app, name="run")
+
+console = Console()
+err_console = Console(stderr=True)
+
+F = TypeVar("F", bound=Callable[..., Any])
+T = TypeVar("T")
+
+
+def handle_errors(func: F) -> F:
+    """Turn a WatersegError into one clear line on stderr and its exit code."""
+
+    @wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return func(*args, **kwargs)
+        except WatersegError as exc:
+            err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
+            raise typer.Exit(exc.exit_code) from None
+
+    return wrapper  # type: ignore[return-value]
+
+
+def _version_callback(value: bool) -> None:
+    if value:
+        console.print(f"waterseg {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: Annotated[
+        bool, typer.Option("--version", callback=_version_callback, is_eager=True, help="Print the version.")
+    ] = False,
+) -> None:
+    """waterseg: water segmentation for USVs by fusing 3D geometry with image appearance."""
+
+
+def choices(names: Any) -> str:
+    """A help string's list of choices, from a registry (never typed by hand)."""
+    return ", ".join(str(n) for n in names)
+
+
+def parse_size(size: str) -> tuple[int, int]:
+    from waterseg.errors import ConfigError
+
+    try:
+        w, h = (int(v) for v in size.lower().split("x"))
+    except ValueError:
+        raise ConfigError(f"--size must be WIDTHxHEIGHT (e.g. 640x480), got {size!r}") from None
+    return w, h
+
+
+def parse_sets(items: list[str] | None) -> dict[str, Any]:
+    """``--set key=value`` (dotted keys into nested sections, YAML values) as nested override dicts:
+    ``augment.degrade=0.5`` -> {"augment": {"degrade": 0.5}}."""
+    import yaml
+
+    from waterseg.errors import ConfigError
+
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, raw = item.partition("=")
+        parts = key.strip().split(".")
+        if not sep or not all(parts):
+            raise ConfigError(f"--set wants KEY=VALUE (e.g. augment.degrade=0.5), got {item!r}")
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"--set {key}: cannot read the value {raw!r}: {exc}") from None
+        if isinstance(value, list):
+            value = tuple(tuple(v) if isinstance(v, list) else v for v in value)
+        node = out
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"--set {key}: {part} is set to a value and a section at once")
+        node[parts[-1]] = value
+    return out
+
+
+def parse_seeds(seeds: str | None) -> list[int] | None:
+    from waterseg.errors import ConfigError
+
+    if not seeds:
+        return None
+    try:
+        return [int(v) for v in seeds.split(",") if v.strip()]
+    except ValueError:
+        raise ConfigError(f"--seeds must be comma-separated integers (e.g. 0,1,2), got {seeds!r}") from None
+
+
+def build_config(
+    cls: type[T],
+    presets: Mapping[str, T],
+    preset: str | None,
+    config: Path | None,
+    sets: list[str] | None,
+    flags: Mapping[str, Any] | None = None,
+    kind: str = "",
+) -> T:
+    """``--config FILE`` or ``--preset NAME``, then the command's convenience flags (``flags``: dotted key ->
+    value, None = not given), then every ``--set KEY=VALUE``: one path for every run and train command."""
+    from waterseg.config import resolve_config
+
+    over: dict[str, Any] = {}
+    for key, value in (flags or {}).items():
+        if value is not None:
+            node = over
+            parts = key.split(".")
+            for part in parts[:-1]:
+                node = node.setdefault(part, {})
+            node[parts[-1]] = value
+    return resolve_config(cls, presets, preset, config, _deep_merge(over, parse_sets(sets)), kind)
+
+
+def _deep_merge(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
+    out = dict(a)
+    for k, v in b.items():
+        out[k] = _deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def progress_bar(description: str, total: int | None) -> Any:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    return Progress(
+        TextColumn(f"[bold]{escape(description)}[/]"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        TextColumn("{task.fields[status]}"),
+        console=err_console,
+        transient=False,
+    )
+
+
+def epoch_progress(
+    bar: Any, epochs: int, epoch_line: Callable[[int, int, dict[str, float]], str] | None
+) -> Callable[[str, int, int, dict[str, float]], None]:
+    """A training loop's progress callback on ``bar``: batches advance the bar (epoch and loss as its
+    status); at each epoch's end ``epoch_line`` (when given) prints one line."""
+    task = bar.add_task("", total=None, status="")
+
+    def prog(stage: str, i: int, n: int, info: dict[str, float]) -> None:
+        if stage == "train":
+            bar.update(
+                task,
+                completed=i,
+                total=n,
+                status=f"epoch {int(info['epoch']) + 1}/{epochs} loss {info['loss']:.3f}",
+            )
+        elif epoch_line is not None:
+            bar.console.print(f"epoch {i}/{n}: {epoch_line(i, n, info)}")
+
+    return prog
+
+
+def run_with_progress(
+    title: str,
+    fn: Callable[..., dict[str, Any]],
+    out: Path,
+    *args: Any,
+    **kwargs: Any,
+) -> dict[str, Any]:
+    """Run ``fn(*args, progress=..., **kwargs)`` (a runner) under a progress bar and print its summary."""
+    with progress_bar(title, None) as bar:
+        task = bar.add_task("", total=kwargs.get("max_frames"), status="")
+
+        def step(ref: Any, result: Any) -> None:
+            ms = 1000 * result.timings.get("total", 0)
+            bar.update(task, advance=1, status=f"{result.status} {ms:.0f} ms")
+
+        summary = fn(*args, progress=step, **kwargs)
+    fps = summary["frames_per_second"]
+    console.print(
+        f"{summary['frames']} frames ({summary['layout']}) -> {out}: "
+        + ", ".join(f"{k} {v}" for k, v in summary["statuses"].items())
+        + (f"; {fps:.1f} frames/s" if fps else "")
+    )
+    if summary["frames"] and not summary["frames_succeeded"]:
+        first = summary["failed_frames"][0] if summary["failed_frames"] else "?"
+        err_console.print(
+            f"[bold red]error:[/] every frame failed ({summary['frames']}); see {out / 'frames.jsonl'} "
+            f"(first: {escape(str(first))})",
+            highlight=False,
+            soft_wrap=True,
+        )
+        raise typer.Exit(1)
+    if not summary["frames"]:
+        err_console.print("[bold red]error:[/] the input has no frames", highlight=False)
+        raise typer.Exit(1)
+    if summary["failed_frames"]:
+        err_console.print(
+            f"[yellow]warning:[/] {len(summary['failed_frames'])} frames failed; see {out / 'frames.jsonl'}"
+        )
+    return summary
+
+
+# options shared by the `run` commands
+MaskFormatOpt = Annotated[
+    str,
+    typer.Option(
+        "--mask-format",
+        help=f"{choices(MASK_FORMATS)} (ids: what waterseg eval reads; kitti: road probabilities).",
+    ),
+]
+VideoOpt = Annotated[str, typer.Option("--video", help=choices(VIDEO_FORMATS) + ".")]
+NoOverlaysOpt = Annotated[bool, typer.Option("--no-overlays", help="Skip overlay pictures (and the video).")]
+ResumeOpt = Annotated[bool, typer.Option("--resume", help="Continue an interrupted run in the same --out.")]
+OverwriteOpt = Annotated[
+    bool, typer.Option("--overwrite", help="Replace an earlier run in --out (removes only its own files).")
+]
+MaxFramesOpt = Annotated[int | None, typer.Option("--max-frames", min=1, help="Stop after this many frames.")]
+
+# options shared by the training commands (`train cm`, `train appearance`)
+SeedOpt = Annotated[int | None, typer.Option("--seed", help="Random seed.")]
+TrainDeviceOpt = Annotated[str, typer.Option("--device", help="auto, cpu or cuda.")]
+WorkersOpt = Annotated[int, typer.Option("--workers", min=0, help="DataLoader workers.")]
+TrainResumeOpt = Annotated[bool, typer.Option("--resume", help="Continue from OUT/last.pt.")]
+HalfOpt = Annotated[
+    bool, typer.Option("--half", help="Store the exported weights as float16 (half the file size).")
+]
+
+# options shared by `train cm` and `ablate`
+CMDataOpt = Annotated[
+    Path, typer.Option("--data", help="Folder with train/ and val/ (kitti layout with LiDAR labels).")
+]
+EpochsOpt = Annotated[int | None, typer.Option("--epochs", min=1, help="Override the preset's epochs.")]
+SetOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--set",
+        help="Override a config field, KEY=VALUE with dotted keys into sections, repeatable "
+        "(e.g. rwps.nominal_height=1.2, augment.degrade=0.5).",
+    ),
+]
+PresetOpt = Annotated[str | None, typer.Option("--preset", help="A named preset (see the command's help).")]
+ConfigOpt = Annotated[
+    Path | None, typer.Option("--config", help="A config YAML (e.g. the config.yaml a run wrote).")
+]

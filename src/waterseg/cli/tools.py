@@ -1,0 +1,314 @@
+"""The data and scoring commands: ``info``, ``calib show``, ``simulate``, ``presets``, ``eval`` and ``demo``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.markup import escape
+from rich.table import Table
+
+from waterseg.cli._common import (
+    app,
+    calib_app,
+    choices,
+    console,
+    err_console,
+    handle_errors,
+    parse_size,
+    progress_bar,
+)
+from waterseg.data import DATASETS
+from waterseg.sim.config import PRESETS as SIM_PRESETS
+from waterseg.sim.layouts import LAYOUTS as SIM_LAYOUTS
+
+__all__ = ["calib_show", "demo", "eval_cmd", "info", "list_presets", "simulate"]
+
+
+@app.command()
+def info(
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of tables.")] = False,
+) -> None:
+    """Print the version, the installed extras and what each pipeline needs."""
+    from waterseg.info import info_dict
+
+    data = info_dict()
+    if as_json:
+        typer.echo(json.dumps(data, indent=2))
+        return
+    console.print(f"[bold]waterseg[/] {data['version']}  (Python {data['python']}, {data['platform']})")
+    extras = Table(title="Extras", show_lines=False)
+    extras.add_column("extra")
+    extras.add_column("installed")
+    extras.add_column("packages")
+    for name, e in data["extras"].items():
+        pkgs = ", ".join(f"{d} {v or '-'}" for d, v in e["versions"].items())
+        extras.add_row(name, "[green]yes[/]" if e["installed"] else "[red]no[/]", pkgs)
+    console.print(extras)
+    pipes = Table(title="Pipelines")
+    pipes.add_column("pipeline")
+    pipes.add_column("needs")
+    pipes.add_column("deps installed")
+    pipes.add_column("what it does")
+    for name, p in data["pipelines"].items():
+        pipes.add_row(
+            name, ", ".join(p["needs"]), "[green]yes[/]" if p["ready"] else "[red]no[/]", p["description"]
+        )
+    console.print(pipes)
+    missing = sorted(
+        {n for p in data["pipelines"].values() for n in p["needs"] if not data["extras"][n]["installed"]}
+    )
+    if missing:
+        hint = escape(f"pip install -c constraints.txt 'waterseg[{','.join(missing)}]'")
+        console.print(f"Install more with: {hint}")
+
+
+def _describe(obj: Any) -> Any:
+    import dataclasses
+
+    import numpy as np
+
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(obj):
+            v = getattr(obj, f.name)
+            out[f.name] = _describe(v)
+        return out
+    if isinstance(obj, np.ndarray):
+        return obj.round(10).tolist()
+    if isinstance(obj, dict):
+        return {str(k): _describe(v) for k, v in obj.items()}
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+@calib_app.command("show")
+@handle_errors
+def calib_show(
+    path: Annotated[Path, typer.Argument(help="Calibration file (format detected from its content).")],
+    format: Annotated[str | None, typer.Option("--format", help="Override format detection.")] = None,
+) -> None:
+    """Print a calibration file's format and contents as JSON (units: metres)."""
+    from waterseg.calibration import detect_format, load
+
+    name = format or detect_format(path)
+    calib = load(path, name)
+    typer.echo(
+        json.dumps({"format": name, "type": type(calib).__name__, "calibration": _describe(calib)}, indent=2)
+    )
+
+
+@app.command()
+@handle_errors
+def simulate(
+    out: Annotated[
+        Path, typer.Option("--out", help="Output folder (created; frames are replaced atomically).")
+    ],
+    preset: Annotated[
+        str,
+        typer.Option(
+            "--preset", help=f"Condition preset (`waterseg presets` describes them): {choices(SIM_PRESETS)}."
+        ),
+    ] = "harbour-day",
+    frames: Annotated[int, typer.Option("--frames", min=1, help="Number of frames.")] = 50,
+    seed: Annotated[int, typer.Option("--seed", help="Random seed: same seed, same bytes.")] = 0,
+    size: Annotated[str, typer.Option("--size", help="Image size WIDTHxHEIGHT.")] = "640x480",
+    layout: Annotated[str, typer.Option("--layout", help=choices(SIM_LAYOUTS) + ".")] = "waterseg",
+    config: Annotated[
+        Path | None,
+        typer.Option("--config", help="A SimConfig YAML file (e.g. a config.yaml written before)."),
+    ] = None,
+    jpeg_quality: Annotated[int, typer.Option("--jpeg-quality", min=1, max=100, help="JPEG quality.")] = 95,
+    no_lidar: Annotated[bool, typer.Option("--no-lidar", help="Skip the LiDAR scans.")] = False,
+) -> None:
+    """Simulate a USV sequence with exact ground truth and write it in a dataset layout."""
+    import dataclasses
+
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from waterseg.config import load_yaml
+    from waterseg.sim import LAYOUTS, SimConfig, create_config, generate, write_sequence
+
+    if layout not in LAYOUTS:
+        from waterseg.errors import ConfigError
+
+        raise ConfigError(f"unknown layout {layout!r}; choose one of {', '.join(LAYOUTS)}")
+    w, h = parse_size(size)
+    cfg = load_yaml(SimConfig, config) if config is not None else create_config(preset)
+    cfg = dataclasses.replace(
+        cfg,
+        frames=frames,
+        seed=seed,
+        camera=dataclasses.replace(cfg.camera, width=w, height=h),
+        lidar=dataclasses.replace(cfg.lidar, enabled=cfg.lidar.enabled and not no_lidar),
+    )
+    with Progress(
+        TextColumn("[bold]simulate[/] {task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        console=err_console,
+        transient=False,
+    ) as bar:
+        task = bar.add_task(f"{cfg.preset} {w}x{h} -> {layout}", total=cfg.frames)
+        n = write_sequence(
+            out, cfg, layout, generate(cfg), jpeg_quality=jpeg_quality, progress=lambda _f: bar.advance(task)
+        )
+    console.print(
+        f"wrote {n} frames ({cfg.preset}, seed {cfg.seed}, {w}x{h}) in the {layout} layout to {out}"
+    )
+
+
+@app.command("eval")
+@handle_errors
+def eval_cmd(
+    dataset: Annotated[
+        str,
+        typer.Option(
+            "--dataset",
+            help=choices(DATASETS) + ".",
+        ),
+    ],
+    root: Annotated[Path, typer.Option("--root", help="Dataset root folder.")],
+    predictions: Annotated[
+        Path, typer.Option("--predictions", help="Folder of prediction PNGs (+ frames.jsonl).")
+    ],
+    json_out: Annotated[Path | None, typer.Option("--json", help="Write the metrics as JSON here.")] = None,
+    skip_bad: Annotated[bool, typer.Option("--skip-bad", help="Report and skip unreadable frames.")] = False,
+    skip_first: Annotated[int, typer.Option("--skip-first", help="Initialisation frames per sequence.")] = 0,
+    mask_format: Annotated[
+        str,
+        typer.Option(
+            "--mask-format",
+            help="Grey predictions are: auto (what the run logged; kitti-road: probabilities), ids or probability.",
+        ),
+    ] = "auto",
+    split: Annotated[
+        str | None, typer.Option("--split", help="Dataset split (LaRS val/train, KITTI training).")
+    ] = None,
+) -> None:
+    """Score predictions with the benchmarks' own metrics; prints a table and writes JSON."""
+    from rich.progress import Progress
+
+    from waterseg.evaluation import EvalOptions, evaluate
+    from waterseg.io import atomic_write_text, dumps_json
+
+    if not predictions.is_dir():
+        from waterseg.errors import DataError
+
+        raise DataError("predictions folder not found", predictions)
+    opts = {"split": split} if split else {}
+    with Progress(console=err_console, transient=True) as bar:
+        task = bar.add_task(f"eval {dataset}", total=None)
+        result = evaluate(
+            dataset,
+            root,
+            predictions,
+            EvalOptions(skip_bad=skip_bad, skip_first=skip_first, mask_format=mask_format),
+            progress=lambda _s: bar.advance(task),
+            **opts,
+        )
+    m = result["metrics"]
+    table = Table(title=f"waterseg eval: {dataset} ({m['frames_evaluated']} frames)")
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    seg = m["segmentation"]
+    rows = [
+        ("mIoU (water IoU per frame, mean over sequences)", m["miou"]),
+        ("mIoU dataset-wide (obstacle, water, sky)", seg["miou_dataset"]),
+        ("water IoU dataset-wide", seg["iou_dataset"]["water"]),
+        ("pixel accuracy dataset-wide", seg["pixel_accuracy_dataset"]),
+    ]
+    rows += [
+        (f"road {k} (%)", v)
+        for k, v in m["road"].items()
+        if k in ("MaxF", "AvgPrec", "PRE", "REC", "FPR", "FNR", "Acc")
+    ]
+    if "road_points" in m:
+        rows += [(f"points {k} (%)", m["road_points"][k]) for k in ("MaxF", "AvgPrec", "PRE")]
+    if "horizon_rmsd" in m:
+        rows.append(("horizon RMSD (px, mean per frame)", m["horizon_rmsd"]))
+    if "water_edge" in m:
+        rows.append(("water edge mean error (px)", m["water_edge"]["edge_mean_px"]))
+        rows.append(("water edge detected share", m["water_edge"]["edge_detected"]))
+        rows += [(f"obstacles {k}", m["obstacles"][k]) for k in ("TP", "FP", "FN", "F1")]
+    for name, value in rows:
+        table.add_row(name, f"{value:.4f}" if isinstance(value, float) else str(value))
+    console.print(table)
+    if m["frames_missing_prediction"]:
+        err_console.print(f"[yellow]warning:[/] {m['frames_missing_prediction']} frames have no prediction")
+    if m["frames_skipped"]:
+        err_console.print(f"[yellow]warning:[/] skipped {len(m['frames_skipped'])} unreadable frames")
+    if json_out is not None:
+        atomic_write_text(json_out, dumps_json(result, indent=2))
+        console.print(f"wrote {json_out}")
+
+
+@app.command()
+@handle_errors
+def demo(
+    out: Annotated[
+        Path, typer.Option("--out", help="Output folder for the data, results and report.")
+    ] = Path("waterseg-demo"),
+    frames: Annotated[int, typer.Option("--frames", min=10, help="Frames to simulate.")] = 48,
+    size: Annotated[str, typer.Option("--size", help="Image size WIDTHxHEIGHT.")] = "640x480",
+    seed: Annotated[int, typer.Option("--seed", help="Random seed of the scene.")] = 3,
+    report_format: Annotated[str, typer.Option("--format", help="html or md.")] = "html",
+) -> None:
+    """Simulate a short harbour sequence with a calm-mirror stretch, run RWPS alone, the point-prompt baseline
+    and FusedWSS on it, score them, and write a self-contained report."""
+    from waterseg.demo import run_demo
+
+    w, h = parse_size(size)
+    with progress_bar("demo", None) as bar:
+        task = bar.add_task("", total=None, status="")
+        result = run_demo(
+            out,
+            frames=frames,
+            size=(w, h),
+            seed=seed,
+            report_format=report_format,
+            progress=lambda stage, i, n: bar.update(task, completed=i, total=n, status=stage),
+        )
+    table = Table(
+        title=f"waterseg demo: {frames} simulated frames, calm-mirror stretch {result['calm_span']}"
+    )
+    for col in ("method", "water mIoU", "mIoU calm", "horizon RMSD (px, mean per frame)"):
+        table.add_column(col, justify="right" if col != "method" else "left")
+    for name, m in result["methods"].items():
+        hz = m["horizon_rmsd"]
+        table.add_row(name, f"{m['miou']:.3f}", f"{m['miou_calm']:.3f}", "-" if hz != hz else f"{hz:.2f}")
+    console.print(table)
+    from waterseg.demo import lidar_summary_text
+
+    console.print(lidar_summary_text(result), highlight=False, markup=False)
+    console.print(f"stereo pipeline {result['fps']:.1f} frames/s on this machine; report: {result['report']}")
+
+
+@app.command("presets")
+def list_presets() -> None:
+    """List the simulator's condition presets."""
+    from waterseg.sim import PRESETS
+
+    table = Table(title="Simulator presets")
+    table.add_column("preset")
+    table.add_column("scene")
+    table.add_column("waves (RMS slope)")
+    table.add_column("notes")
+    for name, (scene, cond) in PRESETS.items():
+        notes = []
+        if cond.fog_visibility:
+            notes.append(f"fog {cond.fog_visibility:g} m")
+        if cond.rain:
+            notes.append(f"rain {cond.rain:g}")
+        if cond.night:
+            notes.append("night")
+        if cond.exposure != 1:
+            notes.append(f"exposure x{cond.exposure:g}")
+        if cond.glitter > 1:
+            notes.append("sun glitter")
+        table.add_row(name, scene.kind, f"{cond.wave_slope:g}", ", ".join(notes))
+    console.print(table)

@@ -1,0 +1,192 @@
+"""``waterseg train cm | appearance`` and ``waterseg ablate``: training commands (need the nn extra)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from waterseg.cli._common import (
+    CMDataOpt,
+    EpochsOpt,
+    HalfOpt,
+    SeedOpt,
+    SetOpt,
+    TrainDeviceOpt,
+    TrainResumeOpt,
+    WorkersOpt,
+    app,
+    console,
+    epoch_progress,
+    err_console,
+    handle_errors,
+    parse_seeds,
+    parse_sets,
+    progress_bar,
+    train_app,
+)
+
+__all__ = ["ablate", "train_appearance_cmd", "train_cm_cmd"]
+
+
+@train_app.command("cm")
+@handle_errors
+def train_cm_cmd(
+    data: CMDataOpt,
+    out: Annotated[Path, typer.Option("--out", help="Output folder (checkpoints, log.jsonl).")],
+    preset: Annotated[str, typer.Option("--preset", help="cmws-paper, cpu-small or cpu-tiny.")] = "cpu-small",
+    arch: Annotated[
+        str | None,
+        typer.Option("--arch", help="cm-unet, cm-fcn, cm-deeplabv3plus, unet, fcn, deeplabv3plus, ..."),
+    ] = None,
+    epochs: EpochsOpt = None,
+    batch_size: Annotated[
+        int | None, typer.Option("--batch-size", min=1, help="Override the batch size.")
+    ] = None,
+    lr: Annotated[float | None, typer.Option("--lr", help="Override the learning rate.")] = None,
+    seed: SeedOpt = None,
+    device: TrainDeviceOpt = "auto",
+    workers: WorkersOpt = 0,
+    resume: TrainResumeOpt = False,
+    export: Annotated[
+        Path | None, typer.Option("--export", help="Also write the best model, weights only, here.")
+    ] = None,
+    half: HalfOpt = False,
+    sets: SetOpt = None,
+) -> None:
+    """Train a CM network (or its image-only twin). Under torchrun it trains distributed (gloo / nccl)."""
+    from waterseg.train import create_train_config, load_model, save_model, train
+
+    over: dict[str, Any] = {**parse_sets(sets), "device": device, "workers": workers}
+    for k, v in (("epochs", epochs), ("batch_size", batch_size), ("lr", lr), ("seed", seed)):
+        if v is not None:
+            over[k] = v
+    cfg = create_train_config(preset, arch, **over)
+    with progress_bar("train cm", None) as bar:
+        prog = epoch_progress(bar, cfg.epochs, lambda i, n, info: f"val MaxF (refined 2D) {info['MaxF']:.2f}")
+        rec = train(cfg, data, out, resume=resume, progress=prog)
+    if export is not None and (out / "best.pt").is_file():
+        model, meta = load_model(out / "best.pt")
+        save_model(
+            model,
+            export,
+            {"train_config": {"size": list(cfg.size), "num_points": cfg.num_points}, **meta},
+            half=half,
+        )
+        console.print(f"exported {export}")
+    val = rec.get("val", {})
+    if val:
+        console.print("val: " + ", ".join(f"{k} MaxF {v['MaxF']:.2f}" for k, v in val.items()))
+    console.print(f"checkpoints in {out}")
+
+
+@train_app.command("appearance")
+@handle_errors
+def train_appearance_cmd(
+    data: Annotated[
+        list[str],
+        typer.Option(
+            "--data",
+            help="Labelled data as LAYOUT:PATH, repeatable (layouts: oasis, mastr1325, lars, folder, sim).",
+        ),
+    ],
+    out: Annotated[Path, typer.Option("--out", help="Output folder (checkpoints, log.jsonl).")],
+    preset: Annotated[
+        str, typer.Option("--preset", help="Training preset: cpu, baseline, paper, tiny.")
+    ] = "cpu",
+    config: Annotated[
+        Path | None,
+        typer.Option("--config", help="A training config YAML (e.g. a train_config written before)."),
+    ] = None,
+    val: Annotated[
+        list[str] | None, typer.Option("--val", help="Validation data as LAYOUT:PATH (best.pt by water IoU).")
+    ] = None,
+    epochs: EpochsOpt = None,
+    sim_frames: Annotated[
+        int | None, typer.Option("--sim-frames", min=0, help="Simulator frames rendered and mixed in.")
+    ] = None,
+    seed: SeedOpt = None,
+    device: TrainDeviceOpt = "auto",
+    workers: WorkersOpt = 0,
+    resume: TrainResumeOpt = False,
+    export: Annotated[
+        Path | None, typer.Option("--export", help="Also write the final model, weights only, here.")
+    ] = None,
+    half: HalfOpt = False,
+    sets: SetOpt = None,
+) -> None:
+    """Train the obstacle / water / sky network on real photos (+ simulator frames) from the ImageNet start."""
+    from waterseg.config import load_yaml
+    from waterseg.train.appearance import (
+        AppearanceTrainConfig,
+        create_appearance_config,
+        export_appearance,
+        load_labelled,
+        render_sim_frames,
+        resolve_device,
+        train_appearance,
+    )
+
+    over: dict[str, Any] = {**parse_sets(sets), "device": device, "workers": workers}
+    for k, v in (("epochs", epochs), ("seed", seed), ("sim_frames", sim_frames)):
+        if v is not None:
+            over[k] = v
+    base = load_yaml(AppearanceTrainConfig, config) if config is not None else None
+    cfg = create_appearance_config(preset, base, **over)
+    resolve_device(cfg.device)
+    items = load_labelled(data)
+    val_items = load_labelled(val) if val else None
+    if cfg.sim_frames:
+        console.print(f"rendering {cfg.sim_frames} simulator frames")
+        items = [*items, *render_sim_frames(cfg.sim_frames, (512, 384), cfg.sim_seed)]
+    console.print(
+        f"training on {len(items)} frames" + (f", validating on {len(val_items)}" if val_items else "")
+    )
+    with progress_bar("train appearance", None) as bar:
+        prog = epoch_progress(
+            bar,
+            cfg.epochs,
+            (lambda i, n, info: f"val water IoU {info['water_iou']:.4f}") if val_items else None,
+        )
+        train_appearance(cfg, items, out, val_items=val_items, resume=resume, progress=prog)
+    if export is not None:
+        src = out / ("best.pt" if val_items and (out / "best.pt").is_file() else "last.pt")
+        export_appearance(src, export, half=half, data=data)
+        console.print(f"exported {export}")
+    console.print(f"checkpoints in {out}")
+
+
+@app.command()
+@handle_errors
+def ablate(
+    table: Annotated[
+        int,
+        typer.Option(
+            "--table", help="1: 2D networks, 2: modules, 3: image-wise fusion, 4: prediction fusion."
+        ),
+    ],
+    data: CMDataOpt,
+    out: Annotated[Path, typer.Option("--out", help="Output folder (one training run per row).")] = Path(
+        "ablations"
+    ),
+    preset: Annotated[str, typer.Option("--preset", help="Training preset of every row.")] = "cpu-small",
+    epochs: EpochsOpt = None,
+    device: TrainDeviceOpt = "auto",
+    seeds: Annotated[
+        str | None,
+        typer.Option("--seeds", help="Train every row once per seed (0,1,2) and report mean ± std."),
+    ] = None,
+    sets: SetOpt = None,
+) -> None:
+    """Run one of the CM paper's experiment grids and write its table (markdown + JSON)."""
+    from waterseg.train.ablate import ablate as run_ablation
+
+    over: dict[str, Any] = {**parse_sets(sets), "device": device}
+    if epochs is not None:
+        over["epochs"] = epochs
+    res = run_ablation(
+        table, data, out, preset, progress=lambda s: err_console.print(s), seeds=parse_seeds(seeds), **over
+    )
+    typer.echo(res["markdown"])
+    console.print(f"wrote {out / f'table{table}'}")
