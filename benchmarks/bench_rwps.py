@@ -106,6 +106,7 @@ def recovery(frames: int, size: tuple[int, int], seed: int) -> dict:
             "share_of_calm_frames_over_3px": bad_in_calm,
             "frames_to_recover_after_calm": int(after[0]) if after.size else None,
             "horizon_rmsd_in_calm_px": float(np.mean(hz[a:b])),
+            "horizon_rmsd_pooled_in_calm_px": float(np.sqrt(np.mean(hz[a:b] ** 2))),
         }
     return out
 

@@ -1,5 +1,6 @@
 import json
 
+import pytest
 from typer.testing import CliRunner
 
 from waterseg import __version__
@@ -58,3 +59,16 @@ def test_no_torch_import_in_core():
     code = "import sys, waterseg, waterseg.geometry, waterseg.calibration, waterseg.cli.main; print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_the_training_commands_list_their_registries():
+    """The training choices shown in help (the CLI imports no torch) are exactly the registries' names."""
+    pytest.importorskip("torch")
+    from waterseg.cli import train as cli_train
+    from waterseg.models import MODELS
+    from waterseg.train import TRAIN_PRESETS
+    from waterseg.train.appearance import APPEARANCE_PRESETS
+
+    assert tuple(TRAIN_PRESETS) == cli_train.CM_PRESETS
+    assert tuple(MODELS) == cli_train.CM_ARCHS
+    assert tuple(APPEARANCE_PRESETS) == cli_train.APPEARANCE_PRESETS

@@ -95,6 +95,41 @@ def test_perfect_predictions_score_perfectly_with_horizon_log(layouts, tmp_path)
     assert m["horizon_rmsd"] == pytest.approx(2.0, abs=1e-6)
     assert m["attitude"]["roll_deg"]["median"] == pytest.approx(0.5)
     assert r["waterseg_version"] and r["options"]["skip_first"] == 0
+    # one record per frame, with each metric's per-frame numbers
+    assert [f["id"] for f in m["per_frame"]] == [s.id for s in ds]
+    for f in m["per_frame"]:
+        assert f["water_iou"] == 1.0 and f["horizon_rmsd"] == pytest.approx(2.0, abs=1e-6)
+        assert f["attitude_errors"]["roll_deg"] == pytest.approx(0.5) and f["status"] == "ok"
+
+
+def test_a_new_metric_is_one_class(layouts, tmp_path):
+    """A Metric subclass handed to evaluate_dataset sees every scored frame and adds its summary."""
+    from waterseg.evaluation import EvalOptions, default_metrics, evaluate_dataset
+    from waterseg.metrics.accumulators import FrameEval, Metric
+
+    class WaterShare(Metric):
+        def __init__(self) -> None:
+            self.shares: list[float] = []
+
+        def update(self, frame: FrameEval, record: dict) -> None:
+            record["water_share"] = float((frame.pred == 1).mean())
+            self.shares.append(record["water_share"])
+
+        def summary(self) -> dict:
+            return {"water_share": float(np.mean(self.shares))}
+
+    root, _ = layouts
+    ds = open_dataset("sim", root / "waterseg")
+    pred = tmp_path / "pred"
+    for s in ds:
+        write_mods_prediction(pred, "oracle", s.sequence, s.id, s.labels)
+    share = WaterShare()
+    m = evaluate_dataset(ds, pred, metrics=[*default_metrics(EvalOptions()), share])
+    truth = [float((s.labels == 1).mean()) for s in ds]
+    assert m["water_share"] == pytest.approx(np.mean(truth)) and len(share.shares) == 3
+    assert [f["water_share"] for f in m["per_frame"]] == pytest.approx(truth)
+    share.reset()
+    assert share.shares == []
 
 
 def test_modd2_eval_as_the_paper_tables(layouts, tmp_path):

@@ -1,19 +1,20 @@
 """Score predictions against a dataset exactly as the benchmarks define it (``waterseg eval``).
 
-Predictions are found per frame, in this order: ``<pred>/<sequence>/<frame>.png``, ``<pred>/<frame>.png``,
-``<pred>/<id>.png`` (KITTI road: ``<pred>/<cat>_road_<id>.png``), and the MODS toolkit's
-``<pred>/<method>/<sequence>/<frame>.png`` when there is one method folder. An optional per-frame log
-``<pred>/frames.jsonl`` (one JSON object per line with ``id``, ``horizon`` {a, b, c} and optionally
-``attitude`` {roll_deg, pitch_deg, height} and ``status``) adds horizon and attitude errors.
+A waterseg run's folder is scored at the mask paths its frames.jsonl lists (and only those frames);
+another predictions folder is searched per frame with
+:func:`waterseg.data.predictions.prediction_candidates`. Each scored frame becomes a
+:class:`~waterseg.metrics.accumulators.FrameEval` handed to every metric of :func:`default_metrics`
+(segmentation, per-sequence mIoU, KITTI road in pixels and points, MODS water edge and obstacles with the
+danger zone, horizon RMSD, attitude); the result holds each metric's summary, the per-sequence numbers and
+one record per frame. The frames.jsonl record (``horizon`` {a, b, c}, ``attitude`` {roll_deg,
+pitch_deg, height}, ``status``) adds horizon and attitude errors and the "without failed frames" mIoU.
 """
 
 from __future__ import annotations
 
 import json
-import math
-from collections import defaultdict
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -24,26 +25,28 @@ from waterseg.classes import Label
 from waterseg.data import Dataset, Sample, open_dataset
 from waterseg.data.predictions import frame_path, prediction_candidates, read_prediction
 from waterseg.errors import ConfigError, DataError
-from waterseg.metrics import (
-    DetectionCounts,
-    RoadCounts,
-    SegmentationEvaluator,
-    attitude_errors,
-    binary_iou,
-    obstacle_detection,
-    road_metrics,
-    water_edge_errors,
+from waterseg.metrics.accumulators import (
+    AttitudeMetric,
+    FrameEval,
+    HorizonMetric,
+    Metric,
+    ObstacleMetric,
+    PointRoadMetric,
+    RoadMetric,
+    SegmentationMetric,
+    SequenceMetric,
 )
-from waterseg.metrics.horizon import (
-    episode_horizon_rmsd,
-    horizon_reference_points,
-    horizon_rmsd,
-    horizon_sq_errors,
-    summarize,
-)
-from waterseg.types import Attitude, HorizonLine
+from waterseg.metrics.horizon import horizon_reference_points
+from waterseg.types import Attitude
 
-__all__ = ["EvalOptions", "evaluate", "evaluate_dataset", "find_prediction", "read_frame_log"]
+__all__ = [
+    "EvalOptions",
+    "default_metrics",
+    "evaluate",
+    "evaluate_dataset",
+    "find_prediction",
+    "read_frame_log",
+]
 
 
 @dataclass(frozen=True)
@@ -152,13 +155,17 @@ def _danger_zone(sample: Sample, range_m: float) -> np.ndarray | None:
     return danger_zone_mask(plane_from_attitude(att), K, (w, h), range_m)
 
 
-@dataclass
-class _SeqStats:
-    water_iou: list[float] = field(default_factory=list)
-    horizon_lines: list[HorizonLine] = field(default_factory=list)
-    horizon_points: list[np.ndarray] = field(default_factory=list)
-    failed: list[bool] = field(default_factory=list)
-    index: list[int] = field(default_factory=list)
+def default_metrics(options: EvalOptions) -> list[Metric]:
+    """The metrics ``waterseg eval`` reports (each adds what the dataset supports)."""
+    return [
+        SegmentationMetric(),
+        SequenceMetric(options.skip_first),
+        RoadMetric(),
+        PointRoadMetric(),
+        ObstacleMetric(options.max_edge_distance, options.min_overlap, options.area_threshold),
+        HorizonMetric(),
+        AttitudeMetric(),
+    ]
 
 
 def evaluate_dataset(
@@ -166,26 +173,19 @@ def evaluate_dataset(
     pred_root: Path,
     options: EvalOptions = EvalOptions(),
     progress: Callable[[Sample], None] | None = None,
+    metrics: list[Metric] | None = None,
 ) -> dict[str, Any]:
-    """All metrics the dataset supports, dataset-wide and per sequence."""
+    """All metrics the dataset supports, dataset-wide, per sequence and per frame."""
     pred_root = Path(pred_root)
     log_path = pred_root / "frames.jsonl"
     log = read_frame_log(log_path) if log_path.is_file() else {}
     by_stem = {(str(r.get("sequence", "")), str(r.get("stem", ""))): r for r in log.values() if r.get("stem")}
     run_log = any("mask" in r for r in log.values())  # written by `waterseg run` (not a horizon-only log)
-    seg = SegmentationEvaluator()
-    road = RoadCounts()
-    point_road = RoadCounts()
-    det, det_dz = DetectionCounts(), DetectionCounts()
-    edges: list[dict[str, float]] = []
-    roll_err, pitch_err, height_err = [], [], []
-    per_seq: dict[str, _SeqStats] = defaultdict(_SeqStats)
+    metrics = metrics if metrics is not None else default_metrics(options)
     skipped: list[dict[str, str]] = []
     missing: list[str] = []
-    evaluated = 0
-    has_zone = False
-    point_sources = {"network": 0, "pixels": 0}
     per_frame: list[dict[str, Any]] = []
+    point_sources = {"network": 0, "pixels": 0}
 
     def on_skip(rec: Any, exc: Exception) -> None:
         skipped.append({"id": rec.id, "error": str(exc)})
@@ -219,135 +219,77 @@ def evaluate_dataset(
                 raise
             skipped.append({"id": sample.id, "error": str(exc)})
             continue
-        evaluated += 1
-        gt = sample.labels
-        valid = gt != Label.IGNORE
-        seg.update(pred, gt, sample.id)
-        water_prob = prob if prob is not None else (pred == Label.WATER).astype(np.float64)
-        road.update(water_prob, gt == Label.WATER, valid)
-        stats = per_seq[sample.sequence]
-        stats.index.append(sample.index)
-        water_iou = binary_iou(pred == Label.WATER, gt == Label.WATER, valid)
-        stats.water_iou.append(water_iou)
         entry = log.get(sample.id) or log.get(Path(path).stem) or {}
-        status = str(entry.get("status", "ok"))
-        stats.failed.append(status not in ("ok", "initialising", ""))
-        frame_rec: dict[str, Any] = {
-            "id": sample.id,
-            "sequence": sample.sequence,
-            "index": sample.index,
-            "prediction": _relative(path, pred_root),
-            "status": status,
-            "water_iou": water_iou,
-            "obstacle_iou": binary_iou(pred == Label.OBSTACLE, gt == Label.OBSTACLE, valid),
-        }
-        per_frame.append(frame_rec)
-        if sample.water_edge:
-            e = water_edge_errors(pred, sample.water_edge, sample.obstacles, options.max_edge_distance)
-            edges.append(e)
-            zone = _danger_zone(sample, options.danger_range)
-            has_zone = has_zone or zone is not None
-            a, b = obstacle_detection(
-                pred, sample.obstacles, sample.water_edge, zone, options.min_overlap, options.area_threshold
-            )
-            det += a
-            det_dz += b
-            frame_rec["water_edge_px"] = e["edge_mean_px"]
-            frame_rec["obstacles"] = {"TP": a.tp, "FP": a.fp, "FN": a.fn}
+        frame = FrameEval(
+            id=sample.id,
+            sequence=sample.sequence,
+            index=sample.index,
+            pred=pred,
+            water_prob=prob if prob is not None else (pred == Label.WATER).astype(np.float64),
+            gt=sample.labels,
+            log=entry,
+            water_edge=sample.water_edge or None,
+            boxes=sample.obstacles,
+            horizon_points=_horizon_points(sample),
+            attitude=sample.attitude,
+            danger_zone=_danger_zone(sample, options.danger_range) if sample.water_edge else None,
+        )
         if (
             sample.points is not None
             and sample.point_labels is not None
             and sample.lidar_calibration is not None
         ):
-            from waterseg.geometry import project_lidar
-
-            proj = project_lidar(sample.points, sample.lidar_calibration)
-            v = proj.valid
-            point_prob = np.zeros(len(v))
-            point_prob[v] = water_prob[proj.pixels[v, 1], proj.pixels[v, 0]]
-            own = _point_predictions(pred_root, sample, len(v))
-            if own is not None:  # the network's per-point answer where it gave one, the pixel's elsewhere
-                point_prob = np.where(np.isfinite(own), own, point_prob)
-                point_sources["network"] += 1
-            else:
-                point_sources["pixels"] += 1
-            point_road.update(point_prob[v], sample.point_labels[v] == Label.WATER)
-        hz = entry.get("horizon")
-        if hz:
-            line = HorizonLine(float(hz["a"]), float(hz["b"]), float(hz["c"]))
-            pts = _horizon_points(sample)
-            if pts.size:
-                stats.horizon_lines.append(line)
-                stats.horizon_points.append(pts)
-                frame_rec["horizon_rmsd"] = horizon_rmsd(line, pts)
-        att = entry.get("attitude")
-        if att and sample.attitude is not None:
-            est = Attitude.from_degrees(float(att["roll_deg"]), float(att["pitch_deg"]), float(att["height"]))
-            err = attitude_errors(est, sample.attitude)
-            frame_rec["attitude_errors"] = err
-            roll_err.append(err["roll_deg"])
-            pitch_err.append(err["pitch_deg"])
-            height_err.append(err["height_m"])
+            frame.point_prob, frame.point_truth, source = _point_scores(pred_root, sample, frame.water_prob)
+            point_sources[source] += 1
+        record: dict[str, Any] = {
+            "id": sample.id,
+            "sequence": sample.sequence,
+            "index": sample.index,
+            "prediction": _relative(path, pred_root),
+            "status": frame.status,
+        }
+        for metric in metrics:
+            metric.update(frame, record)
+        per_frame.append(record)
     result: dict[str, Any] = {
-        "frames_evaluated": evaluated,
+        "frames_evaluated": len(per_frame),
         "frames_missing_prediction": len(missing),
         "frames_skipped": skipped,
-        "segmentation": seg.result(),
-        "road": road_metrics(road).as_dict(percent=True),
     }
-    if point_road.positives + point_road.negatives:
-        result["road_points"] = road_metrics(point_road).as_dict(percent=True)
+    for metric in metrics:
+        result.update(metric.summary())
+    if "road_points" in result:
         result["road_points_frames_by_source"] = point_sources
-    if edges:
-
-        def mean_of(key: str) -> float:
-            vals = [e[key] for e in edges if np.isfinite(e[key])]
-            return float(np.mean(vals)) if vals else float("nan")
-
-        result["water_edge"] = {
-            k: mean_of(k) for k in ("edge_mean_px", "edge_rmse_px", "edge_mean_mods_px", "edge_detected")
-        }
-        result["obstacles"] = det.as_dict()
-        if has_zone:
-            result["obstacles_danger_zone"] = det_dz.as_dict()
-    if roll_err:
-        result["attitude"] = {
-            "roll_deg": summarize(roll_err),
-            "pitch_deg": summarize(pitch_err),
-            "height_m": summarize(height_err),
-        }
-    sequences = {}
-    all_sq = []
-    for name, st in per_seq.items():
-        ious = np.array(st.water_iou)
-        idx = np.array(st.index)
-        failed = np.array(st.failed)
-        after_init = idx >= options.skip_first
-        entry = {
-            "frames": int(ious.size),
-            "miou": float(ious.mean()) if ious.size else float("nan"),
-            "miou_without_init": float(ious[after_init].mean()) if after_init.any() else float("nan"),
-            "miou_without_failed": float(ious[~failed].mean()) if (~failed).any() else float("nan"),
-            "failed_frames": int(failed.sum()),
-        }
-        if st.horizon_lines:  # the one definition: waterseg.metrics.horizon
-            ep = episode_horizon_rmsd(st.horizon_lines, st.horizon_points)
-            all_sq += [
-                horizon_sq_errors(ln, pts)
-                for ln, pts in zip(st.horizon_lines, st.horizon_points, strict=True)
-            ]
-            entry["horizon_rmsd"] = ep["rmsd_frame_mean"]
-            entry["horizon_rmsd_pooled"] = ep["rmsd_pooled"]
-        sequences[name] = entry
+    sequences = next((m.by_sequence() for m in metrics if isinstance(m, SequenceMetric)), {})
+    for m in metrics:
+        if isinstance(m, HorizonMetric):
+            for seq, hz in m.by_sequence().items():
+                sequences.setdefault(seq, {}).update(hz)
     result["sequences"] = sequences
     result["per_frame"] = per_frame
-    seq_mious = [s["miou"] for s in sequences.values() if np.isfinite(s["miou"])]
-    result["miou"] = float(np.mean(seq_mious)) if seq_mious else float("nan")
-    rmsds = [s["horizon_rmsd"] for s in sequences.values() if "horizon_rmsd" in s]
-    if rmsds:
-        result["horizon_rmsd"] = float(np.mean(rmsds))
-        result["horizon_rmsd_pooled"] = float(math.sqrt(np.concatenate(all_sq).mean()))
     return result
+
+
+def _point_scores(
+    pred_root: Path, sample: Sample, water_prob: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, str]:
+    """Per valid LiDAR point: the water probability (the network's own answer where the run wrote one, the
+    pixel's elsewhere), the truth, and which source gave it."""
+    from waterseg.geometry import project_lidar
+
+    assert (
+        sample.points is not None and sample.point_labels is not None and sample.lidar_calibration is not None
+    )
+    proj = project_lidar(sample.points, sample.lidar_calibration)
+    v = proj.valid
+    point_prob = np.zeros(len(v))
+    point_prob[v] = water_prob[proj.pixels[v, 1], proj.pixels[v, 0]]
+    own = _point_predictions(pred_root, sample, len(v))
+    source = "pixels"
+    if own is not None:
+        point_prob = np.where(np.isfinite(own), own, point_prob)
+        source = "network"
+    return point_prob[v], sample.point_labels[v] == Label.WATER, source
 
 
 def evaluate(

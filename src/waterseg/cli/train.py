@@ -17,6 +17,7 @@ from waterseg.cli._common import (
     TrainResumeOpt,
     WorkersOpt,
     app,
+    choices,
     console,
     epoch_progress,
     err_console,
@@ -27,7 +28,24 @@ from waterseg.cli._common import (
     train_app,
 )
 
-__all__ = ["ablate", "train_appearance_cmd", "train_cm_cmd"]
+__all__ = ["APPEARANCE_PRESETS", "CM_ARCHS", "CM_PRESETS", "ablate", "train_appearance_cmd", "train_cm_cmd"]
+
+# The training registries live in torch modules, which the CLI must not import to show its help (a core
+# install has no torch, and importing it costs seconds): their names are listed here, and
+# tests/test_cli.py checks that they equal the registries (models.MODELS, train.TRAIN_PRESETS,
+# train.appearance.APPEARANCE_PRESETS).
+CM_PRESETS = ("cmws-paper", "cpu-small", "cpu-tiny")
+CM_ARCHS = (
+    "cm-unet",
+    "cm-fcn",
+    "cm-deeplabv3plus",
+    "cm-smp-unet",
+    "unet",
+    "fcn",
+    "deeplabv3plus",
+    "smp-unet",
+)
+APPEARANCE_PRESETS = ("cpu", "baseline", "paper", "tiny")
 
 
 @train_app.command("cm")
@@ -35,10 +53,10 @@ __all__ = ["ablate", "train_appearance_cmd", "train_cm_cmd"]
 def train_cm_cmd(
     data: CMDataOpt,
     out: Annotated[Path, typer.Option("--out", help="Output folder (checkpoints, log.jsonl).")],
-    preset: Annotated[str, typer.Option("--preset", help="cmws-paper, cpu-small or cpu-tiny.")] = "cpu-small",
+    preset: Annotated[str, typer.Option("--preset", help=choices(CM_PRESETS) + ".")] = "cpu-small",
     arch: Annotated[
         str | None,
-        typer.Option("--arch", help="cm-unet, cm-fcn, cm-deeplabv3plus, unet, fcn, deeplabv3plus, ..."),
+        typer.Option("--arch", help=f"{choices(CM_ARCHS)} (default: the preset's)."),
     ] = None,
     epochs: EpochsOpt = None,
     batch_size: Annotated[
@@ -93,7 +111,7 @@ def train_appearance_cmd(
     ],
     out: Annotated[Path, typer.Option("--out", help="Output folder (checkpoints, log.jsonl).")],
     preset: Annotated[
-        str, typer.Option("--preset", help="Training preset: cpu, baseline, paper, tiny.")
+        str, typer.Option("--preset", help=f"Training preset: {choices(APPEARANCE_PRESETS)}.")
     ] = "cpu",
     config: Annotated[
         Path | None,
