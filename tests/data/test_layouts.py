@@ -68,6 +68,10 @@ def test_modd2_reader_water_from_sea_edge(sim_data):
     assert binary_iou(s.labels == W, f.labels == W) > 0.97
     assert len(s.obstacles) == len(f.obstacles)
     assert s.horizon is not None
+    # loading a frame never changes its index record (the edge labels are drawn at the image's size)
+    before = dict(ds.records[2].meta)
+    np.testing.assert_array_equal(ds[2].labels, s.labels)
+    assert ds.records[2].meta.keys() == before.keys()
 
 
 def test_mastr_reader(sim_data):

@@ -163,11 +163,11 @@ def _binary_water(path: Path, rec: FrameRecord) -> np.ndarray:
     return np.where(lab > 0, W, O).astype(np.uint8)
 
 
-def _from_edge(path: Path | None, rec: FrameRecord) -> np.ndarray:
+def _from_edge(rec: FrameRecord, shape: tuple[int, int]) -> np.ndarray:
     """MODD2 / MODS: water = the region below the sea edge minus the obstacle boxes (others: obstacle)."""
     from waterseg.metrics.mods import edge_rows_from_polylines
 
-    h, w = rec.meta["image_shape"]
+    h, w = shape
     rows = edge_rows_from_polylines(rec.meta.get("water_edge", []), w)
     v = np.arange(h)[:, None]
     water = np.isfinite(rows)[None, :] & (v >= np.where(np.isfinite(rows), rows, h)[None, :])
@@ -191,9 +191,11 @@ LABEL_DECODERS: dict[str, Callable[[Path, FrameRecord], np.ndarray]] = {
 }
 
 
-def decode_labels(rec: FrameRecord) -> np.ndarray | None:
+def decode_labels(rec: FrameRecord, image_shape: tuple[int, int] | None = None) -> np.ndarray | None:
+    """The frame's label map; an ``edge`` record (MODD2 / MODS) is drawn at ``image_shape`` (H, W), the
+    image's (None without it)."""
     if rec.label_format == "edge":
-        return _from_edge(None, rec) if "image_shape" in rec.meta else None
+        return _from_edge(rec, image_shape) if image_shape is not None else None
     if rec.labels is None:
         return None
     try:
@@ -250,9 +252,8 @@ class Dataset:
         image = read_image(rec.image)
         if image.ndim == 2:
             image = np.repeat(image[..., None], 3, axis=2)
-        rec.meta.setdefault("image_shape", image.shape[:2])
         right = read_image(rec.right) if rec.right is not None else None
-        labels = decode_labels(rec)
+        labels = decode_labels(rec, image.shape[:2])  # the record is never modified by loading it
         if labels is not None and labels.shape != image.shape[:2]:
             raise DataError(
                 f"labels are {labels.shape[1]}x{labels.shape[0]} but the image is "
