@@ -321,3 +321,15 @@ def test_stereo_folder_without_left_is_one_line(tmp_path, capsys):
     assert _run(tmp_path, tmp_path / "o", "--layout", "stereo-folder") == 3
     err = capsys.readouterr().err
     assert "no left/ folder" in err and "Traceback" not in err
+
+
+def test_sources_know_their_frame_count(sim_seq, tmp_path):
+    """Dataset and folder sources tell the progress bar their total."""
+    from waterseg.runner import mono_frames, stereo_frames
+
+    src, _ = sim_seq
+    layout, frames = stereo_frames(src)
+    refs = list(frames)
+    assert layout == "sim" and [r.total for r in refs] == [6] * 6
+    kind, frames, count = mono_frames(src / "left")
+    assert kind == "folder" and count == 6 and {r.total for r in frames} == {6}

@@ -46,6 +46,8 @@ class FrameResult:
     index: int = 0
     id: str = ""
     point_water_prob: np.ndarray | None = None  # (N,) per input LiDAR point (camera + LiDAR pipeline)
+    #: the camera mounting learned so far (stereo: height, roll_deg, pitch_deg, frames, IMU offsets)
+    mounting: dict[str, Any] | None = None
 
     @property
     def water(self) -> np.ndarray:
@@ -86,6 +88,8 @@ class FrameResult:
         if self.point_water_prob is not None:
             pp = self.point_water_prob[np.isfinite(self.point_water_prob)]
             rec["points"] = {"scored": int(pp.size), "water": int(np.count_nonzero(pp >= 0.5))}
+        if self.mounting is not None:
+            rec["mounting"] = self.mounting
         if self.error:
             rec["error"] = self.error
         return rec

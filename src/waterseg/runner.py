@@ -57,6 +57,7 @@ __all__ = [
     "lidar_frames",
     "mono_frames",
     "read_frame_log",
+    "read_mounting",
     "run_lidar",
     "run_mono",
     "run_sequence",
@@ -147,9 +148,12 @@ def run_stereo(
     calib: str | Path | None = None,
     topics: dict[str, str | None] | None = None,
     variants: bool = False,
+    mounting: str | Path | None = None,
     **options: Any,
 ) -> dict[str, Any]:
     """Run the stereo pipeline over ``input`` and write everything to ``out``; returns the summary.
+    ``mounting``: a JSON file with the camera mounting learned before (read at the start when it exists;
+    the run's final estimate is written back to it atomically).
     Options: mask_format, method, overlays, bev, video, resume, warmup, max_frames, progress, overwrite,
     sinks; ``variants`` also writes the RWPS-alone and point-prompt masks under ``variants/``."""
     import dataclasses
@@ -160,11 +164,12 @@ def run_stereo(
     if variants and not cfg.variants:
         cfg = dataclasses.replace(cfg, variants=True)
     layout, frames = stereo_frames(input, layout, calib, topics)
+    prior = read_mounting(Path(mounting)) if mounting is not None and Path(mounting).is_file() else None
 
     def make(cal: Any) -> Any:
         if not isinstance(cal, StereoCalibration):
             raise ConfigError("no stereo calibration for this frame (pass --calib FILE)")
-        return StereoWaterSegmenter(cal, cfg)
+        return StereoWaterSegmenter(cal, cfg, mounting=prior)
 
     def step(seg: Any, data: Frame, id: str) -> FrameResult:
         if data.right is None:
@@ -178,7 +183,26 @@ def run_stereo(
             )
         return seg.step(data.image, data.right, data.imu, id)
 
-    return run_sequence(frames, make, step, out, cfg, layout, Path(input), variants=variants, **options)
+    summary = run_sequence(frames, make, step, out, cfg, layout, Path(input), variants=variants, **options)
+    if mounting is not None and summary.get("mounting"):
+        atomic_write_text(
+            Path(mounting), dumps_json(summary["mounting"] | {"waterseg_version": __version__}, indent=2)
+        )
+        summary["mounting_file"] = str(mounting)
+    return summary
+
+
+def read_mounting(path: Path) -> Any:
+    """The camera mounting a stereo run wrote (``--mounting FILE``), as a :class:`~waterseg.stereo.Mounting`."""
+    from waterseg.stereo.rwps import Mounting
+
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DataError(f"cannot read the mounting file: {exc}", path) from None
+    if isinstance(data, dict):
+        data = {k: v for k, v in data.items() if k != "waterseg_version"}
+    return Mounting.from_dict(data, str(path))
 
 
 def run_lidar(
@@ -468,7 +492,8 @@ def _summary(
             stage_ms[k].append(float(v))
     mean_ms = {k: float(np.mean(v)) for k, v in stage_ms.items()}
     total = mean_ms.get("total")
-    return {
+    mounting = next((r["mounting"] for r in reversed(records) if r.get("mounting")), None)
+    out_summary = {
         "waterseg_version": __version__,
         "input": str(input),
         "layout": layout,
@@ -483,3 +508,6 @@ def _summary(
         "wall_s_this_run": wall,
         "config": to_dict(cfg),
     }
+    if mounting is not None:  # the camera mounting as learned by the end of the run (stereo)
+        out_summary["mounting"] = mounting
+    return out_summary

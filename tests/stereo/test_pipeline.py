@@ -59,7 +59,7 @@ def test_fused_beats_rwps_and_clears_a_floor(harbour):
         statuses.append(r.status)
     assert np.mean(fused) > 0.93
     assert np.mean(fused) > np.mean(plane) + 0.05
-    assert statuses[0] == "initialising" and statuses[-1] == "ok"
+    assert statuses[0] == "ok" and statuses[-1] == "ok"  # the first plausible plane is used at once
     # NHLE from the pipeline: horizon close to the truth on the last frame
     us = np.arange(0, 320, 8.0)
     assert np.sqrt(np.mean((r.horizon.v_at(us) - frames[-1].horizon.v_at(us)) ** 2)) < 3.0

@@ -44,10 +44,9 @@ def sequence():
 def test_temporal_prior_follows_a_rolling_boat(sequence):
     rwps = RWPS(create_rwps_config("waterseg", nominal_height=1.4))
     rolls = []
-    for i, f in enumerate(sequence):
+    for f in sequence:
         res = rwps.step_disparity(_true_disparity(f), f.calibration)
-        expect = RWPSStatus.INITIALISING if i < 5 else RWPSStatus.OK
-        assert res.status == expect
+        assert res.status == RWPSStatus.OK  # the first plausible plane is used at once
         # NHLE from the plane: horizon, roll, pitch and height match the truth at every attitude
         assert _hz_err(res, f) < 0.2
         assert abs(res.attitude.roll_deg - f.attitude.roll_deg) < 0.02

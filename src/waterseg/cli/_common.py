@@ -205,6 +205,10 @@ def run_with_progress(
         task = bar.add_task("", total=kwargs.get("max_frames"), status="")
 
         def step(ref: Any, result: Any) -> None:
+            total = getattr(ref, "total", None)
+            if total is not None:  # the source knows how many frames it has
+                limit = kwargs.get("max_frames")
+                bar.update(task, total=min(total, limit) if limit else total)
             ms = 1000 * result.timings.get("total", 0)
             bar.update(task, advance=1, status=f"{result.status} {ms:.0f} ms")
 

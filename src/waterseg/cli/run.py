@@ -82,6 +82,14 @@ def run_stereo_cmd(
     variants: Annotated[
         bool, typer.Option("--variants", help="Also write the RWPS-alone and point-prompt masks.")
     ] = False,
+    mounting: Annotated[
+        Path | None,
+        typer.Option(
+            "--mounting",
+            help="A JSON file with the camera mounting (height, roll, pitch) learned before: read at the "
+            "start when it exists, the run's estimate written back at the end.",
+        ),
+    ] = None,
     resume: ResumeOpt = False,
     overwrite: OverwriteOpt = False,
     max_frames: MaxFramesOpt = None,
@@ -126,6 +134,7 @@ def run_stereo_cmd(
         bev=not no_bev,
         video="none" if no_overlays else video,
         variants=variants,
+        mounting=mounting,
         resume=resume,
         overwrite=overwrite,
         max_frames=max_frames,

@@ -187,8 +187,7 @@ LABEL_DECODERS: dict[str, Callable[[Path, FrameRecord], np.ndarray]] = {
     "lars-semantic": _lars_semantic,
     "lars-panoptic": _lars_panoptic,
     "binary-water": _binary_water,
-    "edge": _from_edge,
-}
+}  # and "edge" (MODD2 / MODS sea-edge polylines): drawn at the image's size by decode_labels
 
 
 def decode_labels(rec: FrameRecord, image_shape: tuple[int, int] | None = None) -> np.ndarray | None:

@@ -70,6 +70,7 @@ class FrameRef:
     index: int
     load: Callable[[], Frame]
     kitti_name: str | None = None  # <cat>_road_<id>, for the KITTI-road mask format
+    total: int | None = None  # the source's number of frames, when it is known (progress bars)
 
 
 @dataclass(frozen=True)

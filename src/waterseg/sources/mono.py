@@ -60,7 +60,7 @@ def image_frames(path: Path, options: SourceOptions) -> Iterator[FrameRef]:
         def load() -> Frame:
             return Frame(read_image(path), horizon=horizon_of(path.stem))
 
-        yield FrameRef(path.stem, "", path.stem, 0, load)
+        yield FrameRef(path.stem, "", path.stem, 0, load, total=1)
 
     return one()
 
@@ -100,7 +100,7 @@ def folder_frames(root: Path, options: SourceOptions) -> Iterator[FrameRef]:
             def load(f: Path = f) -> Frame:
                 return Frame(read_image(f), horizon=horizon_of(f.stem))
 
-            yield FrameRef(rel.with_suffix("").as_posix(), seq, f.stem, i, load)
+            yield FrameRef(rel.with_suffix("").as_posix(), seq, f.stem, i, load, total=len(files))
 
     return many()
 
@@ -150,7 +150,7 @@ def _iter_video(cap: Any, first: np.ndarray, expected: int, path: Path) -> Itera
             def load(rgb: np.ndarray = rgb) -> Frame:
                 return Frame(rgb)
 
-            yield FrameRef(stem, "", stem, i, load)
+            yield FrameRef(stem, "", stem, i, load, total=expected or None)
             i += 1
             ok, frame = cap.read()
             if not ok:

@@ -32,13 +32,14 @@ def load_stereo_calibration(path: Path) -> StereoCalibration:
 
 def dataset_frames(ds: Any, to_frame: Callable[[Any], Frame]) -> Iterator[FrameRef]:
     """One FrameRef per record of a :class:`waterseg.data.Dataset`; ``to_frame(sample)`` makes the Frame."""
+    total = len(ds.records)
     for rec in ds.records:
         stem = Path(rec.image).stem if rec.image is not None else rec.id
 
         def load(rec: Any = rec) -> Frame:
             return to_frame(ds.load(rec))
 
-        yield FrameRef(rec.id, rec.sequence, stem, rec.index, load, rec.meta.get("kitti_name"))
+        yield FrameRef(rec.id, rec.sequence, stem, rec.index, load, rec.meta.get("kitti_name"), total)
 
 
 def _stereo_dataset(name: str, root: Path, options: SourceOptions) -> Iterator[FrameRef]:
@@ -113,7 +114,7 @@ def _pairs(lefts: list[Path], rights: list[Path], calib: StereoCalibration) -> I
         def load(lp: Path = lp, rp: Path = rp) -> Frame:
             return Frame(read_image(lp), right=read_image(rp), calibration=calib)
 
-        yield FrameRef(lp.stem, "", lp.stem, i, load)
+        yield FrameRef(lp.stem, "", lp.stem, i, load, total=len(lefts))
 
 
 def image_topics(path: Path) -> tuple[list[str], dict[str, str]]:

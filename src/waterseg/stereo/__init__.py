@@ -9,6 +9,8 @@ from waterseg.stereo.pipeline import (
 from waterseg.stereo.rwps import (
     RWPS,
     RWPS_PRESETS,
+    Mounting,
+    MountingEstimator,
     RWPSConfig,
     RWPSResult,
     RWPSStatus,
@@ -20,6 +22,8 @@ __all__ = [
     "PIPELINE_PRESETS",
     "RWPS",
     "RWPS_PRESETS",
+    "Mounting",
+    "MountingEstimator",
     "RWPSConfig",
     "RWPSResult",
     "RWPSStatus",

@@ -50,7 +50,7 @@ from waterseg.geometry.stereo import (
 )
 from waterseg.pipelines.health import FrozenDetector, camera_health
 from waterseg.results import FrameResult
-from waterseg.stereo.rwps import RWPS, RWPSConfig, RWPSStatus, create_rwps_config
+from waterseg.stereo.rwps import RWPS, Mounting, RWPSConfig, RWPSStatus, create_rwps_config
 from waterseg.timing import Stopwatch
 from waterseg.types import Attitude, Plane, StereoCalibration
 
@@ -153,11 +153,14 @@ class StereoWaterSegmenter:
         calibration: StereoCalibration,
         config: StereoPipelineConfig | None = None,
         proposer: MaskProposer | None = None,
+        mounting: Mounting | None = None,
     ) -> None:
+        """``mounting``: a camera mounting learned in an earlier run (``--mounting FILE``), where RWPS's
+        estimate starts."""
         self.calibration = calibration
         self.config = config or StereoPipelineConfig()
         cfg = self.config
-        self.rwps = RWPS(cfg.rwps)
+        self.rwps = RWPS(cfg.rwps, mounting)
         if proposer is not None:
             self.proposer: MaskProposer | None = proposer
         elif cfg.proposer != "none":  # looked up by its registered name, its config by the same name
@@ -245,7 +248,7 @@ class StereoWaterSegmenter:
         sw = Stopwatch(timings)
         with sw("rwps"):
             rw = self.rwps.step_disparity(disparity, self.calibration, imu)
-        stages = {"rwps": rw.status.value}
+        stages = {"rwps": rw.status.value, "nominal": rw.nominal}
         proposals: Proposals | None = None
         error = None
         with sw("proposals"):
@@ -305,6 +308,7 @@ class StereoWaterSegmenter:
             error=error,
             index=self._index,
             id=id,
+            mounting=rw.mounting.as_dict() if rw.mounting is not None else None,
         )
         self._index += 1
         return result

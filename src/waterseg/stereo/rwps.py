@@ -7,11 +7,26 @@ check against the previous and the nominal plane (height within ``check_height``
 ``check_tilt_deg`` degrees of either) -> accepted plane (or a fallback) -> water mask (pixels whose 3D
 point is within ``inlier_threshold`` of the plane, below the horizon) -> horizon and attitude.
 
-The nominal plane comes from the config (camera height, roll, pitch), from the first ``init_frames``
-frames (an initialisation phase: the median of their fits), or from an IMU attitude passed to
-:meth:`RWPS.step` (beyond the paper: IMU roll and pitch then also give the horizon when stereo has
-nothing). State is explicit: :meth:`RWPS.reset` at each new sequence; a rerun from a reset is
-bit-identical.
+How it starts (``start``):
+
+- ``"data"`` (the ``waterseg`` preset; beyond the paper): the data is trusted from the first frame. A fit
+  is *plausible* when the camera is ``plausible_height`` (0.3-10 m) above it and its normal is within
+  ``plausible_tilt_deg`` (20 deg) of the gravity guess (the configured roll / pitch, or the IMU); the
+  configured height is never a veto. The first plausible fit is used at once; later fits must pass the
+  validity check against the previous plane (or the nominal one), and ``relock_frames`` consecutive
+  plausible fits that agree with each other re-lock it (a wrong first lock is undone so, within 3 frames).
+- ``"init"`` (the ``fusedwss-paper`` preset, as the paper): the first ``init_frames`` frames are an
+  initialisation phase whose fits must lie near the configured nominal plane; their median becomes the
+  nominal plane.
+
+The mounting (the camera's height above the water and its mount roll / pitch) is learned online as slow
+states: a Hann-weighted mean of the confirmed planes' attitude over the last ``mounting_window`` frames,
+which averages out the boat's wave motion (:class:`MountingEstimator`). Once it rests on
+``mounting_min_frames`` frames it is the nominal plane (the one used when stereo fails: calm water,
+night) instead of the configured guess, and ``RWPSResult.mounting`` reports it. An IMU attitude passed to
+:meth:`RWPS.step` gives roll and pitch for the nominal plane (``nominal_source="imu"``). State is
+explicit: :meth:`RWPS.reset` at each new sequence (the mounting restarts from the one handed in, unless
+``reset(keep_mounting=True)``); a rerun from a reset is bit-identical.
 """
 
 from __future__ import annotations
@@ -31,7 +46,17 @@ from waterseg.geometry.plane import PlaneFit, fit_plane_ransac
 from waterseg.geometry.stereo import disparity_to_points
 from waterseg.types import Attitude, HorizonLine, Plane, StereoCalibration
 
-__all__ = ["RWPS", "RWPS_PRESETS", "RWPSConfig", "RWPSResult", "RWPSStatus", "create_rwps_config"]
+__all__ = [
+    "RWPS",
+    "RWPS_PRESETS",
+    "Mounting",
+    "MountingEstimator",
+    "RWPSConfig",
+    "RWPSResult",
+    "RWPSStatus",
+    "create_rwps_config",
+    "period_mean",
+]
 
 
 class RWPSStatus(str, Enum):
@@ -75,6 +100,15 @@ class RWPSConfig:
     ransac_confidence: float = 0.999
     ransac_max_iterations: int = 500
     seed: int = 0
+    #: how the tracker starts: "data" (the first plausible fit, the configured mounting only a loose prior)
+    #: or "init" (the paper: an initialisation phase gated by the configured nominal plane)
+    start: Literal["data", "init"] = "data"
+    plausible_height: tuple[float, float] = (0.3, 10.0)  # m, a fit's height must lie in this range ...
+    plausible_tilt_deg: float = 20.0  # ... and its normal within this of the gravity guess
+    #: the online mounting estimate: frames averaged (Hann-weighted), and frames before it replaces the
+    #: configured nominal plane (0 turns the learning off)
+    mounting_window: int = 300
+    mounting_min_frames: int = 20
 
     def __post_init__(self) -> None:
         if self.ransac_n != 3:
@@ -85,12 +119,24 @@ class RWPSConfig:
             raise ConfigError("stride >= 1, init_frames >= 0 and min_points >= 3 are required")
         if self.nominal_height <= 0:
             raise ConfigError("nominal_height must be positive")
+        lo, hi = self.plausible_height
+        if not 0 < lo < hi:
+            raise ConfigError("plausible_height must be (low, high) with 0 < low < high")
+        if self.mounting_window < 0 or self.mounting_min_frames < 0:
+            raise ConfigError("mounting_window and mounting_min_frames must be >= 0")
 
 
 #: Named presets. "fusedwss-paper" follows the paper (an invalid plane is replaced by the nominal plane);
 #: "waterseg" keeps the previous plane for a while first, which rides out short stereo failures.
 RWPS_PRESETS: dict[str, RWPSConfig] = {
-    "fusedwss-paper": RWPSConfig(fallback="nominal", max_previous_age=0, refine="none", relock_frames=0),
+    "fusedwss-paper": RWPSConfig(
+        fallback="nominal",
+        max_previous_age=0,
+        refine="none",
+        relock_frames=0,
+        start="init",
+        mounting_window=0,
+    ),
     "waterseg": RWPSConfig(),
 }
 
@@ -106,6 +152,167 @@ def create_rwps_config(name: str = "waterseg", **overrides: object) -> RWPSConfi
         raise ConfigError(str(exc)) from None
 
 
+@dataclass(frozen=True)
+class Mounting:
+    """The camera's mounting as learned from the water: height above the water (m) and the mean roll and
+    pitch of the camera (degrees; the mount's offsets, the boat's wave motion averaged out), from
+    ``frames`` confirmed planes."""
+
+    height: float
+    roll_deg: float
+    pitch_deg: float
+    frames: int = 0
+    #: with an IMU: the camera's roll / pitch minus the IMU's (the mount offset), from ``imu_frames``
+    imu_roll_offset_deg: float | None = None
+    imu_pitch_offset_deg: float | None = None
+    imu_frames: int = 0
+
+    def as_dict(self) -> dict[str, float | int | None]:
+        out: dict[str, float | int | None] = {
+            "height": round(self.height, 5),
+            "roll_deg": round(self.roll_deg, 5),
+            "pitch_deg": round(self.pitch_deg, 5),
+            "frames": self.frames,
+        }
+        if self.imu_roll_offset_deg is not None and self.imu_pitch_offset_deg is not None:
+            out["imu_roll_offset_deg"] = round(self.imu_roll_offset_deg, 5)
+            out["imu_pitch_offset_deg"] = round(self.imu_pitch_offset_deg, 5)
+            out["imu_frames"] = self.imu_frames
+        return out
+
+    def attitude(self) -> Attitude:
+        return Attitude.from_degrees(self.roll_deg, self.pitch_deg, self.height)
+
+    @classmethod
+    def from_dict(cls, data: object, where: str = "mounting") -> Mounting:
+        """A mounting from its JSON form (:meth:`as_dict`); a bad value is a ConfigError naming it."""
+        if not isinstance(data, dict):
+            raise ConfigError(f"{where}: expected a mapping with height, roll_deg, pitch_deg")
+        out: dict[str, float | int | None] = {}
+        for key, lo, hi in (("height", 0.05, 100.0), ("roll_deg", -45.0, 45.0), ("pitch_deg", -45.0, 45.0)):
+            v = data.get(key)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not lo <= float(v) <= hi:
+                raise ConfigError(f"{where}: {key} must be a number in [{lo}, {hi}], got {v!r}")
+            out[key] = float(v)
+        for key in ("imu_roll_offset_deg", "imu_pitch_offset_deg"):
+            v = data.get(key)
+            if v is not None and (
+                isinstance(v, bool) or not isinstance(v, int | float) or abs(float(v)) > 45
+            ):
+                raise ConfigError(f"{where}: {key} must be a number in [-45, 45], got {v!r}")
+            out[key] = None if v is None else float(v)
+        for key in ("frames", "imu_frames"):
+            v = data.get(key, 0)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ConfigError(f"{where}: {key} must be a non-negative integer, got {v!r}")
+            out[key] = v
+        return cls(**out)  # type: ignore[arg-type]
+
+
+class MountingEstimator:
+    """Slow states from fast measurements: the mean of the last ``window`` attitudes over whole periods of
+    the boat's motion.
+
+    The boat's roll, pitch and heave oscillate with the waves; a plain running mean over a few periods
+    keeps a few tenths of a degree of them (the part of a period the window cuts). Each quantity is
+    averaged between its first and last crossing of its own mean in one direction (whole periods of its
+    dominant oscillation, as ship-motion records are averaged: :func:`period_mean`); with less than one
+    period seen, a Hann-weighted mean (the window's edges weighted down) is used. ``prior`` (a mounting read from a file) counts as
+    ``prior.frames`` measurements until real ones replace it in the window."""
+
+    def __init__(self, window: int = 300, prior: Mounting | None = None) -> None:
+        self.window = window
+        self.prior = prior
+        self._samples: list[tuple[float, float, float]] = []
+        self._offsets: list[tuple[float, float]] = []
+
+    def update(self, attitude: Attitude, imu: Attitude | None = None) -> None:
+        """One confirmed plane's attitude (and the IMU's at the same time, if any)."""
+        if self.window <= 0:
+            return
+        self._samples.append((attitude.roll_deg, attitude.pitch_deg, attitude.height))
+        if len(self._samples) > self.window:
+            del self._samples[0]
+        if imu is not None:  # the camera relative to the hull: constant, so a plain mean converges fast
+            self._offsets.append((attitude.roll_deg - imu.roll_deg, attitude.pitch_deg - imu.pitch_deg))
+            if len(self._offsets) > self.window:
+                del self._offsets[0]
+
+    @property
+    def frames(self) -> int:
+        return len(self._samples)
+
+    def estimate(self) -> Mounting | None:
+        n = len(self._samples)
+        if n == 0:
+            return self.prior
+        a = np.asarray(self._samples)
+        mean = np.array([period_mean(a[:, j]) for j in range(3)])
+        if self.prior is not None and self.prior.frames > 0 and n < self.window:
+            k = min(self.prior.frames, self.window - n) / (min(self.prior.frames, self.window - n) + n)
+            prior = np.array([self.prior.roll_deg, self.prior.pitch_deg, self.prior.height])
+            mean = k * prior + (1 - k) * mean
+        total = n + (self.prior.frames if self.prior is not None else 0)
+        roll_off = pitch_off = None
+        k_imu = len(self._offsets)
+        if k_imu:
+            off = np.median(np.asarray(self._offsets), axis=0)  # robust to a few bad fits
+            roll_off, pitch_off = float(off[0]), float(off[1])
+        elif self.prior is not None and self.prior.imu_roll_offset_deg is not None:
+            roll_off, pitch_off = self.prior.imu_roll_offset_deg, self.prior.imu_pitch_offset_deg
+            k_imu = self.prior.imu_frames
+        return Mounting(
+            float(mean[2]),
+            float(mean[0]),
+            float(mean[1]),
+            min(total, max(self.window, n)),
+            roll_off,
+            pitch_off,
+            k_imu,
+        )
+
+
+def period_mean(x: np.ndarray, hysteresis: float = 0.25) -> float:
+    """The mean of an oscillating series over whole periods: between its first and last upward (or
+    downward, whichever spans more) crossing of its Hann-weighted mean, crossings counted with a
+    hysteresis of ``hysteresis`` standard deviations so that noise near the mean does not count; the
+    Hann-weighted mean when no whole period is seen."""
+    x = np.asarray(x, dtype=np.float64)
+    n = x.size
+    if n == 0:
+        return float("nan")
+    w = np.sin(np.pi * (np.arange(n) + 0.5) / n) ** 2
+    m = float((w * x).sum() / w.sum())
+    if n < 8:
+        return m
+    y = x - m
+    h = hysteresis * float(y.std())
+    if h == 0:
+        return m
+    ups: list[int] = []
+    downs: list[int] = []
+    side = 0  # -1 below the band, +1 above it
+    last_neg = last_pos = 0
+    for i, v in enumerate(y):
+        if v < 0:
+            last_neg = i
+        else:
+            last_pos = i
+        if v > h:
+            if side == -1:
+                ups.append(last_neg + 1)  # the first sample at or above the mean on the way up
+            side = 1
+        elif v < -h:
+            if side == 1:
+                downs.append(last_pos + 1)  # the first sample below the mean on the way down
+            side = -1
+    spans = [(c[-1] - c[0], c) for c in (ups, downs) if len(c) >= 2]
+    if not spans:
+        return m
+    _, best = max(spans, key=lambda t: t[0])
+    return float(x[best[0] : best[-1]].mean())
+
+
 @dataclass
 class RWPSResult:
     """One frame: accepted plane (camera frame), water mask (H, W) bool, horizon, attitude, status."""
@@ -119,6 +326,10 @@ class RWPSResult:
     candidates: int = 0
     timings: dict[str, float] = field(default_factory=dict)
     points: np.ndarray | None = None  # (H, W, 3) the camera-frame points the frame was fitted on
+    #: the learned mounting after this frame (None while learning is off), and where the nominal plane
+    #: comes from: "configured", "learned" (the mounting estimate) or "imu"
+    mounting: Mounting | None = None
+    nominal: str = "configured"
 
     @property
     def ok(self) -> bool:
@@ -133,16 +344,25 @@ def planes_agree(a: Plane, b: Plane, height: float, tilt_deg: float) -> bool:
 class RWPS:
     """Stateful water-plane tracker. ``step(points_cam, K)`` per frame; ``reset()`` per sequence."""
 
-    def __init__(self, config: RWPSConfig | None = None) -> None:
+    def __init__(self, config: RWPSConfig | None = None, mounting: Mounting | None = None) -> None:
+        """``mounting``: a mounting learned before (``--mounting FILE``), the start of the estimate."""
         self.config = config or RWPSConfig()
+        self._prior_mounting = mounting
+        self._mounting = MountingEstimator(self.config.mounting_window, mounting)
         self.reset()
 
-    def reset(self) -> None:
+    def reset(self, keep_mounting: bool = False) -> None:
+        """A new sequence: everything restarts from the config and the mounting handed in (so a rerun
+        from a reset is bit-identical); ``keep_mounting`` keeps what was learned (the same camera)."""
         cfg = self.config
+        if not keep_mounting:
+            self._mounting = MountingEstimator(cfg.mounting_window, self._prior_mounting)
         self._config_nominal = plane_from_attitude(
             Attitude.from_degrees(cfg.nominal_roll_deg, cfg.nominal_pitch_deg, cfg.nominal_height)
         )
         self._nominal = self._config_nominal
+        self._nominal_source = "configured"
+        self._learned_nominal()
         self._init_planes: list[Plane] = []
         self._rejected: list[Plane] = []
         self._previous: Plane | None = None
@@ -158,7 +378,22 @@ class RWPS:
 
     @property
     def initialising(self) -> bool:
-        return self.config.nominal_source == "init" and self._frame < self.config.init_frames
+        cfg = self.config
+        return cfg.start == "init" and cfg.nominal_source == "init" and self._frame < cfg.init_frames
+
+    @property
+    def mounting(self) -> Mounting | None:
+        """The mounting learned so far (None while learning is off or before the first confirmed plane)."""
+        return self._mounting.estimate() if self.config.mounting_window > 0 else None
+
+    def _learned_nominal(self) -> None:
+        """The nominal plane from the learned mounting, once it rests on enough frames."""
+        cfg = self.config
+        m = self.mounting
+        learned = m is not None and cfg.mounting_window > 0 and m.frames >= max(cfg.mounting_min_frames, 1)
+        if learned and m is not None and self._nominal_source != "imu":
+            self._nominal = plane_from_attitude(m.attitude())
+            self._nominal_source = "learned"
 
     # -- public steps ----------------------------------------------------------------------------
     def step_disparity(
@@ -192,9 +427,22 @@ class RWPS:
         h, w = pts.shape[:2]
         timings: dict[str, float] = {}
         t = time.perf_counter()
-        if imu is not None and cfg.nominal_source == "imu":
-            height = self._previous.d if self._previous is not None else cfg.nominal_height
-            self._nominal = plane_from_attitude(Attitude(imu.roll, imu.pitch, height))
+        if imu is not None and (cfg.nominal_source == "imu" or cfg.start == "data"):
+            # the IMU gives the hull's roll and pitch now; the learned mount offset turns it into the
+            # camera's, the learned (or last confirmed) height completes the nominal plane
+            m = self.mounting
+            height = (
+                m.height
+                if m is not None and m.frames >= max(cfg.mounting_min_frames, 1)
+                else (self._previous.d if self._previous is not None else cfg.nominal_height)
+            )
+            roll, pitch = imu.roll_deg, imu.pitch_deg
+            if m is not None and m.imu_roll_offset_deg is not None and m.imu_pitch_offset_deg is not None:
+                roll, pitch = roll + m.imu_roll_offset_deg, pitch + m.imu_pitch_offset_deg
+            else:
+                roll, pitch = roll + cfg.nominal_roll_deg, pitch + cfg.nominal_pitch_deg
+            self._nominal = plane_from_attitude(Attitude.from_degrees(roll, pitch, height))
+            self._nominal_source = "imu"
         # candidates
         use_prior = self._prev_horizon is not None and self._previous is not None
         horizon_ref = self._prev_horizon if use_prior else horizon_from_plane(self._nominal, K)
@@ -237,6 +485,10 @@ class RWPS:
         # validity
         t = time.perf_counter()
         plane, status = self._accept(fit, imu)
+        if status == RWPSStatus.OK and self.config.mounting_window > 0:
+            self._mounting.update(attitude_from_plane(plane), imu)
+            if imu is None:
+                self._learned_nominal()
         timings["validity"] = time.perf_counter() - t
         # water mask and NHLE
         t = time.perf_counter()
@@ -253,7 +505,19 @@ class RWPS:
         self._prev_mask = mask
         self._prev_horizon = horizon
         self._frame += 1
-        return RWPSResult(plane, mask, horizon, attitude, status, fit, int(cand_pts.shape[0]), timings, pts)
+        return RWPSResult(
+            plane,
+            mask,
+            horizon,
+            attitude,
+            status,
+            fit,
+            int(cand_pts.shape[0]),
+            timings,
+            pts,
+            self.mounting,
+            self._nominal_source,
+        )
 
     # -- internals -------------------------------------------------------------------------------
     def _accept(self, fit: PlaneFit | None, imu: Attitude | None) -> tuple[Plane, RWPSStatus]:
@@ -270,6 +534,12 @@ class RWPS:
             if self._frame + 1 >= cfg.init_frames and self._init_planes:
                 self._nominal = _median_plane(self._init_planes)
             return self._fallback(RWPSStatus.NO_POINTS if fitted is None else RWPSStatus.INITIALISING)
+        if fitted is not None and cfg.start == "data" and self._previous is None:
+            # the first plausible fit is used at once: the data, not the configured mounting, decides
+            if self._plausible(fitted):
+                self._set_previous(fitted)
+                return fitted, RWPSStatus.OK
+            return self._fallback(None)
         if fitted is not None:
             refs = [self._nominal] + ([self._previous] if self._previous is not None else [])
             if any(planes_agree(fitted, r, cfg.check_height, cfg.check_tilt_deg) for r in refs):
@@ -290,6 +560,10 @@ class RWPS:
 
     def _plausible(self, plane: Plane) -> bool:
         cfg = self.config
+        if cfg.start == "data":  # a loose prior: any height a boat's camera may have, near the gravity guess
+            lo, hi = cfg.plausible_height
+            guess = self._nominal if self._nominal_source == "imu" else self._config_nominal
+            return lo <= plane.d <= hi and math.degrees(plane.angle_to(guess)) <= cfg.plausible_tilt_deg
         return (
             math.degrees(plane.angle_to(self._config_nominal)) <= cfg.init_tilt_deg
             and abs(plane.d - cfg.nominal_height) <= cfg.init_height_ratio * cfg.nominal_height
@@ -306,6 +580,8 @@ class RWPS:
             cfg.fallback == "previous"
             and self._previous is not None
             and self._previous_age < cfg.max_previous_age
+            # an IMU knows the boat's attitude now; a kept plane only knows it as it was
+            and not (self._nominal_source == "imu" and cfg.start == "data")
         ):
             self._previous_age += 1
             return self._previous, status or RWPSStatus.PREVIOUS
