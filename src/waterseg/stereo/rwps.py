@@ -225,11 +225,14 @@ class MountingEstimator:
         self.prior = prior
         self._samples: list[tuple[float, float, float]] = []
         self._offsets: list[tuple[float, float]] = []
+        self._cached: Mounting | None = None
+        self._dirty = True
 
     def update(self, attitude: Attitude, imu: Attitude | None = None) -> None:
         """One confirmed plane's attitude (and the IMU's at the same time, if any)."""
         if self.window <= 0:
             return
+        self._dirty = True
         self._samples.append((attitude.roll_deg, attitude.pitch_deg, attitude.height))
         if len(self._samples) > self.window:
             del self._samples[0]
@@ -243,6 +246,12 @@ class MountingEstimator:
         return len(self._samples)
 
     def estimate(self) -> Mounting | None:
+        if self._dirty:
+            self._cached = self._estimate()
+            self._dirty = False
+        return self._cached
+
+    def _estimate(self) -> Mounting | None:
         n = len(self._samples)
         if n == 0:
             return self.prior
