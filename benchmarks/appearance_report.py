@@ -3,8 +3,9 @@ wrote (nothing is recomputed):
 
     python benchmarks/appearance_report.py
 
-- benchmarks/results/appearance_cv.json, appearance_cv_baseline.json (bench_appearance_cv.py): the grouped
-  5-fold cross-validation per type, with the folds each run finished;
+- benchmarks/results/appearance_cv.json, appearance_cv_baseline.json, appearance_cv_sim.json,
+  appearance_cv_short.json (bench_appearance_cv.py): the grouped 5-fold cross-validation per type, with the
+  folds each run finished (simulator-only, and real + simulator on fewer folds);
 - benchmarks/results/appearance_realdata.json (bench_appearance_realdata.py): the graph proposer's rows;
 - benchmarks/results/appearance_speed.json (bench_appearance_speed.py): CPU speed and peak memory.
 """
@@ -47,10 +48,15 @@ def _partial(work: Path, only: set[str] | None = None) -> dict:
 
 def main() -> None:
     runs: dict[str, dict] = {}
-    for name in ("appearance_cv", "appearance_cv_baseline"):
+    for name, prefix in (
+        ("appearance_cv", ""),
+        ("appearance_cv_baseline", ""),
+        ("appearance_cv_sim", ""),  # sim-only, and real + sim on fewer folds
+        ("appearance_cv_short", "8 epochs: "),  # a paired real vs real + sim comparison, short schedule
+    ):
         p = RESULTS / f"{name}.json"
         if p.is_file():
-            runs.update(json.loads(p.read_text())["runs"])
+            runs.update({prefix + k: v for k, v in json.loads(p.read_text())["runs"].items()})
     works = {w.parent.name: w.parent for w in sorted((RESULTS / "appearance_cv").glob("*/folds.json"))}
     for run, work in works.items():
         if run not in runs:  # an unfinished cross-validation: the folds it finished, frame-weighted
@@ -59,13 +65,18 @@ def main() -> None:
             for other, owork in works.items():  # the others on the same folds, for a paired comparison
                 if other != run:
                     runs[f"{other} (the same {len(finished)} folds)"] = _partial(owork, finished)
+    # a fold-subset row only means something beside the other recipe on the same folds
+    suffix = {k: k[k.index(" (folds") :] for k in runs if " (folds" in k}
+    runs = {
+        k: v for k, v in runs.items() if k not in suffix or sum(x == suffix[k] for x in suffix.values()) > 1
+    }
     print(
         "| method | folds | water IoU day | adverse | night | all | mIoU all | obstacle recall | water edge px (day / adv / night) |"
     )
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for run, r in runs.items():
         s = r["scores"]
-        folds = len(r.get("folds", [])) or r.get("k", "-")
+        folds = len(r.get("folds", [])) or r.get("k") or "- (trains on none)"
         edge = " / ".join(_f(s.get(t, {}).get("water_edge_px"), 1) for t, _ in TYPES[:3])
         print(
             f"| learned: {run} | {folds} | "

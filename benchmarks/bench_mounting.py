@@ -2,7 +2,7 @@
 level camera, on simulated sequences at 640x480 (OpenCV SGBM, the FusedWSS MODD2 settings).
 
     python benchmarks/bench_mounting.py [--frames 100] [--presets harbour-day,open-sea,dusk]
-        [--heights 0.5,1.0,2.0,3.0] [--pitches -6,6] [--seed 21]
+        [--heights 0.5,1.0,2.0,3.0] [--pitches -6,6] [--seed 21] [--calm-frames 120] [--name mounting]
 
 Per cell (true height, true mount pitch): the frame from which RWPS is locked (status ok), water mIoU of
 the whole FusedWSS pipeline (``waterseg`` preset) over all frames, horizon RMSD over all frames (the one
@@ -147,7 +147,8 @@ def main() -> None:
     ap.add_argument("--heights", default="0.5,1.0,2.0,3.0", help="true heights at a level mount (m)")
     ap.add_argument("--pitches", default="-6,6", help="true mount pitches at 1.4 m (deg)")
     ap.add_argument("--seed", type=int, default=21)
-    ap.add_argument("--calm-frames", type=int, default=120)
+    ap.add_argument("--calm-frames", type=int, default=120, help="0: no calm-mirror run")
+    ap.add_argument("--name", default="mounting", help="results file benchmarks/results/NAME.json")
     args = ap.parse_args()
     cells = [(float(h), 0.0) for h in args.heights.split(",") if h] + [
         (1.4, float(p)) for p in args.pitches.split(",") if p
@@ -166,7 +167,11 @@ def main() -> None:
                 f"{m['roll_err_deg']:>6.2f} | {_i(r['before']['lock_frame']):>11} {r['before']['horizon_rmsd_px']:>6.2f}",
                 flush=True,
             )
-            write_json("mounting", {"cells": rows, "partial": True, "configured_height": CONFIGURED_HEIGHT})
+            write_json(args.name, {"cells": rows, "partial": True, "configured_height": CONFIGURED_HEIGHT})
+    if not args.calm_frames:
+        path = write_json(args.name, {"cells": rows, "configured_height": CONFIGURED_HEIGHT})
+        print(f"wrote {path}")
+        return
     rec = calm(args.calm_frames, args.seed + 100)
     print(f"calm-mirror stretch {rec['calm_span']} (camera {rec['height']} m, mount {rec['pitch_deg']} deg):")
     for k, v in rec.items():
@@ -174,7 +179,7 @@ def main() -> None:
             print(
                 f"  {k:<30} calm {v['horizon_rmsd_calm_px']:6.2f} px, textured {v['horizon_rmsd_textured_px']:5.2f} px"
             )
-    path = write_json("mounting", {"cells": rows, "calm": rec, "configured_height": CONFIGURED_HEIGHT})
+    path = write_json(args.name, {"cells": rows, "calm": rec, "configured_height": CONFIGURED_HEIGHT})
     print(f"wrote {path}")
 
 
