@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -31,6 +31,20 @@ from waterseg.sources import source_names
 from waterseg.stereo.pipeline import PIPELINE_PRESETS, StereoPipelineConfig
 
 __all__ = ["run_lidar_cmd", "run_mono_cmd", "run_stereo_cmd"]
+
+
+def _outputs(
+    mask_format: str, no_overlays: bool, video: str, resume: bool, overwrite: bool, max_frames: int | None
+) -> dict[str, Any]:
+    """The run options every ``run`` command shares, as the runner takes them."""
+    return {
+        "mask_format": mask_format,
+        "overlays": not no_overlays,
+        "video": "none" if no_overlays else video,
+        "resume": resume,
+        "overwrite": overwrite,
+        "max_frames": max_frames,
+    }
 
 
 @run_app.command("stereo")
@@ -129,15 +143,10 @@ def run_stereo_cmd(
         layout=layout,
         calib=calib,
         topics={"left": left_topic, "right": right_topic},
-        mask_format=mask_format,
-        overlays=not no_overlays,
         bev=not no_bev,
-        video="none" if no_overlays else video,
         variants=variants,
         mounting=mounting,
-        resume=resume,
-        overwrite=overwrite,
-        max_frames=max_frames,
+        **_outputs(mask_format, no_overlays, video, resume, overwrite, max_frames),
     )
 
 
@@ -201,12 +210,7 @@ def run_lidar_cmd(
         layout=layout,
         calib=calib,
         topics={"left": image_topic, "points": points_topic},
-        mask_format=mask_format,
-        overlays=not no_overlays,
-        video="none" if no_overlays else video,
-        resume=resume,
-        overwrite=overwrite,
-        max_frames=max_frames,
+        **_outputs(mask_format, no_overlays, video, resume, overwrite, max_frames),
     )
 
 
@@ -278,10 +282,5 @@ def run_mono_cmd(
         layout=layout,
         topic=topic,
         imu=imu,
-        mask_format=mask_format,
-        overlays=not no_overlays,
-        video="none" if no_overlays else video,
-        resume=resume,
-        overwrite=overwrite,
-        max_frames=max_frames,
+        **_outputs(mask_format, no_overlays, video, resume, overwrite, max_frames),
     )
