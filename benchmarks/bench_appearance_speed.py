@@ -6,6 +6,9 @@ Methods (each in its own subprocess, so each peak resident memory is its own):
 - ``learned``: waterseg's appearance network (EfficientNet-Lite0 + FPN, the shipped weights when present,
   else the same architecture with random weights) through ``LearnedSegmenter.predict`` (resize, network,
   softmax, resize back);
+- ``learned-onnx``: the same network exported by ``waterseg export onnx`` at that size, run by
+  onnxruntime (CPU provider, ``threads`` intra-op threads) through ``OnnxSegmenter.predict`` (the same
+  resizing around it; exported in another process, so this one never imports torch);
 - ``learned-net``: the network's forward pass alone at that size;
 - ``smp-unet-resnet18``: segmentation_models_pytorch's Unet with a ResNet-18 encoder, 3 classes, forward
   only (random weights: speed does not depend on them);
@@ -29,7 +32,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 ROOT = Path(__file__).resolve().parents[1].parent / "shared" / "realdata" / "wasr-t-sequence"
-METHODS = ("learned", "learned-net", "smp-unet-resnet18", "graph")
+METHODS = ("learned", "learned-onnx", "learned-net", "smp-unet-resnet18", "graph")
 
 
 def _frames(n: int, size: tuple[int, int]) -> list[np.ndarray]:
@@ -44,11 +47,37 @@ def _frames(n: int, size: tuple[int, int]) -> list[np.ndarray]:
 
 def _one(method: str, frames: list[np.ndarray], threads: int, warmup: int) -> dict[str, float]:
     fn = None
-    if method != "graph":
+    if method not in ("graph", "learned-onnx"):
         import torch
 
         torch.set_num_threads(threads)
-    if method == "learned":
+    if method == "learned-onnx":
+        import subprocess
+        import tempfile
+
+        from waterseg.appearance.onnx_runtime import OnnxSegmenter
+
+        h, w = frames[0].shape[:2]
+        path = Path(tempfile.mkdtemp()) / "appearance.onnx"
+        # exported by the CLI in its own process: this one never imports torch (nor pays for its threads)
+        cmd = [
+            sys.executable,
+            "-m",
+            "waterseg.cli.main",
+            "export",
+            "onnx",
+            "--out",
+            str(path),
+            "--size",
+            f"{w}x{h}",
+        ]
+        subprocess.run(cmd, check=True, capture_output=True)
+        oseg = OnnxSegmenter(path, threads=threads)
+
+        def fn(img: np.ndarray) -> None:
+            oseg.predict(img)
+
+    elif method == "learned":
         from waterseg.appearance.learned import LearnedSegmenter
         from waterseg.errors import DataError
 

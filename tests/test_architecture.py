@@ -20,6 +20,7 @@ NN_MODULES = (
     "waterseg.appearance.learned",
     "waterseg.appearance.fastsam",
     "waterseg.lidar.pipeline",
+    "waterseg.export",
 )
 
 

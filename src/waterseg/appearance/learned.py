@@ -14,12 +14,13 @@ import json
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 
 from waterseg.appearance.base import Proposals, check_rgb, crop_rows
-from waterseg.appearance.prior import prior_map
+from waterseg.appearance.net_io import network_inputs, network_output
 from waterseg.errors import ConfigError, DataError, DependencyError
 from waterseg.types import HorizonLine
 
@@ -28,6 +29,9 @@ __all__ = [
     "LearnedProposer",
     "LearnedProposerConfig",
     "LearnedSegmenter",
+    "create_segmenter",
+    "network_inputs",
+    "network_output",
     "shipped_appearance_weights",
 ]
 
@@ -100,26 +104,41 @@ class LearnedSegmenter:
     def predict(self, image: np.ndarray, horizon: HorizonLine | None = None) -> np.ndarray:
         """(H, W, 3) float32 probabilities (OBSTACLE, WATER, SKY) for an (H, W, 3) uint8 RGB image;
         ``horizon`` (in the image's pixels) fills the prior channel when the network has one."""
-        img = check_rgb(image)
-        h, w = img.shape[:2]
-        W, H = self.size
-        x = cv2.resize(img, (W, H), interpolation=cv2.INTER_AREA if w > W else cv2.INTER_LINEAR)
+        x, prior, shape = network_inputs(image, self.size, horizon if self.config.prior else None)
         torch = self.torch
-        batch = {
-            "image": torch.from_numpy(x.transpose(2, 0, 1).astype(np.float32) / 255.0)[None].to(self.device)
-        }
-        if self.config.prior and horizon is not None:
-            scaled = HorizonLine.from_points(
-                (0.0, float(horizon.v_at(0.0)) * H / h),
-                (W - 1.0, float(horizon.v_at((W - 1.0) * w / W)) * H / h),
-            )
-            batch["prior"] = torch.from_numpy(prior_map(scaled, (H, W)))[None, None].to(self.device)
+        batch = {"image": torch.from_numpy(x).to(self.device)}
+        if prior is not None:
+            batch["prior"] = torch.from_numpy(prior).to(self.device)
         with torch.inference_mode():
-            prob = torch.softmax(self.model(batch)["logits"].float(), 1)[0].cpu().numpy().transpose(1, 2, 0)
-        if (w, h) != (W, H):
-            prob = cv2.resize(prob, (w, h), interpolation=cv2.INTER_LINEAR)
-            prob /= np.maximum(prob.sum(axis=2, keepdims=True), 1e-6)
-        return np.ascontiguousarray(prob, dtype=np.float32)
+            prob = torch.softmax(self.model(batch)["logits"].float(), 1)[0].cpu().numpy()
+        return network_output(prob, shape)
+
+
+def create_segmenter(
+    weights: str | Path | None = None,
+    *,
+    backend: str = "auto",
+    device: str = "cpu",
+    size: tuple[int, int] | None = None,
+    threads: int | None = None,
+) -> LearnedSegmenter | Any:
+    """The appearance network on a backend: ``torch`` (a waterseg checkpoint; None: the shipped weights) or
+    ``onnx`` (a file from ``waterseg export onnx``, run by onnxruntime); ``auto`` picks by the suffix."""
+    if backend not in ("auto", "torch", "onnx"):
+        raise ConfigError(f"unknown backend {backend!r} (auto, torch or onnx)")
+    is_onnx = weights is not None and str(weights).lower().endswith(".onnx")
+    if backend == "onnx" or (backend == "auto" and is_onnx):
+        if not is_onnx:
+            raise ConfigError(
+                "the onnx backend runs an exported model: waterseg export onnx --model appearance --out "
+                "appearance.onnx, then --weights appearance.onnx"
+            )
+        from waterseg.appearance.onnx_runtime import OnnxSegmenter
+
+        return OnnxSegmenter(weights, threads=threads, size=size)  # type: ignore[arg-type]
+    if is_onnx:
+        raise ConfigError(f"{weights} is an ONNX file: use --backend onnx (or auto)")
+    return LearnedSegmenter(weights, device=device, size=size, threads=threads)
 
 
 @dataclass(frozen=True)

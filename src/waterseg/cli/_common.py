@@ -36,6 +36,10 @@ run_app = typer.Typer(
     help="Run a pipeline over a sequence and write masks, logs, pictures.", no_args_is_help=True
 )
 app.add_typer(run_app, name="run")
+export_app = typer.Typer(
+    help="Export networks for deployment (needs the nn and onnx extras).", no_args_is_help=True
+)
+app.add_typer(export_app, name="export")
 
 console = Console()
 err_console = Console(stderr=True)

@@ -247,6 +247,13 @@ def run_mono_cmd(
         ),
     ] = None,
     device: Annotated[str | None, typer.Option("--device", help="cpu, cuda, cuda:0, ... (device).")] = None,
+    backend: Annotated[
+        str | None,
+        typer.Option(
+            "--backend",
+            help="auto, torch or onnx (an .onnx from `waterseg export onnx`, run by onnxruntime).",
+        ),
+    ] = None,
     mask_format: MaskFormatOpt = "ids",
     video: VideoOpt = "mp4",
     no_overlays: NoOverlaysOpt = False,
@@ -267,6 +274,7 @@ def run_mono_cmd(
         {
             "weights": str(weights) if weights is not None else None,
             "device": device,
+            "backend": backend,
             "size": list(parse_size(size)) if size is not None else None,
             "smoothing": smoothing,
         },

@@ -16,6 +16,7 @@ from waterseg.cli._common import (
     choices,
     console,
     err_console,
+    export_app,
     handle_errors,
     parse_size,
     progress_bar,
@@ -24,7 +25,7 @@ from waterseg.data import DATASETS
 from waterseg.sim.config import PRESETS as SIM_PRESETS
 from waterseg.sim.layouts import LAYOUTS as SIM_LAYOUTS
 
-__all__ = ["calib_show", "demo", "eval_cmd", "info", "list_presets", "simulate"]
+__all__ = ["calib_show", "demo", "eval_cmd", "export_onnx_cmd", "info", "list_presets", "simulate"]
 
 
 @app.command()
@@ -312,3 +313,29 @@ def list_presets() -> None:
             notes.append("sun glitter")
         table.add_row(name, scene.kind, f"{cond.wave_slope:g}", ", ".join(notes))
     console.print(table)
+
+
+@export_app.command("onnx")
+@handle_errors
+def export_onnx_cmd(
+    out: Annotated[Path, typer.Option("--out", help="The .onnx file to write.")],
+    model: Annotated[
+        str, typer.Option("--model", help="appearance (the obstacle / water / sky network).")
+    ] = "appearance",
+    weights: Annotated[
+        Path | None, typer.Option("--weights", help="A checkpoint (default: the weights waterseg ships).")
+    ] = None,
+    size: Annotated[
+        str | None,
+        typer.Option("--size", help="WIDTHxHEIGHT the model runs at (default: its inference size)."),
+    ] = None,
+) -> None:
+    """Export a network to ONNX (opset 17, normalisation inside, metadata; run it with `run mono --weights
+    FILE.onnx`)."""
+    from waterseg.errors import ConfigError
+    from waterseg.export import export_appearance_onnx
+
+    if model != "appearance":
+        raise ConfigError(f"--model {model!r}: only 'appearance' exports so far (the CM networks do not yet)")
+    path = export_appearance_onnx(out, weights, parse_size(size) if size else None)
+    console.print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")

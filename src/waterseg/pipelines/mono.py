@@ -40,6 +40,9 @@ class MonoPipelineConfig:
     cut_threshold: mean absolute thumbnail change (0-255) that resets the average; min_obstacle_area in px."""
 
     weights: str | None = None
+    #: torch (a waterseg checkpoint) or onnx (a file from `waterseg export onnx`, run by onnxruntime);
+    #: auto: onnx for an .onnx file, else torch
+    backend: str = "auto"
     device: str = "cpu"
     size: tuple[int, int] | None = None
     smoothing: float = 0.6
@@ -67,10 +70,10 @@ class MonoWaterSegmenter:
     """``step(image, imu_horizon=None, id="")`` -> FrameResult; ``reset()`` at a new sequence."""
 
     def __init__(self, config: MonoPipelineConfig | None = None) -> None:
-        from waterseg.appearance.learned import LearnedSegmenter
+        from waterseg.appearance.learned import create_segmenter
 
         self.config = cfg = config or MonoPipelineConfig()
-        self.segmenter = LearnedSegmenter(cfg.weights, device=cfg.device, size=cfg.size)
+        self.segmenter = create_segmenter(cfg.weights, backend=cfg.backend, device=cfg.device, size=cfg.size)
         self.reset()
 
     def reset(self) -> None:

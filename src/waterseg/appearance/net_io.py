@@ -1,0 +1,43 @@
+"""The appearance network's inputs and outputs as arrays, shared by every backend (torch, onnxruntime)."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from waterseg.appearance.base import check_rgb
+from waterseg.appearance.prior import prior_map
+from waterseg.types import HorizonLine
+
+__all__ = ["network_inputs", "network_output"]
+
+
+def network_inputs(
+    image: np.ndarray, size: tuple[int, int], horizon: HorizonLine | None = None
+) -> tuple[np.ndarray, np.ndarray | None, tuple[int, int]]:
+    """The appearance network's inputs for an RGB image: (1, 3, H, W) float32 in [0, 1] at ``size``
+    (width, height), the (1, 1, H, W) horizon prior when a horizon is given, and the image's (width,
+    height). Every backend (torch, onnxruntime) feeds exactly these."""
+    img = check_rgb(image)
+    h, w = img.shape[:2]
+    W, H = size
+    x = cv2.resize(img, (W, H), interpolation=cv2.INTER_AREA if w > W else cv2.INTER_LINEAR)
+    x = np.ascontiguousarray(x.transpose(2, 0, 1)[None], dtype=np.float32) / np.float32(255.0)
+    prior = None
+    if horizon is not None:
+        scaled = HorizonLine.from_points(
+            (0.0, float(horizon.v_at(0.0)) * H / h),
+            (W - 1.0, float(horizon.v_at((W - 1.0) * w / W)) * H / h),
+        )
+        prior = np.ascontiguousarray(prior_map(scaled, (H, W))[None, None], dtype=np.float32)
+    return x, prior, (w, h)
+
+
+def network_output(prob: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """(3, h, w) probabilities at the network's size -> (H, W, 3) float32 at the image's ``shape`` (W, H)."""
+    out = np.asarray(prob, dtype=np.float32).transpose(1, 2, 0)
+    w, h = shape
+    if (out.shape[1], out.shape[0]) != (w, h):
+        out = cv2.resize(out, (w, h), interpolation=cv2.INTER_LINEAR)
+        out /= np.maximum(out.sum(axis=2, keepdims=True), 1e-6)
+    return np.ascontiguousarray(out, dtype=np.float32)

@@ -1,0 +1,65 @@
+"""The appearance network exported to ONNX (``waterseg export onnx``), run by onnxruntime: the same
+``predict(image, horizon=None)`` as :class:`waterseg.appearance.LearnedSegmenter`, no torch needed (the
+``onnx`` extra). The file's metadata says its input size, classes and whether it takes the prior."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from waterseg.appearance.net_io import network_inputs, network_output
+from waterseg.errors import ConfigError, DataError, DependencyError
+from waterseg.types import HorizonLine
+
+__all__ = ["OnnxSegmenter", "onnx_metadata"]
+
+
+def onnx_metadata(session: Any) -> dict[str, str]:
+    return dict(session.get_modelmeta().custom_metadata_map)
+
+
+class OnnxSegmenter:
+    """``predict(image, horizon=None) -> (H, W, 3)`` probabilities from an exported appearance network."""
+
+    def __init__(
+        self, path: str | Path, *, threads: int | None = None, size: tuple[int, int] | None = None
+    ) -> None:
+        try:
+            import onnxruntime as ort
+        except ImportError:
+            raise DependencyError("onnxruntime", "onnx", "The onnx backend") from None
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise DataError("ONNX model not found", self.path)
+        opts = ort.SessionOptions()
+        if threads:
+            opts.intra_op_num_threads = int(threads)
+        try:
+            self.session = ort.InferenceSession(str(self.path), opts, providers=["CPUExecutionProvider"])
+        except Exception as exc:  # onnxruntime raises its own exception types for a bad file
+            raise DataError(
+                f"not an ONNX model onnxruntime can run: {type(exc).__name__}: {exc}", self.path
+            ) from None
+        self.meta = onnx_metadata(self.session)
+        if self.meta.get("waterseg_model") != "appearance":
+            raise DataError("not an appearance network exported by waterseg export onnx", self.path)
+        w, h = (int(v) for v in self.meta["input_size"].split("x"))
+        if size is not None and tuple(size) != (w, h):
+            raise ConfigError(
+                f"{self.path} was exported for {w}x{h}; export it again with --size {size[0]}x{size[1]}"
+            )
+        self.size = (w, h)
+        self.inputs = [i.name for i in self.session.get_inputs()]
+        self.uses_prior = "prior" in self.inputs
+
+    def predict(self, image: np.ndarray, horizon: HorizonLine | None = None) -> np.ndarray:
+        x, prior, shape = network_inputs(image, self.size, horizon)
+        feed = {"image": x}
+        if self.uses_prior:
+            feed["prior"] = (
+                prior if prior is not None else np.zeros((1, 1, x.shape[2], x.shape[3]), np.float32)
+            )
+        (prob,) = self.session.run(["probabilities"], feed)
+        return network_output(prob[0], shape)
