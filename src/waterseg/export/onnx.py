@@ -62,7 +62,7 @@ def export_appearance_onnx(
         torch.onnx.export(
             wrapper,
             args,
-            buf,
+            buf,  # type: ignore[arg-type]  # a file-like object is accepted (and documented)
             opset_version=OPSET,
             input_names=names,
             output_names=["probabilities"],
