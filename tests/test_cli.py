@@ -25,6 +25,15 @@ def test_info_json_lists_extras_and_pipelines():
     assert set(data["extras"]) >= {"core", "nn", "fastsam", "ros", "bench", "dev"}
     assert data["pipelines"]["stereo (FusedWSS)"]["needs"] == ["core"]
     assert data["pipelines"]["lidar (CM)"]["needs"] == ["core", "nn"]
+    # the devices and runtimes it sees, for what is installed
+    import importlib.util
+
+    acc = data["accelerators"]
+    assert ("torch" in acc) == (importlib.util.find_spec("torch") is not None)
+    if "torch" in acc:
+        assert acc["torch"][0] == "cpu"
+    if importlib.util.find_spec("onnxruntime") is not None:
+        assert "CPUExecutionProvider" in acc["onnxruntime"]
 
 
 def test_info_table():

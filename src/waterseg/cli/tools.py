@@ -58,6 +58,8 @@ def info(
             name, ", ".join(p["needs"]), "[green]yes[/]" if p["ready"] else "[red]no[/]", p["description"]
         )
     console.print(pipes)
+    for backend, found in data["accelerators"].items():
+        console.print(f"{backend}: {', '.join(found)}")
     missing = sorted(
         {n for p in data["pipelines"].values() for n in p["needs"] if not data["extras"][n]["installed"]}
     )
