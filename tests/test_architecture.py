@@ -21,6 +21,7 @@ NN_MODULES = (
     "waterseg.appearance.fastsam",
     "waterseg.lidar.pipeline",
     "waterseg.export",
+    "waterseg.info",  # only inside accelerators(), only when torch is installed (`waterseg info` lists devices)
 )
 
 
