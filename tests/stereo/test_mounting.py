@@ -18,6 +18,8 @@ from waterseg.sim import Simulator, create_config
 from waterseg.stereo import RWPS, Mounting, MountingEstimator, RWPSStatus, create_rwps_config
 from waterseg.stereo.rwps import period_mean
 
+from .test_rwps import _hz_err, _true_disparity
+
 
 def _sim(height=1.4, mount_pitch=0.0, frames=60, seed=5, size=(320, 240), preset="harbour-day"):
     cfg = create_config(preset, frames=frames, seed=seed)
@@ -31,22 +33,17 @@ def _sim(height=1.4, mount_pitch=0.0, frames=60, seed=5, size=(320, 240), preset
     return Simulator(cfg)
 
 
-def _disp(f):
-    return np.where(f.labels == Label.SKY, np.nan, f.disparity).astype(np.float32)
-
-
-def _hz_err(res, f):
-    u = np.arange(0, f.labels.shape[1], 8.0)
-    return float(np.sqrt(np.mean((res.horizon.v_at(u) - f.horizon.v_at(u)) ** 2)))
+_disp = _true_disparity  # the true disparity, sky invalid
 
 
 def test_period_mean_removes_whole_periods_of_motion():
     t = np.arange(100)
+    plain_errors = []
     for phase in np.linspace(0, 2 * np.pi, 7):
         x = 1.5 + 4.0 * np.sin(2 * np.pi * t / 60 + phase) + 1.0 * np.sin(2 * np.pi * t / 23 + 2 * phase)
         assert period_mean(x) == pytest.approx(1.5, abs=0.1)  # 1.67 periods of the slow part
-        hann_free = x.mean()
-        assert abs(period_mean(x) - 1.5) <= abs(hann_free - 1.5) + 1e-9 or abs(hann_free - 1.5) < 0.1
+        plain_errors.append(abs(x.mean() - 1.5))
+    assert max(plain_errors) > 0.5  # what a plain mean over the same frames keeps of the motion
     noisy = 2.0 + 0.05 * np.random.default_rng(0).standard_normal(50)  # no oscillation: just the mean
     assert period_mean(noisy) == pytest.approx(2.0, abs=0.03)
     assert period_mean(np.array([3.0])) == 3.0 and math.isnan(period_mean(np.zeros(0)))
