@@ -86,6 +86,7 @@ def test_run_stereo_with_a_corrupt_frame(sim_seq, tmp_path):
     assert summary["statuses"]["unreadable"] == 1 and summary["frames_per_second"] > 0
     assert summary["config"]["proposer"] == "graph" and summary["video"] == "video.mp4"
     assert (out / "video.mp4").stat().st_size > 1000
+    _assert_h264(out / "video.mp4", 5)  # the 5 frames with an overlay (frame 3 was unreadable)
     assert (out / "config.yaml").is_file()
     assert not list(out.rglob("*.tmp*"))  # nothing half-written is left behind
     # the run is scored by waterseg eval (the sim layout knows the true horizon)
@@ -240,12 +241,30 @@ def test_ros2_bag_input(sim_seq, tmp_path):
     assert (out / "bag" / "000003.png").is_file()
 
 
+def _assert_h264(path, frames):
+    """An MP4 browsers play: H.264 in yuv420p (read back by ffmpeg), with every frame (read by OpenCV)."""
+    import cv2
+    import imageio_ffmpeg
+
+    gen = imageio_ffmpeg.read_frames(str(path))
+    meta = next(gen)
+    gen.close()
+    assert meta["codec"] == "h264" and meta["pix_fmt"].startswith("yuv420p"), meta
+    cap = cv2.VideoCapture(str(path))
+    n = 0
+    while cap.read()[0]:
+        n += 1
+    cap.release()
+    assert n == frames
+
+
 def test_demo_writes_a_report(tmp_path):
     out = tmp_path / "demo"
     assert main(["demo", "--out", str(out), "--frames", "12", "--size", "320x240"]) == 0
     report = (out / "report.html").read_text()
     assert "FusedWSS" in report and "RWPS alone" in report and "point prompt" in report
     assert "data:image/png;base64," in report  # self-contained
+    assert "<video controls" in report and "data:video/mp4;base64," in report  # the H.264 run video
     res = json.loads((out / "demo.json").read_text())
     assert set(res["methods"]) == {"RWPS alone", "point prompt", "FusedWSS"}
     fused, rwps = res["methods"]["FusedWSS"], res["methods"]["RWPS alone"]

@@ -146,6 +146,8 @@ def run_demo(
     if "picture" in lidar:
         pictures["lidar_frame"] = lidar["picture"]
     page = _report(result, pictures, summary)
+    page.base = out
+    page.videos = {"The run's overlays as a video (H.264, run/video.mp4).": run_dir / "video.mp4"}
     if report_format == "html":
         atomic_write_text(report, page.html())
     else:

@@ -9,13 +9,17 @@ import html
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import cv2
 import numpy as np
 
 from waterseg.classes import DISPLAY_COLORS, Label
 
-__all__ = ["Report", "method_panel", "png_base64", "series_chart"]
+__all__ = ["EMBED_VIDEO_BYTES", "Report", "method_panel", "png_base64", "series_chart"]
+
+#: videos up to this size go into the HTML page itself (a page that travels alone)
+EMBED_VIDEO_BYTES = 25_000_000
 
 _SERIES_COLORS = [(200, 60, 60), (60, 160, 60), (40, 90, 220), (150, 90, 30)]
 _ERROR_RGB = np.array([255, 40, 40], np.float32)
@@ -93,6 +97,10 @@ class Report:
     pictures: dict[str, np.ndarray] = field(default_factory=dict)
     captions: dict[str, str] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)  # paragraphs after the pictures
+    #: caption -> MP4 file: embedded in the HTML page (base64) when under ``EMBED_VIDEO_BYTES``, linked
+    #: (relative to ``base``) otherwise and in Markdown
+    videos: dict[str, Path] = field(default_factory=dict)
+    base: Path | None = None
 
     def html(self) -> str:
         """One self-contained HTML page (pictures embedded)."""
@@ -107,13 +115,24 @@ class Report:
                 f'<figure><img alt="{esc(k)}" src="data:image/png;base64,{png_base64(v)}"/>'
                 f"<figcaption>{esc(self.captions.get(k, k))}</figcaption></figure>"
             )
+        for caption, path in self.videos.items():
+            if not path.is_file():
+                continue
+            if path.stat().st_size <= EMBED_VIDEO_BYTES:
+                src = "data:video/mp4;base64," + base64.b64encode(path.read_bytes()).decode("ascii")
+            else:
+                src = esc(self._relative(path))
+            parts.append(
+                f'<figure><video controls muted loop playsinline src="{src}"></video>'
+                f"<figcaption>{esc(caption)}</figcaption></figure>"
+            )
         parts += [f"<p>{esc(p)}</p>" for p in self.notes]
         body = "\n".join(parts)
         return f"""<!doctype html>
 <html lang="en"><head><meta charset="utf-8"/><title>{esc(self.title)}</title>
 <style>body{{font-family:sans-serif;max-width:1000px;margin:2em auto;color:#222}}
 table{{border-collapse:collapse;margin:1em 0}}td,th{{border:1px solid #ccc;padding:4px 10px;text-align:right}}
-td:first-child{{text-align:left}}img{{max-width:100%}}figure{{margin:1.5em 0}}</style></head>
+td:first-child{{text-align:left}}img,video{{max-width:100%}}figure{{margin:1.5em 0}}</style></head>
 <body><h1>{esc(self.title)}</h1>
 {body}
 </body></html>
@@ -131,6 +150,17 @@ td:first-child{{text-align:left}}img{{max-width:100%}}figure{{margin:1.5em 0}}</
             lines.append("")
         for n in self.pictures:
             lines += [f"![{n}]({picture_dir}/{n}.png)", "", self.captions.get(n, n), ""]
+        for caption, path in self.videos.items():
+            if path.is_file():
+                lines += [f"[{caption}]({self._relative(path)})", ""]
         for p in self.notes:
             lines += [p, ""]
         return "\n".join(lines)
+
+    def _relative(self, path: Path) -> str:
+        if self.base is None:
+            return path.as_posix()
+        try:
+            return path.relative_to(self.base).as_posix()
+        except ValueError:
+            return path.as_posix()

@@ -108,10 +108,20 @@ def render_bev(grid: BEVGrid, scale: int = 2) -> np.ndarray:
     return out
 
 
+def _h264_writer() -> Any:
+    """imageio-ffmpeg's frame writer (its wheel ships an ffmpeg with libx264), or None without it."""
+    try:
+        from imageio_ffmpeg import write_frames
+    except ImportError:
+        return None
+    return write_frames
+
+
 def write_video(
     frames: Sequence[str | Path], path: str | Path, fps: float = 10.0, max_width: int = 960
 ) -> Path:
-    """Write image files as an MP4 (OpenCV, mp4v) or, for a .gif path, an animated GIF; atomically.
+    """Write image files as an H.264 MP4 (imageio-ffmpeg; OpenCV's mp4v without it) or, for a .gif path,
+    an animated GIF; atomically.
     Frames of another size are resized to the first frame's size."""
     path = Path(path)
     if not frames:
@@ -139,7 +149,30 @@ def write_video(
             with gif:
                 for p in frames:
                     gif.append_data(load(p))
-        else:
+        elif _h264_writer() is not None:
+            write_frames = _h264_writer()
+            assert write_frames is not None
+            # H.264 (yuv420p, moov atom first): what every browser plays, also inside the demo report
+            gen = write_frames(
+                str(tmp),
+                (w, h),
+                fps=fps,
+                codec="libx264",
+                pix_fmt_in="rgb24",
+                pix_fmt_out="yuv420p",
+                quality=None,
+                bitrate=None,
+                macro_block_size=2,
+                ffmpeg_log_level="error",
+                output_params=["-crf", "23", "-preset", "veryfast", "-movflags", "+faststart"],
+            )
+            gen.send(None)
+            try:
+                for p in frames:
+                    gen.send(np.ascontiguousarray(load(p)))
+            finally:
+                gen.close()
+        else:  # no imageio-ffmpeg: OpenCV's MPEG-4 part 2 (plays in VLC, not in browsers)
             writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter.fourcc(*"mp4v"), fps, (w, h))
             if not writer.isOpened():
                 raise OSError(f"OpenCV cannot write MP4 here; use a .gif path instead: {path}")
