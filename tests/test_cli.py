@@ -45,11 +45,34 @@ def test_info_table():
 def test_calib_show(tmp_path):
     p = tmp_path / "calibration.yaml"
     p.write_text(SAMPLES["opencv-yaml"][0])
-    result = runner.invoke(app, ["calib", "show", str(p)])
+    result = runner.invoke(app, ["calib", "show", str(p), "--json"])
     assert result.exit_code == 0, result.output
     data = json.loads(result.output)
     assert data["format"] == "opencv-yaml" and data["type"] == "StereoCalibration"
     assert abs(data["calibration"]["T"][0] + 0.30125) < 1e-9
+
+
+def test_calib_show_summary_of_every_format(tmp_path):
+    """The human summary names image size, focal length, baseline and LiDAR-to-camera pose, per format."""
+    for name, (text, *_rest) in SAMPLES.items():
+        p = tmp_path / f"{name}.txt"
+        p.write_text(text)
+        result = runner.invoke(app, ["calib", "show", str(p)])
+        assert result.exit_code == 0, (name, result.output)
+        assert result.output.startswith(f"{p}: {name}") and "--json" in result.output
+        assert "Traceback" not in result.output and "no summary" not in result.output, name
+    p = tmp_path / "calibration.yaml"
+    p.write_text(SAMPLES["opencv-yaml"][0])
+    out = runner.invoke(app, ["calib", "show", str(p)]).output
+    assert "baseline: 0.3013 m" in out and "image size:" in out and "focal" in out
+    p = tmp_path / "kitti.txt"
+    p.write_text(SAMPLES["kitti-object"][0])
+    out = runner.invoke(app, ["calib", "show", str(p)]).output
+    assert (
+        "LiDAR to rectified camera 0: translation" in out
+        and "rotation" in out
+        and "baseline cameras 2-3" in out
+    )
 
 
 def test_calib_error_is_one_line_with_exit_code(tmp_path, capsys):

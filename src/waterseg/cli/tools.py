@@ -93,15 +93,23 @@ def _describe(obj: Any) -> Any:
 def calib_show(
     path: Annotated[Path, typer.Argument(help="Calibration file (format detected from its content).")],
     format: Annotated[str | None, typer.Option("--format", help="Override format detection.")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="The full contents as JSON instead.")] = False,
 ) -> None:
-    """Print a calibration file's format and contents as JSON (units: metres)."""
+    """A calibration file's format and a summary: image size, focal length, baseline, LiDAR-to-camera
+    translation and rotation (units: metres, pixels, degrees); the full contents with --json."""
     from waterseg.calibration import detect_format, load
+    from waterseg.calibration.summary import summary_lines
 
     name = format or detect_format(path)
     calib = load(path, name)
-    typer.echo(
-        json.dumps({"format": name, "type": type(calib).__name__, "calibration": _describe(calib)}, indent=2)
-    )
+    if as_json:
+        doc = {"format": name, "type": type(calib).__name__, "calibration": _describe(calib)}
+        typer.echo(json.dumps(doc, indent=2))
+        return
+    typer.echo(f"{path}: {name} ({type(calib).__name__})")
+    for line in summary_lines(calib):
+        typer.echo(f"  {line}")
+    typer.echo("  (all values: waterseg calib show --json FILE)")
 
 
 @app.command()
