@@ -46,6 +46,11 @@ class FrameResult:
     index: int = 0
     id: str = ""
     point_water_prob: np.ndarray | None = None  # (N,) per input LiDAR point (camera + LiDAR pipeline)
+    #: a sample of the 3D points the frame saw (N, 3) float32 (stereo: every 4th pixel's point in the rectified
+    #: left-camera frame; LiDAR: the input points in the LiDAR frame), and each one's Label (IGNORE where the
+    #: pipeline did not score it): what the rerun sink draws
+    cloud: np.ndarray | None = None
+    cloud_labels: np.ndarray | None = None
     #: the camera mounting learned so far (stereo: height, roll_deg, pitch_deg, frames, IMU offsets)
     mounting: dict[str, Any] | None = None
 

@@ -1,7 +1,14 @@
 """FusedWSS fusion: segment selection against the plane mask, fallbacks, temporal filtering, and the
 outputs a USV consumes (connected obstacles, water edge)."""
 
-from waterseg.fusion.outputs import Obstacle, connected_obstacles, ground_range, water_edge
+from waterseg.fusion.outputs import (
+    Obstacle,
+    connected_obstacles,
+    ground_point,
+    ground_range,
+    obstacle_position,
+    water_edge,
+)
 from waterseg.fusion.select import (
     FusionConfig,
     FusionResult,
@@ -24,7 +31,9 @@ __all__ = [
     "compose_labels",
     "connected_obstacles",
     "fuse",
+    "ground_point",
     "ground_range",
+    "obstacle_position",
     "point_prompt",
     "prompt_pixel",
     "water_edge",

@@ -9,7 +9,14 @@ import numpy as np
 
 from waterseg.types import Plane
 
-__all__ = ["Obstacle", "connected_obstacles", "ground_range", "water_edge"]
+__all__ = [
+    "Obstacle",
+    "connected_obstacles",
+    "ground_point",
+    "ground_range",
+    "obstacle_position",
+    "water_edge",
+]
 
 
 @dataclass(frozen=True)
@@ -22,6 +29,8 @@ class Obstacle:
     centroid: tuple[float, float]
     distance_m: float | None = None  # along the water plane to the box's bottom centre, when known
     contact: tuple[float, float] | None = None  # (u, v) lowest pixel of the region that sits on water
+    #: the water point under the box's bottom centre, (x, y, z) m in the (rectified left) camera frame
+    position: tuple[float, float, float] | None = None
 
     def as_dict(self) -> dict[str, object]:
         return {
@@ -33,22 +42,39 @@ class Obstacle:
             "contact": None
             if self.contact is None
             else [round(self.contact[0], 2), round(self.contact[1], 2)],
+            "position": None if self.position is None else [round(float(c), 3) for c in self.position],
         }
+
+
+def ground_point(u: np.ndarray, v: np.ndarray, plane: Plane, K: np.ndarray) -> np.ndarray:
+    """(..., 3) camera-frame points where the rays of pixels (u, v) meet the water plane; NaN for pixels
+    at or above the horizon."""
+    uv1 = np.stack([np.asarray(u, float), np.asarray(v, float), np.ones(np.shape(u))], axis=-1)
+    rays = uv1 @ np.linalg.inv(K).T
+    denom = rays @ np.asarray(plane.normal)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(denom < -1e-9, -plane.d / denom, np.nan)
+    return np.asarray(rays * t[..., None])
 
 
 def ground_range(u: np.ndarray, v: np.ndarray, plane: Plane, K: np.ndarray) -> np.ndarray:
     """Horizontal distance (m) from the camera's foot point to where the rays of pixels (u, v) meet the
     water plane; NaN for pixels at or above the horizon."""
-    uv1 = np.stack([np.asarray(u, float), np.asarray(v, float), np.ones(np.shape(u))], axis=-1)
-    rays = uv1 @ np.linalg.inv(K).T
-    n = np.asarray(plane.normal)
-    denom = rays @ n
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(denom < -1e-9, -plane.d / denom, np.nan)
-    pts = rays * t[..., None]
-    foot = -plane.d * n
+    pts = ground_point(u, v, plane, K)
+    foot = -plane.d * np.asarray(plane.normal)
     diff = pts - foot
     return np.asarray(np.linalg.norm(diff, axis=-1))
+
+
+def obstacle_position(
+    u: float, v: float, plane: Plane, K: np.ndarray
+) -> tuple[tuple[float, float, float] | None, float | None]:
+    """(water point, its ground range) of pixel (u, v), both None at or above the horizon."""
+    p = ground_point(np.array(u), np.array(v), plane, K)
+    if not np.all(np.isfinite(p)):
+        return None, None
+    r = float(np.linalg.norm(p + plane.d * np.asarray(plane.normal)))
+    return (float(p[0]), float(p[1]), float(p[2])), r
 
 
 def connected_obstacles(
@@ -81,10 +107,9 @@ def connected_obstacles(
     keep.sort(key=lambda k: -int(stats[k, cv2.CC_STAT_AREA]))
     for i, k in enumerate(keep):
         x, y, w, h, a = (int(s) for s in stats[k])
-        dist = None
+        dist = pos = None
         if plane is not None and K is not None:
-            r = float(ground_range(np.array(x + w / 2), np.array(y + h - 1.0), plane, K))
-            dist = r if np.isfinite(r) else None
+            pos, dist = obstacle_position(x + w / 2, y + h - 1.0, plane, K)
         out.append(
             Obstacle(
                 i + 1,
@@ -93,6 +118,7 @@ def connected_obstacles(
                 (float(cents[k][0]), float(cents[k][1])),
                 dist,
                 contact.get(k),
+                pos,
             )
         )
     return out

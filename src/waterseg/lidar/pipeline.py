@@ -178,6 +178,13 @@ class LidarCameraWaterSegmenter:
             id=id,
         )
         result.point_water_prob = per_point
+        result.cloud = np.ascontiguousarray(pts[:, :3], np.float32)
+        with np.errstate(invalid="ignore"):
+            result.cloud_labels = np.where(
+                np.isfinite(per_point),
+                np.where(per_point >= 0.5, np.uint8(Label.WATER), np.uint8(Label.OBSTACLE)),
+                np.uint8(Label.IGNORE),
+            ).astype(np.uint8)
         timings["outputs"] = time.perf_counter() - t
         self._index += 1
         return result

@@ -71,6 +71,9 @@ class FrameRef:
     load: Callable[[], Frame]
     kitti_name: str | None = None  # <cat>_road_<id>, for the KITTI-road mask format
     total: int | None = None  # the source's number of frames, when it is known (progress bars)
+    #: when the frame was taken, ns since the epoch or since the recording's start (bags: the header stamp;
+    #: videos: index / fps); None for image files, which carry no time (sinks then use index x 0.1 s)
+    stamp_ns: int | None = None
 
 
 @dataclass(frozen=True)

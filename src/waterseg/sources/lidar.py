@@ -79,6 +79,6 @@ def bag_lidar_frames(path: Path, options: SourceOptions) -> Iterator[FrameRef]:
                 c = calib.with_image_size((frame.left.shape[1], frame.left.shape[0]))
                 return Frame(frame.left, points=frame.points, calibration=c)
 
-            yield FrameRef(stem, path.stem, stem, i, load)
+            yield FrameRef(stem, path.stem, stem, i, load, stamp_ns=frame.timestamp_ns)
 
     return frames()

@@ -142,6 +142,7 @@ def _iter_video(cap: Any, first: np.ndarray, expected: int, path: Path) -> Itera
 
     i = 0
     frame: np.ndarray | None = first
+    fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
     try:
         while frame is not None:
             rgb = cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
@@ -150,7 +151,8 @@ def _iter_video(cap: Any, first: np.ndarray, expected: int, path: Path) -> Itera
             def load(rgb: np.ndarray = rgb) -> Frame:
                 return Frame(rgb)
 
-            yield FrameRef(stem, "", stem, i, load, total=expected or None)
+            stamp = round(i * 1e9 / fps) if fps > 0 else None
+            yield FrameRef(stem, "", stem, i, load, total=expected or None, stamp_ns=stamp)
             i += 1
             ok, frame = cap.read()
             if not ok:
@@ -187,6 +189,6 @@ def bag_mono_frames(path: Path, options: SourceOptions) -> Iterator[FrameRef]:
                     raise DataError(f"bag frame at {frame.timestamp_ns} ns could not be decoded", path)
                 return Frame(frame.left)
 
-            yield FrameRef(stem, "", stem, i, load)
+            yield FrameRef(stem, "", stem, i, load, stamp_ns=frame.timestamp_ns)
 
     return frames()

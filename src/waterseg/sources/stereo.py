@@ -163,6 +163,6 @@ def bag_frames(path: Path, options: SourceOptions) -> Iterator[FrameRef]:
                     calibration=calib if calib is not None else frame.stereo_calibration,
                 )
 
-            yield FrameRef(stem, path.stem, stem, i, load)
+            yield FrameRef(stem, path.stem, stem, i, load, stamp_ns=frame.timestamp_ns)
 
     return frames()

@@ -35,7 +35,7 @@ from waterseg.fusion import (
     compose_labels,
     connected_obstacles,
     fuse,
-    ground_range,
+    obstacle_position,
     point_prompt,
     water_edge,
 )
@@ -278,6 +278,7 @@ class StereoWaterSegmenter:
                     point_prompt(proposals, cfg.fusion.prompt_offset_px) if proposals else plane_mask
                 )
         with sw("outputs"):
+            cloud, cloud_labels = _cloud_sample(rw.points, labels, CLOUD_STRIDE)
             below = below_horizon(rw.horizon, labels.shape)
             K = self.calibration.rectified.K
             bev = bev_grid(labels, rw.plane, K, cfg.bev) if cfg.bev is not None else None
@@ -309,6 +310,8 @@ class StereoWaterSegmenter:
             index=self._index,
             id=id,
             mounting=rw.mounting.as_dict() if rw.mounting is not None else None,
+            cloud=cloud,
+            cloud_labels=cloud_labels,
         )
         self._index += 1
         return result
@@ -341,8 +344,25 @@ def _with_distance(
     x0, _, x1, y1 = o.box
     u, v = (x0 + x1) // 2, y1
     ur, vr = float(unmaps[0][v, u]), float(unmaps[1][v, u])
-    r = float(ground_range(np.array(ur), np.array(vr), plane, K))
-    return dataclasses.replace(o, distance_m=r if np.isfinite(r) else None)
+    pos, r = obstacle_position(ur, vr, plane, K)
+    return dataclasses.replace(o, distance_m=r, position=pos)
+
+
+#: every how many pixels (in u and v) a stereo point goes into ``FrameResult.cloud``
+CLOUD_STRIDE = 4
+
+
+def _cloud_sample(
+    points: np.ndarray | None, labels: np.ndarray, stride: int
+) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The finite points of every ``stride``-th pixel of an (H, W, 3) point image, with the label of their
+    pixel (both in the rectified frame)."""
+    if points is None or points.shape[:2] != labels.shape:
+        return None, None
+    pts = points[::stride, ::stride].reshape(-1, 3)
+    lab = labels[::stride, ::stride].reshape(-1)
+    keep = np.all(np.isfinite(pts), axis=1)
+    return np.ascontiguousarray(pts[keep], np.float32), np.ascontiguousarray(lab[keep], np.uint8)
 
 
 def _check_image(image: np.ndarray, name: str) -> np.ndarray:
