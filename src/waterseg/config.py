@@ -18,7 +18,15 @@ import yaml
 
 from waterseg.errors import ConfigError
 
-__all__ = ["apply_overrides", "dump_yaml", "from_dict", "load_yaml", "resolve_config", "to_dict"]
+__all__ = [
+    "apply_overrides",
+    "dump_yaml",
+    "from_dict",
+    "load_yaml",
+    "parse_sets",
+    "resolve_config",
+    "to_dict",
+]
 
 T = TypeVar("T")
 
@@ -197,3 +205,31 @@ def resolve_config(
             raise ConfigError(f"unknown {what} {name!r}; choose one of {', '.join(presets)}")
         base = presets[name]
     return apply_overrides(base, overrides, cls.__name__)
+
+
+def parse_sets(items: list[str] | None) -> dict[str, Any]:
+    """``--set key=value`` (dotted keys into nested sections, YAML values) as nested override dicts:
+    ``augment.degrade=0.5`` -> {"augment": {"degrade": 0.5}}."""
+    import yaml
+
+    from waterseg.errors import ConfigError
+
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, raw = item.partition("=")
+        parts = key.strip().split(".")
+        if not sep or not all(parts):
+            raise ConfigError(f"--set wants KEY=VALUE (e.g. augment.degrade=0.5), got {item!r}")
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"--set {key}: cannot read the value {raw!r}: {exc}") from None
+        if isinstance(value, list):
+            value = tuple(tuple(v) if isinstance(v, list) else v for v in value)
+        node = out
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"--set {key}: {part} is set to a value and a section at once")
+        node[parts[-1]] = value
+    return out

@@ -328,7 +328,7 @@ def run_sequence(
     if video not in VIDEO_FORMATS:
         raise ConfigError(f"unknown video format {video!r} ({', '.join(VIDEO_FORMATS)})")
     out = Path(out)
-    ctx = RunContext(out, mask_format, method, mask_dir, input, layout)
+    ctx = RunContext(out, mask_format, method, mask_dir, input, layout, overwrite)
     all_sinks = _default_sinks(overlays, bev, water_prob, video, variants) + list(sinks or [])
     for sink in all_sinks:
         sink.start(ctx)
@@ -417,9 +417,11 @@ def run_sequence(
                 processed += 1
                 if progress is not None:
                     progress(ref, result)
-    except WatersegError:
-        if not records:  # a set-up error before the first frame leaves no run behind
-            log_path.unlink(missing_ok=True)
+    except BaseException as exc:  # an interrupt or a set-up error: the sinks keep what they have, whole
+        for sink in all_sinks:
+            sink.abort(ctx)
+        if isinstance(exc, WatersegError) and not records:  # a set-up error before the first frame
+            log_path.unlink(missing_ok=True)  # leaves no run behind
             (out / "config.yaml").unlink(missing_ok=True)
         raise
     wall = time.perf_counter() - t_start

@@ -14,6 +14,7 @@ from rich.console import Console
 from rich.markup import escape
 
 from waterseg._version import __version__
+from waterseg.config import parse_sets
 from waterseg.data.predictions import MASK_FORMATS
 from waterseg.errors import WatersegError
 from waterseg.sinks.files import VIDEO_FORMATS
@@ -90,34 +91,6 @@ def parse_size(size: str) -> tuple[int, int]:
     except ValueError:
         raise ConfigError(f"--size must be WIDTHxHEIGHT (e.g. 640x480), got {size!r}") from None
     return w, h
-
-
-def parse_sets(items: list[str] | None) -> dict[str, Any]:
-    """``--set key=value`` (dotted keys into nested sections, YAML values) as nested override dicts:
-    ``augment.degrade=0.5`` -> {"augment": {"degrade": 0.5}}."""
-    import yaml
-
-    from waterseg.errors import ConfigError
-
-    out: dict[str, Any] = {}
-    for item in items or []:
-        key, sep, raw = item.partition("=")
-        parts = key.strip().split(".")
-        if not sep or not all(parts):
-            raise ConfigError(f"--set wants KEY=VALUE (e.g. augment.degrade=0.5), got {item!r}")
-        try:
-            value = yaml.safe_load(raw)
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"--set {key}: cannot read the value {raw!r}: {exc}") from None
-        if isinstance(value, list):
-            value = tuple(tuple(v) if isinstance(v, list) else v for v in value)
-        node = out
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-            if not isinstance(node, dict):
-                raise ConfigError(f"--set {key}: {part} is set to a value and a section at once")
-        node[parts[-1]] = value
-    return out
 
 
 def parse_seeds(seeds: str | None) -> list[int] | None:
@@ -255,6 +228,20 @@ NoOverlaysOpt = Annotated[bool, typer.Option("--no-overlays", help="Skip overlay
 ResumeOpt = Annotated[bool, typer.Option("--resume", help="Continue an interrupted run in the same --out.")]
 OverwriteOpt = Annotated[
     bool, typer.Option("--overwrite", help="Replace an earlier run in --out (removes only its own files).")
+]
+OutBagOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--out-bag",
+        help="Also write the results as a ROS 2 bag: FILE.mcap (one MCAP file) or a folder name (a ROS 2 "
+        "bag folder); topics under /waterseg (ros extra).",
+    ),
+]
+RerunOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--rerun", help="Also write a rerun recording FILE.rrd (rerun extra; open with `rerun FILE.rrd`)."
+    ),
 ]
 MaxFramesOpt = Annotated[int | None, typer.Option("--max-frames", min=1, help="Stop after this many frames.")]
 

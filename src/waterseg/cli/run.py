@@ -14,7 +14,9 @@ from waterseg.cli._common import (
     MaskFormatOpt,
     MaxFramesOpt,
     NoOverlaysOpt,
+    OutBagOpt,
     OverwriteOpt,
+    RerunOpt,
     ResumeOpt,
     SetOpt,
     VideoOpt,
@@ -34,10 +36,22 @@ __all__ = ["run_lidar_cmd", "run_mono_cmd", "run_stereo_cmd"]
 
 
 def _outputs(
-    mask_format: str, no_overlays: bool, video: str, resume: bool, overwrite: bool, max_frames: int | None
+    mask_format: str,
+    no_overlays: bool,
+    video: str,
+    resume: bool,
+    overwrite: bool,
+    max_frames: int | None,
+    out_bag: Path | None = None,
+    rerun: Path | None = None,
 ) -> dict[str, Any]:
     """The run options every ``run`` command shares, as the runner takes them."""
+    from waterseg.sinks import create_sink
+
+    sinks = [create_sink("ros-bag", path=out_bag)] if out_bag is not None else []
+    sinks += [create_sink("rerun", path=rerun)] if rerun is not None else []
     return {
+        "sinks": sinks,
         "mask_format": mask_format,
         "overlays": not no_overlays,
         "video": "none" if no_overlays else video,
@@ -107,6 +121,8 @@ def run_stereo_cmd(
     resume: ResumeOpt = False,
     overwrite: OverwriteOpt = False,
     max_frames: MaxFramesOpt = None,
+    out_bag: OutBagOpt = None,
+    rerun: RerunOpt = None,
     left_topic: Annotated[str | None, typer.Option("--left-topic", help="Bag: left image topic.")] = None,
     right_topic: Annotated[str | None, typer.Option("--right-topic", help="Bag: right image topic.")] = None,
 ) -> None:
@@ -146,7 +162,7 @@ def run_stereo_cmd(
         bev=not no_bev,
         variants=variants,
         mounting=mounting,
-        **_outputs(mask_format, no_overlays, video, resume, overwrite, max_frames),
+        **_outputs(mask_format, no_overlays, video, resume, overwrite, max_frames, out_bag, rerun),
     )
 
 
@@ -183,6 +199,8 @@ def run_lidar_cmd(
     resume: ResumeOpt = False,
     overwrite: OverwriteOpt = False,
     max_frames: MaxFramesOpt = None,
+    out_bag: OutBagOpt = None,
+    rerun: RerunOpt = None,
     image_topic: Annotated[str | None, typer.Option("--image-topic", help="Bag: image topic.")] = None,
     points_topic: Annotated[
         str | None, typer.Option("--points-topic", help="Bag: PointCloud2 topic.")
@@ -210,7 +228,7 @@ def run_lidar_cmd(
         layout=layout,
         calib=calib,
         topics={"left": image_topic, "points": points_topic},
-        **_outputs(mask_format, no_overlays, video, resume, overwrite, max_frames),
+        **_outputs(mask_format, no_overlays, video, resume, overwrite, max_frames, out_bag, rerun),
     )
 
 
@@ -260,6 +278,8 @@ def run_mono_cmd(
     resume: ResumeOpt = False,
     overwrite: OverwriteOpt = False,
     max_frames: MaxFramesOpt = None,
+    out_bag: OutBagOpt = None,
+    rerun: RerunOpt = None,
 ) -> None:
     """The learned obstacle / water / sky network on a single camera: masks, water probability, overlays,
     horizon, obstacles, per-frame log, video, summary."""
@@ -290,5 +310,5 @@ def run_mono_cmd(
         layout=layout,
         topic=topic,
         imu=imu,
-        **_outputs(mask_format, no_overlays, video, resume, overwrite, max_frames),
+        **_outputs(mask_format, no_overlays, video, resume, overwrite, max_frames, out_bag, rerun),
     )

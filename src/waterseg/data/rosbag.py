@@ -21,7 +21,15 @@ from waterseg.calibration.ros import RosCameraInfo, stereo_from_ros
 from waterseg.errors import DataError, DependencyError
 from waterseg.types import StereoCalibration
 
-__all__ = ["BagFrame", "bag_topics", "decode_image", "decode_pointcloud2", "read_bag"]
+__all__ = [
+    "BagFrame",
+    "bag_topics",
+    "camera_info",
+    "decode_image",
+    "decode_pointcloud2",
+    "message_stamp_ns",
+    "read_bag",
+]
 
 IMAGE_TYPES = {"sensor_msgs/msg/Image", "sensor_msgs/Image"}
 COMPRESSED_TYPES = {"sensor_msgs/msg/CompressedImage", "sensor_msgs/CompressedImage"}
@@ -141,7 +149,9 @@ def decode_pointcloud2(msg: Any) -> np.ndarray:
     return out[np.all(np.isfinite(out[:, :3]), axis=1)]
 
 
-def _info(msg: Any) -> RosCameraInfo:
+def camera_info(msg: Any) -> RosCameraInfo:
+    """A CameraInfo message (ROS 1 or 2, rosbags or rclpy) as :class:`RosCameraInfo`."""
+
     def field(name: str) -> np.ndarray:  # ROS 2 spells them d, k, r, p; ROS 1 D, K, R, P
         value = getattr(msg, name, None)
         return np.asarray(value if value is not None else getattr(msg, name.upper()), dtype=np.float64)
@@ -157,7 +167,8 @@ def _info(msg: Any) -> RosCameraInfo:
     )
 
 
-def _stamp(msg: Any, fallback: int) -> int:
+def message_stamp_ns(msg: Any, fallback: int) -> int:
+    """The header stamp of a message in ns (``fallback`` when it has none or it is zero)."""
     header = getattr(msg, "header", None)
     if header is None:
         return fallback
@@ -225,9 +236,9 @@ def read_bag(
             role = role_of[conn.topic]
             try:
                 msg = reader.deserialize(raw, conn.msgtype)
-                t = _stamp(msg, int(bag_t))
+                t = message_stamp_ns(msg, int(bag_t))
                 if role in ("left_info", "right_info"):
-                    infos[role] = _info(msg)
+                    infos[role] = camera_info(msg)
                     continue
                 value = decode_pointcloud2(msg) if role == "points" else decode_image(msg, conn.msgtype)
             except (ValueError, KeyError, AttributeError) as exc:

@@ -6,7 +6,8 @@ files and records their paths in the frame's frames.jsonl record. A new output (
 one :class:`Sink` subclass with :func:`register_sink`.
 """
 
-import waterseg.sinks.files  # noqa: F401 - the built-in sinks register themselves
+import waterseg.sinks.files  # the built-in sinks register themselves
+import waterseg.sinks.robotics  # noqa: F401
 from waterseg.sinks.base import SINKS, RunContext, Sink, create_sink, register_sink, sink_names
 
 __all__ = ["SINKS", "RunContext", "Sink", "create_sink", "register_sink", "sink_names"]

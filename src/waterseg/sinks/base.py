@@ -32,6 +32,7 @@ class RunContext:
     mask_dir: str = ""
     input: Path | None = None
     layout: str = ""
+    overwrite: bool = False  # the run may replace outputs it finds (``--overwrite``)
 
 
 class Sink:
@@ -51,6 +52,9 @@ class Sink:
 
     def finish(self, ctx: RunContext, records: list[dict[str, Any]], summary: dict[str, Any]) -> None:
         """The run's end: every record (kept and new, in order); may add keys to ``summary``."""
+
+    def abort(self, ctx: RunContext) -> None:
+        """The run ended early (an interrupt, a set-up error): keep what was written so far, whole."""
 
 
 S = TypeVar("S", bound=type[Sink])
