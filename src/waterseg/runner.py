@@ -221,7 +221,6 @@ def run_lidar(
     checkpoint path (None: the shipped checkpoint)."""
     import dataclasses
 
-    import waterseg.models  # noqa: F401 - without torch: a DependencyError naming the nn extra, first
     from waterseg.lidar import LidarCameraWaterSegmenter, LidarPipelineConfig
 
     cfg = (
@@ -229,6 +228,8 @@ def run_lidar(
         if isinstance(config, LidarPipelineConfig)
         else LidarPipelineConfig(checkpoint=str(config) if config is not None else None)
     )
+    if not cfg.uses_onnx:
+        import waterseg.models  # noqa: F401 - without torch: a DependencyError naming the nn extra, first
     if device is not None:
         cfg = dataclasses.replace(cfg, device=device)
     layout, frames = lidar_frames(input, layout, calib, topics)

@@ -92,5 +92,7 @@ def test_clear_errors(exported, tmp_path, capsys):
     bad.write_bytes(b"not a model")
     with pytest.raises(DataError, match="bad.onnx"):
         OnnxSegmenter(bad)
-    assert main(["export", "onnx", "--model", "cm-unet", "--out", str(tmp_path / "x.onnx")]) == 2
-    assert "only 'appearance'" in capsys.readouterr().err
+    assert main(["export", "onnx", "--model", "cm-fcn", "--out", str(tmp_path / "x.onnx")]) == 2
+    assert "ships no weights" in capsys.readouterr().err
+    assert main(["export", "onnx", "--model", "segformer", "--out", str(tmp_path / "x.onnx")]) == 2
+    assert "choose appearance" in capsys.readouterr().err

@@ -5,19 +5,15 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from waterseg.appearance.net_io import network_inputs, network_output
-from waterseg.errors import ConfigError, DataError, DependencyError
+from waterseg.errors import ConfigError
+from waterseg.onnxrt import onnx_metadata, open_session
 from waterseg.types import HorizonLine
 
 __all__ = ["OnnxSegmenter", "onnx_metadata"]
-
-
-def onnx_metadata(session: Any) -> dict[str, str]:
-    return dict(session.get_modelmeta().custom_metadata_map)
 
 
 class OnnxSegmenter:
@@ -26,25 +22,8 @@ class OnnxSegmenter:
     def __init__(
         self, path: str | Path, *, threads: int | None = None, size: tuple[int, int] | None = None
     ) -> None:
-        try:
-            import onnxruntime as ort
-        except ImportError:
-            raise DependencyError("onnxruntime", "onnx", "The onnx backend") from None
         self.path = Path(path)
-        if not self.path.is_file():
-            raise DataError("ONNX model not found", self.path)
-        opts = ort.SessionOptions()
-        if threads:
-            opts.intra_op_num_threads = int(threads)
-        try:
-            self.session = ort.InferenceSession(str(self.path), opts, providers=["CPUExecutionProvider"])
-        except Exception as exc:  # onnxruntime raises its own exception types for a bad file
-            raise DataError(
-                f"not an ONNX model onnxruntime can run: {type(exc).__name__}: {exc}", self.path
-            ) from None
-        self.meta = onnx_metadata(self.session)
-        if self.meta.get("waterseg_model") != "appearance":
-            raise DataError("not an appearance network exported by waterseg export onnx", self.path)
+        self.session, self.meta = open_session(self.path, "appearance", threads)
         w, h = (int(v) for v in self.meta["input_size"].split("x"))
         if size is not None and tuple(size) != (w, h):
             raise ConfigError(

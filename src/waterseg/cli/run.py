@@ -193,6 +193,13 @@ def run_lidar_cmd(
     sets: SetOpt = None,
     layout: Annotated[str, typer.Option("--layout", help=choices(source_names("lidar")) + ".")] = "auto",
     device: Annotated[str | None, typer.Option("--device", help="cpu, cuda, cuda:0, ... (device).")] = None,
+    backend: Annotated[
+        str | None,
+        typer.Option(
+            "--backend",
+            help="auto, torch or onnx (a --checkpoint FILE.onnx from `waterseg export onnx --model cm-unet`).",
+        ),
+    ] = None,
     mask_format: MaskFormatOpt = "ids",
     video: VideoOpt = "mp4",
     no_overlays: NoOverlaysOpt = False,
@@ -215,7 +222,11 @@ def run_lidar_cmd(
         preset,
         config,
         sets,
-        {"checkpoint": str(checkpoint) if checkpoint is not None else None, "device": device},
+        {
+            "checkpoint": str(checkpoint) if checkpoint is not None else None,
+            "device": device,
+            "backend": backend,
+        },
         kind="pipeline",
     )
     run_with_progress(

@@ -330,7 +330,13 @@ def list_presets() -> None:
 def export_onnx_cmd(
     out: Annotated[Path, typer.Option("--out", help="The .onnx file to write.")],
     model: Annotated[
-        str, typer.Option("--model", help="appearance (the obstacle / water / sky network).")
+        str,
+        typer.Option(
+            "--model",
+            help="appearance (the obstacle / water / sky network), cm-unet (the camera + LiDAR network "
+            "waterseg ships), cm-fcn, cm-deeplabv3plus, unet, fcn, deeplabv3plus (with --weights), or a "
+            "checkpoint file.",
+        ),
     ] = "appearance",
     weights: Annotated[
         Path | None, typer.Option("--weights", help="A checkpoint (default: the weights waterseg ships).")
@@ -339,13 +345,28 @@ def export_onnx_cmd(
         str | None,
         typer.Option("--size", help="WIDTHxHEIGHT the model runs at (default: its inference size)."),
     ] = None,
+    num_points: Annotated[
+        int | None, typer.Option("--num-points", min=1, help="CM: LiDAR points per frame (default: trained).")
+    ] = None,
 ) -> None:
-    """Export a network to ONNX (opset 17, normalisation inside, metadata; run it with `run mono --weights
-    FILE.onnx`)."""
+    """Export a network to ONNX (opset 17, normalisation inside, metadata): run it with `run mono --weights
+    FILE.onnx` or `run lidar --checkpoint FILE.onnx` (onnxruntime, no torch needed)."""
     from waterseg.errors import ConfigError
-    from waterseg.export import export_appearance_onnx
+    from waterseg.export import CM_MODELS, export_appearance_onnx, export_cm_onnx
 
-    if model != "appearance":
-        raise ConfigError(f"--model {model!r}: only 'appearance' exports so far (the CM networks do not yet)")
-    path = export_appearance_onnx(out, weights, parse_size(size) if size else None)
+    dims = parse_size(size) if size else None
+    if model == "appearance":
+        path = export_appearance_onnx(out, weights, dims)
+    elif model in CM_MODELS or Path(model).is_file():
+        checkpoint = weights if weights is not None else (Path(model) if Path(model).is_file() else None)
+        if checkpoint is None and model != "cm-unet":
+            raise ConfigError(
+                f"--model {model}: waterseg ships no weights for it; pass --weights CHECKPOINT from "
+                "`waterseg train cm`"
+            )
+        path = export_cm_onnx(out, checkpoint, dims, num_points)
+    else:
+        raise ConfigError(
+            f"--model {model!r}: choose appearance, {', '.join(CM_MODELS)} or a checkpoint file"
+        )
     console.print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")

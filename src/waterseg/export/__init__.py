@@ -1,5 +1,5 @@
 """Exports for deployment (the ``onnx`` extra; torch needed to export, onnxruntime to run)."""
 
-from waterseg.export.onnx import export_appearance_onnx
+from waterseg.export.onnx import CM_MODELS, export_appearance_onnx, export_cm_onnx
 
-__all__ = ["export_appearance_onnx"]
+__all__ = ["CM_MODELS", "export_appearance_onnx", "export_cm_onnx"]

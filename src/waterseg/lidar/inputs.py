@@ -113,8 +113,10 @@ def prepare_frame(
     point_labels: np.ndarray | None = None,
     rng: np.random.Generator | None = None,
     augment: AugmentConfig | None = None,
+    normalise: bool = True,
 ) -> dict[str, np.ndarray]:
-    """One frame as arrays: image (3, H, W) float32 normalised, points (N, 4) float32 (x, y, z camera frame,
+    """One frame as arrays: image (3, H, W) float32 normalised (``normalise=False``: RGB in [0, 1], for a
+    network that normalises inside, as the ONNX export), points (N, 4) float32 (x, y, z camera frame,
     intensity), pixels (N, 2) int64, valid (N,) bool, index (N,) int64 (row in the input scan, -1 padding);
     with labels: target_2d (H, W) int64; with point labels: target_3d (N,) int64."""
     img = np.asarray(image)
@@ -178,7 +180,7 @@ def prepare_frame(
             rgb = degrade_image(rgb, kind, rng)
         out_pts[:n, :3] += rng.normal(0, augment.point_jitter, (n, 3)).astype(np.float32)
         out_pts[:n, 3] += rng.normal(0, augment.intensity_jitter, n).astype(np.float32)
-    norm = (rgb - IMAGENET_MEAN) / IMAGENET_STD
+    norm = (rgb - IMAGENET_MEAN) / IMAGENET_STD if normalise else rgb
     out: dict[str, np.ndarray] = {
         "image": np.ascontiguousarray(norm.transpose(2, 0, 1), dtype=np.float32),
         "points": out_pts,

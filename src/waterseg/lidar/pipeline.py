@@ -49,14 +49,70 @@ class LidarPipelineConfig:
     size: tuple[int, int] | None = None
     num_points: int | None = None
     threshold: float = 0.5
+    #: "torch", "onnx" (a file from ``waterseg export onnx --model cm-unet``, run by onnxruntime with the
+    #: point branch's indices from numpy: no torch needed), or "auto" (onnx for a .onnx checkpoint)
+    backend: str = "auto"
 
     def __post_init__(self) -> None:
         if not 0.0 < self.threshold < 1.0:
             raise ConfigError(f"threshold must lie in (0, 1), got {self.threshold}")
+        if self.backend not in BACKENDS:
+            raise ConfigError(f"backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
 
+    @property
+    def uses_onnx(self) -> bool:
+        return self.backend == "onnx" or (
+            self.backend == "auto" and str(self.checkpoint or "").lower().endswith(".onnx")
+        )
+
+
+BACKENDS = ("auto", "torch", "onnx")
 
 #: "default": the shipped checkpoint at its training size
 LIDAR_PRESETS: dict[str, LidarPipelineConfig] = {"default": LidarPipelineConfig()}
+
+
+class TorchCMNetwork:
+    """A CM checkpoint run by torch: ``infer(frame) -> (2D water probability at the network size, per
+    sampled point water probability or None)``."""
+
+    normalise = True  # prepare_frame normalises the image for it
+
+    def __init__(
+        self,
+        checkpoint: str | Path,
+        device: str = "cpu",
+        size: tuple[int, int] | None = None,
+        num_points: int | None = None,
+    ) -> None:
+        import torch
+
+        from waterseg.models.checkpoint import load_model
+
+        self._torch = torch
+        self.model, meta = load_model(checkpoint, device)
+        cfg = self.model.config
+        self.arch = ("cm-" if cfg.point_branch else "") + str(cfg.net2d)
+        tc = meta.get("train_config")
+        train_cfg: dict[str, Any] = tc if isinstance(tc, dict) else {}
+        self.size: tuple[int, int] = tuple(size or train_cfg.get("size") or (320, 160))
+        self.num_points = int(num_points or train_cfg.get("num_points") or 4096)
+        self.device = device
+
+    def infer(
+        self, frame: dict[str, np.ndarray], timings: dict[str, float]
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        torch = self._torch
+        batch = {k: torch.from_numpy(v[None]).to(self.device) for k, v in frame.items() if k != "index"}
+        t = time.perf_counter()
+        with torch.no_grad():
+            out = self.model(batch)
+        prob = torch.softmax(out["logits_2d_refined"], 1)[0, 1].cpu().numpy().astype(np.float32)
+        point_prob = None
+        if "logits_3d_refined" in out:
+            point_prob = torch.softmax(out["logits_3d_refined"], -1)[0, :, 1].cpu().numpy()
+        timings["network"] = time.perf_counter() - t
+        return prob, point_prob
 
 
 class LidarCameraWaterSegmenter:
@@ -68,33 +124,38 @@ class LidarCameraWaterSegmenter:
         size: tuple[int, int] | None = None,
         num_points: int | None = None,
         threshold: float = 0.5,
+        backend: str = "auto",
     ) -> None:
-        import torch
-
-        from waterseg.models.checkpoint import load_model
-
-        self._torch = torch
-        self.model, meta = load_model(checkpoint, device)
-        cfg = self.model.config
-        self._arch = ("cm-" if cfg.point_branch else "") + str(cfg.net2d)
-        tc = meta.get("train_config")
-        train_cfg: dict[str, Any] = tc if isinstance(tc, dict) else {}
-        self.size = tuple(size or train_cfg.get("size") or (320, 160))
-        self.num_points = int(num_points or train_cfg.get("num_points") or 4096)
+        cfg = LidarPipelineConfig(str(checkpoint), device, size, num_points, threshold, backend)
         if not isinstance(calibration, LidarCameraCalibration):
             raise ConfigError("the camera + LiDAR pipeline needs a LidarCameraCalibration")
+        self.network: Any
+        if cfg.uses_onnx:
+            from waterseg.lidar.onnx_runtime import OnnxCMNetwork
+
+            if not str(checkpoint).lower().endswith(".onnx"):
+                raise ConfigError(
+                    "the onnx backend runs an exported network: waterseg export onnx --model cm-unet --out "
+                    "cm-unet.onnx, then --checkpoint cm-unet.onnx"
+                )
+
+            self.network = OnnxCMNetwork(checkpoint, size=size, num_points=num_points)
+        else:
+            self.network = TorchCMNetwork(checkpoint, device, size, num_points)
+        self._arch = self.network.arch
+        self.size = tuple(self.network.size)
+        self.num_points = self.network.num_points
         self.calibration = calibration
         self.device = device
         self.threshold = threshold
-        self.config = LidarPipelineConfig(
-            str(checkpoint),
-            device,
-            tuple(self.size),
-            self.num_points,
-            threshold,
-        )
+        self.config = dataclasses.replace(cfg, size=tuple(self.size), num_points=self.num_points)
         self._index = 0
         self._frozen = FrozenDetector()
+
+    @property
+    def model(self) -> Any:
+        """The torch network (the torch backend)."""
+        return getattr(self.network, "model", None)
 
     @classmethod
     def from_config(
@@ -107,6 +168,7 @@ class LidarCameraWaterSegmenter:
             size=config.size,
             num_points=config.num_points,
             threshold=config.threshold,
+            backend=config.backend,
         )
 
     def reset(self) -> None:
@@ -115,7 +177,6 @@ class LidarCameraWaterSegmenter:
 
     def step(self, image: np.ndarray, points: np.ndarray, id: str = "") -> FrameResult:
         """image (H, W, 3) uint8 RGB; points (N, 3+) float LiDAR frame (x, y, z[, intensity])."""
-        torch = self._torch
         img = np.asarray(image)
         if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
             raise ValueError(f"image must be an (H, W, 3) uint8 RGB image, got {img.shape} {img.dtype}")
@@ -146,17 +207,9 @@ class LidarCameraWaterSegmenter:
             if self.calibration.image_size == (w, h)
             else self.calibration.with_image_size((w, h))
         )
-        frame = prepare_frame(img, pts, cal, self.size, self.num_points)
-        batch = {k: torch.from_numpy(v[None]).to(self.device) for k, v in frame.items() if k != "index"}
+        frame = prepare_frame(img, pts, cal, self.size, self.num_points, normalise=self.network.normalise)
         timings["prepare"] = time.perf_counter() - t
-        t = time.perf_counter()
-        with torch.no_grad():
-            out = self.model(batch)
-        prob_small = torch.softmax(out["logits_2d_refined"], 1)[0, 1].cpu().numpy().astype(np.float32)
-        point_prob = None
-        if "logits_3d_refined" in out:
-            point_prob = torch.softmax(out["logits_3d_refined"], -1)[0, :, 1].cpu().numpy()
-        timings["network"] = time.perf_counter() - t
+        prob_small, point_prob = self.network.infer(frame, timings)
         t = time.perf_counter()
         prob = cv2.resize(prob_small, (w, h), interpolation=cv2.INTER_LINEAR)
         labels = np.where(prob >= self.threshold, np.uint8(Label.WATER), np.uint8(Label.OBSTACLE))

@@ -31,7 +31,13 @@ from waterseg.models.fusion import (
 )
 from waterseg.models.nets2d import NETS_2D, create_net2d
 from waterseg.models.pointnet2 import PointNet2Seg
-from waterseg.models.projection import gather_image_features, scatter_features
+from waterseg.models.projection import (
+    dilate_index,
+    gather_image_features,
+    gather_map,
+    scatter_features,
+    scatter_index,
+)
 
 __all__ = ["CMModelConfig", "CMNet"]
 
@@ -181,13 +187,19 @@ class CMNet(nn.Module):
         if cfg.image_to_points:
             feats = torch.cat([feats, gather_image_features(f2d, pix, valid)], -1)
         self._tick("2d_to_3d", t0)
-        p = self.points(points[..., :3], feats, valid)
+        names = self.neighbourhood_names()
+        nbr = [inputs[k] for k in names[:-2]] if names[0] in inputs else None
+        p = self.points(points[..., :3], feats, valid, nbr)
         f3d, o3d = p["features"], p["logits"]
         self._tick("pointnet2", t0)
         depth = points[..., 2]
         x = f2d
         if cfg.points_to_image:
-            proj, occ = scatter_features(f3d, pix, depth, valid, (ws, hs))
+            if "nb_scatter" in inputs:
+                idx = inputs["nb_scatter"]
+                proj, occ = gather_map(f3d, idx), (idx >= 0).unsqueeze(1).to(f3d.dtype)
+            else:
+                proj, occ = scatter_features(f3d, pix, depth, valid, (ws, hs))
             x = self.fusion(f2d, torch.cat([proj, occ], 1))
         self._tick("3d_to_2d_fusion", t0)
         o2d = self.net2d(x)
@@ -195,7 +207,11 @@ class CMNet(nn.Module):
         out = {"logits_3d": o3d}
         refined = o2d
         if cfg.refine_2d:
-            o3d_img, occ_d = scatter_features(o3d, pix, depth, valid, (ws, hs), dilation=cfg.dilation)
+            if "nb_scatter_dilated" in inputs:
+                idx = inputs["nb_scatter_dilated"]
+                o3d_img, occ_d = gather_map(o3d, idx), (idx >= 0).unsqueeze(1).to(o3d.dtype)
+            else:
+                o3d_img, occ_d = scatter_features(o3d, pix, depth, valid, (ws, hs), dilation=cfg.dilation)
             refined = self.refine2d(o2d, o3d_img, occ_d)
         if cfg.refine_3d:
             o2d_pts = gather_image_features(o2d, pix, valid)
@@ -206,6 +222,35 @@ class CMNet(nn.Module):
         out["logits_2d_refined"] = self._up(refined, h, w)
         self._tick("prediction_fusion", t0)
         return out
+
+    def neighbourhood_names(self) -> list[str]:
+        """The input names of the precomputed indices :meth:`forward` accepts (point branch only): the
+        PointNet++ neighbourhoods in :meth:`PointNet2Seg.neighbourhoods`'s order, then the scatter index
+        maps (nearest point per feature-map pixel, and with the refinement's dilation)."""
+        if not self.config.point_branch:
+            return []
+        levels = len(self.points.sa)
+        names = [f"nb_sa{i}_{k}" for i in range(levels) for k in ("centres", "knn")]
+        names += [f"nb_fp{j}_{k}" for j in range(levels) for k in ("idx", "d2")]
+        return [*names, "nb_scatter", "nb_scatter_dilated"]
+
+    @torch.no_grad()
+    def neighbourhoods(self, inputs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Every index of the point branch, from the points alone (see :meth:`neighbourhood_names`): what a
+        split graph computes outside the exported network."""
+        cfg = self.config
+        if not cfg.point_branch:
+            return {}
+        image, points, pixels, valid = inputs["image"], inputs["points"], inputs["pixels"], inputs["valid"]
+        s = cfg.image_stride
+        h, w = image.shape[-2:]
+        hs, ws = -(-h // s), -(-w // s)
+        pix = pixels if s == 1 else torch.div(pixels, s, rounding_mode="floor")
+        depth = points[..., 2]
+        values = self.points.neighbourhoods(points[..., :3], valid)
+        idx = scatter_index(pix, depth, valid, (ws, hs))
+        values += [idx, dilate_index(idx, depth, valid, cfg.dilation) if cfg.dilation > 0 else idx]
+        return dict(zip(self.neighbourhood_names(), values, strict=True))
 
     @staticmethod
     def _up(x: torch.Tensor, h: int, w: int) -> torch.Tensor:

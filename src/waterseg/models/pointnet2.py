@@ -107,9 +107,9 @@ class SetAbstraction(nn.Module):
         self.mlp = _mlp([in_channels + 3, *mlp])
         self.out_channels = mlp[-1]
 
-    def forward(
-        self, xyz: torch.Tensor, features: torch.Tensor | None, valid: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    @torch.no_grad()
+    def neighbourhoods(self, xyz: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(centre indices (B, M), their k nearest points (B, M, k)): geometry only, no learned part."""
         n = xyz.shape[1]
         npoint = min(self.npoint, n)
         step = max(n // self.fps_candidates, 1) if self.fps_candidates else 1
@@ -117,9 +117,19 @@ class SetAbstraction(nn.Module):
             centre_idx = farthest_point_sample(xyz[:, ::step], npoint, valid[:, ::step]) * step
         else:
             centre_idx = farthest_point_sample(xyz, npoint, valid)
+        idx, _ = knn_group(index_points(xyz, centre_idx), xyz, self.k, valid, self.radius)
+        return centre_idx, idx
+
+    def forward(
+        self,
+        xyz: torch.Tensor,
+        features: torch.Tensor | None,
+        valid: torch.Tensor,
+        nbr: tuple[torch.Tensor, torch.Tensor] | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        centre_idx, idx = nbr if nbr is not None else self.neighbourhoods(xyz, valid)
         centres = index_points(xyz, centre_idx)  # (B, M, 3)
         centre_valid = torch.gather(valid, 1, centre_idx)
-        idx, _ = knn_group(centres, xyz, self.k, valid, self.radius)
         grouped = index_points(xyz, idx) - centres.unsqueeze(2)  # (B, M, k, 3)
         if features is not None:
             grouped = torch.cat([grouped, index_points(features, idx)], dim=-1)
@@ -141,8 +151,9 @@ class FeaturePropagation(nn.Module):
         feat_fine: torch.Tensor | None,
         feat_coarse: torch.Tensor,
         valid_coarse: torch.Tensor,
+        nbr: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> torch.Tensor:
-        idx, d2 = knn_group(xyz_fine, xyz_coarse, 3, valid_coarse)
+        idx, d2 = nbr if nbr is not None else knn_group(xyz_fine, xyz_coarse, 3, valid_coarse)
         w = 1.0 / (d2.clamp_min(0) + 1e-8)
         w = torch.where(torch.isfinite(d2), w, torch.zeros_like(w))
         w = w / w.sum(-1, keepdim=True).clamp_min(1e-12)
@@ -190,17 +201,43 @@ class PointNet2Seg(nn.Module):
         self.feature_dim = c
         self.head = nn.Sequential(nn.Dropout(dropout), nn.Linear(c, classes))
 
-    def forward(
-        self, xyz: torch.Tensor, features: torch.Tensor | None, valid: torch.Tensor
-    ) -> dict[str, torch.Tensor]:
-        levels = [(xyz, features, valid)]
+    @torch.no_grad()
+    def neighbourhoods(self, xyz: torch.Tensor, valid: torch.Tensor) -> list[torch.Tensor]:
+        """Every index the network gathers through, from the points alone (no learned part): per
+        set-abstraction level its centres and their k nearest points, then per propagation level the 3
+        nearest coarse points of each fine point and their squared distances. The order of
+        :meth:`forward`'s ``nbr``: a split graph computes these outside (waterseg.lidar.neighbourhoods)."""
+        out: list[torch.Tensor] = []
+        levels = [(xyz, valid)]
         for sa in self.sa:
+            assert isinstance(sa, SetAbstraction)
+            x, v = levels[-1]
+            centre_idx, idx = sa.neighbourhoods(x, v)
+            out += [centre_idx, idx]
+            levels.append((index_points(x, centre_idx), torch.gather(v, 1, centre_idx)))
+        for j in range(len(self.fp)):
+            (x_f, _v_f), (x_c, v_c) = levels[-2 - j], levels[-1 - j]
+            out += list(knn_group(x_f, x_c, 3, v_c))
+        return out
+
+    def forward(
+        self,
+        xyz: torch.Tensor,
+        features: torch.Tensor | None,
+        valid: torch.Tensor,
+        nbr: Sequence[torch.Tensor] | None = None,
+    ) -> dict[str, torch.Tensor]:
+        """Per-point features and logits; ``nbr``: the :meth:`neighbourhoods` computed before (None: here)."""
+        levels = [(xyz, features, valid)]
+        for i, sa in enumerate(self.sa):
             x, f, v = levels[-1]
-            levels.append(sa(x, f, v))
+            levels.append(sa(x, f, v, (nbr[2 * i], nbr[2 * i + 1]) if nbr is not None else None))
         x_c, f_c, v_c = levels[-1]
+        off = 2 * len(self.sa)
         for j, fp in enumerate(self.fp):
             x_f, f_f, v_f = levels[-2 - j]
-            f_c = fp(x_f, x_c, f_f, f_c, v_c)
+            pair = (nbr[off + 2 * j], nbr[off + 2 * j + 1]) if nbr is not None else None
+            f_c = fp(x_f, x_c, f_f, f_c, v_c, pair)
             x_c, v_c = x_f, v_f
         assert f_c is not None
         f_c = f_c * valid.unsqueeze(-1)
