@@ -15,8 +15,18 @@ __all__ = ["EXTRAS", "PIPELINES", "ExtraStatus", "accelerators", "extras_status"
 #: Extra name -> (distribution names, import names) checked to decide whether it is installed.
 EXTRAS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "core": (
-        ("numpy", "scipy", "opencv-python-headless", "scikit-image", "PyYAML", "typer", "rich", "imageio"),
-        ("numpy", "scipy", "cv2", "skimage", "yaml", "typer", "rich", "imageio"),
+        (
+            "numpy",
+            "scipy",
+            "opencv-python-headless",
+            "scikit-image",
+            "PyYAML",
+            "typer",
+            "rich",
+            "imageio",
+            "imageio-ffmpeg",
+        ),
+        ("numpy", "scipy", "cv2", "skimage", "yaml", "typer", "rich", "imageio", "imageio_ffmpeg"),
     ),
     "nn": (
         (
@@ -39,6 +49,7 @@ EXTRAS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "onnx": (("onnx", "onnxruntime", "onnxslim"), ("onnx", "onnxruntime", "onnxslim")),
     "fastsam": (("ultralytics-opencv-headless",), ("ultralytics",)),
     "ros": (("rosbags",), ("rosbags",)),
+    "rerun": (("rerun-sdk",), ("rerun",)),
     "bench": (("open3d-cpu", "pyransac3d"), ("open3d", "pyransac3d")),
     "dev": (("pytest", "hypothesis", "ruff", "mypy", "pytest-benchmark"), ("pytest", "hypothesis")),
 }
@@ -68,7 +79,17 @@ PIPELINES: dict[str, tuple[tuple[str, ...], str]] = {
         "the same network exported to ONNX (`waterseg export onnx`, needs nn too) run without torch: "
         "`run mono --weights model.onnx`",
     ),
-    "ROS bags": (("core", "ros"), "read stereo images, CameraInfo and PointCloud2 from ROS 1/2 bags"),
+    "lidar on onnxruntime": (
+        ("core", "onnx"),
+        "CM exported to ONNX (`waterseg export onnx --model cm-unet`, needs nn too; a split graph: the point "
+        "branch's indices from numpy) run without torch: `run lidar --checkpoint cm-unet.onnx`",
+    ),
+    "ROS bags": (
+        ("core", "ros"),
+        "read stereo images, CameraInfo and PointCloud2 from ROS 1/2 bags; write results as a ROS 2 bag "
+        "(`--out-bag`); the ROS 2 node's messages (`python -m waterseg.ros2`, rclpy from your ROS install)",
+    ),
+    "rerun recordings": (("core", "rerun"), "every run's results as a rerun recording (`--rerun FILE.rrd`)"),
     "benchmarks vs peers": (("core", "bench"), "plane fitting compared with open3d and pyransac3d"),
 }
 

@@ -17,6 +17,7 @@ from collections.abc import Sequence
 
 import numpy as np
 from scipy import ndimage
+from scipy.spatial import cKDTree
 
 __all__ = ["cm_neighbourhoods", "dilate_index", "farthest_point_sample", "knn", "scatter_index"]
 
@@ -36,25 +37,40 @@ def farthest_point_sample(xyz: np.ndarray, npoint: int, valid: np.ndarray) -> np
     return picked
 
 
+#: extra candidates a k-d tree query fetches, re-ranked by the torch twin's arithmetic (so near-ties at the
+#: k-th place fall the same way)
+_SPARE = 4
+
+
+def _sq_dist(q: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """|a|^2 + |b|^2 - 2 a.b, clamped at 0, in float32: the torch twin's formula (q (M, 3), x (M, K, 3))."""
+    d = (q * q).sum(-1, keepdims=True) + (x * x).sum(-1) - np.float32(2.0) * np.einsum("mc,mkc->mk", q, x)
+    return np.maximum(d, np.float32(0.0))
+
+
 def knn(query: np.ndarray, xyz: np.ndarray, k: int, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(M, k) indices of the k nearest valid points of ``xyz`` to each query, nearest first, and their
-    squared distances (|a|^2 + |b|^2 - 2 a.b clamped at 0, as the torch twin)."""
+    """(M, k) indices of the k nearest valid points of ``xyz`` to each query, nearest first (ties: lower
+    index), and their squared distances by the torch twin's formula. A k-d tree over the valid points
+    finds k + 4 candidates, which are re-ranked by that formula; with fewer valid points than k, a brute
+    force search pads with invalid points (infinite distance), as torch's top-k does."""
     q = np.asarray(query, np.float32)
     x = np.asarray(xyz, np.float32)
-    d = (q * q).sum(-1, keepdims=True) + (x * x).sum(-1)[None] - np.float32(2.0) * (q @ x.T)
-    d = np.maximum(d, np.float32(0.0))
-    if not bool(np.all(valid)):
-        d[:, ~np.asarray(valid, bool)] = np.inf
+    valid = np.asarray(valid, bool)
     k = min(k, x.shape[0])
-    part = (
-        np.argpartition(d, k - 1, axis=1)[:, :k]
-        if k < x.shape[0]
-        else np.tile(np.arange(x.shape[0]), (q.shape[0], 1))
+    vidx = np.flatnonzero(valid)
+    if vidx.size < k:
+        d = _sq_dist(q, np.broadcast_to(x, (q.shape[0], *x.shape)))
+        d[:, ~valid] = np.inf
+        cand = np.broadcast_to(np.arange(x.shape[0]), d.shape)
+    else:
+        kk = min(k + _SPARE, vidx.size)
+        _, nn = cKDTree(x[vidx]).query(q, k=kk)
+        cand = vidx[np.asarray(nn).reshape(q.shape[0], kk)]
+        d = _sq_dist(q, x[cand])
+    order = np.lexsort((cand, d), axis=1)[:, :k]  # by distance, then index
+    return np.take_along_axis(cand, order, 1).astype(np.int64), np.take_along_axis(d, order, 1).astype(
+        np.float32
     )
-    dk = np.take_along_axis(d, part, 1)
-    order = np.lexsort((part, dk), axis=1)  # by distance, then index
-    idx = np.take_along_axis(part, order, 1)
-    return idx.astype(np.int64), np.take_along_axis(dk, order, 1).astype(np.float32)
 
 
 def _depth_order(depth: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
