@@ -51,6 +51,8 @@ class FrameResult:
     #: pipeline did not score it): what the rerun sink draws
     cloud: np.ndarray | None = None
     cloud_labels: np.ndarray | None = None
+    #: (H, W) bool where the plane and the learned appearance disagreed (the agree rule), else None
+    disagreement: np.ndarray | None = None
     #: the camera mounting learned so far (stereo: height, roll_deg, pitch_deg, frames, IMU offsets)
     mounting: dict[str, Any] | None = None
 
@@ -95,6 +97,8 @@ class FrameResult:
             rec["points"] = {"scored": int(pp.size), "water": int(np.count_nonzero(pp >= 0.5))}
         if self.mounting is not None:
             rec["mounting"] = self.mounting
+        if self.disagreement is not None:
+            rec["disagreement_fraction"] = round(float(np.mean(self.disagreement)), 6)
         if self.error:
             rec["error"] = self.error
         return rec

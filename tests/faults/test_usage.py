@@ -87,3 +87,39 @@ def test_core_install_names_the_extra_it_needs(tmp_path, argv):
     r = subprocess.run([sys.executable, "-c", NO_TORCH, *args], capture_output=True, text=True, timeout=120)
     assert r.returncode == 5, r.stderr
     assert "waterseg[nn]" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_the_core_default_stays_graph_and_coverage_and_fused_names_the_nn_extra(tmp_path):
+    """Without torch the stereo default is today's graph proposer + coverage rule; the fused preset (the
+    learned appearance network in the agree rule) is a one-line set-up error naming the nn extra."""
+    import dataclasses
+    import subprocess
+    import sys
+
+    from waterseg.sim import create_config, generate, write_sequence
+    from waterseg.stereo.pipeline import PIPELINE_PRESETS, StereoPipelineConfig
+
+    default = StereoPipelineConfig()
+    assert default.proposer == "graph" and default.fusion.rule == "coverage"
+    assert PIPELINE_PRESETS["fused"].fusion.rule == "agree"
+    cfg = create_config("harbour-day", frames=1, seed=0)
+    cfg = dataclasses.replace(
+        cfg,
+        lidar=dataclasses.replace(cfg.lidar, enabled=False),
+        camera=dataclasses.replace(cfg.camera, width=160, height=120),
+    )
+    write_sequence(tmp_path / "seq", cfg, "waterseg", generate(cfg))
+    args = [
+        "run",
+        "stereo",
+        "--input",
+        str(tmp_path / "seq"),
+        "--out",
+        str(tmp_path / "o"),
+        "--preset",
+        "fused",
+    ]
+    r = subprocess.run([sys.executable, "-c", NO_TORCH, *args], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 5, r.stderr
+    assert "waterseg[nn]" in r.stderr and "Traceback" not in r.stderr
+    assert len([line for line in r.stderr.splitlines() if "error" in line]) == 1

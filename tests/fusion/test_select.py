@@ -204,3 +204,81 @@ def test_temporal_majority_vote_and_reset():
     assert m.shape == (3, 3)
     with pytest.raises(ValueError):
         TemporalFilter(0)
+
+
+# -- the agree rule: plane support and learned water probability, each where it is sure ------------------
+def _agree_scene():
+    """Water below row 10 with a boat (segment 1) and a far strip (segment 3, rows 11-13) with no 3D
+    points (beyond stereo range); segment 0 the near water, 2 the sky."""
+    water, _plane, _ = _scene()
+    labels = np.full((H, W), -1, np.int32)
+    labels[:11] = 2
+    labels[11:] = 0
+    labels[11:14] = 3
+    labels[14:26, 20:35] = 1
+    valid = np.ones((H, W), bool)
+    valid[:14] = False  # no disparity up there
+    plane = water.copy()
+    plane[:14] = False
+    return water, plane, valid, Proposals((H, W), labels=labels)
+
+
+def test_agree_rule_plane_decides_where_sure_appearance_elsewhere():
+    water, plane, valid, props = _agree_scene()
+    cfg = FusionConfig(rule="agree")
+    prob = water.astype(np.float32) * 0.9  # appearance right everywhere
+    r = fuse(plane, props, LEVEL, valid, cfg, water_prob=prob)
+    assert r.status is FusionStatus.AGREED
+    np.testing.assert_array_equal(r.water, water)  # the far strip (no 3D) comes from appearance
+    assert r.disagreement is not None and not r.disagreement.any()
+    # appearance calls the near water obstacle and the boat water: the confirmed plane overrules both,
+    # and the frame's disagreement is exactly those two segments
+    wrong = prob.copy()
+    wrong[labels_of(props, 0)] = 0.1
+    wrong[labels_of(props, 1)] = 0.95
+    r = fuse(plane, props, LEVEL, valid, cfg, water_prob=wrong)
+    np.testing.assert_array_equal(r.water[14:], water[14:])
+    np.testing.assert_array_equal(
+        r.disagreement, (labels_of(props, 0) | labels_of(props, 1)) & below_horizon(LEVEL, (H, W))
+    )
+
+
+def labels_of(props, k):
+    return props.labels == k
+
+
+def test_agree_rule_survives_a_wrong_appearance_mask_where_the_plane_is_confirmed():
+    _water, plane, valid, props = _agree_scene()
+    cov = fuse(plane, props, LEVEL, valid, FusionConfig(rule="coverage", bottom_prior=False))
+    rng = np.random.default_rng(0)
+    for corrupt in (
+        np.zeros((H, W), np.float32),
+        np.ones((H, W), np.float32),
+        rng.random((H, W)).astype(np.float32),
+    ):
+        r = fuse(plane, props, LEVEL, valid, FusionConfig(rule="agree"), water_prob=corrupt)
+        # every segment with 3D points is the plane's, as the coverage rule has it; only the strip without
+        # 3D follows the (corrupted) appearance
+        np.testing.assert_array_equal(r.water[14:], cov.water[14:])
+
+
+def test_agree_rule_without_a_plane_follows_appearance_and_reflections():
+    water, _plane, valid, props = _agree_scene()
+    prob = np.zeros((H, W), np.float32)
+    prob[labels_of(props, 3)] = 0.8  # appearance sees only the far strip as water
+    mirrored = np.zeros((H, W), bool)
+    mirrored[26:] = True  # stereo matched reflections in the near water: geometry says water there
+    r = fuse(None, props, LEVEL, valid, FusionConfig(rule="agree"), mirrored, water_prob=prob)
+    assert r.status is FusionStatus.APPEARANCE_ONLY
+    assert r.water[12, 5] and r.water[35, 5] and not r.water[20, 25]
+    assert r.disagreement is not None and r.disagreement[35, 5] and not r.disagreement[12, 5]
+    r = fuse(None, None, LEVEL, valid, FusionConfig(rule="agree"), water_prob=water.astype(np.float32))
+    np.testing.assert_array_equal(r.water, water)  # no segments: appearance per pixel
+
+
+def test_agree_rule_needs_the_water_probability():
+    _water, plane, valid, props = _agree_scene()
+    with pytest.raises(ConfigError, match="learned"):
+        fuse(plane, props, LEVEL, valid, FusionConfig(rule="agree"))
+    with pytest.raises(ConfigError):
+        FusionConfig(rule="agree", appearance_threshold=1.5)

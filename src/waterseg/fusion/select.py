@@ -42,6 +42,7 @@ __all__ = [
     "fuse",
     "point_prompt",
     "prompt_pixel",
+    "segment_means",
 ]
 
 
@@ -52,11 +53,15 @@ class FusionStatus(str, Enum):
     APPEARANCE_ONLY = "appearance_only"  # no usable plane: bottom-touching segments below the horizon
     POINT = "point_prompt"  # the point-prompt baseline
     NOTHING = "nothing"  # neither a plane nor segments
+    AGREED = "agreed"  # the agree rule: plane and appearance, each where it is sure
 
 
 @dataclass(frozen=True)
 class FusionConfig:
-    rule: Literal["iou", "coverage", "point"] = "coverage"
+    #: "agree" combines each segment's plane support with the learned network's water probability (the
+    #: learned proposer): where the segment has enough 3D points and the plane is confirmed, the plane
+    #: decides; elsewhere (far water, a mirror, no confirmed plane) appearance does
+    rule: Literal["iou", "coverage", "point", "agree"] = "coverage"
     iou_threshold: float = 0.1  # the paper's
     coverage_threshold: float = 0.5
     # coverage rule: below this a decided segment is an obstacle; between it and coverage_threshold it is
@@ -75,10 +80,19 @@ class FusionConfig:
     prompt_offset_px: int = 4  # the point prompt sits this far above the bottom-centre pixel
     temporal_frames: int = 1  # >1: majority vote of the water masks of the last N frames
     min_obstacle_area: int = 30  # connected obstacles smaller than this (pixels) are not reported
+    #: agree rule: a segment is water for appearance when its mean learned water probability reaches this
+    appearance_threshold: float = 0.5
+    #: agree rule: a frame whose plane and appearance disagree on more than this share of the pixels below
+    #: the horizon is flagged (``stages["agreement"] = "disagree"``)
+    disagreement_fraction: float = 0.02
 
     def __post_init__(self) -> None:
-        if self.rule not in ("iou", "coverage", "point"):
-            raise ConfigError(f"fusion: unknown rule {self.rule!r} (iou, coverage or point)")
+        if self.rule not in ("iou", "coverage", "point", "agree"):
+            raise ConfigError(f"fusion: unknown rule {self.rule!r} (iou, coverage, point or agree)")
+        if not 0 < self.appearance_threshold < 1 or not 0 <= self.disagreement_fraction <= 1:
+            raise ConfigError(
+                "fusion: appearance_threshold must be in (0, 1), disagreement_fraction in [0, 1]"
+            )
         if not 0 <= self.iou_threshold < 1 or not 0 < self.coverage_threshold <= 1:
             raise ConfigError("fusion: iou_threshold must be in [0, 1) and coverage_threshold in (0, 1]")
         if not 0 <= self.obstacle_threshold <= self.coverage_threshold:
@@ -95,6 +109,8 @@ class FusionResult:
     water_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     obstacle_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     scores: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per segment: IoU or coverage
+    #: (H, W) bool: the segments where the plane and appearance disagree (the agree rule), else None
+    disagreement: np.ndarray | None = None
 
 
 def below_horizon(horizon: HorizonLine | None, shape: tuple[int, int]) -> np.ndarray:
@@ -126,8 +142,11 @@ def fuse(
     valid_3d: np.ndarray | None = None,
     config: FusionConfig | None = None,
     mirrored: np.ndarray | None = None,
+    water_prob: np.ndarray | None = None,
 ) -> FusionResult:
     """One frame's selection and refinement.
+
+    water_prob: (H, W) the learned network's water probability (the agree rule needs it).
 
     mirrored: (H, W) bool pixels whose 3D point lies clearly *below* the water plane (kept or nominal):
     stereo matched a reflection, which no real obstacle produces. Without a usable plane, segments whose
@@ -143,6 +162,8 @@ def fuse(
     if plane_mask is not None:
         plane_mask = np.asarray(plane_mask, bool)
         shape = plane_mask.shape
+    if shape is None and water_prob is not None and cfg.rule == "agree":
+        shape = np.shape(water_prob)
     if shape is None:
         raise ValueError("fuse needs a plane mask or proposals")
     below = below_horizon(horizon, shape)
@@ -159,6 +180,12 @@ def fuse(
         )
     below_px = max(int(np.count_nonzero(below)), 1)
     plane_ok = plane_mask is not None and np.count_nonzero(plane_mask) >= cfg.min_plane_coverage * below_px
+    if cfg.rule == "agree":
+        if water_prob is None:
+            raise ConfigError(
+                "fusion rule 'agree' needs the learned network's water probability (proposer learned)"
+            )
+        return _agree(plane_mask if plane_ok else None, proposals, water_prob, below, valid_3d, cfg, mirrored)
     if not plane_ok:
         if have_props and cfg.fallback == "bottom":
             assert proposals is not None
@@ -205,6 +232,81 @@ def fuse(
     water = (proposals.union(is_water) | plane_mask) & ~obstacle & below
     return FusionResult(
         water, obstacle, FusionStatus.FUSED, np.flatnonzero(is_water), np.flatnonzero(is_obstacle), score
+    )
+
+
+def segment_means(proposals: Proposals, values: np.ndarray) -> np.ndarray:
+    """(N,) mean of ``values`` (H, W) over each segment (0 for an empty one)."""
+    vals = np.asarray(values, np.float64)
+    area = proposals.areas().astype(np.float64)
+    if proposals.labels is not None:
+        lab = proposals.labels
+        keep = lab >= 0
+        sums = np.bincount(lab[keep], weights=vals[keep], minlength=proposals.count)
+    else:
+        assert proposals.masks is not None
+        sums = (proposals.masks * vals[None]).reshape(proposals.count, -1).sum(axis=1)
+    return np.divide(sums, area, out=np.zeros_like(sums), where=area > 0)
+
+
+def _agree(
+    plane_mask: np.ndarray | None,
+    proposals: Proposals | None,
+    water_prob: np.ndarray,
+    below: np.ndarray,
+    valid_3d: np.ndarray | None,
+    cfg: FusionConfig,
+    mirrored: np.ndarray | None = None,
+) -> FusionResult:
+    """The agree rule: per segment, the plane's verdict (coverage of its 3D pixels by the plane mask) and
+    appearance's (its mean learned water probability). Where they agree, that; where they disagree, the
+    plane if it is confirmed (a plane mask is given) and the segment has enough 3D pixels to judge, else
+    appearance. Without a confirmed plane, geometry still speaks where stereo matched reflections
+    (``mirrored``: most of a segment's 3D pixels under the kept plane is water, as in :func:`fuse`'s
+    fallback). The disagreeing segments are returned as ``disagreement``."""
+    shape = below.shape
+    prob = np.asarray(water_prob, np.float32)
+    if prob.shape != shape:
+        raise ValueError(f"water_prob must have shape {shape}, got {prob.shape}")
+    if proposals is None or len(proposals) == 0:  # no segments: appearance per pixel
+        water = (prob >= cfg.appearance_threshold) & below
+        return FusionResult(water, np.zeros(shape, bool), FusionStatus.APPEARANCE_ONLY)
+    area = proposals.areas().astype(np.float64)
+    app_water = segment_means(proposals, prob) >= cfg.appearance_threshold
+    is_water = app_water.copy()
+    disagree = np.zeros(len(proposals), bool)
+    score = np.zeros(len(proposals))
+    status = FusionStatus.APPEARANCE_ONLY
+    if plane_mask is not None:
+        valid = (np.ones(shape, bool) if valid_3d is None else np.asarray(valid_3d, bool)) & below
+        n_valid = proposals.overlaps(valid).astype(np.float64)
+        on_plane = proposals.overlaps(plane_mask & valid).astype(np.float64)
+        score = np.divide(on_plane, n_valid, out=np.zeros_like(on_plane), where=n_valid > 0)
+        decided = (n_valid >= cfg.min_valid_pixels) & (n_valid >= cfg.min_valid_fraction * area)
+        plane_water = decided & (score >= cfg.coverage_threshold)
+        plane_obstacle = decided & (score < cfg.obstacle_threshold)
+        sure = plane_water | plane_obstacle  # a mixed segment (between the thresholds) is left to appearance
+        is_water = np.where(sure, plane_water, app_water)
+        disagree = sure & (plane_water != app_water)
+        status = FusionStatus.AGREED
+    elif mirrored is not None:
+        valid = (np.ones(shape, bool) if valid_3d is None else np.asarray(valid_3d, bool)) & below
+        n_valid = proposals.overlaps(valid).astype(np.float64)
+        n_mirror = proposals.overlaps(np.asarray(mirrored, bool) & valid).astype(np.float64)
+        score = np.divide(n_mirror, n_valid, out=np.zeros_like(n_mirror), where=n_valid > 0)
+        mirror_water = (n_valid >= cfg.min_valid_pixels) & (score >= cfg.coverage_threshold)
+        disagree = mirror_water & ~app_water
+        is_water = app_water | mirror_water
+    water = proposals.union(is_water) & below
+    obstacle = proposals.union(~is_water) & below
+    return FusionResult(
+        water,
+        obstacle,
+        status,
+        np.flatnonzero(is_water),
+        np.flatnonzero(~is_water),
+        score,
+        proposals.union(disagree) & below,
     )
 
 

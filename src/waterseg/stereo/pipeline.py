@@ -102,6 +102,8 @@ PIPELINE_PRESETS: dict[str, StereoPipelineConfig] = {
         proposer="fastsam",
         fusion=FusionConfig(rule="iou", iou_threshold=0.1),
     ),
+    # the graph proposer's segments judged by the plane and by the learned appearance network (nn extra)
+    "fused": StereoPipelineConfig(fusion=FusionConfig(rule="agree")),
     "fast": StereoPipelineConfig(
         sgbm="fast",
         rwps=dataclasses.replace(RWPSConfig(), stride=3),
@@ -167,6 +169,12 @@ class StereoWaterSegmenter:
             self.proposer = create_proposer(cfg.proposer, getattr(cfg, cfg.proposer))
         else:
             self.proposer = None
+        #: the learned network as the agree rule's appearance cue, when the proposer is not it already
+        self._appearance: Any = None
+        if cfg.fusion.rule == "agree" and not hasattr(self.proposer, "last_prob"):
+            from waterseg.appearance.learned import LearnedSegmenter
+
+            self._appearance = LearnedSegmenter(cfg.learned.weights, device=cfg.learned.device)
         self._rectify = not calibration.is_rectified
         self._maps = rectification_maps(calibration) if self._rectify else None
         self._unmaps: tuple[np.ndarray, np.ndarray] | None = None
@@ -267,8 +275,24 @@ class StereoWaterSegmenter:
                 assert rw.points is not None
                 with np.errstate(invalid="ignore"):
                     mirrored = rw.plane.signed_distance(rw.points) < -cfg.mirror_depth
-            fused = fuse(plane_mask if usable else None, proposals, rw.horizon, valid, cfg.fusion, mirrored)
+            water_prob = None
+            if cfg.fusion.rule == "agree":
+                if self._appearance is not None:
+                    last = self._appearance.predict(left, rw.horizon)
+                else:
+                    last = getattr(self.proposer, "last_prob", None) if proposals else None
+                water_prob = last[..., Label.WATER] if last is not None else None
+                if water_prob is None:  # the proposer failed this frame: appearance is the plane's
+                    water_prob = plane_mask.astype(np.float32)
+            fused = fuse(
+                plane_mask if usable else None, proposals, rw.horizon, valid, cfg.fusion, mirrored, water_prob
+            )
             stages["fusion"] = fused.status.value
+            disagreement = fused.disagreement
+            if disagreement is not None:
+                below_px = max(int(np.count_nonzero(below_horizon(rw.horizon, disagreement.shape))), 1)
+                share = np.count_nonzero(disagreement) / below_px
+                stages["agreement"] = "disagree" if share > cfg.fusion.disagreement_fraction else "agree"
             water, prob = self._temporal(fused.water)
             labels = compose_labels(water, rw.horizon, proposals, fused.obstacle_ids)
             variants: dict[str, np.ndarray] = {}
@@ -284,7 +308,9 @@ class StereoWaterSegmenter:
             bev = bev_grid(labels, rw.plane, K, cfg.bev) if cfg.bev is not None else None
             obstacle_mask = (labels == Label.OBSTACLE) & below
             if input_shape is not None and self._rectify and cfg.output_frame == "input":
-                labels, prob, variants = self._to_input_frame(labels, prob, variants)
+                extra = {"_disagreement": disagreement} if disagreement is not None else {}
+                labels, prob, variants = self._to_input_frame(labels, prob, variants | extra)
+                disagreement = variants.pop("_disagreement", None)
                 obstacle_mask = self._to_input_frame(obstacle_mask, prob, {})[0]
                 assert self._unmaps is not None
                 obstacles = connected_obstacles(obstacle_mask, cfg.fusion.min_obstacle_area)
@@ -312,6 +338,7 @@ class StereoWaterSegmenter:
             mounting=rw.mounting.as_dict() if rw.mounting is not None else None,
             cloud=cloud,
             cloud_labels=cloud_labels,
+            disagreement=disagreement,
         )
         self._index += 1
         return result

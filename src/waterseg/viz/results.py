@@ -17,6 +17,10 @@ from waterseg.io import read_image
 __all__ = ["draw_legend", "render_bev", "render_result", "write_video"]
 
 
+#: the overlay's colour for pixels where camera and geometry disagree
+DISAGREEMENT_RGB = (255, 0, 255)
+
+
 def render_result(image: np.ndarray, result: object, text: str | None = None) -> np.ndarray:
     """Water / obstacle / sky overlay, horizon line, obstacle boxes with distances, and a status line."""
     from waterseg.viz.draw import draw_horizon, label_text, overlay_labels
@@ -27,6 +31,13 @@ def render_result(image: np.ndarray, result: object, text: str | None = None) ->
     if edge is not None:
         cols = np.flatnonzero(edge >= 0)
         out[edge[cols], cols] = (255, 255, 255)
+    dis = getattr(result, "disagreement", None)
+    if dis is not None and np.any(dis):  # where camera and geometry disagree: magenta hatching, outlined
+        yy, xx = np.nonzero(dis)
+        hatch = (yy + xx) % 6 < 2
+        out[yy[hatch], xx[hatch]] = DISAGREEMENT_RGB
+        contours, _ = cv2.findContours(dis.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        cv2.drawContours(out, contours, -1, DISAGREEMENT_RGB, 1)
     for o in getattr(result, "obstacles", [])[:20]:
         x0, y0, x1, y1 = o.box
         cv2.rectangle(out, (x0, y0), (x1, y1), (255, 40, 40), 1)
@@ -48,6 +59,8 @@ def render_result(image: np.ndarray, result: object, text: str | None = None) ->
         text = f"{getattr(result, 'id', '')}  {getattr(result, 'status', '')}"
         if att is not None:
             text += f"  roll {att.roll_deg:+.1f}  pitch {att.pitch_deg:+.1f}  h {att.height:.2f} m"
+        if getattr(result, "stages", {}).get("agreement") == "disagree":
+            text += "  camera and geometry disagree"
     out = label_text(out, text, scale=0.4 if image.shape[1] <= 800 else 0.6)
     if getattr(result, "status", "") == "camera_degraded":
         cv2.putText(

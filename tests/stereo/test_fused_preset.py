@@ -1,0 +1,51 @@
+"""The fused preset end to end: the learned appearance network judged with the plane (the agree rule),
+the disagreement as a stage status, a frames.jsonl number and a mark in the overlay."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+pytest.importorskip("torch", reason="the fused preset runs the learned appearance network (nn extra)")
+
+from waterseg.sim import Simulator, create_config
+from waterseg.stereo import StereoWaterSegmenter, create_pipeline_config
+from waterseg.viz import render_result
+from waterseg.viz.results import DISAGREEMENT_RGB
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.mark.parametrize("preset", ["harbour-day", "calm-mirror"])
+def test_fused_preset_reports_agreement(preset):
+    cfg = create_config(preset, frames=3, seed=5)
+    cfg = dataclasses.replace(
+        cfg,
+        lidar=dataclasses.replace(cfg.lidar, enabled=False),
+        camera=dataclasses.replace(cfg.camera, width=320, height=240),
+    )
+    sim = Simulator(cfg)
+    pipe = create_pipeline_config("fused", rwps={"nominal_height": cfg.camera.height_above_water})
+    seg = StereoWaterSegmenter(sim.calibration, pipe)
+    for i in range(3):
+        f = sim.frame(i)
+        r = seg.step(f.left, f.right, id=str(i))
+        assert r.stages["fusion"] in ("agreed", "appearance_only")
+        assert r.stages["agreement"] in ("agree", "disagree")
+        assert r.disagreement is not None and r.disagreement.shape == r.labels.shape
+        rec = r.log_record()
+        assert 0.0 <= rec["disagreement_fraction"] <= 1.0
+        water_iou = np.count_nonzero(r.water & (f.labels == 1)) / max(
+            np.count_nonzero(r.water | (f.labels == 1)), 1
+        )
+        assert water_iou > 0.7, (preset, i, water_iou)
+    # a disagreement is drawn: magenta hatching where it is, nothing of it elsewhere
+    r.disagreement = np.zeros_like(r.labels, bool)
+    r.disagreement[150:200, 100:200] = True
+    r.stages["agreement"] = "disagree"
+    pic = render_result(f.left, r)
+    inside = np.all(pic[150:200, 100:200] == DISAGREEMENT_RGB, axis=-1).mean()
+    outside = np.all(pic[:, 250:] == DISAGREEMENT_RGB, axis=-1).mean()
+    assert inside > 0.25 and outside == 0.0
