@@ -172,9 +172,10 @@ class StereoWaterSegmenter:
         #: the learned network as the agree rule's appearance cue, when the proposer is not it already
         self._appearance: Any = None
         if cfg.fusion.rule == "agree" and not hasattr(self.proposer, "last_prob"):
-            from waterseg.appearance.learned import LearnedSegmenter
+            from waterseg.appearance.learned import create_segmenter
 
-            self._appearance = LearnedSegmenter(cfg.learned.weights, device=cfg.learned.device)
+            # learned.weights may be an .onnx export: onnxruntime then runs it (about twice torch's speed)
+            self._appearance = create_segmenter(cfg.learned.weights, device=cfg.learned.device)
         self._rectify = not calibration.is_rectified
         self._maps = rectification_maps(calibration) if self._rectify else None
         self._unmaps: tuple[np.ndarray, np.ndarray] | None = None
