@@ -34,6 +34,7 @@ def test_fused_preset_reports_agreement(preset):
         r = seg.step(f.left, f.right, id=str(i))
         assert r.stages["fusion"] in ("agreed", "appearance_only")
         assert r.stages["agreement"] in ("agree", "disagree")
+        assert r.stages["rwps_gate"] in ("gated", "not_gated")  # appearance into geometry
         assert r.disagreement is not None and r.disagreement.shape == r.labels.shape
         rec = r.log_record()
         assert 0.0 <= rec["disagreement_fraction"] <= 1.0

@@ -189,3 +189,46 @@ def test_presets_and_config_errors():
         create_rwps_config(ransac_n=4)
     with pytest.raises(ValueError, match="points_cam"):
         RWPS().step(np.zeros((10, 3)), np.eye(3))
+
+
+def test_appearance_gate_fits_the_water_and_survives_a_wrong_mask():
+    """Appearance into geometry: with the learned water probability as the candidates' gate, RANSAC fits
+    the water even where a quay wall holds most of the points; a wrong mask (the wall called water, or
+    nothing called water) never steers the plane away: the gate is skipped or the validity check holds."""
+    K = np.array([[300.0, 0, 160], [0, 300, 120], [0, 0, 1]])
+    h, w = 240, 320
+    level = Plane.horizontal(1.4)
+    v, u = np.mgrid[0:h, 0:w].astype(float)
+    rays = np.stack([(u - 160) / 300, (v - 120) / 300, np.ones_like(u)], axis=-1)
+    t_water = np.where(rays[..., 1] > 0, 1.4 / np.maximum(rays[..., 1], 1e-9), np.inf)
+    t = np.minimum(t_water, 6.0)
+    pts = rays * np.where(np.isfinite(t), t, np.nan)[..., None]
+    on_wall = np.isfinite(t_water) & (t_water > 6.0)
+    water_prob = np.where(np.isfinite(t_water) & ~on_wall, 0.9, 0.1).astype(np.float32)
+    cfg = create_rwps_config("waterseg", nominal_source="config", nominal_height=1.4, mounting_window=0)
+
+    plain = RWPS(cfg).step(pts, K)
+    assert plain.fit is not None and np.degrees(plain.fit.plane.angle_to(level)) > 45  # the wall wins
+    gated_rwps = RWPS(dataclasses.replace(cfg, appearance_gate=0.5))
+    gated = gated_rwps.step(pts, K, water_prob=water_prob)
+    assert gated_rwps.gated and gated.status == RWPSStatus.OK
+    assert planes_agree(gated.plane, level, 0.01, 0.05)  # the water, from the first frame
+    # the wall called water: from the start, the gate hands RANSAC the wall, which the check rejects
+    wrong = RWPS(dataclasses.replace(cfg, appearance_gate=0.5))
+    res = wrong.step(pts, K, water_prob=1.0 - water_prob)
+    assert wrong.gated and res.fit is not None and np.degrees(res.fit.plane.angle_to(level)) > 45
+    assert res.status != RWPSStatus.OK and planes_agree(res.plane, level, 0.01, 0.1)
+    # ... and once tracking, the wrong mask leaves too few of the prior's candidates: not applied, the
+    # plane stays the water's
+    wrong = RWPS(dataclasses.replace(cfg, appearance_gate=0.5))
+    assert wrong.step(pts, K, water_prob=water_prob).status == RWPSStatus.OK
+    res = wrong.step(pts, K, water_prob=1.0 - water_prob)
+    assert not wrong.gated and planes_agree(res.plane, level, 0.1, 1.0)
+    # nothing called water: the gate would starve the fit, so it is not applied
+    none = RWPS(dataclasses.replace(cfg, appearance_gate=0.5))
+    none.step(pts, K, water_prob=np.zeros((h, w), np.float32))
+    assert not none.gated
+    with pytest.raises(ValueError, match="water_prob"):
+        gated_rwps.step(pts, K, water_prob=np.zeros((10, 10), np.float32))
+    with pytest.raises(ConfigError):
+        create_rwps_config("waterseg", appearance_gate=1.5)

@@ -52,7 +52,7 @@ from waterseg.pipelines.health import FrozenDetector, camera_health
 from waterseg.results import FrameResult
 from waterseg.stereo.rwps import RWPS, Mounting, RWPSConfig, RWPSStatus, create_rwps_config
 from waterseg.timing import Stopwatch
-from waterseg.types import Attitude, Plane, StereoCalibration
+from waterseg.types import Attitude, HorizonLine, Plane, StereoCalibration
 
 __all__ = [
     "PIPELINE_PRESETS",
@@ -103,7 +103,10 @@ PIPELINE_PRESETS: dict[str, StereoPipelineConfig] = {
         fusion=FusionConfig(rule="iou", iou_threshold=0.1),
     ),
     # the graph proposer's segments judged by the plane and by the learned appearance network (nn extra)
-    "fused": StereoPipelineConfig(fusion=FusionConfig(rule="agree")),
+    "fused": StereoPipelineConfig(
+        rwps=dataclasses.replace(create_rwps_config("waterseg"), appearance_gate=0.5),
+        fusion=FusionConfig(rule="agree"),
+    ),
     "fast": StereoPipelineConfig(
         sgbm="fast",
         rwps=dataclasses.replace(RWPSConfig(), stride=3),
@@ -171,6 +174,7 @@ class StereoWaterSegmenter:
             self.proposer = None
         #: the learned network as the agree rule's appearance cue, when the proposer is not it already
         self._appearance: Any = None
+        self._last_horizon: HorizonLine | None = None
         if cfg.fusion.rule == "agree" and not hasattr(self.proposer, "last_prob"):
             from waterseg.appearance.learned import create_segmenter
 
@@ -191,6 +195,7 @@ class StereoWaterSegmenter:
         self._temporal.reset()
         self._frozen.reset()
         self._index = 0
+        self._last_horizon = None
 
     # -- steps -------------------------------------------------------------------------------------
     def step(
@@ -255,9 +260,19 @@ class StereoWaterSegmenter:
     ) -> FrameResult:
         cfg = self.config
         sw = Stopwatch(timings)
+        app_prob = None  # the learned network's (H, W, 3) probabilities, when the agree rule runs it
+        gate = self._appearance is not None and cfg.rwps.appearance_gate > 0
+        if gate:  # appearance into geometry: the network first (prior: the last frame's horizon), then RANSAC
+            with sw("appearance"):
+                app_prob = self._appearance.predict(left, self._last_horizon)
         with sw("rwps"):
-            rw = self.rwps.step_disparity(disparity, self.calibration, imu)
+            rw = self.rwps.step_disparity(
+                disparity, self.calibration, imu, app_prob[..., Label.WATER] if app_prob is not None else None
+            )
+        self._last_horizon = rw.horizon
         stages = {"rwps": rw.status.value, "nominal": rw.nominal}
+        if gate:
+            stages["rwps_gate"] = "gated" if self.rwps.gated else "not_gated"
         proposals: Proposals | None = None
         error = None
         with sw("proposals"):
@@ -279,7 +294,7 @@ class StereoWaterSegmenter:
             water_prob = None
             if cfg.fusion.rule == "agree":
                 if self._appearance is not None:
-                    last = self._appearance.predict(left, rw.horizon)
+                    last = app_prob if app_prob is not None else self._appearance.predict(left, rw.horizon)
                 else:
                     last = getattr(self.proposer, "last_prob", None) if proposals else None
                 water_prob = last[..., Label.WATER] if last is not None else None

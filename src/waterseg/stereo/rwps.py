@@ -109,8 +109,16 @@ class RWPSConfig:
     #: configured nominal plane (0 turns the learning off)
     mounting_window: int = 300
     mounting_min_frames: int = 20
+    #: appearance into geometry (0: off): with a learned water probability, RANSAC's candidates are the
+    #: points it calls water (probability >= this), as a water-surface detector masks its points before the
+    #: fit; when fewer than ``appearance_min_share`` of the candidates (or ``min_points``) remain, the gate
+    #: is not applied (a wrong appearance mask must not starve or steer the fit)
+    appearance_gate: float = 0.0
+    appearance_min_share: float = 0.3
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.appearance_gate < 1.0 or not 0.0 <= self.appearance_min_share <= 1.0:
+            raise ConfigError("appearance_gate must be in [0, 1) and appearance_min_share in [0, 1]")
         if self.ransac_n != 3:
             raise ConfigError("ransac_n must be 3 (a plane hypothesis needs three points)")
         if self.inlier_threshold <= 0 or self.check_height <= 0 or self.check_tilt_deg <= 0:
@@ -380,6 +388,7 @@ class RWPS:
         self._prev_horizon: HorizonLine | None = None
         self._frame = 0
         self._rng = np.random.default_rng(cfg.seed)
+        self.gated = False  # whether the last frame's candidates were gated by the learned water probability
 
     @property
     def nominal_plane(self) -> Plane:
@@ -406,7 +415,11 @@ class RWPS:
 
     # -- public steps ----------------------------------------------------------------------------
     def step_disparity(
-        self, disparity: np.ndarray, calibration: StereoCalibration, imu: Attitude | None = None
+        self,
+        disparity: np.ndarray,
+        calibration: StereoCalibration,
+        imu: Attitude | None = None,
+        water_prob: np.ndarray | None = None,
     ) -> RWPSResult:
         """One frame from a disparity map (H, W) of the rectified left camera (NaN = invalid)."""
         t0 = time.perf_counter()
@@ -414,7 +427,7 @@ class RWPS:
         pts = disparity_to_points(disparity, calibration.Q)
         K = calibration.rectified.K
         fB = float(K[0, 0]) * calibration.baseline
-        res = self.step(pts, K, imu, disparity=disparity, focal_baseline=fB)
+        res = self.step(pts, K, imu, disparity=disparity, focal_baseline=fB, water_prob=water_prob)
         res.timings["points"] = time.perf_counter() - t0 - sum(res.timings.values())
         return res
 
@@ -425,10 +438,13 @@ class RWPS:
         imu: Attitude | None = None,
         disparity: np.ndarray | None = None,
         focal_baseline: float | None = None,
+        water_prob: np.ndarray | None = None,
     ) -> RWPSResult:
         """One frame. points_cam: (H, W, 3) rectified left-camera points (NaN where stereo failed).
         K: (3, 3) rectified camera matrix. imu: the camera's attitude from an IMU, if any.
-        disparity (H, W) and focal_baseline (f * B, px m) enable the disparity-space refinement."""
+        disparity (H, W) and focal_baseline (f * B, px m) enable the disparity-space refinement.
+        water_prob (H, W): a learned water probability, the candidates' gate when ``appearance_gate`` > 0
+        (``stages``: the result's ``gated`` says whether it was applied)."""
         cfg = self.config
         pts = np.asarray(points_cam)
         if pts.ndim != 3 or pts.shape[2] != 3:
@@ -468,6 +484,16 @@ class RWPS:
             prior = cand & self._prev_mask[::s, ::s]
             if np.count_nonzero(prior) >= cfg.min_points:  # a shrunken mask must not starve the fit
                 cand = prior
+        self.gated = False
+        if water_prob is not None and cfg.appearance_gate > 0:
+            wp = np.asarray(water_prob)
+            if wp.shape != (h, w):
+                raise ValueError(f"water_prob must have shape {(h, w)}, got {wp.shape}")
+            gated = cand & (wp[::s, ::s] >= cfg.appearance_gate)
+            n_gated = int(np.count_nonzero(gated))
+            if n_gated >= max(cfg.min_points, cfg.appearance_min_share * np.count_nonzero(cand)):
+                cand = gated
+                self.gated = True
         cand_pts = sub[cand].astype(np.float64)
         cand_uvd = None
         if cfg.refine == "disparity" and disparity is not None and focal_baseline is not None:
