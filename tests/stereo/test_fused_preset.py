@@ -27,7 +27,9 @@ def test_fused_preset_reports_agreement(preset):
         camera=dataclasses.replace(cfg.camera, width=320, height=240),
     )
     sim = Simulator(cfg)
-    pipe = create_pipeline_config("fused", rwps={"nominal_height": cfg.camera.height_above_water})
+    pipe = create_pipeline_config(
+        "fused", rwps={"nominal_height": cfg.camera.height_above_water, "appearance_gate": 0.5}
+    )
     seg = StereoWaterSegmenter(sim.calibration, pipe)
     for i in range(3):
         f = sim.frame(i)

@@ -103,10 +103,10 @@ PIPELINE_PRESETS: dict[str, StereoPipelineConfig] = {
         fusion=FusionConfig(rule="iou", iou_threshold=0.1),
     ),
     # the graph proposer's segments judged by the plane and by the learned appearance network (nn extra)
-    "fused": StereoPipelineConfig(
-        rwps=dataclasses.replace(create_rwps_config("waterseg"), appearance_gate=0.5),
-        fusion=FusionConfig(rule="agree"),
-    ),
+    # (rwps.appearance_gate=0.5 also gates RANSAC by the network's water: measured on the nine presets it
+    # lowers the night horizon RMSD from 3.19 to 2.63 px but raises three others by 0.01-0.02 px, so it
+    # stays an option, off here: docs/benchmarks.md)
+    "fused": StereoPipelineConfig(fusion=FusionConfig(rule="agree")),
     "fast": StereoPipelineConfig(
         sgbm="fast",
         rwps=dataclasses.replace(RWPSConfig(), stride=3),
