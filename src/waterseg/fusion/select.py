@@ -135,6 +135,16 @@ def point_prompt(proposals: Proposals, offset_px: int = 4) -> np.ndarray:
     return proposals.union(proposals.containing(u, v))
 
 
+def _valid_share(
+    proposals: Proposals, part: np.ndarray, valid_3d: np.ndarray | None, below: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per segment: its pixels with a 3D point below the horizon, and the share of them in ``part``."""
+    valid = (np.ones(below.shape, bool) if valid_3d is None else np.asarray(valid_3d, bool)) & below
+    n_valid = proposals.overlaps(valid).astype(np.float64)
+    inside = proposals.overlaps(np.asarray(part, bool) & valid).astype(np.float64)
+    return n_valid, np.divide(inside, n_valid, out=np.zeros_like(inside), where=n_valid > 0)
+
+
 def fuse(
     plane_mask: np.ndarray | None,
     proposals: Proposals | None,
@@ -191,10 +201,7 @@ def fuse(
             assert proposals is not None
             sel = proposals.touching_bottom()
             if mirrored is not None:
-                valid = (np.ones(shape, bool) if valid_3d is None else np.asarray(valid_3d, bool)) & below
-                n_valid = proposals.overlaps(valid).astype(np.float64)
-                n_mirror = proposals.overlaps(np.asarray(mirrored, bool) & valid).astype(np.float64)
-                share = np.divide(n_mirror, n_valid, out=np.zeros_like(n_mirror), where=n_valid > 0)
+                n_valid, share = _valid_share(proposals, mirrored, valid_3d, below)
                 sel = sel | ((n_valid >= cfg.min_valid_pixels) & (share >= cfg.coverage_threshold))
             water = proposals.union(sel) & below
             return FusionResult(
@@ -216,11 +223,8 @@ def fuse(
         is_water = score > cfg.iou_threshold
         is_obstacle = ~is_water
     else:
-        valid = np.ones(shape, bool) if valid_3d is None else np.asarray(valid_3d, bool)
-        valid = valid & below  # water lies below the horizon: judge each segment by its part down there
-        n_valid = proposals.overlaps(valid).astype(np.float64)
-        on_plane = proposals.overlaps(plane_mask & valid).astype(np.float64)
-        score = np.divide(on_plane, n_valid, out=np.zeros_like(on_plane), where=n_valid > 0)
+        # water lies below the horizon: judge each segment by its part down there
+        n_valid, score = _valid_share(proposals, plane_mask, valid_3d, below)
         decided = (n_valid >= cfg.min_valid_pixels) & (n_valid >= cfg.min_valid_fraction * area)
         is_water = decided & (score >= cfg.coverage_threshold)
         is_obstacle = decided & (score < cfg.obstacle_threshold)
@@ -278,10 +282,7 @@ def _agree(
     score = np.zeros(len(proposals))
     status = FusionStatus.APPEARANCE_ONLY
     if plane_mask is not None:
-        valid = (np.ones(shape, bool) if valid_3d is None else np.asarray(valid_3d, bool)) & below
-        n_valid = proposals.overlaps(valid).astype(np.float64)
-        on_plane = proposals.overlaps(plane_mask & valid).astype(np.float64)
-        score = np.divide(on_plane, n_valid, out=np.zeros_like(on_plane), where=n_valid > 0)
+        n_valid, score = _valid_share(proposals, plane_mask, valid_3d, below)
         decided = (n_valid >= cfg.min_valid_pixels) & (n_valid >= cfg.min_valid_fraction * area)
         plane_water = decided & (score >= cfg.coverage_threshold)
         plane_obstacle = decided & (score < cfg.obstacle_threshold)
@@ -290,10 +291,7 @@ def _agree(
         disagree = sure & (plane_water != app_water)
         status = FusionStatus.AGREED
     elif mirrored is not None:
-        valid = (np.ones(shape, bool) if valid_3d is None else np.asarray(valid_3d, bool)) & below
-        n_valid = proposals.overlaps(valid).astype(np.float64)
-        n_mirror = proposals.overlaps(np.asarray(mirrored, bool) & valid).astype(np.float64)
-        score = np.divide(n_mirror, n_valid, out=np.zeros_like(n_mirror), where=n_valid > 0)
+        n_valid, score = _valid_share(proposals, mirrored, valid_3d, below)
         mirror_water = (n_valid >= cfg.min_valid_pixels) & (score >= cfg.coverage_threshold)
         disagree = mirror_water & ~app_water
         is_water = app_water | mirror_water
