@@ -46,3 +46,27 @@ def write_json(name: str, payload: dict[str, Any]) -> Path:
     path = RESULTS / f"{name}.json"
     path.write_text(json.dumps({"machine": machine(), **payload}, indent=2))
     return path
+
+
+def export_appearance(size: tuple[int, int] | None = None) -> Path:
+    """The shipped appearance network exported to ONNX (at ``size`` (W, H), default its own) by the CLI in
+    its own process, so that the calling one never imports torch (nor pays for its threads)."""
+    import sys
+    import tempfile
+
+    path = Path(tempfile.mkdtemp()) / "appearance.onnx"
+    cmd = [
+        sys.executable,
+        "-m",
+        "waterseg.cli.main",
+        "export",
+        "onnx",
+        "--model",
+        "appearance",
+        "--out",
+        str(path),
+    ]
+    if size is not None:
+        cmd += ["--size", f"{size[0]}x{size[1]}"]
+    subprocess.run(cmd, check=True, capture_output=True)
+    return path

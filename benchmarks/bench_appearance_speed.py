@@ -31,6 +31,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from _common import export_appearance
+
 ROOT = Path(__file__).resolve().parents[1].parent / "shared" / "realdata" / "wasr-t-sequence"
 METHODS = ("learned", "learned-onnx", "learned-net", "smp-unet-resnet18", "graph")
 
@@ -52,26 +54,10 @@ def _one(method: str, frames: list[np.ndarray], threads: int, warmup: int) -> di
 
         torch.set_num_threads(threads)
     if method == "learned-onnx":
-        import subprocess
-        import tempfile
-
         from waterseg.appearance.onnx_runtime import OnnxSegmenter
 
         h, w = frames[0].shape[:2]
-        path = Path(tempfile.mkdtemp()) / "appearance.onnx"
-        # exported by the CLI in its own process: this one never imports torch (nor pays for its threads)
-        cmd = [
-            sys.executable,
-            "-m",
-            "waterseg.cli.main",
-            "export",
-            "onnx",
-            "--out",
-            str(path),
-            "--size",
-            f"{w}x{h}",
-        ]
-        subprocess.run(cmd, check=True, capture_output=True)
+        path = export_appearance((w, h))
         oseg = OnnxSegmenter(path, threads=threads)
 
         def fn(img: np.ndarray) -> None:

@@ -12,9 +12,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -22,7 +20,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import write_json
+from _common import export_appearance, write_json
 
 from waterseg.sim import Simulator, create_config
 from waterseg.stereo import StereoWaterSegmenter, create_pipeline_config
@@ -42,19 +40,7 @@ def main() -> None:
     )
     sim = Simulator(cfg)
     frames = [sim.frame(i) for i in range(args.frames)]
-    onnx = Path(tempfile.mkdtemp()) / "appearance.onnx"
-    cmd = [
-        sys.executable,
-        "-m",
-        "waterseg.cli.main",
-        "export",
-        "onnx",
-        "--model",
-        "appearance",
-        "--out",
-        str(onnx),
-    ]
-    subprocess.run(cmd, check=True, capture_output=True)
+    onnx = export_appearance()
     configs = {
         "waterseg (today)": ("waterseg", {}),
         "fused (torch)": ("fused", {}),

@@ -3,7 +3,6 @@ recording read back with rerun's own reader), and the ROS 2 node's callback logi
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from pathlib import Path
 
@@ -374,23 +373,32 @@ def test_the_node_replays_a_real_bag_as_run_mono_would(tmp_path):
         assert m.msg.header.frame_id == "bow_camera"  # the input's frame id
         assert m.msg.header.stamp.sec * 10**9 + m.msg.header.stamp.nanosec == t
         np.testing.assert_array_equal(_image(m.msg), direct.step(img).labels)
-    # what the node publishes, written to a bag and read back
-    from waterseg.sinks.robotics import RosBagSink
-
     assert {m.topic for m in msgs} == {
         "/waterseg/labels",
         "/waterseg/water_prob",
         "/waterseg/obstacles",
         "/waterseg/status",
     }
-    assert RosBagSink.name == "ros-bag"
+    # what the node publishes serialises as its type: written to a bag and read back whole
+    out = tmp_path / "published"
+    frame_of = iter(np.repeat(stamps, len(msgs) // len(stamps)))  # each frame's messages in order
+    with Writer(out, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conns = {}
+        for m in msgs:
+            if m.topic not in conns:
+                conns[m.topic] = w.add_connection(m.topic, m.msgtype, typestore=TS)
+            w.write(conns[m.topic], int(next(frame_of)), TS.serialize_cdr(m.msg, m.msgtype))
+    back = _read_bag(out)
+    assert [t for t, _ in back["/waterseg/labels"]] == stamps
+    for (_, a), m in zip(back["/waterseg/labels"], labels, strict=True):
+        np.testing.assert_array_equal(_image(a), _image(m.msg))
 
 
 @pytest.mark.slow
 def test_the_stereo_node_pairs_left_and_right_and_drops_lonely_frames(tmp_path):
     from tests.test_runner import _simulate
     from waterseg.sources.stereo import load_stereo_calibration
-    from waterseg.stereo.pipeline import StereoPipelineConfig, StereoWaterSegmenter, create_pipeline_config
+    from waterseg.stereo.pipeline import StereoWaterSegmenter, create_pipeline_config
 
     src = tmp_path / "harbour"
     cfg = _simulate(src, n=4)
@@ -430,4 +438,37 @@ def test_the_stereo_node_pairs_left_and_right_and_drops_lonely_frames(tmp_path):
     for m, i in zip(labels, (0, 2, 3), strict=True):
         np.testing.assert_array_equal(_image(m), direct.step(lefts[i], rights[i]).labels)
     assert sum(m.topic == "/waterseg/camera_pose" for m in out) == 3
-    assert isinstance(StereoPipelineConfig(), StereoPipelineConfig) and dataclasses.is_dataclass(pipe)
+    # without --calib the pipeline comes from the CameraInfo pair (built once, not per frame)
+    cal = load_stereo_calibration(calib)
+    Info, Roi = TS.types["sensor_msgs/msg/CameraInfo"], TS.types["sensor_msgs/msg/RegionOfInterest"]
+    K = np.asarray(cal.rectified.K, float)
+
+    def info(tx):
+        P = np.column_stack([K, [tx, 0.0, 0.0]])
+        return Info(
+            header=Header(stamp=Time(sec=0, nanosec=0), frame_id="cam"),
+            height=lefts[0].shape[0],
+            width=lefts[0].shape[1],
+            distortion_model="plumb_bob",
+            d=np.zeros(5),
+            k=K.reshape(-1),
+            r=np.eye(3).reshape(-1),
+            p=P.reshape(-1),
+            binning_x=0,
+            binning_y=0,
+            roi=Roi(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False),
+        )
+
+    from_info = NodeCore("stereo", build_segmenter("stereo", pipe), rosbags_factory(TS))
+    got, built = [], []
+    for i in range(4):
+        t = 10**9 + i * 10**8
+        for role, tx in (("left_info", 0.0), ("right_info", -K[0, 0] * cal.baseline)):
+            from_info.on_message(role, info(tx), "sensor_msgs/msg/CameraInfo")
+        got += from_info.on_message("left", msg(lefts[i], t), "sensor_msgs/msg/Image")
+        got += from_info.on_message("right", msg(rights[i], t), "sensor_msgs/msg/Image")
+        built.append(from_info._calib)
+    assert from_info.frames == 4 and all(b is built[0] for b in built)
+    direct = StereoWaterSegmenter(load_stereo_calibration(calib), pipe)
+    for m, i in zip([m.msg for m in got if m.topic == "/waterseg/labels"], range(4), strict=True):
+        np.testing.assert_array_equal(_image(m), direct.step(lefts[i], rights[i]).labels)

@@ -3,14 +3,12 @@ the disagreement as a stage status, a frames.jsonl number and a mark in the over
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 
 pytest.importorskip("torch", reason="the fused preset runs the learned appearance network (nn extra)")
 
-from waterseg.sim import Simulator, create_config
+from tests.stereo.test_rwps import _sim
 from waterseg.stereo import StereoWaterSegmenter, create_pipeline_config
 from waterseg.viz import render_result
 from waterseg.viz.results import DISAGREEMENT_RGB
@@ -20,13 +18,8 @@ pytestmark = pytest.mark.slow
 
 @pytest.mark.parametrize("preset", ["harbour-day", "calm-mirror"])
 def test_fused_preset_reports_agreement(preset):
-    cfg = create_config(preset, frames=3, seed=5)
-    cfg = dataclasses.replace(
-        cfg,
-        lidar=dataclasses.replace(cfg.lidar, enabled=False),
-        camera=dataclasses.replace(cfg.camera, width=320, height=240),
-    )
-    sim = Simulator(cfg)
+    sim = _sim(preset, frames=3, seed=5)
+    cfg = sim.config
     pipe = create_pipeline_config(
         "fused", rwps={"nominal_height": cfg.camera.height_above_water, "appearance_gate": 0.5}
     )

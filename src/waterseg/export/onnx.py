@@ -34,7 +34,7 @@ def export_appearance_onnx(
     """Export the appearance network (``weights``: a checkpoint; None: the shipped one) at ``size``
     (width, height; default: its inference size) to ``out``; returns the path."""
     try:
-        import onnx
+        import onnx  # noqa: F401 - checked here: a DependencyError naming the extra
         import torch
     except ImportError as exc:
         raise DependencyError(exc.name or "onnx", "nn,onnx", "ONNX export") from None
@@ -57,19 +57,7 @@ def export_appearance_onnx(
     image = torch.rand(1, 3, h, w)
     args: tuple[torch.Tensor, ...] = (image, torch.zeros(1, 1, h, w)) if seg.uses_prior else (image,)
     names = ["image", "prior"] if seg.uses_prior else ["image"]
-    buf = io.BytesIO()
-    with torch.no_grad(), warnings.catch_warnings():
-        warnings.simplefilter("ignore", torch.jit.TracerWarning)  # the shape checks are constants here
-        torch.onnx.export(
-            wrapper,
-            args,
-            buf,  # type: ignore[arg-type]  # a file-like object is accepted (and documented)
-            opset_version=OPSET,
-            input_names=names,
-            output_names=["probabilities"],
-            dynamo=False,
-        )
-    proto: Any = _slim_and_check(onnx, onnx.load_from_string(buf.getvalue()), simplify)
+    proto = _trace(wrapper, args, names, ["probabilities"], simplify)
     cfg = seg.config
     meta = {
         "waterseg_model": "appearance",
@@ -82,12 +70,7 @@ def export_appearance_onnx(
         "output": "probabilities: (1, 3, H, W) softmax over obstacle, water, sky",
         "source_weights": str(seg.path.name),
     }
-    for k, v in meta.items():
-        entry = proto.metadata_props.add()
-        entry.key, entry.value = k, v
-    out = Path(out)
-    atomic_write_bytes(out, proto.SerializeToString())
-    return out
+    return _write(proto, meta, out)
 
 
 #: the names ``--model`` takes for the CM family (only cm-unet has weights that ship; the others need a
@@ -95,7 +78,27 @@ def export_appearance_onnx(
 CM_MODELS = ("cm-unet", "cm-fcn", "cm-deeplabv3plus", "unet", "fcn", "deeplabv3plus")
 
 
-def _slim_and_check(onnx: object, proto: object, simplify: bool) -> object:
+def _trace(
+    wrapper: Any, args: tuple[Any, ...], input_names: list[str], output_names: list[str], simplify: bool
+) -> Any:
+    """Trace ``wrapper`` on ``args`` to an opset-17 ONNX model, simplified with onnxslim when it is
+    installed, checked, and refused when it holds an antialiased resize."""
+    import onnx
+    import torch
+
+    buf = io.BytesIO()
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)  # the shape checks are constants here
+        torch.onnx.export(
+            wrapper,
+            args,
+            buf,  # type: ignore[arg-type]  # a file-like object is accepted (and documented)
+            opset_version=OPSET,
+            input_names=input_names,
+            output_names=output_names,
+            dynamo=False,
+        )
+    proto = onnx.load_from_string(buf.getvalue())
     if simplify:
         try:
             import onnxslim
@@ -103,13 +106,23 @@ def _slim_and_check(onnx: object, proto: object, simplify: bool) -> object:
             proto = onnxslim.slim(proto)
         except ImportError:
             pass
-    onnx.checker.check_model(proto)  # type: ignore[attr-defined]
+    onnx.checker.check_model(proto)
     if any(
         n.op_type == "Resize" and any(a.name == "antialias" and a.i for a in n.attribute)
-        for n in proto.graph.node  # type: ignore[attr-defined]
+        for n in proto.graph.node
     ):
         raise ConfigError("the exported graph holds an antialiased resize, which runtimes do not agree on")
     return proto
+
+
+def _write(proto: Any, meta: dict[str, str], out: str | Path) -> Path:
+    """Record ``meta`` in the model's metadata and write it to ``out`` atomically."""
+    for k, v in meta.items():
+        entry = proto.metadata_props.add()
+        entry.key, entry.value = k, v
+    path = Path(out)
+    atomic_write_bytes(path, proto.SerializeToString())
+    return path
 
 
 def export_cm_onnx(
@@ -131,7 +144,7 @@ def export_cm_onnx(
     inputs named in the metadata. Outputs: ``probabilities_2d`` (1, 2, H, W) and, with a point branch,
     ``probabilities_3d`` (1, N, 2): softmax over (not water, water), refined."""
     try:
-        import onnx
+        import onnx  # noqa: F401 - checked here: a DependencyError naming the extra
         import torch
     except ImportError as exc:
         raise DependencyError(exc.name or "onnx", "nn,onnx", "ONNX export") from None
@@ -184,19 +197,7 @@ def export_cm_onnx(
         args = (image, pts, pix, valid, *[nb[k] for k in names])
         input_names += ["points", "pixels", "valid", *names]
         output_names.append("probabilities_3d")
-    buf = io.BytesIO()
-    with torch.no_grad(), warnings.catch_warnings():
-        warnings.simplefilter("ignore", torch.jit.TracerWarning)
-        torch.onnx.export(
-            wrapper,
-            args,
-            buf,  # type: ignore[arg-type]  # a file-like object is accepted (and documented)
-            opset_version=OPSET,
-            input_names=input_names,
-            output_names=output_names,
-            dynamo=False,
-        )
-    proto: Any = _slim_and_check(onnx, onnx.load_from_string(buf.getvalue()), simplify)
+    proto = _trace(wrapper, args, input_names, output_names, simplify)
     arch = ("cm-" if cfg.point_branch else "") + str(cfg.net2d)
     info = {
         "waterseg_model": "cm",
@@ -221,9 +222,4 @@ def export_cm_onnx(
         "outputs": ", ".join(output_names),
         "source_weights": path.name,
     }
-    for k, v in info.items():
-        entry = proto.metadata_props.add()
-        entry.key, entry.value = k, v
-    out = Path(out)
-    atomic_write_bytes(out, proto.SerializeToString())
-    return out
+    return _write(proto, info, out)

@@ -90,6 +90,7 @@ class NodeCore:
         self._pending: deque[tuple[int, np.ndarray, str]] = deque()
         self._partners: deque[tuple[int, np.ndarray]] = deque()
         self._infos: dict[str, Any] = {}
+        self._calib: Any = None
         self.frames = 0
         self.dropped = 0
         self.failed = 0
@@ -108,7 +109,10 @@ class NodeCore:
         stamp = message_stamp_ns(msg, receive_ns)
         try:
             if role.endswith("_info"):
-                self._infos[role] = camera_info(msg)
+                info = camera_info(msg)
+                if self._infos.get(role) != info:  # CameraInfo repeats every frame: rebuild only on a change
+                    self._infos[role] = info
+                    self._calib = None
                 return []
             if role == "points":
                 self._partners.append((stamp, decode_pointcloud2(msg)))
@@ -148,16 +152,19 @@ class NodeCore:
         return out
 
     # -- processing ------------------------------------------------------------------------------------
-    def _calibration(self, image: np.ndarray) -> Any:
+    def _calibration(self) -> Any:
+        """The stereo calibration of the last CameraInfo pair (built once per change), or None."""
         if self.kind != "stereo" or not {"left_info", "right_info"} <= set(self._infos):
             return None
-        from waterseg.calibration.ros import stereo_from_ros
+        if self._calib is None:
+            from waterseg.calibration.ros import stereo_from_ros
 
-        return stereo_from_ros(self._infos["left_info"], self._infos["right_info"])
+            self._calib = stereo_from_ros(self._infos["left_info"], self._infos["right_info"])
+        return self._calib
 
     def _process(self, stamp: int, image: np.ndarray, partner: Any, frame_id: str) -> list[OutMessage]:
         id = f"{stamp}"
-        calib = self._calibration(image)
+        calib = self._calibration()
         try:
             if self._seg is None or (calib is not None and calib != self._seg_calib):
                 self._seg = self.factory(calib)

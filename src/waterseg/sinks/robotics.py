@@ -11,10 +11,11 @@ time (image files) get index x 0.1 s.
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import shutil
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -51,14 +52,51 @@ def _replace(partial: Path, target: Path) -> None:
     os.replace(partial, target)
 
 
+class _TargetSink(Sink):
+    """A sink that writes one file (or bag folder) at a path of the user's choosing, through a hidden
+    partial one beside it that replaces the target when the run ends or is interrupted. Subclasses name
+    the module they need, open lazily on the first frame and implement ``_close`` (True when something
+    was written) and ``_summary``."""
+
+    option: ClassVar[str] = ""  # the command-line option, for messages
+    module: ClassVar[tuple[str, str, str, str]] = ("", "", "", "")  # import name, package, extra, feature
+    summary_key: ClassVar[str] = ""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self._partial = self.path.with_name(f".{self.path.name}.partial")
+
+    def start(self, ctx: RunContext) -> None:
+        name, package, extra, feature = self.module
+        if importlib.util.find_spec(name) is None:
+            raise DependencyError(package, extra, feature)
+        _check_target(self.path, ctx, self.option)
+
+    def _close(self) -> bool:
+        raise NotImplementedError
+
+    def _summary(self) -> dict[str, Any]:
+        raise NotImplementedError
+
+    def finish(self, ctx: RunContext, records: list[dict[str, Any]], summary: dict[str, Any]) -> None:
+        if self._close():
+            summary[self.summary_key] = self._summary()
+
+    def abort(self, ctx: RunContext) -> None:
+        self._close()
+
+
 @register_sink
-class RosBagSink(Sink):
+class RosBagSink(_TargetSink):
     """``--out-bag FILE.mcap``: the run's results as a ROS 2 bag (MCAP storage), with the topics and
     mapping of :mod:`waterseg.ros2.messages` under ``namespace``, stamped with the input's timestamps.
     A path without the ``.mcap`` suffix becomes a ROS 2 bag folder (metadata.yaml + MCAP file)."""
 
     name = "ros-bag"
     keys = ()
+    option = "--out-bag"
+    module = ("rosbags", "rosbags", "ros", "Writing ROS 2 bags (--out-bag)")
+    summary_key = "ros_bag"
 
     def __init__(
         self,
@@ -68,22 +106,14 @@ class RosBagSink(Sink):
         overlay: bool = True,
         store: str = "ros2_humble",
     ) -> None:
-        self.path = Path(path)
+        super().__init__(path)
         self.namespace = namespace
         self.frame_id = frame_id
         self.overlay = overlay
         self.store = store
         self._writer: Any = None
         self._conns: dict[str, Any] = {}
-        self._partial = self.path.with_name(f".{self.path.name}.partial")
         self.messages = 0
-
-    def start(self, ctx: RunContext) -> None:
-        try:
-            import rosbags  # noqa: F401
-        except ImportError:
-            raise DependencyError("rosbags", "ros", "Writing ROS 2 bags (--out-bag)") from None
-        _check_target(self.path, ctx, "--out-bag")
 
     def _open(self) -> None:
         from rosbags.rosbag2 import StoragePlugin, Writer
@@ -134,20 +164,12 @@ class RosBagSink(Sink):
             _replace(self._partial, self.path)
         return True
 
-    def finish(self, ctx: RunContext, records: list[dict[str, Any]], summary: dict[str, Any]) -> None:
-        if self._close():
-            summary["ros_bag"] = {
-                "path": str(self.path),
-                "messages": self.messages,
-                "topics": sorted(self._conns),
-            }
-
-    def abort(self, ctx: RunContext) -> None:
-        self._close()
+    def _summary(self) -> dict[str, Any]:
+        return {"path": str(self.path), "messages": self.messages, "topics": sorted(self._conns)}
 
 
 @register_sink
-class RerunSink(Sink):
+class RerunSink(_TargetSink):
     """``--rerun FILE.rrd``: a rerun recording of the run (open it with ``rerun FILE.rrd``). Per frame, on
     the timelines ``frame`` and ``time``:
 
@@ -163,21 +185,16 @@ class RerunSink(Sink):
 
     name = "rerun"
     keys = ()
+    option = "--rerun"
+    module = ("rerun", "rerun-sdk", "rerun", "Writing rerun recordings (--rerun)")
+    summary_key = "rerun"
 
     def __init__(self, path: str | Path, application_id: str = "waterseg", jpeg_quality: int = 85) -> None:
-        self.path = Path(path)
+        super().__init__(path)
         self.application_id = application_id
         self.jpeg_quality = jpeg_quality
         self._rec: Any = None
-        self._partial = self.path.with_name(f".{self.path.name}.partial")
         self.frames = 0
-
-    def start(self, ctx: RunContext) -> None:
-        try:
-            import rerun  # noqa: F401
-        except ImportError:
-            raise DependencyError("rerun-sdk", "rerun", "Writing rerun recordings (--rerun)") from None
-        _check_target(self.path, ctx, "--rerun")
 
     def _open(self) -> None:
         import rerun as rr
@@ -260,12 +277,8 @@ class RerunSink(Sink):
         _replace(self._partial, self.path)
         return True
 
-    def finish(self, ctx: RunContext, records: list[dict[str, Any]], summary: dict[str, Any]) -> None:
-        if self._close():
-            summary["rerun"] = {"path": str(self.path), "frames": self.frames}
-
-    def abort(self, ctx: RunContext) -> None:
-        self._close()
+    def _summary(self) -> dict[str, Any]:
+        return {"path": str(self.path), "frames": self.frames}
 
 
 def _plane_mesh(rr: Any, plane: Any, half: float = 20.0) -> Any:
