@@ -196,11 +196,12 @@ def main() -> None:
         if args.degrade is not None:
             over["augment"] = {"degrade": args.degrade}
             tag += f"-degrade{args.degrade:g}"
-        out["tables"] = {}
+        # the tables this run does not redo are kept (their arguments were the same but for --tables)
+        out["tables"] = {str(k): v for k, v in (kept.get("tables", {}) if prev.is_file() else {}).items()}
         for t in (int(x) for x in args.tables.split(",")):
             res = ablate(t, data, args.work / tag, args.preset, progress=print, seeds=seeds, **over)
             print(res["markdown"], flush=True)
-            out["tables"][t] = res["rows"]
+            out["tables"][str(t)] = res["rows"]
             write_json("cm", out | {"partial": True})
     path = write_json("cm", out)
     print(f"wrote {path}")

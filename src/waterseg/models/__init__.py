@@ -39,6 +39,8 @@ __all__ = [
     "knn_group",
 ]
 
+_LITE0 = {"encoder_name": "tu-efficientnet_lite0", "encoder_weights": "lite0"}
+
 #: architecture name -> model config fields (CM networks and their image-only twins)
 MODELS: dict[str, dict[str, Any]] = {
     "cm-unet": {"net2d": "unet"},
@@ -49,6 +51,12 @@ MODELS: dict[str, dict[str, Any]] = {
     "fcn": {"net2d": "fcn", "point_branch": False},
     "deeplabv3plus": {"net2d": "deeplabv3plus", "point_branch": False},
     "smp-unet": {"net2d": "smp-unet", "point_branch": False},
+    # EfficientNet-Lite0 as the 2D encoder, started from ImageNet (issue 13; "--set
+    # model.encoder_weights=appearance" starts it from the shipped appearance network's encoder instead)
+    "cm-unet-lite0": {**_LITE0, "net2d": "smp-unet"},
+    "cm-deeplabv3plus-lite0": {**_LITE0, "net2d": "deeplabv3plus"},
+    "unet-lite0": {**_LITE0, "net2d": "smp-unet", "point_branch": False},
+    "deeplabv3plus-lite0": {**_LITE0, "net2d": "deeplabv3plus", "point_branch": False},
 }
 
 

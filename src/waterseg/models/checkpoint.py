@@ -5,6 +5,7 @@ Inference code (pipelines, export) loads weights from here; it never imports tra
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 from pathlib import Path
@@ -52,6 +53,8 @@ def load_model(path: str | Path, device: str = "cpu") -> tuple[CMNet, dict[str, 
     ck = load_checkpoint(path)
     try:
         cfg = from_dict(CMModelConfig, json.loads(ck["model_config"]))
+        if cfg.encoder_weights is not None:  # trained weights follow: no pretrained start to find or load
+            cfg = dataclasses.replace(cfg, encoder_weights=None, image_skip=cfg.point_branch)
         model = CMNet(cfg)
         state = {k: v.float() if v.is_floating_point() else v for k, v in ck["model"].items()}
         model.load_state_dict(state)

@@ -46,7 +46,13 @@ __all__ = ["CMModelConfig", "CMNet"]
 class CMModelConfig:
     net2d: str = "unet"
     encoder_name: str = "resnet18"  # fcn / deeplabv3plus / smp-unet
-    encoder_weights: str | None = None  # None, a local file, or "imagenet" (online only)
+    # None, a local file, "imagenet" (online only), or for encoder_name "tu-efficientnet_lite0" the offline
+    # starts "lite0" (ImageNet) / "appearance" (the shipped appearance network's encoder): nets2d.LITE0_STARTS
+    encoder_weights: str | None = None
+    #: the CM networks: the RGB image (at the image side's resolution) joins the fused features at the 2D
+    #: network's input, so a pretrained encoder sees the image it was trained on (its weights for the fused
+    #: channels start at zero); implied by a pretrained start
+    image_skip: bool = False
     unet_widths: tuple[int, ...] = (32, 64, 128, 256)
     image_features: int = 32  # D_I, channels of F2D
     point_features: int = 64  # channels of F3D
@@ -140,8 +146,15 @@ class CMNet(nn.Module):
                 cfg.cen_threshold,
             )
             net_in = cfg.fusion_channels
+        self.image_skip = cfg.image_skip or cfg.encoder_weights is not None
         self.net2d = create_net2d(
-            cfg.net2d, net_in, k, cfg.encoder_name, cfg.encoder_weights, cfg.unet_widths
+            cfg.net2d,
+            net_in + (3 if self.image_skip else 0),
+            k,
+            cfg.encoder_name,
+            cfg.encoder_weights,
+            cfg.unet_widths,
+            rgb_channels=(0, 3) if self.image_skip else None,
         )
         if cfg.refine_2d:
             self.refine2d = UncertaintyFusion2D(k, rule=cfg.prediction_fusion)
@@ -201,6 +214,9 @@ class CMNet(nn.Module):
             else:
                 proj, occ = scatter_features(f3d, pix, depth, valid, (ws, hs))
             x = self.fusion(f2d, torch.cat([proj, occ], 1))
+        if self.image_skip:
+            rgb = image if s == 1 else F.avg_pool2d(image, s, ceil_mode=True)
+            x = torch.cat([rgb, x], 1)
         self._tick("3d_to_2d_fusion", t0)
         o2d = self.net2d(x)
         self._tick("net2d", t0)

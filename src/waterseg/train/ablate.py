@@ -7,6 +7,8 @@ D (refined 2D), E (refined 3D). Rows 2 and 3 differ only in A, the "early 3D mod
 shows what image features give the point branch.
 Table 3: image-wise fusion strategies on CM-UNet (max, sum, concat, conv + CBAM, conv + CEN).
 Table 4: prediction fusion strategies on CM-UNet (max, sum, mean, uncertainty-aware).
+Table 5 (waterseg's, not the paper's): Table 1's UNet and DeepLabV3+ rows with EfficientNet-Lite0 as the 2D
+encoder, started from ImageNet: does the LiDAR's gain change once the image branch starts from real photos?
 
 Each row trains with the same preset, data and seed, is scored on the validation split (2D: MaxF,
 AvgPrec, PRE, REC, FPR, FNR, Acc of the refined 2D output; 3D: MaxF, AvgPrec, PRE of the refined 3D
@@ -55,6 +57,12 @@ TABLES: dict[int, list[tuple[str, str, dict[str, Any]]]] = {
     4: [
         (f"prediction {n}", "cm-unet", {"prediction_fusion": n})
         for n in ("max", "sum", "mean", "uncertainty")
+    ],
+    5: [
+        ("UNet (Lite0, ImageNet)", "unet-lite0", {}),
+        ("CM-UNet (Lite0, ImageNet)", "cm-unet-lite0", {}),
+        ("DeepLabV3+ (Lite0, ImageNet)", "deeplabv3plus-lite0", {}),
+        ("CM-DeepLabV3+ (Lite0, ImageNet)", "cm-deeplabv3plus-lite0", {}),
     ],
 }
 
