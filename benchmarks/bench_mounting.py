@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import importlib.util
 import sys
 import time
 from pathlib import Path
@@ -30,6 +31,7 @@ from _common import write_json
 
 from waterseg import Attitude
 from waterseg.classes import Label
+from waterseg.fusion.visual_horizon import VisualHorizon
 from waterseg.geometry import compute_disparity, create_sgbm, create_sgbm_config
 from waterseg.metrics import binary_iou, horizon_reference_points, horizon_rmsd
 from waterseg.sim import Simulator, create_config
@@ -102,7 +104,14 @@ def cell(preset: str, frames: int, seed: int, height: float, pitch: float) -> di
     return out
 
 
-def calm(frames: int, seed: int, height: float = 1.4, pitch: float = 3.0) -> dict:
+def calm(
+    frames: int,
+    seed: int,
+    height: float = 1.4,
+    pitch: float = 3.0,
+    appearance: bool = True,
+    appearance_weights: str | None = None,
+) -> dict:
     """harbour-day, the middle third mirror-calm; the camera 1.4 m up and tilted 3 deg (configured: 1.0 m
     level); an IMU on the hull (the camera's attitude minus the mount) in one of the runs."""
     a, b = frames // 3, 2 * frames // 3
@@ -120,17 +129,45 @@ def calm(frames: int, seed: int, height: float = 1.4, pitch: float = 3.0) -> dic
         ),
         "fusedwss-paper": (create_rwps_config("fusedwss-paper", nominal_height=CONFIGURED_HEIGHT), False),
     }
+    segmenter = None
+    if appearance and importlib.util.find_spec("torch") is not None:
+        from waterseg.appearance.learned import create_segmenter
+
+        # the learned network's water-sky boundary as the fallback plane's attitude (RWPS horizon_hint;
+        # what the `fused` stereo preset does)
+        segmenter = create_segmenter(appearance_weights)
+        runs["learned mounting + appearance horizon"] = runs["learned mounting"]
     trackers = {k: RWPS(c) for k, (c, _) in runs.items()}
     hz: dict[str, list[float]] = {k: [] for k in runs}
+    used: list[bool] = []
+    last = None
+    visual = VisualHorizon()
     for i in range(frames):
         f = sim.frame(i)
         disp = compute_disparity(f.left, f.right, matcher=matcher)
         imu = Attitude.from_degrees(f.attitude.roll_deg, f.attitude.pitch_deg - pitch, 0.0)
         ref = horizon_reference_points(f.horizon, SIZE[0])
+        hint = None
+        if segmenter is not None:
+            prob = segmenter.predict(f.left, last)
+            hint = visual.observe(prob.argmax(axis=2).astype(np.uint8))
         for k, (_, use_imu) in runs.items():
-            r = trackers[k].step_disparity(disp, f.calibration, imu if use_imu else None)
+            with_hint = k.endswith("appearance horizon")
+            r = trackers[k].step_disparity(
+                disp, f.calibration, imu if use_imu else None, horizon_hint=hint if with_hint else None
+            )
             hz[k].append(horizon_rmsd(r.horizon, ref))
+            if with_hint:
+                last = r.horizon
+                used.append(r.nominal == "appearance")
+                if r.ok:
+                    visual.confirm(r.horizon, SIZE[0])
     out: dict = {"calm_span": [a, b], "frames": frames, "height": height, "pitch_deg": pitch}
+    if used:
+        out["appearance_horizon_frames"] = {
+            "calm": int(np.sum(used[a:b])),
+            "textured": int(np.sum(used[:a]) + np.sum(used[b:])),
+        }
     for k, v in hz.items():
         arr = np.array(v)
         out[k] = {
@@ -149,14 +186,22 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=21)
     ap.add_argument("--calm-frames", type=int, default=120, help="0: no calm-mirror run")
     ap.add_argument("--name", default="mounting", help="results file benchmarks/results/NAME.json")
+    ap.add_argument("--calm-only", action="store_true", help="only the calm-mirror run (no grid)")
+    ap.add_argument("--calm-seed", type=int, default=None, help="the calm run's seed (default: --seed + 100)")
+    ap.add_argument(
+        "--appearance-weights", default=None, help="appearance network (.pt / .onnx; default shipped)"
+    )
+    ap.add_argument("--no-appearance", action="store_true", help="no appearance-horizon row")
     args = ap.parse_args()
     cells = [(float(h), 0.0) for h in args.heights.split(",") if h] + [
         (1.4, float(p)) for p in args.pitches.split(",") if p
     ]
-    rows = []
+    rows: list[dict] = []
+    if args.calm_only:
+        args.presets = ""
     head = f"{'preset':<12} {'h m':>4} {'pitch':>5} | {'lock':>4} {'mIoU':>6} {'hz px':>6} {'dh cm':>6} {'dp deg':>6} {'dr deg':>6} | {'before lock':>11} {'hz px':>6}"
     print(head, flush=True)
-    for k, preset in enumerate(args.presets.split(",")):
+    for k, preset in enumerate(p for p in args.presets.split(",") if p):
         for h, p in cells:
             r = cell(preset, args.frames, args.seed + k, h, p)
             rows.append(r)
@@ -172,13 +217,22 @@ def main() -> None:
         path = write_json(args.name, {"cells": rows, "configured_height": CONFIGURED_HEIGHT})
         print(f"wrote {path}")
         return
-    rec = calm(args.calm_frames, args.seed + 100)
+    seed = args.calm_seed if args.calm_seed is not None else args.seed + 100
+    rec = calm(
+        args.calm_frames,
+        seed,
+        appearance=not args.no_appearance,
+        appearance_weights=args.appearance_weights,
+    )
+    rec["seed"] = seed
     print(f"calm-mirror stretch {rec['calm_span']} (camera {rec['height']} m, mount {rec['pitch_deg']} deg):")
     for k, v in rec.items():
-        if isinstance(v, dict):
+        if isinstance(v, dict) and "horizon_rmsd_calm_px" in v:
             print(
-                f"  {k:<30} calm {v['horizon_rmsd_calm_px']:6.2f} px, textured {v['horizon_rmsd_textured_px']:5.2f} px"
+                f"  {k:<38} calm {v['horizon_rmsd_calm_px']:6.2f} px, textured {v['horizon_rmsd_textured_px']:5.2f} px"
             )
+    if "appearance_horizon_frames" in rec:
+        print(f"  frames whose fallback took the appearance horizon: {rec['appearance_horizon_frames']}")
     path = write_json(args.name, {"cells": rows, "calm": rec, "configured_height": CONFIGURED_HEIGHT})
     print(f"wrote {path}")
 

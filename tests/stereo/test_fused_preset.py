@@ -30,6 +30,11 @@ def test_fused_preset_reports_agreement(preset):
         assert r.stages["fusion"] in ("agreed", "appearance_only")
         assert r.stages["agreement"] in ("agree", "disagree")
         assert r.stages["rwps_gate"] in ("gated", "not_gated")  # appearance into geometry
+        assert r.stages["visual_horizon"] in (
+            "sky",
+            "shore",
+            "none",
+        )  # the network's horizon, for a lost plane
         assert r.disagreement is not None and r.disagreement.shape == r.labels.shape
         rec = r.log_record()
         assert 0.0 <= rec["disagreement_fraction"] <= 1.0

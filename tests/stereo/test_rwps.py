@@ -232,3 +232,53 @@ def test_appearance_gate_fits_the_water_and_survives_a_wrong_mask():
         gated_rwps.step(pts, K, water_prob=np.zeros((10, 10), np.float32))
     with pytest.raises(ConfigError):
         create_rwps_config("waterseg", appearance_gate=1.5)
+
+
+def test_horizon_hint_gives_the_lost_plane_its_attitude(sequence):
+    """Appearance into geometry where stereo has nothing: a horizon seen in the image (the learned
+    network's water-sky line) gives the fallback plane its roll and pitch, the height stays the tracked
+    one; a hint far from the nominal plane, or one given with an IMU, is ignored."""
+    from waterseg.geometry.horizon import plane_from_horizon
+
+    rwps = RWPS(create_rwps_config("waterseg", nominal_height=1.4, horizon_hint_after=2))
+    for f in sequence[:8]:  # confirmed planes first
+        assert rwps.step_disparity(_true_disparity(f), f.calibration).ok
+    empty = np.full(sequence[0].disparity.shape, np.nan, np.float32)
+    K = sequence[0].calibration.rectified.K
+    for i, f in enumerate(sequence[8:14]):
+        res = rwps.step_disparity(empty, f.calibration, horizon_hint=f.horizon)
+        if i == 0:  # one frame old: the kept plane still wins
+            assert res.nominal != "appearance" and res.status == RWPSStatus.NO_POINTS
+            continue
+        assert res.nominal == "appearance" and not res.ok
+        assert _hz_err(res, f) < 0.05  # the seen horizon, exactly
+        assert res.plane.d == pytest.approx(rwps.mounting.height if rwps.mounting else 1.4, abs=0.15)
+        want = plane_from_horizon(f.horizon, K, res.plane.d)
+        assert res.attitude.roll_deg == pytest.approx(
+            np.degrees(np.arctan2(-want.normal[0], -want.normal[1]))
+        )
+    # 25 degrees off the gravity guess: not a horizon, the fallback plane is kept as it was
+    wrong = plane_from_attitude(Attitude.from_degrees(25.0, 0.0, 1.4))
+    res = rwps.step_disparity(empty, sequence[14].calibration, horizon_hint=horizon_from_plane(wrong, K))
+    assert res.nominal != "appearance" and abs(res.attitude.roll_deg) < 10
+    # an IMU knows the attitude better than any picture: the hint is not used
+    imu = RWPS(create_rwps_config("waterseg", nominal_height=1.4, nominal_source="imu"))
+    r = imu.step(
+        np.full((*empty.shape, 3), np.nan),
+        K,
+        imu=Attitude.from_degrees(2, 1, 0),
+        horizon_hint=sequence[0].horizon,
+    )
+    assert r.nominal == "imu" and r.attitude.roll_deg == pytest.approx(2.0)
+
+
+def test_plane_from_horizon_inverts_horizon_from_plane():
+    from waterseg.geometry.horizon import attitude_from_plane, plane_from_horizon
+
+    K = np.array([[450.0, 0, 330], [0, 455, 235], [0, 0, 1]])
+    for roll, pitch in ((0, 0), (4, -2.5), (-7, 3)):
+        p = plane_from_attitude(Attitude.from_degrees(roll, pitch, 1.3))
+        q = plane_from_horizon(horizon_from_plane(p, K), K, 1.3)
+        assert np.allclose(q.normal, p.normal, atol=1e-12) and q.d == 1.3
+        att = attitude_from_plane(q)
+        assert att.roll_deg == pytest.approx(roll) and att.pitch_deg == pytest.approx(pitch)

@@ -1,7 +1,12 @@
 """Pure-numpy geometry: cameras, stereo, LiDAR projection, planes and rigid transforms."""
 
 from waterseg.geometry.camera import distort, project, undistort, unproject
-from waterseg.geometry.horizon import attitude_from_plane, horizon_from_plane, plane_from_attitude
+from waterseg.geometry.horizon import (
+    attitude_from_plane,
+    horizon_from_plane,
+    plane_from_attitude,
+    plane_from_horizon,
+)
 from waterseg.geometry.lidar import LidarProjection, gather, project_lidar, scatter, scatter_index
 from waterseg.geometry.plane import PlaneFit, fit_plane_lstsq, fit_plane_ransac, point_plane_distance
 from waterseg.geometry.stereo import (
@@ -51,6 +56,7 @@ __all__ = [
     "is_rotation",
     "make_transform",
     "plane_from_attitude",
+    "plane_from_horizon",
     "point_plane_distance",
     "project",
     "project_lidar",

@@ -14,7 +14,7 @@ import numpy as np
 from waterseg._checks import check_array
 from waterseg.types import Attitude, HorizonLine, Plane
 
-__all__ = ["attitude_from_plane", "horizon_from_plane", "plane_from_attitude"]
+__all__ = ["attitude_from_plane", "horizon_from_plane", "plane_from_attitude", "plane_from_horizon"]
 
 
 def horizon_from_plane(plane: Plane, K: np.ndarray) -> HorizonLine:
@@ -42,3 +42,14 @@ def plane_from_attitude(attitude: Attitude) -> Plane:
     r, p = attitude.roll, attitude.pitch
     n = np.array([-math.cos(p) * math.sin(r), -math.cos(p) * math.cos(r), math.sin(p)])
     return Plane(n / np.linalg.norm(n), float(attitude.height))
+
+
+def plane_from_horizon(line: HorizonLine, K: np.ndarray, height: float) -> Plane:
+    """The water plane whose vanishing line is ``line`` in the image of K, ``height`` metres below the
+    camera (inverse of :func:`horizon_from_plane`: n is K^T l, turned to point up)."""
+    K = check_array(K, "K", (3, 3), finite=True)
+    n = K.T @ np.array([line.a, line.b, line.c])
+    n = n / np.linalg.norm(n)
+    if n[1] > 0:  # up is -y in the camera frame; HorizonLine's sign convention (b > 0) gives the other one
+        n = -n
+    return Plane(n, float(height))

@@ -39,6 +39,7 @@ from waterseg.fusion import (
     point_prompt,
     water_edge,
 )
+from waterseg.fusion.visual_horizon import VisualHorizon
 from waterseg.geometry.bev import BEVConfig, bev_grid
 from waterseg.geometry.stereo import (
     SGBM_PRESETS,
@@ -81,6 +82,10 @@ class StereoPipelineConfig:
     # without a confirmed plane, segments whose stereo points lie this far below the kept plane (m) are
     # reflections, i.e. water; 0 disables the cue
     mirror_depth: float = 0.3
+    #: with the learned appearance network (the agree rule): where the plane is lost and no IMU is given,
+    #: the network's water-sky boundary gives the fallback plane its roll and pitch (RWPS's horizon_hint);
+    #: the network then runs before RWPS, with the last frame's horizon as its prior
+    appearance_horizon: bool = False
     output_frame: Literal["input", "rectified"] = (
         "input"  # raw input pairs: masks mapped back to the raw image
     )
@@ -106,7 +111,7 @@ PIPELINE_PRESETS: dict[str, StereoPipelineConfig] = {
     # (rwps.appearance_gate=0.5 also gates RANSAC by the network's water: measured on the nine presets it
     # lowers the night horizon RMSD from 3.19 to 2.63 px but raises three others by 0.01-0.02 px, so it
     # stays an option, off here: docs/benchmarks.md)
-    "fused": StereoPipelineConfig(fusion=FusionConfig(rule="agree")),
+    "fused": StereoPipelineConfig(fusion=FusionConfig(rule="agree"), appearance_horizon=True),
     "fast": StereoPipelineConfig(
         sgbm="fast",
         rwps=dataclasses.replace(RWPSConfig(), stride=3),
@@ -175,6 +180,7 @@ class StereoWaterSegmenter:
         #: the learned network as the agree rule's appearance cue, when the proposer is not it already
         self._appearance: Any = None
         self._last_horizon: HorizonLine | None = None
+        self._visual = VisualHorizon()
         if cfg.fusion.rule == "agree" and not hasattr(self.proposer, "last_prob"):
             from waterseg.appearance.learned import create_segmenter
 
@@ -196,6 +202,7 @@ class StereoWaterSegmenter:
         self._frozen.reset()
         self._index = 0
         self._last_horizon = None
+        self._visual.reset()
 
     # -- steps -------------------------------------------------------------------------------------
     def step(
@@ -262,15 +269,27 @@ class StereoWaterSegmenter:
         sw = Stopwatch(timings)
         app_prob = None  # the learned network's (H, W, 3) probabilities, when the agree rule runs it
         gate = self._appearance is not None and cfg.rwps.appearance_gate > 0
-        if gate:  # appearance into geometry: the network first (prior: the last frame's horizon), then RANSAC
+        hint = None
+        if gate or (self._appearance is not None and cfg.appearance_horizon):
+            # appearance into geometry: the network first (prior: the last frame's horizon), then RANSAC
             with sw("appearance"):
                 app_prob = self._appearance.predict(left, self._last_horizon)
+                if cfg.appearance_horizon and imu is None:
+                    hint = self._visual.observe(app_prob.argmax(axis=2).astype(np.uint8))
         with sw("rwps"):
             rw = self.rwps.step_disparity(
-                disparity, self.calibration, imu, app_prob[..., Label.WATER] if app_prob is not None else None
+                disparity,
+                self.calibration,
+                imu,
+                app_prob[..., Label.WATER] if app_prob is not None and gate else None,
+                horizon_hint=hint,
             )
         self._last_horizon = rw.horizon
         stages = {"rwps": rw.status.value, "nominal": rw.nominal}
+        if cfg.appearance_horizon and app_prob is not None and imu is None:
+            stages["visual_horizon"] = self._visual.kind
+            if rw.ok:  # learn how far the seen line lies from the confirmed plane's horizon
+                self._visual.confirm(rw.horizon, left.shape[1])
         if gate:
             stages["rwps_gate"] = "gated" if self.rwps.gated else "not_gated"
         proposals: Proposals | None = None

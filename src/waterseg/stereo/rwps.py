@@ -41,7 +41,12 @@ from typing import Literal
 import numpy as np
 
 from waterseg.errors import ConfigError
-from waterseg.geometry.horizon import attitude_from_plane, horizon_from_plane, plane_from_attitude
+from waterseg.geometry.horizon import (
+    attitude_from_plane,
+    horizon_from_plane,
+    plane_from_attitude,
+    plane_from_horizon,
+)
 from waterseg.geometry.plane import PlaneFit, fit_plane_ransac
 from waterseg.geometry.stereo import disparity_to_points
 from waterseg.types import Attitude, HorizonLine, Plane, StereoCalibration
@@ -115,6 +120,13 @@ class RWPSConfig:
     #: is not applied (a wrong appearance mask must not starve or steer the fit)
     appearance_gate: float = 0.0
     appearance_min_share: float = 0.3
+    #: appearance into geometry, where the plane is lost (no IMU): a horizon seen in the image (the learned
+    #: network's water-sky boundary, ``step(horizon_hint=...)``) gives the fallback plane its roll and pitch
+    #: (the height stays the learned / configured one), once the kept plane is ``horizon_hint_after`` frames
+    #: old; a hint more than ``horizon_hint_tilt_deg`` from the nominal plane is ignored (a shore line, a
+    #: wrong segmentation)
+    horizon_hint_after: int = 2
+    horizon_hint_tilt_deg: float = 15.0
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.appearance_gate < 1.0 or not 0.0 <= self.appearance_min_share <= 1.0:
@@ -132,6 +144,8 @@ class RWPSConfig:
             raise ConfigError("plausible_height must be (low, high) with 0 < low < high")
         if self.mounting_window < 0 or self.mounting_min_frames < 0:
             raise ConfigError("mounting_window and mounting_min_frames must be >= 0")
+        if self.horizon_hint_after < 0 or self.horizon_hint_tilt_deg <= 0:
+            raise ConfigError("horizon_hint_after must be >= 0 and horizon_hint_tilt_deg positive")
 
 
 #: Named presets. "fusedwss-paper" follows the paper (an invalid plane is replaced by the nominal plane);
@@ -386,6 +400,8 @@ class RWPS:
         self._previous_age = 0
         self._prev_mask: np.ndarray | None = None
         self._prev_horizon: HorizonLine | None = None
+        self._hint: Plane | None = None
+        self._hint_used = False
         self._frame = 0
         self._rng = np.random.default_rng(cfg.seed)
         self.gated = False  # whether the last frame's candidates were gated by the learned water probability
@@ -420,6 +436,7 @@ class RWPS:
         calibration: StereoCalibration,
         imu: Attitude | None = None,
         water_prob: np.ndarray | None = None,
+        horizon_hint: HorizonLine | None = None,
     ) -> RWPSResult:
         """One frame from a disparity map (H, W) of the rectified left camera (NaN = invalid)."""
         t0 = time.perf_counter()
@@ -427,7 +444,15 @@ class RWPS:
         pts = disparity_to_points(disparity, calibration.Q)
         K = calibration.rectified.K
         fB = float(K[0, 0]) * calibration.baseline
-        res = self.step(pts, K, imu, disparity=disparity, focal_baseline=fB, water_prob=water_prob)
+        res = self.step(
+            pts,
+            K,
+            imu,
+            disparity=disparity,
+            focal_baseline=fB,
+            water_prob=water_prob,
+            horizon_hint=horizon_hint,
+        )
         res.timings["points"] = time.perf_counter() - t0 - sum(res.timings.values())
         return res
 
@@ -439,12 +464,15 @@ class RWPS:
         disparity: np.ndarray | None = None,
         focal_baseline: float | None = None,
         water_prob: np.ndarray | None = None,
+        horizon_hint: HorizonLine | None = None,
     ) -> RWPSResult:
         """One frame. points_cam: (H, W, 3) rectified left-camera points (NaN where stereo failed).
         K: (3, 3) rectified camera matrix. imu: the camera's attitude from an IMU, if any.
         disparity (H, W) and focal_baseline (f * B, px m) enable the disparity-space refinement.
         water_prob (H, W): a learned water probability, the candidates' gate when ``appearance_gate`` > 0
-        (``stages``: the result's ``gated`` says whether it was applied)."""
+        (``stages``: the result's ``gated`` says whether it was applied). horizon_hint: a horizon seen in
+        the image now (the learned network's water-sky boundary), the fallback plane's attitude where the
+        plane is lost and no IMU is given (the result's ``nominal`` is then "appearance")."""
         cfg = self.config
         pts = np.asarray(points_cam)
         if pts.ndim != 3 or pts.shape[2] != 3:
@@ -468,6 +496,12 @@ class RWPS:
                 roll, pitch = roll + cfg.nominal_roll_deg, pitch + cfg.nominal_pitch_deg
             self._nominal = plane_from_attitude(Attitude.from_degrees(roll, pitch, height))
             self._nominal_source = "imu"
+        self._hint = None
+        self._hint_used = False
+        if horizon_hint is not None and self._nominal_source != "imu":
+            hinted = plane_from_horizon(horizon_hint, K, self._nominal.d)
+            if math.degrees(hinted.angle_to(self._nominal)) <= cfg.horizon_hint_tilt_deg:
+                self._hint = hinted
         # candidates
         use_prior = self._prev_horizon is not None and self._previous is not None
         horizon_ref = self._prev_horizon if use_prior else horizon_from_plane(self._nominal, K)
@@ -551,7 +585,7 @@ class RWPS:
             timings,
             pts,
             self.mounting,
-            self._nominal_source,
+            "appearance" if self._hint_used else self._nominal_source,
         )
 
     # -- internals -------------------------------------------------------------------------------
@@ -611,6 +645,16 @@ class RWPS:
 
     def _fallback(self, status: RWPSStatus | None) -> tuple[Plane, RWPSStatus]:
         cfg = self.config
+        hint = self._hint
+        if hint is not None and (self._previous is None or self._previous_age + 1 >= cfg.horizon_hint_after):
+            self._previous_age += 1
+            self._hint_used = True
+            kept = cfg.fallback == "previous" and self._previous is not None
+            return hint, status or (
+                RWPSStatus.PREVIOUS
+                if kept and self._previous_age <= cfg.max_previous_age
+                else RWPSStatus.NOMINAL
+            )
         if (
             cfg.fallback == "previous"
             and self._previous is not None
