@@ -259,6 +259,8 @@ def _assert_h264(path, frames):
 
 
 def test_demo_writes_a_report(tmp_path):
+    from waterseg.evaluation import evaluate
+
     out = tmp_path / "demo"
     assert main(["demo", "--out", str(out), "--frames", "12", "--size", "320x240"]) == 0
     report = (out / "report.html").read_text()
@@ -266,7 +268,19 @@ def test_demo_writes_a_report(tmp_path):
     assert "data:image/png;base64," in report  # self-contained
     assert "<video controls" in report and "data:video/mp4;base64," in report  # the H.264 run video
     res = json.loads((out / "demo.json").read_text())
-    assert set(res["methods"]) == {"RWPS alone", "point prompt", "FusedWSS"}
+    learned = res["learned_appearance"]
+    base = {"RWPS alone", "point prompt", "FusedWSS"}
+    if "skipped" in learned:  # the core install: today's rows, and the report says how to get the fourth
+        assert set(res["methods"]) == base and "nn extra" in learned["skipped"]
+    else:  # with the nn extra: the fused preset's row, scored by eval on its own run
+        from waterseg.demo import LEARNED
+
+        assert set(res["methods"]) == base | {LEARNED} and LEARNED in report
+        row = res["methods"][LEARNED]
+        ev = evaluate("sim", out / "data" / "harbour-calm", out / "run-fused")["metrics"]
+        assert row["horizon_rmsd"] == pytest.approx(ev["horizon_rmsd"])
+        assert row["miou"] == pytest.approx(np.mean([f["water_iou"] for f in ev["per_frame"]]))
+        assert learned["statuses"] and learned["fps"] > 0
     fused, rwps = res["methods"]["FusedWSS"], res["methods"]["RWPS alone"]
     assert fused["miou"] > rwps["miou"] and fused["miou_calm"] > rwps["miou_calm"] + 0.15
     assert res["calm_span"] == [4, 8] and len(res["per_frame_iou"]["FusedWSS"]) == 12
@@ -275,8 +289,6 @@ def test_demo_writes_a_report(tmp_path):
     assert fused["horizon_rmsd"] == pytest.approx(res["evaluation"]["horizon_rmsd"])
     assert rwps["horizon_rmsd"] == fused["horizon_rmsd"]
     assert res["evaluation"]["horizon_rmsd"] <= res["evaluation"]["horizon_rmsd_pooled"]
-    from waterseg.evaluation import evaluate
-
     again = evaluate("sim", out / "data" / "harbour-calm", out / "run")["metrics"]
     assert again["horizon_rmsd"] == pytest.approx(fused["horizon_rmsd"])
     lidar = res["lidar"]

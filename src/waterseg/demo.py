@@ -2,8 +2,9 @@
 scored against the simulator's exact ground truth, with a self-contained report.
 
 Steps: simulate (the simulator's layout, LiDAR off) -> ``run_stereo`` with the RWPS-alone and
-point-prompt variants -> ``waterseg.evaluation.evaluate`` of the run and of each variant (every number in
-the report is eval's, per frame and overall) -> report.html (pictures embedded) or report.md (pictures
+point-prompt variants -> with the nn extra, a second ``run_stereo`` with the ``fused`` preset (the learned
+appearance network judging the segments with the plane) -> ``waterseg.evaluation.evaluate`` of the runs
+and of each variant (every number in the report is eval's, per frame and overall) -> report.html (pictures embedded) or report.md (pictures
 beside it), built with :mod:`waterseg.viz.report`.
 """
 
@@ -27,6 +28,8 @@ from waterseg.viz.report import Report, method_panel, series_chart
 __all__ = ["lidar_summary_text", "run_demo"]
 
 METHODS = {"RWPS alone": "rwps", "point prompt": "point", "FusedWSS": "fused"}
+#: the row of the ``fused`` preset (nn extra): FusedWSS with the learned appearance network
+LEARNED = "FusedWSS + learned appearance"
 
 
 def run_demo(
@@ -86,6 +89,14 @@ def run_demo(
     scored = {"FusedWSS": evaluation}
     for name in ("RWPS alone", "point prompt"):
         scored[name] = evaluate("sim", data, run_dir / "variants" / METHODS[name])
+    roots = {
+        name: run_dir if name == "FusedWSS" else run_dir / "variants" / METHODS[name] for name in METHODS
+    }
+    learned = _learned_part(data, out, sim_cfg.camera.height_above_water, frames, progress)
+    fused_summary = learned.pop("summary", None)
+    if "evaluation" in learned:
+        scored[LEARNED] = learned.pop("evaluation")
+        roots[LEARNED] = out / "run-fused"
     per_frame = {name: ev["metrics"]["per_frame"] for name, ev in scored.items()}
     per = {name: [f["water_iou"] for f in frames_] for name, frames_ in per_frame.items()}
     index = np.array([f["index"] for f in per_frame["FusedWSS"]])
@@ -93,7 +104,7 @@ def run_demo(
     m = evaluation["metrics"]
     hz_rmsd = float(m.get("horizon_rmsd", float("nan")))  # the one horizon RMSD (waterseg.metrics.horizon)
     methods = {}
-    for name in METHODS:
+    for name in scored:
         v = np.asarray(per[name])
         obstacle = scored[name]["metrics"]["segmentation"]["iou_dataset"].get("obstacle", float("nan"))
         methods[name] = {
@@ -102,7 +113,13 @@ def run_demo(
             "miou_outside_calm": float(v[~in_calm].mean()),
             "obstacle_iou": float(obstacle),
             # the point-prompt baseline is appearance alone: it has no plane, so no horizon of its own
-            "horizon_rmsd": hz_rmsd if name != "point prompt" else float("nan"),
+            "horizon_rmsd": (
+                float("nan")
+                if name == "point prompt"
+                else float(scored[name]["metrics"].get("horizon_rmsd", float("nan")))
+                if name == LEARNED
+                else hz_rmsd
+            ),
         }
     ds = open_dataset("sim", data)
     panels: dict[str, np.ndarray] = {}
@@ -112,10 +129,9 @@ def run_demo(
         sample = ds[k]
         assert sample.labels is not None
         masks = {}
-        for name in METHODS:
+        for name in scored:
             f = per_frame[name][k]
-            root = run_dir if name == "FusedWSS" else run_dir / "variants" / METHODS[name]
-            labels, _ = read_prediction(root / f["prediction"])
+            labels, _ = read_prediction(roots[name] / f["prediction"])
             masks[name] = (labels == Label.WATER, float(f["water_iou"]))
         panels[tag] = method_panel(sample.image, masks, sample.labels)
     result: dict[str, Any] = {
@@ -129,6 +145,12 @@ def run_demo(
         "fps": summary["frames_per_second"] or float("nan"),
         "mean_stage_ms": summary["mean_stage_ms"],
         "statuses": summary["statuses"],
+        "learned_appearance": learned
+        | (
+            {"fps": fused_summary["frames_per_second"], "statuses": fused_summary["statuses"]}
+            if fused_summary
+            else {}
+        ),
         "evaluation": {k: v for k, v in m.items() if k != "per_frame"},
         "per_frame_iou": per,
     }
@@ -136,7 +158,7 @@ def run_demo(
         progress("camera + LiDAR", 0, 1)
     lidar = _lidar_part(out, seed)
     result["lidar"] = {k: v for k, v in lidar.items() if k != "picture"}
-    chart = series_chart({k: per[k] for k in METHODS}, calm, "calm")
+    chart = series_chart({k: per[k] for k in scored}, calm, "calm")
     bev_files = sorted((run_dir / "bev").rglob("*.png"))
     bev = read_image(bev_files[len(bev_files) // 4]) if bev_files else None
     report = out / f"report.{report_format}"
@@ -161,6 +183,41 @@ def run_demo(
 
 #: the camera + LiDAR checkpoint shipped with waterseg (trained by waterseg on simulator data: docs/benchmarks.md)
 SHIPPED_CM = Path(__file__).resolve().parent / "weights" / "cm-unet-sim.pt"  # = lidar.SHIPPED_CHECKPOINT
+
+
+def _learned_part(
+    data: Path,
+    out: Path,
+    height: float,
+    frames: int,
+    progress: Callable[[str, int, int], None] | None,
+) -> dict[str, Any]:
+    """The ``fused`` stereo preset (graph segments judged by the plane and the learned appearance network)
+    on the demo's sequence, scored by eval; {"skipped": why} without the nn extra."""
+    import importlib.util
+
+    if (
+        importlib.util.find_spec("torch") is None
+        or importlib.util.find_spec("segmentation_models_pytorch") is None
+    ):
+        return {
+            "skipped": "the learned appearance network needs the nn extra: pip install -c constraints.txt '.[nn]'"
+        }
+    from waterseg.evaluation import evaluate
+    from waterseg.runner import run_stereo
+    from waterseg.stereo import create_pipeline_config
+
+    cfg = create_pipeline_config("fused", rwps={"nominal_height": height})
+    done = [0]
+
+    def step(_ref: Any, _res: Any) -> None:
+        done[0] += 1
+        if progress:
+            progress("segmenting (learned appearance)", done[0], frames)
+
+    run_dir = out / "run-fused"
+    summary = run_stereo(data, run_dir, cfg, variants=False, video="none", progress=step, overwrite=True)
+    return {"preset": "fused", "evaluation": evaluate("sim", data, run_dir), "summary": summary}
 
 
 def _lidar_part(out: Path, seed: int, frames: int = 6) -> dict[str, Any]:
@@ -229,7 +286,8 @@ _CAPTIONS = {
     "iou_per_frame": "Water IoU per frame; the shaded band is the calm-mirror stretch, where stereo matches "
     "reflections and the plane mask collapses.",
     "frame_normal": "A frame with wind ripples: water in the display palette's water colour, errors red.",
-    "frame_calm": "A calm-mirror frame: the plane mask fails; FusedWSS falls back to the appearance segments.",
+    "frame_calm": "A calm-mirror frame: the plane mask fails; FusedWSS falls back to the appearance segments "
+    "(with the nn extra, the learned appearance network judges them too).",
     "birds_eye_view": "Bird's-eye view of navigable water from the plane (10 m rings; grey: outside the view).",
     "lidar_frame": "Camera + LiDAR network (CM-UNet, the checkpoint shipped with waterseg) on a foggy frame.",
 }
@@ -267,12 +325,21 @@ def _intro(result: dict[str, Any], summary: dict[str, Any]) -> str:
         for k, v in ms.items()
         if k in ("disparity", "rwps", "proposals", "fusion", "outputs")
     )
+    learned = result.get("learned_appearance", {})
+    extra = (
+        f" Row '{LEARNED}': pipeline preset 'fused' (the same segments judged by the plane and by the learned "
+        f"obstacle / water / sky network shipped with the nn extra), {learned['fps']:.1f} frames/s."
+        if "fps" in learned
+        else f" Row '{LEARNED}' skipped ({learned['skipped']})."
+        if "skipped" in learned
+        else ""
+    )
     return (
         f"waterseg {result['waterseg_version']}. "
         f"{result['frames']} simulated harbour frames at {result['size']} (seed {result['seed']}), mirror-calm water "
         f"in frames {result['calm_span'][0]}-{result['calm_span'][1] - 1}. Pipeline preset 'waterseg' (offline graph "
         f"proposer, coverage rule). {result['fps']:.1f} frames/s on this machine ({stages}). "
-        f"Statuses: {', '.join(f'{k} {v}' for k, v in result['statuses'].items())}."
+        f"Statuses: {', '.join(f'{k} {v}' for k, v in result['statuses'].items())}.{extra}"
     )
 
 
