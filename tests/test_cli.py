@@ -34,6 +34,50 @@ def test_info_json_lists_extras_and_pipelines():
         assert acc["torch"][0] == "cpu"
     if importlib.util.find_spec("onnxruntime") is not None:
         assert "CPUExecutionProvider" in acc["onnxruntime"]
+    # which stereo preset runs without --preset: the core install keeps the graph + coverage default
+    nn = all(importlib.util.find_spec(m) for m in ("torch", "segmentation_models_pytorch", "timm"))
+    assert data["defaults"]["stereo"]["preset"] == ("fused" if nn else "waterseg")
+
+
+def test_run_stereo_without_a_preset_runs_the_installs_default(tmp_path):
+    """No torch: today's graph proposer + coverage rule, and no torch imported; with the nn extra: the
+    fused preset (the learned appearance network judges the segments with the plane)."""
+    import dataclasses
+    import importlib.util
+    import subprocess
+    import sys
+
+    import yaml
+
+    from waterseg.sim import create_config, generate, write_sequence
+
+    cfg = create_config("harbour-day", frames=2, seed=3)
+    cfg = dataclasses.replace(
+        cfg,
+        lidar=dataclasses.replace(cfg.lidar, enabled=False),
+        camera=dataclasses.replace(cfg.camera, width=160, height=120),
+    )
+    write_sequence(tmp_path / "seq", cfg, "waterseg", generate(cfg))
+    code = (
+        "import sys; from waterseg.cli.main import main; rc = main(sys.argv[1:]); "
+        "assert ('torch' in sys.modules) == bool(%r); sys.exit(rc)"
+    )
+    nn = all(importlib.util.find_spec(m) for m in ("torch", "segmentation_models_pytorch", "timm"))
+    args = [
+        "run",
+        "stereo",
+        "--input",
+        str(tmp_path / "seq"),
+        "--out",
+        str(tmp_path / "out"),
+        "--video",
+        "none",
+    ]
+    proc = subprocess.run([sys.executable, "-c", code % nn, *args], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    used = yaml.safe_load((tmp_path / "out" / "config.yaml").read_text())
+    assert used["fusion"]["rule"] == ("agree" if nn else "coverage")
+    assert used["proposer"] == "graph"
 
 
 def test_info_table():

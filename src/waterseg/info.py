@@ -10,7 +10,7 @@ from typing import Any
 
 from waterseg._version import __version__
 
-__all__ = ["EXTRAS", "PIPELINES", "ExtraStatus", "accelerators", "extras_status", "info_dict"]
+__all__ = ["EXTRAS", "PIPELINES", "ExtraStatus", "accelerators", "defaults", "extras_status", "info_dict"]
 
 #: Extra name -> (distribution names, import names) checked to decide whether it is installed.
 EXTRAS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
@@ -155,4 +155,13 @@ def info_dict() -> dict[str, Any]:
             for name, (needs, desc) in PIPELINES.items()
         },
         "accelerators": accelerators(),
+        "defaults": defaults(),
     }
+
+
+def defaults() -> dict[str, dict[str, str]]:
+    """The configuration each pipeline runs without --preset, for what is installed, and why."""
+    from waterseg.stereo.pipeline import default_preset
+
+    name, why = default_preset()
+    return {"stereo": {"preset": name, "why": why}}

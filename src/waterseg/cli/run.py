@@ -30,7 +30,7 @@ from waterseg.cli._common import (
 from waterseg.lidar.pipeline import LIDAR_PRESETS, LidarPipelineConfig
 from waterseg.pipelines.mono import MONO_PRESETS, MonoPipelineConfig
 from waterseg.sources import source_names
-from waterseg.stereo.pipeline import PIPELINE_PRESETS, StereoPipelineConfig
+from waterseg.stereo.pipeline import PIPELINE_PRESETS, StereoPipelineConfig, default_preset
 
 __all__ = ["run_lidar_cmd", "run_mono_cmd", "run_stereo_cmd"]
 
@@ -72,7 +72,12 @@ def run_stereo_cmd(
         Path | None, typer.Option("--calib", help="Stereo calibration (default: the one in the layout).")
     ] = None,
     preset: Annotated[
-        str | None, typer.Option("--preset", help=f"Pipeline preset: {choices(PIPELINE_PRESETS)}.")
+        str | None,
+        typer.Option(
+            "--preset",
+            help=f"Pipeline preset: {choices(PIPELINE_PRESETS)} (default: fused with the nn extra, else "
+            "waterseg; `waterseg info` says which).",
+        ),
     ] = None,
     config: ConfigOpt = None,
     sets: SetOpt = None,
@@ -131,6 +136,8 @@ def run_stereo_cmd(
     from waterseg.errors import ConfigError
     from waterseg.runner import run_stereo
 
+    if preset is None and config is None:  # the best measured preset for what is installed
+        preset = default_preset()[0]
     cfg = build_config(
         StereoPipelineConfig,
         PIPELINE_PRESETS,

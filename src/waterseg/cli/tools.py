@@ -60,6 +60,8 @@ def info(
     console.print(pipes)
     for backend, found in data["accelerators"].items():
         console.print(f"{backend}: {', '.join(found)}")
+    for pipe, d in data["defaults"].items():
+        console.print(f"{pipe} default preset: [bold]{d['preset']}[/] ({escape(d['why'])})")
     missing = sorted(
         {n for p in data["pipelines"].values() for n in p["needs"] if not data["extras"][n]["installed"]}
     )

@@ -333,6 +333,10 @@ def node_config(kind: str, preset: str | None, config: Path | None, sets: Sequen
     if kind not in table:
         raise ConfigError(f"unknown pipeline {kind!r}; choose from {', '.join(ROLES)}")
     cls, presets = table[kind]
+    if kind == "stereo" and preset is None and config is None:  # as `waterseg run stereo`
+        from waterseg.stereo.pipeline import default_preset
+
+        preset = default_preset()[0]
     return resolve_config(cls, presets, preset, config, parse_sets(list(sets)), kind="pipeline")
 
 

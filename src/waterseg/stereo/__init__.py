@@ -1,10 +1,12 @@
 """The stereo pipeline: RWPS (water plane), NHLE (horizon, attitude) and FusedWSS end to end. No torch."""
 
 from waterseg.stereo.pipeline import (
+    DEFAULT_PRESETS,
     PIPELINE_PRESETS,
     StereoPipelineConfig,
     StereoWaterSegmenter,
     create_pipeline_config,
+    default_preset,
 )
 from waterseg.stereo.rwps import (
     RWPS,
@@ -19,6 +21,7 @@ from waterseg.stereo.rwps import (
 )
 
 __all__ = [
+    "DEFAULT_PRESETS",
     "PIPELINE_PRESETS",
     "RWPS",
     "RWPS_PRESETS",
@@ -31,5 +34,6 @@ __all__ = [
     "StereoWaterSegmenter",
     "create_pipeline_config",
     "create_rwps_config",
+    "default_preset",
     "planes_agree",
 ]

@@ -56,10 +56,12 @@ from waterseg.timing import Stopwatch
 from waterseg.types import Attitude, HorizonLine, Plane, StereoCalibration
 
 __all__ = [
+    "DEFAULT_PRESETS",
     "PIPELINE_PRESETS",
     "StereoPipelineConfig",
     "StereoWaterSegmenter",
     "create_pipeline_config",
+    "default_preset",
 ]
 
 
@@ -118,6 +120,31 @@ PIPELINE_PRESETS: dict[str, StereoPipelineConfig] = {
         graph=GraphProposerConfig(max_width=192),
     ),
 }
+
+
+#: the preset `waterseg run stereo` (and the ROS 2 node) runs without --preset / --config, per install:
+#: the core install (no torch) keeps the graph proposer + coverage rule; with the nn extra the `fused`
+#: preset, measured at least as good on every simulator preset (docs/benchmarks.md)
+DEFAULT_PRESETS = {"core": "waterseg", "nn": "fused"}
+
+
+def default_preset() -> tuple[str, str]:
+    """(preset, why): the stereo preset used when none is named, by what is installed (found without
+    importing torch)."""
+    import importlib.util
+    from importlib import resources
+
+    nn = all(
+        importlib.util.find_spec(m) is not None for m in ("torch", "segmentation_models_pytorch", "timm")
+    )
+    weights = resources.files("waterseg") / "weights" / "appearance-lite0-fpn.pt"
+    if nn and weights.is_file():
+        return DEFAULT_PRESETS["nn"], (
+            "the nn extra is installed: the graph proposer's segments judged by the plane and by the learned "
+            "appearance network"
+        )
+    why = "no torch" if not nn else "no shipped appearance weights"
+    return DEFAULT_PRESETS["core"], f"core install ({why}): graph proposer + coverage rule"
 
 
 def create_pipeline_config(name: str = "waterseg", **overrides: Any) -> StereoPipelineConfig:
