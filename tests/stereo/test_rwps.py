@@ -282,3 +282,33 @@ def test_plane_from_horizon_inverts_horizon_from_plane():
         assert np.allclose(q.normal, p.normal, atol=1e-12) and q.d == 1.3
         att = attitude_from_plane(q)
         assert att.roll_deg == pytest.approx(roll) and att.pitch_deg == pytest.approx(pitch)
+
+
+def test_appearance_validity_rejects_a_level_deck_that_is_not_water():
+    """A pier deck 0.5 m above the water fills most of the view at the start: level and plausible, RANSAC
+    fits it and the data start takes it. With the learned water fraction of the inliers in the validity
+    check it is rejected (the network calls it not water), and the water's plane wins once it is fitted."""
+    K = np.array([[300.0, 0, 160], [0, 300, 120], [0, 0, 1]])
+    h, w = 240, 320
+    v, u = np.mgrid[0:h, 0:w].astype(float)
+    rays = np.stack([(u - 160) / 300, (v - 120) / 300, np.ones_like(u)], axis=-1)
+    down = np.maximum(rays[..., 1], 1e-9)
+    deck = (u < 230) & (v > 130)  # the deck covers the left, near part of the view
+    t = np.where(rays[..., 1] > 0, np.where(deck, 0.9, 1.4) / down, np.nan)
+    pts = rays * t[..., None]
+    water_prob = np.where(deck, 0.05, 0.95).astype(np.float32)
+    cfg = create_rwps_config("waterseg", nominal_height=1.4, mounting_window=0)
+    plain = RWPS(cfg).step(pts, K)
+    assert plain.status == RWPSStatus.OK and plain.plane.d == pytest.approx(0.9, abs=0.02)  # the deck
+    check = RWPS(dataclasses.replace(cfg, appearance_validity=0.5))
+    res = check.step(pts, K, water_prob=water_prob)
+    assert check.inlier_water is not None and check.inlier_water < 0.1
+    assert res.status == RWPSStatus.NOMINAL and res.fit is not None and not res.fit.success
+    assert "appearance" in res.fit.reason
+    # the network calls the water water: the same check passes the water plane
+    water_only = np.where(deck, np.nan, t)
+    res = check.step(rays * water_only[..., None], K, water_prob=water_prob)
+    assert res.status == RWPSStatus.OK and res.plane.d == pytest.approx(1.4, abs=0.02)
+    assert check.inlier_water > 0.9
+    with pytest.raises(ConfigError):
+        create_rwps_config("waterseg", appearance_validity=1.5)

@@ -296,8 +296,9 @@ class StereoWaterSegmenter:
         sw = Stopwatch(timings)
         app_prob = None  # the learned network's (H, W, 3) probabilities, when the agree rule runs it
         gate = self._appearance is not None and cfg.rwps.appearance_gate > 0
+        validity = self._appearance is not None and cfg.rwps.appearance_validity > 0
         hint = None
-        if gate or (self._appearance is not None and cfg.appearance_horizon):
+        if gate or validity or (self._appearance is not None and cfg.appearance_horizon):
             # appearance into geometry: the network first (prior: the last frame's horizon), then RANSAC
             with sw("appearance"):
                 app_prob = self._appearance.predict(left, self._last_horizon)
@@ -308,7 +309,7 @@ class StereoWaterSegmenter:
                 disparity,
                 self.calibration,
                 imu,
-                app_prob[..., Label.WATER] if app_prob is not None and gate else None,
+                app_prob[..., Label.WATER] if app_prob is not None and (gate or validity) else None,
                 horizon_hint=hint,
             )
         self._last_horizon = rw.horizon
@@ -319,6 +320,11 @@ class StereoWaterSegmenter:
                 self._visual.confirm(rw.horizon, left.shape[1])
         if gate:
             stages["rwps_gate"] = "gated" if self.rwps.gated else "not_gated"
+        if validity and self.rwps.inlier_water is not None:  # the fit's inliers, as the network sees them
+            water_share = self.rwps.inlier_water
+            stages["rwps_inlier_water"] = (
+                "not_water" if water_share < cfg.rwps.appearance_validity else "water"
+            )
         proposals: Proposals | None = None
         error = None
         with sw("proposals"):

@@ -127,10 +127,16 @@ class RWPSConfig:
     #: wrong segmentation)
     horizon_hint_after: int = 2
     horizon_hint_tilt_deg: float = 15.0
+    #: appearance in the validity check (0: off): a fit whose RANSAC inliers the learned network calls
+    #: water (probability >= 0.5) for less than this share is not the water surface (a pier deck, a quay
+    #: top, a flat hull: level planes at another height) and is rejected as a failed check is
+    appearance_validity: float = 0.0
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.appearance_gate < 1.0 or not 0.0 <= self.appearance_min_share <= 1.0:
             raise ConfigError("appearance_gate must be in [0, 1) and appearance_min_share in [0, 1]")
+        if not 0.0 <= self.appearance_validity <= 1.0:
+            raise ConfigError("appearance_validity must be in [0, 1]")
         if self.ransac_n != 3:
             raise ConfigError("ransac_n must be 3 (a plane hypothesis needs three points)")
         if self.inlier_threshold <= 0 or self.check_height <= 0 or self.check_tilt_deg <= 0:
@@ -405,6 +411,8 @@ class RWPS:
         self._frame = 0
         self._rng = np.random.default_rng(cfg.seed)
         self.gated = False  # whether the last frame's candidates were gated by the learned water probability
+        #: the share of the last fit's inliers the learned network calls water (with appearance_validity)
+        self.inlier_water: float | None = None
 
     @property
     def nominal_plane(self) -> Plane:
@@ -519,10 +527,13 @@ class RWPS:
             if np.count_nonzero(prior) >= cfg.min_points:  # a shrunken mask must not starve the fit
                 cand = prior
         self.gated = False
-        if water_prob is not None and cfg.appearance_gate > 0:
+        self.inlier_water: float | None = None
+        wp = None
+        if water_prob is not None and (cfg.appearance_gate > 0 or cfg.appearance_validity > 0):
             wp = np.asarray(water_prob)
             if wp.shape != (h, w):
                 raise ValueError(f"water_prob must have shape {(h, w)}, got {wp.shape}")
+        if wp is not None and cfg.appearance_gate > 0:
             gated = cand & (wp[::s, ::s] >= cfg.appearance_gate)
             n_gated = int(np.count_nonzero(gated))
             if n_gated >= max(cfg.min_points, cfg.appearance_min_share * np.count_nonzero(cand)):
@@ -550,6 +561,14 @@ class RWPS:
                 refined = refine_in_disparity(cand_uvd[fit.inliers], K, focal_baseline)
                 if refined is not None:
                     fit = dataclasses.replace(fit, plane=refined)
+            if fit.success and wp is not None and cfg.appearance_validity > 0:
+                inl = fit.inliers
+                share = float(np.mean(wp[::s, ::s][cand][inl] >= 0.5)) if np.any(inl) else 0.0
+                self.inlier_water = share
+                if share < cfg.appearance_validity:  # not the water: a failed check
+                    fit = dataclasses.replace(
+                        fit, plane=None, success=False, reason=f"appearance: {share:.0%} of the inliers water"
+                    )
         timings["ransac"] = time.perf_counter() - t
         # validity
         t = time.perf_counter()
@@ -625,7 +644,8 @@ class RWPS:
                     return fitted, RWPSStatus.OK
             else:
                 self._rejected.clear()
-        return self._fallback(RWPSStatus.NO_POINTS if fitted is None else None)
+        not_water = fit is not None and fit.reason.startswith("appearance")
+        return self._fallback(RWPSStatus.NO_POINTS if fitted is None and not not_water else None)
 
     def _plausible(self, plane: Plane) -> bool:
         cfg = self.config
