@@ -527,7 +527,7 @@ class RWPS:
             if np.count_nonzero(prior) >= cfg.min_points:  # a shrunken mask must not starve the fit
                 cand = prior
         self.gated = False
-        self.inlier_water: float | None = None
+        self.inlier_water = None
         wp = None
         if water_prob is not None and (cfg.appearance_gate > 0 or cfg.appearance_validity > 0):
             wp = np.asarray(water_prob)
