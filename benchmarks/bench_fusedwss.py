@@ -1,7 +1,8 @@
 """FusedWSS accuracy per condition preset, scored as the FusedWSS paper scores MODD2.
 
     python benchmarks/bench_fusedwss.py [--frames 200] [--size 640x480] [--presets a,b] [--seed 1]
-                                        [--preset waterseg] [--keep DIR]
+                                        [--preset waterseg] [--set KEY=VALUE ...] [--keep DIR]
+                                        [--name fusedwss]
 
 For each simulator preset: the sequence is written in the MODD2 layout (JPEG frames, calibration.yaml
 in millimetres, sea edge + obstacle boxes), run through ``waterseg.runner.run_stereo`` (what
@@ -11,7 +12,7 @@ episode, without the initialisation frames (--skip-first 5) and without failed f
 RMSD per episode. The MODD2 protocol's water is "below the sea edge minus the obstacle boxes"; the
 exact per-pixel water IoU from the simulator's labels is reported beside it.
 
-Prints a table; writes benchmarks/results/fusedwss.json.
+Prints a table; writes benchmarks/results/NAME.json (default fusedwss.json).
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import write_json
 
 from waterseg.classes import Label
+from waterseg.config import parse_sets
 from waterseg.evaluation import EvalOptions, evaluate
 from waterseg.io import read_image, write_image
 from waterseg.metrics import binary_iou
@@ -42,7 +44,15 @@ from waterseg.stereo import create_pipeline_config
 VARIANTS = {"FusedWSS": "", "RWPS alone": "variants/rwps", "point prompt": "variants/point"}
 
 
-def run_preset(preset: str, frames: int, size: tuple[int, int], seed: int, pipeline: str, work: Path) -> dict:
+def run_preset(
+    preset: str,
+    frames: int,
+    size: tuple[int, int],
+    seed: int,
+    pipeline: str,
+    work: Path,
+    sets: dict | None = None,
+) -> dict:
     cfg = create_config(preset, frames=frames, seed=seed)
     cfg = dataclasses.replace(
         cfg,
@@ -60,7 +70,9 @@ def run_preset(preset: str, frames: int, size: tuple[int, int], seed: int, pipel
         write_frame(root, f, "modd2", cfg)
         write_image(exact / f"{i:08d}L.png", f.labels)
     t_sim = time.perf_counter() - t0
-    pipe = create_pipeline_config(pipeline, rwps={"nominal_height": cfg.camera.height_above_water})
+    over = dict(sets or {})
+    over["rwps"] = {**over.get("rwps", {}), "nominal_height": cfg.camera.height_above_water}
+    pipe = create_pipeline_config(pipeline, **over)
     out = work / preset / "pred"
     t0 = time.perf_counter()
     summary = run_stereo(
@@ -110,7 +122,10 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--preset", default="waterseg", help="pipeline preset")
     ap.add_argument("--keep", type=Path, default=None, help="keep the data and predictions here")
+    ap.add_argument("--set", dest="sets", action="append", default=[], help="pipeline override KEY=VALUE")
+    ap.add_argument("--name", default="fusedwss", help="results file benchmarks/results/NAME.json")
     args = ap.parse_args()
+    sets = parse_sets(args.sets)
     size = tuple(int(v) for v in args.size.split("x"))
     work = args.keep or Path(tempfile.mkdtemp(prefix="bench_fusedwss_"))
     rows = []
@@ -119,7 +134,7 @@ def main() -> None:
     )
     try:
         for preset in args.presets.split(","):
-            r = run_preset(preset, args.frames, size, args.seed, args.preset, work)  # type: ignore[arg-type]
+            r = run_preset(preset, args.frames, size, args.seed, args.preset, work, sets)  # type: ignore[arg-type]
             rows.append(r)
             for name in VARIANTS:
                 m = r[name]
@@ -131,12 +146,12 @@ def main() -> None:
                     flush=True,
                 )
             write_json(
-                "fusedwss", {"results": rows, "partial": True, "args": vars(args) | {"keep": str(args.keep)}}
+                args.name, {"results": rows, "partial": True, "args": vars(args) | {"keep": str(args.keep)}}
             )
     finally:
         if args.keep is None:
             shutil.rmtree(work, ignore_errors=True)
-    path = write_json("fusedwss", {"results": rows, "args": vars(args) | {"keep": str(args.keep)}})
+    path = write_json(args.name, {"results": rows, "args": vars(args) | {"keep": str(args.keep)}})
     print(f"wrote {path}")
 
 

@@ -67,3 +67,20 @@ def test_an_implausible_offset_is_not_learned_and_reset_forgets():
 def test_shift_line_moves_along_rows():
     line = HorizonLine.from_points((0, 50), (99, 60))
     assert np.allclose(shift_line(line, 5).v_at(np.array([0.0, 99.0])), [55, 65])
+
+
+def test_stereo_measures_the_shore_offset_without_a_confirmed_plane():
+    """No plane was ever confirmed: the shore's disparity gives its depression below the horizon,
+    h d / B pixels (camera 1.4 m up, baseline 0.2 m, the shore 7 px below the horizon: d = 1 px)."""
+    lab, truth = _labels(shore_px=7)
+    disparity = np.full(lab.shape, np.nan, np.float32)
+    disparity[lab == Label.OBSTACLE] = 1.0 + np.random.default_rng(0).normal(
+        0, 0.1, (lab == Label.OBSTACLE).sum()
+    )
+    vis = VisualHorizon()
+    hint = vis.observe(lab, disparity, baseline=0.2, height=1.4)
+    assert vis.kind == "shore_stereo"
+    assert np.allclose(_rows(hint), _rows(truth), atol=1.0)
+    # no disparity on the shore (or no baseline): no offset, no hint
+    assert vis.observe(lab, np.full(lab.shape, np.nan, np.float32), 0.2, 1.4) is None
+    assert vis.observe(lab) is None

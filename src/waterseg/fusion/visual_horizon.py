@@ -9,7 +9,13 @@ true horizon: the shore line lies below it by the angle under which the camera s
 is confirmed, :class:`VisualHorizon` learns each kind's vertical offset from the plane's horizon (a slow
 running mean: the boat moves, the shore's distance changes slowly); where the plane is lost, the line of
 the current frame, shifted by that offset, is the hint RWPS takes for the fallback plane's attitude
-(``RWPS.step(horizon_hint=...)``). A shore line is used only once its offset has been learned.
+(``RWPS.step(horizon_hint=...)``).
+
+Where no plane was ever confirmed (a run that starts on a calm mirror), stereo still measures the shore
+itself: the water's edge at distance D lies f h / D below the horizon, and with the shore's disparity
+d = f B / D that is h d / B pixels (camera height h, baseline B), whatever the focal length. The median
+disparity just above the shore line gives that offset; a disparity error of a quarter pixel moves it by
+h / (4 B) pixels only, so even a far shore (d below 1 px) gives a usable horizon.
 """
 
 from __future__ import annotations
@@ -70,9 +76,16 @@ class VisualHorizon:
         o = self._offsets[kind]
         return o.value if o.frames >= self.min_frames else None
 
-    def observe(self, labels: np.ndarray) -> HorizonLine | None:
-        """The horizon hint of this frame's labels (the water-sky line, else a shore line; corrected by
-        the learned offset; a shore line only with one learned)."""
+    def observe(
+        self,
+        labels: np.ndarray,
+        disparity: np.ndarray | None = None,
+        baseline: float | None = None,
+        height: float | None = None,
+    ) -> HorizonLine | None:
+        """The horizon hint of this frame's labels (the water-sky line, else a shore line corrected by
+        the learned offset, or without one by the offset stereo measures from ``disparity`` (same image,
+        NaN invalid), ``baseline`` (m) and the camera ``height`` (m); else None)."""
         line = horizon_from_labels(labels)
         kind = "sky"
         if line is None:
@@ -83,9 +96,34 @@ class VisualHorizon:
             return None
         self._seen, self.kind = (kind, line), kind
         off = self.offset(kind)
+        if off is None and kind == "shore" and disparity is not None and baseline and height:
+            off = self.stereo_offset(line, disparity, baseline, height)
+            self.kind = "shore_stereo" if off is not None else kind
         if off is None:
             return line if kind == "sky" else None
         return shift_line(line, -off)
+
+    def stereo_offset(
+        self,
+        line: HorizonLine,
+        disparity: np.ndarray,
+        baseline: float,
+        height: float,
+        band: tuple[int, int] = (2, 10),
+    ) -> float | None:
+        """How far ``line`` (the shore's foot) lies below the horizon, from the median disparity in the
+        rows ``band`` pixels above it: height x disparity / baseline (see the module docstring)."""
+        h, w = disparity.shape
+        u = np.arange(w)
+        v0 = np.asarray(line.v_at(u.astype(np.float64)))
+        rows = np.round(v0[None, :] - np.arange(band[0], band[1] + 1)[:, None]).astype(int)
+        ok = (rows >= 0) & (rows < h)
+        vals = disparity[np.clip(rows, 0, h - 1), np.broadcast_to(u, rows.shape)][ok]
+        vals = vals[np.isfinite(vals) & (vals > 0)]
+        if vals.size < max(20, w // 8):
+            return None
+        off = float(height * np.median(vals) / baseline)
+        return off if off <= self.max_offset_px else None
 
     def _shore(self, labels: np.ndarray) -> HorizonLine | None:
         h, w = labels.shape

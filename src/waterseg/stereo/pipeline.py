@@ -303,7 +303,12 @@ class StereoWaterSegmenter:
             with sw("appearance"):
                 app_prob = self._appearance.predict(left, self._last_horizon)
                 if cfg.appearance_horizon and imu is None:
-                    hint = self._visual.observe(app_prob.argmax(axis=2).astype(np.uint8))
+                    hint = self._visual.observe(
+                        app_prob.argmax(axis=2).astype(np.uint8),
+                        disparity,
+                        self.calibration.baseline,
+                        self.rwps.nominal_plane.d,
+                    )
         with sw("rwps"):
             rw = self.rwps.step_disparity(
                 disparity,
