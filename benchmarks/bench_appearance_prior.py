@@ -4,9 +4,10 @@ prior (5 degrees off: the true horizon rolled 5 degrees about the image centre a
 a 5 degree pitch). The network must degrade gracefully with a wrong prior, never collapse.
 
     python benchmarks/bench_appearance_prior.py [--frames 40] [--size 640x480] [--presets a,b] [--seed 21]
+                                                [--weights FILE] [--name appearance_prior]
 
 Water IoU per frame (the network's argmax against the simulator's labels), mean over frames, per preset.
-Prints a table; writes benchmarks/results/appearance_prior.json.
+Prints a table; writes benchmarks/results/NAME.json (default appearance_prior.json).
 """
 
 from __future__ import annotations
@@ -45,12 +46,14 @@ def main() -> None:
     ap.add_argument("--size", default="640x480")
     ap.add_argument("--presets", default=",".join(PRESETS))
     ap.add_argument("--seed", type=int, default=21)
+    ap.add_argument("--weights", default=None, help="appearance checkpoint (default: the shipped one)")
+    ap.add_argument("--name", default="appearance_prior", help="results file benchmarks/results/NAME.json")
     args = ap.parse_args()
     from waterseg.appearance.learned import LearnedSegmenter
     from waterseg.stereo import StereoWaterSegmenter, create_pipeline_config
 
     w, h = (int(v) for v in args.size.split("x"))
-    seg = LearnedSegmenter()
+    seg = LearnedSegmenter(args.weights)
     rows = []
     print(f"{'preset':<12} " + " ".join(f"{p:>11}" for p in PRIORS))
     for preset in args.presets.split(","):
@@ -87,7 +90,16 @@ def main() -> None:
         print(f"{preset:<12} " + " ".join(f"{row[p]:>11.3f}" for p in PRIORS), flush=True)
     mean = {p: float(np.mean([r[p] for r in rows])) for p in PRIORS}
     print(f"{'mean':<12} " + " ".join(f"{mean[p]:>11.3f}" for p in PRIORS))
-    write_json("appearance_prior", {"size": args.size, "seed": args.seed, "rows": rows, "mean": mean})
+    write_json(
+        args.name,
+        {
+            "size": args.size,
+            "seed": args.seed,
+            "weights": args.weights or "shipped",
+            "rows": rows,
+            "mean": mean,
+        },
+    )
 
 
 if __name__ == "__main__":
