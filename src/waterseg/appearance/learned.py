@@ -145,11 +145,19 @@ def create_segmenter(
 class LearnedProposerConfig:
     """The learned network as a mask proposer: its regions (connected components of each predicted class)
     are the segments. ``weights``: a checkpoint (None: the shipped one); ``min_area``: smaller regions join
-    their neighbour."""
+    their neighbour; ``size``: (width, height) the network runs at, multiples of 32 (None: the checkpoint's,
+    512x384 for the shipped one; 384x288 costs about half)."""
 
     weights: str | None = None
     device: str = "cpu"
     min_area: int = 64
+    size: tuple[int, int] | None = None
+
+    def __post_init__(self) -> None:
+        if self.size is not None and (
+            len(self.size) != 2 or any(int(v) % 32 or int(v) < 32 for v in self.size)
+        ):
+            raise ConfigError(f"learned.size must be (width, height) in multiples of 32, got {self.size}")
 
 
 class LearnedProposer:
@@ -159,7 +167,9 @@ class LearnedProposer:
 
     def __init__(self, config: LearnedProposerConfig | None = None) -> None:
         self.config = config or LearnedProposerConfig()
-        self.segmenter = LearnedSegmenter(self.config.weights, device=self.config.device)
+        self.segmenter = LearnedSegmenter(
+            self.config.weights, device=self.config.device, size=self.config.size
+        )
         self.last_prob: np.ndarray | None = None
 
     def propose(

@@ -212,7 +212,9 @@ class StereoWaterSegmenter:
             from waterseg.appearance.learned import create_segmenter
 
             # learned.weights may be an .onnx export: onnxruntime then runs it (about twice torch's speed)
-            self._appearance = create_segmenter(cfg.learned.weights, device=cfg.learned.device)
+            self._appearance = create_segmenter(
+                cfg.learned.weights, device=cfg.learned.device, size=cfg.learned.size
+            )
         self._rectify = not calibration.is_rectified
         self._maps = rectification_maps(calibration) if self._rectify else None
         self._unmaps: tuple[np.ndarray, np.ndarray] | None = None
