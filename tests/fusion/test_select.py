@@ -282,3 +282,29 @@ def test_agree_rule_needs_the_water_probability():
         fuse(plane, props, LEVEL, valid, FusionConfig(rule="agree"))
     with pytest.raises(ConfigError):
         FusionConfig(rule="agree", appearance_threshold=1.5)
+
+
+def test_agree_rule_per_pixel_splits_merged_segments():
+    """appearance_pixels: a graph segment that merges the near water with a fogged shore band (rows 14-15,
+    3D points off the plane, the network: not water) is split there; the far strip (no 3D) follows the
+    network per pixel; pixels on the confirmed plane stay water whatever the network says."""
+    water, plane, valid, props = _agree_scene()
+    labels = props.labels.copy()
+    labels[11:14] = 0  # the far strip merges into the near water's segment: the plane decides it
+    band = np.zeros((H, W), bool)
+    band[14:16, :20] = True
+    truth = water & ~band
+    pl = plane & ~band  # the band's 3D points are not on the water plane
+    props = Proposals((H, W), labels=labels)
+    prob = truth.astype(np.float32) * 0.9
+    prob[30:, :5] = 0.2  # the network misses a patch of near water that the plane holds
+    seg = fuse(pl, props, LEVEL, valid, FusionConfig(rule="agree"), water_prob=prob)
+    px = fuse(pl, props, LEVEL, valid, FusionConfig(rule="agree", appearance_pixels=True), water_prob=prob)
+    assert seg.water[band].all()  # segment by segment: the band is water with the rest
+    assert not px.water[band].any() and px.obstacle_segments[band].all()  # per pixel: split off
+    assert px.water[30:, :5].all()  # on the plane: water, though the network says not
+    assert px.water[11:14].all()  # the far strip: the network's water
+    np.testing.assert_array_equal(px.water & ~band, seg.water & ~band)
+    # no plane: every segment is the network's, pixel by pixel
+    r = fuse(None, props, LEVEL, valid, FusionConfig(rule="agree", appearance_pixels=True), water_prob=prob)
+    np.testing.assert_array_equal(r.water, (prob >= 0.5) & below_horizon(LEVEL, (H, W)))

@@ -82,6 +82,11 @@ class FusionConfig:
     min_obstacle_area: int = 30  # connected obstacles smaller than this (pixels) are not reported
     #: agree rule: a segment is water for appearance when its mean learned water probability reaches this
     appearance_threshold: float = 0.5
+    #: agree rule, per pixel: segments left to appearance (no confirmed plane, too few 3D points, a mixed
+    #: plane verdict) take the network's verdict per pixel instead of their mean, and in a segment the
+    #: plane calls water a pixel is water when the network calls it so or it lies on the plane (a graph
+    #: segment that merges far water with a fogged shore band is split where the network splits it)
+    appearance_pixels: bool = False
     #: agree rule: a frame whose plane and appearance disagree on more than this share of the pixels below
     #: the horizon is flagged (``stages["agreement"] = "disagree"``)
     disagreement_fraction: float = 0.02
@@ -281,6 +286,7 @@ def _agree(
     disagree = np.zeros(len(proposals), bool)
     score = np.zeros(len(proposals))
     status = FusionStatus.APPEARANCE_ONLY
+    by_app = np.ones(len(proposals), bool)  # the segments appearance decides
     if plane_mask is not None:
         n_valid, score = _valid_share(proposals, plane_mask, valid_3d, below)
         decided = (n_valid >= cfg.min_valid_pixels) & (n_valid >= cfg.min_valid_fraction * area)
@@ -290,13 +296,25 @@ def _agree(
         is_water = np.where(sure, plane_water, app_water)
         disagree = sure & (plane_water != app_water)
         status = FusionStatus.AGREED
+        by_app = ~sure
     elif mirrored is not None:
         n_valid, score = _valid_share(proposals, mirrored, valid_3d, below)
         mirror_water = (n_valid >= cfg.min_valid_pixels) & (score >= cfg.coverage_threshold)
         disagree = mirror_water & ~app_water
         is_water = app_water | mirror_water
-    water = proposals.union(is_water) & below
-    obstacle = proposals.union(~is_water) & below
+        by_app = ~mirror_water
+    if (
+        cfg.appearance_pixels
+    ):  # segments split where the network splits them, unless the plane holds the pixel
+        app_px = prob >= cfg.appearance_threshold
+        left = proposals.union(by_app) & below
+        on_plane = plane_mask if plane_mask is not None else np.zeros(shape, bool)
+        plane_px = proposals.union(is_water & ~by_app) & below & (app_px | on_plane)
+        water = plane_px | (left & app_px)
+        obstacle = below & ~water & proposals.union(np.ones(len(proposals), bool))
+    else:
+        water = proposals.union(is_water) & below
+        obstacle = proposals.union(~is_water) & below
     return FusionResult(
         water,
         obstacle,

@@ -113,7 +113,9 @@ PIPELINE_PRESETS: dict[str, StereoPipelineConfig] = {
     # (rwps.appearance_gate=0.5 also gates RANSAC by the network's water: measured on the nine presets it
     # lowers the night horizon RMSD from 3.19 to 2.63 px but raises three others by 0.01-0.02 px, so it
     # stays an option, off here: docs/benchmarks.md)
-    "fused": StereoPipelineConfig(fusion=FusionConfig(rule="agree"), appearance_horizon=True),
+    "fused": StereoPipelineConfig(
+        fusion=FusionConfig(rule="agree", appearance_pixels=True), appearance_horizon=True
+    ),
     "fast": StereoPipelineConfig(
         sgbm="fast",
         rwps=dataclasses.replace(RWPSConfig(), stride=3),
