@@ -30,20 +30,20 @@ def water_top(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(columns, rows) of the top of the water region connected to the bottom of each column: the first
     water row scanning up from the bottom until a non-water, non-ignore pixel ends the run."""
     lab = np.asarray(labels)
-    h, w = lab.shape
+    h = lab.shape[0]
     water = lab == Label.WATER
-    ok = water | (lab == Label.IGNORE)
-    cols, rows = [], []
-    for u in range(w):
-        col_ok = ok[::-1, u]
-        if not water[-1, u] and not water[max(h - 3, 0) :, u].any():
-            continue
-        run = np.argmin(col_ok) if not col_ok.all() else h
-        top = h - run
-        if run > 0 and water[top:, u].any():
-            cols.append(u)
-            rows.append(float(top))
-    return np.asarray(cols, np.float64), np.asarray(rows, np.float64)
+    ok = (water | (lab == Label.IGNORE))[::-1]  # bottom row first
+    # columns whose bottom holds water (within the last 3 rows)
+    starts = water[max(h - 3, 0) :].any(axis=0)
+    full = ok.all(axis=0)
+    run = np.where(full, h, np.argmin(ok, axis=0))  # length of the water / ignore run from the bottom
+    top = h - run
+    # the run must hold water (not ignore alone): the last water row at or below top
+    rows_idx = np.arange(h)[:, None]
+    has_water = (water & (rows_idx >= top[None, :])).any(axis=0)
+    keep = starts & (run > 0) & has_water
+    cols = np.flatnonzero(keep)
+    return cols.astype(np.float64), top[keep].astype(np.float64)
 
 
 def fit_horizon_line(
