@@ -94,7 +94,7 @@ def test_lite0_archs_are_registered_and_misuse_is_a_config_error():
 
 
 def test_a_saved_lite0_cm_model_loads_without_its_pretrained_start(tmp_path, monkeypatch):
-    from waterseg.models import checkpoint as ck_mod
+    from waterseg.models import cm as cm_mod
     from waterseg.models import nets2d
     from waterseg.train.loop import save_model
 
@@ -109,7 +109,7 @@ def test_a_saved_lite0_cm_model_loads_without_its_pretrained_start(tmp_path, mon
         raise AssertionError("the pretrained start was read while loading trained weights")
 
     monkeypatch.setattr(nets2d, "lite0_start", boom)
-    loaded, _ = ck_mod.load_model(path)
+    loaded, _ = cm_mod.load_model(path)
     with torch.no_grad():
         got = loaded(batch)["logits_2d_refined"]
     assert torch.allclose(got, want, atol=1e-5)

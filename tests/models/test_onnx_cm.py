@@ -26,8 +26,12 @@ from waterseg.lidar.inputs import prepare_frame  # noqa: E402
 from waterseg.lidar.neighbourhoods import cm_neighbourhoods  # noqa: E402
 from waterseg.lidar.onnx_runtime import OnnxCMNetwork  # noqa: E402
 from waterseg.lidar.pipeline import SHIPPED_CHECKPOINT  # noqa: E402
-from waterseg.models.checkpoint import load_model, save_checkpoint  # noqa: E402
-from waterseg.models.cm import CMModelConfig, CMNet  # noqa: E402
+from waterseg.models.checkpoint import save_checkpoint  # noqa: E402
+from waterseg.models.cm import (  # noqa: E402
+    CMModelConfig,
+    CMNet,
+    load_model,
+)
 
 
 @pytest.fixture(scope="module")

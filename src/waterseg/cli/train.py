@@ -44,6 +44,10 @@ CM_ARCHS = (
     "fcn",
     "deeplabv3plus",
     "smp-unet",
+    "cm-unet-lite0",
+    "cm-deeplabv3plus-lite0",
+    "unet-lite0",
+    "deeplabv3plus-lite0",
 )
 APPEARANCE_PRESETS = ("cpu", "baseline", "paper", "tiny")
 

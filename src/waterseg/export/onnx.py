@@ -153,7 +153,7 @@ def export_cm_onnx(
     from waterseg.config import to_dict
     from waterseg.lidar.inputs import IMAGENET_MEAN, IMAGENET_STD
     from waterseg.lidar.pipeline import SHIPPED_CHECKPOINT
-    from waterseg.models.checkpoint import load_model
+    from waterseg.models.cm import load_model
 
     path = Path(checkpoint) if checkpoint is not None else SHIPPED_CHECKPOINT
     model, meta = load_model(path)

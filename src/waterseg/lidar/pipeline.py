@@ -87,7 +87,7 @@ class TorchCMNetwork:
     ) -> None:
         import torch
 
-        from waterseg.models.checkpoint import load_model
+        from waterseg.models.cm import load_model
 
         self._torch = torch
         self.model, meta = load_model(checkpoint, device)

@@ -13,14 +13,19 @@ D ``refine_2d`` and E ``refine_3d`` (uncertainty-aware prediction fusion).
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import time
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from waterseg.errors import ConfigError
+from waterseg.errors import ConfigError, DataError
+from waterseg.models.checkpoint import load_checkpoint
 from waterseg.models.fusion import (
     IMAGE_FUSIONS,
     PREDICTION_FUSIONS,
@@ -39,7 +44,7 @@ from waterseg.models.projection import (
     scatter_index,
 )
 
-__all__ = ["CMModelConfig", "CMNet"]
+__all__ = ["CMModelConfig", "CMNet", "load_model"]
 
 
 @dataclass(frozen=True)
@@ -273,3 +278,24 @@ class CMNet(nn.Module):
         if x.shape[-2:] == (h, w):
             return x
         return F.interpolate(x, size=(h, w), mode="bilinear", align_corners=False)
+
+
+def load_model(path: str | Path, device: str = "cpu") -> tuple[CMNet, dict[str, Any]]:
+    """A CM network (``train cm`` checkpoint or export) in eval mode on ``device``, and its metadata."""
+    from waterseg.config import from_dict
+
+    ck = load_checkpoint(path)
+    try:
+        cfg = from_dict(CMModelConfig, json.loads(ck["model_config"]))
+        if cfg.encoder_weights is not None:  # trained weights follow: no pretrained start to find or load
+            cfg = dataclasses.replace(cfg, encoder_weights=None, image_skip=cfg.point_branch)
+        model = CMNet(cfg)
+        state = {k: v.float() if v.is_floating_point() else v for k, v in ck["model"].items()}
+        model.load_state_dict(state)
+    except (KeyError, RuntimeError, ValueError, TypeError) as exc:
+        raise DataError(f"checkpoint does not fit a CM model: {exc}", Path(path)) from None
+    model.to(device).eval()
+    meta = json.loads(ck.get("meta", "{}")) if isinstance(ck.get("meta"), str) else {}
+    if isinstance(ck.get("train_config"), str):  # a training checkpoint (an export keeps it in meta)
+        meta.setdefault("train_config", json.loads(ck["train_config"]))
+    return model, meta

@@ -196,10 +196,15 @@ def lite0_start(kind: str) -> dict[str, torch.Tensor]:
 
         state = load_imagenet_classifier().state_dict()
     elif kind == "appearance":
-        from waterseg.appearance.learned import shipped_appearance_weights
+        from importlib import resources
+
         from waterseg.models.checkpoint import load_checkpoint
 
-        path = shipped_appearance_weights()
+        # the shipped appearance weights (waterseg.appearance.learned.SHIPPED_APPEARANCE_WEIGHTS), found
+        # without importing the appearance package, which imports this one
+        path = Path(str(resources.files("waterseg") / "weights" / "appearance-lite0-fpn.pt"))
+        if not path.is_file():
+            raise DataError("the shipped appearance weights are missing from this install", path)
         ck = load_checkpoint(path)
         model = ck.get("model") if isinstance(ck, dict) else None
         if not isinstance(model, dict):

@@ -31,8 +31,8 @@ from waterseg.config import to_dict
 from waterseg.errors import ConfigError
 from waterseg.io import atomic_write_text, dumps_json, truncate_log
 from waterseg.metrics import RoadCounts, road_metrics
-from waterseg.models.checkpoint import load_checkpoint, load_model, save_checkpoint
-from waterseg.models.cm import CMModelConfig, CMNet
+from waterseg.models.checkpoint import load_checkpoint, save_checkpoint
+from waterseg.models.cm import CMModelConfig, CMNet, load_model
 from waterseg.train._epoch import train_epoch
 from waterseg.train.data import AugmentConfig, CMFrames
 
