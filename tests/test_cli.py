@@ -42,22 +42,15 @@ def test_info_json_lists_extras_and_pipelines():
 def test_run_stereo_without_a_preset_runs_the_installs_default(tmp_path):
     """No torch: today's graph proposer + coverage rule, and no torch imported; with the nn extra: the
     fused preset (the learned appearance network judges the segments with the plane)."""
-    import dataclasses
     import importlib.util
     import subprocess
     import sys
 
     import yaml
 
-    from waterseg.sim import create_config, generate, write_sequence
+    from .test_runner import _simulate
 
-    cfg = create_config("harbour-day", frames=2, seed=3)
-    cfg = dataclasses.replace(
-        cfg,
-        lidar=dataclasses.replace(cfg.lidar, enabled=False),
-        camera=dataclasses.replace(cfg.camera, width=160, height=120),
-    )
-    write_sequence(tmp_path / "seq", cfg, "waterseg", generate(cfg))
+    _simulate(tmp_path / "seq", n=2, seed=3, size=(160, 120))
     code = (
         "import sys; from waterseg.cli.main import main; rc = main(sys.argv[1:]); "
         "assert ('torch' in sys.modules) == bool(%r); sys.exit(rc)"
