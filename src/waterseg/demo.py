@@ -194,18 +194,16 @@ def _learned_part(
 ) -> dict[str, Any]:
     """The ``fused`` stereo preset (graph segments judged by the plane and the learned appearance network)
     on the demo's sequence, scored by eval; {"skipped": why} without the nn extra."""
-    import importlib.util
-
-    if (
-        importlib.util.find_spec("torch") is None
-        or importlib.util.find_spec("segmentation_models_pytorch") is None
-    ):
-        return {
-            "skipped": "the learned appearance network needs the nn extra: pip install -c constraints.txt '.[nn]'"
-        }
     from waterseg.evaluation import evaluate
     from waterseg.runner import run_stereo
-    from waterseg.stereo import create_pipeline_config
+    from waterseg.stereo import create_pipeline_config, default_preset
+
+    preset, why = default_preset()  # what `run stereo` finds: the fused preset only with the nn extra
+    if preset != "fused":
+        return {
+            "skipped": f"the learned appearance network needs the nn extra ({why}): "
+            "pip install -c constraints.txt '.[nn]'"
+        }
 
     cfg = create_pipeline_config("fused", rwps={"nominal_height": height})
     done = [0]

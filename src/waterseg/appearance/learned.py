@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
 
+from waterseg._shipped import SHIPPED_APPEARANCE_WEIGHTS, shipped_appearance_weights
 from waterseg.appearance.base import Proposals, check_rgb, crop_rows
 from waterseg.appearance.net_io import network_inputs, network_output
 from waterseg.errors import ConfigError, DataError, DependencyError
@@ -34,17 +34,6 @@ __all__ = [
     "network_output",
     "shipped_appearance_weights",
 ]
-
-#: the file name of the appearance network waterseg ships in ``waterseg/weights``
-SHIPPED_APPEARANCE_WEIGHTS = "appearance-lite0-fpn.pt"
-
-
-def shipped_appearance_weights() -> Path:
-    """Path of the appearance weights inside the installed package (DataError when missing)."""
-    p = Path(str(resources.files("waterseg") / "weights" / SHIPPED_APPEARANCE_WEIGHTS))
-    if not p.is_file():
-        raise DataError("the shipped appearance weights are missing from this install", p)
-    return p
 
 
 class LearnedSegmenter:

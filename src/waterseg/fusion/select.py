@@ -303,9 +303,8 @@ def _agree(
         disagree = mirror_water & ~app_water
         is_water = app_water | mirror_water
         by_app = ~mirror_water
-    if (
-        cfg.appearance_pixels
-    ):  # segments split where the network splits them, unless the plane holds the pixel
+    if cfg.appearance_pixels:
+        # segments split where the network splits them, unless the plane holds the pixel
         app_px = prob >= cfg.appearance_threshold
         left = proposals.union(by_app) & below
         on_plane = plane_mask if plane_mask is not None else np.zeros(shape, bool)

@@ -196,15 +196,10 @@ def lite0_start(kind: str) -> dict[str, torch.Tensor]:
 
         state = load_imagenet_classifier().state_dict()
     elif kind == "appearance":
-        from importlib import resources
-
+        from waterseg._shipped import shipped_appearance_weights
         from waterseg.models.checkpoint import load_checkpoint
 
-        # the shipped appearance weights (waterseg.appearance.learned.SHIPPED_APPEARANCE_WEIGHTS), found
-        # without importing the appearance package, which imports this one
-        path = Path(str(resources.files("waterseg") / "weights" / "appearance-lite0-fpn.pt"))
-        if not path.is_file():
-            raise DataError("the shipped appearance weights are missing from this install", path)
+        path = shipped_appearance_weights()
         ck = load_checkpoint(path)
         model = ck.get("model") if isinstance(ck, dict) else None
         if not isinstance(model, dict):

@@ -134,13 +134,13 @@ def default_preset() -> tuple[str, str]:
     """(preset, why): the stereo preset used when none is named, by what is installed (found without
     importing torch)."""
     import importlib.util
-    from importlib import resources
+
+    from waterseg._shipped import SHIPPED_APPEARANCE_WEIGHTS, shipped_path
 
     nn = all(
         importlib.util.find_spec(m) is not None for m in ("torch", "segmentation_models_pytorch", "timm")
     )
-    weights = resources.files("waterseg") / "weights" / "appearance-lite0-fpn.pt"
-    if nn and weights.is_file():
+    if nn and shipped_path(SHIPPED_APPEARANCE_WEIGHTS).is_file():
         return DEFAULT_PRESETS["nn"], (
             "the nn extra is installed: the graph proposer's segments judged by the plane and by the learned "
             "appearance network"

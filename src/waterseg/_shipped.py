@@ -1,0 +1,27 @@
+"""Where the weights waterseg ships live inside the installed package (imports neither torch nor the
+pipelines, so every layer can find them)."""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+
+from waterseg.errors import DataError
+
+__all__ = ["SHIPPED_APPEARANCE_WEIGHTS", "shipped_appearance_weights", "shipped_path"]
+
+#: the file name of the appearance network waterseg ships in ``waterseg/weights``
+SHIPPED_APPEARANCE_WEIGHTS = "appearance-lite0-fpn.pt"
+
+
+def shipped_path(name: str) -> Path:
+    """``waterseg/weights/<name>`` of the installed package (it may be missing)."""
+    return Path(str(resources.files("waterseg") / "weights" / name))
+
+
+def shipped_appearance_weights() -> Path:
+    """Path of the appearance weights inside the installed package (DataError when missing)."""
+    p = shipped_path(SHIPPED_APPEARANCE_WEIGHTS)
+    if not p.is_file():
+        raise DataError("the shipped appearance weights are missing from this install", p)
+    return p
