@@ -3,7 +3,8 @@ network in the agree rule), on torch and with the network exported to ONNX, side
 
     python benchmarks/bench_fused_speed.py [--frames 25] [--size 640x480]
 
-The fused rows run the network at its own 512x384 and at 384x288 (``learned.size``).
+The fused rows run the network at its own 512x384 and at 384x288 (``learned.size``); "torch" is the
+default (the traced, frozen graph), "torch, eager" the plain module (``learned.optimize=False``).
 
 harbour-day frames are simulated first and held in memory; each configuration runs
 ``StereoWaterSegmenter.step`` on them; the median of the frames after 5 warm-ups. Prints a table; writes
@@ -46,13 +47,14 @@ def main() -> None:
     onnx_small = export_appearance((384, 288))
     configs = {
         "waterseg (today)": ("waterseg", {}),
+        "fused (torch, eager)": ("fused", {"learned": {"optimize": False}}),
         "fused (torch)": ("fused", {}),
         "fused (onnxruntime)": ("fused", {"learned": {"weights": str(onnx)}}),
         "fused 384x288 (torch)": ("fused", {"learned": {"size": (384, 288)}}),
         "fused 384x288 (onnxruntime)": ("fused", {"learned": {"weights": str(onnx_small)}}),
     }
     rows = []
-    print(f"{'configuration':<28} {'median ms':>10} {'frames/s':>9}")
+    print(f"{'configuration':<30} {'median ms':>10} {'frames/s':>9}")
     for name, (preset, over) in configs.items():
         pipe = create_pipeline_config(preset, rwps={"nominal_height": cfg.camera.height_above_water}, **over)
         seg = StereoWaterSegmenter(sim.calibration, pipe)
@@ -63,7 +65,7 @@ def main() -> None:
             times.append(time.perf_counter() - t0)
         med = 1000 * float(np.median(times[5:]))
         rows.append({"configuration": name, "median_ms": med, "fps": 1000 / med})
-        print(f"{name:<28} {med:>10.1f} {1000 / med:>9.2f}", flush=True)
+        print(f"{name:<30} {med:>10.1f} {1000 / med:>9.2f}", flush=True)
     write_json("fused_speed", {"size": args.size, "frames": args.frames, "rows": rows})
 
 

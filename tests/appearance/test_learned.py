@@ -116,6 +116,49 @@ def test_segmenter_predict_shapes_prior_and_proposer(tmp_path):
     assert LearnedProposerConfig().weights is None
 
 
+@pytest.mark.parametrize("prior", [False, True])
+def test_the_optimised_graph_gives_the_eager_networks_probabilities(tmp_path, prior):
+    """On the CPU predict runs a traced, frozen copy (batch norm folded): the same probabilities as the
+    eager network, with the prior channel and without, for a network with a prior and one without."""
+    torch.manual_seed(1)
+    net = AppearanceNet(AppearanceNetConfig(decoder_channels=64, prior=prior))
+    for m in net.modules():  # batch norm statistics that are not the identity, so folding them matters
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.2, 0.2)
+            m.running_var.uniform_(0.5, 2.0)
+    ck = tmp_path / "app.pt"
+    save_appearance(net, ck, {"inference_size": [96, 64]})
+    fast, slow = LearnedSegmenter(ck), LearnedSegmenter(ck, optimize=False)
+    horizons = [None, HorizonLine(0.02, 1.0, -28.0)]
+    for i, hz in enumerate(horizons * 2):
+        img = _scene(60, 90, seed=i).image
+        a, b = fast.predict(img, hz), slow.predict(img, hz)
+        np.testing.assert_allclose(a, b, atol=1e-4)
+        np.testing.assert_allclose(a.sum(axis=2), 1.0, atol=1e-5)
+    assert fast.optimized and not slow.optimized
+    if prior:  # the prior still reaches the traced graph
+        img = _scene(60, 90, seed=9).image
+        assert not np.allclose(fast.predict(img), fast.predict(img, horizons[1]), atol=1e-4)
+
+
+def test_a_graph_torch_cannot_build_falls_back_to_eager(tmp_path, monkeypatch, caplog):
+    torch.manual_seed(2)
+    net = AppearanceNet(AppearanceNetConfig(decoder_channels=64))
+    ck = tmp_path / "app.pt"
+    save_appearance(net, ck, {"inference_size": [96, 64]})
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("no tracer on this torch")
+
+    monkeypatch.setattr(torch.jit, "trace", broken)
+    seg = LearnedSegmenter(ck)
+    img = _scene(60, 90).image
+    with caplog.at_level("WARNING"):
+        p = seg.predict(img)
+    assert not seg.optimized and "no tracer on this torch" in caplog.text
+    np.testing.assert_allclose(p, LearnedSegmenter(ck, optimize=False).predict(img), atol=1e-6)
+
+
 def test_checkpoint_errors_name_the_file(tmp_path):
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a checkpoint")

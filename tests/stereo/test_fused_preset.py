@@ -51,3 +51,38 @@ def test_fused_preset_reports_agreement(preset):
     inside = np.all(pic[150:200, 100:200] == DISAGREEMENT_RGB, axis=-1).mean()
     outside = np.all(pic[:, 250:] == DISAGREEMENT_RGB, axis=-1).mean()
     assert inside > 0.25 and outside == 0.0
+
+
+def test_the_network_alongside_sgbm_changes_nothing_and_its_errors_reach_the_caller():
+    """step() runs the network on a worker thread while SGBM matches: the frames equal the serial path
+    (step_disparity with the same matcher's disparity), and a network that raises fails that step only."""
+    from waterseg.geometry.stereo import compute_disparity, create_sgbm, create_sgbm_config
+
+    sim = _sim("harbour-day", frames=3, seed=6)
+    pipe = create_pipeline_config("fused", rwps={"nominal_height": sim.config.camera.height_above_water})
+    threaded = StereoWaterSegmenter(sim.calibration, pipe)
+    serial = StereoWaterSegmenter(sim.calibration, pipe)
+    frames = [sim.frame(i) for i in range(3)]
+    for f in frames:
+        a = threaded.step(f.left, f.right)
+        matcher = create_sgbm(create_sgbm_config(pipe.sgbm, f.left.shape[1]))
+        b = serial.step_disparity(f.left, compute_disparity(f.left, f.right, matcher=matcher))
+        assert np.array_equal(a.labels, b.labels) and a.horizon == b.horizon
+        assert a.stages == b.stages and a.timings["appearance"] > 0
+    assert threaded._worker is not None
+
+    real = threaded._appearance.predict
+    calls = []
+
+    def fails_once(image, horizon=None):
+        calls.append(1)
+        if len(calls) == 1:
+            raise RuntimeError("out of memory in the network")
+        return real(image, horizon)
+
+    threaded._appearance.predict = fails_once
+    with pytest.raises(RuntimeError, match="out of memory"):
+        threaded.step(frames[0].left, frames[0].right)
+    assert threaded.step(frames[1].left, frames[1].right).stages["fusion"] in ("agreed", "appearance_only")
+    threaded.close()
+    assert threaded._worker is None

@@ -40,7 +40,10 @@ class LearnedSegmenter:
     """Per-pixel class probabilities from the learned network. ``checkpoint``: a file written by
     ``waterseg train appearance`` (``last.pt``, ``best.pt`` or an ``--export``); None: the shipped weights.
     ``size``: (width, height) the network runs at (default: the checkpoint's recorded inference size, else
-    512x384); the output is resized back to the input image."""
+    512x384); the output is resized back to the input image. ``optimize`` (CPU only): run a frozen, traced
+    copy of the network with batch norm folded into the convolutions and oneDNN layouts (about twice
+    eager's speed on 2 cores, probabilities within 1e-5); it is built at the first ``predict``, checked
+    against the eager network there, and any failure falls back to eager with a warning."""
 
     def __init__(
         self,
@@ -49,6 +52,7 @@ class LearnedSegmenter:
         device: str = "cpu",
         size: tuple[int, int] | None = None,
         threads: int | None = None,
+        optimize: bool = True,
     ) -> None:
         try:
             import torch
@@ -85,22 +89,74 @@ class LearnedSegmenter:
         if w % 32 or h % 32:
             raise ConfigError(f"the appearance network runs at multiples of 32, got {w}x{h}")
         self.size = (int(w), int(h))
+        #: the traced, frozen network (None: not built yet, False: eager is used)
+        self._graph: Any = None if (optimize and self.device.type == "cpu") else False
+        self.optimized = False
 
     @property
     def uses_prior(self) -> bool:
         return bool(self.config.prior)
+
+    def _logits(self, image: Any, prior: Any) -> Any:
+        """The network's logits for (1, 3, H, W) images (and (1, 1, H, W) priors)."""
+        if self._graph is None:
+            self._graph = _optimized_graph(self.model, image, prior)
+            self.optimized = self._graph is not False
+        if self._graph is not False:
+            return self._graph(image, prior) if prior is not None else self._graph(image)
+        batch = {"image": image} if prior is None else {"image": image, "prior": prior}
+        return self.model(batch)["logits"]
 
     def predict(self, image: np.ndarray, horizon: HorizonLine | None = None) -> np.ndarray:
         """(H, W, 3) float32 probabilities (OBSTACLE, WATER, SKY) for an (H, W, 3) uint8 RGB image;
         ``horizon`` (in the image's pixels) fills the prior channel when the network has one."""
         x, prior, shape = network_inputs(image, self.size, horizon if self.config.prior else None)
         torch = self.torch
-        batch = {"image": torch.from_numpy(x).to(self.device)}
-        if prior is not None:
-            batch["prior"] = torch.from_numpy(prior).to(self.device)
+        if self.config.prior and prior is None:  # what the network does without one, fixed for the graph
+            prior = np.zeros((1, 1, x.shape[2], x.shape[3]), np.float32)
+        image_t = torch.from_numpy(x).to(self.device)
+        prior_t = torch.from_numpy(prior).to(self.device) if prior is not None else None
         with torch.inference_mode():
-            prob = torch.softmax(self.model(batch)["logits"].float(), 1)[0].cpu().numpy()
+            prob = torch.softmax(self._logits(image_t, prior_t).float(), 1)[0].cpu().numpy()
         return network_output(prob, shape)
+
+
+def _optimized_graph(model: Any, image: Any, prior: Any) -> Any:
+    """The network traced at this input's shape, frozen (batch norm folded into the convolutions) and
+    prepared for inference on the CPU (oneDNN); False where torch cannot do it here or the graph's
+    probabilities differ from the eager network's by more than 1e-4 on this input."""
+    import logging
+    import warnings
+
+    import torch
+
+    class Logits(torch.nn.Module):  # positional (image[, prior]) -> logits, for the tracer
+        def __init__(self) -> None:
+            super().__init__()
+            self.net = model
+
+        def forward(self, image: Any, prior: Any = None) -> Any:
+            batch = {"image": image} if prior is None else {"image": image, "prior": prior}
+            return self.net(batch)["logits"]
+
+    args = (image,) if prior is None else (image, prior)
+    try:
+        with warnings.catch_warnings(), torch.no_grad():
+            # torch.jit is deprecated in favour of torch.compile, which needs a C++ toolchain at run time
+            warnings.simplefilter("ignore")
+            wrapped = Logits().eval()
+            graph = torch.jit.optimize_for_inference(torch.jit.freeze(torch.jit.trace(wrapped, args)))
+            fast = torch.softmax(graph(*args).float(), 1)
+            slow = torch.softmax(wrapped(*args).float(), 1)
+        diff = float((fast - slow).abs().max())
+        if not diff <= 1e-4:
+            raise RuntimeError(f"the optimised network differs from the eager one by {diff:.2g}")
+    except Exception as exc:  # any torch that cannot trace, freeze or run it: eager is always right
+        logging.getLogger(__name__).warning(
+            "appearance network: eager torch (the optimised graph failed: %s: %s)", type(exc).__name__, exc
+        )
+        return False
+    return graph
 
 
 def create_segmenter(
@@ -110,9 +166,11 @@ def create_segmenter(
     device: str = "cpu",
     size: tuple[int, int] | None = None,
     threads: int | None = None,
+    optimize: bool = True,
 ) -> LearnedSegmenter | Any:
     """The appearance network on a backend: ``torch`` (a waterseg checkpoint; None: the shipped weights) or
-    ``onnx`` (a file from ``waterseg export onnx``, run by onnxruntime); ``auto`` picks by the suffix."""
+    ``onnx`` (a file from ``waterseg export onnx``, run by onnxruntime); ``auto`` picks by the suffix.
+    ``optimize``: torch on the CPU runs the traced, frozen graph (see :class:`LearnedSegmenter`)."""
     if backend not in ("auto", "torch", "onnx"):
         raise ConfigError(f"unknown backend {backend!r} (auto, torch or onnx)")
     is_onnx = weights is not None and str(weights).lower().endswith(".onnx")
@@ -127,7 +185,7 @@ def create_segmenter(
         return OnnxSegmenter(weights, threads=threads, size=size)  # type: ignore[arg-type]
     if is_onnx:
         raise ConfigError(f"{weights} is an ONNX file: use --backend onnx (or auto)")
-    return LearnedSegmenter(weights, device=device, size=size, threads=threads)
+    return LearnedSegmenter(weights, device=device, size=size, threads=threads, optimize=optimize)
 
 
 @dataclass(frozen=True)
@@ -135,12 +193,14 @@ class LearnedProposerConfig:
     """The learned network as a mask proposer: its regions (connected components of each predicted class)
     are the segments. ``weights``: a checkpoint (None: the shipped one); ``min_area``: smaller regions join
     their neighbour; ``size``: (width, height) the network runs at, multiples of 32 (None: the checkpoint's,
-    512x384 for the shipped one; 384x288 costs about half)."""
+    512x384 for the shipped one; 384x288 costs about half); ``optimize``: torch on the CPU runs the traced,
+    frozen graph (about twice eager's speed; False: eager torch)."""
 
     weights: str | None = None
     device: str = "cpu"
     min_area: int = 64
     size: tuple[int, int] | None = None
+    optimize: bool = True
 
     def __post_init__(self) -> None:
         if self.size is not None and (
@@ -157,7 +217,10 @@ class LearnedProposer:
     def __init__(self, config: LearnedProposerConfig | None = None) -> None:
         self.config = config or LearnedProposerConfig()
         self.segmenter = LearnedSegmenter(
-            self.config.weights, device=self.config.device, size=self.config.size
+            self.config.weights,
+            device=self.config.device,
+            size=self.config.size,
+            optimize=self.config.optimize,
         )
         self.last_prob: np.ndarray | None = None
 

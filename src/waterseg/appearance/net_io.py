@@ -34,10 +34,10 @@ def network_inputs(
 
 
 def network_output(prob: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """(3, h, w) probabilities at the network's size -> (H, W, 3) float32 at the image's ``shape`` (W, H)."""
-    out: np.ndarray = np.asarray(prob, dtype=np.float32).transpose(1, 2, 0)
+    """(3, h, w) probabilities at the network's size -> (H, W, 3) float32 at the image's ``shape`` (W, H).
+    Bilinear weights sum to one, so the resized probabilities still sum to one (within 1e-6)."""
+    out = np.ascontiguousarray(np.asarray(prob, dtype=np.float32).transpose(1, 2, 0))
     w, h = shape
     if (out.shape[1], out.shape[0]) != (w, h):
-        resized = np.asarray(cv2.resize(out, (w, h), interpolation=cv2.INTER_LINEAR), dtype=np.float32)
-        out = resized / np.maximum(resized.sum(axis=2, keepdims=True), np.float32(1e-6))
-    return np.ascontiguousarray(out, dtype=np.float32)
+        out = np.asarray(cv2.resize(out, (w, h), interpolation=cv2.INTER_LINEAR), dtype=np.float32)
+    return out

@@ -45,6 +45,8 @@ class MonoPipelineConfig:
     backend: str = "auto"
     device: str = "cpu"
     size: tuple[int, int] | None = None
+    #: torch on the CPU runs the traced, frozen network (about twice eager's speed); False: eager torch
+    optimize: bool = True
     smoothing: float = 0.6
     cut_threshold: float = 20.0
     min_obstacle_area: int = 30
@@ -73,7 +75,9 @@ class MonoWaterSegmenter:
         from waterseg.appearance.learned import create_segmenter
 
         self.config = cfg = config or MonoPipelineConfig()
-        self.segmenter = create_segmenter(cfg.weights, backend=cfg.backend, device=cfg.device, size=cfg.size)
+        self.segmenter = create_segmenter(
+            cfg.weights, backend=cfg.backend, device=cfg.device, size=cfg.size, optimize=cfg.optimize
+        )
         self.reset()
 
     def reset(self) -> None:

@@ -9,6 +9,8 @@ labels, obstacles, water edge, bird's-eye view. Stereo only: this module never i
 from __future__ import annotations
 
 import dataclasses
+import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -210,12 +212,16 @@ class StereoWaterSegmenter:
         self._appearance: Any = None
         self._last_horizon: HorizonLine | None = None
         self._visual = VisualHorizon()
+        self._worker: ThreadPoolExecutor | None = None
         if cfg.fusion.rule == "agree" and not hasattr(self.proposer, "last_prob"):
             from waterseg.appearance.learned import create_segmenter
 
             # learned.weights may be an .onnx export: onnxruntime then runs it (about twice torch's speed)
             self._appearance = create_segmenter(
-                cfg.learned.weights, device=cfg.learned.device, size=cfg.learned.size
+                cfg.learned.weights,
+                device=cfg.learned.device,
+                size=cfg.learned.size,
+                optimize=cfg.learned.optimize,
             )
         self._rectify = not calibration.is_rectified
         self._maps = rectification_maps(calibration) if self._rectify else None
@@ -225,6 +231,28 @@ class StereoWaterSegmenter:
         self._temporal = TemporalFilter(cfg.fusion.temporal_frames)
         self._frozen = FrozenDetector()
         self._index = 0
+
+    def _appearance_first(self) -> bool:
+        """Whether the learned network runs before RWPS (its water gates or checks the fit, or its horizon
+        is the fallback plane's attitude)."""
+        cfg = self.config
+        return self._appearance is not None and (
+            cfg.rwps.appearance_gate > 0 or cfg.rwps.appearance_validity > 0 or cfg.appearance_horizon
+        )
+
+    def _predict_appearance(
+        self, left: np.ndarray, horizon: HorizonLine | None
+    ) -> tuple[np.ndarray, float]:
+        """(the network's (H, W, 3) probabilities, its seconds)."""
+        t = time.perf_counter()
+        prob = self._appearance.predict(left, horizon)
+        return prob, time.perf_counter() - t
+
+    def close(self) -> None:
+        """Stop the appearance worker thread (a later step starts it again)."""
+        if self._worker is not None:
+            self._worker.shutdown(wait=True)
+            self._worker = None
 
     def reset(self) -> None:
         """Forget all temporal state (call at every new sequence)."""
@@ -269,12 +297,26 @@ class StereoWaterSegmenter:
                 left_r, right_r = rectify_pair(left, right, self._maps)
             else:
                 left_r, right_r = left, right
-        with sw("disparity"):
-            if self._matcher is None or self._matcher_width != left.shape[1]:
-                self._matcher = create_sgbm(create_sgbm_config(self.config.sgbm, left.shape[1]))
-                self._matcher_width = left.shape[1]
-            disparity = compute_disparity(left_r, right_r, matcher=self._matcher)
-        return self._finish(left_r, disparity, imu, id, sw.timings, input_shape=left.shape[:2])
+        pending = None
+        if self._appearance_first():
+            # the network needs only the image and the last frame's horizon: it runs on a worker thread
+            # while SGBM (one core) matches; both release the GIL
+            if self._worker is None:
+                self._worker = ThreadPoolExecutor(1, thread_name_prefix="waterseg-appearance")
+            pending = self._worker.submit(self._predict_appearance, left_r, self._last_horizon)
+        try:
+            with sw("disparity"):
+                if self._matcher is None or self._matcher_width != left.shape[1]:
+                    self._matcher = create_sgbm(create_sgbm_config(self.config.sgbm, left.shape[1]))
+                    self._matcher_width = left.shape[1]
+                disparity = compute_disparity(left_r, right_r, matcher=self._matcher)
+        finally:
+            if pending is not None:
+                with sw("appearance_wait"):
+                    pending.exception()  # never leave the worker running past this step
+        return self._finish(
+            left_r, disparity, imu, id, sw.timings, input_shape=left.shape[:2], pending=pending
+        )
 
     def step_disparity(
         self, left: np.ndarray, disparity: np.ndarray, imu: Attitude | None = None, id: str = ""
@@ -295,6 +337,7 @@ class StereoWaterSegmenter:
         id: str,
         timings: dict[str, float],
         input_shape: tuple[int, int] | None,
+        pending: Future[tuple[np.ndarray, float]] | None = None,
     ) -> FrameResult:
         cfg = self.config
         sw = Stopwatch(timings)
@@ -302,10 +345,15 @@ class StereoWaterSegmenter:
         gate = self._appearance is not None and cfg.rwps.appearance_gate > 0
         validity = self._appearance is not None and cfg.rwps.appearance_validity > 0
         hint = None
-        if gate or validity or (self._appearance is not None and cfg.appearance_horizon):
-            # appearance into geometry: the network first (prior: the last frame's horizon), then RANSAC
-            with sw("appearance"):
-                app_prob = self._appearance.predict(left, self._last_horizon)
+        if self._appearance_first():
+            # appearance into geometry: the network first (prior: the last frame's horizon), then RANSAC;
+            # "appearance" is the network's own time (alongside the disparity when step started it)
+            if pending is not None:
+                app_prob, seconds = pending.result()
+            else:
+                app_prob, seconds = self._predict_appearance(left, self._last_horizon)
+            timings["appearance"] = timings.get("appearance", 0.0) + seconds
+            with sw("visual_horizon"):
                 if cfg.appearance_horizon and imu is None:
                     hint = self._visual.observe(
                         app_prob.argmax(axis=2).astype(np.uint8),
