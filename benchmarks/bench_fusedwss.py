@@ -4,6 +4,9 @@
                                         [--preset waterseg] [--set KEY=VALUE ...] [--keep DIR]
                                         [--name fusedwss]
 
+``--preset mono`` runs the appearance network alone (``waterseg run mono`` on the left frames, its own
+horizon from the segmentation) and scores it the same way.
+
 For each simulator preset: the sequence is written in the MODD2 layout (JPEG frames, calibration.yaml
 in millimetres, sea edge + obstacle boxes), run through ``waterseg.runner.run_stereo`` (what
 ``waterseg run stereo`` does) with the RWPS-alone and point-prompt variants, and scored with
@@ -70,16 +73,30 @@ def run_preset(
         write_frame(root, f, "modd2", cfg)
         write_image(exact / f"{i:08d}L.png", f.labels)
     t_sim = time.perf_counter() - t0
-    over = dict(sets or {})
-    over["rwps"] = {**over.get("rwps", {}), "nominal_height": cfg.camera.height_above_water}
-    pipe = create_pipeline_config(pipeline, **over)
+    seq = next((root / "video_data").iterdir()).name
     out = work / preset / "pred"
     t0 = time.perf_counter()
-    summary = run_stereo(
-        root, out, pipe, variants=True, overlays=False, bev=False, video="none", overwrite=True
-    )
+    if pipeline == "mono":  # the appearance network alone: `waterseg run mono` on the left frames
+        from waterseg.pipelines.mono import MONO_PRESETS
+        from waterseg.runner import run_mono
+
+        left = work / preset / "left" / seq
+        left.mkdir(parents=True, exist_ok=True)
+        for src in sorted((root / "video_data" / seq / "frames").glob("*L.jpg")):
+            (left / src.name).unlink(missing_ok=True)
+            (left / src.name).symlink_to(src.resolve())
+        mono = dataclasses.replace(MONO_PRESETS["default"], **(sets or {}))
+        summary = run_mono(left.parent, out, mono, overlays=False, video="none", overwrite=True)
+        variants = {"appearance alone": ""}
+    else:
+        over = dict(sets or {})
+        over["rwps"] = {**over.get("rwps", {}), "nominal_height": cfg.camera.height_above_water}
+        pipe = create_pipeline_config(pipeline, **over)
+        summary = run_stereo(
+            root, out, pipe, variants=True, overlays=False, bev=False, video="none", overwrite=True
+        )
+        variants = VARIANTS
     t_run = time.perf_counter() - t0
-    seq = next((root / "video_data").iterdir()).name
     res: dict = {
         "preset": preset,
         "frames": frames,
@@ -91,7 +108,7 @@ def run_preset(
         "sim_s": t_sim,
         "run_s": t_run,
     }
-    for name, sub in VARIANTS.items():
+    for name, sub in variants.items():
         pred = out / sub if sub else out
         if sub:  # a variant shares the frame's plane, horizon and status: score it with the same log
             shutil.copy(out / "frames.jsonl", pred / "frames.jsonl")
@@ -100,7 +117,10 @@ def run_preset(
         ious = []
         for i in range(frames):
             gt = read_image(exact / f"{i:08d}L.png")
-            m = read_image(pred / seq / f"{i:08d}L.png") == Label.WATER
+            m = (
+                read_image(pred / ("masks" if pipeline == "mono" else "") / seq / f"{i:08d}L.png")
+                == Label.WATER
+            )
             ious.append(binary_iou(m, gt == Label.WATER, gt != Label.IGNORE))
         res[name] = {
             "miou_modd2": s["miou"],
@@ -120,7 +140,9 @@ def main() -> None:
     ap.add_argument("--size", default="640x480")
     ap.add_argument("--presets", default=",".join(PRESETS))
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--preset", default="waterseg", help="pipeline preset")
+    ap.add_argument(
+        "--preset", default="waterseg", help="stereo pipeline preset, or mono: the appearance network alone"
+    )
     ap.add_argument("--keep", type=Path, default=None, help="keep the data and predictions here")
     ap.add_argument("--set", dest="sets", action="append", default=[], help="pipeline override KEY=VALUE")
     ap.add_argument("--name", default="fusedwss", help="results file benchmarks/results/NAME.json")
@@ -136,10 +158,16 @@ def main() -> None:
         for preset in args.presets.split(","):
             r = run_preset(preset, args.frames, size, args.seed, args.preset, work, sets)  # type: ignore[arg-type]
             rows.append(r)
-            for name in VARIANTS:
+            for name in [*VARIANTS, "appearance alone"]:
+                if name not in r:
+                    continue
                 m = r[name]
                 hz = "-" if m["horizon_rmsd_px"] is None else f"{m['horizon_rmsd_px']:.2f}"
-                st = ", ".join(f"{k} {v}" for k, v in r["statuses"].items()) if name == "FusedWSS" else ""
+                st = (
+                    ", ".join(f"{k} {v}" for k, v in r["statuses"].items())
+                    if name not in ("RWPS alone", "point prompt")
+                    else ""
+                )
                 print(
                     f"{preset:<12} {name:<13} {m['miou_modd2']:>6.3f} {m['miou_modd2_without_init']:>8.3f} "
                     f"{m['miou_modd2_without_failed']:>8.3f} {m['miou_exact']:>6.3f} {hz:>6}  {st}",

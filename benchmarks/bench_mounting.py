@@ -148,9 +148,12 @@ def calm(
         imu = Attitude.from_degrees(f.attitude.roll_deg, f.attitude.pitch_deg - pitch, 0.0)
         ref = horizon_reference_points(f.horizon, SIZE[0])
         hint = None
-        if segmenter is not None:
+        if segmenter is not None:  # as the fused preset does it (StereoWaterSegmenter)
             prob = segmenter.predict(f.left, last)
-            hint = visual.observe(prob.argmax(axis=2).astype(np.uint8))
+            tracker = trackers["learned mounting + appearance horizon"]
+            hint = visual.observe(
+                prob.argmax(axis=2).astype(np.uint8), disp, f.calibration.baseline, tracker.nominal_plane.d
+            )
         for k, (_, use_imu) in runs.items():
             with_hint = k.endswith("appearance horizon")
             r = trackers[k].step_disparity(
@@ -158,7 +161,7 @@ def calm(
             )
             hz[k].append(horizon_rmsd(r.horizon, ref))
             if with_hint:
-                last = r.horizon
+                last = r.horizon if r.source in ("fit", "previous") else None  # no prior from a guess
                 used.append(r.nominal == "appearance")
                 if r.ok:
                     visual.confirm(r.horizon, SIZE[0])

@@ -308,3 +308,28 @@ def test_agree_rule_per_pixel_splits_merged_segments():
     # no plane: every segment is the network's, pixel by pixel
     r = fuse(None, props, LEVEL, valid, FusionConfig(rule="agree", appearance_pixels=True), water_prob=prob)
     np.testing.assert_array_equal(r.water, (prob >= 0.5) & below_horizon(LEVEL, (H, W)))
+
+
+def test_a_guessed_horizon_does_not_cut_the_networks_water():
+    """No confirmed plane and no IMU (horizon_guessed): the fallback horizon, here 6 rows too low, cuts
+    neither the network's water above it nor water outside every segment; a known horizon still does,
+    and a plane that holds makes the horizon a known one whatever the flag says."""
+    water, plane, valid, props = _agree_scene()
+    low = HorizonLine(0.0, 1.0, -16.5)  # the truth lies at row 10.5
+    labels = props.labels.copy()
+    labels[:17] = -1  # the graph proposer crops above its horizon: no segments up there
+    props = Proposals((H, W), labels=labels)
+    prob = water.astype(np.float32) * 0.9
+    cfg = FusionConfig(rule="agree", appearance_pixels=True)
+    known = fuse(None, props, low, valid, cfg, water_prob=prob)
+    guessed = fuse(None, props, low, valid, cfg, water_prob=prob, horizon_guessed=True)
+    assert not known.water[11:17].any()
+    np.testing.assert_array_equal(guessed.water, water)
+    assert not (guessed.water & guessed.obstacle_segments).any()
+    no_segments = fuse(None, None, low, valid, cfg, water_prob=prob, horizon_guessed=True)
+    np.testing.assert_array_equal(no_segments.water, water)
+    held = fuse(plane, props, low, valid, cfg, water_prob=prob, horizon_guessed=True)
+    assert not held.water[11:17].any()
+    # the segment-mean rule (appearance_pixels off) keeps its horizon
+    seg = fuse(None, props, low, valid, FusionConfig(rule="agree"), water_prob=prob, horizon_guessed=True)
+    assert not seg.water[11:17].any()

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from waterseg.appearance.prior import fit_horizon_line, water_top
 from waterseg.classes import Label
 from waterseg.fusion.visual_horizon import VisualHorizon, shift_line
 from waterseg.types import HorizonLine
@@ -81,6 +82,49 @@ def test_stereo_measures_the_shore_offset_without_a_confirmed_plane():
     hint = vis.observe(lab, disparity, baseline=0.2, height=1.4)
     assert vis.kind == "shore_stereo"
     assert np.allclose(_rows(hint), _rows(truth), atol=1.0)
-    # no disparity on the shore (or no baseline): no offset, no hint
-    assert vis.observe(lab, np.full(lab.shape, np.nan, np.float32), 0.2, 1.4) is None
+    # no disparity on the shore (or no baseline): no offset; the last hint is held for hold_frames frames
+    nan = np.full(lab.shape, np.nan, np.float32)
+    for _ in range(vis.hold_frames):
+        assert vis.observe(lab, nan, 0.2, 1.4) == hint and vis.kind == "held"
+    assert vis.observe(lab, nan, 0.2, 1.4) is None and vis.kind == "shore"
     assert vis.observe(lab) is None
+    assert vis.observe(lab, disparity, 0.2, 1.4) is not None  # seen again: held afresh
+    vis.reset()
+    assert vis.observe(lab) is None
+
+
+def test_stereo_finds_the_horizon_behind_a_receding_shore_and_a_near_boat():
+    """Per column the water's top is raised by h d / B: a shore whose distance falls from 200 m on the left
+    to 60 m on the right (its edge tilts against the horizon) and a boat at 15 m in front of it (a step in
+    the edge) still give the true horizon; the plain straight-shore line alone would be tilted."""
+    h, w, f, B, H = 240, 320, 300.0, 0.2, 1.4
+    horizon_v, slope = 100.0, 0.03
+    u = np.arange(w, dtype=np.float64)
+    true_v = horizon_v + slope * (u - w / 2)
+    dist = np.linspace(200.0, 60.0, w)  # the shore's distance per column
+    dist[200:240] = 15.0  # a near boat
+    edge = true_v + f * H / dist  # where the water meets what stands at that distance
+    v = np.arange(h)[:, None]
+    lab = np.where(v < true_v[None, :] - 15, Label.SKY, Label.OBSTACLE).astype(np.uint8)
+    lab[v >= np.ceil(edge)[None, :]] = Label.WATER
+    disparity = np.full((h, w), np.nan, np.float32)
+    obstacle = lab == Label.OBSTACLE
+    rng = np.random.default_rng(1)
+    disparity[obstacle] = (f * B / np.broadcast_to(dist, (h, w)))[obstacle] + rng.normal(
+        0, 0.05, obstacle.sum()
+    )
+    truth = HorizonLine.from_points((0, true_v[0]), (w - 1, true_v[-1]))
+    vis = VisualHorizon(hold_frames=0)
+    hint = vis.observe(lab, disparity, baseline=B, height=H)
+    assert vis.kind == "shore_stereo"
+    assert np.allclose(_rows(hint), _rows(truth), atol=1.5)
+    # without stereo there is no offset to apply, and the water's edge alone is not the horizon's slope
+    assert vis.observe(lab) is None
+    cols, tops = water_top(lab)
+    edge_line = fit_horizon_line(cols, tops, w)
+    dv = _rows(edge_line) - _rows(truth)
+    assert abs(dv[2] - dv[0]) > 4.0  # tilted against the horizon by the receding shore
+    # water that meets the sky needs no disparity: columns of open sea count with no offset
+    lab2, truth2 = _labels(horizon_v=90.0, slope=-0.04)
+    hint2 = vis.observe(lab2, np.full(lab2.shape, np.nan, np.float32), baseline=B, height=H)
+    assert vis.kind == "sky" and np.allclose(_rows(hint2), _rows(truth2), atol=1.0)

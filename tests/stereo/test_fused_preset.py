@@ -32,6 +32,7 @@ def test_fused_preset_reports_agreement(preset):
         assert r.stages["rwps_gate"] in ("gated", "not_gated")  # appearance into geometry
         assert r.stages["visual_horizon"] in (
             "shore_stereo",
+            "held",
             "sky",
             "shore",
             "none",

@@ -52,3 +52,39 @@ def test_lost_plane_takes_the_seen_horizon(monkeypatch):
         np.mean(err_on),
         np.mean(err_off),
     )
+
+
+def test_the_network_gets_no_prior_from_a_guessed_horizon(monkeypatch):
+    """The prior channel is the last frame's horizon while that came from a confirmed (or just kept)
+    plane; once RWPS falls back on the nominal plane, the fallback's horizon is a guess and the network
+    runs without a prior."""
+    import waterseg.appearance.learned as learned
+
+    class Recording(_Labels):
+        def __init__(self):
+            self.priors = []
+
+        def predict(self, image, horizon=None):
+            self.priors.append(horizon)
+            return super().predict(image, horizon)
+
+    fake = Recording()
+    monkeypatch.setattr(learned, "create_segmenter", lambda *a, **k: fake)
+    sim = _sim("open-sea", frames=30, seed=4)
+    h = sim.config.camera.height_above_water
+    seg = StereoWaterSegmenter(sim.calibration, create_pipeline_config("fused", rwps={"nominal_height": h}))
+    statuses, sources, horizons = [], [], []
+    for i in range(30):
+        f = sim.frame(i)
+        fake.labels = f.labels
+        disp = np.full(f.disparity.shape, np.nan, np.float32) if i >= 15 else _true_disparity(f)
+        r = seg.step_disparity(f.left, disp)
+        statuses.append(r.stages["rwps"])
+        sources.append(r.stages["plane"])
+        horizons.append(r.horizon)
+    assert statuses[:15] == ["ok"] * 15 and set(statuses[15:]) == {"no_usable_points"}
+    assert sources[:15] == ["fit"] * 15 and sources[15] == "previous" and sources[-1] == "hint"
+    assert fake.priors[0] is None
+    for i in range(1, 30):
+        trusted = sources[i - 1] in ("fit", "previous")
+        assert (fake.priors[i] == horizons[i - 1]) if trusted else fake.priors[i] is None, i

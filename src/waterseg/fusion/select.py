@@ -158,10 +158,15 @@ def fuse(
     config: FusionConfig | None = None,
     mirrored: np.ndarray | None = None,
     water_prob: np.ndarray | None = None,
+    horizon_guessed: bool = False,
 ) -> FusionResult:
     """One frame's selection and refinement.
 
     water_prob: (H, W) the learned network's water probability (the agree rule needs it).
+
+    horizon_guessed: the horizon is the fallback plane's (no confirmed plane, no IMU). The agree rule with
+    ``appearance_pixels`` then lets the network's water stand above it too: a guessed horizon is often
+    tens of pixels off on a calm mirror, and cutting the water there loses the far water.
 
     mirrored: (H, W) bool pixels whose 3D point lies clearly *below* the water plane (kept or nominal):
     stereo matched a reflection, which no real obstacle produces. Without a usable plane, segments whose
@@ -200,7 +205,16 @@ def fuse(
             raise ConfigError(
                 "fusion rule 'agree' needs the learned network's water probability (proposer learned)"
             )
-        return _agree(plane_mask if plane_ok else None, proposals, water_prob, below, valid_3d, cfg, mirrored)
+        return _agree(
+            plane_mask if plane_ok else None,
+            proposals,
+            water_prob,
+            below,
+            valid_3d,
+            cfg,
+            mirrored,
+            horizon_guessed,
+        )
     if not plane_ok:
         if have_props and cfg.fallback == "bottom":
             assert proposals is not None
@@ -266,19 +280,22 @@ def _agree(
     valid_3d: np.ndarray | None,
     cfg: FusionConfig,
     mirrored: np.ndarray | None = None,
+    horizon_guessed: bool = False,
 ) -> FusionResult:
     """The agree rule: per segment, the plane's verdict (coverage of its 3D pixels by the plane mask) and
     appearance's (its mean learned water probability). Where they agree, that; where they disagree, the
     plane if it is confirmed (a plane mask is given) and the segment has enough 3D pixels to judge, else
     appearance. Without a confirmed plane, geometry still speaks where stereo matched reflections
     (``mirrored``: most of a segment's 3D pixels under the kept plane is water, as in :func:`fuse`'s
-    fallback). The disagreeing segments are returned as ``disagreement``."""
+    fallback). The disagreeing segments are returned as ``disagreement``. ``horizon_guessed`` (no confirmed
+    plane; see :func:`fuse`): with ``appearance_pixels`` the network's water is not cut at the horizon."""
     shape = below.shape
     prob = np.asarray(water_prob, np.float32)
     if prob.shape != shape:
         raise ValueError(f"water_prob must have shape {shape}, got {prob.shape}")
+    free = horizon_guessed and plane_mask is None and cfg.appearance_pixels
     if proposals is None or len(proposals) == 0:  # no segments: appearance per pixel
-        water = (prob >= cfg.appearance_threshold) & below
+        water = (prob >= cfg.appearance_threshold) & (below | free)
         return FusionResult(water, np.zeros(shape, bool), FusionStatus.APPEARANCE_ONLY)
     area = proposals.areas().astype(np.float64)
     app_water = segment_means(proposals, prob) >= cfg.appearance_threshold
@@ -310,6 +327,8 @@ def _agree(
         on_plane = plane_mask if plane_mask is not None else np.zeros(shape, bool)
         plane_px = proposals.union(is_water & ~by_app) & below & (app_px | on_plane)
         water = plane_px | (left & app_px)
+        if free:  # no plane and a guessed horizon: the network's water wherever it sees it
+            water |= app_px
         obstacle = below & ~water & proposals.union(np.ones(len(proposals), bool))
     else:
         water = proposals.union(is_water) & below

@@ -11,11 +11,20 @@ running mean: the boat moves, the shore's distance changes slowly); where the pl
 the current frame, shifted by that offset, is the hint RWPS takes for the fallback plane's attitude
 (``RWPS.step(horizon_hint=...)``).
 
-Where no plane was ever confirmed (a run that starts on a calm mirror), stereo still measures the shore
-itself: the water's edge at distance D lies f h / D below the horizon, and with the shore's disparity
-d = f B / D that is h d / B pixels (camera height h, baseline B), whatever the focal length. The median
-disparity just above the shore line gives that offset; a disparity error of a quarter pixel moves it by
-h / (4 B) pixels only, so even a far shore (d below 1 px) gives a usable horizon.
+Stereo measures the shore's offset in the current frame, with no plane confirmed before (a run that
+starts on a calm mirror): the water's edge at distance D lies f h / D below the horizon, and with the
+disparity of what stands there d = f B / D that is h d / B pixels (camera height h, baseline B), whatever
+the focal length. Per column, the median disparity just above the water's top gives that column's offset
+(zero where water meets sky), and a robust line through the corrected rows is the horizon: it needs no
+straight shore (a shore that recedes on one side tilts the water's edge against the horizon; a near boat
+lifts it). It comes before the learned shore offset, which was learned on textured water, where the
+network draws the water's edge differently than on a mirror that reflects the shore. SGBM's sub-pixel
+disparities lock towards whole pixels: a shore below 1 px of disparity reads about 0.5 px high, which
+lifts the line by 0.5 h / B pixels (6 px at h = 1.4 m, B = 0.12 m); measured on the simulator, that and
+the network's edge on a mirror leave 2-7 px of error, against tens of pixels for a stale plane.
+
+A frame that shows no line keeps the last hint for ``hold_frames`` frames (kind "held"): fresher than the
+kept plane it would otherwise fall back on.
 """
 
 from __future__ import annotations
@@ -25,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from waterseg.appearance.prior import fit_horizon_line, horizon_from_labels, water_top
+from waterseg.classes import Label
 from waterseg.types import HorizonLine
 
 __all__ = ["VisualHorizon", "shift_line"]
@@ -57,18 +67,24 @@ class VisualHorizon:
         max_offset_px: float = 40.0,
         shore_tolerance: float = 0.01,
         shore_share: float = 0.5,
+        stereo_share: float = 0.3,
+        hold_frames: int = 5,
     ) -> None:
         self.rate = rate
         self.min_frames = min_frames
         self.max_offset_px = max_offset_px
         self.shore_tolerance = shore_tolerance
         self.shore_share = shore_share
+        self.stereo_share = stereo_share
+        self.hold_frames = hold_frames
         self.reset()
 
     def reset(self) -> None:
         self._offsets = {"sky": _Offset(), "shore": _Offset()}
         self._seen: tuple[str, HorizonLine] | None = None
-        self.kind = "none"  # what the last observe() found: "sky", "shore", "none"
+        self._last: HorizonLine | None = None  # the last hint, and how many frames ago it was seen
+        self._last_age = 0
+        self.kind = "none"  # what the last observe() found: "sky", "shore", "shore_stereo", "held", "none"
 
     def offset(self, kind: str) -> float | None:
         """The learned vertical offset of ``kind``'s line below the plane's horizon (px), None before
@@ -83,47 +99,82 @@ class VisualHorizon:
         baseline: float | None = None,
         height: float | None = None,
     ) -> HorizonLine | None:
-        """The horizon hint of this frame's labels (the water-sky line, else a shore line corrected by
-        the learned offset, or without one by the offset stereo measures from ``disparity`` (same image,
-        NaN invalid), ``baseline`` (m) and the camera ``height`` (m); else None)."""
-        line = horizon_from_labels(labels)
-        kind = "sky"
-        if line is None:
-            line = self._shore(labels)
-            kind = "shore"
-        if line is None:
-            self._seen, self.kind = None, "none"
-            return None
-        self._seen, self.kind = (kind, line), kind
-        off = self.offset(kind)
-        if off is None and kind == "shore" and disparity is not None and baseline and height:
-            off = self.stereo_offset(line, disparity, baseline, height)
-            self.kind = "shore_stereo" if off is not None else kind
-        if off is None:
-            return line if kind == "sky" else None
-        return shift_line(line, -off)
+        """The horizon hint of this frame's labels: the water-sky line; else the water's top raised by
+        the offsets stereo measures from ``disparity`` (same image, NaN invalid), ``baseline`` (m) and the
+        camera ``height`` (m); else a straight shore line moved by its learned offset; else the last hint
+        while it is at most ``hold_frames`` frames old (kind "held": fresher than a kept plane); else None."""
+        hint = self._observe(labels, disparity, baseline, height)
+        if hint is not None:
+            self._last, self._last_age = hint, 0
+            return hint
+        if self._last is not None and self._last_age < self.hold_frames:
+            self._last_age += 1
+            self.kind = "held"
+            return self._last
+        self._last = None
+        return None
 
-    def stereo_offset(
+    def _observe(
         self,
-        line: HorizonLine,
+        labels: np.ndarray,
+        disparity: np.ndarray | None,
+        baseline: float | None,
+        height: float | None,
+    ) -> HorizonLine | None:
+        line = horizon_from_labels(labels)
+        if line is not None:
+            self._seen, self.kind = ("sky", line), "sky"
+            off = self.offset("sky")
+            return line if off is None else shift_line(line, -off)
+        shore = self._shore(labels)
+        self._seen = ("shore", shore) if shore is not None else None
+        if disparity is not None and baseline and height:
+            hint = self.stereo_horizon(labels, disparity, baseline, height)
+            if hint is not None:
+                self.kind = "shore_stereo"
+                return hint
+        off = self.offset("shore")
+        if shore is not None and off is not None:  # learned while the plane held
+            self.kind = "shore"
+            return shift_line(shore, -off)
+        self.kind = "shore" if shore is not None else "none"
+        return None
+
+    def stereo_horizon(
+        self,
+        labels: np.ndarray,
         disparity: np.ndarray,
         baseline: float,
         height: float,
         band: tuple[int, int] = (2, 10),
-    ) -> float | None:
-        """How far ``line`` (the shore's foot) lies below the horizon, from the median disparity in the
-        rows ``band`` pixels above it: height x disparity / baseline (see the module docstring)."""
-        h, w = disparity.shape
-        u = np.arange(w)
-        v0 = np.asarray(line.v_at(u.astype(np.float64)))
-        rows = np.round(v0[None, :] - np.arange(band[0], band[1] + 1)[:, None]).astype(int)
-        ok = (rows >= 0) & (rows < h)
-        vals = disparity[np.clip(rows, 0, h - 1), np.broadcast_to(u, rows.shape)][ok]
-        vals = vals[np.isfinite(vals) & (vals > 0)]
-        if vals.size < max(20, w // 8):
+        min_disparities: int = 3,
+    ) -> HorizonLine | None:
+        """The horizon from the water's top in each column, raised by height x disparity / baseline, the
+        disparity the median of the rows ``band`` pixels above the top (at least ``min_disparities`` of
+        them valid; no offset where water meets sky): a robust line through the columns, kept when at
+        least ``stereo_share`` of the image's columns lie within the shore tolerance of it (see the module
+        docstring)."""
+        h, w = labels.shape
+        u, v = water_top(labels)
+        if u.size < max(10, w // 4):
             return None
-        off = float(height * np.median(vals) / baseline)
-        return off if off <= self.max_offset_px else None
+        ui, vi = u.astype(int), v.astype(int)
+        rows = vi[None, :] - np.arange(band[0], band[1] + 1)[:, None]
+        d = disparity[np.clip(rows, 0, h - 1), np.broadcast_to(ui, rows.shape)].astype(np.float64)
+        d[(rows < 0) | ~np.isfinite(d) | (d <= 0)] = np.nan
+        enough = np.count_nonzero(np.isfinite(d), axis=0) >= min_disparities
+        med = np.full(u.shape, np.nan)
+        if enough.any():
+            med[enough] = np.nanmedian(d[:, enough], axis=0)
+        sky = labels[np.clip(vi - 1, 0, h - 1), ui] == Label.SKY
+        off = np.where(sky, 0.0, height * med / baseline)
+        use = np.isfinite(off) & (off <= self.max_offset_px)
+        line = fit_horizon_line(u[use], v[use] - off[use], w, min_points=max(10, w // 4))
+        if line is None:
+            return None
+        tol = max(2.0, self.shore_tolerance * h)
+        near = np.abs(np.asarray(line.v_at(u[use])) - (v[use] - off[use])) <= tol
+        return line if np.count_nonzero(near) >= self.stereo_share * w else None
 
     def _shore(self, labels: np.ndarray) -> HorizonLine | None:
         h, w = labels.shape

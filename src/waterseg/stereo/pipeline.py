@@ -240,9 +240,7 @@ class StereoWaterSegmenter:
             cfg.rwps.appearance_gate > 0 or cfg.rwps.appearance_validity > 0 or cfg.appearance_horizon
         )
 
-    def _predict_appearance(
-        self, left: np.ndarray, horizon: HorizonLine | None
-    ) -> tuple[np.ndarray, float]:
+    def _predict_appearance(self, left: np.ndarray, horizon: HorizonLine | None) -> tuple[np.ndarray, float]:
         """(the network's (H, W, 3) probabilities, its seconds)."""
         t = time.perf_counter()
         prob = self._appearance.predict(left, horizon)
@@ -369,8 +367,11 @@ class StereoWaterSegmenter:
                 app_prob[..., Label.WATER] if app_prob is not None and (gate or validity) else None,
                 horizon_hint=hint,
             )
-        self._last_horizon = rw.horizon
-        stages = {"rwps": rw.status.value, "nominal": rw.nominal}
+        # a horizon from neither a fitted nor a kept plane, nor an IMU, is a guess: it neither cuts the
+        # network's water nor fills its prior channel (a prior tens of pixels off costs more than none)
+        guessed = imu is None and rw.source in ("nominal", "hint")
+        self._last_horizon = None if guessed else rw.horizon
+        stages = {"rwps": rw.status.value, "nominal": rw.nominal, "plane": rw.source}
         if cfg.appearance_horizon and app_prob is not None and imu is None:
             stages["visual_horizon"] = self._visual.kind
             if rw.ok:  # learn how far the seen line lies from the confirmed plane's horizon
@@ -403,14 +404,25 @@ class StereoWaterSegmenter:
             water_prob = None
             if cfg.fusion.rule == "agree":
                 if self._appearance is not None:
-                    last = app_prob if app_prob is not None else self._appearance.predict(left, rw.horizon)
+                    last = (
+                        app_prob
+                        if app_prob is not None
+                        else self._appearance.predict(left, self._last_horizon)
+                    )
                 else:
                     last = getattr(self.proposer, "last_prob", None) if proposals else None
                 water_prob = last[..., Label.WATER] if last is not None else None
                 if water_prob is None:  # the proposer failed this frame: appearance is the plane's
                     water_prob = plane_mask.astype(np.float32)
             fused = fuse(
-                plane_mask if usable else None, proposals, rw.horizon, valid, cfg.fusion, mirrored, water_prob
+                plane_mask if usable else None,
+                proposals,
+                rw.horizon,
+                valid,
+                cfg.fusion,
+                mirrored,
+                water_prob,
+                horizon_guessed=guessed,
             )
             stages["fusion"] = fused.status.value
             disagreement = fused.disagreement

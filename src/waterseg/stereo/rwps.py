@@ -367,6 +367,9 @@ class RWPSResult:
     #: comes from: "configured", "learned" (the mounting estimate) or "imu"
     mounting: Mounting | None = None
     nominal: str = "configured"
+    #: which plane the frame uses: "fit" (this frame's, accepted), "previous" (the kept one), "hint" (the
+    #: fallback given the seen horizon's attitude) or "nominal" (the configured / learned / IMU plane)
+    source: str = "fit"
 
     @property
     def ok(self) -> bool:
@@ -408,6 +411,7 @@ class RWPS:
         self._prev_horizon: HorizonLine | None = None
         self._hint: Plane | None = None
         self._hint_used = False
+        self._source = "nominal"
         self._frame = 0
         self._rng = np.random.default_rng(cfg.seed)
         self.gated = False  # whether the last frame's candidates were gated by the learned water probability
@@ -506,6 +510,7 @@ class RWPS:
             self._nominal_source = "imu"
         self._hint = None
         self._hint_used = False
+        self._source = "nominal"
         if horizon_hint is not None and self._nominal_source != "imu":
             hinted = plane_from_horizon(horizon_hint, K, self._nominal.d)
             if math.degrees(hinted.angle_to(self._nominal)) <= cfg.horizon_hint_tilt_deg:
@@ -605,6 +610,7 @@ class RWPS:
             pts,
             self.mounting,
             "appearance" if self._hint_used else self._nominal_source,
+            self._source,
         )
 
     # -- internals -------------------------------------------------------------------------------
@@ -618,6 +624,7 @@ class RWPS:
                 if self._frame + 1 >= cfg.init_frames:
                     self._nominal = _median_plane(self._init_planes)
                 self._set_previous(fitted)
+                self._source = "fit"
                 return fitted, RWPSStatus.INITIALISING
             if self._frame + 1 >= cfg.init_frames and self._init_planes:
                 self._nominal = _median_plane(self._init_planes)
@@ -626,12 +633,14 @@ class RWPS:
             # the first plausible fit is used at once: the data, not the configured mounting, decides
             if self._plausible(fitted):
                 self._set_previous(fitted)
+                self._source = "fit"
                 return fitted, RWPSStatus.OK
             return self._fallback(None)
         if fitted is not None:
             refs = [self._nominal] + ([self._previous] if self._previous is not None else [])
             if any(planes_agree(fitted, r, cfg.check_height, cfg.check_tilt_deg) for r in refs):
                 self._set_previous(fitted)
+                self._source = "fit"
                 return fitted, RWPSStatus.OK
             if cfg.relock_frames > 0 and self._plausible(fitted):
                 if self._rejected and not planes_agree(
@@ -641,6 +650,7 @@ class RWPS:
                 self._rejected.append(fitted)
                 if len(self._rejected) >= cfg.relock_frames:
                     self._set_previous(fitted)
+                    self._source = "fit"
                     return fitted, RWPSStatus.OK
             else:
                 self._rejected.clear()
@@ -669,6 +679,7 @@ class RWPS:
         if hint is not None and (self._previous is None or self._previous_age + 1 >= cfg.horizon_hint_after):
             self._previous_age += 1
             self._hint_used = True
+            self._source = "hint"
             kept = cfg.fallback == "previous" and self._previous is not None
             return hint, status or (
                 RWPSStatus.PREVIOUS
@@ -683,8 +694,10 @@ class RWPS:
             and not (self._nominal_source == "imu" and cfg.start == "data")
         ):
             self._previous_age += 1
+            self._source = "previous"
             return self._previous, status or RWPSStatus.PREVIOUS
         self._previous_age += 1
+        self._source = "nominal"
         return self._nominal, status or RWPSStatus.NOMINAL
 
 
