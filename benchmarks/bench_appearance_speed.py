@@ -5,7 +5,8 @@
 Methods (each in its own subprocess, so each peak resident memory is its own):
 - ``learned``: waterseg's appearance network (EfficientNet-Lite0 + FPN, the shipped weights when present,
   else the same architecture with random weights) through ``LearnedSegmenter.predict`` (resize, network,
-  softmax, resize back);
+  softmax, resize back), on the CPU the traced, frozen graph (the default);
+- ``learned-eager``: the same with the plain torch module (``optimize=False``);
 - ``learned-onnx``: the same network exported by ``waterseg export onnx`` at that size, run by
   onnxruntime (CPU provider, ``threads`` intra-op threads) through ``OnnxSegmenter.predict`` (the same
   resizing around it; exported in another process, so this one never imports torch);
@@ -34,7 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import export_appearance
 
 ROOT = Path(__file__).resolve().parents[1].parent / "shared" / "realdata" / "wasr-t-sequence"
-METHODS = ("learned", "learned-onnx", "learned-net", "smp-unet-resnet18", "graph")
+METHODS = ("learned", "learned-eager", "learned-onnx", "learned-net", "smp-unet-resnet18", "graph")
 
 
 def _frames(n: int, size: tuple[int, int]) -> list[np.ndarray]:
@@ -63,13 +64,14 @@ def _one(method: str, frames: list[np.ndarray], threads: int, warmup: int) -> di
         def fn(img: np.ndarray) -> None:
             oseg.predict(img)
 
-    elif method == "learned":
+    elif method in ("learned", "learned-eager"):
         from waterseg.appearance.learned import LearnedSegmenter
         from waterseg.errors import DataError
 
         h, w = frames[0].shape[:2]
+        optimize = method == "learned"
         try:
-            seg = LearnedSegmenter(size=(w, h))
+            seg = LearnedSegmenter(size=(w, h), optimize=optimize)
         except DataError:  # no shipped weights in this tree: the same network, random weights
             import tempfile
 
@@ -77,7 +79,7 @@ def _one(method: str, frames: list[np.ndarray], threads: int, warmup: int) -> di
 
             tmp = Path(tempfile.mkdtemp()) / "random.pt"
             save_appearance(AppearanceNet(AppearanceNetConfig(decoder_channels=64)), tmp)
-            seg = LearnedSegmenter(tmp, size=(w, h))
+            seg = LearnedSegmenter(tmp, size=(w, h), optimize=optimize)
 
         def fn(img: np.ndarray) -> None:
             seg.predict(img)

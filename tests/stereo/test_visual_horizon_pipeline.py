@@ -55,8 +55,8 @@ def test_lost_plane_takes_the_seen_horizon(monkeypatch):
 
 
 def test_the_network_gets_no_prior_from_a_guessed_horizon(monkeypatch):
-    """The prior channel is the last frame's horizon while that came from a confirmed (or just kept)
-    plane; once RWPS falls back on the nominal plane, the fallback's horizon is a guess and the network
+    """The prior channel is the last frame's horizon while that came from a fitted (or kept) plane; once
+    RWPS falls back on a guess (the nominal plane, here given the seen horizon's attitude), the network
     runs without a prior."""
     import waterseg.appearance.learned as learned
 
