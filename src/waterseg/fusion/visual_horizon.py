@@ -18,10 +18,11 @@ the focal length. Per column, the median disparity just above the water's top gi
 (zero where water meets sky), and a robust line through the corrected rows is the horizon: it needs no
 straight shore (a shore that recedes on one side tilts the water's edge against the horizon; a near boat
 lifts it). It comes before the learned shore offset, which was learned on textured water, where the
-network draws the water's edge differently than on a mirror that reflects the shore. SGBM's sub-pixel
-disparities lock towards whole pixels: a shore below 1 px of disparity reads about 0.5 px high, which
-lifts the line by 0.5 h / B pixels (6 px at h = 1.4 m, B = 0.12 m); measured on the simulator, that and
-the network's edge on a mirror leave 2-7 px of error, against tens of pixels for a stale plane.
+network draws the water's edge differently than on a mirror that reflects the shore. The FusedWSS SGBM
+settings search disparities from 1 px up: a shore farther than f B / 1 px reads 1 px whatever its true
+disparity d, which lifts the line by (1 - d) h / B pixels (6 px for d = 0.45 px at h = 1.4 m, B = 0.12 m);
+measured on the simulator, that and the network's edge on a mirror leave 2-7 px of error, against tens of
+pixels for a stale plane.
 
 A frame that shows no line keeps the last hint for ``hold_frames`` frames (kind "held"): fresher than the
 kept plane it would otherwise fall back on.
