@@ -170,11 +170,12 @@ class VisualHorizon:
         sky = labels[np.clip(vi - 1, 0, h - 1), ui] == Label.SKY
         off = np.where(sky, 0.0, height * med / baseline)
         use = np.isfinite(off) & (off <= self.max_offset_px)
-        line = fit_horizon_line(u[use], v[use] - off[use], w, min_points=max(10, w // 4))
+        cols, rows_h = u[use], (v - off)[use]  # each column's horizon row
+        line = fit_horizon_line(cols, rows_h, w, min_points=max(10, w // 4))
         if line is None:
             return None
         tol = max(2.0, self.shore_tolerance * h)
-        near = np.abs(np.asarray(line.v_at(u[use])) - (v[use] - off[use])) <= tol
+        near = np.abs(np.asarray(line.v_at(cols)) - rows_h) <= tol
         return line if np.count_nonzero(near) >= self.stereo_share * w else None
 
     def _shore(self, labels: np.ndarray) -> HorizonLine | None:
