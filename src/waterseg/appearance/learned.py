@@ -42,7 +42,7 @@ class LearnedSegmenter:
     ``size``: (width, height) the network runs at (default: the checkpoint's recorded inference size, else
     512x384); the output is resized back to the input image. ``optimize`` (CPU only): run a frozen, traced
     copy of the network with batch norm folded into the convolutions and oneDNN layouts (about twice
-    eager's speed on 2 cores, probabilities within 1e-5); it is built at the first ``predict``, checked
+    eager's speed on 2 cores, probabilities within 1e-4, measured 3e-6); it is built at the first ``predict``, checked
     against the eager network there, and any failure falls back to eager with a warning."""
 
     def __init__(

@@ -344,7 +344,8 @@ class StereoWaterSegmenter:
         validity = self._appearance is not None and cfg.rwps.appearance_validity > 0
         hint = None
         if self._appearance_first():
-            # appearance into geometry: the network first (prior: the last frame's horizon), then RANSAC;
+            # appearance into geometry: the network first (prior: the last frame's horizon unless it was a
+            # guess), then RANSAC;
             # "appearance" is the network's own time (alongside the disparity when step started it)
             if pending is not None:
                 app_prob, seconds = pending.result()
