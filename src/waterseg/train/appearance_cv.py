@@ -203,7 +203,9 @@ def cross_validate(
         test = [i for i in range(len(items)) if folds[i] == f]
         train = [items[i] for i in range(len(items)) if folds[i] != f]
         fdir = out / f"fold-{f}"
-        done = fdir / "done.json"
+        # the fold's scores; with the labels' horizon as the prior in their own file (scoring the same
+        # checkpoint with a prior must not overwrite its scores without one)
+        done = fdir / ("done-prior.json" if use_prior else "done.json")
         last = fdir / "last.pt"
         finished = False
         if last.is_file():
@@ -245,6 +247,7 @@ def cross_validate(
         "folds": fold_scores,
         "config": to_dict(cfg),
     }
-    name = "cv.json" if only_folds is None else f"cv-folds-{'-'.join(map(str, run_folds))}.json"
+    name = "cv" if only_folds is None else f"cv-folds-{'-'.join(map(str, run_folds))}"
+    name += "-prior.json" if use_prior else ".json"
     atomic_write_text(out / name, dumps_json(result, indent=1))
     return result
