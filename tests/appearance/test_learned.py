@@ -141,6 +141,33 @@ def test_the_optimised_graph_gives_the_eager_networks_probabilities(tmp_path, pr
         assert not np.allclose(fast.predict(img), fast.predict(img, horizons[1]), atol=1e-4)
 
 
+def test_flip_averaging_is_the_mean_of_the_image_and_its_mirror_and_mirror_symmetric(tmp_path):
+    """tta: the mean of the network on the image and (mirrored back) on its mirror image, the prior line
+    mirrored with it; so the mirror image's output is exactly the output mirrored."""
+    from waterseg.appearance.learned import FlipAveraged, create_segmenter, mirror_line
+
+    torch.manual_seed(3)
+    net = AppearanceNet(AppearanceNetConfig(decoder_channels=64, prior=True))
+    ck = tmp_path / "app.pt"
+    save_appearance(net, ck, {"inference_size": [96, 64]})
+    plain = create_segmenter(ck, optimize=False)
+    tta = create_segmenter(ck, optimize=False, tta=True)
+    assert isinstance(tta, FlipAveraged) and tta.uses_prior and tta.size == (96, 64)
+    img = _scene(60, 90, seed=4).image
+    hz = HorizonLine(0.05, 1.0, -28.0)
+    mirror = np.ascontiguousarray(img[:, ::-1])
+    for h, hm in ((None, None), (hz, mirror_line(hz, 90))):
+        p = tta.predict(img, h)
+        expect = 0.5 * (plain.predict(img, h) + plain.predict(mirror, hm)[:, ::-1])
+        assert p.shape == (60, 90, 3) and p.dtype == np.float32
+        np.testing.assert_allclose(p, expect, atol=1e-6)
+        np.testing.assert_allclose(tta.predict(mirror, hm), p[:, ::-1], atol=1e-5)
+    # the mirrored line: a row at column u is the original's at width - 1 - u
+    np.testing.assert_allclose(mirror_line(hz, 90).v_at(np.arange(90.0)), hz.v_at(89.0 - np.arange(90.0)))
+    prop = LearnedProposer(LearnedProposerConfig(weights=str(ck), tta=True, optimize=False))
+    assert isinstance(prop.segmenter, FlipAveraged)
+
+
 def test_a_graph_torch_cannot_build_falls_back_to_eager(tmp_path, monkeypatch, caplog):
     torch.manual_seed(2)
     net = AppearanceNet(AppearanceNetConfig(decoder_channels=64))

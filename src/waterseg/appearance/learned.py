@@ -26,6 +26,7 @@ from waterseg.types import HorizonLine
 
 __all__ = [
     "SHIPPED_APPEARANCE_WEIGHTS",
+    "FlipAveraged",
     "LearnedProposer",
     "LearnedProposerConfig",
     "LearnedSegmenter",
@@ -159,6 +160,32 @@ def _optimized_graph(model: Any, image: Any, prior: Any) -> Any:
     return graph
 
 
+def mirror_line(line: HorizonLine, width: int) -> HorizonLine:
+    """``line`` in the image mirrored left to right (column u becomes width - 1 - u)."""
+    return HorizonLine(-line.a, line.b, line.c + line.a * (width - 1))
+
+
+class FlipAveraged:
+    """Test-time augmentation: the mean of ``segmenter``'s probabilities for the image and for its mirror
+    image, mirrored back (the horizon prior mirrored with it). Twice the network's time; on the held-out
+    oasis-dev photos +0.004-0.006 water IoU and +0.006-0.01 mIoU (docs/benchmarks.md). Every other
+    attribute is the wrapped segmenter's."""
+
+    def __init__(self, segmenter: Any) -> None:
+        self.segmenter = segmenter
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.segmenter, name)
+
+    def predict(self, image: np.ndarray, horizon: HorizonLine | None = None) -> np.ndarray:
+        img = np.asarray(image)
+        w = img.shape[1]
+        p = self.segmenter.predict(img, horizon)
+        hz = None if horizon is None else mirror_line(horizon, w)
+        q = self.segmenter.predict(np.ascontiguousarray(img[:, ::-1]), hz)[:, ::-1]
+        return ((p + q) * np.float32(0.5)).astype(np.float32)
+
+
 def create_segmenter(
     weights: str | Path | None = None,
     *,
@@ -167,10 +194,24 @@ def create_segmenter(
     size: tuple[int, int] | None = None,
     threads: int | None = None,
     optimize: bool = True,
+    tta: bool = False,
 ) -> LearnedSegmenter | Any:
     """The appearance network on a backend: ``torch`` (a waterseg checkpoint; None: the shipped weights) or
     ``onnx`` (a file from ``waterseg export onnx``, run by onnxruntime); ``auto`` picks by the suffix.
-    ``optimize``: torch on the CPU runs the traced, frozen graph (see :class:`LearnedSegmenter`)."""
+    ``optimize``: torch on the CPU runs the traced, frozen graph (see :class:`LearnedSegmenter`);
+    ``tta``: average with the mirror image (:class:`FlipAveraged`, twice the time)."""
+    seg = _create_segmenter(weights, backend, device, size, threads, optimize)
+    return FlipAveraged(seg) if tta else seg
+
+
+def _create_segmenter(
+    weights: str | Path | None,
+    backend: str,
+    device: str,
+    size: tuple[int, int] | None,
+    threads: int | None,
+    optimize: bool,
+) -> LearnedSegmenter | Any:
     if backend not in ("auto", "torch", "onnx"):
         raise ConfigError(f"unknown backend {backend!r} (auto, torch or onnx)")
     is_onnx = weights is not None and str(weights).lower().endswith(".onnx")
@@ -194,13 +235,15 @@ class LearnedProposerConfig:
     are the segments. ``weights``: a checkpoint (None: the shipped one); ``min_area``: smaller regions join
     their neighbour; ``size``: (width, height) the network runs at, multiples of 32 (None: the checkpoint's,
     512x384 for the shipped one; 384x288 costs about half); ``optimize``: torch on the CPU runs the traced,
-    frozen graph (about twice eager's speed; False: eager torch)."""
+    frozen graph (about twice eager's speed; False: eager torch); ``tta``: average the network's output
+    with its output for the mirror image (:class:`FlipAveraged`: twice the time, a little more accurate)."""
 
     weights: str | None = None
     device: str = "cpu"
     min_area: int = 64
     size: tuple[int, int] | None = None
     optimize: bool = True
+    tta: bool = False
 
     def __post_init__(self) -> None:
         if self.size is not None and (
@@ -216,12 +259,13 @@ class LearnedProposer:
 
     def __init__(self, config: LearnedProposerConfig | None = None) -> None:
         self.config = config or LearnedProposerConfig()
-        self.segmenter = LearnedSegmenter(
+        seg = LearnedSegmenter(
             self.config.weights,
             device=self.config.device,
             size=self.config.size,
             optimize=self.config.optimize,
         )
+        self.segmenter: LearnedSegmenter | FlipAveraged = FlipAveraged(seg) if self.config.tta else seg
         self.last_prob: np.ndarray | None = None
 
     def propose(

@@ -47,6 +47,8 @@ class MonoPipelineConfig:
     size: tuple[int, int] | None = None
     #: torch on the CPU runs the traced, frozen network (about twice eager's speed); False: eager torch
     optimize: bool = True
+    #: average with the network's output for the mirror image (twice the time; a little more accurate)
+    tta: bool = False
     smoothing: float = 0.6
     cut_threshold: float = 20.0
     min_obstacle_area: int = 30
@@ -60,11 +62,13 @@ class MonoPipelineConfig:
 
 
 #: "default": the shipped weights at the checkpoint's inference size with temporal smoothing; "fast": a
-#: smaller input (384x288) for small computers; "single-frame": no temporal smoothing (frames scored alone)
+#: smaller input (384x288) for small computers; "single-frame": no temporal smoothing (frames scored alone);
+#: "accurate": each frame averaged with its mirror image (test-time augmentation, twice the network's time)
 MONO_PRESETS: dict[str, MonoPipelineConfig] = {
     "default": MonoPipelineConfig(),
     "fast": MonoPipelineConfig(size=(384, 288)),
     "single-frame": MonoPipelineConfig(smoothing=1.0),
+    "accurate": MonoPipelineConfig(tta=True),
 }
 
 
@@ -76,7 +80,12 @@ class MonoWaterSegmenter:
 
         self.config = cfg = config or MonoPipelineConfig()
         self.segmenter = create_segmenter(
-            cfg.weights, backend=cfg.backend, device=cfg.device, size=cfg.size, optimize=cfg.optimize
+            cfg.weights,
+            backend=cfg.backend,
+            device=cfg.device,
+            size=cfg.size,
+            optimize=cfg.optimize,
+            tta=cfg.tta,
         )
         self.reset()
 

@@ -222,6 +222,7 @@ class StereoWaterSegmenter:
                 device=cfg.learned.device,
                 size=cfg.learned.size,
                 optimize=cfg.learned.optimize,
+                tta=cfg.learned.tta,
             )
         self._rectify = not calibration.is_rectified
         self._maps = rectification_maps(calibration) if self._rectify else None
