@@ -3,7 +3,7 @@ wrote (nothing is recomputed):
 
     python benchmarks/appearance_report.py
 
-- benchmarks/results/appearance_cv.json, appearance_cv_baseline.json, appearance_cv_sim.json,
+- benchmarks/results/appearance_cv.json, appearance_cv_nobal.json, appearance_cv_baseline.json, appearance_cv_sim.json,
   appearance_cv_short.json (bench_appearance_cv.py): the grouped 5-fold cross-validation per type, with the
   folds each run finished (simulator-only, and real + simulator on fewer folds);
 - benchmarks/results/appearance_realdata.json (bench_appearance_realdata.py): the graph proposer's rows;
@@ -21,6 +21,19 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import RESULTS
 
 TYPES = (("type1", "day"), ("type2", "adverse"), ("type3", "night"), ("overall", "all"))
+#: the runs' names as the table shows them (the work folders keep the names they were run under)
+LABELS = {
+    "cpu-nobal": "cpu (the recipe now: CE + focal, batch 8)",
+    "cpu+sim": "cpu before + 100 simulator frames",
+    "cpu": "cpu before (class-balanced CE + focal, batch 4)",
+}
+
+
+def _label(run: str) -> str:
+    for k, v in LABELS.items():
+        if run == k or run.startswith(k + " "):
+            return v + run[len(k) :]
+    return run
 
 
 def _f(x: object, d: int = 3) -> str:
@@ -50,14 +63,22 @@ def main() -> None:
     runs: dict[str, dict] = {}
     for name, prefix in (
         ("appearance_cv", ""),
+        ("appearance_cv_nobal", ""),  # the recipe without class weights, batch 8 (the cpu preset now)
         ("appearance_cv_baseline", ""),
         ("appearance_cv_sim", ""),  # sim-only, and real + sim on fewer folds
-        ("appearance_cv_short", "8 epochs: "),  # a paired real vs real + sim comparison, short schedule
+        (
+            "appearance_cv_short",
+            "8 epochs, class-balanced: ",
+        ),  # a paired real vs real + sim comparison, short schedule
     ):
         p = RESULTS / f"{name}.json"
         if p.is_file():
             runs.update({prefix + k: v for k, v in json.loads(p.read_text())["runs"].items()})
-    works = {w.parent.name: w.parent for w in sorted((RESULTS / "appearance_cv").glob("*/folds.json"))}
+    works = {  # runs with at least one finished fold
+        w.parent.name: w.parent
+        for w in sorted((RESULTS / "appearance_cv").glob("*/folds.json"))
+        if any(w.parent.glob("fold-*/done.json"))
+    }
     for run, work in works.items():
         if run not in runs:  # an unfinished cross-validation: the folds it finished, frame-weighted
             finished = {p.parent.name for p in work.glob("fold-*/done.json")}
@@ -79,7 +100,7 @@ def main() -> None:
         folds = len(r.get("folds", [])) or r.get("k") or "- (trains on none)"
         edge = " / ".join(_f(s.get(t, {}).get("water_edge_px"), 1) for t, _ in TYPES[:3])
         print(
-            f"| learned: {run} | {folds} | "
+            f"| learned: {_label(run)} | {folds} | "
             + " | ".join(_f(s.get(t, {}).get("water_iou")) for t, _ in TYPES)
             + f" | {_f(s['overall'].get('miou'))} | {_f(s['overall'].get('obstacle_recall'))} | {edge} |"
         )

@@ -22,6 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _common import RESULTS, write_json
 
+from waterseg.config import parse_sets
 from waterseg.train.appearance import create_appearance_config, load_labelled, render_sim_frames
 from waterseg.train.appearance_cv import cross_validate, score_predictions
 
@@ -40,6 +41,19 @@ def main() -> None:
         help="comma list of fold indices (0-based) to run and score, e.g. 0,1 (a paired comparison on fewer folds)",
     )
     ap.add_argument("--epochs", type=int, default=None)
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override the runs' training config (as `waterseg train appearance --set`), e.g. balance=false",
+    )
+    ap.add_argument(
+        "--label",
+        default=None,
+        help="the runs' names in the table and their work folders, one per run, comma list (default: RUN, with "
+        "--set RUN[KEY=VALUE,...])",
+    )
     ap.add_argument("--sim-frames", type=int, default=200)
     ap.add_argument("--prior", action="store_true", help="also score with the labels' horizon as the prior")
     ap.add_argument("--work", type=Path, default=RESULTS / "appearance_cv")
@@ -53,18 +67,23 @@ def main() -> None:
     sim_cache = None
     only = [int(v) for v in args.only_folds.split(",")] if args.only_folds else None
     suffix = f" (folds {','.join(str(f + 1) for f in only)} of {args.folds})" if only else ""
-    for run in args.runs.split(","):
-        preset = run.replace("+sim", "").replace("sim-only", "cpu")
-        cfg = create_appearance_config(preset)
+    kinds = args.runs.split(",")
+    labels = args.label.split(",") if args.label else [None] * len(kinds)
+    if len(labels) != len(kinds):
+        sys.exit(f"--label needs one name per run ({len(kinds)}), got {args.label!r}")
+    for kind, label in zip(kinds, labels, strict=True):
+        preset = kind.replace("+sim", "").replace("sim-only", "cpu")
+        cfg = create_appearance_config(preset, **parse_sets(args.set))
+        run = label or (f"{kind}[{','.join(args.set)}]" if args.set else kind)
         if args.epochs:
             cfg = dataclasses.replace(cfg, epochs=args.epochs)
         extra = []
-        if "sim" in run:
+        if "sim" in kind:
             if sim_cache is None:
                 sim_cache = render_sim_frames(args.sim_frames, (512, 384), seed=cfg.sim_seed)
             extra = sim_cache
         t0 = time.perf_counter()
-        if run == "sim-only":
+        if kind == "sim-only":
             import torch
 
             from waterseg.models.appearance import AppearanceNet
@@ -98,7 +117,7 @@ def main() -> None:
                 )
                 results[f"{run} (labels' horizon as prior)"] = {"scores": pres["scores"], "k": args.folds}
         res["wall_s"] = time.perf_counter() - t0
-        results[run + ("" if run == "sim-only" else suffix)] = {
+        results[run + ("" if kind == "sim-only" else suffix)] = {
             k: v for k, v in res.items() if k != "config"
         } | {"config": res.get("config")}
         write_json(args.name, {"root": str(args.root), "runs": _clean(results)})

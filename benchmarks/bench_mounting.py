@@ -190,7 +190,9 @@ def main() -> None:
     ap.add_argument("--calm-frames", type=int, default=120, help="0: no calm-mirror run")
     ap.add_argument("--name", default="mounting", help="results file benchmarks/results/NAME.json")
     ap.add_argument("--calm-only", action="store_true", help="only the calm-mirror run (no grid)")
-    ap.add_argument("--calm-seed", type=int, default=None, help="the calm run's seed (default: --seed + 100)")
+    ap.add_argument(
+        "--calm-seed", default=None, help="the calm run's seed(s), comma list (default: --seed + 100)"
+    )
     ap.add_argument(
         "--appearance-weights", default=None, help="appearance network (.pt / .onnx; default shipped)"
     )
@@ -220,23 +222,40 @@ def main() -> None:
         path = write_json(args.name, {"cells": rows, "configured_height": CONFIGURED_HEIGHT})
         print(f"wrote {path}")
         return
-    seed = args.calm_seed if args.calm_seed is not None else args.seed + 100
-    rec = calm(
-        args.calm_frames,
-        seed,
-        appearance=not args.no_appearance,
-        appearance_weights=args.appearance_weights,
+    seeds = [int(v) for v in args.calm_seed.split(",")] if args.calm_seed else [args.seed + 100]
+    by_seed: dict[int, dict] = {}
+    for seed in seeds:
+        rec = calm(
+            args.calm_frames,
+            seed,
+            appearance=not args.no_appearance,
+            appearance_weights=args.appearance_weights,
+        )
+        rec["seed"] = seed
+        by_seed[seed] = rec
+        print(
+            f"calm-mirror stretch {rec['calm_span']} (seed {seed}, camera {rec['height']} m, mount {rec['pitch_deg']} deg):"
+        )
+        for k, v in rec.items():
+            if isinstance(v, dict) and "horizon_rmsd_calm_px" in v:
+                print(
+                    f"  {k:<38} calm {v['horizon_rmsd_calm_px']:6.2f} px, textured {v['horizon_rmsd_textured_px']:5.2f} px"
+                )
+        if "appearance_horizon_frames" in rec:
+            print(f"  frames whose fallback took the appearance horizon: {rec['appearance_horizon_frames']}")
+        write_json(
+            args.name, {"cells": rows, "calm": by_seed[seeds[0]], "calm_by_seed": by_seed, "partial": True}
+        )
+    rec = by_seed[seeds[0]]
+    if len(seeds) > 1:
+        print(f"over seeds {seeds}, calm stretch horizon RMSD px (mean / worst):")
+        for k in (k for k, v in rec.items() if isinstance(v, dict) and "horizon_rmsd_calm_px" in v):
+            vals = [by_seed[s][k]["horizon_rmsd_calm_px"] for s in seeds]
+            print(f"  {k:<38} {np.mean(vals):6.2f} / {np.max(vals):6.2f}")
+    path = write_json(
+        args.name,
+        {"cells": rows, "calm": rec, "calm_by_seed": by_seed, "configured_height": CONFIGURED_HEIGHT},
     )
-    rec["seed"] = seed
-    print(f"calm-mirror stretch {rec['calm_span']} (camera {rec['height']} m, mount {rec['pitch_deg']} deg):")
-    for k, v in rec.items():
-        if isinstance(v, dict) and "horizon_rmsd_calm_px" in v:
-            print(
-                f"  {k:<38} calm {v['horizon_rmsd_calm_px']:6.2f} px, textured {v['horizon_rmsd_textured_px']:5.2f} px"
-            )
-    if "appearance_horizon_frames" in rec:
-        print(f"  frames whose fallback took the appearance horizon: {rec['appearance_horizon_frames']}")
-    path = write_json(args.name, {"cells": rows, "calm": rec, "configured_height": CONFIGURED_HEIGHT})
     print(f"wrote {path}")
 
 
