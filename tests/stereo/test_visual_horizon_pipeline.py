@@ -19,6 +19,17 @@ class _Labels:
         return np.eye(3, dtype=np.float32)[np.minimum(self.labels, 2)]
 
 
+class _Recording(_Labels):
+    """Sees perfectly and records the prior each call was given."""
+
+    def __init__(self):
+        self.priors = []
+
+    def predict(self, image, horizon=None):
+        self.priors.append(horizon)
+        return super().predict(image, horizon)
+
+
 def test_lost_plane_takes_the_seen_horizon(monkeypatch):
     import waterseg.appearance.learned as learned
 
@@ -60,19 +71,12 @@ def test_the_network_gets_no_prior_from_a_guessed_horizon(monkeypatch):
     runs without a prior."""
     import waterseg.appearance.learned as learned
 
-    class Recording(_Labels):
-        def __init__(self):
-            self.priors = []
-
-        def predict(self, image, horizon=None):
-            self.priors.append(horizon)
-            return super().predict(image, horizon)
-
-    fake = Recording()
+    fake = _Recording()
     monkeypatch.setattr(learned, "create_segmenter", lambda *a, **k: fake)
     sim = _sim("open-sea", frames=30, seed=4)
     h = sim.config.camera.height_above_water
-    seg = StereoWaterSegmenter(sim.calibration, create_pipeline_config("fused", rwps={"nominal_height": h}))
+    cfg = create_pipeline_config("fused", rwps={"nominal_height": h}, learned={"use_prior": True})
+    seg = StereoWaterSegmenter(sim.calibration, cfg)
     statuses, sources, horizons = [], [], []
     for i in range(30):
         f = sim.frame(i)
@@ -88,3 +92,22 @@ def test_the_network_gets_no_prior_from_a_guessed_horizon(monkeypatch):
     for i in range(1, 30):
         trusted = sources[i - 1] in ("fit", "previous")
         assert (fake.priors[i] == horizons[i - 1]) if trusted else fake.priors[i] is None, i
+
+
+def test_learned_use_prior_false_never_fills_the_prior_channel(monkeypatch):
+    """learned.use_prior=False: no prior, even from fitted planes (the fused preset's default feeds one)."""
+    import waterseg.appearance.learned as learned
+
+    fake = _Recording()
+    monkeypatch.setattr(learned, "create_segmenter", lambda *a, **k: fake)
+    sim = _sim("open-sea", frames=6, seed=4)
+    h = sim.config.camera.height_above_water
+    assert create_pipeline_config("fused").learned.use_prior is True
+    cfg = create_pipeline_config("fused", rwps={"nominal_height": h}, learned={"use_prior": False})
+    seg = StereoWaterSegmenter(sim.calibration, cfg)
+    for i in range(6):
+        f = sim.frame(i)
+        fake.labels = f.labels
+        r = seg.step_disparity(f.left, _true_disparity(f))
+        assert r.stages["rwps"] == "ok"  # fitted planes, whose horizon would otherwise be the prior
+    assert fake.priors == [None] * 6

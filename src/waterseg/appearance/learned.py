@@ -236,7 +236,9 @@ class LearnedProposerConfig:
     their neighbour; ``size``: (width, height) the network runs at, multiples of 32 (None: the checkpoint's,
     512x384 for the shipped one; 384x288 costs about half); ``optimize``: torch on the CPU runs the traced,
     frozen graph (about twice eager's speed; False: eager torch); ``tta``: average the network's output
-    with its output for the mirror image (:class:`FlipAveraged`: twice the time, a little more accurate)."""
+    with its output for the mirror image (:class:`FlipAveraged`: twice the time, a little more accurate);
+    ``use_prior``: the stereo pipeline fills the network's horizon-prior channel with the last fitted or
+    kept plane's horizon (False: never; the network then runs as without a known horizon)."""
 
     weights: str | None = None
     device: str = "cpu"
@@ -244,6 +246,7 @@ class LearnedProposerConfig:
     size: tuple[int, int] | None = None
     optimize: bool = True
     tta: bool = False
+    use_prior: bool = True
 
     def __post_init__(self) -> None:
         if self.size is not None and (

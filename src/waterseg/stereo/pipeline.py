@@ -113,8 +113,10 @@ PIPELINE_PRESETS: dict[str, StereoPipelineConfig] = {
     ),
     # the graph proposer's segments judged by the plane and by the learned appearance network (nn extra)
     # (rwps.appearance_gate=0.5 also gates RANSAC by the network's water: measured on the nine presets it
-    # lowers the night horizon RMSD from 3.19 to 2.63 px but raises three others by 0.01-0.02 px, so it
-    # stays an option, off here: docs/benchmarks.md)
+    # lowers the night horizon RMSD from 3.19 to 3.03 px but raises five others by 0.01-0.02 px, so it
+    # stays an option, off here). learned.use_prior stays on: without the prior the simulator's fog and rain
+    # gain 0.005 / 0.002, but a calm stretch after texture loses its horizon (7.1 px on one sequence of
+    # four, 3.4 with the prior) and real photos gain from a right prior; docs/benchmarks.md
     "fused": StereoPipelineConfig(
         fusion=FusionConfig(rule="agree", appearance_pixels=True), appearance_horizon=True
     ),
@@ -244,7 +246,7 @@ class StereoWaterSegmenter:
     def _predict_appearance(self, left: np.ndarray, horizon: HorizonLine | None) -> tuple[np.ndarray, float]:
         """(the network's (H, W, 3) probabilities, its seconds)."""
         t = time.perf_counter()
-        prob = self._appearance.predict(left, horizon)
+        prob = self._appearance.predict(left, horizon if self.config.learned.use_prior else None)
         return prob, time.perf_counter() - t
 
     def close(self) -> None:
