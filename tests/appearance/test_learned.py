@@ -280,6 +280,18 @@ def test_truncate_log_drops_epochs_past_the_checkpoint_and_torn_lines(tmp_path):
     assert [json.loads(line)["epoch"] for line in log.read_text().splitlines()] == [0, 1]
 
 
+def test_simulator_frames_carry_their_true_horizon_for_the_prior():
+    from waterseg.train.appearance import render_sim_frames
+
+    items = render_sim_frames(2, (96, 64), seed=1000)
+    assert len(items) == 2
+    for it in items:
+        assert it.horizon is not None and it.group == "sim"
+        rows, cols = np.nonzero(it.labels == Label.WATER)
+        below = it.horizon.signed_distance(cols.astype(float), rows.astype(float)) > -1.0
+        assert below.mean() > 0.99  # the water lies below the horizon the prior is drawn from
+
+
 def test_frames_dataset_items_and_prior_dropout():
     items = [_scene(64, 96, seed=s) for s in range(8)]
     ds = AppearanceFrames(items, _tiny_cfg(prior_dropout=0.0))

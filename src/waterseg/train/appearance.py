@@ -4,9 +4,9 @@ Data: any labelled layout waterseg reads (``oasis``, ``mastr1325``, ``lars``, ``
 ``sim`` layout), given as ``layout:path`` sources, plus simulator frames rendered once at the start
 (``sim_frames``, domain-randomised over the condition presets). Augmentation keeps maritime structure (no
 vertical flips, small rolls only): horizontal flips, scale crops, a small roll, colour / exposure jitter,
-blur, noise, JPEG, and synthetic glare, fog, rain and night. Loss: class-balanced cross-entropy + focal
-loss (ignore 255). Optimiser AdamW with a lower learning rate on the ImageNet encoder, cosine schedule after
-a linear warm-up. Exact resume from ``last.pt`` (data order and augmentation are seeded per epoch and
+blur, noise, JPEG, and synthetic glare, fog, rain and night. Loss: cross-entropy + focal loss (ignore
+255), class-balanced with ``balance=True`` (more obstacle recall, less water IoU). Optimiser AdamW (the
+ImageNet encoder's learning rate scaled by ``encoder_lr_scale``), cosine schedule after a linear warm-up. Exact resume from ``last.pt`` (data order and augmentation are seeded per epoch and
 frame), torchrun DDP, checkpoints of plain tensors only.
 
 The horizon prior channel is trained with dropout: with probability ``prior_dropout`` a frame gets no prior
@@ -92,7 +92,8 @@ class AppearanceTrainConfig:
     loss: str = "ce+focal"  # ce, ce+focal
     focal_gamma: float = 2.0
     focal_weight: float = 1.0
-    balance: bool = True  # inverse-log-frequency class weights from the training labels
+    balance: bool = False  # inverse-log-frequency class weights from the training labels (held-out photos:
+    # obstacle recall +0.07, water IoU -0.013, mIoU -0.024; docs/benchmarks.md)
     prior_dropout: float = 0.5
     prior_jitter_px: float = 12.0  # at the training height; the prior line moves up to this much
     prior_tilt_deg: float = 2.0
@@ -122,7 +123,7 @@ class AppearanceTrainConfig:
 APPEARANCE_PRESETS: dict[str, AppearanceTrainConfig] = {
     "cpu": AppearanceTrainConfig(
         model=AppearanceNetConfig(decoder_channels=64),
-        batch_size=4,
+        batch_size=8,
         encoder_lr_scale=1.0,
         augment=AppearanceAugment(
             scale=(0.6, 1.0),
@@ -234,7 +235,7 @@ def _fit(image: np.ndarray, labels: np.ndarray, max_side: int) -> tuple[np.ndarr
 
 def render_sim_frames(n: int, size: tuple[int, int], seed: int = 1000) -> list[LabelledImage]:
     """``n`` simulator frames, domain-randomised: each short run has its own preset, seed, camera height and
-    field of view; labels are the simulator's exact ones."""
+    field of view; labels and horizon (the training prior) are the simulator's exact ones."""
     from waterseg.sim import PRESETS, create_config, generate
 
     rng = np.random.default_rng(seed)
@@ -255,7 +256,9 @@ def render_sim_frames(n: int, size: tuple[int, int], seed: int = 1000) -> list[L
         cfg = dataclasses.replace(cfg, camera=cam)
         for k, fr in enumerate(generate(cfg)):
             if k % 2 == 0:  # every other frame: less redundancy
-                out.append(LabelledImage(f"sim:{preset}/{run}/{k}", fr.left, fr.labels, "sim", None))
+                # the true horizon: simulator frames train the prior channel like real ones (without it the
+                # network learns "a prior means a real photo", and a prior on simulator frames costs)
+                out.append(LabelledImage(f"sim:{preset}/{run}/{k}", fr.left, fr.labels, "sim", fr.horizon))
         run += 1
     return out[:n]
 
