@@ -142,6 +142,7 @@ def calm(
     used: list[bool] = []
     last = None
     visual = VisualHorizon()
+    use_prior = create_pipeline_config("fused").learned.use_prior  # as the fused preset feeds the network
     for i in range(frames):
         f = sim.frame(i)
         disp = compute_disparity(f.left, f.right, matcher=matcher)
@@ -149,7 +150,7 @@ def calm(
         ref = horizon_reference_points(f.horizon, SIZE[0])
         hint = None
         if segmenter is not None:  # as the fused preset does it (StereoWaterSegmenter)
-            prob = segmenter.predict(f.left, last)
+            prob = segmenter.predict(f.left, last if use_prior else None)
             tracker = trackers["learned mounting + appearance horizon"]
             hint = visual.observe(
                 prob.argmax(axis=2).astype(np.uint8), disp, f.calibration.baseline, tracker.nominal_plane.d

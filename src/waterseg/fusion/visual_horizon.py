@@ -21,8 +21,8 @@ lifts it). It comes before the learned shore offset, which was learned on textur
 network draws the water's edge differently than on a mirror that reflects the shore. The FusedWSS SGBM
 settings search disparities from 1 px up: a shore farther than f B / 1 px reads 1 px whatever its true
 disparity d, which lifts the line by (1 - d) h / B pixels (6 px for d = 0.45 px at h = 1.4 m, B = 0.12 m);
-measured on the simulator, that and the network's edge on a mirror leave 2-7 px of error, against tens of
-pixels for a stale plane.
+measured on the simulator, that and the network's edge on a mirror (drawn a few pixels low: it takes
+part of the shore's reflection for shore) leave 3-4.5 px of error, against 15-19 px for a stale plane.
 
 A frame that shows no line keeps the last hint for ``hold_frames`` frames (kind "held"): fresher than the
 kept plane it would otherwise fall back on.
