@@ -168,13 +168,15 @@ def mirror_line(line: HorizonLine, width: int) -> HorizonLine:
 class FlipAveraged:
     """Test-time augmentation: the mean of ``segmenter``'s probabilities for the image and for its mirror
     image, mirrored back (the horizon prior mirrored with it). Twice the network's time; on the held-out
-    oasis-dev photos +0.004-0.006 water IoU and +0.006-0.01 mIoU (docs/benchmarks.md). Every other
-    attribute is the wrapped segmenter's."""
+    oasis-dev photos +0.002-0.003 water IoU and +0.005 mIoU (docs/benchmarks.md). Every other attribute is
+    the wrapped segmenter's."""
 
     def __init__(self, segmenter: Any) -> None:
         self.segmenter = segmenter
 
     def __getattr__(self, name: str) -> Any:
+        if name == "segmenter":  # not set yet (copy, unpickling): no delegation loop
+            raise AttributeError(name)
         return getattr(self.segmenter, name)
 
     def predict(self, image: np.ndarray, horizon: HorizonLine | None = None) -> np.ndarray:
