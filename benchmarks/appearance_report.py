@@ -23,6 +23,7 @@ from _common import RESULTS
 TYPES = (("type1", "day"), ("type2", "adverse"), ("type3", "night"), ("overall", "all"))
 #: the runs' names as the table shows them (the work folders keep the names they were run under)
 LABELS = {
+    "cpu-512": "cpu trained at 512x384",
     "cpu-nobal": "cpu (the recipe now: CE + focal, batch 8)",
     "cpu+sim": "cpu before + 100 simulator frames",
     "cpu": "cpu before (class-balanced CE + focal, batch 4)",
@@ -31,7 +32,7 @@ LABELS = {
 
 def _label(run: str) -> str:
     for k, v in LABELS.items():
-        if run == k or run.startswith(k + " "):
+        if run == k or run.startswith(k + " "):  # "cpu" names no "cpu-..." or "cpu+sim" run
             return v + run[len(k) :]
     return run
 
@@ -84,8 +85,9 @@ def main() -> None:
             finished = {p.parent.name for p in work.glob("fold-*/done.json")}
             runs[f"{run} ({len(finished)} of 5 folds)"] = _partial(work)
             for other, owork in works.items():  # the others on the same folds, for a paired comparison
-                if other != run:
-                    runs[f"{other} (the same {len(finished)} folds)"] = _partial(owork, finished)
+                theirs = {p.parent.name for p in owork.glob("fold-*/done.json")}
+                if other != run and finished <= theirs:
+                    runs[f"{other} (on {run}'s {len(finished)} folds)"] = _partial(owork, finished)
     # a fold-subset row only means something beside the other recipe on the same folds
     suffix = {k: k[k.index(" (folds") :] for k in runs if " (folds" in k}
     runs = {
