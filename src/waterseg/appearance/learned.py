@@ -264,13 +264,14 @@ class LearnedProposer:
 
     def __init__(self, config: LearnedProposerConfig | None = None) -> None:
         self.config = config or LearnedProposerConfig()
-        seg = LearnedSegmenter(
+        self.segmenter: LearnedSegmenter | FlipAveraged = create_segmenter(
             self.config.weights,
+            backend="torch",
             device=self.config.device,
             size=self.config.size,
             optimize=self.config.optimize,
+            tta=self.config.tta,
         )
-        self.segmenter: LearnedSegmenter | FlipAveraged = FlipAveraged(seg) if self.config.tta else seg
         self.last_prob: np.ndarray | None = None
 
     def propose(
