@@ -117,6 +117,8 @@ def main() -> None:
                 )
                 results[f"{run} (labels' horizon as prior)"] = {"scores": pres["scores"], "k": args.folds}
         res["wall_s"] = time.perf_counter() - t0
+        if not only:  # every fold is in: the partial rows of the same run are superseded
+            results = {k: v for k, v in results.items() if not k.startswith(f"{run} (folds ")}
         results[run + ("" if kind == "sim-only" else suffix)] = {
             k: v for k, v in res.items() if k != "config"
         } | {"config": res.get("config")}
