@@ -6,8 +6,9 @@ Data: any labelled layout waterseg reads (``oasis``, ``mastr1325``, ``lars``, ``
 vertical flips, small rolls only): horizontal flips, scale crops, a small roll, colour / exposure jitter,
 blur, noise, JPEG, and synthetic glare, fog, rain and night. Loss: cross-entropy + focal loss (ignore
 255), class-balanced with ``balance=True`` (more obstacle recall, less water IoU). Optimiser AdamW (the
-ImageNet encoder's learning rate scaled by ``encoder_lr_scale``), cosine schedule after a linear warm-up. Exact resume from ``last.pt`` (data order and augmentation are seeded per epoch and
-frame), torchrun DDP, checkpoints of plain tensors only.
+ImageNet encoder's learning rate scaled by ``encoder_lr_scale``), cosine schedule after a linear warm-up.
+Exact resume from ``last.pt`` (data order and augmentation are seeded per epoch and frame), torchrun DDP,
+checkpoints of plain tensors only.
 
 The horizon prior channel is trained with dropout: with probability ``prior_dropout`` a frame gets no prior
 (zeros), otherwise the horizon its labels imply (:func:`waterseg.appearance.prior.horizon_from_labels`)
