@@ -4,6 +4,7 @@ wrote (nothing is recomputed):
     python benchmarks/appearance_report.py
 
 - benchmarks/results/appearance_cv.json, appearance_cv_nobal.json, appearance_cv_baseline.json, appearance_cv_512.json,
+  appearance_cv_512_50ep.json,
   appearance_cv_sim.json,
   appearance_cv_short.json (bench_appearance_cv.py): the grouped 5-fold cross-validation per type, with the
   folds each run finished (simulator-only, and real + simulator on fewer folds);
@@ -24,6 +25,7 @@ from _common import RESULTS
 TYPES = (("type1", "day"), ("type2", "adverse"), ("type3", "night"), ("overall", "all"))
 #: the runs' names as the table shows them (the work folders keep the names they were run under)
 LABELS = {
+    "cpu-512-50ep": "cpu trained at 512x384, 50 epochs",
     "cpu-512+sim": "cpu trained at 512x384 + 100 simulator frames",
     "cpu-512": "cpu trained at 512x384",
     "cpu-nobal": "cpu (the recipe now: CE + focal, batch 8)",
@@ -69,6 +71,7 @@ def main() -> None:
         ("appearance_cv_nobal", ""),  # the recipe without class weights, batch 8 (the cpu preset now)
         ("appearance_cv_baseline", ""),
         ("appearance_cv_512", ""),  # the recipe trained at 512x384
+        ("appearance_cv_512_50ep", ""),  # the same, twice the epochs
         ("appearance_cv_sim", ""),  # sim-only, and real + sim on fewer folds
         (
             "appearance_cv_short",
