@@ -45,7 +45,7 @@ def _f(x: object, d: int = 3) -> str:
     return "-" if x is None else f"{x:.{d}f}"  # type: ignore[str-format]
 
 
-def _partial(work: Path, only: set[str] | None = None) -> dict:
+def fold_scores(work: Path, only: set[str] | None = None) -> dict:
     """Scores over the finished folds: per-image means weighted by each fold's frames (exact for water IoU,
     obstacle recall and the edge error up to pooling; mIoU is the frame-weighted mean of the folds')."""
     done = [
@@ -89,11 +89,11 @@ def main() -> None:
     for run, work in works.items():
         if run not in runs:  # an unfinished cross-validation: the folds it finished, frame-weighted
             finished = {p.parent.name for p in work.glob("fold-*/done.json")}
-            runs[f"{run} ({len(finished)} of 5 folds)"] = _partial(work)
+            runs[f"{run} ({len(finished)} of 5 folds)"] = fold_scores(work)
             for other, owork in works.items():  # the others on the same folds, for a paired comparison
                 theirs = {p.parent.name for p in owork.glob("fold-*/done.json")}
                 if other != run and finished <= theirs:
-                    runs[f"{other} (on {run}'s {len(finished)} folds)"] = _partial(owork, finished)
+                    runs[f"{other} (on {run}'s {len(finished)} folds)"] = fold_scores(owork, finished)
     # a fold-subset row only means something beside the other recipe on the same folds
     suffix = {k: k[k.index(" (folds") :] for k in runs if " (folds" in k}
     runs = {

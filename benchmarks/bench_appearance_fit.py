@@ -21,12 +21,11 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _common import RESULTS, write_json
+from appearance_report import TYPES, fold_scores
 
 from waterseg.config import from_dict
 from waterseg.train.appearance import AppearanceTrainConfig, load_labelled
 from waterseg.train.appearance_cv import score_predictions
-
-TYPES = (("type1", "day"), ("type2", "adverse"), ("type3", "night"), ("overall", "all"))
 
 
 def main() -> None:
@@ -57,12 +56,11 @@ def main() -> None:
             print(f"{run}: no {folds_file}, skipped", file=sys.stderr)
             continue
         folds = json.loads(folds_file.read_text())["folds"]
-        preds, gts, types, held = [], [], [], []
+        preds, gts, types = [], [], []
         done_folds = []
         for fdir in sorted(work.glob("fold-*")):
             f = int(fdir.name.split("-")[1])
-            done = fdir / "done.json"
-            if not done.is_file():
+            if not (fdir / "done.json").is_file():
                 continue
             ck = load_checkpoint(fdir / "last.pt")
             cfg = from_dict(AppearanceTrainConfig, json.loads(ck["train_config"]))
@@ -73,20 +71,13 @@ def main() -> None:
             preds += [p.argmax(-1).astype(np.uint8) for p in probs]
             gts += [it.labels for it in train]
             types += [it.group for it in train]
-            held.append(json.loads(done.read_text()))
             done_folds.append(f)
             print(f"{run} fold {f}: {len(train)} training photos scored", file=sys.stderr)
         if not done_folds:
             continue
         fit = score_predictions(preds, gts, types)
-        heldout = {  # the held-out scores of the same folds, frame-weighted (as appearance_report.py)
-            t: {
-                k: sum(h[t][k] * h[t]["frames"] for h in held if t in h)
-                / sum(h[t]["frames"] for h in held if t in h)
-                for k in ("water_iou", "miou", "obstacle_recall", "water_edge_px")
-            }
-            for t, _ in TYPES
-        }
+        # the held-out scores of the same folds, frame-weighted (as the report's fold-subset rows)
+        heldout = fold_scores(work, {f"fold-{f}" for f in done_folds})["scores"]
         results[run] = {"folds": done_folds, "train_photos": fit, "held_out": heldout}
 
     print(
