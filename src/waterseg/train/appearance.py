@@ -100,7 +100,9 @@ class AppearanceTrainConfig:
     prior_tilt_deg: float = 2.0
     augment: AppearanceAugment = field(default_factory=AppearanceAugment)
     pretrained: bool = True  # start the encoder from the ImageNet weights
-    encoder_weights: str | None = None  # a local file instead of the packaged EfficientNet-Lite0 weights
+    encoder_weights: str | None = (
+        None  # a local file instead of the packaged ImageNet weights of model.encoder
+    )
     sim_frames: int = 0  # simulator frames rendered at the start and mixed in
     sim_seed: int = 1000
     seed: int = 0
