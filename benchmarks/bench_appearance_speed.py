@@ -11,6 +11,8 @@ Methods (each in its own subprocess, so each peak resident memory is its own):
   onnxruntime (CPU provider, ``threads`` intra-op threads) through ``OnnxSegmenter.predict`` (the same
   resizing around it; exported in another process, so this one never imports torch);
 - ``learned-net``: the network's forward pass alone at that size;
+- ``learned-net-lite1`` / ``learned-net-lite2``: the same forward pass with the larger EfficientNet-Lite1 /
+  Lite2 encoders (random weights; `--set model.encoder=efficientnet_lite1` in training);
 - ``smp-unet-resnet18``: segmentation_models_pytorch's Unet with a ResNet-18 encoder, 3 classes, forward
   only (random weights: speed does not depend on them);
 - ``graph``: the offline graph proposer (no torch), on the whole image.
@@ -35,7 +37,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import export_appearance
 
 ROOT = Path(__file__).resolve().parents[1].parent / "shared" / "realdata" / "wasr-t-sequence"
-METHODS = ("learned", "learned-eager", "learned-onnx", "learned-net", "smp-unet-resnet18", "graph")
+METHODS = (
+    "learned",
+    "learned-eager",
+    "learned-onnx",
+    "learned-net",
+    "learned-net-lite1",
+    "learned-net-lite2",
+    "smp-unet-resnet18",
+    "graph",
+)
 
 
 def _frames(n: int, size: tuple[int, int]) -> list[np.ndarray]:
@@ -84,13 +95,17 @@ def _one(method: str, frames: list[np.ndarray], threads: int, warmup: int) -> di
         def fn(img: np.ndarray) -> None:
             seg.predict(img)
 
-    elif method in ("learned-net", "smp-unet-resnet18"):
+    elif method.startswith("learned-net") or method == "smp-unet-resnet18":
         import torch
 
-        if method == "learned-net":
+        if method.startswith("learned-net"):
             from waterseg.models.appearance import AppearanceNet, AppearanceNetConfig
 
-            net: torch.nn.Module = AppearanceNet(AppearanceNetConfig(decoder_channels=64)).eval()
+            encoder = (
+                "efficientnet_" + method.split("-")[-1] if method != "learned-net" else "efficientnet_lite0"
+            )
+            cfg = AppearanceNetConfig(encoder=encoder, decoder_channels=64)
+            net: torch.nn.Module = AppearanceNet(cfg).eval()
 
             def forward(x: torch.Tensor) -> None:
                 net({"image": x})
@@ -141,6 +156,9 @@ def main() -> None:
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--size", default="512x384")
     ap.add_argument("--methods", default=",".join(METHODS))
+    ap.add_argument(
+        "--name", default="appearance_speed", help="results file name (benchmarks/results/NAME.json)"
+    )
     ap.add_argument("--one", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     w, h = (int(v) for v in args.size.lower().split("x"))
@@ -173,7 +191,7 @@ def main() -> None:
             f"{m:20s} {r['mean_ms']:8.1f} {r['median_ms']:8.1f} {r['p90_ms']:8.1f} {r['peak_rss_mb']:12.0f}"
         )
     write_json(
-        "appearance_speed",
+        args.name,
         {
             "size": [w, h],
             "threads": args.threads,
