@@ -25,6 +25,7 @@ from _common import RESULTS
 TYPES = (("type1", "day"), ("type2", "adverse"), ("type3", "night"), ("overall", "all"))
 #: the runs' names as the table shows them (the work folders keep the names they were run under)
 LABELS = {
+    "cpu-512-50ep-lite1": "cpu trained at 512x384, 50 epochs, EfficientNet-Lite1",
     "cpu-512-50ep": "cpu trained at 512x384, 50 epochs",
     "cpu-512+sim": "cpu trained at 512x384 + 100 simulator frames",
     "cpu-512": "cpu trained at 512x384",
