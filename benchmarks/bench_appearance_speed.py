@@ -7,6 +7,8 @@ Methods (each in its own subprocess, so each peak resident memory is its own):
   else the same architecture with random weights) through ``LearnedSegmenter.predict`` (resize, network,
   softmax, resize back), on the CPU the traced, frozen graph (the default);
 - ``learned-eager``: the same with the plain torch module (``optimize=False``);
+- ``learned-lite1``: ``learned`` (the frozen graph) with the larger EfficientNet-Lite1 encoder (random
+  weights: no Lite1 network is shipped), what a Lite1 network would cost as ``run mono`` runs it;
 - ``learned-onnx``: the same network exported by ``waterseg export onnx`` at that size, run by
   onnxruntime (CPU provider, ``threads`` intra-op threads) through ``OnnxSegmenter.predict`` (the same
   resizing around it; exported in another process, so this one never imports torch);
@@ -40,6 +42,7 @@ ROOT = Path(__file__).resolve().parents[1].parent / "shared" / "realdata" / "was
 METHODS = (
     "learned",
     "learned-eager",
+    "learned-lite1",
     "learned-onnx",
     "learned-net",
     "learned-net-lite1",
@@ -75,22 +78,28 @@ def _one(method: str, frames: list[np.ndarray], threads: int, warmup: int) -> di
         def fn(img: np.ndarray) -> None:
             oseg.predict(img)
 
-    elif method in ("learned", "learned-eager"):
+    elif method in ("learned", "learned-eager", "learned-lite1"):
+        import tempfile
+
         from waterseg.appearance.learned import LearnedSegmenter
         from waterseg.errors import DataError
+        from waterseg.models.appearance import AppearanceNet, AppearanceNetConfig, save_appearance
 
         h, w = frames[0].shape[:2]
-        optimize = method == "learned"
-        try:
-            seg = LearnedSegmenter(size=(w, h), optimize=optimize)
-        except DataError:  # no shipped weights in this tree: the same network, random weights
-            import tempfile
+        optimize = method != "learned-eager"
 
-            from waterseg.models.appearance import AppearanceNet, AppearanceNetConfig, save_appearance
-
+        def random_weights(encoder: str) -> Path:
             tmp = Path(tempfile.mkdtemp()) / "random.pt"
-            save_appearance(AppearanceNet(AppearanceNetConfig(decoder_channels=64)), tmp)
-            seg = LearnedSegmenter(tmp, size=(w, h), optimize=optimize)
+            save_appearance(AppearanceNet(AppearanceNetConfig(encoder=encoder, decoder_channels=64)), tmp)
+            return tmp
+
+        if method == "learned-lite1":
+            seg = LearnedSegmenter(random_weights("efficientnet_lite1"), size=(w, h), optimize=True)
+        else:
+            try:
+                seg = LearnedSegmenter(size=(w, h), optimize=optimize)
+            except DataError:  # no shipped weights in this tree: the same network, random weights
+                seg = LearnedSegmenter(random_weights("efficientnet_lite0"), size=(w, h), optimize=optimize)
 
         def fn(img: np.ndarray) -> None:
             seg.predict(img)
