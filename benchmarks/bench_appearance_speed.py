@@ -51,6 +51,13 @@ METHODS = (
     "graph",
 )
 
+#: the forward-pass methods' encoders
+NET_ENCODERS = {
+    "learned-net": "efficientnet_lite0",
+    "learned-net-lite1": "efficientnet_lite1",
+    "learned-net-lite2": "efficientnet_lite2",
+}
+
 
 def _frames(n: int, size: tuple[int, int]) -> list[np.ndarray]:
     import cv2
@@ -104,16 +111,13 @@ def _one(method: str, frames: list[np.ndarray], threads: int, warmup: int) -> di
         def fn(img: np.ndarray) -> None:
             seg.predict(img)
 
-    elif method.startswith("learned-net") or method == "smp-unet-resnet18":
+    elif method in NET_ENCODERS or method == "smp-unet-resnet18":
         import torch
 
-        if method.startswith("learned-net"):
+        if method in NET_ENCODERS:
             from waterseg.models.appearance import AppearanceNet, AppearanceNetConfig
 
-            encoder = (
-                "efficientnet_" + method.split("-")[-1] if method != "learned-net" else "efficientnet_lite0"
-            )
-            cfg = AppearanceNetConfig(encoder=encoder, decoder_channels=64)
+            cfg = AppearanceNetConfig(encoder=NET_ENCODERS[method], decoder_channels=64)
             net: torch.nn.Module = AppearanceNet(cfg).eval()
 
             def forward(x: torch.Tensor) -> None:

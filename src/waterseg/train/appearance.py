@@ -100,9 +100,8 @@ class AppearanceTrainConfig:
     prior_tilt_deg: float = 2.0
     augment: AppearanceAugment = field(default_factory=AppearanceAugment)
     pretrained: bool = True  # start the encoder from the ImageNet weights
-    encoder_weights: str | None = (
-        None  # a local file instead of the packaged ImageNet weights of model.encoder
-    )
+    # a local file instead of the packaged ImageNet weights of model.encoder
+    encoder_weights: str | None = None
     sim_frames: int = 0  # simulator frames rendered at the start and mixed in
     sim_seed: int = 1000
     seed: int = 0
