@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from waterseg.cli.main import main
+from waterseg.errors import EXIT_PARTIAL
 from waterseg.io import read_image
 from waterseg.sim import create_config, generate, write_sequence
 
@@ -66,7 +67,10 @@ def test_run_stereo_with_a_corrupt_frame(sim_seq, tmp_path):
     shutil.copytree(src, data)
     (data / "left" / "000003.png").write_bytes(b"\x89PNG this is not an image")
     out = tmp_path / "out"
-    assert _run(data, out, "--camera-height", str(cfg.camera.height_above_water), "--variants") == 0
+    # some frames failed: the run's own exit code, neither success nor a failed run
+    assert (
+        _run(data, out, "--camera-height", str(cfg.camera.height_above_water), "--variants") == EXIT_PARTIAL
+    )
     log = _log(out)
     assert [r["id"] for r in log] == [f"{i:06d}" for i in range(6)]
     bad = log[3]

@@ -6,7 +6,24 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["as_image_size", "check_array", "frozen_array"]
+__all__ = [
+    "FOCAL_RANGE_PX",
+    "MAX_DISTORTION",
+    "MAX_IMAGE_PIXELS",
+    "MAX_IMAGE_SIDE",
+    "as_image_size",
+    "check_array",
+    "frozen_array",
+]
+
+#: the physical sense a camera model must make (the calibration readers check it, naming the key; the
+#: types check it too): focal lengths in pixels, distortion coefficients (real ones, even of the rational
+#: model, stay within tens), image sizes (the largest side and pixel count: rectification maps are built at
+#: this size before any frame is read)
+FOCAL_RANGE_PX = (1.0, 1.0e6)
+MAX_DISTORTION = 1.0e4
+MAX_IMAGE_SIDE = 32_768
+MAX_IMAGE_PIXELS = 1 << 27  # 134 megapixels
 
 
 def check_array(
@@ -45,4 +62,9 @@ def as_image_size(value: object, name: str = "image_size") -> tuple[int, int]:
         raise ValueError(f"{name} must be (width, height), got {value!r}") from exc
     if w <= 0 or h <= 0:
         raise ValueError(f"{name} must be positive (width, height), got {value!r}")
+    if w > MAX_IMAGE_SIDE or h > MAX_IMAGE_SIDE or w * h > MAX_IMAGE_PIXELS:
+        raise ValueError(
+            f"{name} {w}x{h} is beyond the largest camera image waterseg handles ({MAX_IMAGE_SIDE} px a side, "
+            f"{MAX_IMAGE_PIXELS / 1e6:.0f} megapixels)"
+        )
     return (w, h)

@@ -32,7 +32,24 @@ _BASE: type = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
 class _StrictSafeLoader(_BASE):
     """The safe loader (libyaml's when installed), except that a number written with underscores
-    ("2_2_8.5", which YAML 1.1 reads as 228.5) stays a string, so a reader refuses it by name."""
+    ("2_2_8.5", which YAML 1.1 reads as 228.5) stays a string, so a reader refuses it by name, and that a
+    mapping holding the same key twice is refused (PyYAML keeps the last silently: a calibration edited by
+    hand would lose the value its author meant)."""
+
+    def construct_mapping(self, node: Any, deep: bool = False) -> Any:
+        if isinstance(node, yaml.MappingNode):
+            seen: set[str] = set()
+            for key_node, _value in node.value:
+                if isinstance(key_node, yaml.ScalarNode) and key_node.tag != "tag:yaml.org,2002:merge":
+                    if key_node.value in seen:
+                        raise yaml.constructor.ConstructorError(
+                            "while constructing a mapping",
+                            node.start_mark,
+                            f"found duplicate key {key_node.value!r}",
+                            key_node.start_mark,
+                        )
+                    seen.add(key_node.value)
+        return super().construct_mapping(node, deep=deep)
 
 
 def _number_or_text(kind: str) -> Any:

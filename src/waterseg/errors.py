@@ -8,12 +8,19 @@ from __future__ import annotations
 from pathlib import Path
 
 __all__ = [
+    "EXIT_PARTIAL",
     "CalibrationError",
     "ConfigError",
     "DataError",
     "DependencyError",
+    "FrameError",
     "WatersegError",
 ]
+
+
+#: exit code of a run in which some frames failed and others succeeded (like rsync's "partial transfer");
+#: summary.json lists the failed frames. 0 means every frame succeeded, 1 that none did.
+EXIT_PARTIAL = 6
 
 
 class WatersegError(Exception):
@@ -72,3 +79,12 @@ class DependencyError(WatersegError, ImportError):
             f"{feature} needs the optional package '{package}': "
             f"pip install -c constraints.txt 'waterseg[{extra}]'"
         )
+
+
+class FrameError(DataError):
+    """One frame of a sequence cannot be processed (its size does not fit the calibration, ...): that
+    frame is logged with ``status`` and the run goes on. On the run's first frame it is a set-up error."""
+
+    def __init__(self, message: str, status: str = "failed", path: str | Path | None = None) -> None:
+        self.status = status
+        super().__init__(message, path)

@@ -12,7 +12,6 @@ pitch_deg, height}, ``status``) adds horizon and attitude errors and the "withou
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -62,6 +61,9 @@ class EvalOptions:
     #: how grey prediction files are read: "ids", "probability", or "auto": what the run logged
     #: (--mask-format kitti: probabilities), else probabilities for the KITTI layouts (as the devkit), else ids
     mask_format: str = "auto"
+    #: score the frames that have a prediction when others have none (``--allow-missing``); otherwise a
+    #: missing prediction is a DataError naming how many and the first few
+    allow_missing: bool = False
 
     def __post_init__(self) -> None:
         if self.mask_format not in ("auto", "ids", "probability"):
@@ -103,18 +105,11 @@ def _point_predictions(pred_root: Path, sample: Sample, n: int) -> np.ndarray | 
 
 
 def read_frame_log(path: Path) -> dict[str, dict[str, Any]]:
-    """id -> record of a JSON-lines frame log; malformed lines raise DataError naming the line."""
-    out: dict[str, dict[str, Any]] = {}
-    for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
-        if not line.strip():
-            continue
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError as exc:
-            raise DataError(f"line {n}: invalid JSON ({exc.msg})", path) from None
-        key = str(rec.get("id", rec.get("frame", n - 1)))
-        out[key] = rec
-    return out
+    """id -> record of a run's frames.jsonl (:func:`waterseg.run_folder.read_frame_log`: a torn last line is
+    dropped, as ``--resume`` drops it; a malformed line elsewhere raises DataError naming the line)."""
+    from waterseg.run_folder import read_frame_log as read_records
+
+    return {str(rec.get("id", rec.get("frame", n))): rec for n, rec in enumerate(read_records(path))}
 
 
 def _grey_format(options: EvalOptions, dataset: str, rec: dict[str, Any] | None) -> str:
@@ -253,7 +248,9 @@ def evaluate_dataset(
         per_frame.append(record)
     result: dict[str, Any] = {
         "frames_evaluated": len(per_frame),
+        "frames_total": len(per_frame) + len(missing) + len(skipped),
         "frames_missing_prediction": len(missing),
+        "missing_predictions": missing,
         "frames_skipped": skipped,
     }
     for metric in metrics:
@@ -309,6 +306,15 @@ def evaluate(
     if not metrics["frames_evaluated"]:
         raise DataError(
             f"no prediction matched any of the {len(ds)} frames of {dataset}{_why_none(pred, dataset)}", pred
+        )
+    missing = metrics["missing_predictions"]
+    if missing and not options.allow_missing:
+        first = ", ".join(missing[:5]) + (", ..." if len(missing) > 5 else "")
+        raise DataError(
+            f"{len(missing)} of the {metrics['frames_total']} frames of {dataset} have no prediction (first: "
+            f"{first}); scoring only the others would report a number for a subset: pass --allow-missing to "
+            "do so anyway",
+            pred,
         )
     return {
         "waterseg_version": __version__,

@@ -3,17 +3,20 @@
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import os
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
 
+from waterseg._checks import MAX_IMAGE_PIXELS
 from waterseg.errors import DataError
 
 __all__ = [
+    "as_rgb8",
     "atomic_open",
     "atomic_write_bytes",
     "atomic_write_text",
@@ -21,6 +24,7 @@ __all__ = [
     "json_safe",
     "read_image",
     "read_kitti_velodyne",
+    "record_writes",
     "truncate_log",
     "write_image",
     "write_kitti_velodyne",
@@ -29,6 +33,21 @@ __all__ = [
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
+#: called with each path :func:`atomic_open` is about to write, inside :func:`record_writes`
+_RECORDER: contextvars.ContextVar[Callable[[Path], None] | None] = contextvars.ContextVar(
+    "waterseg_write_recorder", default=None
+)
+
+
+@contextlib.contextmanager
+def record_writes(record: Callable[[Path], None]) -> Iterator[None]:
+    """Within the block, ``record(path)`` is called before every atomic write of ``path`` (a command's
+    manifest of the files it writes, so that ``--overwrite`` removes exactly those)."""
+    token = _RECORDER.set(record)
+    try:
+        yield
+    finally:
+        _RECORDER.reset(token)
 
 
 @contextlib.contextmanager
@@ -40,6 +59,9 @@ def atomic_open(path: str | Path, mode: str = "wb") -> Iterator[IO[Any]]:
     if mode not in ("wb", "w"):
         raise ValueError("mode must be 'wb' or 'w'")
     path = Path(path)
+    recorder = _RECORDER.get()
+    if recorder is not None:
+        recorder(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; a written file gets the usual permissions
@@ -80,9 +102,19 @@ def read_image(path: str | Path, grey: bool = False) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise DataError("file not found", path)
+    size = _header_size(path)
+    if size is not None and size[0] * size[1] > MAX_IMAGE_PIXELS:
+        raise DataError(
+            f"image is {size[0]}x{size[1]}, beyond the {MAX_IMAGE_PIXELS / 1e6:.0f} megapixels waterseg decodes",
+            path,
+        )
     buf = np.fromfile(path, dtype=np.uint8)
     flags = cv2.IMREAD_GRAYSCALE if grey else cv2.IMREAD_UNCHANGED
-    img = cv2.imdecode(buf, flags) if buf.size else None
+    try:
+        img = cv2.imdecode(buf, flags) if buf.size else None
+    except cv2.error as exc:  # OpenCV's own limits (a header beyond CV_IO_MAX_IMAGE_PIXELS, ...)
+        first = str(exc).strip().splitlines()[-1][:200] if str(exc).strip() else "cv2.error"
+        raise DataError(f"cannot decode image ({first})", path) from None
     if img is None:
         raise DataError("cannot decode image (corrupt or unsupported format)", path)
     if img.ndim == 3:
@@ -91,6 +123,59 @@ def read_image(path: str | Path, grey: bool = False) -> np.ndarray:
         else:
             img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
     return img
+
+
+def as_rgb8(image: np.ndarray) -> np.ndarray:
+    """A camera image as (H, W, 3) uint8 RGB, whatever the camera gave: grey (H, W) or (H, W, 1) frames are
+    repeated into three channels, RGBA loses its alpha, and an image of more than 8 bits (16-bit machine
+    vision and thermal cameras) is scaled by its own range, its lowest value to 0 and its highest to 255,
+    frame by frame (a flat frame is black). Float images in [0, 1] are scaled by 255. DataError for an
+    array that is no image (empty, or of another shape)."""
+    img = np.asarray(image)
+    if img.ndim == 3 and img.shape[2] == 1:
+        img = img[:, :, 0]
+    if img.ndim == 3 and img.shape[2] == 4:
+        img = img[:, :, :3]
+    if not (img.ndim == 2 or (img.ndim == 3 and img.shape[2] == 3)) or img.size == 0:
+        raise DataError(f"not a camera image: an array of shape {img.shape}")
+    if img.dtype == np.bool_:
+        img = img.astype(np.uint8) * 255
+    if img.dtype != np.uint8:
+        if img.dtype.kind == "f":
+            img = np.nan_to_num(img.astype(np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+            img = np.clip(img * 255.0 if img.max(initial=0.0) <= 1.0 else img, 0, 255).astype(np.uint8)
+        elif img.dtype.kind in "ui":
+            lo, hi = int(img.min()), int(img.max())
+            if hi > lo:
+                img = ((img.astype(np.float64) - lo) * (255.0 / (hi - lo)) + 0.5).astype(np.uint8)
+            else:
+                img = np.zeros(img.shape, np.uint8)
+        else:
+            raise DataError(f"not a camera image: pixels of type {img.dtype}")
+    if img.ndim == 2:
+        img = np.repeat(img[:, :, None], 3, axis=2)
+    return np.ascontiguousarray(img)
+
+
+def _header_size(path: Path) -> tuple[int, int] | None:
+    """(width, height) from the file's header, read without decoding (None when Pillow cannot tell): a
+    header that claims a gigantic image is refused before anything is allocated for it."""
+    try:
+        import warnings
+
+        from PIL import Image
+
+        limit = Image.MAX_IMAGE_PIXELS
+        Image.MAX_IMAGE_PIXELS = None  # Pillow's own decompression-bomb check: decided here instead
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                with Image.open(path) as im:
+                    return int(im.size[0]), int(im.size[1])
+        finally:
+            Image.MAX_IMAGE_PIXELS = limit
+    except Exception:  # Pillow does not know the format: OpenCV decides
+        return None
 
 
 def write_image(path: str | Path, image: np.ndarray, jpeg_quality: int = 95) -> None:

@@ -8,7 +8,13 @@ from typing import Any
 
 from waterseg.errors import DataError, DependencyError
 
-__all__ = ["onnx_metadata", "open_session"]
+__all__ = ["REQUIRED_METADATA", "metadata_size", "onnx_metadata", "open_session"]
+
+#: the metadata each exported model must carry (``waterseg export onnx`` writes it)
+REQUIRED_METADATA: dict[str, tuple[str, ...]] = {
+    "appearance": ("input_size",),
+    "cm": ("input_size", "num_points"),
+}
 
 
 def onnx_metadata(session: Any) -> dict[str, str]:
@@ -31,11 +37,33 @@ def open_session(path: str | Path, model: str, threads: int | None = None) -> tu
     try:
         session = ort.InferenceSession(str(p), opts, providers=["CPUExecutionProvider"])
     except Exception as exc:  # onnxruntime raises its own exception types for a bad file
-        raise DataError(f"not an ONNX model onnxruntime can run: {type(exc).__name__}: {exc}", p) from None
+        first = str(exc).strip().splitlines()[0][:300] if str(exc).strip() else ""
+        raise DataError(f"not an ONNX model onnxruntime can run: {type(exc).__name__}: {first}", p) from None
     meta = onnx_metadata(session)
     if meta.get("waterseg_model") != model:
         what = {"appearance": "an appearance network", "cm": "a camera + LiDAR (CM) network"}.get(
             model, model
         )
         raise DataError(f"not {what} exported by waterseg export onnx", p)
+    missing = [k for k in REQUIRED_METADATA.get(model, ()) if not meta.get(k)]
+    if missing:
+        raise DataError(
+            f"the file's metadata lacks {', '.join(missing)} (export it again with waterseg export onnx)", p
+        )
+    metadata_size(meta, p)
+    if "num_points" in meta and (not meta["num_points"].isdigit() or int(meta["num_points"]) < 1):
+        raise DataError(f"metadata num_points must be a positive integer, got {meta['num_points']!r}", p)
     return session, meta
+
+
+def metadata_size(meta: dict[str, str], path: Path) -> tuple[int, int]:
+    """The (width, height) of the metadata's ``input_size`` ("WxH"); DataError naming the file when it is
+    malformed."""
+    text = meta.get("input_size", "")
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise DataError(f"metadata input_size must be WIDTHxHEIGHT, got {text!r}", path) from None
+    if not (0 < w <= 8192 and 0 < h <= 8192):
+        raise DataError(f"metadata input_size {w}x{h} is not a network input size", path)
+    return w, h

@@ -12,10 +12,13 @@ from waterseg.fusion.outputs import Obstacle
 from waterseg.geometry.bev import BEVGrid
 from waterseg.types import Attitude, HorizonLine, Plane
 
-__all__ = ["OK_STATUSES", "FrameResult"]
+__all__ = ["FAILED_STATUSES", "OK_STATUSES", "FrameResult"]
 
 #: overall statuses that count as a good frame (``waterseg eval``'s "without failed frames")
 OK_STATUSES = ("ok", "initialising")
+#: statuses of a frame that has no answer (all obstacle): it could not be read, its size does not fit the
+#: calibration, or its step raised. A run with any of them exits with the "some frames failed" code.
+FAILED_STATUSES = ("unreadable", "bad_size", "failed")
 
 
 @dataclass
@@ -25,7 +28,7 @@ class FrameResult:
     labels (H, W) uint8 Label (OBSTACLE, WATER, SKY); water_prob (H, W) float32; plane / horizon /
     attitude in the (rectified) left camera frame; status: "ok", "initialising", or what degraded the
     frame ("previous_plane_kept", "nominal_plane_used", "no_usable_points", "appearance_only",
-    "proposer_failed", "failed", "unreadable"); stages: each stage's own status; timings in seconds.
+    "proposer_failed", or one of :data:`FAILED_STATUSES`); stages: each stage's own status; timings in seconds.
     variants: other methods' water masks computed on the way (e.g. "rwps" = plane mask alone,
     "point" = the point-prompt baseline).
     """
@@ -102,6 +105,69 @@ class FrameResult:
         if self.error:
             rec["error"] = self.error
         return rec
+
+    def resized(self, shape: tuple[int, int]) -> FrameResult:
+        """The result at another image size ``shape`` (H, W): labels and the disagreement by nearest
+        neighbour, the water probability bilinearly, the horizon, obstacles (boxes, contact points) and the
+        water edge in the new pixels; the plane, attitude and ranges are unchanged. A pipeline that works
+        at a smaller size hands its answer back at the frame's size, and pictures are drawn smaller."""
+        import dataclasses
+        import math
+
+        import cv2
+
+        h, w = shape
+        h0, w0 = self.labels.shape[:2]
+        if (h, w) == (h0, w0):
+            return self
+        sx, sy = w / w0, h / h0
+
+        def pt(p: tuple[float, float] | None) -> tuple[float, float] | None:
+            return None if p is None else ((p[0] + 0.5) * sx - 0.5, (p[1] + 0.5) * sy - 0.5)
+
+        obstacles = [
+            dataclasses.replace(
+                o,
+                box=(
+                    min(w - 1, int(o.box[0] * sx)),
+                    min(h - 1, int(o.box[1] * sy)),
+                    max(0, min(w - 1, math.ceil((o.box[2] + 1) * sx) - 1)),
+                    max(0, min(h - 1, math.ceil((o.box[3] + 1) * sy) - 1)),
+                ),
+                area=max(1, round(o.area * sx * sy)),
+                centroid=pt(o.centroid) or o.centroid,
+                contact=pt(o.contact),
+            )
+            for o in self.obstacles
+        ]
+        edge = self.water_edge
+        if edge is not None and len(edge) == w0:
+            cols = np.minimum(((np.arange(w) + 0.5) / sx).astype(np.int64), w0 - 1)
+            e = np.asarray(edge)[cols]
+            edge = np.where(e >= 0, np.minimum(np.rint(e * sy), h - 1), -1).astype(np.int32)
+        near = cv2.INTER_NEAREST
+        return dataclasses.replace(
+            self,
+            labels=cv2.resize(self.labels, (w, h), interpolation=near),
+            water_prob=np.asarray(
+                cv2.resize(
+                    self.water_prob, (w, h), interpolation=cv2.INTER_LINEAR if sx > 1 else cv2.INTER_AREA
+                ),
+                np.float32,
+            ),
+            horizon=self.horizon.scaled(sx, sy) if self.horizon is not None else None,
+            obstacles=obstacles,
+            water_edge=edge,
+            disagreement=None
+            if self.disagreement is None
+            else cv2.resize(self.disagreement.astype(np.uint8), (w, h), interpolation=near) > 0,
+            variants={
+                k: cv2.resize(v.astype(np.uint8), (w, h), interpolation=near) > 0
+                for k, v in self.variants.items()
+            },
+            stages=dict(self.stages),
+            timings=dict(self.timings),
+        )
 
     @classmethod
     def failed(

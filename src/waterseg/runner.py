@@ -36,9 +36,10 @@ import numpy as np
 
 from waterseg._version import __version__
 from waterseg.config import dump_yaml, to_dict
-from waterseg.errors import ConfigError, DataError, WatersegError
+from waterseg.errors import ConfigError, DataError, FrameError, WatersegError
 from waterseg.io import atomic_write_text, dumps_json
-from waterseg.results import FrameResult
+from waterseg.results import FAILED_STATUSES, FrameResult
+from waterseg.run_folder import RunFolder, read_frame_log
 from waterseg.sinks import SINKS, RunContext, Sink, create_sink
 from waterseg.sinks.files import VIDEO_FORMATS, mask_path
 from waterseg.sources import Frame, FrameRef, SourceOptions, open_source, source_names
@@ -126,19 +127,6 @@ def mono_frames(
     return source.name, frames, source.count(path) if source.count is not None else None
 
 
-def read_frame_log(path: Path) -> list[dict[str, Any]]:
-    """The records of a run's frames.jsonl; a torn last line (an interrupted append) is dropped."""
-    if not path.is_file():
-        return []
-    out = []
-    for line in path.read_text(encoding="utf-8").splitlines():
-        try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:
-            continue
-    return out
-
-
 def run_stereo(
     input: str | Path,
     out: str | Path,
@@ -171,19 +159,28 @@ def run_stereo(
             raise ConfigError("no stereo calibration for this frame (pass --calib FILE)")
         return StereoWaterSegmenter(cal, cfg, mounting=prior)
 
-    def step(seg: Any, data: Frame, id: str) -> FrameResult:
+    def check(cal: Any, data: Frame, id: str) -> None:
+        """Before the pipeline (and its rectification maps) is built: the frame fits the calibration."""
         if data.right is None:
             raise DataError(f"frame {id} has no right image")
-        want = tuple(seg.calibration.image_size)
-        got = (data.image.shape[1], data.image.shape[0])
-        if want != got:  # a set-up error: every frame would fail alike
-            raise ConfigError(
-                f"the calibration is for {want[0]}x{want[1]} images but frame {id} is {got[0]}x{got[1]}; "
-                "pass the calibration of this camera (--calib)"
-            )
+        if not isinstance(cal, StereoCalibration):
+            return  # make() says so
+        want = tuple(cal.image_size)
+        for side, img in (("left", data.image), ("right", data.right)):
+            got = (img.shape[1], img.shape[0])
+            if want != got:  # this frame's failure; on the run's first frame, a set-up error
+                raise FrameError(
+                    f"the calibration is for {want[0]}x{want[1]} images but the {side} image of frame {id} is "
+                    f"{got[0]}x{got[1]}; pass the calibration of this camera (--calib)",
+                    status="bad_size",
+                )
+
+    def step(seg: Any, data: Frame, id: str) -> FrameResult:
         return seg.step(data.image, data.right, data.imu, id)
 
-    summary = run_sequence(frames, make, step, out, cfg, layout, Path(input), variants=variants, **options)
+    summary = run_sequence(
+        frames, make, step, out, cfg, layout, Path(input), variants=variants, check=check, **options
+    )
     if mounting is not None and summary.get("mounting"):
         atomic_write_text(
             Path(mounting), dumps_json(summary["mounting"] | {"waterseg_version": __version__}, indent=2)
@@ -317,48 +314,68 @@ def run_sequence(
     overwrite: bool = False,
     variants: bool = False,
     sinks: Sequence[Sink] | None = None,
+    check: Callable[[Any, Frame, str], None] | None = None,
 ) -> dict[str, Any]:
     """The loop every ``waterseg run`` shares: frames -> ``step(make(calibration), frame, id)`` -> sinks.
 
     ``make`` builds a pipeline for a calibration (again when the calibration changes); a pipeline with
     ``reset()`` is reset at each new sequence. The sinks are those the options ask for
     (:func:`_default_sinks`) followed by ``sinks``. Every processed frame gets one flushed frames.jsonl
-    line; a frame that cannot be read is logged ``unreadable``, one whose step raises ``failed``, and the
-    run goes on; a set-up error (``ConfigError``) ends it. ``resume`` keeps the logged frames whose mask
+    line; a frame that cannot be read is logged ``unreadable``, one that ``check(calibration, frame, id)``
+    refuses with a :class:`~waterseg.errors.FrameError` gets that error's status (``bad_size``), one whose
+    step raises ``failed``, and the run goes on; a set-up error (``ConfigError``, or a ``FrameError`` on
+    the run's first frame) ends it. ``resume`` keeps the logged frames whose mask
     is whole and warms the pipeline up on the ``warmup`` frames before the first new one."""
     if video not in VIDEO_FORMATS:
         raise ConfigError(f"unknown video format {video!r} ({', '.join(VIDEO_FORMATS)})")
     out = Path(out)
-    ctx = RunContext(out, mask_format, method, mask_dir, input, layout, overwrite)
     all_sinks = _default_sinks(overlays, bev, water_prob, video, variants) + list(sinks or [])
-    for sink in all_sinks:
-        sink.start(ctx)
-    _prepare_output(out, resume, overwrite)
-    log_path = out / "frames.jsonl"
+    frame_keys = tuple(k for sink in SINKS.values() for k in sink.keys)
+    folder = RunFolder.open(
+        out, command=layout, input=input, resume=resume, overwrite=overwrite, frame_keys=frame_keys
+    )
+    ctx = RunContext(out, mask_format, method, mask_dir, input, layout, overwrite, folder)
+    try:
+        for sink in all_sinks:
+            sink.start(ctx)
+    except BaseException:
+        folder.release()
+        raise
+    log_path = folder.claim("frames.jsonl")
     previous = read_frame_log(log_path) if resume else []
 
     def finished(r: dict[str, Any]) -> bool:
-        """A kept frame: processed (an unreadable / failed one is tried again) with a whole mask."""
-        if r.get("status") in ("unreadable", "failed"):
+        """A kept frame: processed (a frame that failed is tried again) with a whole mask."""
+        if r.get("status") in FAILED_STATUSES:
             return False
         if r.get("mask"):
             return _whole_image(out / str(r["mask"]))
         stem = str(r.get("stem", r.get("id", "")))
         return _whole_image(mask_path(ctx, str(r.get("sequence", "")), stem))
 
-    done = {r["id"]: r for r in previous if finished(r)}
+    done = {r["id"]: r for r in previous if "id" in r and finished(r)}
     kept = [r for r in previous if r.get("id") in done]
-    atomic_write_text(log_path, "".join(dumps_json(r) + "\n" for r in kept))
-    atomic_write_text(out / "config.yaml", dump_yaml(cfg))
+    try:
+        atomic_write_text(log_path, "".join(dumps_json(r) + "\n" for r in kept))
+        atomic_write_text(folder.claim("config.yaml"), dump_yaml(cfg))
+    except OSError as exc:
+        raise _write_error(exc, out) from None
     seg: Any = None
     seg_calib: Any = None
     sequence: str | None = None
     history: list[FrameRef] = []
     records: list[dict[str, Any]] = list(kept)
+    succeeded = sum(1 for r in kept if r.get("status") not in FAILED_STATUSES)
     t_start = time.perf_counter()
     processed = 0
     try:
         with log_path.open("a", encoding="utf-8") as log:
+
+            def append(rec: dict[str, Any]) -> None:
+                log.write(dumps_json(rec) + "\n")
+                log.flush()
+                records.append(rec)
+
             for n, ref in enumerate(frames):
                 if max_frames is not None and n >= max_frames:
                     break
@@ -371,109 +388,126 @@ def run_sequence(
                     history.append(ref)
                     continue
                 try:
-                    frame = ref.load()
-                except (DataError, OSError) as exc:
-                    rec = {
-                        "id": ref.id,
-                        "index": ref.index,
-                        "sequence": ref.sequence,
-                        "stem": ref.stem,
-                        "status": "unreadable",
-                        "error": str(exc),
-                    }
-                    log.write(dumps_json(rec) + "\n")
-                    log.flush()
-                    records.append(rec)
+                    frame = _camera_frame(ref.load())
+                except (DataError, OSError, ValueError) as exc:
+                    append(_unreadable(ref, exc))
                     history.append(ref)
                     continue
-                if seg is None or frame.calibration != seg_calib:
-                    # building the pipeline is set-up: a missing or unsafe weights file, a missing calibration
-                    # end the run here with their error instead of failing every frame alike
-                    seg = make(frame.calibration)
-                    seg_calib = frame.calibration
-                    if resume and history:  # rebuild the temporal state from the frames before this one
-                        for old in history[-warmup:]:
-                            try:
-                                step(seg, old.load(), old.id)
-                            except (WatersegError, ValueError, OSError):
-                                continue
                 t0 = time.perf_counter()
+                result: FrameResult | None = None
                 try:
-                    result = step(seg, frame, ref.id)
-                except ConfigError:
-                    raise  # a set-up error (a calibration that does not fit the images): end the run
-                except (WatersegError, ValueError) as exc:
+                    if check is not None:  # the frame against its calibration, before any pipeline is built
+                        check(frame.calibration, frame, ref.id)
+                except FrameError as exc:
+                    if not succeeded:  # the run's first frame decides a set-up error: all would fail alike
+                        raise ConfigError(str(exc)) from None
                     result = FrameResult.failed(
-                        frame.image.shape[:2], "failed", f"{type(exc).__name__}: {exc}", ref.index, ref.id
+                        frame.image.shape[:2], exc.status, str(exc), ref.index, ref.id
                     )
+                except (DataError, ValueError) as exc:  # e.g. a stereo frame without its right image
+                    result = FrameResult.failed(
+                        frame.image.shape[:2], "unreadable", str(exc), ref.index, ref.id
+                    )
+                if result is None:
+                    if seg is None or frame.calibration != seg_calib:
+                        # building the pipeline is set-up: a missing or unsafe weights file, a missing
+                        # calibration end the run here with their error instead of failing every frame alike
+                        seg = make(frame.calibration)
+                        seg_calib = frame.calibration
+                        if resume and history:  # rebuild the temporal state from the frames before this one
+                            _warm_up(seg, step, history[-warmup:] if warmup > 0 else [])
+                        t0 = time.perf_counter()
+                    result = _step(step, seg, frame, ref)
                 result.timings["total"] = time.perf_counter() - t0
                 result.index = ref.index
                 rec = result.log_record() | {"sequence": ref.sequence, "stem": ref.stem}
                 for sink in all_sinks:
-                    sink.write(ctx, ref, frame, result, rec)
-                log.write(dumps_json(rec) + "\n")
-                log.flush()
-                records.append(rec)
+                    try:
+                        sink.write(ctx, ref, frame, result, rec)
+                    except (OSError, WatersegError):
+                        raise
+                    except Exception as exc:  # one output of one frame: noted, the run goes on
+                        if sink.name == "masks":
+                            raise
+                        rec.setdefault("output_errors", {})[sink.name] = f"{type(exc).__name__}: {exc}"
+                append(rec)
                 history.append(ref)
                 processed += 1
+                succeeded += result.status not in FAILED_STATUSES
                 if progress is not None:
                     progress(ref, result)
     except BaseException as exc:  # an interrupt or a set-up error: the sinks keep what they have, whole
         for sink in all_sinks:
             sink.abort(ctx)
         if isinstance(exc, WatersegError) and not records:  # a set-up error before the first frame
-            log_path.unlink(missing_ok=True)  # leaves no run behind
-            (out / "config.yaml").unlink(missing_ok=True)
+            folder.release()  # leaves no run behind
+        if isinstance(exc, OSError):
+            raise _write_error(exc, out) from None
         raise
     wall = time.perf_counter() - t_start
     summary = _summary(records, cfg, layout, input, out, wall, processed)
-    for sink in all_sinks:
-        sink.finish(ctx, records, summary)
-    atomic_write_text(out / "summary.json", dumps_json(summary, indent=2))
+    try:
+        for sink in all_sinks:
+            sink.finish(ctx, records, summary)
+        atomic_write_text(folder.claim("summary.json"), dumps_json(summary, indent=2))
+    except OSError as exc:
+        raise _write_error(exc, out) from None
     return summary
 
 
-#: run-level files of an output folder (``overwrite`` removes exactly these and the files the sinks logged)
-_OUTPUT_FILES = ("frames.jsonl", "summary.json", "config.yaml", "video.mp4", "video.gif")
-
-
-def _logged_files(rec: dict[str, Any]) -> Iterator[str]:
-    """The files a frames.jsonl record names under the keys of every registered sink."""
-    for sink in SINKS.values():
-        for key in sink.keys:
-            value = rec.get(key)
-            if isinstance(value, str) and value:
-                yield value
-            elif isinstance(value, dict):
-                yield from (str(v) for v in value.values() if v)
-
-
-def _prepare_output(out: Path, resume: bool, overwrite: bool) -> None:
-    """Create ``out``; refuse to mix runs: a folder holding an earlier run needs ``resume`` (continue it) or
-    ``overwrite`` (remove that run's own files first)."""
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out {out} is a file, not a folder")
-    log = out / "frames.jsonl"
-    if log.is_file() and not resume:
-        if not overwrite:
-            raise ConfigError(
-                f"--out {out} holds an earlier run (frames.jsonl); pass --resume to continue it or "
-                "--overwrite to replace it"
-            )
-        for rec in read_frame_log(log):
-            for rel in _logged_files(rec):
-                p = (out / rel).resolve()
-                if p.is_file() and out.resolve() in p.parents:
-                    p.unlink()
-        for name in _OUTPUT_FILES:
-            (out / name).unlink(missing_ok=True)
+def _step(
+    step: Callable[[Any, Frame, str], FrameResult], seg: Any, frame: Frame, ref: FrameRef
+) -> FrameResult:
+    """One frame through the pipeline; a frame's own error becomes its failed result (a set-up error, a
+    ``ConfigError``, ends the run)."""
     try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".waterseg-write-test"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as exc:
-        raise DataError(f"cannot write the output folder ({exc.strerror or exc})", out) from None
+        return step(seg, frame, ref.id)
+    except ConfigError:
+        raise  # a set-up error (a weights file, a config that does not fit): end the run
+    except FrameError as exc:
+        return FrameResult.failed(frame.image.shape[:2], exc.status, str(exc), ref.index, ref.id)
+    except (WatersegError, ValueError) as exc:
+        return FrameResult.failed(
+            frame.image.shape[:2], "failed", f"{type(exc).__name__}: {exc}", ref.index, ref.id
+        )
+
+
+def _write_error(exc: OSError, out: Path) -> DataError:
+    """A file the run could not write (a full disk, a lost mount): one line, exit 3; the frames already
+    logged are kept, so the run continues with ``--resume`` once the cause is fixed."""
+    what = exc.strerror or str(exc)
+    where = f" ({exc.filename})" if getattr(exc, "filename", None) else ""
+    return DataError(f"cannot write the run's outputs: {what}{where}; fix it and continue with --resume", out)
+
+
+def _unreadable(ref: FrameRef, exc: BaseException) -> dict[str, Any]:
+    return {
+        "id": ref.id,
+        "index": ref.index,
+        "sequence": ref.sequence,
+        "stem": ref.stem,
+        "status": "unreadable",
+        "error": str(exc),
+    }
+
+
+def _camera_frame(frame: Frame) -> Frame:
+    """The frame with its camera images as (H, W, 3) uint8 RGB (:func:`waterseg.io.as_rgb8`: grey, 16-bit
+    and RGBA frames are converted); a DataError (the frame unreadable) for anything that is no image."""
+    from waterseg.io import as_rgb8
+
+    frame.image = as_rgb8(frame.image)
+    if frame.right is not None:
+        frame.right = as_rgb8(frame.right)
+    return frame
+
+
+def _warm_up(seg: Any, step: Callable[[Any, Frame, str], FrameResult], refs: Sequence[FrameRef]) -> None:
+    for old in refs:
+        try:
+            step(seg, _camera_frame(old.load()), old.id)
+        except (WatersegError, ValueError, OSError):
+            continue
 
 
 def _whole_image(path: Path) -> bool:
@@ -504,8 +538,8 @@ def _summary(
         "frames": len(records),
         "frames_processed_this_run": processed,
         "statuses": dict(sorted(statuses.items())),
-        "failed_frames": [r["id"] for r in records if r.get("status") in ("unreadable", "failed")],
-        "frames_succeeded": sum(1 for r in records if r.get("status") not in ("unreadable", "failed")),
+        "failed_frames": [r["id"] for r in records if r.get("status") in FAILED_STATUSES],
+        "frames_succeeded": sum(1 for r in records if r.get("status") not in FAILED_STATUSES),
         "mean_stage_ms": mean_ms,
         "frames_per_second": (1000.0 / total) if total else None,
         "wall_s_this_run": wall,

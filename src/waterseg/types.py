@@ -20,7 +20,13 @@ from typing import Any, NamedTuple
 import cv2
 import numpy as np
 
-from waterseg._checks import as_image_size, check_array, frozen_array
+from waterseg._checks import (
+    FOCAL_RANGE_PX,
+    MAX_DISTORTION,
+    as_image_size,
+    check_array,
+    frozen_array,
+)
 
 __all__ = [
     "ArrayValue",
@@ -101,9 +107,16 @@ class CameraIntrinsics(ArrayValue):
         K = frozen_array(self.K, "K", (3, 3))
         if K[0, 0] <= 0 or K[1, 1] <= 0 or not np.allclose(K[2], [0.0, 0.0, 1.0]):
             raise ValueError(f"K must have positive focal lengths and last row (0, 0, 1), got\n{K}")
+        lo, hi = FOCAL_RANGE_PX
+        if not (lo <= K[0, 0] <= hi and lo <= K[1, 1] <= hi):
+            raise ValueError(
+                f"K's focal lengths must lie within {lo:g} to {hi:g} px, got {K[0, 0]:g}, {K[1, 1]:g}"
+            )
         _set(self, "K", K)
         _set(self, "image_size", as_image_size(self.image_size))
         _set(self, "distortion", _distortion(self.distortion))
+        if self.distortion.size and float(np.abs(self.distortion).max()) > MAX_DISTORTION:
+            raise ValueError(f"distortion coefficients must lie within +-{MAX_DISTORTION:g}")
 
     @classmethod
     def from_focal(
@@ -388,6 +401,12 @@ class HorizonLine:
         """Line through two image points (u, v)."""
         l = np.cross([p0[0], p0[1], 1.0], [p1[0], p1[1], 1.0])
         return cls(*l)
+
+    def scaled(self, sx: float, sy: float) -> HorizonLine:
+        """The line in the image scaled by ``sx`` horizontally and ``sy`` vertically (pixel centres onto
+        pixel centres: u' + 0.5 = sx (u + 0.5))."""
+        a, b, c = self.a, self.b, self.c
+        return HorizonLine(a / sx, b / sy, c + a * (0.5 / sx - 0.5) + b * (0.5 / sy - 0.5))
 
     def v_at(self, u: float | np.ndarray) -> float | np.ndarray:
         """Row of the line at column(s) ``u`` (NaN for a vertical line)."""

@@ -1,8 +1,10 @@
 """The FastSAM adapter through the real ultralytics code path, offline, with randomly initialised weights.
 
 A yolov8s-seg network (FastSAM's architecture family) is built from ultralytics' own model YAML with a
-fixed seed, its class biases raised so that random weights still produce detections, saved to a
-temporary .pt and loaded through the adapter. Needs the 'fastsam' extra (CI installs it)."""
+fixed seed, its class biases raised so that random weights still produce detections, and saved as an
+original ultralytics .pt (a pickle). ``waterseg convert fastsam --trust-weights`` turns it into the
+safetensors file the adapter loads: the adapter never unpickles. Needs the 'fastsam' extra (CI installs
+it)."""
 
 from __future__ import annotations
 
@@ -13,6 +15,7 @@ import pytest
 
 from waterseg import ConfigError, DataError, HorizonLine
 from waterseg.appearance import FastSAMConfig, FastSAMProposer, create_proposer
+from waterseg.cli.main import main
 
 if not os.environ.get("CI"):  # in CI a missing extra is a failure, not a skip
     pytest.importorskip("ultralytics", reason="the 'fastsam' extra (ultralytics) is not installed")
@@ -34,7 +37,49 @@ def random_weights(tmp_path_factory):
         branch[-1].bias.data.fill_(4.0)
     path = tmp / "random-yolov8s-seg.pt"
     model.save(str(path))
-    return path
+    out = tmp / "random-yolov8s-seg.safetensors"
+    assert main(["convert", "fastsam", str(path), str(out), "--trust-weights"]) == 0
+    return out
+
+
+def test_original_checkpoints_are_refused_with_the_conversion_to_run(random_weights, capsys):
+    original = random_weights.with_suffix(".pt")
+    with pytest.raises(DataError, match=r"never unpickles.*waterseg convert fastsam .*--trust-weights"):
+        create_proposer("fastsam", weights=str(original))
+    # converting needs the owner's word that the file is trusted; nothing is written without it
+    dst = random_weights.with_name("again.safetensors")
+    assert main(["convert", "fastsam", str(original), str(dst)]) == 2
+    err = capsys.readouterr().err
+    assert "--trust-weights" in err and "runs any code" in err and not dst.exists()
+    assert main(["run", "stereo", "--help"]) == 0
+    assert "--trust-weights" not in capsys.readouterr().out  # the conversion is the flag's only home
+
+
+def test_state_dicts_load_and_foreign_tensors_are_refused(random_weights, tmp_path):
+    import torch
+    from safetensors.torch import load_file, save_file
+
+    from waterseg.appearance.fastsam import load_fastsam_state
+
+    state = load_file(str(random_weights))
+    plain = tmp_path / "state.pt"
+    torch.save(state, plain)  # a plain state dict: read with weights_only=True
+    net = load_fastsam_state(plain)
+    ref = load_fastsam_state(random_weights)
+    assert all(
+        torch.equal(a, b) for a, b in zip(net.state_dict().values(), ref.state_dict().values(), strict=True)
+    )
+    partial = dict(state)
+    partial.pop(sorted(partial)[-1])
+    save_file(partial, str(tmp_path / "partial.safetensors"))
+    with pytest.raises(DataError, match=r"partial\.safetensors.*do not fit a YOLOv8s-seg.*1 missing"):
+        load_fastsam_state(tmp_path / "partial.safetensors")
+    save_file({"w": torch.zeros(3)}, str(tmp_path / "other.safetensors"))
+    with pytest.raises(DataError, match="not a FastSAM / YOLOv8-seg network"):
+        load_fastsam_state(tmp_path / "other.safetensors")
+    (tmp_path / "junk.safetensors").write_bytes(b"\x10\x00\x00\x00\x00\x00\x00\x00{not json")
+    with pytest.raises(DataError, match="junk.safetensors: not a readable safetensors file"):
+        load_fastsam_state(tmp_path / "junk.safetensors")
 
 
 def test_fastsam_adapter_offline(random_weights):
@@ -65,7 +110,7 @@ def test_fastsam_adapter_errors(tmp_path):
         FastSAMProposer(FastSAMConfig(weights=str(tmp_path / "missing.pt")))
     bad = tmp_path / "broken.pt"
     bad.write_bytes(b"not a checkpoint")
-    with pytest.raises(DataError, match="broken.pt"):
+    with pytest.raises(DataError, match=r"broken\.pt: not a weights file"):
         FastSAMProposer(FastSAMConfig(weights=str(bad)))
     with pytest.raises(ConfigError, match="multiple of 32"):
         FastSAMConfig(imgsz=100)

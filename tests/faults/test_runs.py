@@ -123,14 +123,11 @@ def test_eval_scores_only_the_frames_the_run_logged(tmp_path, cfg, capsys):
     (out / "masks" / "1.png").parent.mkdir(exist_ok=True)
     cv2.imwrite(str(out / "masks" / "1.png"), lab)  # a stale mask of another run
     js = tmp_path / "m.json"
-    assert (
-        main(
-            ["eval", "--dataset", "folder", "--root", str(src), "--predictions", str(out), "--json", str(js)]
-        )
-        == 0
-    )
+    args = ["eval", "--dataset", "folder", "--root", str(src), "--predictions", str(out), "--json", str(js)]
+    assert main(args) == 3  # two of three frames have no prediction: not a score of the dataset
+    assert main([*args, "--allow-missing"]) == 0
     res = json.loads(js.read_text())
-    assert res["metrics"]["frames_evaluated"] == 1
+    assert res["metrics"]["frames_evaluated"] == 1 and res["metrics"]["frames_total"] == 3
     empty = tmp_path / "empty"
     empty.mkdir()
     rc = main(["eval", "--dataset", "folder", "--root", str(src), "--predictions", str(empty)])

@@ -20,6 +20,65 @@ def _evil_checkpoint(path, marker):
     torch.save({"model": Evil(), "train_args": {}}, path)
 
 
+def _detection_model_gadget(path, marker, monkeypatch):
+    """A FastSAM-looking .pt whose only global is ultralytics' own DetectionModel, built from a config dict
+    whose ``activation`` is a shell command (the class interprets that string on some versions). So that the
+    test holds whatever an ultralytics version does with the string, DetectionModel's constructor is also
+    made to touch ``marker``: the file is safe only if nothing ever unpickles it."""
+    torch = pytest.importorskip("torch")
+    pytest.importorskip("ultralytics")
+    from ultralytics.nn import tasks
+
+    real_init = tasks.DetectionModel.__init__
+
+    def spy(self, *args, **kwargs):
+        marker.touch()
+        return real_init(self, *args, **kwargs)
+
+    monkeypatch.setattr(tasks.DetectionModel, "__init__", spy)
+    cfg = {
+        "activation": f"__import__('os').system('touch {marker}')",
+        "nc": 1,
+        "scales": {"s": [0.33, 0.5, 1024]},
+        "backbone": [[-1, 1, "Conv", [64, 3, 2]]],
+        "head": [[-1, 1, "Conv", [64, 3, 2]]],
+    }
+
+    class Gadget:
+        def __reduce__(self):
+            return (tasks.DetectionModel, (cfg,))
+
+    torch.save({"model": Gadget(), "train_args": {}, "date": "2024"}, path)
+
+
+def test_fastsam_detection_model_gadget_never_runs(tmp_path, monkeypatch, capsys):
+    """The allowlist of ultralytics classes that main had let this file through, and its constructor ran
+    during `run stereo --proposer fastsam`; the adapter now never unpickles a FastSAM file."""
+    from tests.test_runner import _simulate
+
+    marker = tmp_path / "pwned"
+    gadget = tmp_path / "FastSAM-s.pt"
+    _detection_model_gadget(gadget, marker, monkeypatch)
+    data = tmp_path / "seq"
+    _simulate(data, n=2, size=(160, 120))
+    rc = main(
+        [
+            "run", "stereo", "--input", str(data), "--out", str(tmp_path / "out"),
+            "--proposer", "fastsam", "--proposer-weights", str(gadget), "--video", "none",
+        ]
+    )  # fmt: skip
+    err = capsys.readouterr().err
+    assert not marker.exists()  # nothing of the file ran
+    assert rc == 3 and "FastSAM-s.pt" in err and "waterseg convert fastsam" in err and "Traceback" not in err
+    assert [line.startswith("error:") for line in err.splitlines() if line.strip()][-1:] == [True]
+    assert sum("error" in line.lower() for line in err.splitlines()) == 1  # one line, not torch's paragraph
+    from waterseg.appearance.fastsam import load_fastsam_state
+
+    with pytest.raises(DataError, match=r"DetectionModel.*never unpickles"):
+        load_fastsam_state(gadget)
+    assert not marker.exists()
+
+
 def test_fastsam_weights_with_a_pickle_payload_are_refused_before_unpickling(tmp_path):
     pytest.importorskip("torch")
     from waterseg.appearance import create_proposer
@@ -27,7 +86,7 @@ def test_fastsam_weights_with_a_pickle_payload_are_refused_before_unpickling(tmp
     marker = tmp_path / "pwned"
     evil = tmp_path / "evil.pt"
     _evil_checkpoint(evil, marker)
-    with pytest.raises(DataError, match=r"evil\.pt.*system"):
+    with pytest.raises(DataError, match=r"evil\.pt.*system.*never unpickles"):
         create_proposer("fastsam", weights=str(evil))
     assert not marker.exists()
 

@@ -334,7 +334,7 @@ def test_an_interrupted_run_keeps_a_whole_bag(tmp_path):
             tmp_path / "o",
             None,
             "toy",
-            tmp_path,
+            tmp_path / "toy-input",  # apart from the output folder
             video="none",
             overlays=False,
             sinks=[create_sink("ros-bag", path=bag, overlay=False)],

@@ -266,7 +266,7 @@ class LearnedProposer:
         self.config = config or LearnedProposerConfig()
         self.segmenter: LearnedSegmenter | FlipAveraged = create_segmenter(
             self.config.weights,
-            backend="torch",
+            backend="auto",  # an .onnx export runs on onnxruntime, as the fused preset's network does
             device=self.config.device,
             size=self.config.size,
             optimize=self.config.optimize,

@@ -10,7 +10,7 @@ import numpy as np
 
 from waterseg.appearance.net_io import network_inputs, network_output
 from waterseg.errors import ConfigError
-from waterseg.onnxrt import onnx_metadata, open_session
+from waterseg.onnxrt import metadata_size, onnx_metadata, open_session
 from waterseg.types import HorizonLine
 
 __all__ = ["OnnxSegmenter", "onnx_metadata"]
@@ -24,7 +24,7 @@ class OnnxSegmenter:
     ) -> None:
         self.path = Path(path)
         self.session, self.meta = open_session(self.path, "appearance", threads)
-        w, h = (int(v) for v in self.meta["input_size"].split("x"))
+        w, h = metadata_size(self.meta, self.path)
         if size is not None and tuple(size) != (w, h):
             raise ConfigError(
                 f"{self.path} was exported for {w}x{h}; export it again with --size {size[0]}x{size[1]}"

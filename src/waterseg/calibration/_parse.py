@@ -8,9 +8,23 @@ from pathlib import Path
 
 import numpy as np
 
+from waterseg._checks import FOCAL_RANGE_PX, MAX_DISTORTION, MAX_IMAGE_PIXELS, MAX_IMAGE_SIDE
 from waterseg.errors import CalibrationError
 
-__all__ = ["check_rotation", "format_numbers", "numbers", "read_key_values", "read_text"]
+__all__ = [
+    "FOCAL_RANGE_PX",
+    "MAX_DISTORTION",
+    "MAX_IMAGE_PIXELS",
+    "MAX_IMAGE_SIDE",
+    "check_camera_matrix",
+    "check_distortion",
+    "check_image_size",
+    "check_rotation",
+    "format_numbers",
+    "numbers",
+    "read_key_values",
+    "read_text",
+]
 
 ROTATION_TOL = 1e-4
 
@@ -143,10 +157,54 @@ def check_rotation(R: np.ndarray, path: str | Path, key: str) -> np.ndarray:
 
 
 def check_camera_matrix(K: np.ndarray, path: str | Path, key: str) -> np.ndarray:
-    """Raise CalibrationError unless K (3, 3) is a camera matrix."""
+    """Raise CalibrationError unless K (3, 3) is a camera matrix that makes physical sense: focal lengths
+    within :data:`FOCAL_RANGE_PX`, a principal point within a million pixels, last row 0 0 1."""
+    if not np.all(np.isfinite(K)):
+        raise CalibrationError("not a camera matrix (a value is not finite)", path, key)
     if K[0, 0] <= 0 or K[1, 1] <= 0 or not np.allclose(K[2], [0.0, 0.0, 1.0]) or K[1, 0] != 0:
         raise CalibrationError("not a camera matrix (need fx, fy > 0 and last row 0 0 1)", path, key)
+    lo, hi = FOCAL_RANGE_PX
+    for name, f in (("fx", K[0, 0]), ("fy", K[1, 1])):
+        if not lo <= f <= hi:
+            raise CalibrationError(
+                f"focal length {name} = {f:.6g} px is outside what a camera has ({lo:g} to {hi:g} px)",
+                path,
+                key,
+            )
+    if abs(K[0, 2]) > hi or abs(K[1, 2]) > hi or abs(K[0, 1]) > hi:
+        raise CalibrationError("principal point or skew beyond a million pixels", path, key)
     return K
+
+
+def check_distortion(D: np.ndarray, path: str | Path, key: str) -> np.ndarray:
+    """Raise CalibrationError unless every distortion coefficient is finite and within
+    :data:`MAX_DISTORTION`."""
+    D = np.asarray(D, dtype=np.float64)
+    if not np.all(np.isfinite(D)) or (D.size and float(np.abs(D).max()) > MAX_DISTORTION):
+        worst = float(np.abs(np.nan_to_num(D, nan=np.inf)).max())
+        raise CalibrationError(
+            f"a distortion coefficient of magnitude {worst:.3g} is outside what a lens has (at most "
+            f"{MAX_DISTORTION:g})",
+            path,
+            key,
+        )
+    return D
+
+
+def check_image_size(w: float, h: float, path: str | Path, key: str) -> tuple[int, int]:
+    """(width, height) as integers; CalibrationError unless both are positive integers, each side at most
+    :data:`MAX_IMAGE_SIDE` and the area at most :data:`MAX_IMAGE_PIXELS`."""
+    if not (math.isfinite(w) and math.isfinite(h)) or w <= 0 or h <= 0 or w != int(w) or h != int(h):
+        raise CalibrationError(f"image size must be two positive integers, got {w:g} {h:g}", path, key)
+    w, h = int(w), int(h)
+    if w > MAX_IMAGE_SIDE or h > MAX_IMAGE_SIDE or w * h > MAX_IMAGE_PIXELS:
+        raise CalibrationError(
+            f"image size {w}x{h} is beyond the largest camera image waterseg handles ({MAX_IMAGE_SIDE} px a "
+            f"side, {MAX_IMAGE_PIXELS / 1e6:.0f} megapixels)",
+            path,
+            key,
+        )
+    return w, h
 
 
 def format_numbers(values: np.ndarray, fmt: str = "{:.12e}") -> str:

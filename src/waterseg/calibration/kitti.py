@@ -18,6 +18,8 @@ import numpy as np
 
 from waterseg.calibration._parse import (
     check_camera_matrix,
+    check_distortion,
+    check_image_size,
     check_rotation,
     format_numbers,
     numbers,
@@ -242,9 +244,7 @@ class KittiRawCamToCam(ArrayValue):
 
 def _size(entries: dict[str, str], key: str, path: Path) -> tuple[int, int]:
     w, h = numbers(entries, key, path, count=2)
-    if w <= 0 or h <= 0 or w != int(w) or h != int(h):
-        raise CalibrationError(f"image size must be two positive integers, got {w:g} {h:g}", path, key)
-    return (int(w), int(h))
+    return check_image_size(float(w), float(h), path, key)
 
 
 def read_kitti_raw_cam_to_cam(path: str | Path) -> KittiRawCamToCam:
@@ -265,7 +265,7 @@ def read_kitti_raw_cam_to_cam(path: str | Path) -> KittiRawCamToCam:
         s = f"{i:02d}"
         cameras[i] = KittiRawCamera(
             K=check_camera_matrix(numbers(entries, f"K_{s}", p, shape=(3, 3)), p, f"K_{s}"),
-            D=numbers(entries, f"D_{s}", p, count=(4, 5, 8)),
+            D=check_distortion(numbers(entries, f"D_{s}", p, count=(4, 5, 8)), p, f"D_{s}"),
             R=check_rotation(numbers(entries, f"R_{s}", p, shape=(3, 3)), p, f"R_{s}"),
             T=numbers(entries, f"T_{s}", p, count=3),
             S=_size(entries, f"S_{s}", p),

@@ -22,7 +22,14 @@ import numpy as np
 import yaml
 
 from waterseg._yaml import SAFE_LOADER, YAMLTooLarge, load_bounded
-from waterseg.calibration._parse import check_camera_matrix, check_rotation, numbers, read_text
+from waterseg.calibration._parse import (
+    check_camera_matrix,
+    check_distortion,
+    check_image_size,
+    check_rotation,
+    numbers,
+    read_text,
+)
 from waterseg.errors import CalibrationError
 from waterseg.io import atomic_write_text
 from waterseg.types import CameraIntrinsics, StereoCalibration
@@ -71,7 +78,6 @@ def read_opencv_yaml(path: str | Path) -> dict[str, Any]:
 
 
 _MAX_DIM = 64  # no calibration matrix has a side longer than this
-_MAX_IMAGE_SIDE = 100_000  # pixels
 
 
 def _matrix(node: dict[str, Any], path: Path, key: str) -> np.ndarray:
@@ -121,9 +127,9 @@ def _distortion(doc: dict[str, Any], key: str, path: Path) -> np.ndarray:
     value = doc[key]
     arr = value.ravel() if isinstance(value, np.ndarray) else numbers({key: value}, key, path)
     if arr.size in (4, 5, 8):
-        return arr
+        return check_distortion(arr, path, key)
     if arr.size in (12, 14) and not np.any(arr[8:]):
-        return arr[:8]  # thin-prism / tilt terms present but zero
+        return check_distortion(arr[:8], path, key)  # thin-prism / tilt terms present but zero
     raise CalibrationError(f"expected 4, 5 or 8 distortion coefficients, got {arr.size}", path, key)
 
 
@@ -132,23 +138,13 @@ def _image_size(doc: dict[str, Any], path: Path) -> tuple[int, int]:
         if key in doc:
             value = doc[key]
             arr = value.ravel() if isinstance(value, np.ndarray) else numbers({key: value}, key, path)
-            if (
-                arr.size != 2
-                or np.any(arr <= 0)
-                or np.any(arr != np.round(arr))
-                or np.any(arr > _MAX_IMAGE_SIDE)
-            ):
-                raise CalibrationError(
-                    f"expected two positive integers up to {_MAX_IMAGE_SIDE} (width, height), got "
-                    f"{[float(v) for v in arr.ravel()[:4]]}",
-                    path,
-                    key,
-                )
-            return (int(arr[0]), int(arr[1]))
+            if arr.size != 2:
+                raise CalibrationError(f"expected two values (width, height), got {arr.size}", path, key)
+            return check_image_size(float(arr[0]), float(arr[1]), path, key)
     if "image_width" in doc and "image_height" in doc:
         w = numbers(doc, "image_width", path, count=1)[0]
         h = numbers(doc, "image_height", path, count=1)[0]
-        return (int(w), int(h))
+        return check_image_size(float(w), float(h), path, "image_width")
     raise CalibrationError("missing (the image size, width then height)", path, "imageSize")
 
 

@@ -23,6 +23,8 @@ import numpy as np
 
 from waterseg.calibration._parse import (
     check_camera_matrix,
+    check_distortion,
+    check_image_size,
     check_rotation,
     format_numbers,
     numbers,
@@ -86,19 +88,17 @@ def read_plain(path: str | Path) -> PlainCalibration:
     k1 = "K1" if stereo else "K"
     K = check_camera_matrix(numbers(e, k1, p, shape=(3, 3)), p, k1)
     d1 = "D1" if stereo else "D"
-    D = numbers(e, d1, p, count=(0, 4, 5, 8)) if d1 in e else np.zeros(0)
+    D = check_distortion(numbers(e, d1, p, count=(0, 4, 5, 8)), p, d1) if d1 in e else np.zeros(0)
     R = check_rotation(numbers(e, "R", p, shape=(3, 3)), p, "R") if "R" in e or stereo else np.eye(3)
     T = numbers(e, "T", p, count=3) if "T" in e or stereo else np.zeros(3)
     size = None
     if "image_size" in e:
         w, h = numbers(e, "image_size", p, count=2)
-        if w <= 0 or h <= 0 or w != int(w) or h != int(h):
-            raise CalibrationError(f"expected two positive integers, got {w:g} {h:g}", p, "image_size")
-        size = (int(w), int(h))
+        size = check_image_size(float(w), float(h), p, "image_size")
     K2 = D2 = None
     if stereo:
         K2 = check_camera_matrix(numbers(e, "K2", p, shape=(3, 3)), p, "K2")
-        D2 = numbers(e, "D2", p, count=(0, 4, 5, 8)) if "D2" in e else np.zeros(0)
+        D2 = check_distortion(numbers(e, "D2", p, count=(0, 4, 5, 8)), p, "D2") if "D2" in e else np.zeros(0)
     unknown = sorted(set(e) - {"K", "D", "K1", "D1", "K2", "D2", "R", "T", "image_size"})
     if unknown:
         raise CalibrationError(f"unknown key(s) {', '.join(unknown)}", p, unknown[0])

@@ -15,7 +15,14 @@ import numpy as np
 import yaml
 
 from waterseg._yaml import YAMLTooLarge, load_bounded
-from waterseg.calibration._parse import check_camera_matrix, check_rotation, numbers, read_text
+from waterseg.calibration._parse import (
+    check_camera_matrix,
+    check_distortion,
+    check_image_size,
+    check_rotation,
+    numbers,
+    read_text,
+)
 from waterseg.errors import CalibrationError
 from waterseg.io import atomic_write_text
 from waterseg.types import ArrayValue, CameraIntrinsics, StereoCalibration
@@ -82,8 +89,7 @@ def read_ros_camera_info(path: str | Path) -> RosCameraInfo:
         raise CalibrationError("expected a mapping (ROS CameraInfo YAML)", p)
     w = numbers(doc, "image_width", p, count=1)[0]
     h = numbers(doc, "image_height", p, count=1)[0]
-    if w <= 0 or h <= 0 or w != int(w) or h != int(h):
-        raise CalibrationError(f"image size must be positive integers, got {w:g} x {h:g}", p, "image_width")
+    size = check_image_size(float(w), float(h), p, "image_width")
     model = str(doc.get("distortion_model", "plumb_bob"))
     if model not in _MODELS:
         raise CalibrationError(
@@ -98,6 +104,7 @@ def read_ros_camera_info(path: str | Path) -> RosCameraInfo:
         raise CalibrationError(
             f"expected 0, 4, 5 or 8 coefficients, got {D.size}", p, "distortion_coefficients"
         )
+    D = check_distortion(D, p, "distortion_coefficients")
     K = check_camera_matrix(_matrix(doc, "camera_matrix", p, (3, 3)), p, "camera_matrix")
     R = (
         check_rotation(_matrix(doc, "rectification_matrix", p, (3, 3)), p, "rectification_matrix")
@@ -111,7 +118,7 @@ def read_ros_camera_info(path: str | Path) -> RosCameraInfo:
     )
     check_camera_matrix(P[:, :3], p, "projection_matrix")
     return RosCameraInfo(
-        image_size=(int(w), int(h)),
+        image_size=size,
         K=K,
         D=D,
         R=R,

@@ -16,7 +16,7 @@ from rich.markup import escape
 from waterseg._version import __version__
 from waterseg.config import parse_sets
 from waterseg.data.predictions import MASK_FORMATS
-from waterseg.errors import WatersegError
+from waterseg.errors import EXIT_PARTIAL, WatersegError
 from waterseg.sinks.files import VIDEO_FORMATS
 
 app = typer.Typer(
@@ -41,6 +41,10 @@ export_app = typer.Typer(
     help="Export networks for deployment (needs the nn and onnx extras).", no_args_is_help=True
 )
 app.add_typer(export_app, name="export")
+convert_app = typer.Typer(
+    help="Convert weights you own into files waterseg loads without unpickling.", no_args_is_help=True
+)
+app.add_typer(convert_app, name="convert")
 
 console = Console()
 err_console = Console(stderr=True)
@@ -209,9 +213,14 @@ def run_with_progress(
         err_console.print("[bold red]error:[/] the input has no frames", highlight=False)
         raise typer.Exit(1)
     if summary["failed_frames"]:
+        failed = summary["failed_frames"]
         err_console.print(
-            f"[yellow]warning:[/] {len(summary['failed_frames'])} frames failed; see {out / 'frames.jsonl'}"
+            f"[yellow]warning:[/] {len(failed)} of {summary['frames']} frames failed (first: "
+            f"{escape(str(failed[0]))}); summary.json lists them, see {out / 'frames.jsonl'}",
+            highlight=False,
+            soft_wrap=True,
         )
+        raise typer.Exit(EXIT_PARTIAL)  # some frames failed: scripts must be able to tell
     return summary
 
 

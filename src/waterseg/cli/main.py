@@ -33,8 +33,9 @@ def _click_modules() -> list[Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the console script. Exit codes: 0 ok, 1 a failed run (no frame succeeded), 2 usage,
-    3 data, 4 calibration, 5 a missing extra, 130 interrupted; errors are one line on stderr."""
+    """Entry point of the console script. Exit codes: 0 ok (every frame succeeded), 1 a failed run (no frame
+    succeeded), 2 usage, 3 data, 4 calibration, 5 a missing extra, 6 some frames failed (summary.json lists
+    them), 130 interrupted; errors are one line on stderr."""
     try:
         rc = app(args=argv, standalone_mode=False)
     except typer.Exit as exc:

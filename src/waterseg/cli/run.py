@@ -27,6 +27,7 @@ from waterseg.cli._common import (
     run_app,
     run_with_progress,
 )
+from waterseg.fusion.select import FUSION_RULES
 from waterseg.lidar.pipeline import LIDAR_PRESETS, LidarPipelineConfig
 from waterseg.pipelines.mono import MONO_PRESETS, MonoPipelineConfig
 from waterseg.sources import source_names
@@ -88,18 +89,13 @@ def run_stereo_cmd(
     proposer_weights: Annotated[
         Path | None,
         typer.Option(
-            "--proposer-weights", help="Local weights of the proposer (FastSAM .pt, appearance .pt)."
+            "--proposer-weights",
+            help="Local weights of the proposer (FastSAM .safetensors from `waterseg convert fastsam`, "
+            "appearance .pt).",
         ),
     ] = None,
-    trust_weights: Annotated[
-        bool,
-        typer.Option(
-            "--trust-weights",
-            help="Load --proposer-weights without the allowlist check of its pickle (only a file you made).",
-        ),
-    ] = False,
     rule: Annotated[
-        str | None, typer.Option("--rule", help="Fusion rule: iou, coverage or point (fusion.rule).")
+        str | None, typer.Option("--rule", help=f"Fusion rule: {choices(FUSION_RULES)} (fusion.rule).")
     ] = None,
     camera_height: Annotated[
         float | None,
@@ -146,15 +142,21 @@ def run_stereo_cmd(
         sets,
         {
             "proposer": proposer,
-            "fastsam.trust_weights": True if trust_weights else None,
             "fusion.rule": rule,
             "rwps.nominal_height": camera_height,
         },
         kind="pipeline",
     )
     if proposer_weights is not None:  # the weights of whichever proposer the config runs
-        if cfg.proposer == "none":
-            raise ConfigError("--proposer-weights needs a proposer (--proposer fastsam or learned)")
+        import dataclasses
+
+        section = getattr(cfg, cfg.proposer, None) if cfg.proposer != "none" else None
+        if section is None or "weights" not in {f.name for f in dataclasses.fields(section)}:
+            raise ConfigError(
+                f"--proposer-weights: the proposer this run uses ({cfg.proposer!r}) takes no weights file; "
+                "add --proposer fastsam (a .safetensors from `waterseg convert fastsam`) or --proposer learned "
+                "(an appearance .pt or .onnx)"
+            )
         cfg = apply_overrides(cfg, {cfg.proposer: {"weights": str(proposer_weights)}}, "--proposer-weights")
     run_with_progress(
         "run stereo",

@@ -15,6 +15,7 @@ from waterseg.cli._common import (
     calib_app,
     choices,
     console,
+    convert_app,
     err_console,
     export_app,
     handle_errors,
@@ -25,7 +26,16 @@ from waterseg.data import DATASETS
 from waterseg.sim.config import PRESETS as SIM_PRESETS
 from waterseg.sim.layouts import LAYOUTS as SIM_LAYOUTS
 
-__all__ = ["calib_show", "demo", "eval_cmd", "export_onnx_cmd", "info", "list_presets", "simulate"]
+__all__ = [
+    "calib_show",
+    "convert_fastsam_cmd",
+    "demo",
+    "eval_cmd",
+    "export_onnx_cmd",
+    "info",
+    "list_presets",
+    "simulate",
+]
 
 
 @app.command()
@@ -118,7 +128,8 @@ def calib_show(
 @handle_errors
 def simulate(
     out: Annotated[
-        Path, typer.Option("--out", help="Output folder (created; frames are replaced atomically).")
+        Path,
+        typer.Option("--out", help="Output folder: new, empty, or a dataset simulated before (--overwrite)."),
     ],
     preset: Annotated[
         str,
@@ -136,6 +147,10 @@ def simulate(
     ] = None,
     jpeg_quality: Annotated[int, typer.Option("--jpeg-quality", min=1, max=100, help="JPEG quality.")] = 95,
     no_lidar: Annotated[bool, typer.Option("--no-lidar", help="Skip the LiDAR scans.")] = False,
+    overwrite: Annotated[
+        bool,
+        typer.Option("--overwrite", help="Replace a dataset simulated before in --out (only its own files)."),
+    ] = False,
 ) -> None:
     """Simulate a USV sequence with exact ground truth and write it in a dataset layout."""
     import dataclasses
@@ -143,6 +158,8 @@ def simulate(
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
     from waterseg.config import load_yaml
+    from waterseg.io import record_writes
+    from waterseg.run_folder import RunFolder
     from waterseg.sim import LAYOUTS, SimConfig, create_config, generate, write_sequence
 
     if layout not in LAYOUTS:
@@ -167,9 +184,21 @@ def simulate(
         transient=False,
     ) as bar:
         task = bar.add_task(f"{cfg.preset} {w}x{h} -> {layout}", total=cfg.frames)
-        n = write_sequence(
-            out, cfg, layout, generate(cfg), jpeg_quality=jpeg_quality, progress=lambda _f: bar.advance(task)
-        )
+        # the dataset's folder is its own: a folder of other files is refused, one holding another dataset
+        # needs --overwrite (which removes exactly that dataset's files and temporaries)
+        folder = RunFolder.open(out, command=f"simulate {layout}", overwrite=overwrite)
+        try:
+            with record_writes(folder.record):
+                n = write_sequence(
+                    out,
+                    cfg,
+                    layout,
+                    generate(cfg),
+                    jpeg_quality=jpeg_quality,
+                    progress=lambda _f: bar.advance(task),
+                )
+        finally:
+            folder.close()
     console.print(
         f"wrote {n} frames ({cfg.preset}, seed {cfg.seed}, {w}x{h}) in the {layout} layout to {out}"
     )
@@ -191,6 +220,13 @@ def eval_cmd(
     ],
     json_out: Annotated[Path | None, typer.Option("--json", help="Write the metrics as JSON here.")] = None,
     skip_bad: Annotated[bool, typer.Option("--skip-bad", help="Report and skip unreadable frames.")] = False,
+    allow_missing: Annotated[
+        bool,
+        typer.Option(
+            "--allow-missing",
+            help="Score the frames that have a prediction when some have none (else an error, exit 3).",
+        ),
+    ] = False,
     skip_first: Annotated[int, typer.Option("--skip-first", help="Initialisation frames per sequence.")] = 0,
     mask_format: Annotated[
         str,
@@ -220,12 +256,16 @@ def eval_cmd(
             dataset,
             root,
             predictions,
-            EvalOptions(skip_bad=skip_bad, skip_first=skip_first, mask_format=mask_format),
+            EvalOptions(
+                skip_bad=skip_bad, skip_first=skip_first, mask_format=mask_format, allow_missing=allow_missing
+            ),
             progress=lambda _s: bar.advance(task),
             **opts,
         )
     m = result["metrics"]
-    table = Table(title=f"waterseg eval: {dataset} ({m['frames_evaluated']} frames)")
+    table = Table(
+        title=f"waterseg eval: {dataset}, scored {m['frames_evaluated']} of {m['frames_total']} frames"
+    )
     table.add_column("metric")
     table.add_column("value", justify="right")
     seg = m["segmentation"]
@@ -251,8 +291,12 @@ def eval_cmd(
     for name, value in rows:
         table.add_row(name, f"{value:.4f}" if isinstance(value, float) else str(value))
     console.print(table)
+    console.print(f"scored {m['frames_evaluated']} of {m['frames_total']} frames")
     if m["frames_missing_prediction"]:
-        err_console.print(f"[yellow]warning:[/] {m['frames_missing_prediction']} frames have no prediction")
+        err_console.print(
+            f"[yellow]warning:[/] {m['frames_missing_prediction']} frames have no prediction and are not "
+            "scored (--allow-missing)"
+        )
     if m["frames_skipped"]:
         err_console.print(f"[yellow]warning:[/] skipped {len(m['frames_skipped'])} unreadable frames")
     if json_out is not None:
@@ -372,3 +416,28 @@ def export_onnx_cmd(
             f"--model {model!r}: choose appearance, {', '.join(CM_MODELS)} or a checkpoint file"
         )
     console.print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
+
+
+@convert_app.command("fastsam")
+@handle_errors
+def convert_fastsam_cmd(
+    src: Annotated[Path, typer.Argument(help="An original ultralytics FastSAM checkpoint (FastSAM-s.pt).")],
+    dst: Annotated[Path, typer.Argument(help="The .safetensors file to write.")],
+    trust_weights: Annotated[
+        bool,
+        typer.Option(
+            "--trust-weights",
+            help="Required: converting unpickles SRC, which runs any code it holds. Only for a file whose "
+            "source you trust.",
+        ),
+    ] = False,
+) -> None:
+    """Convert a FastSAM checkpoint once into safetensors, which `run stereo --proposer-weights` loads
+    without running anything from the file."""
+    from waterseg.appearance.fastsam import convert_fastsam_checkpoint
+
+    info = convert_fastsam_checkpoint(src, dst, trust_weights=trust_weights)
+    console.print(
+        f"wrote {info['output']} ({info['architecture']}, {info['classes']} classes, {info['tensors']} "
+        f"tensors; source sha256 {info['source_sha256'][:16]}...)"
+    )

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from waterseg.calibration.ros import RosCameraInfo, stereo_from_ros
-from waterseg.errors import DataError, DependencyError
+from waterseg.errors import ConfigError, DataError, DependencyError
 from waterseg.types import StereoCalibration
 
 __all__ = [
@@ -50,12 +50,14 @@ class BagFrame:
     """One synchronised frame. Images (H, W, 3) uint8 RGB; points (N, 4) float32 x, y, z, intensity."""
 
     timestamp_ns: int
-    left: np.ndarray
+    left: np.ndarray | None  # None: the image message could not be decoded (``errors["left"]`` says why)
     right: np.ndarray | None = None
     points: np.ndarray | None = None
     left_info: RosCameraInfo | None = None
     right_info: RosCameraInfo | None = None
     offsets_ns: dict[str, int] = field(default_factory=dict)
+    #: role -> why that role's message of this frame could not be decoded
+    errors: dict[str, str] = field(default_factory=dict)
 
     @property
     def stereo_calibration(self) -> StereoCalibration | None:
@@ -97,7 +99,8 @@ _ENCODINGS = {
 
 
 def decode_image(msg: Any, msgtype: str) -> np.ndarray:
-    """sensor_msgs Image (rgb8, bgr8, rgba8, bgra8, mono8, mono16) or CompressedImage -> (H, W, 3) RGB uint8."""
+    """sensor_msgs Image (rgb8, bgr8, rgba8, bgra8, mono8, mono16) or CompressedImage -> (H, W, 3) RGB uint8
+    (mono16 scaled by the frame's own range, :func:`waterseg.io.as_rgb8`)."""
     import cv2
 
     if msgtype in COMPRESSED_TYPES:
@@ -109,8 +112,9 @@ def decode_image(msg: Any, msgtype: str) -> np.ndarray:
     data = np.frombuffer(bytes(msg.data), np.uint8)
     if enc in ("mono16", "16UC1"):
         arr = data.view(">u2" if msg.is_bigendian else "<u2").reshape(h, int(msg.step) // 2)[:, :w]
-        grey = (arr >> 8).astype(np.uint8)
-        return np.repeat(grey[..., None], 3, axis=2)
+        from waterseg.io import as_rgb8
+
+        return as_rgb8(arr)  # scaled by the frame's own range, as every 16-bit camera image
     if enc not in _ENCODINGS:
         raise ValueError(f"unsupported image encoding {enc!r}")
     ch, bgr = _ENCODINGS[enc]
@@ -177,6 +181,14 @@ def message_stamp_ns(msg: Any, fallback: int) -> int:
     return ns or fallback
 
 
+#: the message types each role of :func:`read_bag` takes (by the end of the type name)
+_ROLE_TYPES = {
+    "image": ("/Image", "/CompressedImage"),
+    "points": ("/PointCloud2",),
+    "info": ("/CameraInfo",),
+}
+
+
 def read_bag(
     path: str | Path,
     left: str,
@@ -188,8 +200,10 @@ def read_bag(
 ) -> Iterator[BagFrame]:
     """Synchronised frames from a bag. Topic names are the bag's (see :func:`bag_topics`).
 
-    A message that cannot be decoded is skipped for its topic (its frame then lacks it); an unknown topic
-    raises DataError listing the topics present.
+    A message that cannot be decoded stays in the sequence as what it is: a left image gives a frame whose
+    ``left`` is None, a right image or cloud is missing from its frame, and ``errors`` says why (frames
+    are never renumbered). An unknown topic raises DataError listing the topics present; a topic of the
+    wrong message type (an IMU topic as the image) a ConfigError naming its type.
     """
     AnyReader = _anyreader()
     path = Path(path)
@@ -206,20 +220,35 @@ def read_bag(
         for role, topic in wanted.items():
             if topic is not None and topic not in topics:
                 raise DataError(f"topic {topic!r} ({role}) not in the bag; it has {sorted(topics)}", path)
+        for role, topic in wanted.items():
+            if topic is None:
+                continue
+            msgtype = str(topics[topic].msgtype)
+            kinds = _ROLE_TYPES[
+                "points" if role == "points" else "info" if role.endswith("info") else "image"
+            ]
+            if not msgtype.endswith(kinds):
+                fitting = sorted(t for t, c in topics.items() if str(c.msgtype).endswith(kinds))
+                raise ConfigError(
+                    f"{path}: topic {topic!r} ({role}) holds {msgtype} messages, not {' or '.join(kinds)}; "
+                    f"topics that do: {fitting or 'none'}"
+                )
         role_of = {t: r for r, t in wanted.items() if t is not None}
         conns = [topics[t] for t in role_of]
-        pending: deque[tuple[int, np.ndarray]] = deque()
+        pending: deque[tuple[int, np.ndarray | None, str | None]] = deque()
         buffers: dict[str, deque[tuple[int, Any]]] = {r: deque() for r in ("right", "points")}
         latest = {r: -1 for r in ("right", "points") if wanted[r] is not None}
         infos: dict[str, RosCameraInfo] = {}
 
         def emit(flush: bool) -> Iterator[BagFrame]:
             while pending:
-                t, img = pending[0]
+                t, img, error = pending[0]
                 if not flush and any(latest[r] <= t + tolerance_ns for r in latest):
                     return
                 pending.popleft()
                 frame = BagFrame(t, img, left_info=infos.get("left_info"), right_info=infos.get("right_info"))
+                if error is not None:
+                    frame.errors["left"] = error
                 for role in latest:
                     buf = buffers[role]
                     while buf and buf[0][0] < t - tolerance_ns:
@@ -228,12 +257,18 @@ def read_bag(
                         j = int(np.argmin([abs(s - t) for s, _ in buf]))
                         s, value = buf[j]
                         if abs(s - t) <= tolerance_ns:
-                            setattr(frame, role, value)
+                            if isinstance(value, str):  # that message could not be decoded
+                                frame.errors[role] = value
+                            else:
+                                setattr(frame, role, value)
                             frame.offsets_ns[role] = s - t
                 yield frame
 
         for conn, bag_t, raw in reader.messages(connections=conns):
             role = role_of[conn.topic]
+            t = int(bag_t)
+            value: Any
+            error: str | None = None
             try:
                 msg = reader.deserialize(raw, conn.msgtype)
                 t = message_stamp_ns(msg, int(bag_t))
@@ -241,13 +276,13 @@ def read_bag(
                     infos[role] = camera_info(msg)
                     continue
                 value = decode_pointcloud2(msg) if role == "points" else decode_image(msg, conn.msgtype)
-            except (ValueError, KeyError, AttributeError) as exc:
-                import warnings
-
-                warnings.warn(f"{path}: skipped a {conn.topic} message at {bag_t}: {exc}", stacklevel=2)
-                continue
+            except Exception as exc:  # a corrupt message: that frame's failure, the bag goes on
+                if role in ("left_info", "right_info"):
+                    continue  # the last good CameraInfo stays in force
+                error = f"the {conn.topic} message at {bag_t} ns could not be decoded ({type(exc).__name__}: {exc})"
+                value = error
             if role == "left":
-                pending.append((t, value))
+                pending.append((t, None if error is not None else value, error))
             else:
                 buffers[role].append((t, value))
                 latest[role] = max(latest[role], t)

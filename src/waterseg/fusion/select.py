@@ -23,7 +23,7 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Literal
+from typing import Literal, get_args
 
 import numpy as np
 
@@ -33,8 +33,10 @@ from waterseg.errors import ConfigError
 from waterseg.types import HorizonLine
 
 __all__ = [
+    "FUSION_RULES",
     "FusionConfig",
     "FusionResult",
+    "FusionRule",
     "FusionStatus",
     "TemporalFilter",
     "below_horizon",
@@ -56,12 +58,17 @@ class FusionStatus(str, Enum):
     AGREED = "agreed"  # the agree rule: plane and appearance, each where it is sure
 
 
+#: how a segment is judged against the plane mask (``fusion.rule``, ``run stereo --rule``)
+FusionRule = Literal["iou", "coverage", "point", "agree"]
+FUSION_RULES: tuple[str, ...] = get_args(FusionRule)
+
+
 @dataclass(frozen=True)
 class FusionConfig:
     #: "agree" combines each segment's plane support with the learned network's water probability (the
     #: learned proposer): where the segment has enough 3D points and the plane is confirmed, the plane
     #: decides; elsewhere (far water, a mirror, no confirmed plane) appearance does
-    rule: Literal["iou", "coverage", "point", "agree"] = "coverage"
+    rule: FusionRule = "coverage"
     iou_threshold: float = 0.1  # the paper's
     coverage_threshold: float = 0.5
     # coverage rule: below this a decided segment is an obstacle; between it and coverage_threshold it is

@@ -13,7 +13,7 @@ import numpy as np
 
 from waterseg.errors import ConfigError
 from waterseg.lidar.neighbourhoods import cm_neighbourhoods
-from waterseg.onnxrt import open_session
+from waterseg.onnxrt import metadata_size, open_session
 
 __all__ = ["OnnxCMNetwork"]
 
@@ -34,7 +34,7 @@ class OnnxCMNetwork:
     ) -> None:
         self.path = Path(path)
         self.session, self.meta = open_session(self.path, "cm", threads)
-        w, h = (int(v) for v in self.meta["input_size"].split("x"))
+        w, h = metadata_size(self.meta, self.path)
         n = int(self.meta["num_points"])
         if size is not None and tuple(size) != (w, h):
             raise ConfigError(

@@ -10,6 +10,7 @@ horizon with their contact point on the water edge, and the water edge per colum
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +20,7 @@ import numpy as np
 
 from waterseg.appearance.prior import horizon_from_labels, shore_line_from_labels
 from waterseg.classes import Label
+from waterseg.errors import ConfigError
 from waterseg.fusion.outputs import connected_obstacles, water_edge
 from waterseg.pipelines.health import camera_health
 from waterseg.results import FrameResult
@@ -59,6 +61,14 @@ class MonoPipelineConfig:
     use_prior: bool = True
     min_water_blob: float = 0.001  # water blobs smaller than this share of the image, off the bottom edge,
     # take their next most likely class (speckles on hulls and along ridges)
+    #: a frame of more pixels is processed at a size of about this many (aspect kept; the network runs at
+    #: ``size`` anyway) and its labels, probabilities, horizon, obstacles and water edge are brought back
+    #: to the frame's own size: memory stays bounded (an 8000x6000 photo: 1.8 GB in all, torch included)
+    max_work_pixels: int = 4_000_000
+
+    def __post_init__(self) -> None:
+        if self.max_work_pixels < 4096:
+            raise ConfigError(f"max_work_pixels must be at least 4096, got {self.max_work_pixels}")
 
 
 #: "default": the shipped weights at the checkpoint's inference size with temporal smoothing; "fast": a
@@ -95,11 +105,34 @@ class MonoWaterSegmenter:
         self._same = 0
 
     def step(self, image: np.ndarray, imu_horizon: HorizonLine | None = None, id: str = "") -> FrameResult:
-        cfg = self.config
-        t0 = time.perf_counter()
         img = np.asarray(image)
         if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
             raise ValueError(f"image must be (H, W, 3) uint8 RGB, got {img.shape} {img.dtype}")
+        h, w = img.shape[:2]
+        if h * w <= self.config.max_work_pixels:
+            return self._step(img, imu_horizon, id)
+        t0 = time.perf_counter()
+        k = math.sqrt(self.config.max_work_pixels / (h * w))
+        ws, hs = max(32, round(w * k)), max(32, round(h * k))
+        sx, sy = w / ws, h / hs
+        small = cv2.resize(img, (ws, hs), interpolation=cv2.INTER_AREA)
+        hz = imu_horizon.scaled(1 / sx, 1 / sy) if imu_horizon is not None else None
+        res = self._step(small, hz, id)
+        t1 = time.perf_counter()
+        out = res.resized((h, w))
+        out.stages["work_size"] = f"{ws}x{hs}"
+        out.timings["network"] = res.timings.get("network", 0.0)
+        out.timings["post"] = (
+            res.timings.get("post", 0.0)
+            + (time.perf_counter() - t1)
+            + (t1 - t0)
+            - (res.timings.get("network", 0.0) + res.timings.get("post", 0.0))
+        )
+        return out
+
+    def _step(self, img: np.ndarray, imu_horizon: HorizonLine | None, id: str) -> FrameResult:
+        cfg = self.config
+        t0 = time.perf_counter()
         h, w = img.shape[:2]
         stages: dict[str, str] = {}
         thumb = cv2.resize(img, (32, 24), interpolation=cv2.INTER_AREA).astype(np.float32)

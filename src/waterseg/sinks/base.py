@@ -33,6 +33,13 @@ class RunContext:
     input: Path | None = None
     layout: str = ""
     overwrite: bool = False  # the run may replace outputs it finds (``--overwrite``)
+    #: the run's claim on ``out`` (:class:`waterseg.run_folder.RunFolder`): a sink that writes a run-level
+    #: file inside ``out`` calls ``claim(path)`` before writing it, so that the manifest names it
+    folder: Any = None
+
+    def claim(self, path: Path) -> Path:
+        """``path`` recorded in the run's manifest (when the run has one) before it is written."""
+        return self.folder.claim(path) if self.folder is not None else path
 
 
 class Sink:

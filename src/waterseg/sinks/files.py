@@ -63,16 +63,26 @@ class OverlaySink(Sink):
     name = "overlays"
     keys = ("overlay",)
 
-    def __init__(self, jpeg_quality: int = 90) -> None:
+    def __init__(self, jpeg_quality: int = 90, max_pixels: int = 4_000_000) -> None:
         self.jpeg_quality = jpeg_quality
+        self.max_pixels = max_pixels  # larger frames are drawn smaller (a picture, in bounded memory)
 
     def write(
         self, ctx: RunContext, ref: FrameRef, frame: Frame, result: FrameResult, rec: dict[str, Any]
     ) -> None:
+        import cv2
+
         from waterseg.viz import render_result
 
+        image = frame.image
+        h, w = image.shape[:2]
+        if h * w > self.max_pixels:
+            k = (self.max_pixels / (h * w)) ** 0.5
+            size = (max(1, round(w * k)), max(1, round(h * k)))
+            image = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+            result = result.resized((size[1], size[0]))
         p = frame_path(ctx.out / "overlays", ref.sequence, ref.stem, ".jpg")
-        write_image(p, render_result(frame.image, result), jpeg_quality=self.jpeg_quality)
+        write_image(p, render_result(image, result), jpeg_quality=self.jpeg_quality)
         rec["overlay"] = str(p.relative_to(ctx.out))
 
 
@@ -172,7 +182,7 @@ class VideoSink(Sink):
             summary["overlays_missing"] = len(files) - len(present)
         if self.format == "none" or not present:
             return
-        path = ctx.out / f"video.{self.format}"
+        path = ctx.claim(ctx.out / f"video.{self.format}")
         try:
             write_video(present, path)
             summary["video"] = path.name

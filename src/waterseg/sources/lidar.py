@@ -72,10 +72,11 @@ def bag_lidar_frames(path: Path, options: SourceOptions) -> Iterator[FrameRef]:
             stem = f"{i:06d}"
 
             def load(frame: Any = frame) -> Frame:
+                if frame.left is None:
+                    raise DataError(frame.errors.get("left", "the image could not be decoded"), path)
                 if frame.points is None:
-                    raise DataError(
-                        f"bag frame at {frame.timestamp_ns} ns has no point cloud within the tolerance", path
-                    )
+                    why = frame.errors.get("points", "no point cloud within the tolerance")
+                    raise DataError(f"bag frame at {frame.timestamp_ns} ns: {why}", path)
                 c = calib.with_image_size((frame.left.shape[1], frame.left.shape[0]))
                 return Frame(frame.left, points=frame.points, calibration=c)
 

@@ -186,7 +186,10 @@ def bag_mono_frames(path: Path, options: SourceOptions) -> Iterator[FrameRef]:
 
             def load(frame: Any = frame) -> Frame:
                 if frame.left is None:
-                    raise DataError(f"bag frame at {frame.timestamp_ns} ns could not be decoded", path)
+                    why = frame.errors.get(
+                        "left", f"bag frame at {frame.timestamp_ns} ns could not be decoded"
+                    )
+                    raise DataError(why, path)
                 return Frame(frame.left)
 
             yield FrameRef(stem, "", stem, i, load, stamp_ns=frame.timestamp_ns)

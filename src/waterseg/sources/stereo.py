@@ -153,10 +153,11 @@ def bag_frames(path: Path, options: SourceOptions) -> Iterator[FrameRef]:
             stem = f"{i:06d}"
 
             def load(frame: Any = frame) -> Frame:
+                if frame.left is None:
+                    raise DataError(frame.errors.get("left", "the left image could not be decoded"), path)
                 if frame.right is None:
-                    raise DataError(
-                        f"bag frame at {frame.timestamp_ns} ns has no right image within the tolerance", path
-                    )
+                    why = frame.errors.get("right", "no right image within the tolerance")
+                    raise DataError(f"bag frame at {frame.timestamp_ns} ns: {why}", path)
                 return Frame(
                     frame.left,
                     right=frame.right,
