@@ -33,7 +33,7 @@ MANIFEST = "waterseg-run.json"
 #: the append-only list of the files a command writes one by one (``simulate``: every frame's files)
 FILE_LOG = "waterseg-files.txt"
 #: the temporary files of :func:`waterseg.io.atomic_open` (``.<name>.<random>.tmp``)
-_TMP = re.compile(r"^\..+\.[A-Za-z0-9_]{6,}\.tmp$")
+_TMP = re.compile(r"^\..+\.[a-z0-9_]{8}\.tmp$")
 
 
 def read_frame_log(path: Path) -> list[dict[str, Any]]:

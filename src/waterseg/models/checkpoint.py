@@ -25,6 +25,19 @@ def save_checkpoint(obj: dict[str, Any], path: str | Path) -> None:
     atomic_write_bytes(Path(path), buf.getvalue())
 
 
+def load_error(exc: BaseException) -> str:
+    """One line for why ``torch.load(weights_only=True)`` refused a file (torch's own message is a
+    paragraph): the global the pickle would have called, or the first line of the error."""
+    import re
+
+    text = str(exc)
+    m = re.search(r"Unsupported global: GLOBAL ([\w.]+)", text)
+    if m:
+        return f"refused: its pickle calls {m.group(1)}, which a file of plain tensors never holds (it could run code)"
+    first = next((line.strip() for line in text.splitlines() if line.strip()), type(exc).__name__)
+    return f"{type(exc).__name__}: {first[:200]}"
+
+
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
     """A checkpoint as saved by waterseg; never unpickles anything beyond plain tensors and containers."""
     p = Path(path)
@@ -33,9 +46,7 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     try:
         obj = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as exc:
-        raise DataError(
-            f"not a waterseg checkpoint (or an unsafe one): {type(exc).__name__}: {exc}", p
-        ) from None
+        raise DataError(f"not a waterseg checkpoint: {load_error(exc)}", p) from None
     if not isinstance(obj, dict):
         raise DataError(f"not a waterseg checkpoint: a {type(obj).__name__}, not a dict", p)
     return dict(obj)

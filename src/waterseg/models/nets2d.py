@@ -171,7 +171,9 @@ def _load_encoder_weights(model: nn.Module, path: str) -> None:
     try:
         state = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as exc:
-        raise DataError(f"cannot read encoder weights: {exc}", p) from None
+        from waterseg.models.checkpoint import load_error
+
+        raise DataError(f"cannot read encoder weights: {load_error(exc)}", p) from None
     if isinstance(state, dict) and "state_dict" in state:
         state = state["state_dict"]
     encoder = getattr(model, "encoder", None)
