@@ -19,18 +19,15 @@ from waterseg.errors import EXIT_PARTIAL, CalibrationError, ConfigError, DataErr
 
 torch = pytest.importorskip("torch")
 
+from tests.faults.test_runs import cfg  # noqa: E402, F401 - the random appearance network, a fixture
 from tests.test_runner import _simulate  # noqa: E402
-from waterseg.models.appearance import AppearanceNet, AppearanceNetConfig, save_appearance  # noqa: E402
 from waterseg.pipelines.mono import MonoPipelineConfig, MonoWaterSegmenter  # noqa: E402
 from waterseg.run_folder import MANIFEST  # noqa: E402
 
 
 @pytest.fixture(scope="module")
-def weights(tmp_path_factory):
-    torch.manual_seed(0)
-    path = tmp_path_factory.mktemp("w") / "app.pt"
-    save_appearance(AppearanceNet(AppearanceNetConfig(decoder_channels=64)), path)
-    return path
+def weights(cfg):  # noqa: F811
+    return cfg.weights
 
 
 @pytest.fixture(scope="module")
@@ -239,13 +236,18 @@ def test_16_bit_frames_are_scaled_by_their_own_range():
 
 
 # -- eval, simulate ----------------------------------------------------------------------------------------
-def test_eval_names_the_missing_predictions(tmp_path, weights, capsys):
-    src = tmp_path / "ds"
+def _labelled_folder(src, n):
+    """A dataset in the plain folder layout: images/ and masks/ (all water)."""
     (src / "images").mkdir(parents=True)
     (src / "masks").mkdir()
-    for i in range(5):
+    for i in range(n):
         cv2.imwrite(str(src / "images" / f"{i}.png"), np.full((40, 56, 3), 90, np.uint8))
         cv2.imwrite(str(src / "masks" / f"{i}.png"), np.ones((40, 56), np.uint8))
+    return src
+
+
+def test_eval_names_the_missing_predictions(tmp_path, weights, capsys):
+    src = _labelled_folder(tmp_path / "ds", 5)
     out = tmp_path / "out"
     assert _mono(src / "images", out, weights, "--max-frames", "3") == 0
     args = ["eval", "--dataset", "folder", "--root", str(src), "--predictions", str(out)]
@@ -257,12 +259,7 @@ def test_eval_names_the_missing_predictions(tmp_path, weights, capsys):
 
 
 def test_eval_and_resume_both_drop_a_torn_last_line(tmp_path, weights):
-    src = tmp_path / "ds"
-    (src / "images").mkdir(parents=True)
-    (src / "masks").mkdir()
-    for i in range(2):
-        cv2.imwrite(str(src / "images" / f"{i}.png"), np.full((40, 56, 3), 90, np.uint8))
-        cv2.imwrite(str(src / "masks" / f"{i}.png"), np.ones((40, 56), np.uint8))
+    src = _labelled_folder(tmp_path / "ds", 2)
     out = tmp_path / "out"
     assert _mono(src / "images", out, weights) == 0
     with (out / "frames.jsonl").open("a") as fh:

@@ -110,7 +110,9 @@ def train_appearance_cmd(
         list[str],
         typer.Option(
             "--data",
-            help="Labelled data as LAYOUT:PATH, repeatable (layouts: oasis, mastr1325, lars, folder, sim).",
+            help="Labelled data as LAYOUT:PATH[@WEIGHT][?split=NAME&aspect=W:H&exclude=ID,ID&groups=equal], "
+            "repeatable (layouts: oasis, mastr1325, lars, folder, sim). WEIGHT: the source's share of every "
+            "batch, whatever its size.",
         ),
     ],
     out: Annotated[Path, typer.Option("--out", help="Output folder (checkpoints, log.jsonl).")],
@@ -126,7 +128,10 @@ def train_appearance_cmd(
     ] = None,
     epochs: EpochsOpt = None,
     sim_frames: Annotated[
-        int | None, typer.Option("--sim-frames", min=0, help="Simulator frames rendered and mixed in.")
+        str | None,
+        typer.Option(
+            "--sim-frames", help="Simulator frames rendered and mixed in: N, or N@WEIGHT (a share)."
+        ),
     ] = None,
     seed: SeedOpt = None,
     device: TrainDeviceOpt = "auto",
@@ -149,19 +154,31 @@ def train_appearance_cmd(
         resolve_device,
         train_appearance,
     )
+    from waterseg.train.mix import mix_weights, parse_sim_spec, parse_source
 
     over: dict[str, Any] = {**parse_sets(sets), "device": device, "workers": workers}
-    for k, v in (("epochs", epochs), ("seed", seed), ("sim_frames", sim_frames)):
+    sim_weight = None
+    if sim_frames is not None:
+        over["sim_frames"], sim_weight = parse_sim_spec(sim_frames)
+    for k, v in (("epochs", epochs), ("seed", seed)):
         if v is not None:
             over[k] = v
     base = load_yaml(AppearanceTrainConfig, config) if config is not None else None
     cfg = create_appearance_config(preset, base, **over)
     resolve_device(cfg.device)
-    items = load_labelled(data)
+    sources = [parse_source(d) for d in data]
+    items = load_labelled(sources)
     val_items = load_labelled(val) if val else None
     if cfg.sim_frames:
         console.print(f"rendering {cfg.sim_frames} simulator frames")
         items = [*items, *render_sim_frames(cfg.sim_frames, (512, 384), cfg.sim_seed)]
+    shares = None
+    if sim_weight is not None or any(src.weight is not None for src in sources):
+        counts = [(src.name, src.weight, sum(it.source == src.name for it in items)) for src in sources]
+        if cfg.sim_frames:
+            counts.append(("sim", sim_weight, cfg.sim_frames))
+        shares = mix_weights(counts)
+        console.print("shares of every batch: " + ", ".join(f"{n} {w:.2f}" for n, w in shares.items()))
     console.print(
         f"training on {len(items)} frames" + (f", validating on {len(val_items)}" if val_items else "")
     )
@@ -171,7 +188,16 @@ def train_appearance_cmd(
             cfg.epochs,
             (lambda i, n, info: f"val water IoU {info['water_iou']:.4f}") if val_items else None,
         )
-        train_appearance(cfg, items, out, val_items=val_items, resume=resume, progress=prog)
+        train_appearance(
+            cfg,
+            items,
+            out,
+            val_items=val_items,
+            resume=resume,
+            progress=prog,
+            shares=shares,
+            equal_groups=[src.name for src in sources if src.equal_groups],
+        )
     if export is not None:
         src = out / ("best.pt" if val_items and (out / "best.pt").is_file() else "last.pt")
         export_appearance(src, export, half=half, data=data)

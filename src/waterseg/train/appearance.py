@@ -41,6 +41,7 @@ from waterseg.io import atomic_write_text, dumps_json, truncate_log
 from waterseg.models.appearance import AppearanceNet, AppearanceNetConfig, load_imagenet_encoder
 from waterseg.models.checkpoint import load_checkpoint, save_checkpoint
 from waterseg.train._epoch import train_epoch
+from waterseg.train.mix import DataSource, MixSampler, build_pools, parse_source, restore_aspect, split_ids
 from waterseg.types import HorizonLine
 
 __all__ = [
@@ -104,6 +105,8 @@ class AppearanceTrainConfig:
     encoder_weights: str | None = None
     sim_frames: int = 0  # simulator frames rendered at the start and mixed in
     sim_seed: int = 1000
+    #: frames drawn per epoch when the sources are mixed in shares (None: as many as there are frames)
+    epoch_frames: int | None = None
     seed: int = 0
     workers: int = 0
     device: str = "auto"
@@ -117,6 +120,8 @@ class AppearanceTrainConfig:
             raise ConfigError("epochs >= 1 and batch_size >= 1 are required")
         if not 0.0 <= self.prior_dropout <= 1.0:
             raise ConfigError("prior_dropout must lie in [0, 1]")
+        if self.epoch_frames is not None and self.epoch_frames < 1:
+            raise ConfigError(f"epoch_frames must be at least 1, got {self.epoch_frames}")
 
 
 #: "cpu": trains on 2 cores well within an hour on oasis-dev; "baseline": the plain recipe (FPN, plain CE,
@@ -196,30 +201,50 @@ class LabelledImage:
     labels: np.ndarray
     group: str = ""  # type / sequence (for per-type scores)
     horizon: HorizonLine | None = None  # the horizon its labels imply (training prior), if any
+    source: str = ""  # the data source it came from (its sampling share: waterseg.train.mix)
 
 
 def load_labelled(
-    sources: Sequence[str | tuple[str, str | Path]], max_side: int = 640
+    sources: Sequence[str | tuple[str, str | Path] | DataSource], max_side: int = 640
 ) -> list[LabelledImage]:
-    """Read every labelled frame of ``sources`` (``"layout:path"`` strings or (layout, path) pairs) into
-    memory, downscaled so the longer side is at most ``max_side``. Frames without labels are refused."""
+    """Read every labelled frame of ``sources`` into memory, downscaled so the longer side is at most
+    ``max_side``: specs ``LAYOUT:PATH[@WEIGHT][?split=..&aspect=W:H&exclude=..]``
+    (:func:`waterseg.train.mix.parse_source`), (layout, path) pairs or :class:`DataSource` s. Each source's
+    split and exclusions are applied and its aspect restored before anything else. Frames without labels are
+    refused."""
     from waterseg.data import open_dataset
 
     out: list[LabelledImage] = []
     for src in sources:
-        if isinstance(src, str):
-            if ":" not in src:
-                raise ConfigError(f"data source {src!r}: expected LAYOUT:PATH (e.g. oasis:data/oasis)")
-            layout, path = src.split(":", 1)
+        if isinstance(src, DataSource):
+            source = src
+        elif isinstance(src, str):
+            source = parse_source(src)
         else:
-            layout, path = src[0], str(src[1])
-        ds = open_dataset(layout, Path(path))
+            source = parse_source(f"{src[0]}:{src[1]}")
+        ds = open_dataset(source.layout, Path(source.path))
+        keep = split_ids(source)
+        excluded = set(source.exclude)
+        n = 0
         for rec in ds.records:
+            if (keep is not None and rec.id not in keep) or rec.id in excluded:
+                continue
             s = ds.load(rec)
             if s.labels is None:
                 raise DataError(f"frame {rec.id} has no labels", rec.image)
-            img, lab = _fit(s.image, s.labels, max_side)
-            out.append(LabelledImage(f"{layout}:{rec.id}", img, lab, rec.sequence, horizon_from_labels(lab)))
+            image, labels = s.image, s.labels
+            if image.shape[:2] != labels.shape:
+                image = cv2.resize(image, labels.shape[::-1], interpolation=cv2.INTER_AREA)
+            image, labels = restore_aspect(image, labels, source.aspect)
+            img, lab = _fit(image, labels, max_side)
+            out.append(
+                LabelledImage(
+                    f"{source.layout}:{rec.id}", img, lab, rec.sequence, horizon_from_labels(lab), source.name
+                )
+            )
+            n += 1
+        if n == 0:
+            raise DataError(f"no frames left in {source.name} (split / exclude)", source.path)
     return out
 
 
@@ -260,7 +285,9 @@ def render_sim_frames(n: int, size: tuple[int, int], seed: int = 1000) -> list[L
             if k % 2 == 0:  # every other frame: less redundancy
                 # the true horizon: simulator frames train the prior channel like real ones (without it the
                 # network learns "a prior means a real photo", and a prior on simulator frames costs)
-                out.append(LabelledImage(f"sim:{preset}/{run}/{k}", fr.left, fr.labels, "sim", fr.horizon))
+                out.append(
+                    LabelledImage(f"sim:{preset}/{run}/{k}", fr.left, fr.labels, "sim", fr.horizon, "sim")
+                )
         run += 1
     return out[:n]
 
@@ -562,10 +589,15 @@ def train_appearance(
     val_items: Sequence[LabelledImage] | None = None,
     resume: bool = False,
     progress: Callable[[str, int, int, dict[str, float]], None] | None = None,
+    shares: dict[str, float] | None = None,
+    equal_groups: Sequence[str] = (),
 ) -> dict[str, Any]:
     """Train on ``train_items`` into ``out`` (``log.jsonl``, ``last.pt``, ``best.pt`` when ``val_items`` are
     given, else the last epoch); returns the last epoch's record. ``resume`` continues from ``last.pt``
-    exactly, and first cuts ``log.jsonl`` back to the checkpoint's epoch."""
+    exactly, and first cuts ``log.jsonl`` back to the checkpoint's epoch. ``shares``: each source's share
+    of every batch (:func:`waterseg.train.mix.mix_weights`; the items' ``source`` names them), drawn by
+    :class:`~waterseg.train.mix.MixSampler` (``cfg.epoch_frames`` a epoch); ``equal_groups``: sources whose
+    groups share equally. None: every frame once an epoch, in a seeded random order."""
     import torch.distributed as dist
     from torch.utils.data import DataLoader, DistributedSampler, RandomSampler
 
@@ -595,7 +627,14 @@ def train_appearance(
         else None
     )
     opt = _optimizer(inner, cfg)  # type: ignore[arg-type]
-    iters = max(math.ceil(math.ceil(len(frames) / world) / cfg.batch_size), 1)
+    mix: MixSampler | None = None
+    if shares is not None:
+        pools, pool_shares, parents = build_pools(
+            [it.source for it in train_items], [it.group for it in train_items], shares, equal_groups
+        )
+        mix = MixSampler(pools, pool_shares, cfg.epoch_frames or len(frames), cfg.seed, rank, world, parents)
+    per_epoch = len(mix) * world if mix is not None else len(frames)
+    iters = max(math.ceil(math.ceil(per_epoch / world) / cfg.batch_size), 1)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, _lr_lambda(cfg, iters))
     out.mkdir(parents=True, exist_ok=True)
     log_path = out / "log.jsonl"
@@ -614,11 +653,18 @@ def train_appearance(
         atomic_write_text(log_path, "")
     if rank == 0:
         atomic_write_text(out / "train_config.json", json.dumps(to_dict(cfg), indent=2))
+        if shares is not None:
+            counts = {n: sum(1 for it in train_items if it.source == n) for n in shares}
+            mix_info = {"shares": shares, "frames": counts, "equal_groups": list(equal_groups)}
+            atomic_write_text(out / "data_mix.json", json.dumps(mix_info, indent=2))
     record: dict[str, Any] = {}
     for epoch in range(start_epoch, cfg.epochs):
         frames.epoch = epoch
         sampler: Any
-        if world > 1:
+        if mix is not None:
+            mix.set_epoch(epoch)
+            sampler = mix
+        elif world > 1:
             sampler = DistributedSampler(frames, num_replicas=world, rank=rank, shuffle=True, seed=cfg.seed)
             sampler.set_epoch(epoch)
         else:

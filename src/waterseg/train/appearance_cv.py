@@ -170,11 +170,14 @@ def cross_validate(
     progress: Callable[[str, int, int, dict[str, float]], None] | None = None,
     log: Callable[[str], None] | None = None,
     only_folds: Sequence[int] | None = None,
+    shares: dict[str, float] | None = None,
+    equal_groups: Sequence[str] = (),
 ) -> dict[str, Any]:
     """Grouped ``k``-fold cross-validation of ``cfg`` on ``items`` (LabelledImage; ``extra_train`` frames,
     e.g. simulator frames, join every fold's training set). Resumable; writes ``out/cv.json``.
     ``only_folds``: run and score only these folds (their held-out frames), for a paired comparison of
-    two recipes on the same folds when all k would take too long."""
+    two recipes on the same folds when all k would take too long. ``shares`` / ``equal_groups``: every
+    fold's training frames drawn in these shares of their sources (:func:`train_appearance`)."""
     import torch
 
     from waterseg.models.appearance import AppearanceNet
@@ -216,7 +219,15 @@ def cross_validate(
                 log(
                     f"fold {f + 1}/{k}: training on {len(train)} + {len(extra_train)} frames, {len(test)} held out"
                 )
-            train_appearance(cfg, [*train, *extra_train], fdir, resume=last.is_file(), progress=progress)
+            train_appearance(
+                cfg,
+                [*train, *extra_train],
+                fdir,
+                resume=last.is_file(),
+                progress=progress,
+                shares=shares,
+                equal_groups=equal_groups,
+            )
         model = AppearanceNet(cfg.model)
         state = load_checkpoint(last)["model"]
         model.load_state_dict(state)
