@@ -118,16 +118,10 @@ class MonoWaterSegmenter:
         small = cv2.resize(img, (ws, hs), interpolation=cv2.INTER_AREA)
         hz = imu_horizon.scaled(1 / sx, 1 / sy) if imu_horizon is not None else None
         res = self._step(small, hz, id)
-        t1 = time.perf_counter()
         out = res.resized((h, w))
         out.stages["work_size"] = f"{ws}x{hs}"
         out.timings["network"] = res.timings.get("network", 0.0)
-        out.timings["post"] = (
-            res.timings.get("post", 0.0)
-            + (time.perf_counter() - t1)
-            + (t1 - t0)
-            - (res.timings.get("network", 0.0) + res.timings.get("post", 0.0))
-        )
+        out.timings["post"] = time.perf_counter() - t0 - out.timings["network"]  # resizing both ways included
         return out
 
     def _step(self, img: np.ndarray, imu_horizon: HorizonLine | None, id: str) -> FrameResult:
