@@ -4,7 +4,6 @@ files, exclusions), the sampler's per-batch shares, and exact resume of a mixed 
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import cv2
@@ -20,9 +19,6 @@ from waterseg.train.mix import (
     parse_source,
     restore_aspect,
 )
-
-REAL = Path(os.environ.get("WATERSEG_REALDATA", Path(__file__).resolve().parents[3] / "shared" / "realdata"))
-MASTR = REAL / "mastr1325"
 
 
 def test_source_specs():
@@ -138,9 +134,10 @@ def test_load_labelled_applies_split_exclude_and_aspect(tmp_path):
 @pytest.mark.realdata
 def test_the_shared_mastr1325_copy_reads_at_4_to_3_with_its_splits():
     pytest.importorskip("torch")
-    if not MASTR.is_dir():
-        pytest.skip(f"real data not found at {MASTR}")
+    from tests.conftest import realdata_path
     from waterseg.train.appearance import load_labelled
+
+    MASTR = realdata_path("mastr1325")
 
     val = load_labelled([f"mastr1325:{MASTR}?split=val"])
     assert len(val) == 38
