@@ -42,7 +42,7 @@ def run_demo(
 ) -> dict[str, Any]:
     """Simulate, run, score, report. Returns the metrics (also written to ``out/demo.json``)."""
     from waterseg.data import open_dataset
-    from waterseg.evaluation import evaluate
+    from waterseg.evaluation import EvalOptions, evaluate
     from waterseg.runner import run_stereo
     from waterseg.sim import create_config, generate, write_sequence
     from waterseg.stereo import create_pipeline_config
@@ -87,8 +87,10 @@ def run_demo(
     # the FusedWSS run and its RWPS-alone / point-prompt variant masks
     evaluation = evaluate("sim", data, run_dir)
     scored = {"FusedWSS": evaluation}
-    for name in ("RWPS alone", "point prompt"):
-        scored[name] = evaluate("sim", data, run_dir / "variants" / METHODS[name])
+    for name in ("RWPS alone", "point prompt"):  # a frame that failed has no variant masks: scored without it
+        scored[name] = evaluate(
+            "sim", data, run_dir / "variants" / METHODS[name], EvalOptions(allow_missing=True)
+        )
     roots = {
         name: run_dir if name == "FusedWSS" else run_dir / "variants" / METHODS[name] for name in METHODS
     }
