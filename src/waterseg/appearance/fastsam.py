@@ -63,7 +63,8 @@ def _read_tensors(path: Path) -> tuple[dict[str, Any], dict[str, str]]:
         import torch
     except ImportError:
         raise DependencyError("torch", "fastsam", "The FastSAM proposer") from None
-    head = path.read_bytes()[:8] if path.stat().st_size >= 8 else b""
+    with path.open("rb") as fh:
+        head = fh.read(8)  # the format from its first bytes, not the whole file
     if path.suffix.lower() == ".safetensors" or (len(head) == 8 and not head.startswith(b"PK")):
         try:
             from safetensors import safe_open
@@ -226,7 +227,11 @@ def convert_fastsam_checkpoint(
         if isinstance(v, torch.Tensor)
     }
     scale, nc = _architecture(state, src)
-    digest = hashlib.sha256(src.read_bytes()).hexdigest()
+    sha = hashlib.sha256()
+    with src.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            sha.update(block)
+    digest = sha.hexdigest()
     meta = {"format": FORMAT, "architecture": f"yolov8{scale}-seg", "nc": str(nc), "source_sha256": digest}
     from waterseg.io import atomic_write_bytes
 
