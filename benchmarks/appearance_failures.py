@@ -22,8 +22,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _common import RESULTS, write_json
 
-from waterseg.classes import Label
 from waterseg.io import write_image
+from waterseg.metrics import water_iou
 from waterseg.models.appearance import AppearanceNet
 from waterseg.models.checkpoint import load_checkpoint
 from waterseg.train.appearance import create_appearance_config, load_labelled, predict_items
@@ -31,13 +31,6 @@ from waterseg.viz import label_text, overlay_labels
 
 ROOT = Path(__file__).resolve().parents[1].parent / "shared" / "realdata" / "oasis-dev"
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "images"
-
-
-def _iou(pred: np.ndarray, gt: np.ndarray) -> float:
-    v = gt != Label.IGNORE
-    p, g = (pred == Label.WATER) & v, (gt == Label.WATER) & v
-    u = np.count_nonzero(p | g)
-    return float(np.count_nonzero(p & g) / u) if u else 1.0
 
 
 def main() -> None:
@@ -60,7 +53,7 @@ def main() -> None:
         test = [it for it in items if folds[it.id] == f]
         for it, p in zip(test, predict_items(model, test, cfg), strict=True):
             pred = p.argmax(-1).astype(np.uint8)
-            scored.append((_iou(pred, it.labels), it, pred))
+            scored.append((water_iou(pred, it.labels), it, pred))
     scored.sort(key=lambda t: t[0])
     rows = []
     for iou, it, pred in scored[: args.worst]:

@@ -70,7 +70,15 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], help="KEY=VALUE into the training config")
     ap.add_argument("--epochs", type=int, default=None)
     ap.add_argument("--epoch-frames", type=int, default=None, help="frames drawn per epoch")
-    ap.add_argument("--shares", default="oasis=0.5,mastr1325=0.4,sim=0.1")
+    ap.add_argument(
+        "--shares", default="oasis=0.5,mastr1325=0.4,sim=0.1", help="'' : every frame once an epoch"
+    )
+    ap.add_argument("--no-mastr", action="store_true", help="train on oasis-dev (+ simulator) only")
+    ap.add_argument(
+        "--init-run",
+        default=None,
+        help="a second stage: each fold fine-tunes from this run's fold-K/last.pt (under --work)",
+    )
     ap.add_argument("--equal-types", action="store_true", help="day / adverse / night share oasis equally")
     ap.add_argument("--sim-frames", type=int, default=0)
     ap.add_argument("--folds", default="0,3")
@@ -113,7 +121,7 @@ def main() -> None:
         it.source = "mastr1325"
     for it in mastr_val:
         it.group = "mastr1325-val"
-    extra = [*mastr]
+    extra = [] if args.no_mastr else [*mastr]
     if args.sim_frames:
         extra += render_sim_frames(args.sim_frames, (512, 384), seed=cfg.sim_seed)
     shares = _shares(args.shares)
@@ -131,6 +139,7 @@ def main() -> None:
         only_folds=folds,
         shares=shares or None,
         equal_groups=["oasis"] if args.equal_types else (),
+        init_from=args.work / args.init_run if args.init_run else None,
         log=lambda m: print(m, flush=True),
     )
     # MaSTr1325 val with each fold's network (both trained on its train split), pooled
@@ -148,10 +157,12 @@ def main() -> None:
         "oasis_folds": res["scores"],
         "oasis_per_fold": res["folds"],
         "mastr1325_val": mval,
-        "train_frames": {"oasis (other folds)": len(oasis) * 4 // 5, "mastr1325 train": len(mastr)}
+        "train_frames": {"oasis (other folds)": len(oasis) * 4 // 5}
+        | ({} if args.no_mastr else {"mastr1325 train": len(mastr)})
         | ({"sim": args.sim_frames} if args.sim_frames else {}),
         "shares": shares,
         "equal_types": args.equal_types,
+        "init_run": args.init_run,
         "config": res["config"],
         "wall_s": time.perf_counter() - t0,
     }

@@ -25,6 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import write_json
 
 from waterseg.classes import Label
+from waterseg.metrics import binary_iou
 from waterseg.sim import Simulator, create_config
 from waterseg.types import HorizonLine
 
@@ -73,7 +74,7 @@ def main() -> None:
         ious: dict[str, list[float]] = {p: [] for p in PRIORS}
         for i in range(args.frames):
             f = sim.frame(i)
-            rw = pipe.step(f.left, f.right)
+            rw = pipe.segment(f.left, f.right)
             truth = f.labels == Label.WATER
             priors = {
                 "true": f.horizon,
@@ -83,8 +84,7 @@ def main() -> None:
             }
             for name, hz in priors.items():
                 water = seg.predict(f.left, hz).argmax(-1) == Label.WATER
-                union = np.count_nonzero(water | truth)
-                ious[name].append(np.count_nonzero(water & truth) / union if union else 1.0)
+                ious[name].append(binary_iou(water, truth))
         row = {"preset": preset, "frames": args.frames} | {p: float(np.mean(v)) for p, v in ious.items()}
         rows.append(row)
         print(f"{preset:<12} " + " ".join(f"{row[p]:>11.3f}" for p in PRIORS), flush=True)

@@ -153,7 +153,7 @@ def shipped(runs: int, work: Path) -> list[dict]:
         def step(segs: list = segs, k: list = [0]) -> None:  # noqa: B006 - the call counter
             i = k[0] % len(frames)
             k[0] += 1
-            segs[i].step(frames[i][0], frames[i][1])
+            segs[i].segment(frames[i][0], frames[i][1])
 
         med, lo, hi = _median_ms(step, max(runs, 6))
         rows.append(

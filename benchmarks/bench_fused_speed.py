@@ -61,7 +61,7 @@ def main() -> None:
         times = []
         for f in frames:
             t0 = time.perf_counter()
-            seg.step(f.left, f.right)
+            seg.segment(f.left, f.right)
             times.append(time.perf_counter() - t0)
         med = 1000 * float(np.median(times[5:]))
         rows.append({"configuration": name, "median_ms": med, "fps": 1000 / med})

@@ -50,7 +50,7 @@ def time_pipeline(cfg, frames, preset: str, warmup: int = 5, **overrides) -> dic
     per: dict[str, list[float]] = {k: [] for k in (*STAGES, "total")}
     for i, f in enumerate(frames):
         t0 = time.perf_counter()
-        r = seg.step(f.left, f.right)
+        r = seg.segment(f.left, f.right)
         total = time.perf_counter() - t0
         if i < warmup:
             continue

@@ -62,12 +62,12 @@ def main() -> None:
         img = read_image(img_path)
         imu = imu_horizon_from_mask(ex / "imus" / f"{img_path.stem}.png")
         seg.reset()
-        r = seg.step(img, None, img_path.stem)
+        r = seg.segment(img, None, img_path.stem)
         write_image(
             args.out / "wasr-examples" / f"{img_path.stem}.jpg", render_result(img, r), jpeg_quality=90
         )
         seg.reset()
-        r_imu = seg.step(img, imu, img_path.stem)
+        r_imu = seg.segment(img, imu, img_path.stem)
         write_image(
             args.out / "wasr-examples" / f"{img_path.stem}_imu.jpg",
             render_result(img, r_imu),
@@ -96,10 +96,10 @@ def main() -> None:
             read_image(ms / img_path.name.replace("Base_", "Mask_").replace(".jpg", ".png")), MASTR_RGB
         )
         seg.reset()
-        r = seg.step(img, None, img_path.stem)
+        r = seg.segment(img, None, img_path.stem)
         write_image(args.out / "mastr1325" / f"{img_path.stem}.jpg", render_result(img, r), jpeg_quality=90)
         seg.reset()
-        r2 = seg.step(img, horizon_from_labels(gt), img_path.stem)
+        r2 = seg.segment(img, horizon_from_labels(gt), img_path.stem)
         preds.append(r.labels)
         preds_prior.append(r2.labels)
         gts.append(gt)
@@ -117,7 +117,7 @@ def main() -> None:
         for k, p in enumerate(seq):
             img = read_image(p)
             t0 = time.perf_counter()
-            r = s.step(img, None, p.stem)
+            r = s.segment(img, None, p.stem)
             times.append(time.perf_counter() - t0)
             if prev is not None:
                 changes.append(float(np.mean(prev != r.labels)))

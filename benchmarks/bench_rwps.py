@@ -28,7 +28,7 @@ from _common import write_json
 
 from waterseg.classes import Label
 from waterseg.geometry import compute_disparity, create_sgbm, create_sgbm_config
-from waterseg.metrics import binary_iou, horizon_reference_points, horizon_rmsd
+from waterseg.metrics import binary_iou, horizon_reference_points, horizon_rmsd, rms
 from waterseg.sim import PRESETS, Simulator, create_config
 from waterseg.stereo import RWPS, create_rwps_config
 
@@ -82,7 +82,7 @@ def run(preset: str, frames: int, size: tuple[int, int], seed: int, calm_spans=(
         counts = Counter(p["status"])
         out[name] = {
             "horizon_rmsd_px": float(np.mean(p["hz"])),
-            "horizon_rmsd_pooled_px": float(np.sqrt(np.mean(np.square(p["hz"])))),
+            "horizon_rmsd_pooled_px": rms(p["hz"]),
             "roll_err_median_deg": float(np.median(p["roll"])),
             "pitch_err_median_deg": float(np.median(p["pitch"])),
             "height_err_median_m": float(np.median(p["height"])),
@@ -106,7 +106,7 @@ def recovery(frames: int, size: tuple[int, int], seed: int) -> dict:
             "share_of_calm_frames_over_3px": bad_in_calm,
             "frames_to_recover_after_calm": int(after[0]) if after.size else None,
             "horizon_rmsd_in_calm_px": float(np.mean(hz[a:b])),
-            "horizon_rmsd_pooled_in_calm_px": float(np.sqrt(np.mean(hz[a:b] ** 2))),
+            "horizon_rmsd_pooled_in_calm_px": rms(hz[a:b]),
         }
     return out
 

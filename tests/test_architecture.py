@@ -219,3 +219,140 @@ def test_a_toy_source_and_a_toy_sink_plug_into_run_mono(tmp_path, request):
     np.savez(data, a=rng.integers(0, 255, (96, 128, 3), np.uint8))
     run_mono(data, out, video="none", overlays=False, overwrite=True, layout="npz")
     assert not stale.exists() and len(read_frame_log(out / "frames.jsonl")) == 1
+
+
+# -- size, protocols and one definition per number ------------------------------------------------------
+
+MAX_FILE_LINES = 500
+MAX_FUNCTION_LINES = 80
+#: the files and functions over the limits, each with why it is not split yet (a new one fails the test;
+#: one split below the limit must leave this list, which the test checks too)
+TOO_LONG = {
+    "waterseg/stereo/pipeline.py": "the FusedWSS pipeline and its config; _finish still holds one frame's stages",
+    "waterseg/stereo/rwps.py": "RWPS with its mounting estimator; the estimator is to move to its own module",
+    "waterseg/train/appearance.py": "config, data, augmentation and the loop of the appearance training",
+    "cli/tools.py:eval_cmd": "eval's options and its report in one command",
+    "cli/train.py:train_appearance_cmd": "the appearance training's options, data mix and export",
+    "data/rosbag.py:read_bag": "one pass over a bag pairing images, CameraInfo and clouds by stamp",
+    "demo.py:run_demo": "the demo's four pipelines and its report",
+    "evaluation.py:evaluate_dataset": "every dataset layout's scoring in one loop",
+    "export/onnx.py:export_cm_onnx": "the split CM graph: export, metadata, check",
+    "fusion/select.py:fuse": "the four fusion rules' shared frame logic",
+    "geometry/plane.py:fit_plane_ransac": "vectorised RANSAC with its early-stop and refit, kept in one body for speed",
+    "lidar/inputs.py:prepare_frame": "a CM frame's projection, sampling and neighbourhoods",
+    "sim/generator.py:frame": "one simulated frame's truths",
+    "sim/scene.py:build_scene": "the scene's objects, one block per kind",
+    "stereo/pipeline.py:_finish": "one stereo frame's stages after the disparity (to split by stage)",
+    "stereo/rwps.py:step": "one RWPS frame: fit, validity, temporal prior, NHLE (to split by stage)",
+    "train/appearance.py:train_appearance": "the appearance training loop with mixing, resume and DDP",
+    "train/appearance_cv.py:cross_validate": "grouped folds, their training and their scores",
+    "train/loop.py:train": "the CM training loop with resume and DDP",
+}
+
+
+def _sizes() -> tuple[dict[str, int], dict[str, int]]:
+    files, funcs = {}, {}
+    for p in (SRC / "waterseg").rglob("*.py"):
+        rel = p.relative_to(SRC / "waterseg").as_posix()
+        text = p.read_text(encoding="utf-8")
+        files[f"waterseg/{rel}"] = len(text.splitlines())
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                funcs[f"{rel}:{node.name}"] = node.end_lineno - node.lineno + 1  # type: ignore[operator]
+    return files, funcs
+
+
+def test_no_file_over_500_lines_and_no_function_over_80():
+    files, funcs = _sizes()
+    long_files = {f for f, n in files.items() if n > MAX_FILE_LINES}
+    long_funcs = {f for f, n in funcs.items() if n > MAX_FUNCTION_LINES}
+    assert long_files - set(TOO_LONG) == set(), "split these files (or list them with a reason)"
+    assert long_funcs - set(TOO_LONG) == set(), "split these functions (or list them with a reason)"
+    fixed = set(TOO_LONG) - long_files - long_funcs
+    assert fixed == set(), f"no longer too long: take {sorted(fixed)} off TOO_LONG"
+
+
+def test_the_protocols_are_typed_without_any():
+    import typing
+
+    from waterseg.appearance.base import MaskProposer, Segmenter
+    from waterseg.pipelines import Pipeline
+
+    protocols = [Pipeline, Segmenter, MaskProposer]
+    if __import__("importlib").util.find_spec("torch") is not None:
+        from waterseg.lidar.pipeline import CMNetwork
+
+        protocols.append(CMNetwork)
+    for proto in protocols:
+        hints = typing.get_type_hints(proto)
+        for name in dir(proto):
+            member = getattr(proto, name)
+            if callable(member) and not name.startswith("_"):
+                hints |= {f"{name}.{k}": v for k, v in typing.get_type_hints(member).items()}
+        assert hints, proto
+        for where, hint in hints.items():
+            assert "Any" not in repr(hint), f"{proto.__name__}.{where}: {hint!r}"
+
+
+def _metric_computations(tree: ast.AST) -> list[tuple[int, str]]:
+    """Lines that compute an IoU (an intersection count over a union count) or an RMS (the square root
+    of a mean of squares) in place."""
+    found = []
+
+    def is_intersection(node: ast.AST) -> bool:  # np.count_nonzero(p & g), (p & g).sum()
+        if isinstance(node, ast.Call) and name(node.func) in ("count_nonzero", "sum"):
+            args = node.args or ([node.func.value] if isinstance(node.func, ast.Attribute) else [])
+            return any(isinstance(a, ast.BinOp) and isinstance(a.op, ast.BitAnd) for a in args)
+        return False
+
+    def name(node: ast.AST) -> str:
+        return node.attr if isinstance(node, ast.Attribute) else node.id if isinstance(node, ast.Name) else ""
+
+    for node in ast.walk(tree):
+        if isinstance(node, ast.BinOp) and isinstance(node.op, ast.Div):
+            left = (
+                node.left.args[0]
+                if isinstance(node.left, ast.Call) and name(node.left.func) == "float" and node.left.args
+                else node.left
+            )
+            if is_intersection(left):
+                found.append((node.lineno, "IoU"))
+        if isinstance(node, ast.Call) and name(node.func) == "sqrt" and node.args:
+            inner = node.args[0]
+            inner = (
+                inner.args[0]
+                if isinstance(inner, ast.Call) and name(inner.func) == "float" and inner.args
+                else inner
+            )
+            if isinstance(inner, ast.Call) and name(inner.func) == "mean":
+                found.append((node.lineno, "RMS"))
+    return sorted(found)
+
+
+#: RMS values that are not metrics (a fit's own residual, a log line), with why
+NOT_METRICS = {
+    "waterseg/geometry/plane.py": "the RANSAC fit's residual, which the fit reports about itself",
+}
+
+
+def test_iou_and_rmsd_are_computed_only_in_metrics():
+    roots = [SRC / "waterseg", SRC.parent / "benchmarks"]
+    bad = []
+    for root in roots:
+        for p in root.rglob("*.py"):
+            rel = p.relative_to(SRC if root.name == "waterseg" else SRC.parent).as_posix()
+            if rel.startswith("waterseg/metrics/") or rel in NOT_METRICS:
+                continue
+            bad += [
+                f"{rel}:{line} computes {what}"
+                for line, what in _metric_computations(ast.parse(p.read_text()))
+            ]
+    assert bad == [], "use waterseg.metrics (water_iou, binary_iou, horizon_rmsd, ...)"
+
+
+def test_the_metric_finder_finds_an_iou_and_an_rms():
+    code = (
+        "a = np.count_nonzero(p & g) / u\nb = float(np.sqrt(np.mean(x ** 2)))\nc = math.sqrt(sq.mean())\n"
+        "d = (p & g).sum() / n\ne = len(keys & known) / len(known)\n"
+    )
+    assert [w for _, w in _metric_computations(ast.parse(code))] == ["IoU", "RMS", "RMS", "IoU"]

@@ -68,7 +68,9 @@ def test_run_stereo_without_a_preset_runs_the_installs_default(tmp_path):
     ]
     proc = subprocess.run([sys.executable, "-c", code % nn, *args], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
-    used = yaml.safe_load((tmp_path / "out" / "config.yaml").read_text())
+    run_file = yaml.safe_load((tmp_path / "out" / "config.yaml").read_text())
+    assert run_file["pipeline"] == "stereo" and run_file["run"]["input"] == str(tmp_path / "seq")
+    used = run_file["config"]
     assert used["fusion"]["rule"] == ("agree" if nn else "coverage")
     assert used["proposer"] == "graph"
 

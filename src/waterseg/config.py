@@ -23,6 +23,7 @@ __all__ = [
     "dump_yaml",
     "from_dict",
     "load_yaml",
+    "merge_overrides",
     "parse_sets",
     "resolve_config",
     "to_dict",
@@ -175,6 +176,11 @@ def _merge(base: dict[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
         else:
             out[key] = to_dict(value)
     return out
+
+
+def merge_overrides(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    """Two nested override dicts as one (``over`` wins key by key, sections merged)."""
+    return _merge(dict(base), over)
 
 
 def apply_overrides(cfg: T, overrides: Mapping[str, Any] | None, where: str = "") -> T:

@@ -10,7 +10,16 @@ from typing import Any
 
 from waterseg._version import __version__
 
-__all__ = ["EXTRAS", "PIPELINES", "ExtraStatus", "accelerators", "defaults", "extras_status", "info_dict"]
+__all__ = [
+    "EXTRAS",
+    "FEATURES",
+    "ExtraStatus",
+    "accelerators",
+    "capabilities",
+    "defaults",
+    "extras_status",
+    "info_dict",
+]
 
 #: Extra name -> (distribution names, import names) checked to decide whether it is installed.
 EXTRAS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
@@ -58,25 +67,11 @@ EXTRAS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "dev": (("pytest", "hypothesis", "ruff", "mypy", "pytest-benchmark"), ("pytest", "hypothesis")),
 }
 
-#: Pipeline -> (extras it needs, what it does).
-PIPELINES: dict[str, tuple[tuple[str, ...], str]] = {
-    "stereo (FusedWSS)": (
-        ("core",),
-        "stereo pair -> SGBM disparity -> RANSAC water plane (RWPS) -> horizon/attitude (NHLE) -> "
-        "mask proposals fused with the plane mask; no torch",
-    ),
+#: What else waterseg can do, beside its pipelines -> (extras it needs, what it does).
+FEATURES: dict[str, tuple[tuple[str, ...], str]] = {
     "stereo + FastSAM": (
         ("core", "fastsam"),
         "FusedWSS with FastSAM proposals (local weights file, AGPL-3.0)",
-    ),
-    "lidar (CM)": (
-        ("core", "nn"),
-        "camera + LiDAR -> PointNet++ and a 2D network fused by channel exchange (CM-UNet/FCN/DeepLabV3+)",
-    ),
-    "mono (single camera)": (
-        ("core", "nn"),
-        "one camera -> the learned obstacle / water / sky network (EfficientNet-Lite0 + FPN, trained on real "
-        "photos, shipped) -> horizon, obstacles, water edge; `waterseg run mono`",
     ),
     "mono on onnxruntime": (
         ("core", "onnx"),
@@ -156,16 +151,36 @@ def info_dict() -> dict[str, Any]:
         "extras": {e.name: {"installed": e.installed, "versions": e.versions} for e in extras},
         "pipelines": {
             name: {"needs": list(needs), "ready": all(n in have for n in needs), "description": desc}
-            for name, (needs, desc) in PIPELINES.items()
+            for name, (needs, desc) in capabilities().items()
         },
         "accelerators": accelerators(),
         "defaults": defaults(),
     }
 
 
+def capabilities() -> dict[str, tuple[tuple[str, ...], str]]:
+    """Each registered pipeline (:data:`waterseg.pipelines.PIPELINES`: its extras, its summary and its
+    command), then :data:`FEATURES`."""
+    from waterseg.pipelines import PIPELINES
+
+    rows: dict[str, tuple[tuple[str, ...], str]] = {}
+    for name, spec in PIPELINES.items():
+        needs = ("core",) if spec.extra is None else ("core", spec.extra)
+        rows[name] = (needs, f"{spec.summary}; `waterseg run {name}`")
+    return rows | FEATURES
+
+
 def defaults() -> dict[str, dict[str, str]]:
-    """The configuration each pipeline runs without --preset, for what is installed, and why."""
+    """The preset each pipeline runs without --preset, for what is installed, and why."""
+    from waterseg.pipelines import PIPELINES
     from waterseg.stereo.pipeline import default_preset
 
-    name, why = default_preset()
-    return {"stereo": {"preset": name, "why": why}}
+    out = {}
+    for name, spec in PIPELINES.items():
+        if name == "stereo":
+            preset, why = default_preset()
+        else:
+            preset = spec.preset_name(None)
+            why = "chosen for what is installed" if spec.default_preset is not None else "the first preset"
+        out[name] = {"preset": preset, "why": why}
+    return out

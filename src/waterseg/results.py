@@ -170,6 +170,20 @@ class FrameResult:
         )
 
     @classmethod
+    def camera_degraded(cls, shape: tuple[int, int], why: str, index: int = 0, id: str = "") -> FrameResult:
+        """A frame whose camera image is unusable (``why``: black, white, flat, frozen): no confident water,
+        everything an obstacle with probability 0, status ``camera_degraded``; every pipeline's."""
+        return cls(
+            np.zeros(shape, np.uint8),
+            np.zeros(shape, np.float32),
+            status="camera_degraded",
+            stages={"camera": why},
+            error=f"camera image is {why}",
+            index=index,
+            id=id,
+        )
+
+    @classmethod
     def failed(
         cls, shape: tuple[int, int], status: str, error: str, index: int = 0, id: str = ""
     ) -> FrameResult:

@@ -32,6 +32,7 @@ __all__ = [
     "ArrayValue",
     "Attitude",
     "CameraIntrinsics",
+    "Frame",
     "HorizonLine",
     "LidarCameraCalibration",
     "Plane",
@@ -453,3 +454,20 @@ class Attitude:
     @property
     def pitch_deg(self) -> float:
         return math.degrees(self.pitch)
+
+
+@dataclass
+class Frame:
+    """What a pipeline's ``step`` takes: the (left) camera image (H, W, 3) uint8 RGB and, per pipeline,
+    the right image or the LiDAR points (N, 3+) in the LiDAR frame, the calibration, an optional IMU
+    attitude, or an IMU horizon in the image's pixels (mono); ``id`` names the frame in its result.
+    Sources load one per :class:`~waterseg.sources.FrameRef`; a caller of the Python API builds one
+    directly: ``seg.step(Frame(left, right))``."""
+
+    image: np.ndarray
+    right: np.ndarray | None = None
+    points: np.ndarray | None = None
+    calibration: Any = None
+    imu: Attitude | None = None
+    horizon: HorizonLine | None = None
+    id: str = ""

@@ -138,7 +138,7 @@ def test_paper_preset_runs_with_fastsam(random_weights):
     seg = StereoWaterSegmenter(sim.frame(0).calibration, pipe)
     for i in range(2):
         f = sim.frame(i)
-        r = seg.step(f.left, f.right)
+        r = seg.segment(f.left, f.right)
         assert r.labels.shape == (240, 320)
         assert r.stages["fusion"] in ("fused", "plane_only")  # random masks: selected or rejected, never lost
         assert r.status in ("ok", "initialising")

@@ -197,13 +197,13 @@ def test_dead_stereo_camera_is_camera_degraded_with_no_water():
 
     sim_cfg, frames = _frames(n=2, size=(160, 120))
     seg = StereoWaterSegmenter(frames[0].calibration, _config(sim_cfg))
-    assert seg.step(frames[0].left, frames[0].right).status != "camera_degraded"
+    assert seg.segment(frames[0].left, frames[0].right).status != "camera_degraded"
     for img, why in ((np.zeros_like(frames[0].left), "black"), (np.full_like(frames[0].left, 255), "white")):
-        r = seg.step(img, img)
+        r = seg.segment(img, img)
         assert r.status == "camera_degraded" and r.stages["camera"] == why
         assert r.water_prob.max() == 0 and not r.water.any()
     seg.reset()
-    statuses = [seg.step(frames[1].left, frames[1].right).status for _ in range(4)]  # a frozen feed
+    statuses = [seg.segment(frames[1].left, frames[1].right).status for _ in range(4)]  # a frozen feed
     assert statuses[0] != "camera_degraded" and statuses[-1] == "camera_degraded"
 
 

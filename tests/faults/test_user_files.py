@@ -410,7 +410,7 @@ def test_a_huge_photo_is_processed_at_a_bounded_size_and_answered_at_its_own(wei
             MonoPipelineConfig(weights=str(weights), size=(64, 64), max_work_pixels=max_px)
         )
         tracemalloc.start()
-        res = seg.step(img)
+        res = seg.segment(img)
         _, top = tracemalloc.get_traced_memory()
         tracemalloc.stop()
         return res, top

@@ -37,3 +37,28 @@ def test_attitude_plane_roundtrip(roll, pitch, height):
     assert back.roll == pytest.approx(att.roll, abs=1e-9)
     assert back.pitch == pytest.approx(att.pitch, abs=1e-9)
     assert back.height == pytest.approx(height)
+
+
+def test_below_horizon_uses_pixel_centres_on_a_tilted_line():
+    """Pixel (u, v) has its centre at the image point (u, v): on the line v = 2 + u / 4 the pixels (0, 2),
+    (4, 3), (8, 4) have their centres exactly on it (not below), the ones under them are below. Every user
+    of "the region below the horizon" shares this one function: the fusion rules, RWPS's mask, the mono
+    and LiDAR pipelines' obstacles and the network's prior."""
+    from waterseg.appearance.prior import prior_map
+    from waterseg.fusion import below_horizon as fusion_below
+    from waterseg.geometry.horizon import below_horizon, horizon_distance_map
+    from waterseg.types import HorizonLine
+
+    line = HorizonLine.from_points((0.0, 2.0), (8.0, 4.0))
+    below = below_horizon(line, (8, 12))
+    for u, v in ((0, 2), (4, 3), (8, 4)):
+        assert not below[v, u] and below[v + 1, u] and not below[v - 1, u]
+        assert abs(horizon_distance_map(line, (8, 12))[v, u]) < 1e-9
+    assert below[7, 11] and not below[0, 0]
+    # a line a quarter pixel lower: the centres on the old line are now above it
+    lower = HorizonLine.from_points((0.0, 2.25), (8.0, 4.25))
+    assert not below_horizon(lower, (8, 12))[3, 4] and below_horizon(lower, (8, 12))[4, 4]
+    assert fusion_below is below_horizon
+    prior = prior_map(line, (8, 12))
+    np.testing.assert_array_equal(prior > 0, below)  # the prior's +1 side is the same region
+    assert below_horizon(None, (3, 4)).all()

@@ -80,7 +80,7 @@ def test_real_kitti_obstacles_are_regions_on_the_road_from_the_shipped_model(tmp
         cal.load(root / "calib" / "000000.txt").lidar_camera(2),
     )
     img = read_image(root / "image_2" / "000000.png")
-    r = seg.step(img, read_kitti_velodyne(root / "velodyne" / "000000.bin"))
+    r = seg.segment(img, read_kitti_velodyne(root / "velodyne" / "000000.bin"))
     h, w = img.shape[:2]
     assert all((o.box[2] - o.box[0]) * (o.box[3] - o.box[1]) < 0.5 * w * h for o in r.obstacles)
     # a synthetic check of the rule: sky / far shore above the water is not an obstacle, a hull on it is
@@ -96,16 +96,16 @@ def test_segmenter_step_and_errors(random_model):
 
     frame = next(iter(generate(create_config("harbour-day", frames=1, seed=4))))
     seg = LidarCameraWaterSegmenter(random_model, frame.lidar_calibration, num_points=2048)
-    r = seg.step(frame.left, frame.points)
+    r = seg.segment(frame.left, frame.points)
     assert r.labels.shape == frame.labels.shape and r.water_prob.dtype == np.float32
     assert r.point_water_prob is not None and r.point_water_prob.shape == (frame.points.shape[0],)
     ok = np.isfinite(r.point_water_prob)
     assert 0 < ok.sum() <= 2048 and ((r.point_water_prob[ok] >= 0) & (r.point_water_prob[ok] <= 1)).all()
     assert {"prepare", "network", "outputs"} <= set(r.timings)
-    again = seg.step(frame.left, frame.points)
+    again = seg.segment(frame.left, frame.points)
     np.testing.assert_array_equal(r.water_prob, again.water_prob)  # deterministic
     with pytest.raises(ValueError, match="points"):
-        seg.step(frame.left, frame.points[:, :2])
+        seg.segment(frame.left, frame.points[:, :2])
     with pytest.raises(ConfigError):
         LidarCameraWaterSegmenter(random_model, frame.calibration)  # a stereo calibration
     with pytest.raises(DataError):
@@ -117,14 +117,14 @@ def test_dead_camera_is_camera_degraded_with_no_water(random_model):
 
     frames = list(generate(create_config("harbour-day", frames=2, seed=4)))
     seg = LidarCameraWaterSegmenter(random_model, frames[0].lidar_calibration, num_points=2048)
-    assert seg.step(frames[0].left, frames[0].points).status == "ok"
+    assert seg.segment(frames[0].left, frames[0].points).status == "ok"
     for img, why in ((np.zeros_like(frames[0].left), "black"), (np.full_like(frames[0].left, 255), "white")):
-        r = seg.step(img, frames[0].points)
+        r = seg.segment(img, frames[0].points)
         assert r.status == "camera_degraded" and r.stages["camera"] == why
         assert r.water_prob.max() == 0 and not r.water.any() and r.obstacles == []
         assert r.point_water_prob.shape == (len(frames[0].points),) and np.isnan(r.point_water_prob).all()
     seg.reset()
-    statuses = [seg.step(frames[1].left, frames[1].points).status for _ in range(4)]  # a frozen camera
+    statuses = [seg.segment(frames[1].left, frames[1].points).status for _ in range(4)]  # a frozen camera
     assert statuses[:3] == ["ok"] * 3 and statuses[-1] == "camera_degraded"
 
 

@@ -96,8 +96,8 @@ def test_numpy_indices_equal_torchs_on_real_scans():
 @pytest.mark.realdata
 def test_onnxruntime_matches_torch_on_real_kitti_scans(shipped_onnx):
     for stem, img, pts, cal in _kitti_frames():
-        a = LidarCameraWaterSegmenter(SHIPPED_CHECKPOINT, cal).step(img, pts, stem)
-        b = LidarCameraWaterSegmenter(shipped_onnx, cal).step(img, pts, stem)
+        a = LidarCameraWaterSegmenter(SHIPPED_CHECKPOINT, cal).segment(img, pts, stem)
+        b = LidarCameraWaterSegmenter(shipped_onnx, cal).segment(img, pts, stem)
         assert b.stages["network"] == "cm-unet" and "neighbourhoods" in b.timings
         assert np.abs(a.water_prob - b.water_prob).max() < 1e-3, stem
         pa, pb = a.point_water_prob, b.point_water_prob
@@ -152,8 +152,8 @@ def test_every_architecture_exports_with_parity(tmp_path, arch, over):
     xyz = np.column_stack([rng.uniform(-4, 4, 600), rng.uniform(-1, 2, 600), rng.uniform(2, 30, 600)])
     pts = np.column_stack([xyz, rng.random(600)]).astype(np.float32)
     img = (rng.random((32, 64, 3)) * 255).astype(np.uint8)
-    a = LidarCameraWaterSegmenter(ck, cal).step(img, pts)
-    b = LidarCameraWaterSegmenter(out, cal).step(img, pts)
+    a = LidarCameraWaterSegmenter(ck, cal).segment(img, pts)
+    b = LidarCameraWaterSegmenter(out, cal).segment(img, pts)
     assert np.abs(a.water_prob - b.water_prob).max() < 1e-3
     if cfg.point_branch:
         assert np.nanmax(np.abs(a.point_water_prob - b.point_water_prob)) < 1e-3

@@ -154,12 +154,12 @@ def test_camera_degraded_frames_have_no_confident_water(weights):
         (np.zeros((48, 64, 3), np.uint8), "black"),
         (np.full((48, 64, 3), 255, np.uint8), "white"),
     ):
-        r = seg.step(img)
+        r = seg.segment(img)
         assert r.status == "camera_degraded" and r.stages["camera"] == why
         assert r.water_prob.max() == 0 and not (r.labels == Label.WATER).any()
     seg.reset()
     frame = _photo(5)
-    statuses = [seg.step(frame).status for _ in range(5)]
+    statuses = [seg.segment(frame).status for _ in range(5)]
     assert statuses[:3] == ["ok"] * 3 and statuses[-1] == "camera_degraded"  # frozen
     assert camera_health(_photo(1)) is None
 
@@ -167,7 +167,7 @@ def test_camera_degraded_frames_have_no_confident_water(weights):
 def test_imu_horizon_is_used_and_reported(weights):
     seg = MonoWaterSegmenter(_cfg(weights))
     hz = HorizonLine(0.0, 1.0, -24.0)
-    r = seg.step(_photo(0), hz)
+    r = seg.segment(_photo(0), hz)
     assert r.horizon == hz and r.stages["horizon"] == "imu"
     # obstacles are below the horizon only, each with a contact point on the water when it touches water
     for o in r.obstacles:

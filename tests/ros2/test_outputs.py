@@ -310,6 +310,7 @@ def test_run_stereo_bag_folder_and_rerun_have_the_plane(tmp_path):
 
 
 def test_an_interrupted_run_keeps_a_whole_bag(tmp_path):
+    from waterseg.run_config import RunOptions
     from waterseg.runner import run_sequence
     from waterseg.sinks import create_sink
     from waterseg.sources import Frame, FrameRef
@@ -320,23 +321,28 @@ def test_an_interrupted_run_keeps_a_whole_bag(tmp_path):
         for i in range(5):
             yield FrameRef(f"{i}", "", f"{i}", i, lambda: Frame(img), stamp_ns=1000 + i)
 
-    def step(_seg, frame, id):
-        if id == "3":
-            raise KeyboardInterrupt
-        return FrameResult(np.ones((8, 8), np.uint8), np.ones((8, 8), np.float32), id=id)
+    class Interrupted:
+        def reset(self) -> None:
+            pass
+
+        def close(self) -> None:
+            pass
+
+        def step(self, frame):
+            if frame.id == "3":
+                raise KeyboardInterrupt
+            return FrameResult(np.ones((8, 8), np.uint8), np.ones((8, 8), np.float32), id=frame.id)
 
     bag = tmp_path / "part.mcap"
     with pytest.raises(KeyboardInterrupt):
         run_sequence(
             frames(),
-            lambda c: None,
-            step,
+            lambda c: Interrupted(),
             tmp_path / "o",
             None,
             "toy",
             tmp_path / "toy-input",  # apart from the output folder
-            video="none",
-            overlays=False,
+            RunOptions(input=str(tmp_path / "toy-input"), video="none", overlays=False),
             sinks=[create_sink("ros-bag", path=bag, overlay=False)],
         )
     got = _read_bag(bag)
@@ -372,7 +378,7 @@ def test_the_node_replays_a_real_bag_as_run_mono_would(tmp_path):
     for m, img, t in zip(labels, images, stamps, strict=True):
         assert m.msg.header.frame_id == "bow_camera"  # the input's frame id
         assert m.msg.header.stamp.sec * 10**9 + m.msg.header.stamp.nanosec == t
-        np.testing.assert_array_equal(_image(m.msg), direct.step(img).labels)
+        np.testing.assert_array_equal(_image(m.msg), direct.segment(img).labels)
     assert {m.topic for m in msgs} == {
         "/waterseg/labels",
         "/waterseg/water_prob",
@@ -436,7 +442,7 @@ def test_the_stereo_node_pairs_left_and_right_and_drops_lonely_frames(tmp_path):
     direct = StereoWaterSegmenter(load_stereo_calibration(calib), pipe)
     labels = [m.msg for m in out if m.topic == "/waterseg/labels"]
     for m, i in zip(labels, (0, 2, 3), strict=True):
-        np.testing.assert_array_equal(_image(m), direct.step(lefts[i], rights[i]).labels)
+        np.testing.assert_array_equal(_image(m), direct.segment(lefts[i], rights[i]).labels)
     assert sum(m.topic == "/waterseg/camera_pose" for m in out) == 3
     # without --calib the pipeline comes from the CameraInfo pair (built once, not per frame)
     cal = load_stereo_calibration(calib)
@@ -471,4 +477,4 @@ def test_the_stereo_node_pairs_left_and_right_and_drops_lonely_frames(tmp_path):
     assert from_info.frames == 4 and all(b is built[0] for b in built)
     direct = StereoWaterSegmenter(load_stereo_calibration(calib), pipe)
     for m, i in zip([m.msg for m in got if m.topic == "/waterseg/labels"], range(4), strict=True):
-        np.testing.assert_array_equal(_image(m), direct.step(lefts[i], rights[i]).labels)
+        np.testing.assert_array_equal(_image(m), direct.segment(lefts[i], rights[i]).labels)

@@ -26,7 +26,7 @@ def test_fused_preset_reports_agreement(preset):
     seg = StereoWaterSegmenter(sim.calibration, pipe)
     for i in range(3):
         f = sim.frame(i)
-        r = seg.step(f.left, f.right, id=str(i))
+        r = seg.segment(f.left, f.right, id=str(i))
         assert r.stages["fusion"] in ("agreed", "appearance_only")
         assert r.stages["agreement"] in ("agree", "disagree")
         assert r.stages["rwps_gate"] in ("gated", "not_gated")  # appearance into geometry
@@ -65,7 +65,7 @@ def test_the_network_alongside_sgbm_changes_nothing_and_its_errors_reach_the_cal
     serial = StereoWaterSegmenter(sim.calibration, pipe)
     frames = [sim.frame(i) for i in range(3)]
     for f in frames:
-        a = threaded.step(f.left, f.right)
+        a = threaded.segment(f.left, f.right)
         matcher = create_sgbm(create_sgbm_config(pipe.sgbm, f.left.shape[1]))
         b = serial.step_disparity(f.left, compute_disparity(f.left, f.right, matcher=matcher))
         assert np.array_equal(a.labels, b.labels) and a.horizon == b.horizon
@@ -83,7 +83,7 @@ def test_the_network_alongside_sgbm_changes_nothing_and_its_errors_reach_the_cal
 
     threaded._appearance.predict = fails_once
     with pytest.raises(RuntimeError, match="out of memory"):
-        threaded.step(frames[0].left, frames[0].right)
-    assert threaded.step(frames[1].left, frames[1].right).stages["fusion"] in ("agreed", "appearance_only")
+        threaded.segment(frames[0].left, frames[0].right)
+    assert threaded.segment(frames[1].left, frames[1].right).stages["fusion"] in ("agreed", "appearance_only")
     threaded.close()
     assert threaded._worker is None

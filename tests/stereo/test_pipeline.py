@@ -51,7 +51,7 @@ def test_fused_beats_rwps_and_clears_a_floor(harbour):
     seg = StereoWaterSegmenter(frames[0].calibration, _config(sim_cfg))
     fused, plane, statuses = [], [], []
     for f in frames:
-        r = seg.step(f.left, f.right)
+        r = seg.segment(f.left, f.right)
         assert r.labels.shape == f.labels.shape and r.labels.dtype == np.uint8
         assert set(np.unique(r.labels)) <= {Label.OBSTACLE, Label.WATER, Label.SKY}
         fused.append(_iou(r.water, f))
@@ -73,9 +73,9 @@ def test_fused_beats_rwps_and_clears_a_floor(harbour):
 def test_reset_reruns_identically(harbour):
     sim_cfg, frames = harbour
     seg = StereoWaterSegmenter(frames[0].calibration, _config(sim_cfg))
-    first = [seg.step(f.left, f.right) for f in frames[:4]]
+    first = [seg.segment(f.left, f.right) for f in frames[:4]]
     seg.reset()
-    second = [seg.step(f.left, f.right) for f in frames[:4]]
+    second = [seg.segment(f.left, f.right) for f in frames[:4]]
     for a, b in zip(first, second, strict=True):
         np.testing.assert_array_equal(a.labels, b.labels)
         assert a.status == b.status and a.plane == b.plane and a.index == b.index
@@ -96,12 +96,12 @@ def test_input_checks(harbour):
     seg = StereoWaterSegmenter(frames[0].calibration, _config(sim_cfg))
     f = frames[0]
     with pytest.raises(ValueError, match="differ in size"):
-        seg.step(f.left, f.right[:100])
+        seg.segment(f.left, f.right[:100])
     with pytest.raises(ValueError, match="calibration is for"):
-        seg.step(f.left[:100], f.right[:100])
+        seg.segment(f.left[:100], f.right[:100])
     with pytest.raises(ValueError, match="uint8"):
-        seg.step(f.left.astype(np.float32), f.right)
-    r = seg.step(f.left[..., 0], f.right[..., 0])  # grey images are accepted
+        seg.segment(f.left.astype(np.float32), f.right)
+    r = seg.segment(f.left[..., 0], f.right[..., 0])  # grey images are accepted
     assert r.labels.shape == f.labels.shape
 
 
@@ -115,7 +115,7 @@ class _Broken:
 def test_a_failing_proposer_degrades_the_frame(harbour):
     sim_cfg, frames = harbour
     seg = StereoWaterSegmenter(frames[0].calibration, _config(sim_cfg), proposer=_Broken())
-    r = seg.step(frames[0].left, frames[0].right)
+    r = seg.segment(frames[0].left, frames[0].right)
     assert r.status == "proposer_failed" and "boom" in (r.error or "")
     assert r.stages["proposer"] == "failed" and r.stages["fusion"] == "no_proposals"
     np.testing.assert_array_equal(r.water, r.variants["rwps"])  # the plane mask alone
@@ -124,7 +124,7 @@ def test_a_failing_proposer_degrades_the_frame(harbour):
 def test_calm_mirror_falls_back_to_appearance():
     sim_cfg, frames = _frames("harbour-day", n=10, calm_spans=((6, 10),))
     seg = StereoWaterSegmenter(frames[0].calibration, _config(sim_cfg))
-    results = [seg.step(f.left, f.right) for f in frames]
+    results = [seg.segment(f.left, f.right) for f in frames]
     calm = results[-1]
     assert calm.stages["fusion"] == "appearance_only"
     assert calm.status != "ok"  # the frame is marked as degraded
@@ -142,10 +142,10 @@ def test_raw_distorted_pair_is_rectified_and_mapped_back(harbour):
     raw = StereoCalibration(left, right, cal.R, cal.T)
     assert not raw.is_rectified
     seg = StereoWaterSegmenter(raw, _config(sim_cfg))
-    r = seg.step(frames[0].left, frames[0].right)
+    r = seg.segment(frames[0].left, frames[0].right)
     assert r.labels.shape == frames[0].labels.shape
     assert set(r.variants) == {"rwps", "point"} and r.variants["rwps"].shape == frames[0].labels.shape
-    rect = StereoWaterSegmenter(raw, _config(sim_cfg, output_frame="rectified")).step(
+    rect = StereoWaterSegmenter(raw, _config(sim_cfg, output_frame="rectified")).segment(
         frames[0].left, frames[0].right
     )
     assert not np.array_equal(r.labels, rect.labels)  # the mapping back did something
@@ -183,7 +183,7 @@ def test_stereo_pipeline_never_imports_torch():
         "cal = StereoCalibration.from_rectified(np.array([[300.,0,160],[0,300,120],[0,0,1]]), 0.3, (320, 240))\n"
         "seg = StereoWaterSegmenter(cal)\n"
         "img = np.random.default_rng(0).integers(0, 255, (240, 320, 3), dtype=np.uint8)\n"
-        "seg.step(img, img)\n"
+        "seg.segment(img, img)\n"
         "assert 'torch' not in sys.modules, 'torch was imported'\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)

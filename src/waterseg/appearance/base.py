@@ -10,7 +10,7 @@ import numpy as np
 
 from waterseg.types import HorizonLine
 
-__all__ = ["MaskProposer", "Proposals", "check_rgb", "crop_rows"]
+__all__ = ["MaskProposer", "Proposals", "Segmenter", "check_rgb", "crop_rows"]
 
 
 @dataclass
@@ -145,3 +145,15 @@ class MaskProposer(Protocol):
     def propose(
         self, image: np.ndarray, horizon: HorizonLine | None = None, margin_px: float = 50.0
     ) -> Proposals: ...
+
+
+@runtime_checkable
+class Segmenter(Protocol):
+    """The learned obstacle / water / sky network on any backend (torch, onnxruntime, flip-averaged): what
+    the mono pipeline, the agree rule and the learned proposer call. ``size``: the (width, height) it runs
+    at; ``predict``: an (H, W, 3) uint8 RGB image (and a horizon prior, or None) -> (H, W, 3) float32
+    probabilities of obstacle, water, sky at the image's own size."""
+
+    size: tuple[int, int]
+
+    def predict(self, image: np.ndarray, horizon: HorizonLine | None = None) -> np.ndarray: ...

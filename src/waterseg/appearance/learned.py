@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from waterseg._shipped import SHIPPED_APPEARANCE_WEIGHTS, shipped_appearance_weights
-from waterseg.appearance.base import Proposals, check_rgb, crop_rows
+from waterseg.appearance.base import Proposals, Segmenter, check_rgb, crop_rows
 from waterseg.appearance.net_io import network_inputs, network_output
 from waterseg.errors import ConfigError, DataError, DependencyError
 from waterseg.types import HorizonLine
@@ -171,8 +171,9 @@ class FlipAveraged:
     oasis-dev photos +0.002-0.003 water IoU and +0.005 mIoU (docs/benchmarks.md). Every other attribute is
     the wrapped segmenter's."""
 
-    def __init__(self, segmenter: Any) -> None:
+    def __init__(self, segmenter: Segmenter) -> None:
         self.segmenter = segmenter
+        self.size = segmenter.size
 
     def __getattr__(self, name: str) -> Any:
         if name == "segmenter":  # not set yet (copy, unpickling): no delegation loop
@@ -197,7 +198,7 @@ def create_segmenter(
     threads: int | None = None,
     optimize: bool = True,
     tta: bool = False,
-) -> LearnedSegmenter | Any:
+) -> Segmenter:
     """The appearance network on a backend: ``torch`` (a waterseg checkpoint; None: the shipped weights) or
     ``onnx`` (a file from ``waterseg export onnx``, run by onnxruntime); ``auto`` picks by the suffix.
     ``optimize``: torch on the CPU runs the traced, frozen graph (see :class:`LearnedSegmenter`);
@@ -213,7 +214,7 @@ def _create_segmenter(
     size: tuple[int, int] | None,
     threads: int | None,
     optimize: bool,
-) -> LearnedSegmenter | Any:
+) -> Segmenter:
     if backend not in ("auto", "torch", "onnx"):
         raise ConfigError(f"unknown backend {backend!r} (auto, torch or onnx)")
     is_onnx = weights is not None and str(weights).lower().endswith(".onnx")
@@ -264,7 +265,7 @@ class LearnedProposer:
 
     def __init__(self, config: LearnedProposerConfig | None = None) -> None:
         self.config = config or LearnedProposerConfig()
-        self.segmenter: LearnedSegmenter | FlipAveraged = create_segmenter(
+        self.segmenter: Segmenter = create_segmenter(
             self.config.weights,
             backend="auto",  # an .onnx export runs on onnxruntime, as the fused preset's network does
             device=self.config.device,

@@ -4,7 +4,7 @@ options, parsing helpers, progress bars, and the config every run / train comman
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from functools import wraps
 from pathlib import Path
 from typing import Annotated, Any, TypeVar
@@ -14,7 +14,6 @@ from rich.console import Console
 from rich.markup import escape
 
 from waterseg._version import __version__
-from waterseg.config import parse_sets
 from waterseg.data.predictions import MASK_FORMATS
 from waterseg.errors import EXIT_PARTIAL, WatersegError
 from waterseg.sinks.files import VIDEO_FORMATS
@@ -108,37 +107,6 @@ def parse_seeds(seeds: str | None) -> list[int] | None:
         raise ConfigError(f"--seeds must be comma-separated integers (e.g. 0,1,2), got {seeds!r}") from None
 
 
-def build_config(
-    cls: type[T],
-    presets: Mapping[str, T],
-    preset: str | None,
-    config: Path | None,
-    sets: list[str] | None,
-    flags: Mapping[str, Any] | None = None,
-    kind: str = "",
-) -> T:
-    """``--config FILE`` or ``--preset NAME``, then the command's convenience flags (``flags``: dotted key ->
-    value, None = not given), then every ``--set KEY=VALUE``: one path for every run and train command."""
-    from waterseg.config import resolve_config
-
-    over: dict[str, Any] = {}
-    for key, value in (flags or {}).items():
-        if value is not None:
-            node = over
-            parts = key.split(".")
-            for part in parts[:-1]:
-                node = node.setdefault(part, {})
-            node[parts[-1]] = value
-    return resolve_config(cls, presets, preset, config, _deep_merge(over, parse_sets(sets)), kind)
-
-
-def _deep_merge(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
-    out = dict(a)
-    for k, v in b.items():
-        out[k] = _deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
-
-
 def progress_bar(description: str, total: int | None) -> Any:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
@@ -179,16 +147,17 @@ def run_with_progress(
     fn: Callable[..., dict[str, Any]],
     out: Path,
     *args: Any,
+    limit: int | None = None,
     **kwargs: Any,
 ) -> dict[str, Any]:
-    """Run ``fn(*args, progress=..., **kwargs)`` (a runner) under a progress bar and print its summary."""
+    """Run ``fn(*args, progress=..., **kwargs)`` (a runner) under a progress bar and print its summary;
+    ``limit``: the most frames the run processes (the bar's length until the source says)."""
     with progress_bar(title, None) as bar:
-        task = bar.add_task("", total=kwargs.get("max_frames"), status="")
+        task = bar.add_task("", total=limit, status="")
 
         def step(ref: Any, result: Any) -> None:
             total = getattr(ref, "total", None)
             if total is not None:  # the source knows how many frames it has
-                limit = kwargs.get("max_frames")
                 bar.update(task, total=min(total, limit) if limit else total)
             ms = 1000 * result.timings.get("total", 0)
             bar.update(task, advance=1, status=f"{result.status} {ms:.0f} ms")

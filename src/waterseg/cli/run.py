@@ -1,14 +1,18 @@
-"""``waterseg run stereo | lidar | mono``: a pipeline over a sequence, its config from ``--preset`` /
-``--config`` / ``--set`` (the convenience flags are named keys of the same config)."""
+"""``waterseg run <pipeline>``: one command per registered pipeline (:data:`waterseg.pipelines.PIPELINES`),
+generated from its spec: ``--preset`` / ``--config`` / ``--set`` build its config, its convenience flags are
+named keys of the same config, and the run options (:class:`waterseg.run_config.RunOptions`) are the same
+for every pipeline. ``waterseg run --config OUT/config.yaml --out NEW`` repeats a run from its own folder.
+"""
 
 from __future__ import annotations
 
+import inspect
+from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, get_args
 
 import typer
 
-from waterseg.appearance import PROPOSERS
 from waterseg.cli._common import (
     ConfigOpt,
     MaskFormatOpt,
@@ -20,315 +24,310 @@ from waterseg.cli._common import (
     ResumeOpt,
     SetOpt,
     VideoOpt,
-    build_config,
     choices,
     handle_errors,
     parse_size,
     run_app,
     run_with_progress,
 )
-from waterseg.fusion.select import FUSION_RULES
-from waterseg.lidar.pipeline import LIDAR_PRESETS, LidarPipelineConfig
-from waterseg.pipelines.mono import MONO_PRESETS, MonoPipelineConfig
+from waterseg.errors import ConfigError
+from waterseg.pipelines import PIPELINES, ConfigFlag, PipelineSpec, get_pipeline
 from waterseg.sources import source_names
-from waterseg.stereo.pipeline import PIPELINE_PRESETS, StereoPipelineConfig, default_preset
 
-__all__ = ["run_lidar_cmd", "run_mono_cmd", "run_stereo_cmd"]
+__all__ = ["add_run_command", "remove_run_command", "run_command", "run_from_file"]
 
-
-def _outputs(
-    mask_format: str,
-    no_overlays: bool,
-    video: str,
-    resume: bool,
-    overwrite: bool,
-    max_frames: int | None,
-    out_bag: Path | None = None,
-    rerun: Path | None = None,
-) -> dict[str, Any]:
-    """The run options every ``run`` command shares, as the runner takes them."""
-    from waterseg.sinks import create_sink
-
-    sinks = [create_sink("ros-bag", path=out_bag)] if out_bag is not None else []
-    sinks += [create_sink("rerun", path=rerun)] if rerun is not None else []
-    return {
-        "sinks": sinks,
-        "mask_format": mask_format,
-        "overlays": not no_overlays,
-        "video": "none" if no_overlays else video,
-        "resume": resume,
-        "overwrite": overwrite,
-        "max_frames": max_frames,
-    }
+_FLAG_TYPES: dict[str, Any] = {
+    "str": str | None,
+    "float": float | None,
+    "int": int | None,
+    "path": Path | None,
+    "size": str | None,
+    "bool": bool,
+}
 
 
-@run_app.command("stereo")
-@handle_errors
-def run_stereo_cmd(
-    input: Annotated[
-        Path, typer.Option("--input", help="Sequence: MODD2 / simulator / left+right folders, or a ROS bag.")
-    ],
-    out: Annotated[Path, typer.Option("--out", help="Output folder.")],
-    calib: Annotated[
-        Path | None, typer.Option("--calib", help="Stereo calibration (default: the one in the layout).")
-    ] = None,
-    preset: Annotated[
-        str | None,
-        typer.Option(
-            "--preset",
-            help=f"Pipeline preset: {choices(PIPELINE_PRESETS)} (default: fused with the nn extra, else "
-            "waterseg; `waterseg info` says which).",
-        ),
-    ] = None,
-    config: ConfigOpt = None,
-    sets: SetOpt = None,
-    proposer: Annotated[
-        str | None,
-        typer.Option("--proposer", help=f"{choices((*PROPOSERS, 'none'))} (the config's proposer)."),
-    ] = None,
-    proposer_weights: Annotated[
-        Path | None,
-        typer.Option(
-            "--proposer-weights",
-            help="Local weights of the proposer (FastSAM .safetensors from `waterseg convert fastsam`, "
-            "appearance .pt).",
-        ),
-    ] = None,
-    rule: Annotated[
-        str | None, typer.Option("--rule", help=f"Fusion rule: {choices(FUSION_RULES)} (fusion.rule).")
-    ] = None,
-    camera_height: Annotated[
-        float | None,
-        typer.Option(
-            "--camera-height", help="Nominal camera height above the water, m (rwps.nominal_height)."
-        ),
-    ] = None,
-    layout: Annotated[str, typer.Option("--layout", help=choices(source_names("stereo")) + ".")] = "auto",
-    mask_format: MaskFormatOpt = "ids",
-    video: VideoOpt = "mp4",
-    no_overlays: NoOverlaysOpt = False,
-    no_bev: Annotated[bool, typer.Option("--no-bev", help="Skip bird's-eye views.")] = False,
-    variants: Annotated[
-        bool, typer.Option("--variants", help="Also write the RWPS-alone and point-prompt masks.")
-    ] = False,
-    mounting: Annotated[
-        Path | None,
-        typer.Option(
-            "--mounting",
-            help="A JSON file with the camera mounting (height, roll, pitch) learned before: read at the "
-            "start when it exists, the run's estimate written back at the end.",
-        ),
-    ] = None,
-    resume: ResumeOpt = False,
-    overwrite: OverwriteOpt = False,
-    max_frames: MaxFramesOpt = None,
-    out_bag: OutBagOpt = None,
-    rerun: RerunOpt = None,
-    left_topic: Annotated[str | None, typer.Option("--left-topic", help="Bag: left image topic.")] = None,
-    right_topic: Annotated[str | None, typer.Option("--right-topic", help="Bag: right image topic.")] = None,
-) -> None:
-    """FusedWSS over a stereo sequence: masks, per-frame log, overlays, video, bird's-eye views, summary."""
-    from waterseg.config import apply_overrides
-    from waterseg.errors import ConfigError
-    from waterseg.runner import run_stereo
+def _option(name: str, annotation: Any, default: Any) -> inspect.Parameter:
+    return inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, annotation=annotation, default=default)
 
-    if preset is None and config is None:  # the best measured preset for what is installed
-        preset = default_preset()[0]
-    cfg = build_config(
-        StereoPipelineConfig,
-        PIPELINE_PRESETS,
-        preset,
-        config,
-        sets,
-        {
-            "proposer": proposer,
-            "fusion.rule": rule,
-            "rwps.nominal_height": camera_height,
-        },
-        kind="pipeline",
+
+def _flag_help(flag: ConfigFlag) -> str:
+    text = flag.help[0].upper() + flag.help[1:]
+    if flag.choices:
+        text += f": {choices(flag.choices)}"
+    return text + "."
+
+
+def _parameters(spec: PipelineSpec) -> list[inspect.Parameter]:
+    """The command's options: the input and output and the config (preset, file, overrides), then
+    :func:`_input_parameters` and :func:`_output_parameters`."""
+    first = next(iter(spec.presets))
+    default_note = (
+        " (default: by what is installed; `waterseg info` says which)"
+        if spec.default_preset is not None
+        else f" (default: {first})"
     )
-    if proposer_weights is not None:  # the weights of whichever proposer the config runs
-        import dataclasses
+    params = [
+        _option(
+            "input",
+            Annotated[
+                Path | None,
+                typer.Option("--input", help=spec.input_help + " (default: the run file's, with --config)"),
+            ],
+            None,
+        ),
+        _option("out", Annotated[Path, typer.Option("--out", help="Output folder.")], ...),
+        _option(
+            "preset",
+            Annotated[
+                str | None,
+                typer.Option("--preset", help=f"Pipeline preset: {choices(spec.presets)}{default_note}."),
+            ],
+            None,
+        ),
+        _option("config", ConfigOpt, None),
+        _option("sets", SetOpt, None),
+    ]
+    return params + _input_parameters(spec) + _output_parameters(spec)
 
-        section = getattr(cfg, cfg.proposer, None) if cfg.proposer != "none" else None
-        if section is None or "weights" not in {f.name for f in dataclasses.fields(section)}:
-            raise ConfigError(
-                f"--proposer-weights: the proposer this run uses ({cfg.proposer!r}) takes no weights file; "
-                "add --proposer fastsam (a .safetensors from `waterseg convert fastsam`) or --proposer learned "
-                "(an appearance .pt or .onnx)"
+
+def _input_parameters(spec: PipelineSpec) -> list[inspect.Parameter]:
+    """The spec's own flags, then where the frames come from: calibration, layout, topics, IMU."""
+    params = []
+    for flag in spec.flags:
+        ann = _FLAG_TYPES[flag.kind]
+        params.append(
+            _option(
+                flag.dest,
+                Annotated[ann, typer.Option(flag.flag, help=_flag_help(flag))],
+                False if flag.kind == "bool" else None,
             )
-        cfg = apply_overrides(cfg, {cfg.proposer: {"weights": str(proposer_weights)}}, "--proposer-weights")
-    run_with_progress(
-        "run stereo",
-        run_stereo,
+        )
+    if spec.load_calibration is not None:
+        params.append(
+            _option(
+                "calib",
+                Annotated[
+                    Path | None,
+                    typer.Option(
+                        "--calib", help="Calibration file (default: the one in the input's layout)."
+                    ),
+                ],
+                None,
+            )
+        )
+    params.append(
+        _option(
+            "layout",
+            Annotated[
+                str | None,
+                typer.Option("--layout", help=choices(source_names(spec.source)) + " (default: auto)."),
+            ],
+            None,
+        )
+    )
+    for role, topic_flag in spec.topics.items():
+        params.append(
+            _option(
+                f"topic_{role}",
+                Annotated[str | None, typer.Option(topic_flag, help=f"Bag: the {role} topic.")],
+                None,
+            )
+        )
+    if "imu" in spec.run_flags:
+        params.append(
+            _option(
+                "imu",
+                Annotated[
+                    Path | None,
+                    typer.Option(
+                        "--imu",
+                        help="Folder of IMU horizon masks by image stem (non-zero below the horizon).",
+                    ),
+                ],
+                None,
+            )
+        )
+    return params
+
+
+def _output_parameters(spec: PipelineSpec) -> list[inspect.Parameter]:
+    """What the run writes, and how it treats the output folder."""
+    params = [
+        _option("mask_format", Annotated[str | None, get_args(MaskFormatOpt)[1]], None),
+        _option("video", Annotated[str | None, get_args(VideoOpt)[1]], None),
+        _option("no_overlays", NoOverlaysOpt, False),
+    ]
+    if "bev" in spec.run_flags:
+        params.append(
+            _option("no_bev", Annotated[bool, typer.Option("--no-bev", help="Skip bird's-eye views.")], False)
+        )
+    if "variants" in spec.run_flags:
+        params.append(
+            _option(
+                "variants",
+                Annotated[
+                    bool, typer.Option("--variants", help="Also write the RWPS-alone and point-prompt masks.")
+                ],
+                False,
+            )
+        )
+    params += [
+        _option("resume", ResumeOpt, False),
+        _option("overwrite", OverwriteOpt, False),
+        _option("max_frames", MaxFramesOpt, None),
+        _option("out_bag", OutBagOpt, None),
+        _option("rerun", RerunOpt, None),
+    ]
+    return params
+
+
+def _flag_value(flag: ConfigFlag, value: Any) -> Any:
+    if flag.kind == "path":
+        return str(value)
+    if flag.kind == "size":
+        return list(parse_size(str(value)))
+    return value
+
+
+def run_command(spec: PipelineSpec, **kw: Any) -> dict[str, Any]:
+    """What ``waterseg run <spec.name>`` does with its parsed options."""
+    from waterseg.config import merge_overrides, parse_sets
+    from waterseg.run_config import read_run_file
+    from waterseg.runner import run, run_options
+
+    overrides: dict[str, Any] = {}
+    late: list[tuple[ConfigFlag, Any]] = []
+    for flag in spec.flags:
+        value = kw.get(flag.dest)
+        if value is None or (flag.kind == "bool" and not value):
+            continue
+        if flag.apply is not None:
+            late.append((flag, _flag_value(flag, value)))
+            continue
+        node = overrides
+        parts = flag.key.split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = _flag_value(flag, value)
+    overrides = merge_overrides(overrides, parse_sets(kw.get("sets")))
+    config_path: Path | None = kw.get("config")
+    run_file = read_run_file(config_path) if config_path is not None else None
+    if config_path is not None and kw.get("preset") is not None:
+        raise ConfigError("--preset and --config name two configs; give one")
+    cfg = spec.resolve_config(kw.get("preset"), config_path, overrides)
+    for flag, value in late:
+        assert flag.apply is not None
+        cfg = flag.apply(cfg, value)
+    base = run_file.options if run_file is not None else run_options(spec)
+    topics = dict(base.topics)
+    topics.update({role: kw[f"topic_{role}"] for role in spec.topics if kw.get(f"topic_{role}") is not None})
+    changes: dict[str, Any] = {
+        "input": str(kw["input"]) if kw.get("input") is not None else None,
+        "calib": str(kw["calib"]) if kw.get("calib") is not None else None,
+        "layout": kw.get("layout"),
+        "topics": topics,
+        "imu": str(kw["imu"]) if kw.get("imu") is not None else None,
+        "mask_format": kw.get("mask_format"),
+        "video": kw.get("video"),
+        "max_frames": kw.get("max_frames"),
+        "out_bag": str(kw["out_bag"]) if kw.get("out_bag") is not None else None,
+        "rerun": str(kw["rerun"]) if kw.get("rerun") is not None else None,
+    }
+    if kw.get("no_overlays"):
+        changes |= {"overlays": False, "video": "none"}
+    if kw.get("no_bev"):
+        changes["bev"] = False
+    if kw.get("variants"):
+        changes["variants"] = True
+    options = base.with_(**changes)
+    if not options.input:
+        raise ConfigError("--input is required (or --config with a run's config.yaml)")
+    out: Path = kw["out"]
+    return run_with_progress(
+        f"run {spec.name}",
+        run,
         out,
-        input,
+        spec,
+        options,
         out,
         cfg,
-        layout=layout,
-        calib=calib,
-        topics={"left": left_topic, "right": right_topic},
-        bev=not no_bev,
-        variants=variants,
-        mounting=mounting,
-        **_outputs(mask_format, no_overlays, video, resume, overwrite, max_frames, out_bag, rerun),
+        resume=kw.get("resume", False),
+        overwrite=kw.get("overwrite", False),
+        limit=options.max_frames,
     )
 
 
-@run_app.command("lidar")
-@handle_errors
-def run_lidar_cmd(
-    input: Annotated[
-        Path,
-        typer.Option(
-            "--input", help="KITTI object / raw layout (or the simulator's kitti layout), or a ROS bag."
-        ),
-    ],
-    out: Annotated[Path, typer.Option("--out", help="Output folder.")],
-    checkpoint: Annotated[
+def add_run_command(spec: PipelineSpec, app: typer.Typer = run_app) -> Callable[..., None]:
+    """Add ``waterseg run <spec.name>`` to ``app``, its options generated from ``spec`` (done for every
+    pipeline in the registry, and for each one registered later)."""
+    remove_run_command(spec.name, app)
+
+    def command(**kw: Any) -> None:
+        run_command(spec, **kw)
+
+    params = _parameters(spec)
+    command.__signature__ = inspect.Signature(params)  # type: ignore[attr-defined]
+    command.__annotations__ = {p.name: p.annotation for p in params} | {"return": None}
+    command.__name__ = f"run_{spec.name}_cmd"
+    command.__doc__ = spec.summary + "." + (f" Needs the {spec.extra} extra." if spec.extra else "")
+    wrapped = handle_errors(command)
+    wrapped.__signature__ = command.__signature__  # type: ignore[attr-defined]
+    app.command(spec.name)(wrapped)
+    return wrapped
+
+
+def remove_run_command(name: str, app: typer.Typer = run_app) -> None:
+    app.registered_commands[:] = [c for c in app.registered_commands if c.name != name]
+
+
+def _on_registry_change(spec: PipelineSpec, added: bool) -> None:
+    if added:
+        add_run_command(spec)
+    else:
+        remove_run_command(spec.name)
+
+
+def run_from_file(config: Path, out: Path, resume: bool = False, overwrite: bool = False) -> dict[str, Any]:
+    """``waterseg run --config OUT/config.yaml --out NEW``: the pipeline, options and config of that run."""
+    from waterseg.run_config import read_run_file
+
+    run_file = read_run_file(config)
+    if run_file is None:
+        raise ConfigError(
+            f"{config}: not a run's config.yaml (a pipeline config goes with its command: waterseg run "
+            f"{'|'.join(PIPELINES)} --config FILE)"
+        )
+    spec = get_pipeline(run_file.pipeline)
+    return run_command(spec, config=config, out=out, resume=resume, overwrite=overwrite)
+
+
+@run_app.callback(invoke_without_command=True)
+def _run_group(
+    ctx: typer.Context,
+    config: Annotated[
         Path | None,
-        typer.Option(
-            "--checkpoint",
-            help="A checkpoint from `waterseg train cm` or an export (default: the one waterseg ships).",
-        ),
+        typer.Option("--config", help="A run's config.yaml: repeat that run (pipeline, options and config)."),
     ] = None,
-    calib: Annotated[
-        Path | None, typer.Option("--calib", help="LiDAR-to-camera calibration (default: the layout's).")
-    ] = None,
-    preset: Annotated[
-        str | None, typer.Option("--preset", help=f"Pipeline preset: {choices(LIDAR_PRESETS)}.")
-    ] = None,
-    config: ConfigOpt = None,
-    sets: SetOpt = None,
-    layout: Annotated[str, typer.Option("--layout", help=choices(source_names("lidar")) + ".")] = "auto",
-    device: Annotated[str | None, typer.Option("--device", help="cpu, cuda, cuda:0, ... (device).")] = None,
-    backend: Annotated[
-        str | None,
-        typer.Option(
-            "--backend",
-            help="auto, torch or onnx (a --checkpoint FILE.onnx from `waterseg export onnx --model cm-unet`).",
-        ),
-    ] = None,
-    mask_format: MaskFormatOpt = "ids",
-    video: VideoOpt = "mp4",
-    no_overlays: NoOverlaysOpt = False,
+    out: Annotated[Path | None, typer.Option("--out", help="Output folder of the repeated run.")] = None,
     resume: ResumeOpt = False,
     overwrite: OverwriteOpt = False,
-    max_frames: MaxFramesOpt = None,
-    out_bag: OutBagOpt = None,
-    rerun: RerunOpt = None,
-    image_topic: Annotated[str | None, typer.Option("--image-topic", help="Bag: image topic.")] = None,
-    points_topic: Annotated[
-        str | None, typer.Option("--points-topic", help="Bag: PointCloud2 topic.")
-    ] = None,
 ) -> None:
-    """The camera + LiDAR network over a sequence: masks, per-frame log, overlays, video, summary."""
-    from waterseg.runner import run_lidar
+    """Run a pipeline over a sequence and write masks, logs, pictures; or repeat a run from its config.yaml."""
+    if ctx.invoked_subcommand is not None:
+        return
+    if config is None:
+        typer.echo(ctx.get_help())
+        raise typer.Exit(2)
 
-    cfg = build_config(
-        LidarPipelineConfig,
-        LIDAR_PRESETS,
-        preset,
-        config,
-        sets,
-        {
-            "checkpoint": str(checkpoint) if checkpoint is not None else None,
-            "device": device,
-            "backend": backend,
-        },
-        kind="pipeline",
-    )
-    run_with_progress(
-        "run lidar",
-        run_lidar,
-        out,
-        input,
-        out,
-        cfg,
-        layout=layout,
-        calib=calib,
-        topics={"left": image_topic, "points": points_topic},
-        **_outputs(mask_format, no_overlays, video, resume, overwrite, max_frames, out_bag, rerun),
-    )
+    @handle_errors
+    def go() -> None:
+        if out is None:
+            raise ConfigError("--out is required: the folder of the repeated run")
+        run_from_file(config, out, resume, overwrite)
+
+    go()
 
 
-@run_app.command("mono")
-@handle_errors
-def run_mono_cmd(
-    input: Annotated[
-        Path,
-        typer.Option("--input", help="An image, a folder of images (recursive), a video file or a ROS bag."),
-    ],
-    out: Annotated[Path, typer.Option("--out", help="Output folder.")],
-    weights: Annotated[
-        Path | None,
-        typer.Option("--weights", help="Appearance checkpoint (default: the weights waterseg ships)."),
-    ] = None,
-    preset: Annotated[
-        str | None, typer.Option("--preset", help=f"Pipeline preset: {choices(MONO_PRESETS)}.")
-    ] = None,
-    config: ConfigOpt = None,
-    sets: SetOpt = None,
-    layout: Annotated[str, typer.Option("--layout", help=choices(source_names("mono")) + ".")] = "auto",
-    topic: Annotated[str | None, typer.Option("--topic", help="Bag: the image topic.")] = None,
-    imu: Annotated[
-        Path | None,
-        typer.Option("--imu", help="Folder of IMU horizon masks by image stem (non-zero below the horizon)."),
-    ] = None,
-    size: Annotated[
-        str | None, typer.Option("--size", help="WIDTHxHEIGHT the network runs at, multiples of 32 (size).")
-    ] = None,
-    smoothing: Annotated[
-        float | None,
-        typer.Option(
-            "--smoothing", min=0.0, max=1.0, help="Weight of the new frame (1: no temporal smoothing)."
-        ),
-    ] = None,
-    device: Annotated[str | None, typer.Option("--device", help="cpu, cuda, cuda:0, ... (device).")] = None,
-    backend: Annotated[
-        str | None,
-        typer.Option(
-            "--backend",
-            help="auto, torch or onnx (an .onnx from `waterseg export onnx`, run by onnxruntime).",
-        ),
-    ] = None,
-    mask_format: MaskFormatOpt = "ids",
-    video: VideoOpt = "mp4",
-    no_overlays: NoOverlaysOpt = False,
-    resume: ResumeOpt = False,
-    overwrite: OverwriteOpt = False,
-    max_frames: MaxFramesOpt = None,
-    out_bag: OutBagOpt = None,
-    rerun: RerunOpt = None,
-) -> None:
-    """The learned obstacle / water / sky network on a single camera: masks, water probability, overlays,
-    horizon, obstacles, per-frame log, video, summary."""
-    from waterseg.runner import run_mono
-
-    cfg = build_config(
-        MonoPipelineConfig,
-        MONO_PRESETS,
-        preset,
-        config,
-        sets,
-        {
-            "weights": str(weights) if weights is not None else None,
-            "device": device,
-            "backend": backend,
-            "size": list(parse_size(size)) if size is not None else None,
-            "smoothing": smoothing,
-        },
-        kind="pipeline",
-    )
-    run_with_progress(
-        "run mono",
-        run_mono,
-        out,
-        input,
-        out,
-        cfg,
-        layout=layout,
-        topic=topic,
-        imu=imu,
-        **_outputs(mask_format, no_overlays, video, resume, overwrite, max_frames, out_bag, rerun),
-    )
+for _spec in PIPELINES.values():
+    add_run_command(_spec)
+PIPELINES.listeners.append(_on_registry_change)

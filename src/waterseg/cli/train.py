@@ -23,10 +23,11 @@ from waterseg.cli._common import (
     err_console,
     handle_errors,
     parse_seeds,
-    parse_sets,
     progress_bar,
     train_app,
 )
+from waterseg.config import parse_sets
+from waterseg.errors import ConfigError
 
 __all__ = ["APPEARANCE_PRESETS", "CM_ARCHS", "CM_PRESETS", "ablate", "train_appearance_cmd", "train_cm_cmd"]
 
@@ -140,10 +141,19 @@ def train_appearance_cmd(
     export: Annotated[
         Path | None, typer.Option("--export", help="Also write the final model, weights only, here.")
     ] = None,
+    init: Annotated[
+        Path | None,
+        typer.Option(
+            "--init",
+            help="Fine-tune: start from these appearance weights (e.g. the shipped "
+            "appearance-lite0-fpn.pt, or a run's last.pt) instead of ImageNet.",
+        ),
+    ] = None,
     half: HalfOpt = False,
     sets: SetOpt = None,
 ) -> None:
-    """Train the obstacle / water / sky network on real photos (+ simulator frames) from the ImageNet start."""
+    """Train the obstacle / water / sky network on real photos (+ simulator frames), from the ImageNet start
+    or, with --init, from weights trained before (fine-tuning on your own camera's photos)."""
     from waterseg.config import load_yaml
     from waterseg.train.appearance import (
         AppearanceTrainConfig,
@@ -157,6 +167,10 @@ def train_appearance_cmd(
     from waterseg.train.mix import mix_weights, parse_sim_spec, parse_source
 
     over: dict[str, Any] = {**parse_sets(sets), "device": device, "workers": workers}
+    if init is not None:
+        if not init.is_file():
+            raise ConfigError(f"--init {init}: no such file")
+        over["init_weights"] = str(init)
     sim_weight = None
     if sim_frames is not None:
         over["sim_frames"], sim_weight = parse_sim_spec(sim_frames)

@@ -30,6 +30,7 @@ import numpy as np
 from waterseg.appearance.base import Proposals
 from waterseg.classes import Label
 from waterseg.errors import ConfigError
+from waterseg.geometry.horizon import below_horizon
 from waterseg.types import HorizonLine
 
 __all__ = [
@@ -123,16 +124,6 @@ class FusionResult:
     scores: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per segment: IoU or coverage
     #: (H, W) bool: the segments where the plane and appearance disagree (the agree rule), else None
     disagreement: np.ndarray | None = None
-
-
-def below_horizon(horizon: HorizonLine | None, shape: tuple[int, int]) -> np.ndarray:
-    """(H, W) bool: pixels strictly below the horizon (all pixels without one)."""
-    h, w = shape
-    if horizon is None:
-        return np.ones(shape, bool)
-    u = np.arange(w, dtype=np.float64)[None, :]
-    v = np.arange(h, dtype=np.float64)[:, None]
-    return np.asarray(horizon.signed_distance(u, v) > 0)
 
 
 def prompt_pixel(shape: tuple[int, int], offset_px: int = 4) -> tuple[int, int]:

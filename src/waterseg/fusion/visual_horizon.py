@@ -34,8 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from waterseg.appearance.prior import fit_horizon_line, horizon_from_labels, water_top
 from waterseg.classes import Label
+from waterseg.geometry.labels import fit_horizon_line, horizon_from_labels, water_top
 from waterseg.types import HorizonLine
 
 __all__ = ["VisualHorizon", "shift_line"]

@@ -14,7 +14,35 @@ import numpy as np
 from waterseg._checks import check_array
 from waterseg.types import Attitude, HorizonLine, Plane
 
-__all__ = ["attitude_from_plane", "horizon_from_plane", "plane_from_attitude", "plane_from_horizon"]
+__all__ = [
+    "attitude_from_plane",
+    "below_horizon",
+    "horizon_distance_map",
+    "horizon_from_plane",
+    "plane_from_attitude",
+    "plane_from_horizon",
+]
+
+
+def horizon_distance_map(horizon: HorizonLine, shape: tuple[int, int]) -> np.ndarray:
+    """(H, W) float64: each pixel centre's signed distance to ``horizon`` in pixels (positive below).
+
+    waterseg's one pixel convention: pixel (u, v) (column u, row v) has its centre at the image point
+    (u, v), as OpenCV's and every camera matrix K here have it (the simulator casts pixel (u, v)'s ray
+    through K^-1 (u, v, 1)); the image's corners lie at (-0.5, -0.5) and (W - 0.5, H - 0.5)."""
+    h, w = shape
+    u = np.arange(w, dtype=np.float64)[None, :]
+    v = np.arange(h, dtype=np.float64)[:, None]
+    return np.asarray(horizon.signed_distance(u, v))
+
+
+def below_horizon(horizon: HorizonLine | None, shape: tuple[int, int]) -> np.ndarray:
+    """(H, W) bool: the pixels whose centre lies strictly below ``horizon`` (every pixel without one).
+    The one definition of "the region below the horizon" that every pipeline, fusion rule and metric
+    uses (pixel centres: :func:`horizon_distance_map`)."""
+    if horizon is None:
+        return np.ones(shape, bool)
+    return horizon_distance_map(horizon, shape) > 0
 
 
 def horizon_from_plane(plane: Plane, K: np.ndarray) -> HorizonLine:

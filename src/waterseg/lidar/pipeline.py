@@ -1,4 +1,4 @@
-"""``LidarCameraWaterSegmenter(checkpoint, calibration).step(image, points) -> FrameResult``.
+"""``LidarCameraWaterSegmenter(checkpoint, calibration).segment(image, points) -> FrameResult``.
 
 The image is resized to the network's size, the points that project into it are sampled (evenly, so
 results are repeatable) to the network's point count, the network runs, and the refined 2D water
@@ -18,7 +18,7 @@ import dataclasses
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import cv2
 import numpy as np
@@ -27,12 +27,19 @@ from waterseg.classes import Label
 from waterseg.errors import ConfigError
 from waterseg.fusion import connected_obstacles, water_edge
 from waterseg.fusion.outputs import Obstacle
+from waterseg.geometry.horizon import below_horizon
 from waterseg.lidar.inputs import prepare_frame
 from waterseg.pipelines.health import FrozenDetector, camera_health
 from waterseg.results import FrameResult
-from waterseg.types import LidarCameraCalibration
+from waterseg.types import Frame, LidarCameraCalibration
 
-__all__ = ["LIDAR_PRESETS", "SHIPPED_CHECKPOINT", "LidarCameraWaterSegmenter", "LidarPipelineConfig"]
+__all__ = [
+    "LIDAR_PRESETS",
+    "SHIPPED_CHECKPOINT",
+    "CMNetwork",
+    "LidarCameraWaterSegmenter",
+    "LidarPipelineConfig",
+]
 
 #: the camera + LiDAR checkpoint shipped with waterseg (CM-UNet trained by waterseg on simulator data)
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[1] / "weights" / "cm-unet-sim.pt"
@@ -70,6 +77,23 @@ BACKENDS = ("auto", "torch", "onnx")
 
 #: "default": the shipped checkpoint at its training size
 LIDAR_PRESETS: dict[str, LidarPipelineConfig] = {"default": LidarPipelineConfig()}
+
+
+@runtime_checkable
+class CMNetwork(Protocol):
+    """The camera + LiDAR network on any backend (torch, onnxruntime): its architecture name, the input
+    it was trained at (``size`` (width, height), ``num_points``), whether :func:`prepare_frame` normalises
+    the image for it, and ``infer``: a prepared frame -> (the (h, w) water probability at ``size``, the
+    points' water probability or None), adding its seconds to ``timings["network"]``."""
+
+    arch: str
+    size: tuple[int, int]
+    num_points: int
+    normalise: bool
+
+    def infer(
+        self, frame: dict[str, np.ndarray], timings: dict[str, float]
+    ) -> tuple[np.ndarray, np.ndarray | None]: ...
 
 
 class TorchCMNetwork:
@@ -129,7 +153,7 @@ class LidarCameraWaterSegmenter:
         cfg = LidarPipelineConfig(str(checkpoint), device, size, num_points, threshold, backend)
         if not isinstance(calibration, LidarCameraCalibration):
             raise ConfigError("the camera + LiDAR pipeline needs a LidarCameraCalibration")
-        self.network: Any
+        self.network: CMNetwork
         if cfg.uses_onnx:
             from waterseg.lidar.onnx_runtime import OnnxCMNetwork
 
@@ -143,12 +167,12 @@ class LidarCameraWaterSegmenter:
         else:
             self.network = TorchCMNetwork(checkpoint, device, size, num_points)
         self._arch = self.network.arch
-        self.size = tuple(self.network.size)
+        self.size: tuple[int, int] = (int(self.network.size[0]), int(self.network.size[1]))
         self.num_points = self.network.num_points
         self.calibration = calibration
         self.device = device
         self.threshold = threshold
-        self.config = dataclasses.replace(cfg, size=tuple(self.size), num_points=self.num_points)
+        self.config = dataclasses.replace(cfg, size=self.size, num_points=self.num_points)
         self._index = 0
         self._frozen = FrozenDetector()
 
@@ -175,7 +199,17 @@ class LidarCameraWaterSegmenter:
         self._index = 0  # the network has no temporal state; the frozen-camera count restarts
         self._frozen.reset()
 
-    def step(self, image: np.ndarray, points: np.ndarray, id: str = "") -> FrameResult:
+    def step(self, frame: Frame) -> FrameResult:
+        """One frame (``image`` and ``points``) -> FrameResult: the :class:`~waterseg.pipelines.Pipeline`
+        protocol."""
+        if frame.points is None:
+            raise ValueError("a camera + LiDAR frame needs its points (Frame.points)")
+        return self.segment(frame.image, frame.points, frame.id)
+
+    def close(self) -> None:
+        """Nothing to release (the network is freed with the object)."""
+
+    def segment(self, image: np.ndarray, points: np.ndarray, id: str = "") -> FrameResult:
         """image (H, W, 3) uint8 RGB; points (N, 3+) float LiDAR frame (x, y, z[, intensity])."""
         img = np.asarray(image)
         if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
@@ -188,15 +222,8 @@ class LidarCameraWaterSegmenter:
         if why is None and self._frozen.update(img):
             why = "frozen"
         if why is not None:
-            result = FrameResult(
-                np.full((h, w), Label.OBSTACLE, np.uint8),
-                np.zeros((h, w), np.float32),
-                status="camera_degraded",
-                stages={"camera": why, "network": self._arch},
-                error=f"camera image is {why}",
-                index=self._index,
-                id=id,
-            )
+            result = FrameResult.camera_degraded((h, w), why, self._index, id)
+            result.stages["network"] = self._arch
             result.point_water_prob = np.full(pts.shape[0], np.nan, np.float32)
             self._index += 1
             return result
@@ -248,16 +275,13 @@ def obstacles_on_water(labels: np.ndarray, min_area: int = 30) -> list[Obstacle]
     the water, each with its contact point. A binary (water / not water) network has no sky class, so the
     horizon here is a robust line along the top of the water; regions wholly above it (sky, far shore) are
     not obstacles."""
-    from waterseg.appearance.prior import fit_horizon_line, water_top
+    from waterseg.geometry.labels import fit_horizon_line, water_top
 
     h, w = labels.shape
     water = labels == Label.WATER
-    below = np.ones((h, w), bool)
     u, v = water_top(labels)
     top = fit_horizon_line(u, v, w, min_points=max(10, w // 20))
-    if top is not None:
-        vv, uu = np.mgrid[0:h, 0:w]
-        below = top.signed_distance(uu + 0.5, vv + 0.5) > 0.0
+    below = below_horizon(top, (h, w))
     found = connected_obstacles(~water & below, min_area, water=water)
     out = [o for o in found if o.contact is not None]
     return [dataclasses.replace(o, id=i + 1) for i, o in enumerate(out)]

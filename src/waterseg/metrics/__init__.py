@@ -12,6 +12,7 @@ from waterseg.metrics.horizon import (
     episode_horizon_rmsd,
     horizon_reference_points,
     horizon_rmsd,
+    rms,
 )
 from waterseg.metrics.mods import (
     DetectionCounts,
@@ -28,6 +29,8 @@ from waterseg.metrics.segmentation import (
     iou_per_class,
     mean_iou,
     pixel_accuracy,
+    water_iou,
+    water_top_error,
 )
 
 __all__ = [
@@ -49,7 +52,10 @@ __all__ = [
     "mean_iou",
     "obstacle_detection",
     "pixel_accuracy",
+    "rms",
     "road_counts",
     "road_metrics",
     "water_edge_errors",
+    "water_iou",
+    "water_top_error",
 ]

@@ -24,6 +24,7 @@ __all__ = [
     "horizon_reference_points",
     "horizon_rmsd",
     "horizon_sq_errors",
+    "rms",
 ]
 
 REFERENCE_STEP_PX = 8
@@ -48,6 +49,13 @@ def horizon_rmsd(line: HorizonLine, points: np.ndarray) -> float:
     """RMSD in pixels of one frame (NaN without annotated points)."""
     sq = horizon_sq_errors(line, points)
     return float(math.sqrt(sq.mean())) if sq.size else float("nan")
+
+
+def rms(values: Iterable[float]) -> float:
+    """The root mean square of ``values`` (NaN for none): e.g. per-frame horizon RMSDs pooled with every
+    frame weighted alike."""
+    a = np.asarray(list(values), np.float64)
+    return float(math.sqrt(float(np.mean(a * a)))) if a.size else float("nan")
 
 
 def episode_horizon_rmsd(

@@ -23,6 +23,8 @@ __all__ = [
     "iou_per_class",
     "mean_iou",
     "pixel_accuracy",
+    "water_iou",
+    "water_top_error",
 ]
 
 #: The evaluated classes, in confusion-matrix order.
@@ -87,6 +89,30 @@ def binary_iou(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray | None = None
     return float(np.count_nonzero(p & g)) / union if union else 1.0
 
 
+def water_iou(pred: np.ndarray, gt: np.ndarray) -> float:
+    """One frame's water IoU: the water class of ``pred`` against that of the label map ``gt`` over its
+    labelled pixels (``gt != IGNORE``); 1.0 when neither has water. The one definition every benchmark,
+    training log and cross-validation reports ("water IoU", mean per image)."""
+    valid = np.asarray(gt) != Label.IGNORE
+    return binary_iou(np.asarray(pred) == Label.WATER, np.asarray(gt) == Label.WATER, valid)
+
+
+def water_top_error(pred: np.ndarray, gt: np.ndarray) -> float:
+    """One frame's water-edge error in px: over the columns where ``gt`` has water connected to the
+    bottom, the mean |predicted - true| row of the top of that water (a column where the prediction has
+    none counts as the true row's distance to the bottom); NaN when ``gt`` has no such column."""
+    from waterseg.geometry.labels import water_top
+
+    gt = np.asarray(gt)
+    gu, gv = water_top(gt)
+    if gu.size == 0:
+        return float("nan")
+    pu, pv = water_top(np.where(gt == Label.IGNORE, Label.IGNORE, np.asarray(pred)).astype(np.uint8))
+    prow = np.full(gt.shape[1], float(gt.shape[0]))
+    prow[pu.astype(int)] = pv
+    return float(np.mean(np.abs(prow[gu.astype(int)] - gv)))
+
+
 @dataclass
 class SegmentationEvaluator:
     """Accumulates the dataset-wide confusion matrix and per-frame water IoU, one frame at a time."""
@@ -101,8 +127,7 @@ class SegmentationEvaluator:
         """Add one frame; returns its per-frame metrics."""
         conf = confusion_matrix(pred, gt, self.num_classes)
         self.conf += conf
-        valid = np.asarray(gt) != Label.IGNORE
-        w = binary_iou(np.asarray(pred) == Label.WATER, np.asarray(gt) == Label.WATER, valid)
+        w = water_iou(pred, gt)
         miou = mean_iou(conf)
         self.frame_water_iou.append(w)
         self.frame_miou.append(miou)

@@ -1,26 +1,272 @@
-"""Pipelines: each is built from its config, has ``reset()`` and ``step(...) -> FrameResult``, and knows
-nothing of files (sources and sinks live in :mod:`waterseg.runner`).
+"""Every pipeline behind one protocol and one registry.
 
-- stereo (FusedWSS): :class:`waterseg.stereo.StereoWaterSegmenter`;
-- camera + LiDAR (CM): :class:`waterseg.lidar.LidarCameraWaterSegmenter` (``nn`` extra);
-- single camera: :class:`waterseg.pipelines.mono.MonoWaterSegmenter` (``nn`` extra).
+A pipeline is built from its config (and the camera's calibration), knows nothing of files, and offers
+:class:`Pipeline`: ``reset()`` at a new sequence, ``step(frame) -> FrameResult`` per frame, ``close()`` at
+the end. A :class:`PipelineSpec` says how to build one, which inputs it needs and which convenience flags
+its command has; :data:`PIPELINES` holds them by name. Everything that runs a pipeline is generated from
+this registry: the ``waterseg run <name>`` commands (their ``--preset`` / ``--config`` / ``--set``), the
+runner (:func:`waterseg.runner.run`), the ROS 2 node's ``--pipeline`` modes and ``waterseg info``.
+
+Built in (the algorithms live in their own packages; each spec is a few lines here):
+
+- ``stereo`` (FusedWSS): :class:`waterseg.stereo.StereoWaterSegmenter`, spec in
+  :mod:`waterseg.pipelines.stereo`;
+- ``lidar`` (CM, camera + LiDAR, ``nn`` extra): :class:`waterseg.lidar.LidarCameraWaterSegmenter`, spec in
+  :mod:`waterseg.pipelines.lidar`;
+- ``mono`` (the learned network on one camera, ``nn`` extra):
+  :class:`waterseg.pipelines.mono.MonoWaterSegmenter`.
+
+A new pipeline is one module with its config dataclass, its class and its spec, plus one line:
+``register_pipeline(SPEC)``.
 """
 
 from __future__ import annotations
 
-from typing import Any, Protocol, runtime_checkable
+import importlib
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol, runtime_checkable
 
+from waterseg.errors import ConfigError
 from waterseg.results import FrameResult
+from waterseg.run_config import RunOptions
+from waterseg.types import Frame
 
-__all__ = ["Pipeline"]
+__all__ = [
+    "PIPELINES",
+    "ConfigFlag",
+    "Pipeline",
+    "PipelineSpec",
+    "get_pipeline",
+    "pipeline_names",
+    "register_pipeline",
+    "unregister_pipeline",
+]
 
 
 @runtime_checkable
 class Pipeline(Protocol):
-    """What every pipeline offers: the config it was built from, ``reset()`` and a per-frame ``step``."""
+    """What every pipeline offers the runner, the ROS 2 node and a user's own loop."""
 
-    config: Any
+    def reset(self) -> None:
+        """Forget all temporal state (a new sequence starts)."""
+        ...
 
-    def reset(self) -> None: ...
+    def step(self, frame: Frame) -> FrameResult:
+        """One frame -> its result; a frame the pipeline cannot use raises ValueError / DataError (the
+        runner logs it ``failed``), a set-up problem ConfigError (the run ends)."""
+        ...
 
-    def step(self, *args: Any, **kwargs: Any) -> FrameResult: ...
+    def close(self) -> None:
+        """Release what the pipeline holds (threads, files); it may be stepped again afterwards."""
+        ...
+
+
+@dataclass(frozen=True)
+class ConfigFlag:
+    """A convenience flag of ``waterseg run <name>``: ``--flag VALUE`` sets config ``key`` (dotted).
+    ``kind``: str, float, int, path (a file; stored as its string), size (``WIDTHxHEIGHT``) or bool (a
+    switch that sets True); ``choices``: the allowed values, listed in the help."""
+
+    flag: str
+    key: str
+    help: str
+    kind: str = "str"
+    choices: tuple[str, ...] = ()
+    #: a setter for a flag whose key depends on the rest of the config (applied after every other flag
+    #: and ``--set``): (config, value) -> config
+    apply: Callable[[object, object], object] | None = None
+
+    def __post_init__(self) -> None:
+        if not self.flag.startswith("--"):
+            raise ValueError(f"a flag starts with --, got {self.flag!r}")
+        if self.kind not in ("str", "float", "int", "path", "size", "bool"):
+            raise ValueError(f"unknown flag kind {self.kind!r}")
+
+    @property
+    def dest(self) -> str:
+        """The Python name of the flag (``--camera-height`` -> ``camera_height``)."""
+        return self.flag[2:].replace("-", "_")
+
+
+@dataclass(frozen=True)
+class PipelineSpec:
+    """How to build and feed one pipeline.
+
+    - ``name``: the ``waterseg run <name>`` command, the ROS 2 node's ``--pipeline`` mode;
+    - ``summary``: one line for the help and ``waterseg info``;
+    - ``config``: the config dataclass; ``presets``: named configs of it (the first is the default unless
+      ``default_preset`` names one for what is installed);
+    - ``build(config, calibration)``: the pipeline (called again when the calibration changes); raise
+      ConfigError for a set-up problem (no calibration, a bad weights file);
+    - ``source``: the kind of input its frames come from (a :mod:`waterseg.sources` kind);
+    - ``inputs``: the ROS 2 roles it subscribes to, the first being the image every frame is keyed on;
+      ``partner``: the role paired with it by stamp (None: none);
+    - ``load_calibration``: reads ``--calib FILE``; ``calibration_required``: a frame without one cannot
+      be processed;
+    - ``calibration_from_camera_info``: builds the calibration from the ROS 2 CameraInfo messages by role
+      (stereo);
+    - ``adapt(config, options)``: the config as this run needs it (the stereo pipeline computes its
+      variant masks only when the run writes them);
+    - ``prepare(config)``: before the input is opened, raise for what the config needs and the install
+      lacks (a DependencyError naming the extra);
+    - ``check(calibration, frame)``: before the pipeline is built, whether this frame fits (raise
+      :class:`~waterseg.errors.FrameError`; on the run's first frame it is a set-up error);
+    - ``flags``: the convenience flags of its command; ``topics``: bag topic flags (``--left-topic``) by
+      role; ``run_defaults``: :class:`~waterseg.runner.RunOptions` fields it changes (no bird's-eye view
+      without a water plane, ...); ``run_flags``: the optional run flags its command shows;
+    - ``extra``: the pip extra it needs (None: the core install).
+    """
+
+    name: str
+    summary: str
+    config: type
+    presets: Mapping[str, object]
+    build: Callable[[object, object], Pipeline]
+    source: str
+    inputs: tuple[str, ...] = ("image",)
+    partner: str | None = None
+    load_calibration: Callable[[Path], object] | None = None
+    calibration_required: bool = False
+    calibration_from_camera_info: Callable[[Mapping[str, object]], object] | None = None
+    check: Callable[[object, Frame], None] | None = None
+    adapt: Callable[[object, RunOptions], object] | None = None
+    prepare: Callable[[object], None] | None = None
+    flags: tuple[ConfigFlag, ...] = ()
+    topics: Mapping[str, str] = field(default_factory=dict)
+    run_defaults: Mapping[str, object] = field(default_factory=dict)
+    #: the optional run flags its command shows: "bev" (--no-bev), "variants" (--variants), "imu" (--imu)
+    run_flags: tuple[str, ...] = ()
+    default_preset: Callable[[], str] | None = None
+    extra: str | None = None
+    input_help: str = "The input (a dataset layout, a folder, a video or a ROS bag)."
+
+    def __post_init__(self) -> None:
+        if not self.presets:
+            raise ValueError(f"pipeline {self.name!r} has no presets")
+        if self.partner is not None and self.partner not in self.inputs:
+            raise ValueError(f"pipeline {self.name!r}: partner {self.partner!r} is not one of its inputs")
+        keys = {f.key.split(".")[0] for f in self.flags if f.apply is None}
+        fields_ = set(getattr(self.config, "__dataclass_fields__", {}))
+        unknown = keys - fields_
+        if unknown:
+            raise ValueError(f"pipeline {self.name!r}: flags set unknown config keys {sorted(unknown)}")
+
+    @property
+    def master(self) -> str:
+        """The input role every frame is keyed on (the camera image)."""
+        return self.inputs[0]
+
+    def preset_name(self, preset: str | None) -> str:
+        """The preset a run uses when none is named."""
+        if preset is not None:
+            return preset
+        if self.default_preset is not None:
+            return self.default_preset()
+        return next(iter(self.presets))
+
+    def resolve_config(
+        self,
+        preset: str | None = None,
+        config: str | Path | None = None,
+        overrides: Mapping[str, object] | None = None,
+    ) -> object:
+        """The config of a run: ``config`` (a YAML file: the pipeline's config, or a run's ``config.yaml``)
+        or the preset, then ``overrides`` (nested dicts, as ``--set`` gives)."""
+        from waterseg.config import apply_overrides, resolve_config
+
+        if config is not None:
+            from waterseg.run_config import read_run_file
+
+            run_file = read_run_file(Path(config))
+            if run_file is not None:
+                if run_file.pipeline != self.name:
+                    raise ConfigError(
+                        f"{config}: a {run_file.pipeline} run's config, not a {self.name} one "
+                        f"(waterseg run --config {config} repeats it)"
+                    )
+                return apply_overrides(run_file.config_as(self.config), overrides, self.config.__name__)
+            return resolve_config(self.config, self.presets, None, config, overrides, "pipeline")
+        name = self.preset_name(preset) if config is None else None
+        return resolve_config(self.config, self.presets, name, None, overrides, "pipeline")
+
+
+class _Registry(Mapping[str, PipelineSpec]):
+    """The pipelines by name: the built-in ones are imported on first use (their modules import the
+    algorithms, which import this package), then every :func:`register_pipeline` call."""
+
+    _BUILTIN = ("waterseg.pipelines.stereo", "waterseg.pipelines.lidar", "waterseg.pipelines.mono")
+
+    def __init__(self) -> None:
+        self._specs: dict[str, PipelineSpec] = {}
+        self._loaded = False
+        #: called with (spec, added) when a pipeline is registered (True) or removed (False): the CLI
+        #: adds and removes its ``run`` command
+        self.listeners: list[Callable[[PipelineSpec, bool], None]] = []
+
+    def _load(self) -> None:
+        if not self._loaded:
+            self._loaded = True
+            for module in self._BUILTIN:
+                spec = importlib.import_module(module).SPEC
+                self._specs.setdefault(spec.name, spec)
+
+    def add(self, spec: PipelineSpec, replace: bool = False) -> None:
+        self._load()
+        if spec.name in self._specs and not replace and self._specs[spec.name] is not spec:
+            raise ValueError(f"a pipeline named {spec.name!r} is registered already")
+        old = self._specs.get(spec.name)
+        if old is not None and old is not spec:
+            for listener in self.listeners:
+                listener(old, False)
+        self._specs[spec.name] = spec
+        if old is not spec:
+            for listener in self.listeners:
+                listener(spec, True)
+
+    def remove(self, name: str) -> None:
+        spec = self._specs.pop(name, None)
+        if spec is not None:
+            for listener in self.listeners:
+                listener(spec, False)
+
+    def __getitem__(self, name: str) -> PipelineSpec:
+        self._load()
+        return self._specs[name]
+
+    def __iter__(self) -> Iterator[str]:
+        self._load()
+        return iter(self._specs)
+
+    def __len__(self) -> int:
+        self._load()
+        return len(self._specs)
+
+
+#: every pipeline by name (built in, then registered)
+PIPELINES = _Registry()
+
+
+def register_pipeline(spec: PipelineSpec, replace: bool = False) -> PipelineSpec:
+    """Add ``spec`` to :data:`PIPELINES` (``waterseg run <name>``, the runner, the ROS 2 node and
+    ``waterseg info`` pick it up); a second pipeline of the same name is refused unless ``replace``."""
+    PIPELINES.add(spec, replace)
+    return spec
+
+
+def unregister_pipeline(name: str) -> None:
+    """Remove a registered pipeline (a test's toy, a plugin unloaded)."""
+    PIPELINES.remove(name)
+
+
+def get_pipeline(name: str) -> PipelineSpec:
+    """The spec named ``name``; a ConfigError listing the choices otherwise."""
+    try:
+        return PIPELINES[name]
+    except KeyError:
+        raise ConfigError(f"unknown pipeline {name!r}; choose from {', '.join(PIPELINES)}") from None
+
+
+def pipeline_names() -> tuple[str, ...]:
+    return tuple(PIPELINES)

@@ -18,13 +18,15 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from waterseg.appearance.prior import horizon_from_labels, shore_line_from_labels
 from waterseg.classes import Label
 from waterseg.errors import ConfigError
 from waterseg.fusion.outputs import connected_obstacles, water_edge
+from waterseg.geometry.horizon import below_horizon
+from waterseg.geometry.labels import horizon_from_labels, shore_line_from_labels
+from waterseg.pipelines import ConfigFlag, PipelineSpec
 from waterseg.pipelines.health import camera_health
 from waterseg.results import FrameResult
-from waterseg.types import HorizonLine
+from waterseg.types import Frame, HorizonLine
 
 __all__ = [
     "MONO_PRESETS",
@@ -83,7 +85,8 @@ MONO_PRESETS: dict[str, MonoPipelineConfig] = {
 
 
 class MonoWaterSegmenter:
-    """``step(image, imu_horizon=None, id="")`` -> FrameResult; ``reset()`` at a new sequence."""
+    """``step(Frame(image, horizon=...))`` or ``segment(image, imu_horizon=None, id="")`` -> FrameResult;
+    ``reset()`` at a new sequence."""
 
     def __init__(self, config: MonoPipelineConfig | None = None) -> None:
         from waterseg.appearance.learned import create_segmenter
@@ -104,7 +107,15 @@ class MonoWaterSegmenter:
         self._thumb: np.ndarray | None = None
         self._same = 0
 
-    def step(self, image: np.ndarray, imu_horizon: HorizonLine | None = None, id: str = "") -> FrameResult:
+    def step(self, frame: Frame) -> FrameResult:
+        """One frame (``image``, and ``horizon``: an IMU horizon, optional) -> FrameResult: the
+        :class:`~waterseg.pipelines.Pipeline` protocol."""
+        return self.segment(frame.image, frame.horizon, frame.id)
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+    def segment(self, image: np.ndarray, imu_horizon: HorizonLine | None = None, id: str = "") -> FrameResult:
         img = np.asarray(image)
         if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
             raise ValueError(f"image must be (H, W, 3) uint8 RGB, got {img.shape} {img.dtype}")
@@ -144,15 +155,8 @@ class MonoWaterSegmenter:
             why = "frozen"
         if why is not None:  # no confident water: everything is an obstacle, probability 0
             self._prob = None
-            res = FrameResult(
-                np.zeros((h, w), np.uint8),
-                np.zeros((h, w), np.float32),
-                horizon=imu_horizon,
-                status="camera_degraded",
-                stages={"camera": why},
-                error=f"camera image is {why}",
-                id=id,
-            )
+            res = FrameResult.camera_degraded((h, w), why, id=id)
+            res.horizon = imu_horizon
             res.timings["network"] = 0.0
             return res
         stages["camera"] = "ok"
@@ -177,10 +181,7 @@ class MonoWaterSegmenter:
             if horizon is None:  # shore hides the sea horizon: a straight, far shore line is close to it
                 horizon = shore_line_from_labels(labels)
                 stages["horizon"] = "shore_line" if horizon is not None else "hidden"
-        below = np.ones((h, w), bool)
-        if horizon is not None:
-            vv, uu = np.mgrid[0:h, 0:w]
-            below = horizon.signed_distance(uu + 0.5, vv + 0.5) > 0
+        below = below_horizon(horizon, (h, w))
         water = labels == Label.WATER
         obstacles = connected_obstacles(
             (labels == Label.OBSTACLE) & below, cfg.min_obstacle_area, water=water
@@ -229,7 +230,7 @@ def _clean_labels(prob: np.ndarray, min_share: float) -> np.ndarray:
 def imu_horizon_from_mask(path: str | Path) -> HorizonLine | None:
     """The horizon of an IMU mask (1 or 255 below the horizon, 0 above; WaSR's ``imus/*.png``): a line
     fitted to the first below-horizon row of each column."""
-    from waterseg.appearance.prior import fit_horizon_line
+    from waterseg.geometry.labels import fit_horizon_line
     from waterseg.io import read_image
 
     m = read_image(path, grey=True) > 0
@@ -239,3 +240,48 @@ def imu_horizon_from_mask(path: str | Path) -> HorizonLine | None:
     rows = np.argmax(m[:, cols], axis=0).astype(float)
     keep = rows > 0  # a column below the horizon from the top row on says nothing
     return fit_horizon_line(cols[keep], rows[keep], w, min_points=max(10, w // 20))
+
+
+def _build(config: object, calibration: object) -> MonoWaterSegmenter:
+    if not isinstance(config, MonoPipelineConfig):
+        raise ConfigError(f"the mono pipeline takes a MonoPipelineConfig, not {type(config).__name__}")
+    return MonoWaterSegmenter(config)
+
+
+SPEC = PipelineSpec(
+    name="mono",
+    summary="The learned obstacle / water / sky network on a single camera: masks, water probability, "
+    "overlays, horizon, obstacles",
+    config=MonoPipelineConfig,
+    presets=MONO_PRESETS,
+    build=_build,
+    source="mono",
+    inputs=("image",),
+    flags=(
+        ConfigFlag(
+            "--weights",
+            "weights",
+            "appearance weights (default: the weights waterseg ships)",
+            kind="path",
+        ),
+        ConfigFlag("--size", "size", "WIDTHxHEIGHT the network runs at, multiples of 32 (size)", kind="size"),
+        ConfigFlag(
+            "--smoothing",
+            "smoothing",
+            "weight of the new frame, 0-1 (1: no temporal smoothing)",
+            kind="float",
+        ),
+        ConfigFlag("--device", "device", "cpu, cuda, cuda:0, ... (device)"),
+        ConfigFlag(
+            "--backend",
+            "backend",
+            "torch or onnx (an .onnx from `waterseg export onnx`, run by onnxruntime); auto: by the file",
+            choices=("auto", "torch", "onnx"),
+        ),
+    ),
+    topics={"left": "--topic"},
+    run_flags=("imu",),
+    run_defaults={"bev": False, "water_prob": True, "mask_dir": "masks"},
+    extra="nn",
+    input_help="An image, a folder of images (recursive), a video file or a ROS bag.",
+)

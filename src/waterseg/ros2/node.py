@@ -23,13 +23,12 @@ from typing import Any
 import numpy as np
 
 from waterseg.errors import ConfigError, WatersegError
+from waterseg.pipelines import Pipeline, get_pipeline
 from waterseg.results import FrameResult
 from waterseg.ros2.messages import DEFAULT_NAMESPACE, MakeMsg, OutMessage, frame_messages
+from waterseg.types import Frame
 
 __all__ = [
-    "MASTER",
-    "PARTNER",
-    "ROLES",
     "NodeCore",
     "NodeOptions",
     "build_segmenter",
@@ -38,14 +37,14 @@ __all__ = [
     "rclpy_value",
 ]
 
-#: the roles each pipeline subscribes to
-ROLES: dict[str, tuple[str, ...]] = {
-    "mono": ("image",),
-    "stereo": ("left", "right", "left_info", "right_info"),
-    "lidar": ("image", "points"),
-}
-MASTER = {"mono": "image", "stereo": "left", "lidar": "image"}
-PARTNER: dict[str, str | None] = {"mono": None, "stereo": "right", "lidar": "points"}
+
+def _roles() -> dict[str, tuple[str, ...]]:
+    """The roles each registered pipeline subscribes to (its spec's ``inputs``)."""
+    from waterseg.pipelines import PIPELINES
+
+    return {name: spec.inputs for name, spec in PIPELINES.items()}
+
+
 #: default topics by role
 DEFAULT_TOPICS = {
     "image": "/camera/image_raw",
@@ -68,8 +67,7 @@ class NodeOptions:
     max_pending: int = 4
 
 
-Segmenter = Any
-Factory = Callable[[Any], Segmenter]  # calibration (or None) -> pipeline
+Factory = Callable[[Any], Pipeline]  # calibration (or None) -> pipeline
 
 
 class NodeCore:
@@ -79,13 +77,14 @@ class NodeCore:
     def __init__(
         self, kind: str, factory: Factory, make: MakeMsg, options: NodeOptions | None = None
     ) -> None:
-        if kind not in ROLES:
-            raise ConfigError(f"unknown pipeline {kind!r}; choose from {', '.join(ROLES)}")
+        self.spec = get_pipeline(kind)
         self.kind = kind
+        self.roles = self.spec.inputs
+        self.partner = self.spec.partner
         self.factory = factory
         self.make = make
         self.options = options or NodeOptions()
-        self._seg: Segmenter = None
+        self._seg: Pipeline | None = None
         self._seg_calib: Any = None
         self._pending: deque[tuple[int, np.ndarray, str]] = deque()
         self._partners: deque[tuple[int, np.ndarray]] = deque()
@@ -102,10 +101,8 @@ class NodeCore:
         message that does not decode is dropped (counted), never raised: the node keeps running."""
         from waterseg.data.rosbag import camera_info, decode_image, decode_pointcloud2, message_stamp_ns
 
-        if role not in ROLES[self.kind]:
-            raise ConfigError(
-                f"the {self.kind} pipeline has no input {role!r} ({', '.join(ROLES[self.kind])})"
-            )
+        if role not in self.roles:
+            raise ConfigError(f"the {self.kind} pipeline has no input {role!r} ({', '.join(self.roles)})")
         stamp = message_stamp_ns(msg, receive_ns)
         try:
             if role.endswith("_info"):
@@ -116,7 +113,7 @@ class NodeCore:
                 return []
             if role == "points":
                 self._partners.append((stamp, decode_pointcloud2(msg)))
-            elif role == PARTNER[self.kind]:
+            elif role == self.partner:
                 self._partners.append((stamp, decode_image(msg, msgtype)))
             else:
                 frame_id = str(getattr(getattr(msg, "header", None), "frame_id", "") or "camera")
@@ -135,7 +132,7 @@ class NodeCore:
         while self._pending:
             t, image, frame_id = self._pending[0]
             partner = None
-            if PARTNER[self.kind] is not None:
+            if self.partner is not None:
                 while self._partners and self._partners[0][0] < t - tol:
                     self._partners.popleft()
                 near = [p for p in self._partners if abs(p[0] - t) <= tol]
@@ -153,13 +150,14 @@ class NodeCore:
 
     # -- processing ------------------------------------------------------------------------------------
     def _calibration(self) -> Any:
-        """The stereo calibration of the last CameraInfo pair (built once per change), or None."""
-        if self.kind != "stereo" or not {"left_info", "right_info"} <= set(self._infos):
+        """The calibration of the last CameraInfo messages (built once per change; the pipelines whose spec
+        builds one from CameraInfo), or None."""
+        info_roles = {r for r in self.roles if r.endswith("_info")}
+        build = self.spec.calibration_from_camera_info
+        if build is None or not info_roles or not info_roles <= set(self._infos):
             return None
         if self._calib is None:
-            from waterseg.calibration.ros import stereo_from_ros
-
-            self._calib = stereo_from_ros(self._infos["left_info"], self._infos["right_info"])
+            self._calib = build(self._infos)
         return self._calib
 
     def _process(self, stamp: int, image: np.ndarray, partner: Any, frame_id: str) -> list[OutMessage]:
@@ -190,50 +188,39 @@ class NodeCore:
         )
 
     def _step(self, image: np.ndarray, partner: Any, id: str) -> FrameResult:
-        seg = self._seg
-        if self.kind == "mono":
-            return seg.step(image, None, id)
-        if self.kind == "lidar":
-            return seg.step(image, partner, id)
-        return seg.step(image, partner, None, id)
+        assert self._seg is not None
+        frame = Frame(image, id=id)
+        if self.partner == "points":
+            frame.points = partner
+        elif self.partner is not None:
+            frame.right = partner
+        return self._seg.step(frame)
 
 
-def build_segmenter(
-    kind: str, config: Any = None, calib: str | Path | None = None
-) -> Callable[[Any], Segmenter]:
-    """The pipeline factory of a node: ``config`` is the pipeline's config object (None: its default);
-    ``calib`` a calibration file (stereo: overrides CameraInfo; LiDAR: required, LiDAR-to-camera)."""
-    if kind == "mono":
-        from waterseg.pipelines.mono import MonoPipelineConfig, MonoWaterSegmenter
-
-        seg = MonoWaterSegmenter(config or MonoPipelineConfig())
+def build_segmenter(kind: str, config: Any = None, calib: str | Path | None = None) -> Factory:
+    """The pipeline factory of a node: ``config`` is the pipeline's config object (None: its default
+    preset); ``calib`` a calibration file (instead of the CameraInfo topics, or where the pipeline has
+    none). A pipeline that needs a calibration and has neither is a set-up error at its first frame."""
+    spec = get_pipeline(kind)
+    cfg = config if config is not None else spec.resolve_config()
+    fixed: Any = None
+    if calib is not None:
+        if spec.load_calibration is None:
+            raise ConfigError(f"the {kind} pipeline takes no calibration file (--calib)")
+        fixed = spec.load_calibration(Path(calib))
+    elif spec.calibration_required and spec.calibration_from_camera_info is None:
+        raise ConfigError(f"the {kind} node needs --calib FILE (its calibration)")
+    if not spec.calibration_required:  # one pipeline, built now: a bad weights file stops the node at once
+        seg = spec.build(cfg, fixed)
         return lambda _cal: seg
-    if kind == "lidar":
-        from waterseg.calibration import load_lidar_camera
-        from waterseg.lidar import LidarCameraWaterSegmenter, LidarPipelineConfig
 
-        if calib is None:
-            raise ConfigError("the lidar node needs --calib FILE (the LiDAR-to-camera calibration)")
-        cal = load_lidar_camera(Path(calib))
-        cfg = config or LidarPipelineConfig()
-        return lambda _cal: LidarCameraWaterSegmenter.from_config(cfg, cal)
-    if kind == "stereo":
-        from waterseg.sources.stereo import load_stereo_calibration
-        from waterseg.stereo.pipeline import StereoPipelineConfig, StereoWaterSegmenter
+    def make(cal: Any) -> Pipeline:
+        use = fixed if fixed is not None else cal
+        if use is None:
+            raise ConfigError(f"no {kind} calibration: publish its CameraInfo topics or pass --calib FILE")
+        return spec.build(cfg, use)
 
-        fixed = load_stereo_calibration(Path(calib)) if calib is not None else None
-        scfg = config or StereoPipelineConfig()
-
-        def make(cal: Any) -> Segmenter:
-            use = fixed if fixed is not None else cal
-            if use is None:
-                raise ConfigError(
-                    "no stereo calibration: publish both CameraInfo topics or pass --calib FILE"
-                )
-            return StereoWaterSegmenter(use, scfg)
-
-        return make
-    raise ConfigError(f"unknown pipeline {kind!r}; choose from {', '.join(ROLES)}")
+    return make
 
 
 # -- rclpy glue ----------------------------------------------------------------------------------------
@@ -301,14 +288,16 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
         description="waterseg as a ROS 2 node: subscribes to the camera (and stereo / LiDAR) topics, publishes "
         "labels, water probability, horizon, attitude, camera pose, obstacles and status under --namespace.",
     )
-    p.add_argument("--pipeline", choices=tuple(ROLES), required=True)
+    p.add_argument("--pipeline", choices=tuple(_roles()), required=True)
     p.add_argument("--preset", help="a preset of the pipeline (as `waterseg run`)")
     p.add_argument("--config", type=Path, help="a YAML config of the pipeline")
     p.add_argument("--set", dest="sets", action="append", default=[], help="KEY=VALUE config override")
     p.add_argument(
         "--calib", type=Path, help="calibration file (stereo: instead of CameraInfo; lidar: required)"
     )
-    for role, topic in DEFAULT_TOPICS.items():
+    roles = dict.fromkeys([*DEFAULT_TOPICS, *(r for inputs in _roles().values() for r in inputs)])
+    for role in roles:
+        topic = DEFAULT_TOPICS.get(role, f"/{role}")
         p.add_argument(
             f"--{role.replace('_', '-')}-topic", dest=f"topic_{role}", default=topic, help=f"default {topic}"
         )
@@ -320,24 +309,9 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
 
 def node_config(kind: str, preset: str | None, config: Path | None, sets: Sequence[str]) -> Any:
     """The pipeline config from a preset, a YAML file and KEY=VALUE overrides, as `waterseg run` builds it."""
-    from waterseg.config import parse_sets, resolve_config
-    from waterseg.lidar.pipeline import LIDAR_PRESETS, LidarPipelineConfig
-    from waterseg.pipelines.mono import MONO_PRESETS, MonoPipelineConfig
-    from waterseg.stereo.pipeline import PIPELINE_PRESETS, StereoPipelineConfig
+    from waterseg.config import parse_sets
 
-    table: dict[str, tuple[Any, Any]] = {
-        "mono": (MonoPipelineConfig, MONO_PRESETS),
-        "lidar": (LidarPipelineConfig, LIDAR_PRESETS),
-        "stereo": (StereoPipelineConfig, PIPELINE_PRESETS),
-    }
-    if kind not in table:
-        raise ConfigError(f"unknown pipeline {kind!r}; choose from {', '.join(ROLES)}")
-    cls, presets = table[kind]
-    if kind == "stereo" and preset is None and config is None:  # as `waterseg run stereo`
-        from waterseg.stereo.pipeline import default_preset
-
-        preset = default_preset()[0]
-    return resolve_config(cls, presets, preset, config, parse_sets(list(sets)), kind="pipeline")
+    return get_pipeline(kind).resolve_config(preset, config, parse_sets(list(sets)))
 
 
 def main(argv: Sequence[str] | None = None) -> int:  # pragma: no cover - needs rclpy (a ROS 2 install)
@@ -400,7 +374,7 @@ def main(argv: Sequence[str] | None = None) -> int:  # pragma: no cover - needs 
         node.create_subscription(get_message(msgtype), topic, callback, qos_profile_sensor_data)
         node.get_logger().info(f"{role}: {topic} ({msgtype})")
 
-    for role in ROLES[args.pipeline]:
+    for role in core.roles:
         subscribe(role)
     try:
         rclpy.spin(node)

@@ -14,10 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from waterseg.errors import ConfigError, DataError
-from waterseg.types import Attitude, HorizonLine
+from waterseg.types import Frame, HorizonLine
 
 __all__ = [
     "BAG_SUFFIXES",
@@ -43,20 +41,6 @@ BAG_SUFFIXES = (".bag", ".mcap", ".db3")
 def is_bag(path: Path) -> bool:
     """A ROS 1 bag or MCAP / SQLite file, or a ROS 2 bag folder."""
     return (path.is_file() and path.suffix.lower() in BAG_SUFFIXES) or (path / "metadata.yaml").is_file()
-
-
-@dataclass
-class Frame:
-    """What a pipeline needs of one frame: the (left) image and, per pipeline, the right image or the
-    LiDAR points (N, 3+), the calibration, an optional IMU attitude, or an IMU horizon in the image's
-    pixels (mono)."""
-
-    image: np.ndarray
-    right: np.ndarray | None = None
-    points: np.ndarray | None = None
-    calibration: Any = None
-    imu: Attitude | None = None
-    horizon: HorizonLine | None = None
 
 
 @dataclass

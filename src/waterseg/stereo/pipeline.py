@@ -2,7 +2,7 @@
 labels, obstacles, water edge, bird's-eye view. Stereo only: this module never imports torch.
 
 >>> seg = StereoWaterSegmenter(calibration, create_pipeline_config("waterseg"))   # doctest: +SKIP
->>> result = seg.step(left, right)                                                 # doctest: +SKIP
+>>> result = seg.segment(left, right)                                               # doctest: +SKIP
 >>> result.labels, result.horizon, result.attitude, result.status                  # doctest: +SKIP
 """
 
@@ -12,6 +12,7 @@ import dataclasses
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Literal
 
 import cv2
@@ -27,7 +28,7 @@ from waterseg.appearance import (
     create_proposer,
 )
 from waterseg.classes import Label
-from waterseg.errors import ConfigError
+from waterseg.errors import ConfigError, DataError
 from waterseg.fusion import (
     FusionConfig,
     FusionStatus,
@@ -55,7 +56,7 @@ from waterseg.pipelines.health import FrozenDetector, camera_health
 from waterseg.results import FrameResult
 from waterseg.stereo.rwps import RWPS, Mounting, RWPSConfig, RWPSStatus, create_rwps_config
 from waterseg.timing import Stopwatch
-from waterseg.types import Attitude, HorizonLine, Plane, StereoCalibration
+from waterseg.types import Attitude, Frame, HorizonLine, Plane, StereoCalibration
 
 __all__ = [
     "DEFAULT_PRESETS",
@@ -90,6 +91,9 @@ class StereoPipelineConfig:
     #: the network's water-sky boundary gives the fallback plane its roll and pitch (RWPS's horizon_hint);
     #: the network then runs before RWPS, with the last frame's horizon as its prior
     appearance_horizon: bool = False
+    #: a JSON file of the camera mounting (height, roll, pitch) learned before: where RWPS's estimate
+    #: starts when the file exists; :meth:`StereoWaterSegmenter.close` writes the estimate back to it
+    mounting_file: str | None = None
     output_frame: Literal["input", "rectified"] = (
         "input"  # raw input pairs: masks mapped back to the raw image
     )
@@ -187,7 +191,8 @@ def _unrectify_maps(calib: StereoCalibration) -> tuple[np.ndarray, np.ndarray]:
 
 
 class StereoWaterSegmenter:
-    """The FusedWSS pipeline with its temporal state. ``step(left, right)`` per frame, ``reset()`` per
+    """The FusedWSS pipeline with its temporal state. ``step(Frame(left, right))`` (or ``segment(left,
+    right)``) per frame, ``reset()`` per
     sequence. Images are (H, W, 3) uint8 RGB as the cameras give them: rectified here when the
     calibration says they are not."""
 
@@ -203,6 +208,8 @@ class StereoWaterSegmenter:
         self.calibration = calibration
         self.config = config or StereoPipelineConfig()
         cfg = self.config
+        if mounting is None and cfg.mounting_file and Path(cfg.mounting_file).is_file():
+            mounting = read_mounting(Path(cfg.mounting_file))
         self.rwps = RWPS(cfg.rwps, mounting)
         if proposer is not None:
             self.proposer: MaskProposer | None = proposer
@@ -250,10 +257,14 @@ class StereoWaterSegmenter:
         return prob, time.perf_counter() - t
 
     def close(self) -> None:
-        """Stop the appearance worker thread (a later step starts it again)."""
+        """Stop the appearance worker thread (a later step starts it again) and write the mounting learned
+        so far to ``config.mounting_file`` (atomically), when there is one."""
         if self._worker is not None:
             self._worker.shutdown(wait=True)
             self._worker = None
+        m = self.rwps.mounting
+        if self.config.mounting_file and m is not None:
+            write_mounting(Path(self.config.mounting_file), m)
 
     def reset(self) -> None:
         """Forget all temporal state (call at every new sequence)."""
@@ -265,10 +276,17 @@ class StereoWaterSegmenter:
         self._visual.reset()
 
     # -- steps -------------------------------------------------------------------------------------
-    def step(
+    def step(self, frame: Frame) -> FrameResult:
+        """One frame (its ``image`` the left camera's, ``right`` the right's, ``imu`` optional) -> FrameResult:
+        the :class:`~waterseg.pipelines.Pipeline` protocol."""
+        if frame.right is None:
+            raise ValueError("a stereo frame needs its right image (Frame.right)")
+        return self.segment(frame.image, frame.right, frame.imu, frame.id)
+
+    def segment(
         self, left: np.ndarray, right: np.ndarray, imu: Attitude | None = None, id: str = ""
     ) -> FrameResult:
-        """One stereo pair -> FrameResult."""
+        """One stereo pair -> FrameResult (:meth:`step` from arrays)."""
         left = _check_image(left, "left")
         right = _check_image(right, "right")
         if left.shape != right.shape:
@@ -283,15 +301,7 @@ class StereoWaterSegmenter:
             why = "frozen"
         if why is not None:  # a dead camera: no confident water (everything obstacle, probability 0)
             self._index += 1
-            return FrameResult(
-                np.zeros(left.shape[:2], np.uint8),
-                np.zeros(left.shape[:2], np.float32),
-                status="camera_degraded",
-                stages={"camera": why},
-                error=f"camera image is {why}",
-                index=self._index - 1,
-                id=id,
-            )
+            return FrameResult.camera_degraded(left.shape[:2], why, self._index - 1, id)
         sw = Stopwatch()
         with sw("rectify"):
             if self._maps is not None:
@@ -550,3 +560,24 @@ def _overall_status(rwps: RWPSStatus, fusion: FusionStatus, error: str | None) -
     if fusion in (FusionStatus.APPEARANCE_ONLY, FusionStatus.NOTHING):
         return fusion.value
     return rwps.value if rwps == RWPSStatus.INITIALISING else "ok"
+
+
+def read_mounting(path: Path) -> Mounting:
+    """The camera mounting a stereo run wrote (``mounting_file``, ``--mounting FILE``)."""
+    import json
+
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DataError(f"cannot read the mounting file: {exc}", path) from None
+    if isinstance(data, dict):
+        data = {k: v for k, v in data.items() if k != "waterseg_version"}
+    return Mounting.from_dict(data, str(path))
+
+
+def write_mounting(path: Path, mounting: Mounting) -> None:
+    """``mounting`` to ``path`` as JSON, atomically, with the version that learned it."""
+    from waterseg._version import __version__
+    from waterseg.io import atomic_write_text, dumps_json
+
+    atomic_write_text(path, dumps_json(mounting.as_dict() | {"waterseg_version": __version__}, indent=2))

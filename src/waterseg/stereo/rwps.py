@@ -43,6 +43,7 @@ import numpy as np
 from waterseg.errors import ConfigError
 from waterseg.geometry.horizon import (
     attitude_from_plane,
+    below_horizon,
     horizon_from_plane,
     plane_from_attitude,
     plane_from_horizon,
@@ -590,9 +591,7 @@ class RWPS:
         dist += plane.d
         with np.errstate(invalid="ignore"):
             mask = np.abs(dist) < cfg.inlier_threshold
-        u = np.arange(w, dtype=np.float64)[None, :]
-        v = np.arange(h, dtype=np.float64)[:, None]
-        mask &= horizon.signed_distance(u, v) > 0
+        mask &= below_horizon(horizon, (h, w))
         attitude = attitude_from_plane(plane)
         timings["mask_nhle"] = time.perf_counter() - t
         self._prev_mask = mask

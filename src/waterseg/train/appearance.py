@@ -33,10 +33,11 @@ import torch.nn.functional as F
 from torch import nn
 
 from waterseg._version import __version__
-from waterseg.appearance.prior import horizon_from_labels, prior_map
+from waterseg.appearance.prior import prior_map
 from waterseg.classes import Label
 from waterseg.config import to_dict
 from waterseg.errors import ConfigError, DataError
+from waterseg.geometry.labels import horizon_from_labels
 from waterseg.io import atomic_write_text, dumps_json, truncate_log
 from waterseg.models.appearance import AppearanceNet, AppearanceNetConfig, load_imagenet_encoder
 from waterseg.models.checkpoint import load_checkpoint, save_checkpoint
@@ -103,6 +104,9 @@ class AppearanceTrainConfig:
     pretrained: bool = True  # start the encoder from the ImageNet weights
     # a local file instead of the packaged ImageNet weights of model.encoder
     encoder_weights: str | None = None
+    #: fine-tune: start the whole network from this appearance checkpoint or exported weights file (the
+    #: shipped ``appearance-lite0-fpn.pt``, a ``last.pt``); its model config must equal ``model``
+    init_weights: str | None = None
     sim_frames: int = 0  # simulator frames rendered at the start and mixed in
     sim_seed: int = 1000
     #: frames drawn per epoch when the sources are mixed in shares (None: as many as there are frames)
@@ -522,15 +526,42 @@ def resolve_device(name: str) -> torch.device:
 
 def build_model(cfg: AppearanceTrainConfig) -> AppearanceNet:
     model = AppearanceNet(cfg.model)
-    if cfg.pretrained:
+    if cfg.init_weights:
+        load_init_weights(model, cfg)
+    elif cfg.pretrained:
         load_imagenet_encoder(model, cfg.encoder_weights)
     return model
+
+
+def load_init_weights(model: AppearanceNet, cfg: AppearanceTrainConfig) -> None:
+    """Every weight of ``model`` from ``cfg.init_weights`` (a checkpoint or exported weights, read as plain
+    tensors). A file of another architecture is refused, naming what differs."""
+    from waterseg.config import from_dict
+
+    path = Path(str(cfg.init_weights))
+    ck = load_checkpoint(path)
+    if ck.get("kind") not in (None, "appearance") or not isinstance(ck.get("model"), dict):
+        raise DataError("not an appearance network's weights (no 'model' state of kind 'appearance')", path)
+    if "model_config" in ck:
+        theirs = from_dict(AppearanceNetConfig, json.loads(ck["model_config"]))
+        if theirs != cfg.model:
+            diff = [
+                f"{k} {getattr(theirs, k)!r} (config: {getattr(cfg.model, k)!r})"
+                for k in to_dict(cfg.model)
+                if getattr(theirs, k) != getattr(cfg.model, k)
+            ]
+            raise ConfigError(f"init_weights {path}: another network: " + ", ".join(diff))
+    state = {k: v.float() if v.is_floating_point() else v for k, v in ck["model"].items()}
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as exc:
+        raise DataError(f"weights do not fit the network: {str(exc).splitlines()[0][:200]}", path) from None
 
 
 def _optimizer(model: AppearanceNet, cfg: AppearanceTrainConfig) -> torch.optim.Optimizer:
     enc = [p for n, p in model.named_parameters() if n.startswith("net.encoder.")]
     rest = [p for n, p in model.named_parameters() if not n.startswith("net.encoder.")]
-    scale = cfg.encoder_lr_scale if cfg.pretrained else 1.0
+    scale = cfg.encoder_lr_scale if cfg.pretrained or cfg.init_weights else 1.0
     return torch.optim.AdamW(
         [{"params": enc, "lr": cfg.lr * scale}, {"params": rest, "lr": cfg.lr}],
         lr=cfg.lr,
@@ -601,7 +632,7 @@ def train_appearance(
     import torch.distributed as dist
     from torch.utils.data import DataLoader, DistributedSampler, RandomSampler
 
-    from waterseg.metrics import confusion_matrix, mean_iou
+    from waterseg.metrics import confusion_matrix, mean_iou, water_iou
 
     out = Path(out)
     rank, world = _dist()
@@ -693,7 +724,7 @@ def train_appearance(
             for it_, p in zip(val_items, probs, strict=True):
                 pred = p.argmax(-1).astype(np.uint8)
                 conf += confusion_matrix(pred, it_.labels, cfg.model.classes)
-                ious.append(_water_iou(pred, it_.labels))
+                ious.append(water_iou(pred, it_.labels))
             val = {"water_iou": float(np.mean(ious)), "miou": float(mean_iou(conf))}
         score = val.get("water_iou", float(epoch))
         record = {
@@ -729,14 +760,6 @@ def train_appearance(
         dist.barrier()
         dist.destroy_process_group()
     return record
-
-
-def _water_iou(pred: np.ndarray, gt: np.ndarray) -> float:
-    valid = gt != IGNORE
-    p = (pred == Label.WATER) & valid
-    g = (gt == Label.WATER) & valid
-    union = np.count_nonzero(p | g)
-    return float(np.count_nonzero(p & g) / union) if union else 1.0
 
 
 def export_appearance(

@@ -13,6 +13,7 @@ mIoU over obstacle / water / sky (pooled over the frames), obstacle recall, and 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 from collections import defaultdict
@@ -23,11 +24,9 @@ from typing import Any
 import cv2
 import numpy as np
 
-from waterseg.appearance.prior import water_top
-from waterseg.classes import Label
 from waterseg.config import to_dict
 from waterseg.io import atomic_write_text, dumps_json
-from waterseg.metrics import confusion_matrix, iou_per_class
+from waterseg.metrics import confusion_matrix, iou_per_class, water_iou, water_top_error
 
 __all__ = ["assign_folds", "near_duplicate_groups", "score_predictions", "thumbnail"]
 
@@ -107,20 +106,6 @@ def assign_folds(groups: Sequence[int], types: Sequence[str], k: int = 5) -> lis
     return fold
 
 
-def _edge_error(pred: np.ndarray, gt: np.ndarray) -> float:
-    """Mean over the columns with a true water edge of |predicted - true| top-of-water row (px); a column
-    where the prediction has no water connected to the bottom counts as the true row's distance to the
-    bottom."""
-    gu, gv = water_top(gt)
-    if gu.size == 0:
-        return float("nan")
-    pu, pv = water_top(np.where(gt == Label.IGNORE, Label.IGNORE, pred).astype(np.uint8))
-    h = gt.shape[0]
-    prow = np.full(gt.shape[1], float(h))
-    prow[pu.astype(int)] = pv
-    return float(np.mean(np.abs(prow[gu.astype(int)] - gv)))
-
-
 def score_predictions(
     preds: Sequence[np.ndarray], gts: Sequence[np.ndarray], types: Sequence[str]
 ) -> dict[str, dict[str, float]]:
@@ -137,11 +122,8 @@ def score_predictions(
         for i in idx:
             p, g = preds[i], gts[i]
             conf += confusion_matrix(p, g, 3)
-            valid = g != Label.IGNORE
-            pw, gw = (p == Label.WATER) & valid, (g == Label.WATER) & valid
-            u = np.count_nonzero(pw | gw)
-            wiou.append(np.count_nonzero(pw & gw) / u if u else 1.0)
-            e = _edge_error(p, g)
+            wiou.append(water_iou(p, g))
+            e = water_top_error(p, g)
             if np.isfinite(e):
                 edge.append(e)
         ious = iou_per_class(conf)
@@ -172,12 +154,15 @@ def cross_validate(
     only_folds: Sequence[int] | None = None,
     shares: dict[str, float] | None = None,
     equal_groups: Sequence[str] = (),
+    init_from: str | Path | None = None,
 ) -> dict[str, Any]:
     """Grouped ``k``-fold cross-validation of ``cfg`` on ``items`` (LabelledImage; ``extra_train`` frames,
     e.g. simulator frames, join every fold's training set). Resumable; writes ``out/cv.json``.
     ``only_folds``: run and score only these folds (their held-out frames), for a paired comparison of
     two recipes on the same folds when all k would take too long. ``shares`` / ``equal_groups``: every
-    fold's training frames drawn in these shares of their sources (:func:`train_appearance`)."""
+    fold's training frames drawn in these shares of their sources (:func:`train_appearance`).
+    ``init_from``: the folder of an earlier cross-validation on the same frames; each fold fine-tunes from
+    that fold's ``last.pt`` (a two-stage recipe, neither stage seeing the fold's held-out photos)."""
     import torch
 
     from waterseg.models.appearance import AppearanceNet
@@ -214,13 +199,19 @@ def cross_validate(
         if last.is_file():
             ck = load_checkpoint(last)
             finished = int(ck["epoch"]) + 1 >= cfg.epochs
+        fold_cfg = cfg
+        if init_from is not None:
+            start = Path(init_from) / f"fold-{f}" / "last.pt"
+            if not start.is_file():
+                raise FileNotFoundError(f"{start}: the first stage of fold {f} has not been trained")
+            fold_cfg = dataclasses.replace(cfg, init_weights=str(start))
         if not finished:
             if log:
                 log(
                     f"fold {f + 1}/{k}: training on {len(train)} + {len(extra_train)} frames, {len(test)} held out"
                 )
             train_appearance(
-                cfg,
+                fold_cfg,
                 [*train, *extra_train],
                 fdir,
                 resume=last.is_file(),

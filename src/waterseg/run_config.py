@@ -1,0 +1,149 @@
+"""What a run is, besides the pipeline's config: :class:`RunOptions`, and the ``config.yaml`` every run
+writes, which holds both.
+
+``config.yaml`` of a run::
+
+    waterseg_run: 1          # the file's format
+    pipeline: stereo         # the registered pipeline (waterseg.pipelines.PIPELINES)
+    run: {input: ..., layout: auto, calib: null, topics: {}, mask_format: ids, ...}   # RunOptions
+    config: {...}            # the pipeline's config dataclass
+
+``waterseg run --config OUT/config.yaml --out NEW`` repeats the run exactly (any flag given beside it
+overrides the file); ``waterseg run <name> --config OUT/config.yaml`` takes its pipeline config only. A
+plain pipeline config YAML (the format before) is still read by ``--config``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any, TypeVar
+
+from waterseg.config import dump_yaml, from_dict, to_dict
+from waterseg.errors import ConfigError
+
+__all__ = ["RUN_FILE_FORMAT", "RunFile", "RunOptions", "read_run_file", "run_file_text"]
+
+RUN_FILE_FORMAT = 1
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """Everything about a run that is not the pipeline's config: where its frames come from and what it
+    writes. Saved in the run's ``config.yaml``.
+
+    - ``input``: the input path; ``layout``: its source (``auto``: detected); ``calib``: a calibration
+      file overriding the input's own; ``topics``: bag topics by role; ``imu``: a folder of IMU horizon
+      masks by image stem (single camera);
+    - ``mask_format``: ids, mods, lars or kitti-road; ``method``: the MODS method name; ``mask_dir``: a
+      folder under the output for the masks;
+    - ``overlays``, ``bev``, ``water_prob``, ``variants``: which per-frame outputs are written; ``video``:
+      mp4, gif or none;
+    - ``out_bag``: also write a ROS bag of the outputs; ``rerun``: also write a rerun recording;
+    - ``warmup``: frames replayed to rebuild the temporal state on ``--resume``; ``max_frames``: stop
+      after this many.
+    """
+
+    input: str = ""
+    layout: str = "auto"
+    calib: str | None = None
+    topics: dict[str, str] = field(default_factory=dict)
+    imu: str | None = None
+    mask_format: str = "ids"
+    method: str = "waterseg"
+    mask_dir: str = ""
+    overlays: bool = True
+    bev: bool = True
+    water_prob: bool = False
+    variants: bool = False
+    video: str = "mp4"
+    out_bag: str | None = None
+    rerun: str | None = None
+    warmup: int = 10
+    max_frames: int | None = None
+
+    def __post_init__(self) -> None:
+        from waterseg.data.predictions import MASK_FORMATS
+        from waterseg.sinks.files import VIDEO_FORMATS
+
+        if self.video not in VIDEO_FORMATS:
+            raise ConfigError(f"unknown video format {self.video!r} ({', '.join(VIDEO_FORMATS)})")
+        if self.mask_format not in MASK_FORMATS:
+            raise ConfigError(f"unknown mask format {self.mask_format!r} ({', '.join(MASK_FORMATS)})")
+        if self.warmup < 0:
+            raise ConfigError(f"warmup must be >= 0, got {self.warmup}")
+        if self.max_frames is not None and self.max_frames < 0:
+            raise ConfigError(f"max_frames must be >= 0, got {self.max_frames}")
+
+    def with_(self, **changes: Any) -> RunOptions:
+        """A copy with ``changes`` (None values are left as they are)."""
+        known = {f.name for f in fields(self)}
+        unknown = set(changes) - known
+        if unknown:
+            raise ConfigError(f"unknown run options {sorted(unknown)} (known: {', '.join(sorted(known))})")
+        return replace(self, **{k: v for k, v in changes.items() if v is not None})
+
+
+@dataclass(frozen=True)
+class RunFile:
+    """A run's ``config.yaml``, read: the pipeline's name, its run options and its config (plain data
+    until :meth:`config_as` checks it against the pipeline's config class)."""
+
+    pipeline: str
+    options: RunOptions
+    config: dict[str, Any]
+    path: Path
+
+    def config_as(self, cls: type[T]) -> T:
+        return from_dict(cls, self.config, f"{self.path}: config")
+
+
+def run_file_text(pipeline: str, options: RunOptions, config: Any) -> str:
+    """The text of a run's ``config.yaml``."""
+    return dump_yaml(
+        {
+            "waterseg_run": RUN_FILE_FORMAT,
+            "pipeline": pipeline,
+            "run": to_dict(options),
+            "config": to_dict(config),
+        }
+    )
+
+
+def read_run_file(path: Path) -> RunFile | None:
+    """``path`` as a run's ``config.yaml``; None when it is another YAML file (a plain pipeline config).
+    A run file that does not parse is a ConfigError naming the file and the problem."""
+    import yaml
+
+    from waterseg._yaml import YAMLTooLarge, load_bounded
+
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read ({exc.strerror})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text file") from None
+    try:
+        data = load_bounded(text)
+    except (YAMLTooLarge, RecursionError, yaml.YAMLError):
+        return None  # the config reader says what is wrong with it
+    if not isinstance(data, dict) or "waterseg_run" not in data:
+        return None
+    if data.get("waterseg_run") != RUN_FILE_FORMAT:
+        raise ConfigError(
+            f"{path}: a run file of format {data.get('waterseg_run')!r}; this waterseg reads format "
+            f"{RUN_FILE_FORMAT}"
+        )
+    extra = set(data) - {"waterseg_run", "pipeline", "run", "config"}
+    if extra:
+        raise ConfigError(f"{path}: unknown keys {sorted(extra)} in a run file")
+    if not isinstance(data.get("pipeline"), str):
+        raise ConfigError(f"{path}: a run file names its pipeline (pipeline: stereo)")
+    cfg = data.get("config") or {}
+    if not isinstance(cfg, dict):
+        raise ConfigError(f"{path}: config must be a mapping")
+    run = data.get("run") or {}
+    if not isinstance(run, dict):
+        raise ConfigError(f"{path}: run must be a mapping")
+    return RunFile(data["pipeline"], from_dict(RunOptions, run, f"{path}: run"), cfg, Path(path))

@@ -1,0 +1,357 @@
+"""The loop every run shares (:func:`run_sequence`): frames from a source -> a pipeline's ``step`` -> the
+sinks, with the run folder's bookkeeping (manifest, ``frames.jsonl``, ``config.yaml``, ``summary.json``),
+resume and the per-frame error policy. :func:`waterseg.runner.run` builds its arguments from a
+registered pipeline.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from collections import Counter, defaultdict
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from waterseg._version import __version__
+from waterseg.config import to_dict
+from waterseg.errors import ConfigError, DataError, FrameError, WatersegError
+from waterseg.io import atomic_write_text, dumps_json
+from waterseg.pipelines import Pipeline
+from waterseg.results import FAILED_STATUSES, FrameResult
+from waterseg.run_config import RunOptions, run_file_text
+from waterseg.run_folder import RunFolder, read_frame_log
+from waterseg.sinks import SINKS, RunContext, Sink, create_sink
+from waterseg.sinks.files import mask_path
+from waterseg.sources import Frame, FrameRef
+
+__all__ = ["run_sequence"]
+
+
+def run_sequence(
+    frames: Iterable[FrameRef],
+    make: Callable[[Any], Pipeline],
+    out: str | Path,
+    cfg: Any,
+    layout: str,
+    input: Path,
+    options: RunOptions | None = None,
+    *,
+    pipeline: str = "",
+    check: Callable[[Any, Frame], None] | None = None,
+    resume: bool = False,
+    overwrite: bool = False,
+    progress: Callable[[FrameRef, FrameResult], None] | None = None,
+    sinks: Sequence[Sink] = (),
+) -> dict[str, Any]:
+    """Frames -> ``make(calibration).step(frame)`` -> sinks; returns the summary.
+
+    ``make`` builds the pipeline for a calibration (again when the calibration changes; the one before is
+    closed); the pipeline is reset at each new sequence and closed at the end. The sinks are those
+    ``options`` asks for (:func:`_default_sinks`) followed by ``sinks``. Every processed frame gets one
+    flushed frames.jsonl line; a frame that cannot be read is logged ``unreadable``, one that
+    ``check(calibration, frame)`` refuses with a :class:`~waterseg.errors.FrameError` gets that error's
+    status (``bad_size``), one whose step raises ``failed``, and the run goes on; a set-up error
+    (``ConfigError``, or a ``FrameError`` on the run's first frame) ends it. ``resume`` keeps the logged
+    frames whose mask is whole and warms the pipeline up on the ``options.warmup`` frames before the first
+    new one."""
+    opts = options or RunOptions(input=str(input))
+    loop = _Loop(Path(out), opts, make, check, _default_sinks(opts) + list(sinks), progress)
+    loop.open(layout, input, pipeline, cfg, resume, overwrite)
+    try:
+        loop.process(frames)
+    except BaseException as exc:  # an interrupt or a set-up error: the sinks keep what they have, whole
+        loop.abort(exc)
+        raise
+    return loop.finish(cfg, layout, input)
+
+
+class _Loop:
+    """One run's state: the folder, the sinks, the pipeline, the records so far."""
+
+    def __init__(
+        self,
+        out: Path,
+        opts: RunOptions,
+        make: Callable[[Any], Pipeline],
+        check: Callable[[Any, Frame], None] | None,
+        sinks: list[Sink],
+        progress: Callable[[FrameRef, FrameResult], None] | None,
+    ) -> None:
+        self.out, self.opts, self.make, self.check, self.sinks, self.progress = (
+            out,
+            opts,
+            make,
+            check,
+            sinks,
+            progress,
+        )
+        self.seg: Pipeline | None = None
+        self.seg_calib: Any = None
+        self.records: list[dict[str, Any]] = []
+        self.done: set[str] = set()
+        self.succeeded = 0
+        self.processed = 0
+        self.resume = False
+        self.t_start = time.perf_counter()
+
+    # -- the run folder ----------------------------------------------------------------------------------
+    def open(self, layout: str, input: Path, pipeline: str, cfg: Any, resume: bool, overwrite: bool) -> None:
+        """Claim the folder, start the sinks, keep what a resumed run already has, write config.yaml."""
+        out, opts = self.out, self.opts
+        frame_keys = tuple(k for sink in SINKS.values() for k in sink.keys)
+        self.folder = folder = RunFolder.open(
+            out, command=layout, input=input, resume=resume, overwrite=overwrite, frame_keys=frame_keys
+        )
+        self.ctx = RunContext(
+            out, opts.mask_format, opts.method, opts.mask_dir, input, layout, overwrite, folder
+        )
+        try:
+            for sink in self.sinks:
+                sink.start(self.ctx)
+        except BaseException:
+            folder.release()
+            raise
+        self.resume = resume
+        self.log_path = folder.claim("frames.jsonl")
+        previous = read_frame_log(self.log_path) if resume else []
+        self.done = {r["id"] for r in previous if "id" in r and self._kept(r)}
+        self.records = [r for r in previous if r.get("id") in self.done]
+        self.succeeded = sum(1 for r in self.records if r.get("status") not in FAILED_STATUSES)
+        try:
+            atomic_write_text(self.log_path, "".join(dumps_json(r) + "\n" for r in self.records))
+            atomic_write_text(folder.claim("config.yaml"), run_file_text(pipeline or layout, opts, cfg))
+        except OSError as exc:
+            raise _write_error(exc, out) from None
+
+    def _kept(self, r: dict[str, Any]) -> bool:
+        """A frame a resumed run keeps: processed (a frame that failed is tried again) with a whole mask."""
+        if r.get("status") in FAILED_STATUSES:
+            return False
+        if r.get("mask"):
+            return _whole_image(self.out / str(r["mask"]))
+        stem = str(r.get("stem", r.get("id", "")))
+        return _whole_image(mask_path(self.ctx, str(r.get("sequence", "")), stem))
+
+    # -- the frames --------------------------------------------------------------------------------------
+    def process(self, frames: Iterable[FrameRef]) -> None:
+        sequence: str | None = None
+        history: list[FrameRef] = []
+        with self.log_path.open("a", encoding="utf-8") as log:
+            for n, ref in enumerate(frames):
+                if self.opts.max_frames is not None and n >= self.opts.max_frames:
+                    break
+                if ref.sequence != sequence:
+                    sequence, history = ref.sequence, []
+                    if self.seg is not None:
+                        self.seg.reset()
+                if ref.id not in self.done:
+                    rec = self._frame(ref, history)
+                    log.write(dumps_json(rec) + "\n")
+                    log.flush()
+                    self.records.append(rec)
+                history.append(ref)
+
+    def _frame(self, ref: FrameRef, history: list[FrameRef]) -> dict[str, Any]:
+        """One frame read, checked, stepped and written: its frames.jsonl record."""
+        try:
+            frame = _camera_frame(ref.load(), ref.id)
+        except (DataError, OSError, ValueError) as exc:
+            return _unreadable(ref, exc)
+        t0 = time.perf_counter()
+        result = self._checked(frame, ref)
+        if result is None:
+            if self._pipeline(frame, history):
+                t0 = time.perf_counter()  # building the pipeline is not the frame's time
+            assert self.seg is not None
+            result = _step(self.seg, frame, ref)
+        result.timings["total"] = time.perf_counter() - t0
+        result.index = ref.index
+        rec = result.log_record() | {"sequence": ref.sequence, "stem": ref.stem}
+        self._write(ref, frame, result, rec)
+        self.processed += 1
+        self.succeeded += result.status not in FAILED_STATUSES
+        if self.progress is not None:
+            self.progress(ref, result)
+        return rec
+
+    def _checked(self, frame: Frame, ref: FrameRef) -> FrameResult | None:
+        """The failed result of a frame that does not fit its calibration (``check``), else None."""
+        if self.check is None:
+            return None
+        try:
+            self.check(frame.calibration, frame)
+        except FrameError as exc:
+            if not self.succeeded:  # the run's first frame decides a set-up error: all would fail alike
+                raise ConfigError(str(exc)) from None
+            return FrameResult.failed(frame.image.shape[:2], exc.status, str(exc), ref.index, ref.id)
+        except (DataError, ValueError) as exc:  # e.g. a stereo frame without its right image
+            return FrameResult.failed(frame.image.shape[:2], "unreadable", str(exc), ref.index, ref.id)
+        return None
+
+    def _pipeline(self, frame: Frame, history: list[FrameRef]) -> bool:
+        """Build the pipeline for this frame's calibration when there is none yet or it changed (set-up: a
+        missing or unsafe weights file, a missing calibration end the run here with their error instead of
+        failing every frame alike); True when it was built."""
+        if self.seg is not None and frame.calibration == self.seg_calib:
+            return False
+        if self.seg is not None:
+            self.seg.close()
+            self.seg = None
+        self.seg = self.make(frame.calibration)
+        self.seg_calib = frame.calibration
+        if self.resume and history:  # rebuild the temporal state from the frames before this one
+            _warm_up(self.seg, history[-self.opts.warmup :] if self.opts.warmup > 0 else [])
+        return True
+
+    def _write(self, ref: FrameRef, frame: Frame, result: FrameResult, rec: dict[str, Any]) -> None:
+        for sink in self.sinks:
+            try:
+                sink.write(self.ctx, ref, frame, result, rec)
+            except (OSError, WatersegError):
+                raise
+            except Exception as exc:  # one output of one frame: noted, the run goes on
+                if sink.name == "masks":
+                    raise
+                rec.setdefault("output_errors", {})[sink.name] = f"{type(exc).__name__}: {exc}"
+
+    # -- the end -----------------------------------------------------------------------------------------
+    def abort(self, exc: BaseException) -> None:
+        """After an interrupt or a set-up error (re-raised by the caller; an OSError as a one-line
+        DataError)."""
+        if self.seg is not None:
+            with contextlib.suppress(Exception):  # the error that ended the run is the one to report
+                self.seg.close()  # its threads stopped, its learned state (the stereo mounting) kept
+        for sink in self.sinks:
+            sink.abort(self.ctx)
+        if isinstance(exc, WatersegError) and not self.records:  # a set-up error before the first frame
+            self.folder.release()  # leaves no run behind
+        if isinstance(exc, OSError):
+            raise _write_error(exc, self.out) from None
+
+    def finish(self, cfg: Any, layout: str, input: Path) -> dict[str, Any]:
+        try:
+            if self.seg is not None:
+                self.seg.close()
+            wall = time.perf_counter() - self.t_start
+            summary = _summary(self.records, cfg, layout, input, self.out, wall, self.processed)
+            for sink in self.sinks:
+                sink.finish(self.ctx, self.records, summary)
+            atomic_write_text(self.folder.claim("summary.json"), dumps_json(summary, indent=2))
+        except OSError as exc:
+            raise _write_error(exc, self.out) from None
+        return summary
+
+
+def _default_sinks(opts: RunOptions) -> list[Sink]:
+    """The sinks the run options ask for (masks and points always: points writes only what a frame
+    has)."""
+    names = ["masks"]
+    names += ["overlays"] if opts.overlays else []
+    names += ["water_prob"] if opts.water_prob else []
+    names += ["bev"] if opts.bev else []
+    names += ["points"]
+    names += ["variants"] if opts.variants else []
+    sinks = [create_sink(n) for n in names]
+    sinks.append(create_sink("video", format=opts.video))
+    if opts.out_bag is not None:
+        sinks.append(create_sink("ros-bag", path=Path(opts.out_bag)))
+    if opts.rerun is not None:
+        sinks.append(create_sink("rerun", path=Path(opts.rerun)))
+    return sinks
+
+
+def _step(seg: Pipeline, frame: Frame, ref: FrameRef) -> FrameResult:
+    """One frame through the pipeline; a frame's own error becomes its failed result (a set-up error, a
+    ``ConfigError``, ends the run)."""
+    try:
+        return seg.step(frame)
+    except ConfigError:
+        raise  # a set-up error (a weights file, a config that does not fit): end the run
+    except FrameError as exc:
+        return FrameResult.failed(frame.image.shape[:2], exc.status, str(exc), ref.index, ref.id)
+    except (WatersegError, ValueError) as exc:
+        return FrameResult.failed(
+            frame.image.shape[:2], "failed", f"{type(exc).__name__}: {exc}", ref.index, ref.id
+        )
+
+
+def _write_error(exc: OSError, out: Path) -> DataError:
+    """A file the run could not write (a full disk, a lost mount): one line, exit 3; the frames already
+    logged are kept, so the run continues with ``--resume`` once the cause is fixed."""
+    what = exc.strerror or str(exc)
+    where = f" ({exc.filename})" if getattr(exc, "filename", None) else ""
+    return DataError(f"cannot write the run's outputs: {what}{where}; fix it and continue with --resume", out)
+
+
+def _unreadable(ref: FrameRef, exc: BaseException) -> dict[str, Any]:
+    return {
+        "id": ref.id,
+        "index": ref.index,
+        "sequence": ref.sequence,
+        "stem": ref.stem,
+        "status": "unreadable",
+        "error": str(exc),
+    }
+
+
+def _camera_frame(frame: Frame, id: str) -> Frame:
+    """The frame with its camera images as (H, W, 3) uint8 RGB (:func:`waterseg.io.as_rgb8`: grey, 16-bit
+    and RGBA frames are converted); a DataError (the frame unreadable) for anything that is no image."""
+    from waterseg.io import as_rgb8
+
+    frame.id = id
+    frame.image = as_rgb8(frame.image)
+    if frame.right is not None:
+        frame.right = as_rgb8(frame.right)
+    return frame
+
+
+def _warm_up(seg: Pipeline, refs: Sequence[FrameRef]) -> None:
+    for old in refs:
+        try:
+            seg.step(_camera_frame(old.load(), old.id))
+        except (WatersegError, ValueError, OSError):
+            continue
+
+
+def _whole_image(path: Path) -> bool:
+    """The file is there, not empty, and decodes (a truncated PNG does not)."""
+    if not path.is_file() or path.stat().st_size == 0:
+        return False
+    import cv2
+
+    return cv2.imread(str(path), cv2.IMREAD_UNCHANGED) is not None
+
+
+def _summary(
+    records: list[dict[str, Any]], cfg: Any, layout: str, input: Path, out: Path, wall: float, processed: int
+) -> dict[str, Any]:
+    statuses = Counter(str(r.get("status")) for r in records)
+    stage_ms: dict[str, list[float]] = defaultdict(list)
+    for r in records:
+        for k, v in r.get("timings_ms", {}).items():
+            stage_ms[k].append(float(v))
+    mean_ms = {k: float(np.mean(v)) for k, v in stage_ms.items()}
+    total = mean_ms.get("total")
+    mounting = next((r["mounting"] for r in reversed(records) if r.get("mounting")), None)
+    out_summary = {
+        "waterseg_version": __version__,
+        "input": str(input),
+        "layout": layout,
+        "output": str(out),
+        "frames": len(records),
+        "frames_processed_this_run": processed,
+        "statuses": dict(sorted(statuses.items())),
+        "failed_frames": [r["id"] for r in records if r.get("status") in FAILED_STATUSES],
+        "frames_succeeded": sum(1 for r in records if r.get("status") not in FAILED_STATUSES),
+        "mean_stage_ms": mean_ms,
+        "frames_per_second": (1000.0 / total) if total else None,
+        "wall_s_this_run": wall,
+        "config": to_dict(cfg),
+    }
+    if mounting is not None:  # the camera mounting as learned by the end of the run (stereo)
+        out_summary["mounting"] = mounting
+    return out_summary
