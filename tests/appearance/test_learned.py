@@ -355,3 +355,42 @@ def test_shipped_weights_segment_independent_real_photos():
         inter = np.count_nonzero((pred == Label.WATER) & (gt == Label.WATER) & v)
         union = np.count_nonzero(((pred == Label.WATER) | (gt == Label.WATER)) & v)
         assert inter / union > 0.95, img_path.name
+
+
+def test_fine_tuning_starts_from_the_given_weights(tmp_path):
+    """init_weights (``waterseg train appearance --init FILE``): every weight starts as the file's (an
+    exported file or a run's last.pt), the ImageNet start is skipped, and a file of another network is
+    refused naming what differs."""
+    from waterseg.train.appearance import build_model, export_appearance
+
+    items = [_scene(64, 96, seed=s) for s in range(4)]
+    cfg = _tiny_cfg(epochs=1)
+    train_appearance(cfg, items, tmp_path / "first")
+    export_appearance(tmp_path / "first" / "last.pt", tmp_path / "first.pt", half=True)
+    for start in (tmp_path / "first" / "last.pt", tmp_path / "first.pt"):
+        model = build_model(dataclasses.replace(cfg, init_weights=str(start)))
+        want = torch.load(start, weights_only=True)["model"]
+        for k, v in model.state_dict().items():
+            w = want[k].to(v.dtype)
+            torch.testing.assert_close(v, w, rtol=0, atol=1e-3 if start.name == "first.pt" else 0)
+    tuned = dataclasses.replace(cfg, init_weights=str(tmp_path / "first" / "last.pt"), lr=1e-4)
+    rec = train_appearance(tuned, items, tmp_path / "tuned")
+    assert json.loads((tmp_path / "tuned" / "train_config.json").read_text())["init_weights"].endswith(
+        "last.pt"
+    )
+    assert rec["epoch"] == 0
+    other = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, decoder_channels=128))
+    with pytest.raises(ConfigError, match="decoder_channels"):
+        build_model(dataclasses.replace(other, init_weights=str(tmp_path / "first.pt")))
+    bad = tmp_path / "bad.pt"
+    torch.save({"weights": torch.zeros(3)}, bad)
+    with pytest.raises(DataError, match="not an appearance network"):
+        build_model(dataclasses.replace(cfg, init_weights=str(bad)))
+
+
+def test_train_appearance_init_flag_checks_the_file(tmp_path, capsys):
+    from waterseg.cli.main import main
+
+    rc = main(["train", "appearance", "--data", f"oasis:{tmp_path}", "--out", str(tmp_path / "o"),
+               "--init", str(tmp_path / "missing.pt")])  # fmt: skip
+    assert rc == 2 and "--init" in capsys.readouterr().err

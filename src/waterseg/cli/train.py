@@ -192,7 +192,10 @@ def train_appearance_cmd(
         if cfg.sim_frames:
             counts.append(("sim", sim_weight, cfg.sim_frames))
         shares = mix_weights(counts)
-        console.print("shares of every batch: " + ", ".join(f"{n} {w:.2f}" for n, w in shares.items()))
+        short = {src.name: src.layout + (f" {src.split}" if src.split else "") for src in sources}
+        console.print(
+            "shares of every batch: " + ", ".join(f"{short.get(n, n)} {w:.2f}" for n, w in shares.items())
+        )
     console.print(
         f"training on {len(items)} frames" + (f", validating on {len(val_items)}" if val_items else "")
     )
