@@ -6,7 +6,7 @@ from enum import IntEnum
 
 import numpy as np
 
-__all__ = ["DISPLAY_COLORS", "LABEL_COLORS", "Label", "colorize_labels"]
+__all__ = ["ALERT_COLOR", "DISPLAY_COLORS", "LABEL_COLORS", "UNSCORED_COLOR", "Label", "colorize_labels"]
 
 
 class Label(IntEnum):
@@ -25,6 +25,10 @@ LABEL_COLORS: dict[Label, tuple[int, int, int]] = {
     Label.SKY: (255, 255, 0),
     Label.IGNORE: (0, 0, 0),
 }
+#: RGB of what must catch the eye: the horizon line, a degraded camera's warning
+ALERT_COLOR: tuple[int, int, int] = (255, 60, 60)
+#: RGB of pixels no metric scores (IGNORE) where they are shown apart from black
+UNSCORED_COLOR: tuple[int, int, int] = (128, 128, 128)
 
 
 #: The one display palette (overlays, bird's-eye views, legends, report, video): LaRS's colours, which

@@ -108,8 +108,14 @@ def run_demo(
     methods = {}
     for name in scored:
         v = np.asarray(per[name])
-        obstacle = scored[name]["metrics"]["segmentation"]["iou_dataset"].get("obstacle", float("nan"))
+        sm = scored[name]["metrics"]
+        obstacle = sm["segmentation"]["iou_dataset"].get("obstacle", float("nan"))
+        det = sm.get("obstacles_danger_zone") or sm.get("obstacles") or {}
         methods[name] = {
+            # MODS obstacle detection (inside the danger zone when the frames give one) and water edge
+            "obstacles": {k: det.get(k) for k in ("TP", "FP", "FN", "F1")},
+            "obstacles_where": "danger zone" if sm.get("obstacles_danger_zone") else "whole frame",
+            "water_edge_px": sm.get("water_edge", {}).get("edge_mean_px"),
             "miou": float(v.mean()),
             "miou_calm": float(v[in_calm].mean()),
             "miou_outside_calm": float(v[~in_calm].mean()),
@@ -260,18 +266,28 @@ def _fmt(v: Any, digits: int = 3) -> str:
     return "-" if v is None or not math.isfinite(float(v)) else f"{float(v):.{digits}f}"
 
 
+def _count(v: Any) -> str:
+    return "-" if v is None else str(int(v))
+
+
 def _rows(result: dict[str, Any]) -> list[tuple[str, ...]]:
-    return [
-        (
-            name,
-            _fmt(m["miou"]),
-            _fmt(m["miou_outside_calm"]),
-            _fmt(m["miou_calm"]),
-            _fmt(m["obstacle_iou"]),
-            _fmt(m["horizon_rmsd"], 2),
+    rows = []
+    for name, m in result["methods"].items():
+        det = m.get("obstacles", {})
+        rows.append(
+            (
+                name,
+                _fmt(m["miou"]),
+                _fmt(m["miou_outside_calm"]),
+                _fmt(m["miou_calm"]),
+                _fmt(m["obstacle_iou"]),
+                " / ".join(_count(det.get(k)) for k in ("TP", "FP", "FN")),
+                _fmt(det.get("F1")),
+                _fmt(m.get("water_edge_px"), 1),
+                _fmt(m["horizon_rmsd"], 2),
+            )
         )
-        for name, m in result["methods"].items()
-    ]
+    return rows
 
 
 _HEAD = (
@@ -280,6 +296,9 @@ _HEAD = (
     "mIoU outside calm",
     "mIoU in calm stretch",
     "obstacle IoU",
+    "obstacles TP / FP / FN (MODS)",
+    "obstacle F1",
+    "water edge (px)",
     "horizon RMSD (px, mean per frame)",
 )
 _CAPTIONS = {
@@ -347,7 +366,10 @@ def _report(result: dict[str, Any], pictures: dict[str, np.ndarray], summary: di
     scored = (
         "Every number is waterseg eval's on the run's outputs (waterseg eval --dataset sim: mIoU "
         f"{result['evaluation']['miou']:.4f}): water IoU per frame, mean over the sequence; obstacle IoU "
-        "over the sequence; horizon RMSD against the true horizon every 8 columns, mean per frame."
+        "over the sequence; obstacles as MODS scores them (a true obstacle is found when predicted obstacle "
+        "covers 15 % of its box; a false one is a predicted obstacle on the water outside every box; inside "
+        "the danger zone when the frames give one) with F1; the water-edge error per column; horizon RMSD "
+        "against the true horizon every 8 columns, mean per frame."
     )
     return Report(
         "waterseg demo",

@@ -44,7 +44,7 @@ __all__ = [
     "evaluate",
     "evaluate_dataset",
     "find_prediction",
-    "read_frame_log",
+    "frame_log_by_id",
 ]
 
 
@@ -104,12 +104,12 @@ def _point_predictions(pred_root: Path, sample: Sample, n: int) -> np.ndarray | 
     return None
 
 
-def read_frame_log(path: Path) -> dict[str, dict[str, Any]]:
+def frame_log_by_id(path: Path) -> dict[str, dict[str, Any]]:
     """id -> record of a run's frames.jsonl (:func:`waterseg.run_folder.read_frame_log`: a torn last line is
     dropped, as ``--resume`` drops it; a malformed line elsewhere raises DataError naming the line)."""
-    from waterseg.run_folder import read_frame_log as read_records
+    from waterseg.run_folder import read_frame_log
 
-    return {str(rec.get("id", rec.get("frame", n))): rec for n, rec in enumerate(read_records(path))}
+    return {str(rec.get("id", rec.get("frame", n))): rec for n, rec in enumerate(read_frame_log(path))}
 
 
 def _grey_format(options: EvalOptions, dataset: str, rec: dict[str, Any] | None) -> str:
@@ -173,7 +173,7 @@ def evaluate_dataset(
     """All metrics the dataset supports, dataset-wide, per sequence and per frame."""
     pred_root = Path(pred_root)
     log_path = pred_root / "frames.jsonl"
-    log = read_frame_log(log_path) if log_path.is_file() else {}
+    log = frame_log_by_id(log_path) if log_path.is_file() else {}
     by_stem = {(str(r.get("sequence", "")), str(r.get("stem", ""))): r for r in log.values() if r.get("stem")}
     run_log = any("mask" in r for r in log.values())  # written by `waterseg run` (not a horizon-only log)
     metrics = metrics if metrics is not None else default_metrics(options)
@@ -333,7 +333,7 @@ def _why_none(pred: Path, dataset: str) -> str:
     if not any(pred.iterdir()):
         return " (the folder is empty)"
     if log_path.is_file():
-        log = read_frame_log(log_path)
+        log = frame_log_by_id(log_path)
         if not log:
             return " (its frames.jsonl lists no frame)"
         masks = [str(r.get("mask", "")) for r in log.values()]

@@ -288,6 +288,21 @@ def eval_cmd(
         rows.append(("water edge mean error (px)", m["water_edge"]["edge_mean_px"]))
         rows.append(("water edge detected share", m["water_edge"]["edge_detected"]))
         rows += [(f"obstacles {k}", m["obstacles"][k]) for k in ("TP", "FP", "FN", "F1")]
+        if "obstacles_danger_zone" in m:
+            zone = m["obstacles_danger_zone"]
+            rows += [(f"obstacles in the danger zone {k}", zone[k]) for k in ("TP", "FP", "FN", "F1")]
+    for key, label in (
+        ("roll_deg", "roll error (deg)"),
+        ("pitch_deg", "pitch error (deg)"),
+        ("height_m", "camera height error (m)"),
+    ):
+        if key in m.get("attitude", {}):
+            rows.append(
+                (
+                    f"{label}, median / p95",
+                    f"{m['attitude'][key]['median']:.3f} / {m['attitude'][key]['p95']:.3f}",
+                )
+            )
     for name, value in rows:
         table.add_row(name, f"{value:.4f}" if isinstance(value, float) else str(value))
     console.print(table)

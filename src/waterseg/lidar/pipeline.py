@@ -262,7 +262,7 @@ class LidarCameraWaterSegmenter:
         with np.errstate(invalid="ignore"):
             result.cloud_labels = np.where(
                 np.isfinite(per_point),
-                np.where(per_point >= 0.5, np.uint8(Label.WATER), np.uint8(Label.OBSTACLE)),
+                np.where(per_point >= self.threshold, np.uint8(Label.WATER), np.uint8(Label.OBSTACLE)),
                 np.uint8(Label.IGNORE),
             ).astype(np.uint8)
         timings["outputs"] = time.perf_counter() - t

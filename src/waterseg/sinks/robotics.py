@@ -19,7 +19,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from waterseg.classes import DISPLAY_COLORS, Label
+from waterseg.classes import ALERT_COLOR, DISPLAY_COLORS, UNSCORED_COLOR, Label
 from waterseg.errors import ConfigError, DependencyError
 from waterseg.results import FrameResult
 from waterseg.sinks.base import RunContext, Sink, register_sink
@@ -206,7 +206,7 @@ class RerunSink(_TargetSink):
             rr.AnnotationInfo(id=int(k), label=k.name.lower(), color=DISPLAY_COLORS[k])
             for k in (Label.OBSTACLE, Label.WATER, Label.SKY)
         ]
-        legend.append(rr.AnnotationInfo(id=int(Label.IGNORE), label="not scored", color=(128, 128, 128)))
+        legend.append(rr.AnnotationInfo(id=int(Label.IGNORE), label="not scored", color=UNSCORED_COLOR))
         rec.log("/", rr.AnnotationContext(legend), static=True)
         rec.log("world", rr.ViewCoordinates.RDF, static=True)  # x right, y down, z forward (camera)
         self._rec = rec
@@ -231,7 +231,7 @@ class RerunSink(_TargetSink):
         if result.horizon is not None:
             hz = result.horizon
             ends = [[0.0, -(hz.c) / hz.b], [float(w - 1), -(hz.a * (w - 1) + hz.c) / hz.b]]
-            r.log("camera/horizon", rr.LineStrips2D([ends], colors=[(255, 60, 60)], radii=1.5))
+            r.log("camera/horizon", rr.LineStrips2D([ends], colors=[ALERT_COLOR], radii=1.5))
         else:
             r.log("camera/horizon", rr.Clear(recursive=False))
         if result.obstacles:
@@ -294,5 +294,5 @@ def _plane_mesh(rr: Any, plane: Any, half: float = 20.0) -> Any:
     return rr.Mesh3D(
         vertex_positions=np.array(corners, np.float32),
         triangle_indices=np.array([[0, 1, 2], [0, 2, 3]], np.uint32),
-        vertex_colors=np.tile(np.array([[41, 167, 224, 90]], np.uint8), (4, 1)),
+        vertex_colors=np.tile(np.array([[*DISPLAY_COLORS[Label.WATER], 90]], np.uint8), (4, 1)),
     )

@@ -10,7 +10,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from waterseg.classes import DISPLAY_COLORS, Label
+from waterseg.classes import ALERT_COLOR, DISPLAY_COLORS, Label
 from waterseg.geometry.bev import BEVGrid
 from waterseg.io import read_image
 
@@ -69,7 +69,7 @@ def render_result(image: np.ndarray, result: object, text: str | None = None) ->
             (8, out.shape[0] // 2),
             cv2.FONT_HERSHEY_SIMPLEX,
             0.7 if image.shape[1] <= 800 else 1.1,
-            (255, 60, 60),
+            ALERT_COLOR,
             2,
             cv2.LINE_AA,
         )
