@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from waterseg.classes import Label
-from waterseg.geometry.labels import fit_horizon_line, horizon_from_labels, water_top
+from waterseg.geometry.labels import fit_horizon_line, horizon_from_labels, water_edge_points, water_top
 from waterseg.types import HorizonLine
 
 __all__ = ["VisualHorizon", "shift_line"]
@@ -170,7 +170,7 @@ class VisualHorizon:
         sky = labels[np.clip(vi - 1, 0, h - 1), ui] == Label.SKY
         off = np.where(sky, 0.0, height * med / baseline)
         use = np.isfinite(off) & (off <= self.max_offset_px)
-        cols, rows_h = u[use], (v - off)[use]  # each column's horizon row
+        cols, rows_h = u[use], (v - 0.5 - off)[use]  # each column's horizon (the edge above the water)
         line = fit_horizon_line(cols, rows_h, w, min_points=max(10, w // 4))
         if line is None:
             return None
@@ -180,7 +180,7 @@ class VisualHorizon:
 
     def _shore(self, labels: np.ndarray) -> HorizonLine | None:
         h, w = labels.shape
-        u, v = water_top(labels)
+        u, v = water_edge_points(labels)
         line = fit_horizon_line(u, v, w, min_points=max(10, w // 4))
         if line is None:
             return None

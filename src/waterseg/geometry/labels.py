@@ -11,7 +11,13 @@ import numpy as np
 from waterseg.classes import Label
 from waterseg.types import HorizonLine
 
-__all__ = ["fit_horizon_line", "horizon_from_labels", "shore_line_from_labels", "water_top"]
+__all__ = [
+    "fit_horizon_line",
+    "horizon_from_labels",
+    "shore_line_from_labels",
+    "water_edge_points",
+    "water_top",
+]
 
 
 def water_top(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -32,6 +38,14 @@ def water_top(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     keep = starts & (run > 0) & has_water
     cols = np.flatnonzero(keep)
     return cols.astype(np.float64), top[keep].astype(np.float64)
+
+
+def water_edge_points(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(u, v) image points of the water's top edge: in each column of :func:`water_top`, the boundary
+    between the first water pixel (row ``top``, centre at v = top) and the pixel above it, v = top - 0.5.
+    A line fitted to them is the boundary itself, not half a pixel below it."""
+    u, v = water_top(labels)
+    return u, v - 0.5
 
 
 def fit_horizon_line(
@@ -66,9 +80,9 @@ def horizon_from_labels(labels: np.ndarray, *, sky_only: bool = True) -> Horizon
     more than 3 px above it."""
     lab = np.asarray(labels)
     h, w = lab.shape
-    u, v = water_top(lab)
+    u, v = water_edge_points(lab)
     if sky_only and u.size:
-        above = np.clip(v.astype(int) - 1, 0, h - 1)
+        above = np.clip(np.round(v + 0.5).astype(int) - 1, 0, h - 1)  # the pixel above the first water
         sky = lab[above, u.astype(int)] == Label.SKY
         u, v = u[sky], v[sky]
     line = fit_horizon_line(u, v, w, min_points=max(10, w // 20))
@@ -88,7 +102,7 @@ def shore_line_from_labels(labels: np.ndarray, max_residual_px: float = 3.0) -> 
     level shore, just below the true horizon."""
     lab = np.asarray(labels)
     w = lab.shape[1]
-    u, v = water_top(lab)
+    u, v = water_edge_points(lab)
     line = fit_horizon_line(u, v, w, min_points=max(10, w // 4))
     if line is None:
         return None

@@ -275,11 +275,11 @@ def obstacles_on_water(labels: np.ndarray, min_area: int = 30) -> list[Obstacle]
     the water, each with its contact point. A binary (water / not water) network has no sky class, so the
     horizon here is a robust line along the top of the water; regions wholly above it (sky, far shore) are
     not obstacles."""
-    from waterseg.geometry.labels import fit_horizon_line, water_top
+    from waterseg.geometry.labels import fit_horizon_line, water_edge_points
 
     h, w = labels.shape
     water = labels == Label.WATER
-    u, v = water_top(labels)
+    u, v = water_edge_points(labels)
     top = fit_horizon_line(u, v, w, min_points=max(10, w // 20))
     below = below_horizon(top, (h, w))
     found = connected_obstacles(~water & below, min_area, water=water)

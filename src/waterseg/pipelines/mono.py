@@ -229,7 +229,7 @@ def _clean_labels(prob: np.ndarray, min_share: float) -> np.ndarray:
 
 def imu_horizon_from_mask(path: str | Path) -> HorizonLine | None:
     """The horizon of an IMU mask (1 or 255 below the horizon, 0 above; WaSR's ``imus/*.png``): a line
-    fitted to the first below-horizon row of each column."""
+    fitted to the edge above the first below-horizon pixel of each column."""
     from waterseg.geometry.labels import fit_horizon_line
     from waterseg.io import read_image
 
@@ -239,7 +239,8 @@ def imu_horizon_from_mask(path: str | Path) -> HorizonLine | None:
     cols = np.flatnonzero(has)
     rows = np.argmax(m[:, cols], axis=0).astype(float)
     keep = rows > 0  # a column below the horizon from the top row on says nothing
-    return fit_horizon_line(cols[keep], rows[keep], w, min_points=max(10, w // 20))
+    # the horizon is the edge above each column's first below-horizon pixel (pixel centres: row - 0.5)
+    return fit_horizon_line(cols[keep], rows[keep] - 0.5, w, min_points=max(10, w // 20))
 
 
 def _build(config: object, calibration: object) -> MonoWaterSegmenter:

@@ -391,9 +391,9 @@ class StereoWaterSegmenter:
             if rw.ok:  # learn how far the seen line lies from the confirmed plane's horizon
                 self._visual.confirm(rw.horizon, left.shape[1])
         if gate:
-            stages["rwps_gate"] = "gated" if self.rwps.gated else "not_gated"
-        if validity and self.rwps.inlier_water is not None:  # the fit's inliers, as the network sees them
-            water_share = self.rwps.inlier_water
+            stages["rwps_gate"] = "gated" if rw.gated else "not_gated"
+        if validity and rw.inlier_water is not None:  # the fit's inliers, as the network sees them
+            water_share = rw.inlier_water
             stages["rwps_inlier_water"] = (
                 "not_water" if water_share < cfg.rwps.appearance_validity else "water"
             )

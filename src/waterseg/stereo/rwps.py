@@ -371,6 +371,11 @@ class RWPSResult:
     #: which plane the frame uses: "fit" (this frame's, accepted), "previous" (the kept one), "hint" (the
     #: fallback given the seen horizon's attitude) or "nominal" (the configured / learned / IMU plane)
     source: str = "fit"
+    #: whether this frame's RANSAC candidates were gated by the learned water probability
+    #: (``appearance_gate``), and the learned water share of the fit's inliers (``appearance_validity``;
+    #: None when not checked)
+    gated: bool = False
+    inlier_water: float | None = None
 
     @property
     def ok(self) -> bool:
@@ -610,6 +615,8 @@ class RWPS:
             self.mounting,
             "appearance" if self._hint_used else self._nominal_source,
             self._source,
+            self.gated,
+            self.inlier_water,
         )
 
     # -- internals -------------------------------------------------------------------------------
