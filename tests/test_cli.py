@@ -23,8 +23,10 @@ def test_info_json_lists_extras_and_pipelines():
     assert data["version"] == __version__
     assert data["extras"]["core"]["installed"] is True
     assert set(data["extras"]) >= {"core", "nn", "fastsam", "ros", "bench", "dev"}
-    assert data["pipelines"]["stereo (FusedWSS)"]["needs"] == ["core"]
-    assert data["pipelines"]["lidar (CM)"]["needs"] == ["core", "nn"]
+    assert data["pipelines"]["stereo"]["needs"] == ["core"]  # the registered pipelines, by name
+    assert data["pipelines"]["lidar"]["needs"] == ["core", "nn"]
+    assert data["pipelines"]["mono"]["needs"] == ["core", "nn"]
+    assert data["defaults"]["stereo"]["preset"] in ("waterseg", "fused")
     # the devices and runtimes it sees, for what is installed
     import importlib.util
 
