@@ -229,7 +229,7 @@ MAX_FUNCTION_LINES = 80
 #: one split below the limit must leave this list, which the test checks too)
 TOO_LONG = {
     "waterseg/stereo/pipeline.py": "the FusedWSS pipeline and its config; _finish still holds one frame's stages",
-    "waterseg/stereo/rwps.py": "RWPS with its mounting estimator; the estimator is to move to its own module",
+    "waterseg/stereo/rwps.py": "RWPS: the fit, validity check, fallbacks and NHLE of one tracker (mounting: mounting.py)",
     "waterseg/train/appearance.py": "config, data, augmentation and the loop of the appearance training",
     "cli/tools.py:eval_cmd": "eval's options and its report in one command",
     "cli/train.py:train_appearance_cmd": "the appearance training's options, data mix and export",
