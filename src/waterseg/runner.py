@@ -167,14 +167,13 @@ def run(
     source_options = SourceOptions(calibration, {k: v for k, v in options.topics.items()}, horizon_of)
     if spec.prepare is not None:
         spec.prepare(cfg)
+    source, frames = open_source(spec.source, Path(options.input), options.layout, source_options)
     built = None
-    if not spec.calibration_required:  # one pipeline for the run, built first: a bad weights file is a
-        built = spec.build(cfg, None)  # set-up error before anything is read or written
+    if not spec.calibration_required:  # one pipeline for the run, built before the first frame: a bad
+        built = spec.build(cfg, None)  # weights file is a set-up error before anything is written
 
     def make(cal: Any) -> Any:
         return built if built is not None else spec.build(cfg, cal)
-
-    source, frames = open_source(spec.source, Path(options.input), options.layout, source_options)
 
     return run_sequence(
         frames,
