@@ -228,7 +228,7 @@ MAX_FUNCTION_LINES = 80
 #: the files and functions over the limits, each with why it is not split yet (a new one fails the test;
 #: one split below the limit must leave this list, which the test checks too)
 TOO_LONG = {
-    "waterseg/stereo/pipeline.py": "the FusedWSS pipeline and its config; _finish still holds one frame's stages",
+    "waterseg/stereo/pipeline.py": "the FusedWSS pipeline, its config and presets, one method per stage of a frame",
     "waterseg/stereo/rwps.py": "RWPS: the fit, validity check, fallbacks and NHLE of one tracker (mounting: mounting.py)",
     "waterseg/train/appearance.py": "config, data, augmentation and the loop of the appearance training",
     "cli/tools.py:eval_cmd": "eval's options and its report in one command",
@@ -242,7 +242,6 @@ TOO_LONG = {
     "lidar/inputs.py:prepare_frame": "a CM frame's projection, sampling and neighbourhoods",
     "sim/generator.py:frame": "one simulated frame's truths",
     "sim/scene.py:build_scene": "the scene's objects, one block per kind",
-    "stereo/pipeline.py:_finish": "one stereo frame's stages after the disparity (to split by stage)",
     "stereo/rwps.py:step": "one RWPS frame: fit, validity, temporal prior, NHLE (to split by stage)",
     "train/appearance.py:train_appearance": "the appearance training loop with mixing, resume and DDP",
     "train/appearance_cv.py:cross_validate": "grouped folds, their training and their scores",

@@ -271,7 +271,7 @@ def _count(v: Any) -> str:
 
 
 def _rows(result: dict[str, Any]) -> list[tuple[str, ...]]:
-    rows = []
+    rows: list[tuple[str, ...]] = []
     for name, m in result["methods"].items():
         det = m.get("obstacles", {})
         rows.append(

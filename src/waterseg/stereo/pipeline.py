@@ -31,6 +31,7 @@ from waterseg.classes import Label
 from waterseg.errors import ConfigError, DataError
 from waterseg.fusion import (
     FusionConfig,
+    FusionResult,
     FusionStatus,
     Obstacle,
     TemporalFilter,
@@ -54,7 +55,7 @@ from waterseg.geometry.stereo import (
 )
 from waterseg.pipelines.health import FrozenDetector, camera_health
 from waterseg.results import FrameResult
-from waterseg.stereo.rwps import RWPS, Mounting, RWPSConfig, RWPSStatus, create_rwps_config
+from waterseg.stereo.rwps import RWPS, Mounting, RWPSConfig, RWPSResult, RWPSStatus, create_rwps_config
 from waterseg.timing import Stopwatch
 from waterseg.types import Attitude, Frame, HorizonLine, Plane, StereoCalibration
 
@@ -350,16 +351,69 @@ class StereoWaterSegmenter:
         input_shape: tuple[int, int] | None,
         pending: Future[tuple[np.ndarray, float]] | None = None,
     ) -> FrameResult:
-        cfg = self.config
+        """One frame after its disparity: the plane (RWPS, with the network first where it informs it),
+        the proposals, their fusion, and the outputs in the frame the caller asked for."""
         sw = Stopwatch(timings)
+        rw, app_prob, guessed, stages = self._geometry(left, disparity, imu, timings, sw, pending)
+        proposals: Proposals | None = None
+        error = None
+        with sw("proposals"):
+            if self.proposer is not None:
+                try:
+                    proposals = self.proposer.propose(left, rw.horizon, self.config.crop_margin_px)
+                except Exception as exc:  # a proposer failure degrades the frame, never ends the run
+                    error = f"proposer: {type(exc).__name__}: {exc}"
+                    stages["proposer"] = "failed"
+        with sw("fusion"):
+            fused, labels, prob, variants = self._fuse(
+                left, disparity, rw, proposals, app_prob, guessed, stages
+            )
+        with sw("outputs"):
+            out = self._outputs(labels, prob, variants, fused.disagreement, rw, input_shape)
+        result = FrameResult(
+            labels=out["labels"],
+            water_prob=out["prob"],
+            plane=rw.plane,
+            horizon=rw.horizon,
+            attitude=rw.attitude,
+            status=_overall_status(rw.status, fused.status, error),
+            stages=stages,
+            obstacles=out["obstacles"],
+            water_edge=out["edge"],
+            bev=out["bev"],
+            timings=timings | {f"rwps_{k}": v for k, v in rw.timings.items()},
+            variants=out["variants"],
+            error=error,
+            index=self._index,
+            id=id,
+            mounting=rw.mounting.as_dict() if rw.mounting is not None else None,
+            cloud=out["cloud"],
+            cloud_labels=out["cloud_labels"],
+            disagreement=out["disagreement"],
+        )
+        self._index += 1
+        return result
+
+    def _geometry(
+        self,
+        left: np.ndarray,
+        disparity: np.ndarray,
+        imu: Attitude | None,
+        timings: dict[str, float],
+        sw: Stopwatch,
+        pending: Future[tuple[np.ndarray, float]] | None,
+    ) -> tuple[RWPSResult, np.ndarray | None, bool, dict[str, str]]:
+        """(RWPS's result, the network's probabilities when it ran first, whether the horizon is a guess,
+        the frame's stages so far)."""
+        cfg = self.config
         app_prob = None  # the learned network's (H, W, 3) probabilities, when the agree rule runs it
         gate = self._appearance is not None and cfg.rwps.appearance_gate > 0
         validity = self._appearance is not None and cfg.rwps.appearance_validity > 0
         hint = None
         if self._appearance_first():
             # appearance into geometry: the network first (prior: the last frame's horizon unless it was a
-            # guess), then RANSAC;
-            # "appearance" is the network's own time (alongside the disparity when step started it)
+            # guess), then RANSAC; "appearance" is the network's own time (alongside the disparity when
+            # step started it)
             if pending is not None:
                 app_prob, seconds = pending.result()
             else:
@@ -397,102 +451,102 @@ class StereoWaterSegmenter:
             stages["rwps_inlier_water"] = (
                 "not_water" if water_share < cfg.rwps.appearance_validity else "water"
             )
-        proposals: Proposals | None = None
-        error = None
-        with sw("proposals"):
-            if self.proposer is not None:
-                try:
-                    proposals = self.proposer.propose(left, rw.horizon, cfg.crop_margin_px)
-                except Exception as exc:  # a proposer failure degrades the frame, never ends the run
-                    error = f"proposer: {type(exc).__name__}: {exc}"
-                    stages["proposer"] = "failed"
-        with sw("fusion"):
-            plane_mask = rw.mask
-            valid = np.isfinite(disparity)
-            usable = rw.ok or cfg.fusion.trust_fallback_plane or not proposals
-            mirrored = None
-            if not usable and cfg.mirror_depth > 0:  # reflections put stereo points under the water surface
-                assert rw.points is not None
-                with np.errstate(invalid="ignore"):
-                    mirrored = rw.plane.signed_distance(rw.points) < -cfg.mirror_depth
-            water_prob = None
-            if cfg.fusion.rule == "agree":
-                if self._appearance is not None:
-                    last = (
-                        app_prob
-                        if app_prob is not None
-                        else self._appearance.predict(left, self._last_horizon)
-                    )
-                else:
-                    last = getattr(self.proposer, "last_prob", None) if proposals else None
-                water_prob = last[..., Label.WATER] if last is not None else None
-                if water_prob is None:  # the proposer failed this frame: appearance is the plane's
-                    water_prob = plane_mask.astype(np.float32)
-            fused = fuse(
-                plane_mask if usable else None,
-                proposals,
-                rw.horizon,
-                valid,
-                cfg.fusion,
-                mirrored,
-                water_prob,
-                horizon_guessed=guessed,
-            )
-            stages["fusion"] = fused.status.value
-            disagreement = fused.disagreement
-            if disagreement is not None:
-                below_px = max(int(np.count_nonzero(below_horizon(rw.horizon, disagreement.shape))), 1)
-                share = np.count_nonzero(disagreement) / below_px
-                stages["agreement"] = "disagree" if share > cfg.fusion.disagreement_fraction else "agree"
-            water, prob = self._temporal(fused.water)
-            labels = compose_labels(water, rw.horizon, proposals, fused.obstacle_ids)
-            variants: dict[str, np.ndarray] = {}
-            if cfg.variants:
-                variants["rwps"] = plane_mask
-                variants["point"] = (
-                    point_prompt(proposals, cfg.fusion.prompt_offset_px) if proposals else plane_mask
+        return rw, app_prob, guessed, stages
+
+    def _fuse(
+        self,
+        left: np.ndarray,
+        disparity: np.ndarray,
+        rw: RWPSResult,
+        proposals: Proposals | None,
+        app_prob: np.ndarray | None,
+        guessed: bool,
+        stages: dict[str, str],
+    ) -> tuple[FusionResult, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+        """(the fusion's result, the labels, the temporally smoothed water probability, the variant masks
+        when the config asks for them)."""
+        cfg = self.config
+        plane_mask = rw.mask
+        usable = rw.ok or cfg.fusion.trust_fallback_plane or not proposals
+        mirrored = None
+        if not usable and cfg.mirror_depth > 0:  # reflections put stereo points under the water surface
+            assert rw.points is not None
+            with np.errstate(invalid="ignore"):
+                mirrored = rw.plane.signed_distance(rw.points) < -cfg.mirror_depth
+        water_prob = None
+        if cfg.fusion.rule == "agree":
+            if self._appearance is not None:
+                last = (
+                    app_prob if app_prob is not None else self._appearance.predict(left, self._last_horizon)
                 )
-        with sw("outputs"):
-            cloud, cloud_labels = _cloud_sample(rw.points, labels, CLOUD_STRIDE)
-            below = below_horizon(rw.horizon, labels.shape)
-            K = self.calibration.rectified.K
-            bev = bev_grid(labels, rw.plane, K, cfg.bev) if cfg.bev is not None else None
-            obstacle_mask = (labels == Label.OBSTACLE) & below
-            if input_shape is not None and self._rectify and cfg.output_frame == "input":
-                extra = {"_disagreement": disagreement} if disagreement is not None else {}
-                labels, prob, variants = self._to_input_frame(labels, prob, variants | extra)
-                disagreement = variants.pop("_disagreement", None)
-                obstacle_mask = self._to_input_frame(obstacle_mask, prob, {})[0]
-                assert self._unmaps is not None
-                obstacles = connected_obstacles(obstacle_mask, cfg.fusion.min_obstacle_area)
-                obstacles = [_with_distance(o, rw.plane, K, self._unmaps) for o in obstacles]
             else:
-                obstacles = connected_obstacles(obstacle_mask, cfg.fusion.min_obstacle_area, rw.plane, K)
-            edge = water_edge(labels == Label.WATER)
-        status = _overall_status(rw.status, fused.status, error)
-        result = FrameResult(
-            labels=labels,
-            water_prob=prob,
-            plane=rw.plane,
-            horizon=rw.horizon,
-            attitude=rw.attitude,
-            status=status,
-            stages=stages,
-            obstacles=obstacles,
-            water_edge=edge,
-            bev=bev,
-            timings=timings | {f"rwps_{k}": v for k, v in rw.timings.items()},
-            variants=variants,
-            error=error,
-            index=self._index,
-            id=id,
-            mounting=rw.mounting.as_dict() if rw.mounting is not None else None,
-            cloud=cloud,
-            cloud_labels=cloud_labels,
-            disagreement=disagreement,
+                last = getattr(self.proposer, "last_prob", None) if proposals else None
+            water_prob = last[..., Label.WATER] if last is not None else None
+            if water_prob is None:  # the proposer failed this frame: appearance is the plane's
+                water_prob = plane_mask.astype(np.float32)
+        fused = fuse(
+            plane_mask if usable else None,
+            proposals,
+            rw.horizon,
+            np.isfinite(disparity),
+            cfg.fusion,
+            mirrored,
+            water_prob,
+            horizon_guessed=guessed,
         )
-        self._index += 1
-        return result
+        stages["fusion"] = fused.status.value
+        if fused.disagreement is not None:
+            below_px = max(int(np.count_nonzero(below_horizon(rw.horizon, fused.disagreement.shape))), 1)
+            share = np.count_nonzero(fused.disagreement) / below_px
+            stages["agreement"] = "disagree" if share > cfg.fusion.disagreement_fraction else "agree"
+        water, prob = self._temporal(fused.water)
+        labels = compose_labels(water, rw.horizon, proposals, fused.obstacle_ids)
+        variants: dict[str, np.ndarray] = {}
+        if cfg.variants:
+            variants["rwps"] = plane_mask
+            variants["point"] = (
+                point_prompt(proposals, cfg.fusion.prompt_offset_px) if proposals else plane_mask
+            )
+        return fused, labels, prob, variants
+
+    def _outputs(
+        self,
+        labels: np.ndarray,
+        prob: np.ndarray,
+        variants: dict[str, np.ndarray],
+        disagreement: np.ndarray | None,
+        rw: RWPSResult,
+        input_shape: tuple[int, int] | None,
+    ) -> dict[str, Any]:
+        """The frame's outputs: the point cloud sample, the bird's-eye grid (rectified frame), then labels,
+        probability, variants and disagreement mapped back to the input frame when asked, obstacles (with
+        their range on the plane) and the water edge."""
+        cfg = self.config
+        cloud, cloud_labels = _cloud_sample(rw.points, labels, CLOUD_STRIDE)
+        K = self.calibration.rectified.K
+        bev = bev_grid(labels, rw.plane, K, cfg.bev) if cfg.bev is not None else None
+        obstacle_mask = (labels == Label.OBSTACLE) & below_horizon(rw.horizon, labels.shape)
+        if input_shape is not None and self._rectify and cfg.output_frame == "input":
+            extra = {"_disagreement": disagreement} if disagreement is not None else {}
+            labels, prob, variants = self._to_input_frame(labels, prob, variants | extra)
+            disagreement = variants.pop("_disagreement", None)
+            obstacle_mask = self._to_input_frame(obstacle_mask, prob, {})[0]
+            assert self._unmaps is not None
+            obstacles = connected_obstacles(obstacle_mask, cfg.fusion.min_obstacle_area)
+            obstacles = [_with_distance(o, rw.plane, K, self._unmaps) for o in obstacles]
+        else:
+            obstacles = connected_obstacles(obstacle_mask, cfg.fusion.min_obstacle_area, rw.plane, K)
+        return {
+            "labels": labels,
+            "prob": prob,
+            "variants": variants,
+            "disagreement": disagreement,
+            "obstacles": obstacles,
+            "edge": water_edge(labels == Label.WATER),
+            "bev": bev,
+            "cloud": cloud,
+            "cloud_labels": cloud_labels,
+        }
 
     def _to_input_frame(
         self, labels: np.ndarray, prob: np.ndarray, variants: dict[str, np.ndarray]
