@@ -242,7 +242,6 @@ TOO_LONG = {
     "lidar/inputs.py:prepare_frame": "a CM frame's projection, sampling and neighbourhoods",
     "sim/generator.py:frame": "one simulated frame's truths",
     "sim/scene.py:build_scene": "the scene's objects, one block per kind",
-    "stereo/rwps.py:step": "one RWPS frame: fit, validity, temporal prior, NHLE (to split by stage)",
     "train/appearance.py:train_appearance": "the appearance training loop with mixing, resume and DDP",
     "train/appearance_cv.py:cross_validate": "grouped folds, their training and their scores",
     "train/loop.py:train": "the CM training loop with resume and DDP",

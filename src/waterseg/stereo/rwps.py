@@ -327,24 +327,15 @@ class RWPS:
         if pts.ndim != 3 or pts.shape[2] != 3:
             raise ValueError(f"points_cam must have shape (H, W, 3), got {pts.shape}")
         h, w = pts.shape[:2]
+        wp = None
+        if water_prob is not None and (cfg.appearance_gate > 0 or cfg.appearance_validity > 0):
+            wp = np.asarray(water_prob)
+            if wp.shape != (h, w):
+                raise ValueError(f"water_prob must have shape {(h, w)}, got {wp.shape}")
         timings: dict[str, float] = {}
         t = time.perf_counter()
         if imu is not None and (cfg.nominal_source == "imu" or cfg.start == "data"):
-            # the IMU gives the hull's roll and pitch now; the learned mount offset turns it into the
-            # camera's, the learned (or last confirmed) height completes the nominal plane
-            m = self.mounting
-            height = (
-                m.height
-                if m is not None and m.frames >= max(cfg.mounting_min_frames, 1)
-                else (self._previous.d if self._previous is not None else cfg.nominal_height)
-            )
-            roll, pitch = imu.roll_deg, imu.pitch_deg
-            if m is not None and m.imu_roll_offset_deg is not None and m.imu_pitch_offset_deg is not None:
-                roll, pitch = roll + m.imu_roll_offset_deg, pitch + m.imu_pitch_offset_deg
-            else:
-                roll, pitch = roll + cfg.nominal_roll_deg, pitch + cfg.nominal_pitch_deg
-            self._nominal = plane_from_attitude(Attitude.from_degrees(roll, pitch, height))
-            self._nominal_source = "imu"
+            self._nominal_from_imu(imu)
         self._hint = None
         self._hint_used = False
         self._source = "nominal"
@@ -352,79 +343,22 @@ class RWPS:
             hinted = plane_from_horizon(horizon_hint, K, self._nominal.d)
             if math.degrees(hinted.angle_to(self._nominal)) <= cfg.horizon_hint_tilt_deg:
                 self._hint = hinted
-        # candidates
-        use_prior = self._prev_horizon is not None and self._previous is not None
-        horizon_ref = self._prev_horizon if use_prior else horizon_from_plane(self._nominal, K)
-        assert horizon_ref is not None
-        s = cfg.stride
-        sub = pts[::s, ::s]
-        vv, uu = np.mgrid[0:h:s, 0:w:s]
-        below = horizon_ref.signed_distance(uu, vv) > cfg.horizon_margin_px
-        z = sub[..., 2]
-        with np.errstate(invalid="ignore"):
-            near = (z > cfg.min_depth) & (z < cfg.max_depth)
-        cand = below & near
-        if use_prior and cfg.prior_from_mask and self._prev_mask is not None:
-            prior = cand & self._prev_mask[::s, ::s]
-            if np.count_nonzero(prior) >= cfg.min_points:  # a shrunken mask must not starve the fit
-                cand = prior
-        self.gated = False
-        self.inlier_water = None
-        wp = None
-        if water_prob is not None and (cfg.appearance_gate > 0 or cfg.appearance_validity > 0):
-            wp = np.asarray(water_prob)
-            if wp.shape != (h, w):
-                raise ValueError(f"water_prob must have shape {(h, w)}, got {wp.shape}")
-        if wp is not None and cfg.appearance_gate > 0:
-            gated = cand & (wp[::s, ::s] >= cfg.appearance_gate)
-            n_gated = int(np.count_nonzero(gated))
-            if n_gated >= max(cfg.min_points, cfg.appearance_min_share * np.count_nonzero(cand)):
-                cand = gated
-                self.gated = True
-        cand_pts = sub[cand].astype(np.float64)
-        cand_uvd = None
-        if cfg.refine == "disparity" and disparity is not None and focal_baseline is not None:
-            cand_uvd = np.column_stack([uu[cand], vv[cand], np.asarray(disparity)[::s, ::s][cand]]).astype(
-                np.float64
-            )
+        cand_pts, cand_uvd, cand_wp = self._candidates(pts, K, disparity, focal_baseline, wp)
         timings["candidates"] = time.perf_counter() - t
-        # fit
         t = time.perf_counter()
-        fit: PlaneFit | None = None
-        if cand_pts.shape[0] >= cfg.min_points:
-            fit = fit_plane_ransac(
-                cand_pts,
-                cfg.inlier_threshold,
-                confidence=cfg.ransac_confidence,
-                max_iterations=cfg.ransac_max_iterations,
-                rng=self._rng,
-            )
-            if fit.success and cand_uvd is not None and focal_baseline is not None:
-                refined = refine_in_disparity(cand_uvd[fit.inliers], K, focal_baseline)
-                if refined is not None:
-                    fit = dataclasses.replace(fit, plane=refined)
-            if fit.success and wp is not None and cfg.appearance_validity > 0:
-                inl = fit.inliers
-                share = float(np.mean(wp[::s, ::s][cand][inl] >= 0.5)) if np.any(inl) else 0.0
-                self.inlier_water = share
-                if share < cfg.appearance_validity:  # not the water: a failed check
-                    fit = dataclasses.replace(
-                        fit, plane=None, success=False, reason=f"appearance: {share:.0%} of the inliers water"
-                    )
+        fit = self._fit(cand_pts, cand_uvd, K, focal_baseline, cand_wp)
         timings["ransac"] = time.perf_counter() - t
-        # validity
-        t = time.perf_counter()
+        t = time.perf_counter()  # validity
         plane, status = self._accept(fit, imu)
         if status == RWPSStatus.OK and self.config.mounting_window > 0:
             self._mounting.update(attitude_from_plane(plane), imu)
             if imu is None:
                 self._learned_nominal()
         timings["validity"] = time.perf_counter() - t
-        # water mask and NHLE
-        t = time.perf_counter()
+        t = time.perf_counter()  # water mask and NHLE
         horizon = horizon_from_plane(plane, K)
-        dist = pts[..., 0] * plane.normal[0] + pts[..., 1] * plane.normal[1] + pts[..., 2] * plane.normal[2]
-        dist += plane.d
+        n = plane.normal
+        dist = pts[..., 0] * n[0] + pts[..., 1] * n[1] + pts[..., 2] * n[2] + plane.d
         with np.errstate(invalid="ignore"):
             mask = np.abs(dist) < cfg.inlier_threshold
         mask &= below_horizon(horizon, (h, w))
@@ -449,6 +383,103 @@ class RWPS:
             self.gated,
             self.inlier_water,
         )
+
+    def _nominal_from_imu(self, imu: Attitude) -> None:
+        """The IMU gives the hull's roll and pitch now; the learned mount offset turns it into the camera's,
+        the learned (or last confirmed) height completes the nominal plane."""
+        cfg = self.config
+        m = self.mounting
+        height = (
+            m.height
+            if m is not None and m.frames >= max(cfg.mounting_min_frames, 1)
+            else (self._previous.d if self._previous is not None else cfg.nominal_height)
+        )
+        roll, pitch = imu.roll_deg, imu.pitch_deg
+        if m is not None and m.imu_roll_offset_deg is not None and m.imu_pitch_offset_deg is not None:
+            roll, pitch = roll + m.imu_roll_offset_deg, pitch + m.imu_pitch_offset_deg
+        else:
+            roll, pitch = roll + cfg.nominal_roll_deg, pitch + cfg.nominal_pitch_deg
+        self._nominal = plane_from_attitude(Attitude.from_degrees(roll, pitch, height))
+        self._nominal_source = "imu"
+
+    def _candidates(
+        self,
+        pts: np.ndarray,
+        K: np.ndarray,
+        disparity: np.ndarray | None,
+        focal_baseline: float | None,
+        wp: np.ndarray | None,
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """The RANSAC candidates (every ``stride``-th pixel): below the previous horizon (or the nominal
+        one) by the margin, within the depth range, inside the previous water mask when that leaves
+        enough, gated by the learned water probability when asked. (their points, their (u, v, d) for the
+        disparity refinement or None, their water probability or None)."""
+        cfg = self.config
+        h, w = pts.shape[:2]
+        use_prior = self._prev_horizon is not None and self._previous is not None
+        horizon_ref = self._prev_horizon if use_prior else horizon_from_plane(self._nominal, K)
+        assert horizon_ref is not None
+        s = cfg.stride
+        sub = pts[::s, ::s]
+        vv, uu = np.mgrid[0:h:s, 0:w:s]
+        below = horizon_ref.signed_distance(uu, vv) > cfg.horizon_margin_px  # pixel centres
+        z = sub[..., 2]
+        with np.errstate(invalid="ignore"):
+            near = (z > cfg.min_depth) & (z < cfg.max_depth)
+        cand = below & near
+        if use_prior and cfg.prior_from_mask and self._prev_mask is not None:
+            prior = cand & self._prev_mask[::s, ::s]
+            if np.count_nonzero(prior) >= cfg.min_points:  # a shrunken mask must not starve the fit
+                cand = prior
+        self.gated = False
+        self.inlier_water = None
+        if wp is not None and cfg.appearance_gate > 0:
+            gated = cand & (wp[::s, ::s] >= cfg.appearance_gate)
+            n_gated = int(np.count_nonzero(gated))
+            if n_gated >= max(cfg.min_points, cfg.appearance_min_share * np.count_nonzero(cand)):
+                cand = gated
+                self.gated = True
+        cand_uvd = None
+        if cfg.refine == "disparity" and disparity is not None and focal_baseline is not None:
+            cand_uvd = np.column_stack([uu[cand], vv[cand], np.asarray(disparity)[::s, ::s][cand]]).astype(
+                np.float64
+            )
+        cand_wp = wp[::s, ::s][cand] if wp is not None else None
+        return sub[cand].astype(np.float64), cand_uvd, cand_wp
+
+    def _fit(
+        self,
+        cand_pts: np.ndarray,
+        cand_uvd: np.ndarray | None,
+        K: np.ndarray,
+        focal_baseline: float | None,
+        cand_wp: np.ndarray | None,
+    ) -> PlaneFit | None:
+        """RANSAC on the candidates, refined in disparity space when asked; with ``appearance_validity``,
+        a fit whose inliers the network does not see as water fails."""
+        cfg = self.config
+        if cand_pts.shape[0] < cfg.min_points:
+            return None
+        fit = fit_plane_ransac(
+            cand_pts,
+            cfg.inlier_threshold,
+            confidence=cfg.ransac_confidence,
+            max_iterations=cfg.ransac_max_iterations,
+            rng=self._rng,
+        )
+        if fit.success and cand_uvd is not None and focal_baseline is not None:
+            refined = refine_in_disparity(cand_uvd[fit.inliers], K, focal_baseline)
+            if refined is not None:
+                fit = dataclasses.replace(fit, plane=refined)
+        if fit.success and cand_wp is not None and cfg.appearance_validity > 0:
+            inl = fit.inliers
+            share = float(np.mean(cand_wp[inl] >= 0.5)) if np.any(inl) else 0.0
+            self.inlier_water = share
+            if share < cfg.appearance_validity:  # not the water: a failed check
+                fit = dataclasses.replace(
+                    fit, plane=None, success=False, reason=f"appearance: {share:.0%} of the inliers water"
+                )
+        return fit
 
     # -- internals -------------------------------------------------------------------------------
     def _accept(self, fit: PlaneFit | None, imu: Attitude | None) -> tuple[Plane, RWPSStatus]:
