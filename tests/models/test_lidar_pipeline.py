@@ -179,6 +179,18 @@ def test_train_run_and_eval_cli(cm_data, tmp_path):
     assert main(["train", "cm", "--data", str(cm_data), "--out", str(run), "--preset", "nope"]) == 2
     for bad in ("augment.degrade", "augment.degrade=3", "augment.sepia=1", ".x=1"):
         assert main(["train", "cm", "--data", str(cm_data), "--out", str(run), "--set", bad]) == 2, bad
+    # --config: a run's own train_config.json trains the same config again (here: checked, then refused
+    # for an unknown key, naming it)
+    from waterseg.config import load_yaml
+    from waterseg.train import TrainConfig
+
+    assert load_yaml(TrainConfig, run / "train_config.json").epochs == 1
+    bad_cfg = tmp_path / "bad.yaml"
+    bad_cfg.write_text("epochs: 1\nsepia: 2\n")
+    assert (
+        main(["train", "cm", "--data", str(cm_data), "--out", str(tmp_path / "r2"), "--config", str(bad_cfg)])
+        == 2
+    )
 
 
 def test_eval_uses_the_networks_point_predictions(cm_data, random_model, tmp_path):

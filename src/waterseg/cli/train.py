@@ -63,6 +63,12 @@ def train_cm_cmd(
         str | None,
         typer.Option("--arch", help=f"{choices(CM_ARCHS)} (default: the preset's)."),
     ] = None,
+    config: Annotated[
+        Path | None,
+        typer.Option(
+            "--config", help="A training config YAML or JSON (e.g. the train_config.json a run wrote)."
+        ),
+    ] = None,
     epochs: EpochsOpt = None,
     batch_size: Annotated[
         int | None, typer.Option("--batch-size", min=1, help="Override the batch size.")
@@ -85,7 +91,11 @@ def train_cm_cmd(
     for k, v in (("epochs", epochs), ("batch_size", batch_size), ("lr", lr), ("seed", seed)):
         if v is not None:
             over[k] = v
-    cfg = create_train_config(preset, arch, **over)
+    from waterseg.config import load_yaml
+    from waterseg.train import TrainConfig
+
+    base = load_yaml(TrainConfig, config) if config is not None else None  # JSON is YAML too
+    cfg = create_train_config(preset, arch, base, **over)
     with progress_bar("train cm", None) as bar:
         prog = epoch_progress(bar, cfg.epochs, lambda i, n, info: f"val MaxF (refined 2D) {info['MaxF']:.2f}")
         rec = train(cfg, data, out, resume=resume, progress=prog)
