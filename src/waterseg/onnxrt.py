@@ -6,9 +6,34 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from waterseg.errors import DataError, DependencyError
+from waterseg.errors import ConfigError, DataError, DependencyError
 
-__all__ = ["REQUIRED_METADATA", "metadata_size", "onnx_metadata", "open_session"]
+__all__ = [
+    "BACKENDS",
+    "REQUIRED_METADATA",
+    "choose_backend",
+    "metadata_size",
+    "onnx_metadata",
+    "open_session",
+]
+
+#: the backends a network runs on: torch (a waterseg checkpoint), onnx (an export, on onnxruntime), or auto
+BACKENDS = ("auto", "torch", "onnx")
+
+
+def choose_backend(backend: str, path: str | Path | None, export_hint: str) -> str:
+    """ "torch" or "onnx" for a network file: ``auto`` picks by the suffix (.onnx: onnxruntime); a named
+    backend must fit the file. ``export_hint``: how to make the ONNX file (``waterseg export onnx ...``),
+    said when the onnx backend is asked for another file. The one backend rule of every network."""
+    if backend not in BACKENDS:
+        raise ConfigError(f"unknown backend {backend!r} ({', '.join(BACKENDS)})")
+    is_onnx = path is not None and str(path).lower().endswith(".onnx")
+    if backend == "onnx" and not is_onnx:
+        raise ConfigError(f"the onnx backend runs an exported network: {export_hint}")
+    if backend == "torch" and is_onnx:
+        raise ConfigError(f"{path} is an ONNX file: use --backend onnx (or auto)")
+    return "onnx" if is_onnx else "torch"
+
 
 #: the metadata each exported model must carry (``waterseg export onnx`` writes it)
 REQUIRED_METADATA: dict[str, tuple[str, ...]] = {

@@ -215,20 +215,13 @@ def _create_segmenter(
     threads: int | None,
     optimize: bool,
 ) -> Segmenter:
-    if backend not in ("auto", "torch", "onnx"):
-        raise ConfigError(f"unknown backend {backend!r} (auto, torch or onnx)")
-    is_onnx = weights is not None and str(weights).lower().endswith(".onnx")
-    if backend == "onnx" or (backend == "auto" and is_onnx):
-        if not is_onnx:
-            raise ConfigError(
-                "the onnx backend runs an exported model: waterseg export onnx --model appearance --out "
-                "appearance.onnx, then --weights appearance.onnx"
-            )
+    from waterseg.onnxrt import choose_backend
+
+    hint = "waterseg export onnx --model appearance --out appearance.onnx, then --weights appearance.onnx"
+    if choose_backend(backend, weights, hint) == "onnx":
         from waterseg.appearance.onnx_runtime import OnnxSegmenter
 
         return OnnxSegmenter(weights, threads=threads, size=size)  # type: ignore[arg-type]
-    if is_onnx:
-        raise ConfigError(f"{weights} is an ONNX file: use --backend onnx (or auto)")
     return LearnedSegmenter(weights, device=device, size=size, threads=threads, optimize=optimize)
 
 

@@ -29,6 +29,7 @@ from waterseg.fusion import connected_obstacles, water_edge
 from waterseg.fusion.outputs import Obstacle
 from waterseg.geometry.horizon import below_horizon
 from waterseg.lidar.inputs import prepare_frame
+from waterseg.onnxrt import BACKENDS, choose_backend
 from waterseg.pipelines.health import FrozenDetector, camera_health
 from waterseg.results import FrameResult
 from waterseg.types import Frame, LidarCameraCalibration
@@ -68,12 +69,12 @@ class LidarPipelineConfig:
 
     @property
     def uses_onnx(self) -> bool:
+        """Whether the network runs on onnxruntime (:func:`waterseg.onnxrt.choose_backend`'s rule; a backend
+        that does not fit the file is refused when the pipeline is built)."""
         return self.backend == "onnx" or (
             self.backend == "auto" and str(self.checkpoint or "").lower().endswith(".onnx")
         )
 
-
-BACKENDS = ("auto", "torch", "onnx")
 
 #: "default": the shipped checkpoint at its training size
 LIDAR_PRESETS: dict[str, LidarPipelineConfig] = {"default": LidarPipelineConfig()}
@@ -154,14 +155,9 @@ class LidarCameraWaterSegmenter:
         if not isinstance(calibration, LidarCameraCalibration):
             raise ConfigError("the camera + LiDAR pipeline needs a LidarCameraCalibration")
         self.network: CMNetwork
-        if cfg.uses_onnx:
+        hint = "waterseg export onnx --model cm-unet --out cm-unet.onnx, then --checkpoint cm-unet.onnx"
+        if choose_backend(backend, checkpoint, hint) == "onnx":
             from waterseg.lidar.onnx_runtime import OnnxCMNetwork
-
-            if not str(checkpoint).lower().endswith(".onnx"):
-                raise ConfigError(
-                    "the onnx backend runs an exported network: waterseg export onnx --model cm-unet --out "
-                    "cm-unet.onnx, then --checkpoint cm-unet.onnx"
-                )
 
             self.network = OnnxCMNetwork(checkpoint, size=size, num_points=num_points)
         else:
