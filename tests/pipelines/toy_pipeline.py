@@ -75,7 +75,7 @@ SPEC = PipelineSpec(
     build=build,
     source="mono",
     inputs=("image",),
-    flags=(ConfigFlag("--dark", "dark", "grey level under which a pixel is water", kind="float"),),
+    flags=(ConfigFlag("--dark", "dark", "Grey level under which a pixel is water", kind="float"),),
     topics={"left": "--topic"},
     run_defaults={"bev": False},
 )

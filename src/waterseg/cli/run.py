@@ -51,7 +51,7 @@ def _option(name: str, annotation: Any, default: Any) -> inspect.Parameter:
 
 
 def _flag_help(flag: ConfigFlag) -> str:
-    text = flag.help[0].upper() + flag.help[1:]
+    text = flag.help
     if flag.choices:
         text += f": {choices(flag.choices)}"
     return text + "."
@@ -88,6 +88,11 @@ def _parameters(spec: PipelineSpec) -> list[inspect.Parameter]:
         _option("sets", SetOpt, None),
     ]
     return params + _input_parameters(spec) + _output_parameters(spec)
+
+
+def _topic_name(spec: PipelineSpec, role: str) -> str:
+    """A source topic role as a user calls it: the camera of a single-image pipeline is its image."""
+    return "image" if role == "left" and spec.partner != "right" else role
 
 
 def _input_parameters(spec: PipelineSpec) -> list[inspect.Parameter]:
@@ -129,7 +134,9 @@ def _input_parameters(spec: PipelineSpec) -> list[inspect.Parameter]:
         params.append(
             _option(
                 f"topic_{role}",
-                Annotated[str | None, typer.Option(topic_flag, help=f"Bag: the {role} topic.")],
+                Annotated[
+                    str | None, typer.Option(topic_flag, help=f"Bag: the {_topic_name(spec, role)} topic.")
+                ],
                 None,
             )
         )

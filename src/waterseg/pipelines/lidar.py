@@ -56,15 +56,15 @@ SPEC = PipelineSpec(
         ConfigFlag(
             "--checkpoint",
             "checkpoint",
-            "a checkpoint from `waterseg train cm` or an export (default: the one waterseg ships)",
+            "A checkpoint from `waterseg train cm` or an export (default: the one waterseg ships)",
             kind="path",
         ),
         ConfigFlag("--device", "device", "cpu, cuda, cuda:0, ... (device)"),
         ConfigFlag(
             "--backend",
             "backend",
-            "torch or onnx (a --checkpoint FILE.onnx from `waterseg export onnx --model cm-unet`); auto: by "
-            "the file",
+            "The runtime: onnxruntime for a --checkpoint FILE.onnx from `waterseg export onnx --model "
+            "cm-unet`, torch for a checkpoint (auto: by the file)",
             choices=("auto", "torch", "onnx"),
         ),
     ),

@@ -262,21 +262,22 @@ SPEC = PipelineSpec(
         ConfigFlag(
             "--weights",
             "weights",
-            "appearance weights (default: the weights waterseg ships)",
+            "Appearance weights (default: the weights waterseg ships)",
             kind="path",
         ),
         ConfigFlag("--size", "size", "WIDTHxHEIGHT the network runs at, multiples of 32 (size)", kind="size"),
         ConfigFlag(
             "--smoothing",
             "smoothing",
-            "weight of the new frame, 0-1 (1: no temporal smoothing)",
+            "Weight of the new frame, 0-1 (1: no temporal smoothing)",
             kind="float",
         ),
         ConfigFlag("--device", "device", "cpu, cuda, cuda:0, ... (device)"),
         ConfigFlag(
             "--backend",
             "backend",
-            "torch or onnx (an .onnx from `waterseg export onnx`, run by onnxruntime); auto: by the file",
+            "The runtime: onnxruntime for an .onnx from `waterseg export onnx`, torch for a checkpoint (auto: by the "
+            "file)",
             choices=("auto", "torch", "onnx"),
         ),
     ),

@@ -102,27 +102,27 @@ SPEC = PipelineSpec(
         ConfigFlag(
             "--proposer",
             "proposer",
-            "the mask proposer (the config's proposer)",
+            "The mask proposer (the config's proposer)",
             choices=(*PROPOSERS, "none"),
         ),
-        ConfigFlag("--rule", "fusion.rule", "the fusion rule (fusion.rule)", choices=tuple(FUSION_RULES)),
+        ConfigFlag("--rule", "fusion.rule", "The fusion rule (fusion.rule)", choices=tuple(FUSION_RULES)),
         ConfigFlag(
             "--camera-height",
             "rwps.nominal_height",
-            "nominal camera height above the water, m (rwps.nominal_height)",
+            "Nominal camera height above the water, m (rwps.nominal_height)",
             kind="float",
         ),
         ConfigFlag(
             "--mounting",
             "mounting_file",
-            "a JSON file with the camera mounting (height, roll, pitch) learned before: read at the start "
+            "A JSON file with the camera mounting (height, roll, pitch) learned before: read at the start "
             "when it exists, the run's estimate written back at the end (mounting_file)",
             kind="path",
         ),
         ConfigFlag(
             "--proposer-weights",
             "<proposer>.weights",
-            "local weights of the proposer (FastSAM .safetensors from `waterseg convert fastsam`, "
+            "Local weights of the proposer (FastSAM .safetensors from `waterseg convert fastsam`, "
             "appearance .pt)",
             kind="path",
             apply=_proposer_weights,
