@@ -218,6 +218,25 @@ def test_ablation_grid_writes_its_table(cm_data, tmp_path):
         assert r["2d"]["MaxF"] is not None and r["3d"]["MaxF"] is not None
     again = ablate(4, cm_data, tmp_path, "cpu-tiny", epochs=1, size=(64, 32), num_points=256)
     assert again["rows"] == res["rows"]  # results are kept: nothing retrains
+    # a config file that says the same (ablate --config) is the same runs: kept, not retrained
+    from waterseg.config import dump_yaml
+    from waterseg.train.loop import create_train_config
+
+    cfg_file = tmp_path / "base.yaml"
+    cfg_file.write_text(dump_yaml(create_train_config("cpu-tiny", epochs=1, size=(64, 32), num_points=256)))
+    argv = [
+        "ablate",
+        "--table",
+        "4",
+        "--data",
+        str(cm_data),
+        "--out",
+        str(tmp_path),
+        "--config",
+        str(cfg_file),
+    ]
+    assert main(argv) == 0
+    assert json.loads((tmp_path / "table4" / "table.json").read_text())["rows"] == res["rows"]
     # a run kept before a config field existed (that field at its default) is still the same run
     kept = tmp_path / "table4" / "prediction-max" / "result.json"
     row = json.loads(kept.read_text())

@@ -246,6 +246,12 @@ def ablate(
         "ablations"
     ),
     preset: Annotated[str, typer.Option("--preset", help="Training preset of every row.")] = "cpu-small",
+    config: Annotated[
+        Path | None,
+        typer.Option(
+            "--config", help="A training config YAML / JSON every row starts from (instead of --preset)."
+        ),
+    ] = None,
     epochs: EpochsOpt = None,
     device: TrainDeviceOpt = "auto",
     seeds: Annotated[
@@ -260,8 +266,19 @@ def ablate(
     over: dict[str, Any] = {**parse_sets(sets), "device": device}
     if epochs is not None:
         over["epochs"] = epochs
+    from waterseg.config import load_yaml
+    from waterseg.train import TrainConfig
+
+    base = load_yaml(TrainConfig, config) if config is not None else None
     res = run_ablation(
-        table, data, out, preset, progress=lambda s: err_console.print(s), seeds=parse_seeds(seeds), **over
+        table,
+        data,
+        out,
+        preset,
+        progress=lambda s: err_console.print(s),
+        seeds=parse_seeds(seeds),
+        base=base,
+        **over,
     )
     typer.echo(res["markdown"])
     console.print(f"wrote {out / f'table{table}'}")

@@ -81,9 +81,11 @@ def ablate(
     preset: str = "cpu-small",
     progress: Callable[[str], None] | None = None,
     seeds: Sequence[int] | None = None,
+    base: Any = None,
     **overrides: Any,
 ) -> dict[str, Any]:
-    """Train and score every row of ``table``; returns {"rows": [...], "markdown": str}.
+    """Train and score every row of ``table``; returns {"rows": [...], "markdown": str}. ``base``: a
+    TrainConfig every row starts from instead of ``preset`` (``waterseg ablate --config FILE``).
 
     ``seeds``: train every row once per seed (in ``<row>/seed-<s>/``) and report the mean with the
     standard deviation over seeds (``"2d_std"``, ``"3d_std"``) and every seed's result (``"runs"``); one
@@ -104,7 +106,9 @@ def ablate(
         if len(seeds) <= 1:
             extra = {"seed": seeds[0]} if seeds else {}
             rows.append(
-                _run_row(name, arch, model, data, out, row_dir, preset, progress, {**overrides, **extra})
+                _run_row(
+                    name, arch, model, data, out, row_dir, preset, progress, {**overrides, **extra}, base
+                )
             )
             continue
         runs = [  # each seed's run is kept (and checked against the configuration) in its own folder
@@ -118,6 +122,7 @@ def ablate(
                 preset,
                 progress,
                 {**overrides, "seed": s},
+                base,
             )
             for s in seeds
         ]
@@ -140,12 +145,13 @@ def _run_row(
     preset: str,
     progress: Callable[[str], None] | None,
     overrides: dict[str, Any],
+    base: Any = None,
 ) -> dict[str, Any]:
     """One training run of a row (kept in ``row_dir/result.json``; an identical run elsewhere is reused)."""
     from waterseg.train.loop import create_train_config, load_checkpoint, train
 
     result_path = row_dir / "result.json"
-    cfg = create_train_config(preset, arch, model=model_over, **overrides)
+    cfg = create_train_config(preset, arch, base, model=model_over, **overrides)
     signature = json.dumps(to_dict(cfg), sort_keys=True, default=str)  # the whole run's configuration
     if result_path.is_file():
         kept = dict(json.loads(result_path.read_text()))
