@@ -7,6 +7,7 @@ from typing import Annotated, Any
 
 import typer
 
+from waterseg._cm_archs import CM_ARCHITECTURES
 from waterseg.cli._common import (
     CMDataOpt,
     EpochsOpt,
@@ -31,25 +32,12 @@ from waterseg.errors import ConfigError
 
 __all__ = ["APPEARANCE_PRESETS", "CM_ARCHS", "CM_PRESETS", "ablate", "train_appearance_cmd", "train_cm_cmd"]
 
-# The training registries live in torch modules, which the CLI must not import to show its help (a core
+# The training presets live in torch modules, which the CLI must not import to show its help (a core
 # install has no torch, and importing it costs seconds): their names are listed here, and
-# tests/test_cli.py checks that they equal the registries (models.MODELS, train.TRAIN_PRESETS,
-# train.appearance.APPEARANCE_PRESETS).
+# tests/test_cli.py checks that they equal the registries (train.TRAIN_PRESETS,
+# train.appearance.APPEARANCE_PRESETS). The architectures come from their registry itself (plain data).
 CM_PRESETS = ("cmws-paper", "cpu-small", "cpu-tiny")
-CM_ARCHS = (
-    "cm-unet",
-    "cm-fcn",
-    "cm-deeplabv3plus",
-    "cm-smp-unet",
-    "unet",
-    "fcn",
-    "deeplabv3plus",
-    "smp-unet",
-    "cm-unet-lite0",
-    "cm-deeplabv3plus-lite0",
-    "unet-lite0",
-    "deeplabv3plus-lite0",
-)
+CM_ARCHS = tuple(CM_ARCHITECTURES)
 APPEARANCE_PRESETS = ("cpu", "baseline", "paper", "tiny")
 
 

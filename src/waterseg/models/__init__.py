@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+from waterseg._cm_archs import CM_ARCHITECTURES
 from waterseg.errors import ConfigError, DependencyError
 
 try:
@@ -39,25 +40,8 @@ __all__ = [
     "knn_group",
 ]
 
-_LITE0 = {"encoder_name": "tu-efficientnet_lite0", "encoder_weights": "lite0"}
-
 #: architecture name -> model config fields (CM networks and their image-only twins)
-MODELS: dict[str, dict[str, Any]] = {
-    "cm-unet": {"net2d": "unet"},
-    "cm-fcn": {"net2d": "fcn"},
-    "cm-deeplabv3plus": {"net2d": "deeplabv3plus"},
-    "cm-smp-unet": {"net2d": "smp-unet"},
-    "unet": {"net2d": "unet", "point_branch": False},
-    "fcn": {"net2d": "fcn", "point_branch": False},
-    "deeplabv3plus": {"net2d": "deeplabv3plus", "point_branch": False},
-    "smp-unet": {"net2d": "smp-unet", "point_branch": False},
-    # EfficientNet-Lite0 as the 2D encoder, started from ImageNet (issue 13; "--set
-    # model.encoder_weights=appearance" starts it from the shipped appearance network's encoder instead)
-    "cm-unet-lite0": {**_LITE0, "net2d": "smp-unet"},
-    "cm-deeplabv3plus-lite0": {**_LITE0, "net2d": "deeplabv3plus"},
-    "unet-lite0": {**_LITE0, "net2d": "smp-unet", "point_branch": False},
-    "deeplabv3plus-lite0": {**_LITE0, "net2d": "deeplabv3plus", "point_branch": False},
-}
+MODELS: dict[str, dict[str, Any]] = CM_ARCHITECTURES
 
 
 def create_model(arch: str, config: CMModelConfig | None = None, **overrides: Any) -> CMNet:
