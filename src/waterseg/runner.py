@@ -42,7 +42,6 @@ from waterseg.run_loop import run_sequence
 from waterseg.sinks import Sink
 from waterseg.sources import Frame, FrameRef, SourceOptions, open_source, source_names
 from waterseg.sources.mono import imu_horizon_lookup
-from waterseg.sources.stereo import load_stereo_calibration
 
 __all__ = [
     "LAYOUTS",
@@ -92,9 +91,7 @@ def stereo_frames(
     topics: dict[str, str | None] | None = None,
 ) -> tuple[str, Iterator[FrameRef]]:
     """(layout, frames) of a stereo input; ``calib`` overrides the calibration found in the layout."""
-    cal = load_stereo_calibration(Path(calib)) if calib is not None else None
-    source, frames = open_source("stereo", path, layout, SourceOptions(cal, dict(topics or {})))
-    return source.name, frames
+    return _frames("stereo", path, layout, calib, topics)
 
 
 def lidar_frames(
@@ -105,10 +102,19 @@ def lidar_frames(
 ) -> tuple[str, Iterator[FrameRef]]:
     """(layout, frames) of a camera + LiDAR input: KITTI object (and the simulator's kitti layout), a KITTI
     raw drive, or a bag with an image and a PointCloud2 topic (``calib`` then required)."""
-    from waterseg.calibration import load_lidar_camera
+    return _frames("lidar", path, layout, calib, topics)
 
-    cal = load_lidar_camera(Path(calib)) if calib is not None else None
-    source, frames = open_source("lidar", path, layout, SourceOptions(cal, dict(topics or {})))
+
+def _frames(
+    kind: str,
+    path: str | Path,
+    layout: str,
+    calib: str | Path | None,
+    topics: dict[str, str | None] | None,
+) -> tuple[str, Iterator[FrameRef]]:
+    load = get_pipeline(kind).load_calibration
+    cal = load(Path(calib)) if calib is not None and load is not None else None
+    source, frames = open_source(kind, path, layout, SourceOptions(cal, dict(topics or {})))
     return source.name, frames
 
 
@@ -164,7 +170,7 @@ def run(
             raise ConfigError(f"the {spec.name} pipeline takes no calibration file (--calib)")
         calibration = spec.load_calibration(Path(options.calib))
     horizon_of = imu_horizon_lookup(Path(options.imu)) if options.imu is not None else None
-    source_options = SourceOptions(calibration, {k: v for k, v in options.topics.items()}, horizon_of)
+    source_options = SourceOptions(calibration, dict(options.topics), horizon_of)
     if spec.prepare is not None:
         spec.prepare(cfg)
     source, frames = open_source(spec.source, Path(options.input), options.layout, source_options)

@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 from waterseg.cli.main import main
-from waterseg.io import write_image
+from waterseg.io import read_image, write_image
 from waterseg.pipelines import PIPELINES, Pipeline, register_pipeline, unregister_pipeline
 from waterseg.run_folder import read_frame_log
 
@@ -32,6 +32,11 @@ def _image(rng):
     return img
 
 
+def _toy(src, out, *args):
+    """``waterseg run toy --input SRC --out OUT ARGS...``: its exit code."""
+    return main(["run", "toy", "--input", str(src), "--out", str(out), *args])
+
+
 def _frames(root, n=4):
     root.mkdir(parents=True)
     rng = np.random.default_rng(0)
@@ -44,83 +49,35 @@ def test_the_toy_gets_a_run_command_with_presets_config_and_sets(toy, tmp_path, 
     src = _frames(tmp_path / "in")
     out = tmp_path / "out"
     assert "toy" in PIPELINES
-    rc = main(["run", "toy", "--input", str(src), "--out", str(out), "--preset", "low-horizon",
-               "--set", "dark=120", "--video", "none", "--max-frames", "3"])  # fmt: skip
+    rc = _toy(
+        src, out, "--preset", "low-horizon", "--set", "dark=120", "--video", "none", "--max-frames", "3"
+    )
     assert rc == 0
     log = read_frame_log(out / "frames.jsonl")
     assert [r["id"] for r in log] == ["000", "001", "002"] and all(r["status"] == "ok" for r in log)
     run_file = yaml.safe_load((out / "config.yaml").read_text())
     assert run_file["pipeline"] == "toy" and run_file["config"] == {"horizon": 0.6, "dark": 120.0}
     assert run_file["run"]["max_frames"] == 3 and run_file["run"]["bev"] is False  # the spec's default
-    labels = np.asarray(__import__("waterseg.io", fromlist=["read_image"]).read_image(out / log[0]["mask"]))
+    labels = np.asarray(read_image(out / log[0]["mask"]))
     assert (labels[:36] == 2).all() and (labels[36:40] == 1).all()  # sky above 0.6 x 60, dark water below
     assert (labels[40:46, 10:20] == 0).all()  # the buoy
     # its own flag sets its config key
-    assert (
-        main(
-            [
-                "run",
-                "toy",
-                "--input",
-                str(src),
-                "--out",
-                str(tmp_path / "o2"),
-                "--dark",
-                "5",
-                "--video",
-                "none",
-            ]
-        )
-        == 0
-    )
+    assert _toy(src, tmp_path / "o2", "--dark", "5", "--video", "none") == 0
     assert yaml.safe_load((tmp_path / "o2" / "config.yaml").read_text())["config"]["dark"] == 5.0
     # --config with a plain config file, and an unknown --set key is one line, exit 2
     plain = tmp_path / "toy.yaml"
     plain.write_text("horizon: 0.5\n")
-    assert (
-        main(
-            [
-                "run",
-                "toy",
-                "--input",
-                str(src),
-                "--out",
-                str(tmp_path / "o3"),
-                "--config",
-                str(plain),
-                "--video",
-                "none",
-            ]
-        )
-        == 0
-    )
+    assert _toy(src, tmp_path / "o3", "--config", str(plain), "--video", "none") == 0
     assert yaml.safe_load((tmp_path / "o3" / "config.yaml").read_text())["config"]["horizon"] == 0.5
     capsys.readouterr()
-    assert main(["run", "toy", "--input", str(src), "--out", str(tmp_path / "o4"), "--set", "colour=1"]) == 2
+    assert _toy(src, tmp_path / "o4", "--set", "colour=1") == 2
     assert "colour" in capsys.readouterr().err
 
 
 def test_a_run_repeats_from_its_own_config_yaml(toy, tmp_path):
     src = _frames(tmp_path / "in")
     a, b = tmp_path / "a", tmp_path / "b"
-    assert (
-        main(
-            [
-                "run",
-                "toy",
-                "--input",
-                str(src),
-                "--out",
-                str(a),
-                "--set",
-                "horizon=0.45",
-                "--video",
-                "none",
-                "--no-overlays",
-            ]
-        )
-        == 0
-    )
+    assert _toy(src, a, "--set", "horizon=0.45", "--video", "none", "--no-overlays") == 0
     assert main(["run", "--config", str(a / "config.yaml"), "--out", str(b)]) == 0
     ra, rb = (yaml.safe_load((o / "config.yaml").read_text()) for o in (a, b))
     assert ra == rb and ra["run"]["input"] == str(src) and ra["run"]["overlays"] is False
@@ -145,7 +102,7 @@ def test_a_run_repeats_from_its_own_config_yaml(toy, tmp_path):
 
 
 def test_the_toy_runs_with_resume_and_every_sink(toy, tmp_path):
-    pytest.importorskip("rosbags")
+    pytest.importorskip("rosbags", reason="the 'ros' extra (rosbags) is not installed")
     from waterseg.run_config import RunOptions
     from waterseg.runner import run
 
@@ -170,7 +127,7 @@ def test_the_toy_runs_with_resume_and_every_sink(toy, tmp_path):
 
 
 def test_the_toy_is_a_ros2_node_mode_and_a_line_in_info(toy, capsys):
-    pytest.importorskip("rosbags")
+    pytest.importorskip("rosbags", reason="the 'ros' extra (rosbags) is not installed")
     from waterseg.info import info_dict
     from waterseg.ros2.messages import rosbags_factory
     from waterseg.ros2.node import NodeCore, _parse, build_segmenter
@@ -213,4 +170,4 @@ def test_an_unregistered_toy_leaves_no_command(tmp_path):
     register_pipeline(SPEC)
     unregister_pipeline("toy")
     assert "toy" not in PIPELINES
-    assert main(["run", "toy", "--input", str(tmp_path), "--out", str(tmp_path / "o")]) == 2
+    assert _toy(tmp_path, tmp_path / "o") == 2

@@ -218,10 +218,13 @@ def run_command(spec: PipelineSpec, **kw: Any) -> dict[str, Any]:
         node[parts[-1]] = _flag_value(flag, value)
     overrides = merge_overrides(overrides, parse_sets(kw.get("sets")))
     config_path: Path | None = kw.get("config")
-    run_file = read_run_file(config_path) if config_path is not None else None
     if config_path is not None and kw.get("preset") is not None:
         raise ConfigError("--preset and --config name two configs; give one")
-    cfg = spec.resolve_config(kw.get("preset"), config_path, overrides)
+    run_file = read_run_file(config_path) if config_path is not None else None
+    if run_file is not None:
+        cfg = spec.config_from_run(run_file, overrides)
+    else:
+        cfg = spec.resolve_config(kw.get("preset"), config_path, overrides)
     for flag, value in late:
         assert flag.apply is not None
         cfg = flag.apply(cfg, value)

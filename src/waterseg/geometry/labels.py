@@ -80,12 +80,11 @@ def horizon_from_labels(labels: np.ndarray, *, sky_only: bool = True) -> Horizon
     more than 3 px above it."""
     lab = np.asarray(labels)
     h, w = lab.shape
-    u, v = water_edge_points(lab)
+    u, top = water_top(lab)
     if sky_only and u.size:
-        above = np.clip(np.round(v + 0.5).astype(int) - 1, 0, h - 1)  # the pixel above the first water
-        sky = lab[above, u.astype(int)] == Label.SKY
-        u, v = u[sky], v[sky]
-    line = fit_horizon_line(u, v, w, min_points=max(10, w // 20))
+        sky = lab[np.clip(top.astype(int) - 1, 0, h - 1), u.astype(int)] == Label.SKY  # above the first water
+        u, top = u[sky], top[sky]
+    line = fit_horizon_line(u, top - 0.5, w, min_points=max(10, w // 20))  # through the edge above it
     if line is None:
         return None
     water = lab == Label.WATER

@@ -30,7 +30,7 @@ from typing import Protocol, runtime_checkable
 
 from waterseg.errors import ConfigError
 from waterseg.results import FrameResult
-from waterseg.run_config import RunOptions
+from waterseg.run_config import RunFile, RunOptions
 from waterseg.types import Frame
 
 __all__ = [
@@ -174,22 +174,30 @@ class PipelineSpec:
     ) -> object:
         """The config of a run: ``config`` (a YAML file: the pipeline's config, or a run's ``config.yaml``)
         or the preset, then ``overrides`` (nested dicts, as ``--set`` gives)."""
-        from waterseg.config import apply_overrides, resolve_config
+        from waterseg.config import resolve_config
 
         if config is not None:
             from waterseg.run_config import read_run_file
 
             run_file = read_run_file(Path(config))
             if run_file is not None:
-                if run_file.pipeline != self.name:
-                    raise ConfigError(
-                        f"{config}: a {run_file.pipeline} run's config, not a {self.name} one "
-                        f"(waterseg run --config {config} repeats it)"
-                    )
-                return apply_overrides(run_file.config_as(self.config), overrides, self.config.__name__)
+                return self.config_from_run(run_file, overrides)
             return resolve_config(self.config, self.presets, None, config, overrides, "pipeline")
-        name = self.preset_name(preset) if config is None else None
-        return resolve_config(self.config, self.presets, name, None, overrides, "pipeline")
+        return resolve_config(
+            self.config, self.presets, self.preset_name(preset), None, overrides, "pipeline"
+        )
+
+    def config_from_run(self, run_file: RunFile, overrides: Mapping[str, object] | None = None) -> object:
+        """The config section of a run's ``config.yaml`` (refused when it is another pipeline's run), then
+        ``overrides``."""
+        from waterseg.config import apply_overrides
+
+        if run_file.pipeline != self.name:
+            raise ConfigError(
+                f"{run_file.path}: a {run_file.pipeline} run's config, not a {self.name} one "
+                f"(waterseg run --config {run_file.path} repeats it)"
+            )
+        return apply_overrides(run_file.config_as(self.config), overrides, self.config.__name__)
 
 
 class _Registry(Mapping[str, PipelineSpec]):
