@@ -34,3 +34,27 @@ def test_read_image_errors_name_the_file(tmp_path):
     bad.write_bytes(b"not a jpeg at all")
     with pytest.raises(DataError, match="bad.jpg: cannot decode"):
         read_image(bad)
+
+
+def test_a_broken_image_never_reaches_a_wrapped_pillow(tmp_path, monkeypatch):
+    """ultralytics (the fastsam extra) wraps Pillow's Image.open with one that, on a file Pillow cannot
+    identify, tries to pip-install a HEIF plugin: read_image's header check uses Pillow's own opener."""
+    from PIL import Image
+
+    calls = []
+
+    def wrapped(*args, **kwargs):  # an unknown wrapper, as another library might install
+        calls.append(args)
+        raise AssertionError("the wrapped opener was called")
+
+    wrapped.__module__ = "some_library.patches"
+    monkeypatch.setattr(Image, "open", wrapped)
+    for name, data in (("empty.png", b""), ("junk.png", b"\x89PNG\r\n\x1a\nnot a png"), ("text.jpg", b"hello")):
+        (tmp_path / name).write_bytes(data)
+        with pytest.raises(DataError, match="cannot decode image") as exc:
+            read_image(tmp_path / name)
+        assert name in str(exc.value)
+    assert not calls
+    img = np.zeros((8, 12, 3), np.uint8)
+    write_image(tmp_path / "ok.png", img)
+    assert read_image(tmp_path / "ok.png").shape == (8, 12, 3)  # OpenCV alone decides

@@ -157,6 +157,22 @@ def as_rgb8(image: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(img)
 
 
+def _pillow_open() -> Any:
+    """Pillow's own ``Image.open``, not another library's wrapper of it: ultralytics (the fastsam extra)
+    replaces it with one that, on a file Pillow cannot identify, tries to pip-install a HEIF plugin. None
+    when it is wrapped by something unknown (OpenCV alone then decides)."""
+    import sys
+
+    from PIL import Image
+
+    if getattr(Image.open, "__module__", "") == "PIL.Image":
+        return Image.open
+    original = getattr(sys.modules.get("ultralytics.utils.patches"), "_image_open", None)
+    if callable(original) and getattr(original, "__module__", "") == "PIL.Image":
+        return original
+    return None
+
+
 def _header_size(path: Path) -> tuple[int, int] | None:
     """(width, height) from the file's header, read without decoding (None when Pillow cannot tell): a
     header that claims a gigantic image is refused before anything is allocated for it."""
@@ -165,12 +181,15 @@ def _header_size(path: Path) -> tuple[int, int] | None:
 
         from PIL import Image
 
+        opener = _pillow_open()
+        if opener is None:
+            return None
         limit = Image.MAX_IMAGE_PIXELS
         Image.MAX_IMAGE_PIXELS = None  # Pillow's own decompression-bomb check: decided here instead
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                with Image.open(path) as im:
+                with opener(path) as im:
                     return int(im.size[0]), int(im.size[1])
         finally:
             Image.MAX_IMAGE_PIXELS = limit
