@@ -21,6 +21,7 @@ def machine() -> dict[str, Any]:
         "platform": platform.platform(),
         "cpus": os.cpu_count(),
         "waterseg": waterseg.__version__,
+        "cpu": cpu_info(),
     }
     try:
         import cv2
@@ -38,6 +39,27 @@ def machine() -> dict[str, Any]:
             check=False,
             cwd=Path(__file__).parent,
         ).stdout.strip()
+    return info
+
+
+def cpu_info() -> dict[str, Any]:
+    """The CPU's model, its vector / matrix flags (AVX2, AVX-512, VNNI, AMX: what INT8 and BF16 run on) and
+    OpenVINO's view of its precisions, when installed."""
+    info: dict[str, Any] = {"model": platform.processor() or platform.machine(), "flags": []}
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                info["model"] = line.split(":", 1)[1].strip()
+            elif line.startswith("flags"):
+                flags = line.split(":", 1)[1].split()
+                info["flags"] = sorted(
+                    f for f in flags if f.startswith(("avx", "amx")) or f in ("fma", "f16c")
+                )
+                break
+    with contextlib.suppress(ImportError):
+        from waterseg.appearance.openvino_runtime import cpu_precisions
+
+        info["openvino_precisions"] = cpu_precisions()
     return info
 
 

@@ -38,12 +38,15 @@ def test_info_json_lists_extras_and_pipelines():
         assert "CPUExecutionProvider" in acc["onnxruntime"]
     # which stereo preset runs without --preset: the core install keeps the graph + coverage default
     nn = all(importlib.util.find_spec(m) for m in ("torch", "segmentation_models_pytorch", "timm"))
-    assert data["defaults"]["stereo"]["preset"] == ("fused" if nn else "waterseg")
+    ov = importlib.util.find_spec("openvino") is not None
+    assert data["defaults"]["stereo"]["preset"] == ("fused" if nn or ov else "waterseg")
+    assert data["appearance_backend"]["backend"] == ("openvino" if ov else "torch")
 
 
 def test_run_stereo_without_a_preset_runs_the_installs_default(tmp_path):
     """No torch: today's graph proposer + coverage rule, and no torch imported; with the nn extra: the
-    fused preset (the learned appearance network judges the segments with the plane)."""
+    fused preset (the learned appearance network judges the segments with the plane), whose network runs
+    on torch only without the openvino extra (with it: the INT8 network on OpenVINO, and no torch)."""
     import importlib.util
     import subprocess
     import sys
@@ -58,6 +61,7 @@ def test_run_stereo_without_a_preset_runs_the_installs_default(tmp_path):
         "assert ('torch' in sys.modules) == bool(%r); sys.exit(rc)"
     )
     nn = all(importlib.util.find_spec(m) for m in ("torch", "segmentation_models_pytorch", "timm"))
+    ov = importlib.util.find_spec("openvino") is not None
     args = [
         "run",
         "stereo",
@@ -68,12 +72,12 @@ def test_run_stereo_without_a_preset_runs_the_installs_default(tmp_path):
         "--video",
         "none",
     ]
-    proc = subprocess.run([sys.executable, "-c", code % nn, *args], capture_output=True, text=True)
+    proc = subprocess.run([sys.executable, "-c", code % (nn and not ov), *args], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     run_file = yaml.safe_load((tmp_path / "out" / "config.yaml").read_text())
     assert run_file["pipeline"] == "stereo" and run_file["run"]["input"] == str(tmp_path / "seq")
     used = run_file["config"]
-    assert used["fusion"]["rule"] == ("agree" if nn else "coverage")
+    assert used["fusion"]["rule"] == ("agree" if nn or ov else "coverage")
     assert used["proposer"] == "graph"
 
 

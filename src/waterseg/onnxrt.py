@@ -9,30 +9,84 @@ from typing import Any
 from waterseg.errors import ConfigError, DataError, DependencyError
 
 __all__ = [
+    "APPEARANCE_BACKENDS",
     "BACKENDS",
     "REQUIRED_METADATA",
     "choose_backend",
+    "installed",
     "metadata_size",
+    "onnx_file_runtime",
     "onnx_metadata",
     "open_session",
 ]
 
-#: the backends a network runs on: torch (a waterseg checkpoint), onnx (an export, on onnxruntime), or auto
+#: the backends the CM network runs on: torch (a waterseg checkpoint), onnx (an export, on onnxruntime), or
+#: auto (by the file)
 BACKENDS = ("auto", "torch", "onnx")
+#: the appearance network's: those and openvino (an export or an OpenVINO IR, on OpenVINO)
+APPEARANCE_BACKENDS = (*BACKENDS, "openvino")
+
+#: suffixes of the files a runtime reads: ONNX exports, OpenVINO IR
+_EXPORT_SUFFIXES = (".onnx", ".xml")
 
 
-def choose_backend(backend: str, path: str | Path | None, export_hint: str) -> str:
-    """ "torch" or "onnx" for a network file: ``auto`` picks by the suffix (.onnx: onnxruntime); a named
-    backend must fit the file. ``export_hint``: how to make the ONNX file (``waterseg export onnx ...``),
-    said when the onnx backend is asked for another file. The one backend rule of every network."""
-    if backend not in BACKENDS:
-        raise ConfigError(f"unknown backend {backend!r} ({', '.join(BACKENDS)})")
-    is_onnx = path is not None and str(path).lower().endswith(".onnx")
-    if backend == "onnx" and not is_onnx:
+def installed(module: str) -> bool:
+    """Whether ``module`` can be imported here (found without importing it)."""
+    import importlib.util
+
+    try:
+        return importlib.util.find_spec(module) is not None
+    except (ImportError, ValueError):  # a finder that refuses it, or a half-installed package
+        return False
+
+
+def onnx_file_runtime(path: str | Path) -> str | None:
+    """The runtime an export's metadata names (``runtime``: openvino for an NNCF INT8 graph,
+    onnxruntime for onnxruntime's), None when it names none or cannot be read without a runtime."""
+    try:
+        import onnx
+    except ImportError:
+        return None
+    try:
+        proto = onnx.load(str(path), load_external_data=False)
+    except Exception:  # a broken file: the runtime that opens it says what is wrong
+        return None
+    return {p.key: p.value for p in proto.metadata_props}.get("runtime")
+
+
+def choose_backend(backend: str, path: str | Path | None, export_hint: str, openvino: bool = False) -> str:
+    """ "torch", "onnx" or (with ``openvino``: the appearance network) "openvino" for a network file.
+    A named backend must fit the file. ``auto``: a checkpoint on torch; an export on onnxruntime, unless
+    its metadata says it was quantized for OpenVINO and openvino is installed; an OpenVINO IR (.xml) on
+    OpenVINO; no file (the shipped network) on OpenVINO where it is installed (its INT8 graph: the fastest
+    at equal accuracy), else torch. ``export_hint``: how to make the ONNX file (``waterseg export onnx
+    ...``), said when the onnx backend is asked for another file. The one backend rule of every network."""
+    choices = APPEARANCE_BACKENDS if openvino else BACKENDS
+    if backend not in choices:
+        raise ConfigError(f"unknown backend {backend!r} ({', '.join(choices)})")
+    suffix = Path(str(path)).suffix.lower() if path is not None else ""
+    is_export = suffix in _EXPORT_SUFFIXES
+    if suffix == ".xml" and not openvino:
+        raise ConfigError(f"{path} is an OpenVINO IR: this network runs on torch or onnxruntime (an .onnx)")
+    if suffix == ".xml" and backend in ("onnx", "torch"):
+        raise ConfigError(f"{path} is an OpenVINO IR: use --backend openvino (or auto)")
+    if backend == "onnx" and not is_export:
         raise ConfigError(f"the onnx backend runs an exported network: {export_hint}")
-    if backend == "torch" and is_onnx:
+    if backend == "torch" and is_export:
         raise ConfigError(f"{path} is an ONNX file: use --backend onnx (or auto)")
-    return "onnx" if is_onnx else "torch"
+    if backend == "openvino" and path is not None and not is_export:
+        raise ConfigError(f"the openvino backend runs an exported network: {export_hint}")
+    if backend != "auto":
+        return backend
+    if path is None:
+        return "openvino" if openvino and installed("openvino") else "torch"
+    if not is_export:
+        return "torch"
+    if suffix == ".xml":
+        return "openvino"
+    if openvino and installed("openvino") and onnx_file_runtime(path) == "openvino":
+        return "openvino"
+    return "onnx"
 
 
 #: the metadata each exported model must carry (``waterseg export onnx`` writes it)

@@ -50,12 +50,13 @@ def test_device_cuda_without_a_gpu_is_a_clear_error(tmp_path, capsys):
     assert rc == 2 and "cuda" in err.lower() and "Traceback" not in err
 
 
+#: as a core install has it: neither torch nor OpenVINO (which runs the shipped INT8 network without torch)
 NO_TORCH = """
 import sys
 class _Block:
     def find_spec(self, name, path=None, target=None):
-        if name == "torch" or name.startswith("torch."):
-            raise ImportError("No module named 'torch' (blocked by the test)")
+        if name.split(".")[0] in ("torch", "openvino", "nncf"):
+            raise ImportError(f"No module named {name!r} (blocked by the test)")
         return None
 sys.meta_path.insert(0, _Block())
 from waterseg.cli.main import main

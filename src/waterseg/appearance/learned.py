@@ -18,7 +18,14 @@ from typing import Any
 import cv2
 import numpy as np
 
-from waterseg._shipped import SHIPPED_APPEARANCE_WEIGHTS, shipped_appearance_weights
+from waterseg._shipped import (
+    SHIPPED_APPEARANCE_INT8,
+    SHIPPED_APPEARANCE_WEIGHTS,
+    SHIPPED_INT8_SIZE,
+    shipped_appearance_int8,
+    shipped_appearance_weights,
+    shipped_path,
+)
 from waterseg.appearance.base import Proposals, Segmenter, check_rgb, crop_rows
 from waterseg.appearance.net_io import network_inputs, network_output
 from waterseg.errors import ConfigError, DataError, DependencyError
@@ -31,6 +38,7 @@ __all__ = [
     "LearnedProposerConfig",
     "LearnedSegmenter",
     "create_segmenter",
+    "default_backend",
     "network_inputs",
     "network_output",
     "shipped_appearance_weights",
@@ -199,12 +207,50 @@ def create_segmenter(
     optimize: bool = True,
     tta: bool = False,
 ) -> Segmenter:
-    """The appearance network on a backend: ``torch`` (a waterseg checkpoint; None: the shipped weights) or
-    ``onnx`` (a file from ``waterseg export onnx``, run by onnxruntime); ``auto`` picks by the suffix.
+    """The appearance network on a backend: ``torch`` (a waterseg checkpoint; None: the shipped weights),
+    ``onnx`` (a file from ``waterseg export onnx``, run by onnxruntime) or ``openvino`` (an export or IR run
+    by OpenVINO; None: the shipped INT8 network); ``auto`` (:func:`waterseg.onnxrt.choose_backend`): the
+    file's runtime, and for the shipped network the fastest this install has at equal accuracy (OpenVINO's
+    INT8 where openvino is installed and the network runs at its size on the CPU, else torch).
     ``optimize``: torch on the CPU runs the traced, frozen graph (see :class:`LearnedSegmenter`);
     ``tta``: average with the mirror image (:class:`FlipAveraged`, twice the time)."""
     seg = _create_segmenter(weights, backend, device, size, threads, optimize)
     return FlipAveraged(seg) if tta else seg
+
+
+def default_backend(
+    weights: str | Path | None = None,
+    backend: str = "auto",
+    device: str = "cpu",
+    size: tuple[int, int] | None = None,
+    optimize: bool = True,
+) -> tuple[str, str]:
+    """(backend, why) the appearance network runs on for these settings (``waterseg info`` says it)."""
+    from waterseg.onnxrt import choose_backend, installed
+
+    hint = "waterseg export onnx --model appearance --out appearance.onnx, then --weights appearance.onnx"
+    if backend == "auto" and weights is None:
+        int8 = shipped_appearance_int8()
+        if not installed("openvino"):
+            return "torch", "the shipped weights on torch (the openvino extra runs their INT8 network)"
+        if int8 is None:
+            return "torch", "the shipped weights on torch (their INT8 network is missing from this install)"
+        if device != "cpu" or not optimize:
+            return "torch", f"the shipped weights on torch (device {device}, optimize {optimize})"
+        if size is not None and tuple(size) != SHIPPED_INT8_SIZE:
+            w, h = SHIPPED_INT8_SIZE
+            return (
+                "torch",
+                f"the shipped weights on torch (the INT8 network runs at {w}x{h}, not {size[0]}x{size[1]})",
+            )
+        return "openvino", "the shipped INT8 network on OpenVINO (the fastest here at equal accuracy)"
+    kind = choose_backend(backend, weights, hint, openvino=True)
+    why = {
+        "torch": "a checkpoint on torch",
+        "onnx": "an ONNX export on onnxruntime",
+        "openvino": "an export on OpenVINO",
+    }[kind]
+    return kind, why
 
 
 def _create_segmenter(
@@ -215,13 +261,21 @@ def _create_segmenter(
     threads: int | None,
     optimize: bool,
 ) -> Segmenter:
-    from waterseg.onnxrt import choose_backend
-
-    hint = "waterseg export onnx --model appearance --out appearance.onnx, then --weights appearance.onnx"
-    if choose_backend(backend, weights, hint) == "onnx":
+    kind, _ = default_backend(weights, backend, device, size, optimize)
+    if kind == "onnx":
         from waterseg.appearance.onnx_runtime import OnnxSegmenter
 
         return OnnxSegmenter(weights, threads=threads, size=size)  # type: ignore[arg-type]
+    if kind == "openvino":
+        from waterseg.appearance.openvino_runtime import OpenVinoSegmenter
+
+        path = weights if weights is not None else shipped_appearance_int8()
+        if path is None:
+            raise DataError(
+                "the shipped INT8 appearance network is missing from this install",
+                shipped_path(SHIPPED_APPEARANCE_INT8),
+            )
+        return OpenVinoSegmenter(path, threads=threads, size=size)
     return LearnedSegmenter(weights, device=device, size=size, threads=threads, optimize=optimize)
 
 
@@ -237,6 +291,8 @@ class LearnedProposerConfig:
     kept plane's horizon (False: never; the network then runs as without a known horizon)."""
 
     weights: str | None = None
+    #: auto, torch, onnx or openvino (:func:`create_segmenter`)
+    backend: str = "auto"
     device: str = "cpu"
     min_area: int = 64
     size: tuple[int, int] | None = None
@@ -260,7 +316,7 @@ class LearnedProposer:
         self.config = config or LearnedProposerConfig()
         self.segmenter: Segmenter = create_segmenter(
             self.config.weights,
-            backend="auto",  # an .onnx export runs on onnxruntime, as the fused preset's network does
+            backend=self.config.backend,
             device=self.config.device,
             size=self.config.size,
             optimize=self.config.optimize,

@@ -72,6 +72,10 @@ def info(
         console.print(f"{backend}: {', '.join(found)}")
     for pipe, d in data["defaults"].items():
         console.print(f"{pipe} default preset: [bold]{d['preset']}[/] ({escape(d['why'])})")
+    ab = data["appearance_backend"]
+    console.print(f"appearance network runs on: [bold]{ab['backend']}[/] ({escape(ab['why'])})")
+    pi = data["point_indices"]
+    console.print(f"CM point indices (onnxruntime): FPS by {pi['fps']}, neighbours by {pi['knn']}")
     missing = sorted(
         {n for p in data["pipelines"].values() for n in p["needs"] if not data["extras"][n]["installed"]}
     )
@@ -409,14 +413,56 @@ def export_onnx_cmd(
     num_points: Annotated[
         int | None, typer.Option("--num-points", min=1, help="CM: LiDAR points per frame (default: trained).")
     ] = None,
+    int8: Annotated[
+        bool,
+        typer.Option(
+            "--int8",
+            help="Appearance: static INT8 quantization calibrated on --calibration photos (the "
+            "convolutions in int8, the stem, first block and head in fp32).",
+        ),
+    ] = False,
+    calibration: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--calibration",
+            help="With --int8 (repeatable): a folder of photos from your camera, an image, or a labelled "
+            "dataset LAYOUT:PATH[?split=train&exclude=ID,..] (e.g. mastr1325:data/mastr1325?split=train). "
+            "Never a frame you score on.",
+        ),
+    ] = None,
+    calibration_frames: Annotated[
+        int, typer.Option("--calibration-frames", min=1, help="With --int8: frames, evenly spaced.")
+    ] = 64,
+    quantizer: Annotated[
+        str | None,
+        typer.Option(
+            "--quantizer",
+            help="With --int8: nncf (for OpenVINO; the default with the openvino extra) or onnxruntime "
+            "(for onnxruntime).",
+        ),
+    ] = None,
 ) -> None:
     """Export a network to ONNX (opset 17, normalisation inside, metadata): run it with `run mono --weights
-    FILE.onnx` or `run lidar --checkpoint FILE.onnx` (onnxruntime, no torch needed)."""
+    FILE.onnx` or `run lidar --checkpoint FILE.onnx` (onnxruntime or OpenVINO, no torch needed)."""
     from waterseg.errors import ConfigError
-    from waterseg.export import CM_MODELS, export_appearance_onnx, export_cm_onnx
+    from waterseg.export import (
+        CM_MODELS,
+        QUANTIZERS,
+        export_appearance_int8,
+        export_appearance_onnx,
+        export_cm_onnx,
+    )
 
     dims = parse_size(size) if size else None
-    if model == "appearance":
+    if quantizer is not None and quantizer not in QUANTIZERS:
+        raise ConfigError(f"--quantizer {quantizer!r}: choose {' or '.join(QUANTIZERS)}")
+    if (calibration or quantizer) and not int8:
+        raise ConfigError("--calibration and --quantizer go with --int8")
+    if int8 and model != "appearance":
+        raise ConfigError("--int8 quantizes the appearance network (--model appearance)")
+    if model == "appearance" and int8:
+        path = export_appearance_int8(out, calibration or [], weights, dims, calibration_frames, quantizer)
+    elif model == "appearance":
         path = export_appearance_onnx(out, weights, dims)
     elif model in CM_MODELS or Path(model).is_file():
         checkpoint = weights if weights is not None else (Path(model) if Path(model).is_file() else None)

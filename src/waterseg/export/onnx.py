@@ -11,6 +11,7 @@ input size, normalisation, the prior and the waterseg version.
 
 from __future__ import annotations
 
+import hashlib
 import io
 import warnings
 from pathlib import Path
@@ -69,6 +70,7 @@ def export_appearance_onnx(
         "normalisation": f"inside the graph: (image - {list(cfg.mean)}) / {list(cfg.std)}",
         "output": "probabilities: (1, 3, H, W) softmax over obstacle, water, sky",
         "source_weights": str(seg.path.name),
+        "source_weights_sha256": hashlib.sha256(seg.path.read_bytes()).hexdigest(),
     }
     return _write(proto, meta, out)
 

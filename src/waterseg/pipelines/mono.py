@@ -23,6 +23,7 @@ from waterseg.errors import ConfigError
 from waterseg.fusion.outputs import connected_obstacles, water_edge
 from waterseg.geometry.horizon import below_horizon
 from waterseg.geometry.labels import horizon_from_labels, shore_line_from_labels
+from waterseg.onnxrt import APPEARANCE_BACKENDS
 from waterseg.pipelines import ConfigFlag, PipelineSpec
 from waterseg.pipelines.health import camera_health
 from waterseg.results import FrameResult
@@ -44,8 +45,9 @@ class MonoPipelineConfig:
     cut_threshold: mean absolute thumbnail change (0-255) that resets the average; min_obstacle_area in px."""
 
     weights: str | None = None
-    #: torch (a waterseg checkpoint) or onnx (a file from `waterseg export onnx`, run by onnxruntime);
-    #: auto: onnx for an .onnx file, else torch
+    #: torch (a waterseg checkpoint), onnx (a file from `waterseg export onnx`, run by onnxruntime) or
+    #: openvino (an export or IR; no weights: the shipped INT8 network); auto: by the file, and without one
+    #: the shipped INT8 network on OpenVINO where it is installed, else torch (:func:`create_segmenter`)
     backend: str = "auto"
     device: str = "cpu"
     size: tuple[int, int] | None = None
@@ -276,9 +278,10 @@ SPEC = PipelineSpec(
         ConfigFlag(
             "--backend",
             "backend",
-            "The runtime: onnxruntime for an .onnx from `waterseg export onnx`, torch for a checkpoint (auto: by the "
-            "file)",
-            choices=("auto", "torch", "onnx"),
+            "The runtime: torch for a checkpoint, onnxruntime for an .onnx from `waterseg export onnx`, openvino "
+            "for an export or IR (auto: by the file; without --weights the shipped INT8 network on OpenVINO where "
+            "the openvino extra is installed, else torch)",
+            choices=APPEARANCE_BACKENDS,
         ),
     ),
     topics={"left": "--topic"},

@@ -144,7 +144,7 @@ def default_preset() -> tuple[str, str]:
     importing torch)."""
     import importlib.util
 
-    from waterseg._shipped import SHIPPED_APPEARANCE_WEIGHTS, shipped_path
+    from waterseg._shipped import SHIPPED_APPEARANCE_WEIGHTS, shipped_appearance_int8, shipped_path
 
     nn = all(
         importlib.util.find_spec(m) is not None for m in ("torch", "segmentation_models_pytorch", "timm")
@@ -153,6 +153,13 @@ def default_preset() -> tuple[str, str]:
         return DEFAULT_PRESETS["nn"], (
             "the nn extra is installed: the graph proposer's segments judged by the plane and by the learned "
             "appearance network"
+        )
+    from waterseg.onnxrt import installed
+
+    if installed("openvino") and shipped_appearance_int8() is not None:
+        return DEFAULT_PRESETS["nn"], (
+            "the openvino extra is installed: the graph proposer's segments judged by the plane and by the "
+            "learned appearance network (its INT8 graph on OpenVINO)"
         )
     why = "no torch" if not nn else "no shipped appearance weights"
     return DEFAULT_PRESETS["core"], f"core install ({why}): graph proposer + coverage rule"

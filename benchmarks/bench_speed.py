@@ -1,0 +1,328 @@
+"""Every pipeline's default and its backends, in one process, interleaved: stage times, frames per second,
+and each stereo step's ratio to SGBM alone on the same frames (the number that carries to another CPU).
+
+    python benchmarks/bench_speed.py [--rounds 3] [--frames 20] [--threads 2] [--only stereo,mono,lidar,run]
+
+Rows:
+- ``sgbm alone``: OpenCV's SGBM with the stereo default's parameters on the rectified frames: the floor
+  every stereo row is measured against (``x SGBM``);
+- ``stereo <preset> (<network backend>)``: ``StereoWaterSegmenter.step`` on 640x480 simulator frames
+  (harbour-day, seed 1, held in memory): the default (``fused``; auto: the shipped INT8 network on
+  OpenVINO where the openvino extra is installed), the same with the network on torch (the frozen graph)
+  and on onnxruntime fp32, and the core install's ``waterseg`` preset (no network);
+- ``mono (<backend>)``: ``MonoWaterSegmenter.step`` on real photos (oasis-dev, MaSTr1325 val: the
+  network at 512x384): auto, torch, onnxruntime fp32, OpenVINO fp32;
+- ``cm-unet (<backend>)``: the camera + LiDAR network at 640x320 with 16384 points (random weights: speed
+  does not depend on them): torch, and onnxruntime with the point indices from compiled code (timed apart);
+- ``run mono``: the command end to end in its own process, on 32 photos at 512x384 (decode, network,
+  masks written) and on one photo (process start included).
+Each round runs every row of a group once over the same frames, the rows' order rotating; a row's number
+is the median over rounds of its median per frame (the first 3 frames of a round are a warm-up). Prints a
+table; writes benchmarks/results/speed.json (with the CPU model and flags).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _common import cpu_info, export_appearance, write_json
+
+REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
+WARMUP = 3
+
+
+@dataclasses.dataclass
+class Row:
+    name: str
+    group: str
+    run: Any  # frame -> dict of stage seconds ("step": the whole)
+    rounds: list[dict[str, float]] = dataclasses.field(default_factory=list)
+
+    def median(self, key: str = "step") -> float:
+        vals = [r[key] for r in self.rounds if key in r]
+        return 1000 * float(np.median(vals)) if vals else float("nan")
+
+
+def _timed(fn) -> Any:
+    def run(frame: Any) -> dict[str, float]:
+        t0 = time.perf_counter()
+        out = fn(frame)
+        step = time.perf_counter() - t0
+        return {**(getattr(out, "timings", None) or {}), "step": step}
+
+    return run
+
+
+def _stereo_rows(frames: int, threads: int) -> tuple[list[Row], list[Any]]:
+    from waterseg.geometry import compute_disparity, create_sgbm, create_sgbm_config
+    from waterseg.sim import Simulator, create_config
+    from waterseg.stereo import StereoWaterSegmenter, create_pipeline_config
+
+    cfg = create_config("harbour-day", frames=frames, seed=1)
+    cfg = dataclasses.replace(cfg, lidar=dataclasses.replace(cfg.lidar, enabled=False))
+    sim = Simulator(cfg)
+    data = [sim.frame(i) for i in range(frames)]
+    nominal = {"nominal_height": cfg.camera.height_above_water}
+    onnx = export_appearance()
+    configs = {
+        "stereo fused (default: auto)": ("fused", {}),
+        "stereo fused (torch)": ("fused", {"learned": {"backend": "torch"}}),
+        "stereo fused (onnxruntime fp32)": ("fused", {"learned": {"weights": str(onnx)}}),
+        "stereo waterseg (core, no network)": ("waterseg", {}),
+    }
+    rows = []
+    for name, (preset, over) in configs.items():
+        seg = StereoWaterSegmenter(sim.calibration, create_pipeline_config(preset, rwps=nominal, **over))
+        rows.append(Row(name, "stereo", _timed(lambda f, s=seg: s.segment(f.left, f.right))))
+    base = create_pipeline_config("fused")
+    matcher = create_sgbm(create_sgbm_config(base.sgbm, cfg.camera.width))
+
+    def sgbm(f: Any) -> dict[str, float]:
+        t0 = time.perf_counter()
+        compute_disparity(f.left, f.right, matcher=matcher)
+        return {"step": time.perf_counter() - t0}
+
+    rows.insert(0, Row("sgbm alone", "stereo", sgbm))
+    return rows, data
+
+
+def _photos(limit: int) -> list[np.ndarray]:
+    import cv2
+
+    from waterseg.io import read_image
+
+    paths = sorted((REALDATA / "oasis-dev").glob("type*/*.jpg"))[::6]
+    paths += sorted(p for p in (REALDATA / "mastr1325" / "images").glob("old_*"))[::2]
+    if not paths:
+        rng = np.random.default_rng(0)
+        return [(rng.random((384, 512, 3)) * 255).astype(np.uint8) for _ in range(limit)]
+    return [cv2.resize(read_image(p), (512, 384), interpolation=cv2.INTER_AREA) for p in paths[:limit]]
+
+
+def _mono_rows(threads: int) -> list[Row]:
+    from waterseg.pipelines.mono import MonoPipelineConfig, MonoWaterSegmenter
+    from waterseg.types import Frame
+
+    onnx = export_appearance()
+    configs = {
+        "mono (default: auto)": MonoPipelineConfig(),
+        "mono (torch)": MonoPipelineConfig(backend="torch"),
+        "mono (onnxruntime fp32)": MonoPipelineConfig(weights=str(onnx)),
+        "mono (openvino fp32)": MonoPipelineConfig(weights=str(onnx), backend="openvino"),
+    }
+    rows = []
+    for name, cfg in configs.items():
+        try:
+            seg = MonoWaterSegmenter(cfg)
+        except Exception as exc:  # an extra this install lacks: the row is left out, and says why
+            print(f"{name}: left out ({exc})", flush=True)
+            continue
+        rows.append(Row(name, "mono", _timed(lambda img, s=seg: s.step(Frame(img)))))
+    return rows
+
+
+def _cm_rows(work: Path) -> tuple[list[Row], list[Any]]:
+    import torch
+    from bench_cm import _timing_batch
+
+    from waterseg.config import to_dict
+    from waterseg.export import export_cm_onnx
+    from waterseg.lidar.neighbourhoods import cm_neighbourhoods
+    from waterseg.lidar.onnx_runtime import OnnxCMNetwork
+    from waterseg.models import CMNet
+    from waterseg.models.checkpoint import save_checkpoint
+    from waterseg.train import create_train_config
+
+    batch = _timing_batch()
+    lo, hi = batch["image"].min(), batch["image"].max()
+    frame = {k: v[0].numpy() for k, v in batch.items()} | {
+        "image": ((batch["image"][0] - lo) / (hi - lo)).numpy()
+    }
+    torch.manual_seed(0)
+    cfg = create_train_config("cpu-small", "cm-unet")
+    model = CMNet(cfg.model).eval()
+    ck = work / "cm-unet.pt"
+    meta = {"train_config": {"size": [640, 320], "num_points": 16384}}
+    save_checkpoint(
+        {
+            "model": model.state_dict(),
+            "model_config": json.dumps(to_dict(cfg.model)),
+            "meta": json.dumps(meta),
+        },
+        ck,
+    )
+    net = OnnxCMNetwork(export_cm_onnx(work / "cm-unet.onnx", ck))
+
+    def run_torch(_: Any) -> dict[str, float]:
+        t0 = time.perf_counter()
+        with torch.no_grad():
+            model(batch)
+        return {"step": time.perf_counter() - t0}
+
+    def run_onnx(_: Any) -> dict[str, float]:
+        t0 = time.perf_counter()
+        idx = cm_neighbourhoods(
+            frame["points"],
+            frame["pixels"],
+            frame["valid"],
+            net.size,
+            net.levels,
+            net.image_stride,
+            net.dilation,
+            net.fps_candidates,
+        )
+        t1 = time.perf_counter()
+        feed = {"image": frame["image"][None]} | {k: frame[k][None] for k in ("points", "pixels", "valid")}
+        feed |= dict(zip(net.index_inputs, idx, strict=True))
+        net.session.run(net.outputs, {k: v for k, v in feed.items() if k in net.inputs})
+        t2 = time.perf_counter()
+        return {"step": t2 - t0, "indices": t1 - t0, "session": t2 - t1}
+
+    rows = [Row("cm-unet 640x320 16k points (torch)", "cm", run_torch)]
+    rows.append(Row("cm-unet 640x320 16k points (onnxruntime)", "cm", run_onnx))
+    return rows, [None] * 8
+
+
+def _interleave(rows: list[Row], frames: list[Any], rounds: int) -> None:
+    for r in range(rounds):
+        k = r % len(rows)
+        for row in rows[k:] + rows[:k]:
+            per: dict[str, list[float]] = {}
+            for i, f in enumerate(frames):
+                t = row.run(f)
+                if i >= WARMUP:
+                    for key, v in t.items():
+                        per.setdefault(key, []).append(v)
+            row.rounds.append({key: float(np.median(v)) for key, v in per.items()})
+        print(f"  round {r + 1}/{rounds} done", flush=True)
+
+
+def _run_mono_cli(work: Path, photos: list[np.ndarray]) -> list[dict[str, Any]]:
+    from waterseg.io import write_image
+
+    folder = work / "photos"
+    folder.mkdir(exist_ok=True)
+    for i, img in enumerate(photos[:32]):
+        write_image(folder / f"{i:03d}.jpg", img)
+    out = []
+    for name, inp in (("run mono, 32 photos", folder), ("run mono, one photo", folder / "000.jpg")):
+        walls, fps = [], []
+        for r in range(3):
+            dst = work / f"out-{r}-{name[-5:]}"
+            t0 = time.perf_counter()
+            subprocess.run(
+                [
+                    sys.executable,
+                    "-m",
+                    "waterseg.cli.main",
+                    "run",
+                    "mono",
+                    "--input",
+                    str(inp),
+                    "--out",
+                    str(dst),
+                ],
+                check=True,
+                capture_output=True,
+            )
+            walls.append(time.perf_counter() - t0)
+            summary = json.loads((dst / "summary.json").read_text())
+            fps.append(float(summary.get("frames_per_second") or 0.0))
+        out.append(
+            {
+                "name": name,
+                "wall_s": float(np.median(walls)),
+                "frames_per_s_in_run": float(np.median(fps)),
+                "frames": len(photos[:32]) if inp == folder else 1,
+            }
+        )
+        print(f"{name}: {np.median(walls):.2f} s wall (process start included)", flush=True)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--frames", type=int, default=20, help="stereo frames and mono photos per round")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--only", default="stereo,mono,lidar,run")
+    args = ap.parse_args()
+    os.environ.setdefault("OMP_NUM_THREADS", str(args.threads))
+    import torch
+
+    torch.set_num_threads(args.threads)
+    only = set(args.only.split(","))
+    work = Path(tempfile.mkdtemp())
+    groups: list[tuple[list[Row], list[Any]]] = []
+    if "stereo" in only:
+        groups.append(_stereo_rows(args.frames + WARMUP, args.threads))
+    photos = _photos(max(args.frames + WARMUP, 32))
+    if "mono" in only:
+        groups.append((_mono_rows(args.threads), photos[: args.frames + WARMUP]))
+    if "lidar" in only:
+        groups.append(_cm_rows(work))
+    for rows, frames in groups:
+        print(f"{rows[0].group}: {len(rows)} rows x {len(frames)} frames x {args.rounds} rounds", flush=True)
+        _interleave(rows, frames, args.rounds)
+    runs = _run_mono_cli(work, photos) if "run" in only else []
+    sgbm = next((r.median() for rows, _ in groups for r in rows if r.name == "sgbm alone"), None)
+    table = []
+    stage_keys = (
+        "disparity",
+        "appearance",
+        "appearance_wait",
+        "rwps",
+        "proposals",
+        "fusion",
+        "network",
+        "indices",
+        "session",
+    )
+    print()
+    print("| row | ms / frame | frames/s | x SGBM | stages (median ms) |")
+    print("|---|---:|---:|---:|---|")
+    for rows, _ in groups:
+        for row in rows:
+            ms = row.median()
+            ratio = ms / sgbm if (sgbm and row.group == "stereo") else None
+            stages = {k: row.median(k) for k in stage_keys if any(k in r for r in row.rounds)}
+            table.append(
+                {
+                    "row": row.name,
+                    "group": row.group,
+                    "ms": ms,
+                    "frames_per_s": 1000 / ms,
+                    "x_sgbm": ratio,
+                    "stages_ms": stages,
+                    "per_round_ms": [1000 * r["step"] for r in row.rounds],
+                }
+            )
+            st = ", ".join(f"{k} {v:.1f}" for k, v in stages.items())
+            rs = f"{ratio:.2f}x" if ratio else ""
+            print(f"| {row.name} | {ms:.1f} | {1000 / ms:.1f} | {rs} | {st} |")
+    for r in runs:
+        print(
+            f"| {r['name']} (own process) | {1000 * r['wall_s']:.0f} wall | {r['frames_per_s_in_run']:.1f} in run | | |"
+        )
+    path = write_json(
+        "speed",
+        {"rows": table, "run_mono": runs, "args": vars(args), "cpu": cpu_info(), "sgbm_ms": sgbm},
+    )
+    print(f"\nwrote {path}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,129 @@
+"""The appearance network on OpenVINO (the ``openvino`` extra; no torch): an export from ``waterseg export
+onnx`` (fp32, or ``--int8``, whose graph NNCF quantized for this runtime), or an OpenVINO IR (.xml), with
+the same ``predict(image, horizon=None)`` as the torch and onnxruntime backends.
+
+The compiled model is cached on disk (OpenVINO's ``CACHE_DIR``: ``$WATERSEG_CACHE_DIR/openvino``, else
+``$XDG_CACHE_HOME/waterseg/openvino``, else ``~/.cache/waterseg/openvino``; ``WATERSEG_CACHE_DIR=off``
+turns it off), so a process after the first skips the compilation: one photo's first frame waits for
+neither tracing nor compiling. Precision: OpenVINO's default for the CPU (bf16 where the CPU has AMX or
+AVX-512 BF16, else f32; an INT8 graph runs its quantized layers in int8 either way); ``precision="f32"``
+forces f32.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from waterseg.appearance.net_io import network_inputs, network_output
+from waterseg.errors import ConfigError, DataError, DependencyError
+from waterseg.onnxrt import metadata_size
+from waterseg.types import HorizonLine
+
+__all__ = ["OpenVinoSegmenter", "cache_dir", "cpu_precisions", "openvino_metadata"]
+
+
+def cache_dir() -> Path | None:
+    """Where compiled OpenVINO models are cached (None: ``WATERSEG_CACHE_DIR=off``)."""
+    env = os.environ.get("WATERSEG_CACHE_DIR")
+    if env and env.lower() in ("off", "none", "0"):
+        return None
+    if env:
+        return Path(env).expanduser() / "openvino"
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base).expanduser() / "waterseg" / "openvino"
+
+
+def _core() -> Any:
+    try:
+        import openvino as ov
+    except ImportError:
+        raise DependencyError("openvino", "openvino", "The openvino backend") from None
+    return ov.Core()
+
+
+def cpu_precisions() -> list[str]:
+    """The CPU's precisions as OpenVINO reports them (FP32, BF16, INT8, ...); [] without openvino."""
+    try:
+        return [str(v) for v in _core().get_property("CPU", "OPTIMIZATION_CAPABILITIES")]
+    except DependencyError:
+        return []
+
+
+def openvino_metadata(model: Any) -> dict[str, str]:
+    """The ONNX file's metadata (``waterseg export onnx`` writes it), as OpenVINO keeps it in the
+    model's ``framework`` runtime info."""
+    if not model.has_rt_info(["framework"]):
+        return {}
+    framework = model.get_rt_info()["framework"]  # an OVAny or, in some versions, a dict already
+    keys = list(framework.astype(dict) if hasattr(framework, "astype") else framework)
+    return {k: str(model.get_rt_info(["framework", k]).astype(str)) for k in keys}
+
+
+class OpenVinoSegmenter:
+    """``predict(image, horizon=None) -> (H, W, 3)`` probabilities from an exported appearance network on
+    OpenVINO's CPU plugin. ``threads``: its inference threads (None: OpenVINO's choice); ``precision``:
+    None (the CPU's default) or "f32"."""
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        threads: int | None = None,
+        size: tuple[int, int] | None = None,
+        precision: str | None = None,
+    ) -> None:
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise DataError("appearance network not found", self.path)
+        core = _core()
+        cache = cache_dir()
+        if cache is not None:
+            try:
+                cache.mkdir(parents=True, exist_ok=True)
+                core.set_property({"CACHE_DIR": str(cache)})
+            except OSError:  # a read-only home: compile every time
+                cache = None
+        self.cache = cache
+        try:
+            model = core.read_model(str(self.path))
+        except Exception as exc:  # OpenVINO raises its own exception types for a bad file
+            first = str(exc).strip().splitlines()[0][:300] if str(exc).strip() else ""
+            raise DataError(
+                f"not a model OpenVINO can read: {type(exc).__name__}: {first}", self.path
+            ) from None
+        self.meta = openvino_metadata(model)
+        if self.meta.get("waterseg_model") != "appearance":
+            raise DataError("not an appearance network exported by waterseg export onnx", self.path)
+        w, h = metadata_size(self.meta, self.path)
+        if size is not None and tuple(size) != (w, h):
+            raise ConfigError(
+                f"{self.path} was exported for {w}x{h}; export it again with --size {size[0]}x{size[1]}"
+            )
+        if precision not in (None, "f32"):
+            raise ConfigError(f"OpenVINO precision must be the CPU's default or f32, got {precision!r}")
+        config: dict[str, Any] = {"PERFORMANCE_HINT": "LATENCY"}
+        if threads:
+            config["INFERENCE_NUM_THREADS"] = int(threads)
+        if precision == "f32":
+            config["INFERENCE_PRECISION_HINT"] = "f32"
+        self.compiled = core.compile_model(model, "CPU", config)
+        self.request = self.compiled.create_infer_request()
+        self.size = (w, h)
+        self.inputs = [i.get_any_name() for i in self.compiled.inputs]
+        self.uses_prior = "prior" in self.inputs
+        self.precision = str(self.compiled.get_property("INFERENCE_PRECISION_HINT"))
+        self._output = self.compiled.outputs[0]
+
+    def predict(self, image: np.ndarray, horizon: HorizonLine | None = None) -> np.ndarray:
+        x, prior, shape = network_inputs(image, self.size, horizon)
+        feed = {"image": x}
+        if self.uses_prior:
+            feed["prior"] = (
+                prior if prior is not None else np.zeros((1, 1, x.shape[2], x.shape[3]), np.float32)
+            )
+        prob = self.request.infer(feed)[self._output]
+        return network_output(prob[0], shape)
