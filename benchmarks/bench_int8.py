@@ -10,8 +10,9 @@ Rows (the shipped weights in each):
 - ``onnxruntime int8``: ``export onnx --int8 --quantizer onnxruntime`` (onnxruntime's QDQ quantizer,
   calibrated on the same frames as the shipped INT8 network), on onnxruntime;
 - ``openvino int8``: the shipped INT8 network (NNCF), on OpenVINO: auto's choice with the openvino extra.
-Frames: the 38 MaSTr1325 val frames and the 122 oasis-dev photos (no calibration frame among them: the
-INT8 networks are calibrated on MaSTr1325 train frames). Per backend: the median ``predict`` time over
+Frames: the 38 MaSTr1325 val frames (no INT8 network calibrated on them) and the 122 oasis-dev photos, of
+which the 61 that calibrated the INT8 networks (every other one; the file's metadata lists them) are also
+scored apart from the 61 that did not. Per backend: the median ``predict`` time over
 ``--rounds`` passes in which the backends take turns frame by frame (resize in and out included), the
 speed-up over onnxruntime fp32, water IoU (mean per image) and mIoU (pooled) against the ground truth,
 and label agreement with onnxruntime fp32. Prints a table; writes benchmarks/results/int8.json.
@@ -33,7 +34,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import export_appearance, write_json
 
 REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
-CALIBRATION = "mastr1325:{root}/mastr1325?split=train&exclude=0757,0570,0483"
+#: what the shipped INT8 network was calibrated on (scripts/build_int8.sh): the onnxruntime row uses the same
+CALIBRATION = "oasis:{root}/oasis-dev"
 
 
 def _segmenters(size: tuple[int, int], threads: int, work: Path) -> dict[str, object]:
@@ -48,7 +50,7 @@ def _segmenters(size: tuple[int, int], threads: int, work: Path) -> dict[str, ob
         work / "ort-int8.onnx",
         [CALIBRATION.format(root=REALDATA)],
         size=size,
-        frames=64,
+        frames=61,
         quantizer="onnxruntime",
     )
     int8 = shipped_appearance_int8()
@@ -75,12 +77,20 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(args.threads)
+    import onnx
+
+    from waterseg._shipped import shipped_appearance_int8
     from waterseg.metrics import confusion_matrix, iou_per_class, water_iou
     from waterseg.train.appearance import load_labelled
 
+    int8 = shipped_appearance_int8()
+    meta = {p.key: p.value for p in onnx.load(str(int8)).metadata_props} if int8 else {}
+    calibrated = set(meta.get("calibration_ids", "").split(","))
+    oasis = load_labelled([f"oasis:{REALDATA / 'oasis-dev'}"])
     sets = {
         "mastr1325 val": load_labelled([f"mastr1325:{REALDATA / 'mastr1325'}?split=val"]),
-        "oasis-dev": load_labelled([f"oasis:{REALDATA / 'oasis-dev'}"]),
+        "oasis-dev": oasis,
+        "oasis-dev not calibrated on": [it for it in oasis if it.id not in calibrated],
     }
     if args.limit:
         sets = {k: v[: args.limit] for k, v in sets.items()}
@@ -91,8 +101,11 @@ def main() -> None:
         seg.predict(sets["mastr1325 val"][0].image)  # type: ignore[attr-defined]
     times: dict[str, list[float]] = {n: [] for n in names}
     labels: dict[str, dict[str, list[np.ndarray]]] = {n: {s: [] for s in sets} for n in names}
+    held = "oasis-dev not calibrated on"
     for r in range(args.rounds):
         for set_name, items in sets.items():
+            if set_name == held:  # its labels are oasis-dev's, picked below
+                continue
             for i, it in enumerate(items):
                 k = (i + r) % len(names)
                 for name in names[k:] + names[:k]:  # each backend first in turn
@@ -101,6 +114,9 @@ def main() -> None:
                     times[name].append(time.perf_counter() - t0)
                     if r == 0:
                         labels[name][set_name].append(prob.argmax(-1).astype(np.uint8))
+    keep = [i for i, it in enumerate(oasis) if it.id not in calibrated]
+    for name in names:
+        labels[name][held] = [labels[name]["oasis-dev"][i] for i in keep]
     ref = "onnxruntime fp32"
     ref_ms = 1000 * float(np.median(times[ref]))
     rows = []
@@ -123,15 +139,16 @@ def main() -> None:
     print()
     print(
         "| backend | ms / photo | vs onnxruntime fp32 | MaSTr1325 val water IoU / mIoU / agreement "
-        "| oasis-dev water IoU / mIoU / agreement |"
+        "| oasis-dev water IoU / mIoU / agreement | agreement, oasis-dev not calibrated on |"
     )
-    print("|---|---:|---:|---:|---:|")
+    print("|---|---:|---:|---:|---:|---:|")
     for row in rows:
-        m, o = row["mastr1325 val"], row["oasis-dev"]
+        m, o, h = row["mastr1325 val"], row["oasis-dev"], row["oasis-dev not calibrated on"]
         print(
             f"| {row['backend']} | {row['ms']:.1f} | {row['speedup_vs_onnxruntime_fp32']:.2f}x "
             f"| {m['water_iou']:.4f} / {m['miou']:.4f} / {100 * m['agreement']:.2f} % "  # type: ignore[index]
-            f"| {o['water_iou']:.4f} / {o['miou']:.4f} / {100 * o['agreement']:.2f} % |"  # type: ignore[index]
+            f"| {o['water_iou']:.4f} / {o['miou']:.4f} / {100 * o['agreement']:.2f} % "  # type: ignore[index]
+            f"| {100 * h['agreement']:.2f} % ({h['frames']}) |"  # type: ignore[index]
         )
     path = write_json(
         "int8",

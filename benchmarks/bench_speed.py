@@ -8,17 +8,20 @@ Rows:
   every stereo row is measured against (``x SGBM``);
 - ``stereo <preset> (<network backend>)``: ``StereoWaterSegmenter.step`` on 640x480 simulator frames
   (harbour-day, seed 1, held in memory): the default (``fused``; auto: the shipped INT8 network on
-  OpenVINO where the openvino extra is installed), the same with the network on torch (the frozen graph)
-  and on onnxruntime fp32, and the core install's ``waterseg`` preset (no network);
+  OpenVINO where the openvino extra is installed), the same without the graph proposals (the network's
+  verdict per pixel alone), with the network on torch (the frozen graph) and on onnxruntime fp32, and the
+  core install's ``waterseg`` preset (no network);
 - ``mono (<backend>)``: ``MonoWaterSegmenter.step`` on real photos (oasis-dev, MaSTr1325 val: the
   network at 512x384): auto, torch, onnxruntime fp32, OpenVINO fp32;
 - ``cm-unet (<backend>)``: the camera + LiDAR network at 640x320 with 16384 points (random weights: speed
   does not depend on them): torch, and onnxruntime with the point indices from compiled code (timed apart);
+  the indices alone, compiled and by the numpy FPS loop with one-thread cKDTree queries (the same indices);
 - ``run mono``: the command end to end in its own process, on 32 photos at 512x384 (decode, network,
-  masks written) and on one photo (process start included).
+  masks written) and on one photo (process start included), the default and ``--backend torch``.
 Each round runs every row of a group once over the same frames, the rows' order rotating; a row's number
-is the median over rounds of its median per frame (the first 3 frames of a round are a warm-up). Prints a
-table; writes benchmarks/results/speed.json (with the CPU model and flags).
+is the median over rounds of its median per frame (the first 3 frames of a round are a warm-up), and its
+``x SGBM`` the median over rounds of its time over SGBM's in the same round. Prints a
+table; writes benchmarks/results/speed.json (``--name``; with the CPU model and flags).
 """
 
 from __future__ import annotations
@@ -79,6 +82,7 @@ def _stereo_rows(frames: int, threads: int) -> tuple[list[Row], list[Any]]:
     onnx = export_appearance()
     configs = {
         "stereo fused (default: auto)": ("fused", {}),
+        "stereo fused, no graph proposals (auto)": ("fused", {"proposer": "none"}),
         "stereo fused (torch)": ("fused", {"learned": {"backend": "torch"}}),
         "stereo fused (onnxruntime fp32)": ("fused", {"learned": {"weights": str(onnx)}}),
         "stereo waterseg (core, no network)": ("waterseg", {}),
@@ -191,8 +195,28 @@ def _cm_rows(work: Path) -> tuple[list[Row], list[Any]]:
         t2 = time.perf_counter()
         return {"step": t2 - t0, "indices": t1 - t0, "session": t2 - t1}
 
+    def indices(compiled: bool) -> Any:
+        def run(_: Any) -> dict[str, float]:
+            t0 = time.perf_counter()
+            cm_neighbourhoods(
+                frame["points"],
+                frame["pixels"],
+                frame["valid"],
+                net.size,
+                net.levels,
+                net.image_stride,
+                net.dilation,
+                net.fps_candidates,
+                compiled=compiled,
+            )
+            return {"step": time.perf_counter() - t0}
+
+        return run
+
     rows = [Row("cm-unet 640x320 16k points (torch)", "cm", run_torch)]
     rows.append(Row("cm-unet 640x320 16k points (onnxruntime)", "cm", run_onnx))
+    rows.append(Row("cm point indices alone (compiled: fpsample, pykdtree)", "cm", indices(True)))
+    rows.append(Row("cm point indices alone (numpy FPS, one-thread cKDTree)", "cm", indices(False)))
     return rows, [None] * 8
 
 
@@ -218,10 +242,15 @@ def _run_mono_cli(work: Path, photos: list[np.ndarray]) -> list[dict[str, Any]]:
     for i, img in enumerate(photos[:32]):
         write_image(folder / f"{i:03d}.jpg", img)
     out = []
-    for name, inp in (("run mono, 32 photos", folder), ("run mono, one photo", folder / "000.jpg")):
+    cases = (
+        ("run mono, 32 photos", folder, []),
+        ("run mono, one photo", folder / "000.jpg", []),
+        ("run mono, one photo, --backend torch", folder / "000.jpg", ["--backend", "torch"]),
+    )
+    for k, (name, inp, extra) in enumerate(cases):
         walls, fps = [], []
         for r in range(3):
-            dst = work / f"out-{r}-{name[-5:]}"
+            dst = work / f"out-{k}-{r}"
             t0 = time.perf_counter()
             subprocess.run(
                 [
@@ -234,6 +263,7 @@ def _run_mono_cli(work: Path, photos: list[np.ndarray]) -> list[dict[str, Any]]:
                     str(inp),
                     "--out",
                     str(dst),
+                    *extra,
                 ],
                 check=True,
                 capture_output=True,
@@ -259,6 +289,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=20, help="stereo frames and mono photos per round")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--only", default="stereo,mono,lidar,run")
+    ap.add_argument("--name", default="speed", help="results file benchmarks/results/NAME.json")
     args = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", str(args.threads))
     import torch
@@ -278,7 +309,8 @@ def main() -> None:
         print(f"{rows[0].group}: {len(rows)} rows x {len(frames)} frames x {args.rounds} rounds", flush=True)
         _interleave(rows, frames, args.rounds)
     runs = _run_mono_cli(work, photos) if "run" in only else []
-    sgbm = next((r.median() for rows, _ in groups for r in rows if r.name == "sgbm alone"), None)
+    sgbm_row = next((r for rows, _ in groups for r in rows if r.name == "sgbm alone"), None)
+    sgbm = sgbm_row.median() if sgbm_row is not None else None
     table = []
     stage_keys = (
         "disparity",
@@ -297,7 +329,15 @@ def main() -> None:
     for rows, _ in groups:
         for row in rows:
             ms = row.median()
-            ratio = ms / sgbm if (sgbm and row.group == "stereo") else None
+            ratio = None
+            if (
+                sgbm_row is not None and row.group == "stereo"
+            ):  # per round (the CPU's speed drifts), then the median
+                ratio = float(
+                    np.median(
+                        [a["step"] / b["step"] for a, b in zip(row.rounds, sgbm_row.rounds, strict=True)]
+                    )
+                )
             stages = {k: row.median(k) for k in stage_keys if any(k in r for r in row.rounds)}
             table.append(
                 {
@@ -318,7 +358,7 @@ def main() -> None:
             f"| {r['name']} (own process) | {1000 * r['wall_s']:.0f} wall | {r['frames_per_s_in_run']:.1f} in run | | |"
         )
     path = write_json(
-        "speed",
+        args.name,
         {"rows": table, "run_mono": runs, "args": vars(args), "cpu": cpu_info(), "sgbm_ms": sgbm},
     )
     print(f"\nwrote {path}")

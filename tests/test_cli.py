@@ -72,7 +72,9 @@ def test_run_stereo_without_a_preset_runs_the_installs_default(tmp_path):
         "--video",
         "none",
     ]
-    proc = subprocess.run([sys.executable, "-c", code % (nn and not ov), *args], capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-c", code % (nn and not ov), *args], capture_output=True, text=True
+    )
     assert proc.returncode == 0, proc.stderr
     run_file = yaml.safe_load((tmp_path / "out" / "config.yaml").read_text())
     assert run_file["pipeline"] == "stereo" and run_file["run"]["input"] == str(tmp_path / "seq")

@@ -49,7 +49,11 @@ def test_a_broken_image_never_reaches_a_wrapped_pillow(tmp_path, monkeypatch):
 
     wrapped.__module__ = "some_library.patches"
     monkeypatch.setattr(Image, "open", wrapped)
-    for name, data in (("empty.png", b""), ("junk.png", b"\x89PNG\r\n\x1a\nnot a png"), ("text.jpg", b"hello")):
+    for name, data in (
+        ("empty.png", b""),
+        ("junk.png", b"\x89PNG\r\n\x1a\nnot a png"),
+        ("text.jpg", b"hello"),
+    ):
         (tmp_path / name).write_bytes(data)
         with pytest.raises(DataError, match="cannot decode image") as exc:
             read_image(tmp_path / name)

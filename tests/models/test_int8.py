@@ -41,8 +41,10 @@ def test_the_shipped_int8_network_is_the_shipped_weights_quantized():
     assert meta["source_weights_sha256"] == digest, "rebuild it: scripts/build_int8.sh"
     assert meta["precision"] == "int8" and meta["runtime"] == "openvino" and meta["quantizer"] == "nncf"
     assert meta["input_size"] == "{}x{}".format(*SHIPPED_INT8_SIZE)
-    assert "mastr1325" in meta["calibration"] and "split=train" in meta["calibration"]
-    assert "/" not in meta["calibration"].split(":", 1)[1].split("?")[0]  # no path of the build machine
+    # calibrated on oasis-dev (MIT, the weights' own training photos), so it carries no other data's terms
+    assert meta["calibration"].startswith("61 frames, evenly spaced over 122 of oasis:oasis-dev")
+    ids = meta["calibration_ids"].split(",")
+    assert len(ids) == 61 and all(i.startswith("oasis:type") for i in ids)
     assert "conv_stem" in meta["fp32_layers"] and float(meta["calibration_agreement"]) > 0.99
 
 

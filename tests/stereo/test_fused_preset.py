@@ -87,3 +87,25 @@ def test_the_network_alongside_sgbm_changes_nothing_and_its_errors_reach_the_cal
     assert threaded.segment(frames[1].left, frames[1].right).stages["fusion"] in ("agreed", "appearance_only")
     threaded.close()
     assert threaded._worker is None
+
+
+def test_fused_direct_runs_without_proposals_and_finds_the_water():
+    """The fused preset without the graph proposals: the plane and the network's verdict per pixel."""
+    sim = _sim("harbour-day", frames=3, seed=6)
+    nominal = {"nominal_height": sim.config.camera.height_above_water}
+    direct = StereoWaterSegmenter(sim.calibration, create_pipeline_config("fused-direct", rwps=nominal))
+    fused = StereoWaterSegmenter(sim.calibration, create_pipeline_config("fused", rwps=nominal))
+    assert direct.config.proposer == "none" and direct.config.fusion.rule == "agree"
+    for i in range(3):
+        f = sim.frame(i)
+        a, b = direct.segment(f.left, f.right), fused.segment(f.left, f.right)
+        assert a.timings.get("proposals", 0.0) < 1e-3 < b.timings["proposals"]
+        truth = f.labels == 1
+
+        def iou(labels):
+            return np.logical_and(labels == 1, truth).sum() / np.logical_or(labels == 1, truth).sum()
+
+        # as right about the water as the fused preset with its proposals (within 0.02), and right
+        assert iou(a.labels) > 0.9 and iou(a.labels) > iou(b.labels) - 0.02, (iou(a.labels), iou(b.labels))
+    direct.close()
+    fused.close()

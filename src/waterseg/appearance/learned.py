@@ -294,6 +294,9 @@ class LearnedProposerConfig:
     #: auto, torch, onnx or openvino (:func:`create_segmenter`)
     backend: str = "auto"
     device: str = "cpu"
+    #: the network's threads (None: its runtime's choice, every core); the stereo pipeline runs it beside
+    #: SGBM, which keeps one core busy
+    threads: int | None = None
     min_area: int = 64
     size: tuple[int, int] | None = None
     optimize: bool = True
@@ -318,6 +321,7 @@ class LearnedProposer:
             self.config.weights,
             backend=self.config.backend,
             device=self.config.device,
+            threads=self.config.threads,
             size=self.config.size,
             optimize=self.config.optimize,
             tta=self.config.tta,

@@ -10,6 +10,7 @@ from typing import Any
 import typer
 from rich.markup import escape
 
+import waterseg.cli.export
 import waterseg.cli.run
 import waterseg.cli.tools
 import waterseg.cli.train  # noqa: F401 - the command groups register themselves on the app

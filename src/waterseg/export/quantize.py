@@ -88,8 +88,8 @@ def _candidates(spec: str) -> list[tuple[str, Any]]:
     if path.exists() or ":" not in spec or re.match(r"^[A-Za-z]:[\\/]", spec):
         return [(str(p), lambda p=p: (read_image(p), None)) for p in _image_files(path)]
     from waterseg.data import open_dataset
+    from waterseg.data.spec import parse_source, restore_aspect, split_ids
     from waterseg.geometry.labels import horizon_from_labels
-    from waterseg.train.mix import parse_source, restore_aspect, split_ids
 
     source = parse_source(spec)
     ds = open_dataset(source.layout, Path(source.path))
@@ -241,6 +241,7 @@ def quantize_appearance(
         "quantizer": quantizer,
         "quantization": method,
         "calibration": calibration.description,
+        "calibration_ids": ",".join(Path(i).name if ":" not in i else i for i in calibration.ids),
         "calibration_ids_sha256": calibration.digest,
         "fp32_layers": ",".join(keep),
         "calibration_agreement": f"{agree:.5f}",

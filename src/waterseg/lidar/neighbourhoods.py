@@ -219,10 +219,12 @@ def cm_neighbourhoods(
     image_stride: int,
     dilation: int,
     fps_candidates: int = 2048,
+    compiled: bool = True,
 ) -> list[np.ndarray]:
     """The exported CM network's index inputs for one frame (batch 1, in its input order): points (N, 3+)
     in the camera frame, pixels (N, 2), valid (N,); ``levels``: (npoint, k) per set-abstraction level;
-    image_size (W, H) of the network input."""
+    image_size (W, H) of the network input. ``compiled=False``: the numpy FPS loop and one-thread cKDTree
+    queries (the same indices, slower: the benchmarks' reference)."""
     xyz = np.asarray(points[:, :3], np.float32)
     valid = np.asarray(valid, bool)
     out: list[np.ndarray] = []
@@ -232,13 +234,13 @@ def cm_neighbourhoods(
         n = x.shape[0]
         m = min(npoint, n)
         step = max(n // fps_candidates, 1) if fps_candidates else 1
-        centres = farthest_point_sample(x[::step], m, v[::step]) * step
-        idx, _ = knn(x[centres], x, k, v)
+        centres = farthest_point_sample(x[::step], m, v[::step], compiled) * step
+        idx, _ = knn(x[centres], x, k, v, compiled)
         out += [centres[None], idx[None]]
         lv.append((x[centres], v[centres]))
     for j in range(len(levels)):
         (x_f, _), (x_c, v_c) = lv[-2 - j], lv[-1 - j]
-        idx, d2 = knn(x_f, x_c, 3, v_c)
+        idx, d2 = knn(x_f, x_c, 3, v_c, compiled)
         out += [idx[None], d2[None]]
     w, h = image_size
     s = image_stride

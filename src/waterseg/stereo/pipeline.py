@@ -125,6 +125,14 @@ PIPELINE_PRESETS: dict[str, StereoPipelineConfig] = {
     "fused": StereoPipelineConfig(
         fusion=FusionConfig(rule="agree", appearance_pixels=True), appearance_horizon=True
     ),
+    # fused without the graph proposals: the plane and the network's verdict per pixel alone (the agree
+    # rule's appearance pixels), a third less time a frame; accuracy per simulator preset in
+    # docs/benchmarks.md
+    "fused-direct": StereoPipelineConfig(
+        proposer="none",
+        fusion=FusionConfig(rule="agree", appearance_pixels=True),
+        appearance_horizon=True,
+    ),
     "fast": StereoPipelineConfig(
         sgbm="fast",
         rwps=dataclasses.replace(RWPSConfig(), stride=3),
