@@ -9,7 +9,8 @@ Rows:
 - ``stereo <preset> (<network backend>)``: ``StereoWaterSegmenter.step`` on 640x480 simulator frames
   (harbour-day, seed 1, held in memory): the default (``fused``; auto: the shipped INT8 network on
   OpenVINO where the openvino extra is installed), the same without the graph proposals (the network's
-  verdict per pixel alone), with the network on torch (the frozen graph) and on onnxruntime fp32, and the
+  verdict per pixel alone), with the network's own regions as the segments (``proposer=learned``: no
+  second pass), with the network on torch (the frozen graph) and on onnxruntime fp32, and the
   core install's ``waterseg`` preset (no network);
 - ``mono (<backend>)``: ``MonoWaterSegmenter.step`` on real photos (oasis-dev, MaSTr1325 val: the
   network at 512x384): auto, torch, onnxruntime fp32, OpenVINO fp32;
@@ -83,6 +84,7 @@ def _stereo_rows(frames: int, threads: int) -> tuple[list[Row], list[Any]]:
     configs = {
         "stereo fused (default: auto)": ("fused", {}),
         "stereo fused, no graph proposals (auto)": ("fused", {"proposer": "none"}),
+        "stereo fused, the network's own segments (auto)": ("fused", {"proposer": "learned"}),
         "stereo fused (torch)": ("fused", {"learned": {"backend": "torch"}}),
         "stereo fused (onnxruntime fp32)": ("fused", {"learned": {"weights": str(onnx)}}),
         "stereo waterseg (core, no network)": ("waterseg", {}),

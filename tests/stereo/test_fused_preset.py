@@ -89,11 +89,14 @@ def test_the_network_alongside_sgbm_changes_nothing_and_its_errors_reach_the_cal
     assert threaded._worker is None
 
 
-def test_fused_direct_runs_without_proposals_and_finds_the_water():
-    """The fused preset without the graph proposals: the plane and the network's verdict per pixel."""
+def test_fused_without_proposals_runs_and_finds_the_water():
+    """The fused preset without the graph proposals (proposer=none): the network's verdict per pixel below
+    the plane's horizon."""
     sim = _sim("harbour-day", frames=3, seed=6)
     nominal = {"nominal_height": sim.config.camera.height_above_water}
-    direct = StereoWaterSegmenter(sim.calibration, create_pipeline_config("fused-direct", rwps=nominal))
+    direct = StereoWaterSegmenter(
+        sim.calibration, create_pipeline_config("fused", rwps=nominal, proposer="none")
+    )
     fused = StereoWaterSegmenter(sim.calibration, create_pipeline_config("fused", rwps=nominal))
     assert direct.config.proposer == "none" and direct.config.fusion.rule == "agree"
     for i in range(3):
@@ -102,10 +105,35 @@ def test_fused_direct_runs_without_proposals_and_finds_the_water():
         assert a.timings.get("proposals", 0.0) < 1e-3 < b.timings["proposals"]
         truth = f.labels == 1
 
-        def iou(labels):
+        def iou(labels, truth=truth):
             return np.logical_and(labels == 1, truth).sum() / np.logical_or(labels == 1, truth).sum()
 
         # as right about the water as the fused preset with its proposals (within 0.02), and right
         assert iou(a.labels) > 0.9 and iou(a.labels) > iou(b.labels) - 0.02, (iou(a.labels), iou(b.labels))
     direct.close()
     fused.close()
+
+
+def test_the_learned_proposer_shares_the_networks_one_pass():
+    """proposer=learned in the agree rule: the network runs once a frame, beside SGBM, and its regions are
+    the segments the plane judges."""
+    sim = _sim("harbour-day", frames=2, seed=6)
+    nominal = {"nominal_height": sim.config.camera.height_above_water}
+    seg = StereoWaterSegmenter(
+        sim.calibration, create_pipeline_config("fused", rwps=nominal, proposer="learned")
+    )
+    assert seg._appearance is seg.proposer.segmenter
+    calls = []
+    real = seg._appearance.predict
+
+    def counted(image, horizon=None):
+        calls.append(1)
+        return real(image, horizon)
+
+    seg._appearance.predict = counted
+    for i in range(2):
+        f = sim.frame(i)
+        r = seg.segment(f.left, f.right)
+        assert r.stages["fusion"] == "agreed" and r.timings["proposals"] < r.timings["appearance"]
+    assert len(calls) == 2
+    seg.close()

@@ -41,6 +41,7 @@ __all__ = [
     "default_backend",
     "network_inputs",
     "network_output",
+    "probability_regions",
     "shipped_appearance_weights",
 ]
 
@@ -332,20 +333,37 @@ class LearnedProposer:
         self, image: np.ndarray, horizon: HorizonLine | None = None, margin_px: float = 50.0
     ) -> Proposals:
         img = check_rgb(image)
-        h, w = img.shape[:2]
-        prob = self.segmenter.predict(img, horizon)
+        return self.propose_from(self.segmenter.predict(img, horizon), horizon, margin_px)
+
+    def propose_from(
+        self, prob: np.ndarray, horizon: HorizonLine | None = None, margin_px: float = 50.0
+    ) -> Proposals:
+        """The segments of probabilities the network already gave (the stereo pipeline runs it beside
+        SGBM): no second pass."""
         self.last_prob = prob
-        cls = prob.argmax(axis=2).astype(np.uint8)
-        top = crop_rows(horizon, (h, w), margin_px)
-        labels = np.full((h, w), -1, np.int32)
-        nxt = 0
-        for c in range(prob.shape[2]):
-            n, comp, stats, _ = cv2.connectedComponentsWithStats(
-                (cls[top:] == c).astype(np.uint8), connectivity=4
-            )
-            for k in range(1, n):
-                if stats[k, cv2.CC_STAT_AREA] < self.config.min_area:
-                    continue
-                labels[top:][comp == k] = nxt
-                nxt += 1
-        return Proposals((h, w), labels=labels)
+        return probability_regions(prob, horizon, margin_px, self.config.min_area)
+
+
+def probability_regions(
+    prob: np.ndarray, horizon: HorizonLine | None, margin_px: float, min_area: int
+) -> Proposals:
+    """Segments = the connected regions (4-connected) of each class of the (H, W, C) probabilities' argmax,
+    below the horizon crop; regions under ``min_area`` pixels are left out."""
+    h, w = prob.shape[:2]
+    cls = prob.argmax(axis=2).astype(np.uint8)
+    top = crop_rows(horizon, (h, w), margin_px)
+    labels = np.full((h, w), -1, np.int32)
+    nxt = 0
+    for c in range(prob.shape[2]):
+        n, comp, stats, _ = cv2.connectedComponentsWithStats(
+            (cls[top:] == c).astype(np.uint8), connectivity=4
+        )
+        keep = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= min_area) + 1
+        if keep.size:
+            lut = np.full(n, -1, np.int32)
+            lut[keep] = np.arange(nxt, nxt + keep.size, dtype=np.int32)
+            mapped = lut[comp]
+            region = labels[top:]
+            region[mapped >= 0] = mapped[mapped >= 0]
+            nxt += keep.size
+    return Proposals((h, w), labels=labels)

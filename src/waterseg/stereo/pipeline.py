@@ -125,14 +125,6 @@ PIPELINE_PRESETS: dict[str, StereoPipelineConfig] = {
     "fused": StereoPipelineConfig(
         fusion=FusionConfig(rule="agree", appearance_pixels=True), appearance_horizon=True
     ),
-    # fused without the graph proposals: the plane and the network's verdict per pixel alone (the agree
-    # rule's appearance pixels), a third less time a frame; accuracy per simulator preset in
-    # docs/benchmarks.md
-    "fused-direct": StereoPipelineConfig(
-        proposer="none",
-        fusion=FusionConfig(rule="agree", appearance_pixels=True),
-        appearance_horizon=True,
-    ),
     "fast": StereoPipelineConfig(
         sgbm="fast",
         rwps=dataclasses.replace(RWPSConfig(), stride=3),
@@ -238,7 +230,11 @@ class StereoWaterSegmenter:
         self._last_horizon: HorizonLine | None = None
         self._visual = VisualHorizon()
         self._worker: ThreadPoolExecutor | None = None
-        if cfg.fusion.rule == "agree" and not hasattr(self.proposer, "last_prob"):
+        if cfg.fusion.rule == "agree" and hasattr(self.proposer, "propose_from"):
+            # the learned proposer's own network is the appearance cue: it runs beside SGBM and its
+            # probabilities give the segments too (one pass)
+            self._appearance = self.proposer.segmenter  # type: ignore[union-attr]
+        elif cfg.fusion.rule == "agree" and not hasattr(self.proposer, "last_prob"):
             from waterseg.appearance.learned import create_segmenter
 
             # learned.weights may be an .onnx export: onnxruntime then runs it (about twice torch's speed)
@@ -375,7 +371,12 @@ class StereoWaterSegmenter:
         with sw("proposals"):
             if self.proposer is not None:
                 try:
-                    proposals = self.proposer.propose(left, rw.horizon, self.config.crop_margin_px)
+                    if app_prob is not None and hasattr(self.proposer, "propose_from"):
+                        proposals = self.proposer.propose_from(
+                            app_prob, rw.horizon, self.config.crop_margin_px
+                        )
+                    else:
+                        proposals = self.proposer.propose(left, rw.horizon, self.config.crop_margin_px)
                 except Exception as exc:  # a proposer failure degrades the frame, never ends the run
                     error = f"proposer: {type(exc).__name__}: {exc}"
                     stages["proposer"] = "failed"
