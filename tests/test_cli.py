@@ -25,7 +25,7 @@ def test_info_json_lists_extras_and_pipelines():
     assert set(data["extras"]) >= {"core", "nn", "fastsam", "ros", "bench", "dev"}
     assert data["pipelines"]["stereo"]["needs"] == ["core"]  # the registered pipelines, by name
     assert data["pipelines"]["lidar"]["needs"] == ["core", "nn"]
-    assert data["pipelines"]["mono"]["needs"] == ["core", "nn"]
+    assert data["pipelines"]["mono"]["needs"] == ["core", "nn|openvino"]  # either runs the network
     assert data["defaults"]["stereo"]["preset"] in ("waterseg", "fused")
     # the devices and runtimes it sees, for what is installed
     import importlib.util

@@ -19,6 +19,7 @@ __all__ = [
     "capabilities",
     "defaults",
     "extras_status",
+    "has_extra",
     "info_dict",
     "point_indices",
 ]
@@ -162,7 +163,7 @@ def info_dict() -> dict[str, Any]:
         "platform": platform.platform(),
         "extras": {e.name: {"installed": e.installed, "versions": e.versions} for e in extras},
         "pipelines": {
-            name: {"needs": list(needs), "ready": all(n in have for n in needs), "description": desc}
+            name: {"needs": list(needs), "ready": all(has_extra(n, have) for n in needs), "description": desc}
             for name, (needs, desc) in capabilities().items()
         },
         "accelerators": accelerators(),
@@ -186,6 +187,11 @@ def point_indices() -> dict[str, str]:
     from waterseg.lidar.neighbourhoods import index_backends
 
     return index_backends()
+
+
+def has_extra(need: str, have: set[str]) -> bool:
+    """Whether ``need`` ("nn", or alternatives "nn|openvino": any one of them) is among the installed extras."""
+    return any(part in have for part in need.split("|"))
 
 
 def capabilities() -> dict[str, tuple[tuple[str, ...], str]]:

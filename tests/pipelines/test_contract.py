@@ -64,8 +64,12 @@ def case(request):
         register_pipeline(toy_pipeline.SPEC)
         request.addfinalizer(lambda: unregister_pipeline("toy"))
     spec = PIPELINES[name]
-    if spec.extra == "nn":
-        pytest.importorskip("torch", reason=f"the {name} pipeline needs the nn extra")
+    if spec.extra:  # "nn", or alternatives "nn|openvino": any one of them runs it
+        import importlib.util
+
+        modules = {"nn": "torch", "openvino": "openvino"}
+        if not any(importlib.util.find_spec(modules.get(e, e)) for e in spec.extra.split("|")):
+            pytest.skip(f"the {name} pipeline needs the {spec.extra.replace('|', ' or ')} extra")
     assert name in SAMPLES, f"pipeline {name!r} has no sample in tests/pipelines/test_contract.py"
     calibration, frames = SAMPLES[name]()
     config = spec.resolve_config()

@@ -279,7 +279,8 @@ def add_run_command(spec: PipelineSpec, app: typer.Typer = run_app) -> Callable[
     command.__signature__ = inspect.Signature(params)  # type: ignore[attr-defined]
     command.__annotations__ = {p.name: p.annotation for p in params} | {"return": None}
     command.__name__ = f"run_{spec.name}_cmd"
-    command.__doc__ = spec.summary + "." + (f" Needs the {spec.extra} extra." if spec.extra else "")
+    extra = spec.extra.replace("|", " or the ") if spec.extra else None
+    command.__doc__ = spec.summary + "." + (f" Needs the {extra} extra." if extra else "")
     wrapped = handle_errors(command)
     wrapped.__signature__ = command.__signature__  # type: ignore[attr-defined]
     app.command(spec.name)(wrapped)

@@ -40,7 +40,7 @@ def info(
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of tables.")] = False,
 ) -> None:
     """Print the version, the installed extras and what each pipeline needs."""
-    from waterseg.info import info_dict
+    from waterseg.info import has_extra, info_dict
 
     data = info_dict()
     if as_json:
@@ -61,9 +61,8 @@ def info(
     pipes.add_column("deps installed")
     pipes.add_column("what it does")
     for name, p in data["pipelines"].items():
-        pipes.add_row(
-            name, ", ".join(p["needs"]), "[green]yes[/]" if p["ready"] else "[red]no[/]", p["description"]
-        )
+        needs = ", ".join(n.replace("|", " or ") for n in p["needs"])
+        pipes.add_row(name, needs, "[green]yes[/]" if p["ready"] else "[red]no[/]", p["description"])
     console.print(pipes)
     for backend, found in data["accelerators"].items():
         console.print(f"{backend}: {', '.join(found)}")
@@ -73,8 +72,9 @@ def info(
     console.print(f"appearance network runs on: [bold]{ab['backend']}[/] ({escape(ab['why'])})")
     pi = data["point_indices"]
     console.print(f"CM point indices (onnxruntime): FPS by {pi['fps']}, neighbours by {pi['knn']}")
+    have = {name for name, e in data["extras"].items() if e["installed"]}
     missing = sorted(
-        {n for p in data["pipelines"].values() for n in p["needs"] if not data["extras"][n]["installed"]}
+        {n.split("|")[0] for p in data["pipelines"].values() for n in p["needs"] if not has_extra(n, have)}
     )
     if missing:
         hint = escape(f"pip install -c constraints.txt 'waterseg[{','.join(missing)}]'")

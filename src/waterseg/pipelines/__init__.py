@@ -116,7 +116,7 @@ class PipelineSpec:
     - ``flags``: the convenience flags of its command; ``topics``: bag topic flags (``--left-topic``) by
       role; ``run_defaults``: :class:`~waterseg.runner.RunOptions` fields it changes (no bird's-eye view
       without a water plane, ...); ``run_flags``: the optional run flags its command shows;
-    - ``extra``: the pip extra it needs (None: the core install).
+    - ``extra``: the pip extra it needs (None: the core install; "a|b": either).
     """
 
     name: str

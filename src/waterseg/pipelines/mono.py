@@ -287,6 +287,6 @@ SPEC = PipelineSpec(
     topics={"left": "--topic"},
     run_flags=("imu",),
     run_defaults={"bev": False, "water_prob": True, "mask_dir": "masks"},
-    extra="nn",
+    extra="nn|openvino",  # torch for the float network, or OpenVINO for its INT8 graph (no torch)
     input_help="An image, a folder of images (recursive), a video file or a ROS bag.",
 )
