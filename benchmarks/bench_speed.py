@@ -146,7 +146,6 @@ def _cm_rows(work: Path) -> tuple[list[Row], list[Any]]:
 
     from waterseg.config import to_dict
     from waterseg.export import export_cm_onnx
-    from waterseg.lidar.neighbourhoods import cm_neighbourhoods
     from waterseg.lidar.onnx_runtime import OnnxCMNetwork
     from waterseg.models import CMNet
     from waterseg.models.checkpoint import save_checkpoint
@@ -179,38 +178,19 @@ def _cm_rows(work: Path) -> tuple[list[Row], list[Any]]:
         return {"step": time.perf_counter() - t0}
 
     def run_onnx(_: Any) -> dict[str, float]:
+        timings: dict[str, float] = {}
         t0 = time.perf_counter()
-        idx = cm_neighbourhoods(
-            frame["points"],
-            frame["pixels"],
-            frame["valid"],
-            net.size,
-            net.levels,
-            net.image_stride,
-            net.dilation,
-            net.fps_candidates,
-        )
-        t1 = time.perf_counter()
-        feed = {"image": frame["image"][None]} | {k: frame[k][None] for k in ("points", "pixels", "valid")}
-        feed |= dict(zip(net.index_inputs, idx, strict=True))
-        net.session.run(net.outputs, {k: v for k, v in feed.items() if k in net.inputs})
-        t2 = time.perf_counter()
-        return {"step": t2 - t0, "indices": t1 - t0, "session": t2 - t1}
+        net.infer(frame, timings)
+        return {
+            "step": time.perf_counter() - t0,
+            "indices": timings["neighbourhoods"],
+            "session": timings["network"],
+        }
 
     def indices(compiled: bool) -> Any:
         def run(_: Any) -> dict[str, float]:
             t0 = time.perf_counter()
-            cm_neighbourhoods(
-                frame["points"],
-                frame["pixels"],
-                frame["valid"],
-                net.size,
-                net.levels,
-                net.image_stride,
-                net.dilation,
-                net.fps_candidates,
-                compiled=compiled,
-            )
+            net.indices(frame, compiled=compiled)
             return {"step": time.perf_counter() - t0}
 
         return run

@@ -9,7 +9,7 @@ from waterseg.appearance.base import check_rgb
 from waterseg.appearance.prior import prior_map
 from waterseg.types import HorizonLine
 
-__all__ = ["network_inputs", "network_output"]
+__all__ = ["network_feed", "network_inputs", "network_output"]
 
 
 def network_inputs(
@@ -31,6 +31,18 @@ def network_inputs(
         )
         prior = np.ascontiguousarray(prior_map(scaled, (H, W))[None, None], dtype=np.float32)
     return x, prior, (w, h)
+
+
+def network_feed(
+    image: np.ndarray, size: tuple[int, int], horizon: HorizonLine | None, uses_prior: bool
+) -> tuple[dict[str, np.ndarray], tuple[int, int]]:
+    """({"image": ..., "prior": ...}, the image's (width, height)) for an exported network: the prior is
+    fed only to a network that takes one, zeros (unknown) when no horizon is given."""
+    x, prior, shape = network_inputs(image, size, horizon if uses_prior else None)
+    feed = {"image": x}
+    if uses_prior:
+        feed["prior"] = prior if prior is not None else np.zeros((1, 1, x.shape[2], x.shape[3]), np.float32)
+    return feed, shape
 
 
 def network_output(prob: np.ndarray, shape: tuple[int, int]) -> np.ndarray:

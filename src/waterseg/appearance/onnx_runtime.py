@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from waterseg.appearance.net_io import network_inputs, network_output
+from waterseg.appearance.net_io import network_feed, network_output
 from waterseg.errors import ConfigError
 from waterseg.onnxrt import metadata_size, onnx_metadata, open_session
 from waterseg.types import HorizonLine
@@ -34,11 +34,6 @@ class OnnxSegmenter:
         self.uses_prior = "prior" in self.inputs
 
     def predict(self, image: np.ndarray, horizon: HorizonLine | None = None) -> np.ndarray:
-        x, prior, shape = network_inputs(image, self.size, horizon)
-        feed = {"image": x}
-        if self.uses_prior:
-            feed["prior"] = (
-                prior if prior is not None else np.zeros((1, 1, x.shape[2], x.shape[3]), np.float32)
-            )
+        feed, shape = network_feed(image, self.size, horizon, self.uses_prior)
         (prob,) = self.session.run(["probabilities"], feed)
         return network_output(prob[0], shape)

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from waterseg.appearance.net_io import network_inputs, network_output
+from waterseg.appearance.net_io import network_feed, network_output
 from waterseg.errors import ConfigError, DataError, DependencyError
 from waterseg.onnxrt import metadata_size
 from waterseg.types import HorizonLine
@@ -119,11 +119,6 @@ class OpenVinoSegmenter:
         self._output = self.compiled.outputs[0]
 
     def predict(self, image: np.ndarray, horizon: HorizonLine | None = None) -> np.ndarray:
-        x, prior, shape = network_inputs(image, self.size, horizon)
-        feed = {"image": x}
-        if self.uses_prior:
-            feed["prior"] = (
-                prior if prior is not None else np.zeros((1, 1, x.shape[2], x.shape[3]), np.float32)
-            )
+        feed, shape = network_feed(image, self.size, horizon, self.uses_prior)
         prob = self.request.infer(feed)[self._output]
         return network_output(prob[0], shape)

@@ -56,22 +56,28 @@ class OnnxCMNetwork:
         self.inputs = {i.name for i in self.session.get_inputs()}
         self.outputs = [o.name for o in self.session.get_outputs()]
 
+    def indices(self, frame: dict[str, np.ndarray], compiled: bool = True) -> list[np.ndarray]:
+        """The graph's index inputs for one prepared frame (:func:`cm_neighbourhoods` with this file's
+        levels, stride, dilation and FPS candidates)."""
+        return cm_neighbourhoods(
+            frame["points"],
+            frame["pixels"],
+            frame["valid"],
+            self.size,
+            self.levels,
+            self.image_stride,
+            self.dilation,
+            self.fps_candidates,
+            compiled=compiled,
+        )
+
     def infer(
         self, frame: dict[str, np.ndarray], timings: dict[str, float]
     ) -> tuple[np.ndarray, np.ndarray | None]:
         feed = {"image": frame["image"][None]}
         if self.index_inputs:
             t = time.perf_counter()
-            nb = cm_neighbourhoods(
-                frame["points"],
-                frame["pixels"],
-                frame["valid"],
-                self.size,
-                self.levels,
-                self.image_stride,
-                self.dilation,
-                self.fps_candidates,
-            )
+            nb = self.indices(frame)
             feed |= {
                 "points": frame["points"][None],
                 "pixels": frame["pixels"][None],
