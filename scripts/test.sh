@@ -3,7 +3,7 @@
 # and run the whole test suite. .ci/run calls this script, so the two cannot drift apart.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-python3 -m pip install -q -c constraints.txt -e ".[dev,fastsam,nn,nn-large,onnx,openvino]"
+python3 -m pip install -q -c constraints.txt -e ".[dev,fastsam,nn,nn-large,onnx,openvino,ray]"
 set +e
 python3 -m pytest "$@"
 rc=$?

@@ -17,6 +17,7 @@ named in that frame's ``frames.jsonl`` record, under its sinks' keys. The rules:
 
 from __future__ import annotations
 
+import contextlib
 import json
 import re
 from collections.abc import Iterable, Iterator
@@ -100,9 +101,12 @@ class RunFolder:
         resume: bool = False,
         overwrite: bool = False,
         frame_keys: Iterable[str] = (),
+        fleet: bool = False,
     ) -> RunFolder:
         """Claim ``out`` for a run of ``command``: refuse a folder of other files, continue (``resume``) or
-        replace (``overwrite``, only the files the earlier run wrote) an earlier run, create a new one."""
+        replace (``overwrite``, only the files the earlier run wrote) an earlier run, create a new one.
+        ``fleet``: the folder of a fleet run (:mod:`waterseg.fleet`), whose sequences' runs are folders in
+        it (:meth:`claim_run`); a fleet folder is never continued as a single run, nor the other way."""
         out = Path(out)
         if out.exists() and not out.is_dir():
             raise ConfigError(f"--out {out} is a file, not a folder")
@@ -119,6 +123,10 @@ class RunFolder:
                 f"--out {out} is not empty and is not a waterseg run folder: choose a new or empty folder "
                 "(waterseg never writes among files that are not its own)"
             )
+        if existing is not None and bool(existing.get("fleet")) != fleet:
+            what = "a fleet run (several sequences)" if existing.get("fleet") else "a single run"
+            hint = "choose a new folder" if resume else "remove it yourself or choose a new folder"
+            raise ConfigError(f"--out {out} holds {what} of another kind than this one: {hint}")
         if existing is not None and not resume:
             if not overwrite:
                 raise ConfigError(
@@ -137,6 +145,9 @@ class RunFolder:
             "waterseg_version": __version__,
             "files": [],
         }
+        if fleet:
+            manifest["fleet"] = True
+            manifest["runs"] = []
         folder = cls(out, manifest, created=True)
         folder._save()
         return folder
@@ -151,6 +162,15 @@ class RunFolder:
             self.manifest["files"] = sorted([*self.manifest["files"], rel])
             self._save()
         return self.out / rel
+
+    def claim_run(self, name: str) -> Path:
+        """Record the run folder ``name`` (a fleet's sequence) in the manifest before it is made; returns
+        its path. ``--overwrite`` of the fleet removes that run's own files (and nothing else in it)."""
+        runs = self.manifest.setdefault("runs", [])
+        if name not in runs:
+            self.manifest["runs"] = sorted([*runs, name])
+            self._save()
+        return self.out / name
 
     def record(self, path: str | Path) -> None:
         """Append ``path`` (inside the folder) to the folder's file log before it is written: for commands
@@ -230,6 +250,17 @@ def remove_run(out: Path, manifest: dict[str, Any], frame_keys: tuple[str, ...])
     ``frame_keys``, the temporaries of atomic writes beside them, then the folders left empty; returns how
     many files went. Never follows a path out of ``out``."""
     root = out.resolve()
+    removed = 0
+    for run in manifest.get("runs", []):  # a fleet's sequence runs, each by its own manifest
+        sub = (out / str(run)).resolve()
+        if root in sub.parents and (sub / MANIFEST).is_file():
+            try:
+                inner = _read_manifest(sub / MANIFEST)
+            except DataError:
+                continue  # not a run's manifest: its folder is not ours to empty
+            removed += remove_run(sub, inner, frame_keys)
+            with contextlib.suppress(OSError):
+                sub.rmdir()  # only when it is empty now
     names = {str(f) for f in manifest.get("files", [])}
     if FILE_LOG in names and (out / FILE_LOG).is_file():
         names.update(line for line in (out / FILE_LOG).read_text(encoding="utf-8").splitlines() if line)
@@ -237,7 +268,6 @@ def remove_run(out: Path, manifest: dict[str, Any], frame_keys: tuple[str, ...])
         for rec in read_frame_log(out / "frames.jsonl"):
             names.update(logged_files(rec, frame_keys))
     names.add(MANIFEST)
-    removed = 0
     folders: set[Path] = set()
     for rel in sorted(names):
         p = (out / rel).resolve()

@@ -215,7 +215,13 @@ def create_segmenter(
     INT8 where openvino is installed and the network runs at its size on the CPU, else torch).
     ``optimize``: torch on the CPU runs the traced, frozen graph (see :class:`LearnedSegmenter`);
     ``tta``: average with the mirror image (:class:`FlipAveraged`, twice the time)."""
-    seg = _create_segmenter(weights, backend, device, size, threads, optimize)
+    from waterseg._shared import file_key, shared, worker_threads
+
+    threads = worker_threads(threads)
+    key = ("appearance", file_key(weights), backend, device, None if size is None else tuple(size), threads)
+    seg = shared(
+        (*key, optimize), lambda: _create_segmenter(weights, backend, device, size, threads, optimize)
+    )
     return FlipAveraged(seg) if tta else seg
 
 

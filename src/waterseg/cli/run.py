@@ -30,7 +30,17 @@ from waterseg.cli._common import (
     run_app,
     run_with_progress,
 )
+from waterseg.cli.fleet import (
+    AddressOpt,
+    EngineOpt,
+    FleetOpt,
+    WorkerCpusOpt,
+    WorkersCountOpt,
+    engine_options,
+    run_fleet_with_progress,
+)
 from waterseg.errors import ConfigError
+from waterseg.fleet.discover import is_fleet
 from waterseg.pipelines import PIPELINES, ConfigFlag, PipelineSpec, get_pipeline
 from waterseg.sources import source_names
 
@@ -185,7 +195,18 @@ def _output_parameters(spec: PipelineSpec) -> list[inspect.Parameter]:
         _option("out_bag", OutBagOpt, None),
         _option("rerun", RerunOpt, None),
     ]
-    return params
+    return params + _fleet_parameters()
+
+
+def _fleet_parameters() -> list[inspect.Parameter]:
+    """Fleets: several sequences in one command, here or on a Ray cluster."""
+    return [
+        _option("fleet", FleetOpt, False),
+        _option("engine", EngineOpt, "local"),
+        _option("address", AddressOpt, None),
+        _option("workers", WorkersCountOpt, None),
+        _option("worker_cpus", WorkerCpusOpt, None),
+    ]
 
 
 def _flag_value(flag: ConfigFlag, value: Any) -> Any:
@@ -200,7 +221,7 @@ def run_command(spec: PipelineSpec, **kw: Any) -> dict[str, Any]:
     """What ``waterseg run <spec.name>`` does with its parsed options."""
     from waterseg.config import merge_overrides, parse_sets
     from waterseg.run_config import read_run_file
-    from waterseg.runner import run, run_options
+    from waterseg.runner import run_options
 
     overrides: dict[str, Any] = {}
     late: list[tuple[ConfigFlag, Any]] = []
@@ -252,7 +273,31 @@ def run_command(spec: PipelineSpec, **kw: Any) -> dict[str, Any]:
     options = base.with_(**changes)
     if not options.input:
         raise ConfigError("--input is required (or --config with a run's config.yaml)")
-    out: Path = kw["out"]
+    return _dispatch(spec, options, kw["out"], cfg, kw)
+
+
+def _dispatch(spec: PipelineSpec, options: Any, out: Path, cfg: Any, kw: dict[str, Any]) -> dict[str, Any]:
+    """A fleet (``--fleet``, or an input that is one) to :func:`run_fleet_with_progress`, one sequence to
+    the runner under its progress bar."""
+    engine = engine_options(kw)
+    if kw.get("fleet") or is_fleet(Path(options.input), spec.source, options.layout):
+        return run_fleet_with_progress(
+            spec,
+            options,
+            out,
+            cfg,
+            engine,
+            fleet=bool(kw.get("fleet")),
+            resume=kw.get("resume", False),
+            overwrite=kw.get("overwrite", False),
+        )
+    if engine.engine != "local":
+        raise ConfigError(
+            f"--engine {engine.engine} runs a fleet, and --input {options.input} is one sequence (run it "
+            "without --engine; a folder of sequences or a list of them is a fleet)"
+        )
+    from waterseg.runner import run
+
     return run_with_progress(
         f"run {spec.name}",
         run,

@@ -21,6 +21,15 @@ from waterseg.cli._common import (
     parse_size,
     progress_bar,
 )
+from waterseg.cli.fleet import (
+    AddressOpt,
+    EngineOpt,
+    WorkerCpusOpt,
+    WorkersCountOpt,
+    engine_options,
+    eval_fleet,
+    simulate_fleet,
+)
 from waterseg.data import DATASETS
 from waterseg.sim.config import PRESETS as SIM_PRESETS
 from waterseg.sim.layouts import LAYOUTS as SIM_LAYOUTS
@@ -152,21 +161,40 @@ def simulate(
         bool,
         typer.Option("--overwrite", help="Replace a dataset simulated before in --out (only its own files)."),
     ] = False,
+    seeds: Annotated[
+        str | None,
+        typer.Option(
+            "--seeds",
+            help="Many sequences, one per seed (1000-1999, or 1,2,5-7): OUT/seed-<n>/ each, as --seed n "
+            "writes it, with fleet.json; sharded across the --engine's workers.",
+        ),
+    ] = None,
+    resume: Annotated[
+        bool, typer.Option("--resume", help="With --seeds: keep the seeds written before, write the rest.")
+    ] = False,
+    engine: EngineOpt = "local",
+    address: AddressOpt = None,
+    workers: WorkersCountOpt = None,
+    worker_cpus: WorkerCpusOpt = None,
 ) -> None:
     """Simulate a USV sequence with exact ground truth and write it in a dataset layout."""
     import dataclasses
 
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
     from waterseg.config import load_yaml
-    from waterseg.io import record_writes
-    from waterseg.run_folder import RunFolder
-    from waterseg.sim import LAYOUTS, SimConfig, create_config, generate, write_sequence
+    from waterseg.errors import ConfigError
+    from waterseg.fleet.simulate import parse_seed_range
+    from waterseg.sim import LAYOUTS, SimConfig, create_config
 
     if layout not in LAYOUTS:
-        from waterseg.errors import ConfigError
-
         raise ConfigError(f"unknown layout {layout!r}; choose one of {', '.join(LAYOUTS)}")
+    eng = engine_options(
+        {"engine": engine, "address": address, "workers": workers, "worker_cpus": worker_cpus}
+    )
+    if seeds is None and (eng.engine != "local" or resume):
+        raise ConfigError(
+            "--engine and --resume go with --seeds (many sequences); one --seed is one sequence"
+        )
+    seed_list = parse_seed_range(seeds) if seeds is not None else None
     w, h = parse_size(size)
     cfg = load_yaml(SimConfig, config) if config is not None else create_config(preset)
     cfg = dataclasses.replace(
@@ -176,6 +204,18 @@ def simulate(
         camera=dataclasses.replace(cfg.camera, width=w, height=h),
         lidar=dataclasses.replace(cfg.lidar, enabled=cfg.lidar.enabled and not no_lidar),
     )
+    if seed_list is not None:
+        simulate_fleet(out, cfg, seed_list, layout, jpeg_quality, eng, resume, overwrite)
+        return
+    _simulate_one(out, cfg, layout, jpeg_quality, overwrite)
+
+
+def _simulate_one(out: Path, cfg: Any, layout: str, jpeg_quality: int, overwrite: bool) -> None:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from waterseg.fleet.simulate import simulate_one
+
+    w, h = cfg.camera.width, cfg.camera.height
     with Progress(
         TextColumn("[bold]simulate[/] {task.description}"),
         BarColumn(),
@@ -187,19 +227,14 @@ def simulate(
         task = bar.add_task(f"{cfg.preset} {w}x{h} -> {layout}", total=cfg.frames)
         # the dataset's folder is its own: a folder of other files is refused, one holding another dataset
         # needs --overwrite (which removes exactly that dataset's files and temporaries)
-        folder = RunFolder.open(out, command=f"simulate {layout}", overwrite=overwrite)
-        try:
-            with record_writes(folder.record):
-                n = write_sequence(
-                    out,
-                    cfg,
-                    layout,
-                    generate(cfg),
-                    jpeg_quality=jpeg_quality,
-                    progress=lambda _f: bar.advance(task),
-                )
-        finally:
-            folder.close()
+        n = simulate_one(
+            out,
+            cfg,
+            layout,
+            jpeg_quality=jpeg_quality,
+            overwrite=overwrite,
+            progress=lambda _f: bar.advance(task),
+        )
     console.print(
         f"wrote {n} frames ({cfg.preset}, seed {cfg.seed}, {w}x{h}) in the {layout} layout to {out}"
     )
@@ -215,10 +250,16 @@ def eval_cmd(
             help=choices(DATASETS) + ".",
         ),
     ],
-    root: Annotated[Path, typer.Option("--root", help="Dataset root folder.")],
     predictions: Annotated[
         Path, typer.Option("--predictions", help="Folder of prediction PNGs (+ frames.jsonl).")
     ],
+    root: Annotated[
+        Path | None,
+        typer.Option(
+            "--root",
+            help="Dataset root folder (a fleet run's predictions: default each sequence's input it recorded).",
+        ),
+    ] = None,
     json_out: Annotated[Path | None, typer.Option("--json", help="Write the metrics as JSON here.")] = None,
     skip_bad: Annotated[bool, typer.Option("--skip-bad", help="Report and skip unreadable frames.")] = False,
     allow_missing: Annotated[
@@ -239,27 +280,42 @@ def eval_cmd(
     split: Annotated[
         str | None, typer.Option("--split", help="Dataset split (LaRS val/train, KITTI training).")
     ] = None,
+    engine: EngineOpt = "local",
+    address: AddressOpt = None,
+    workers: WorkersCountOpt = None,
+    worker_cpus: WorkerCpusOpt = None,
 ) -> None:
-    """Score predictions with the benchmarks' own metrics; prints a table and writes JSON."""
+    """Score predictions with the benchmarks' own metrics; prints a table and writes JSON. A fleet run's
+    predictions (its fleet.json) are scored sequence by sequence, on the --engine's workers."""
     from rich.progress import Progress
 
+    from waterseg.errors import ConfigError, DataError
     from waterseg.evaluation import EvalOptions, evaluate
     from waterseg.io import atomic_write_text, dumps_json
 
     if not predictions.is_dir():
-        from waterseg.errors import DataError
-
         raise DataError("predictions folder not found", predictions)
     opts = {"split": split} if split else {}
+    eval_options = EvalOptions(
+        skip_bad=skip_bad, skip_first=skip_first, mask_format=mask_format, allow_missing=allow_missing
+    )
+    eng = engine_options(
+        {"engine": engine, "address": address, "workers": workers, "worker_cpus": worker_cpus}
+    )
+    if (predictions / "fleet.json").is_file():
+        eval_fleet(dataset, predictions, eval_options, root, eng, json_out, opts)
+        return
+    if eng.engine != "local":
+        raise ConfigError("--engine scores a fleet run's sequences; --predictions is one run")
+    if root is None:
+        raise ConfigError("--root is required (the dataset's folder)")
     with Progress(console=err_console, transient=True) as bar:
         task = bar.add_task(f"eval {dataset}", total=None)
         result = evaluate(
             dataset,
             root,
             predictions,
-            EvalOptions(
-                skip_bad=skip_bad, skip_first=skip_first, mask_format=mask_format, allow_missing=allow_missing
-            ),
+            eval_options,
             progress=lambda _s: bar.advance(task),
             **opts,
         )

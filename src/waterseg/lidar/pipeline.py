@@ -140,6 +140,23 @@ class TorchCMNetwork:
         return prob, point_prob
 
 
+def _network(
+    checkpoint: str | Path, backend: str, device: str, size: tuple[int, int] | None, num_points: int | None
+) -> CMNetwork:
+    """The CM network (stateless between frames: one per worker in a fleet, :mod:`waterseg._shared`)."""
+    from waterseg._shared import file_key, shared, worker_threads
+
+    def build() -> CMNetwork:
+        if backend == "onnx":
+            from waterseg.lidar.onnx_runtime import OnnxCMNetwork
+
+            return OnnxCMNetwork(checkpoint, size=size, num_points=num_points, threads=worker_threads())
+        return TorchCMNetwork(checkpoint, device, size, num_points)
+
+    key = ("cm", file_key(checkpoint), backend, device, None if size is None else tuple(size), num_points)
+    return shared(key, build)
+
+
 class LidarCameraWaterSegmenter:
     def __init__(
         self,
@@ -156,12 +173,9 @@ class LidarCameraWaterSegmenter:
             raise ConfigError("the camera + LiDAR pipeline needs a LidarCameraCalibration")
         self.network: CMNetwork
         hint = "waterseg export onnx --model cm-unet --out cm-unet.onnx, then --checkpoint cm-unet.onnx"
-        if choose_backend(backend, checkpoint, hint) == "onnx":
-            from waterseg.lidar.onnx_runtime import OnnxCMNetwork
-
-            self.network = OnnxCMNetwork(checkpoint, size=size, num_points=num_points)
-        else:
-            self.network = TorchCMNetwork(checkpoint, device, size, num_points)
+        self.network = _network(
+            checkpoint, choose_backend(backend, checkpoint, hint), device, size, num_points
+        )
         self._arch = self.network.arch
         self.size: tuple[int, int] = (int(self.network.size[0]), int(self.network.size[1]))
         self.num_points = self.network.num_points
