@@ -70,6 +70,7 @@ EXTRAS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "fastsam": (("ultralytics-opencv-headless",), ("ultralytics",)),
     "ros": (("rosbags",), ("rosbags",)),
     "rerun": (("rerun-sdk",), ("rerun",)),
+    "ray": (("ray",), ("ray",)),
     "bench": (("open3d-cpu", "pyransac3d"), ("open3d", "pyransac3d")),
     "dev": (("pytest", "hypothesis", "ruff", "mypy", "pytest-benchmark"), ("pytest", "hypothesis")),
 }
@@ -96,6 +97,11 @@ FEATURES: dict[str, tuple[tuple[str, ...], str]] = {
         "(`--out-bag`); the ROS 2 node's messages (`python -m waterseg.ros2`, rclpy from your ROS install)",
     ),
     "rerun recordings": (("core", "rerun"), "every run's results as a rerun recording (`--rerun FILE.rrd`)"),
+    "fleets on Ray": (
+        ("core", "ray"),
+        "many sequences on a Ray cluster: `run ... --engine ray`, `simulate --seeds A-B --engine ray`, `eval` "
+        "of a fleet (the local engine needs no extra)",
+    ),
     "benchmarks vs peers": (("core", "bench"), "plane fitting compared with open3d and pyransac3d"),
 }
 

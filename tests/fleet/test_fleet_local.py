@@ -118,9 +118,14 @@ def test_a_failed_sequence_is_its_own_and_the_exit_says_partial(fleet_input: Pat
     only_bad = tmp_path / "bad.list"
     only_bad.write_text(f"{tmp_path / 'nowhere'}\n")
     res = runner.invoke(
-        app, ["run", "stereo", "--input", str(only_bad), "--out", str(tmp_path / "o2"), *CORE]
+        app, ["run", "stereo", "--input", str(only_bad), "--out", str(tmp_path / "o2"), "--fleet", *CORE]
     )
     assert res.exit_code == 1 and "every sequence failed" in res.output
+    # without --fleet, a list that names nothing that exists is no fleet: the input is not understood
+    res = runner.invoke(
+        app, ["run", "stereo", "--input", str(only_bad), "--out", str(tmp_path / "o3"), *CORE]
+    )
+    assert res.exit_code == 3 and not (tmp_path / "o3").exists()
 
 
 def test_ray_without_a_fleet_and_local_with_workers_are_usage_errors(
@@ -308,3 +313,36 @@ def test_eval_scores_a_fleet_sequence_by_sequence(fleet_input: Path, tmp_path: P
     night = json.loads((tmp_path / "night.json").read_text())["metrics"]["miou"]
     assert next(r for r in m["sequences"] if r["name"] == "night")["miou"] == pytest.approx(night)
     assert m["miou"] == pytest.approx(sum(r["miou"] for r in m["sequences"]) / len(SEQUENCES))
+
+
+def test_a_text_file_that_names_no_input_is_no_fleet(tmp_path: Path) -> None:
+    notes = tmp_path / "notes.txt"
+    notes.write_text("hello\nworld\n")
+    assert not is_fleet(notes, "stereo")
+    res = runner.invoke(app, ["run", "stereo", "--input", str(notes), "--out", str(tmp_path / "o")])
+    assert res.exit_code == 3 and "cannot tell the input's layout" in res.output
+    assert not (tmp_path / "o").exists()
+
+
+def test_an_unreachable_ray_cluster_is_one_line_and_leaves_nothing(fleet_input: Path, tmp_path: Path) -> None:
+    ray = pytest.importorskip("ray", reason="the ray extra is not installed")
+    if ray.is_initialized():
+        pytest.skip("this process is connected to Ray already")
+    out = tmp_path / "o"
+    res = runner.invoke(
+        app,
+        [
+            "run",
+            "stereo",
+            "--input",
+            str(fleet_input),
+            "--out",
+            str(out),
+            "--engine",
+            "ray",
+            "--address",
+            "auto",
+        ],
+    )
+    assert res.exit_code == 2 and "cannot reach the Ray cluster at auto" in res.output
+    assert "Traceback" not in res.output and not out.exists()

@@ -82,13 +82,18 @@ def is_fleet(path: str | Path, kind: str, layout: str = "auto", fleet: bool = Fa
         return p.exists()
     if readable(p, kind, layout):
         return False
-    if _is_list(p):
-        return True
+    if _is_list(p):  # a text file of notes is no fleet: at least one line must name an input that exists
+        try:
+            return any(q.exists() for q in _read_list(p))
+        except DataError:
+            return False
     return p.is_dir() and bool(_entries(p, kind, layout))
 
 
 def _read_list(path: Path) -> list[Path]:
     try:
+        if path.stat().st_size > 16 * 2**20:
+            raise DataError("a fleet list of more than 16 MiB: not a list of inputs", path)
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise DataError(f"cannot read the fleet list ({exc})", path) from None

@@ -21,13 +21,13 @@ import socket
 import time
 import traceback
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from waterseg.errors import ConfigError
 
-__all__ = ["ENGINES", "EngineOptions", "Job", "WorkerContext", "execute"]
+__all__ = ["ENGINES", "EngineOptions", "Job", "WorkerContext", "engine_session", "execute"]
 
 ENGINES = ("local", "ray")
 
@@ -134,6 +134,23 @@ def execute(
                 on_event({"kind": "start", "name": job.name, "worker": "local", "attempt": 1})
             on_done(job, _run_job(job, ctx) | {"attempts": 1, "worker": _where(ctx)})
     return {"engine": "local", "workers": 1, "worker_cpus": None, "address": None, "worker_restarts": 0}
+
+
+@contextlib.contextmanager
+def engine_session(options: EngineOptions) -> Iterator[None]:
+    """The engine ready before a fleet claims its folder: Ray imported and its cluster reached (or started,
+    and stopped at the end), so that a missing extra or an unreachable cluster is a set-up error that leaves
+    nothing behind. The local engine needs nothing."""
+    if options.engine != "ray":
+        yield
+        return
+    ray = _ray()
+    started = _init(ray, options)
+    try:
+        yield
+    finally:
+        if started:
+            ray.shutdown()
 
 
 def _where(ctx: WorkerContext) -> dict[str, Any]:

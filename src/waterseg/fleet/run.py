@@ -29,7 +29,7 @@ from typing import Any
 from waterseg._version import __version__
 from waterseg.errors import ConfigError, DataError
 from waterseg.fleet.discover import FleetEntry, discover_fleet
-from waterseg.fleet.engines import EngineOptions, WorkerContext, execute
+from waterseg.fleet.engines import EngineOptions, WorkerContext, engine_session, execute
 from waterseg.io import atomic_write_text, dumps_json
 from waterseg.pipelines import PipelineSpec, get_pipeline
 from waterseg.run_config import RunOptions, run_file_text
@@ -169,6 +169,37 @@ def run_fleet(
     for entry in entries:
         if entry.input.exists() and (entry.input == out or entry.input in out.parents):
             raise ConfigError(f"--out {out} lies inside the fleet's sequence {entry.input}: choose another")
+    with engine_session(engine):
+        return _run_fleet(
+            spec,
+            options,
+            out,
+            cfg,
+            engine,
+            entries,
+            fleet_input,
+            resume,
+            overwrite,
+            on_event,
+            on_sequence,
+            on_frame,
+        )
+
+
+def _run_fleet(
+    spec: PipelineSpec,
+    options: RunOptions,
+    out: Path,
+    cfg: Any,
+    engine: EngineOptions,
+    entries: Sequence[FleetEntry],
+    fleet_input: Path,
+    resume: bool,
+    overwrite: bool,
+    on_event: Callable[[dict[str, Any]], None] | None,
+    on_sequence: Callable[[dict[str, Any]], None] | None,
+    on_frame: FrameHook | None,
+) -> dict[str, Any]:
     from waterseg.sinks import SINKS
 
     folder = RunFolder.open(

@@ -14,7 +14,7 @@ from typing import Any
 
 from waterseg.config import dump_yaml
 from waterseg.errors import ConfigError
-from waterseg.fleet.engines import EngineOptions, WorkerContext
+from waterseg.fleet.engines import EngineOptions, WorkerContext, engine_session
 from waterseg.fleet.run import drive, read_fleet
 from waterseg.io import atomic_write_text
 from waterseg.run_folder import MANIFEST, RunFolder
@@ -120,7 +120,34 @@ def simulate_seeds(
     on_done: Callable[[dict[str, Any]], None] | None = None,
 ) -> dict[str, Any]:
     """Simulate ``config`` once per seed into ``out/seed-<n>/`` on ``engine``; returns the fleet report."""
-    out = Path(out).expanduser().absolute()
+    engine = engine or EngineOptions()
+    with engine_session(engine):
+        return _simulate_seeds(
+            Path(out).expanduser().absolute(),
+            config,
+            seeds,
+            layout,
+            jpeg_quality,
+            engine,
+            resume,
+            overwrite,
+            on_event,
+            on_done,
+        )
+
+
+def _simulate_seeds(
+    out: Path,
+    config: Any,
+    seeds: Sequence[int],
+    layout: str,
+    jpeg_quality: int,
+    engine: EngineOptions,
+    resume: bool,
+    overwrite: bool,
+    on_event: Callable[[dict[str, Any]], None] | None,
+    on_done: Callable[[dict[str, Any]], None] | None,
+) -> dict[str, Any]:
     folder = RunFolder.open(
         out, command=f"fleet simulate {layout}", resume=resume, overwrite=overwrite, fleet=True
     )
