@@ -19,7 +19,9 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import re
+import time
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
@@ -84,11 +86,12 @@ class RunFolder:
     ``claim(path)`` each run-level file before writing it, ``release()`` when a set-up error leaves
     nothing behind."""
 
-    def __init__(self, out: Path, manifest: dict[str, Any], created: bool) -> None:
+    def __init__(self, out: Path, manifest: dict[str, Any], created: bool, lock: int | None = None) -> None:
         self.out = out
         self.manifest = manifest
         self.created = created  # this run made the manifest (not a resumed one)
         self._log: Any = None
+        self._lock = lock  # the folder held for this run (see _lock) until close()
 
     # -- opening -------------------------------------------------------------------------------------
     @classmethod
@@ -102,6 +105,7 @@ class RunFolder:
         overwrite: bool = False,
         frame_keys: Iterable[str] = (),
         fleet: bool = False,
+        lock_wait: float = 0.0,
     ) -> RunFolder:
         """Claim ``out`` for a run of ``command``: refuse a folder of other files, continue (``resume``) or
         replace (``overwrite``, only the files the earlier run wrote) an earlier run, create a new one.
@@ -111,6 +115,28 @@ class RunFolder:
         if out.exists() and not out.is_dir():
             raise ConfigError(f"--out {out} is a file, not a folder")
         check_apart(out, input)
+        lock = _lock(out, lock_wait) if out.is_dir() else None
+        try:
+            return cls._open(
+                out, command, input, resume, overwrite, tuple(frame_keys), fleet, lock, lock_wait
+            )
+        except BaseException:
+            _unlock(lock)
+            raise
+
+    @classmethod
+    def _open(
+        cls,
+        out: Path,
+        command: str,
+        input: Path | None,
+        resume: bool,
+        overwrite: bool,
+        frame_keys: tuple[str, ...],
+        fleet: bool,
+        lock: int | None,
+        lock_wait: float,
+    ) -> RunFolder:
         manifest_path = out / MANIFEST
         existing = _read_manifest(manifest_path) if manifest_path.is_file() else None
         if existing is None and out.is_dir() and any(out.iterdir()):
@@ -133,11 +159,13 @@ class RunFolder:
                     f"--out {out} holds an earlier run ({MANIFEST}); pass --resume to continue it or "
                     "--overwrite to replace it"
                 )
-            remove_run(out, existing, tuple(frame_keys))
+            remove_run(out, existing, frame_keys)
             existing = None
         _probe(out)
+        if lock is None:
+            lock = _lock(out, lock_wait)
         if existing is not None:
-            return cls(out, existing, created=False)
+            return cls(out, existing, created=False, lock=lock)
         manifest = {
             "waterseg_run": 1,
             "command": command,
@@ -148,7 +176,7 @@ class RunFolder:
         if fleet:
             manifest["fleet"] = True
             manifest["runs"] = []
-        folder = cls(out, manifest, created=True)
+        folder = cls(out, manifest, created=True, lock=lock)
         folder._save()
         return folder
 
@@ -185,9 +213,12 @@ class RunFolder:
         self._log.flush()
 
     def close(self) -> None:
+        """The run is over: its file log closed, the folder free for the next run."""
         if self._log is not None:
             self._log.close()
             self._log = None
+        _unlock(self._lock)
+        self._lock = None
 
     def _rel(self, path: str | Path) -> str | None:
         """``path`` relative to the folder (a path already relative to it stays so); None outside it."""
@@ -206,13 +237,53 @@ class RunFolder:
 
     def release(self) -> None:
         """A set-up error before the first frame: remove what this run wrote, leave no run behind."""
+        if self._log is not None:
+            self._log.close()
+            self._log = None
+        if self.created:
+            remove_run(self.out, self.manifest, ())
         self.close()
-        if not self.created:
-            return
-        remove_run(self.out, self.manifest, ())
 
     def _save(self) -> None:
         atomic_write_text(self.out / MANIFEST, dumps_json(self.manifest, indent=2) + "\n")
+
+
+def _lock(out: Path, wait: float = 0.0) -> int | None:
+    """Hold the folder ``out`` for this run: an exclusive lock on the folder itself (``flock``; no file is
+    made), so that two runs never write one folder at once: say a ``--resume`` started while the run it
+    continues is still ending, or a fleet's worker whose driver was killed finishing its frame. The lock
+    goes with the process, however it ends. A folder held by another run waits ``wait`` seconds, then is a
+    ConfigError. None where the platform has no ``flock`` (Windows)."""
+    try:
+        import fcntl
+    except ImportError:
+        return None
+    try:
+        fd = os.open(out, os.O_RDONLY)
+    except OSError:
+        return None  # a folder that cannot be opened: the write probe says why
+    deadline = time.monotonic() + wait
+    while True:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return fd
+        except BlockingIOError:
+            if time.monotonic() >= deadline:
+                os.close(fd)
+                raise ConfigError(
+                    f"--out {out} is being written by another waterseg run right now: wait for it to end "
+                    "(or stop it), then run again"
+                ) from None
+            time.sleep(0.2)
+        except OSError:  # a filesystem without locks: run unguarded, as before
+            os.close(fd)
+            return None
+
+
+def _unlock(fd: int | None) -> None:
+    if fd is not None:
+        with contextlib.suppress(OSError):
+            os.close(fd)  # closing the descriptor releases its flock
 
 
 def _probe(out: Path) -> None:

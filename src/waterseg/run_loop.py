@@ -45,6 +45,7 @@ def run_sequence(
     overwrite: bool = False,
     progress: Callable[[FrameRef, FrameResult], None] | None = None,
     sinks: Sequence[Sink] = (),
+    lock_wait: float = 0.0,
 ) -> dict[str, Any]:
     """Frames -> ``make(calibration).step(frame)`` -> sinks; returns the summary.
 
@@ -59,6 +60,7 @@ def run_sequence(
     new one."""
     opts = options or RunOptions(input=str(input))
     loop = _Loop(Path(out), opts, make, check, _default_sinks(opts) + list(sinks), progress)
+    loop.lock_wait = lock_wait  # how long to wait for another run still writing ``out`` (then an error)
     loop.open(layout, input, pipeline, cfg, resume, overwrite)
     try:
         loop.process(frames)
@@ -95,15 +97,23 @@ class _Loop:
         self.succeeded = 0
         self.processed = 0
         self.resume = False
+        self.lock_wait = 0.0
         self.t_start = time.perf_counter()
 
     # -- the run folder ----------------------------------------------------------------------------------
     def open(self, layout: str, input: Path, pipeline: str, cfg: Any, resume: bool, overwrite: bool) -> None:
         """Claim the folder, start the sinks, keep what a resumed run already has, write config.yaml."""
         out, opts = self.out, self.opts
+        self.layout = layout
         frame_keys = tuple(k for sink in SINKS.values() for k in sink.keys)
         self.folder = folder = RunFolder.open(
-            out, command=layout, input=input, resume=resume, overwrite=overwrite, frame_keys=frame_keys
+            out,
+            command=layout,
+            input=input,
+            resume=resume,
+            overwrite=overwrite,
+            frame_keys=frame_keys,
+            lock_wait=self.lock_wait,
         )
         self.ctx = RunContext(
             out, opts.mask_format, opts.method, opts.mask_dir, input, layout, overwrite, folder
@@ -114,6 +124,15 @@ class _Loop:
         except BaseException:
             folder.release()
             raise
+        try:
+            self._continue(pipeline, cfg, resume)
+        except BaseException:
+            folder.close()
+            raise
+
+    def _continue(self, pipeline: str, cfg: Any, resume: bool) -> None:
+        """What a resumed run keeps (the frames logged whole), then the frame log and config.yaml."""
+        out, opts, folder = self.out, self.opts, self.folder
         self.resume = resume
         self.log_path = folder.claim("frames.jsonl")
         previous = read_frame_log(self.log_path) if resume else []
@@ -122,7 +141,7 @@ class _Loop:
         self.succeeded = sum(1 for r in self.records if r.get("status") not in FAILED_STATUSES)
         try:
             atomic_write_text(self.log_path, "".join(dumps_json(r) + "\n" for r in self.records))
-            atomic_write_text(folder.claim("config.yaml"), run_file_text(pipeline or layout, opts, cfg))
+            atomic_write_text(folder.claim("config.yaml"), run_file_text(pipeline or self.layout, opts, cfg))
         except OSError as exc:
             raise _write_error(exc, out) from None
 
@@ -228,6 +247,7 @@ class _Loop:
             sink.abort(self.ctx)
         if isinstance(exc, WatersegError) and not self.records:  # a set-up error before the first frame
             self.folder.release()  # leaves no run behind
+        self.folder.close()
         if isinstance(exc, OSError):
             raise _write_error(exc, self.out) from None
 
@@ -242,6 +262,8 @@ class _Loop:
             atomic_write_text(self.folder.claim("summary.json"), dumps_json(summary, indent=2))
         except OSError as exc:
             raise _write_error(exc, self.out) from None
+        finally:
+            self.folder.close()
         return summary
 
 

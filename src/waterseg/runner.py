@@ -149,10 +149,12 @@ def run(
     overwrite: bool = False,
     progress: Callable[[FrameRef, FrameResult], None] | None = None,
     sinks: Sequence[Sink] = (),
+    lock_wait: float = 0.0,
 ) -> dict[str, Any]:
     """Run a registered pipeline (:data:`waterseg.pipelines.PIPELINES`) over ``options.input`` and write
     everything to ``out``; returns the summary. ``config``: the pipeline's config (None: its default
-    preset). ``sinks``: outputs beside the ones ``options`` asks for. The run's ``config.yaml`` holds the
+    preset). ``sinks``: outputs beside the ones ``options`` asks for. ``lock_wait``: seconds to wait
+    for another run that is still writing ``out`` (default: none, an error at once). The run's ``config.yaml`` holds the
     pipeline, ``options`` and ``config``: ``waterseg run --config OUT/config.yaml`` repeats it."""
     spec = get_pipeline(pipeline) if isinstance(pipeline, str) else pipeline
     cfg = config if config is not None else spec.resolve_config()
@@ -195,6 +197,7 @@ def run(
         overwrite=overwrite,
         progress=progress,
         sinks=sinks,
+        lock_wait=lock_wait,
     )
 
 

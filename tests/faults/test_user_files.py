@@ -143,6 +143,36 @@ def test_overwrite_removes_only_what_the_run_wrote(tmp_path, weights):
     assert [r["id"] for r in _log(out)] == ["000"]
 
 
+def test_two_runs_never_write_one_folder_at_once(tmp_path, weights, capsys):
+    """A run holds its folder (a lock on the folder itself, no file made) until it ends; a second run into
+    it meanwhile (a --resume started while the first is still ending, a killed fleet's worker finishing its
+    frame) is one line, exit 2, and writes nothing; once the first is done the second goes ahead."""
+    import os
+    import subprocess
+    import sys
+
+    from waterseg.run_folder import RunFolder
+
+    src = _images(tmp_path / "in", n=2)
+    out = tmp_path / "out"
+    assert _mono(src, out, weights, "--max-frames", "1") == 0
+    before = sorted(p.relative_to(out).as_posix() for p in out.rglob("*"))
+    held = RunFolder.open(out, command="folder", resume=True)
+    try:
+        capsys.readouterr()
+        assert _mono(src, out, weights, "--resume") == 2
+        assert "being written by another waterseg run" in capsys.readouterr().err
+        assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*")) == before
+        # another process sees the same (the lock is the kernel's, per open folder)
+        code = f"from waterseg.run_folder import RunFolder; RunFolder.open({str(out)!r}, command='x', resume=True)"
+        proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=os.environ)
+        assert proc.returncode != 0 and "being written by another waterseg run" in proc.stderr
+    finally:
+        held.close()
+    assert _mono(src, out, weights, "--resume") == 0
+    assert [r["id"] for r in _log(out)] == ["000", "001"]
+
+
 def test_a_set_up_error_leaves_no_run_behind(tmp_path, capsys):
     src = _images(tmp_path / "in")
     out = tmp_path / "out"

@@ -346,3 +346,34 @@ def test_an_unreachable_ray_cluster_is_one_line_and_leaves_nothing(fleet_input: 
     )
     assert res.exit_code == 2 and "cannot reach the Ray cluster at auto" in res.output
     assert "Traceback" not in res.output and not out.exists()
+
+
+@pytest.mark.slow
+def test_resume_after_a_killed_ray_driver_waits_for_its_workers(fleet_input: Path, tmp_path: Path) -> None:
+    """Killing the command that drives a Ray fleet (SIGKILL) can leave its workers running for a moment:
+    each holds its sequence's folder, so a --resume started at once waits for them instead of writing the
+    same folder, and no frame is logged twice."""
+    pytest.importorskip("ray", reason="the ray extra is not installed")
+    out = tmp_path / "out"
+    base = [sys.executable, "-m", "waterseg.cli.main", "run", "stereo", "--input", str(fleet_input), "--out", str(out)]
+    cmd = [*base, *CORE, "--engine", "ray", "--workers", "2"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline:
+            logs = [p for p in out.glob("*/frames.jsonl") if p.stat().st_size > 0]
+            if logs:
+                break
+            if proc.poll() is not None:
+                pytest.fail("the fleet ended before it could be killed")
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.wait(60)
+    res = subprocess.run([*base, *CORE, "--resume"], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    report = read_fleet(out)
+    assert report is not None and report["status"] == "done"
+    for name in SEQUENCES:
+        ids = frame_ids(out / name / "frames.jsonl")
+        assert len(ids) == len(set(ids)) == FRAMES

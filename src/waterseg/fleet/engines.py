@@ -207,7 +207,7 @@ def _init(ray: Any, options: EngineOptions) -> bool:
     if address in (None, "", "local"):
         need = (options.workers or 0) * (options.worker_cpus or 1)
         kw["num_cpus"] = max(os.cpu_count() or 1, int(need + 0.999))
-        address = None
+        address = "local"  # a new cluster for this run, never one that happens to run here already
     try:
         ray.init(address=address, **kw)
     except (ConnectionError, RuntimeError, ValueError) as exc:

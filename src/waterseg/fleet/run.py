@@ -42,6 +42,11 @@ __all__ = ["FrameHook", "SequenceJob", "fleet_status", "read_fleet", "run_fleet"
 FrameHook = Callable[[str, dict[str, Any], int], None]
 
 
+#: how long a sequence's job waits for its folder while another process still writes it (a worker of a
+#: killed driver finishing its frame) before that sequence fails
+LOCK_WAIT = 120.0
+
+
 @dataclass(frozen=True)
 class SequenceJob:
     """One sequence's run, to be done on a worker: ``waterseg.runner.run`` into ``out`` (continued when the
@@ -69,7 +74,15 @@ class SequenceJob:
                 self.on_frame(self.name, {"id": ref.id, "status": result.status}, ctx.attempt)
 
         t0 = time.perf_counter()
-        summary = run(self.pipeline, self.options, out, self.config, resume=resume, progress=progress)
+        summary = run(
+            self.pipeline,
+            self.options,
+            out,
+            self.config,
+            resume=resume,
+            progress=progress,
+            lock_wait=LOCK_WAIT,
+        )
         return _record(self.name, summary, time.perf_counter() - t0) | {"resumed": resume}
 
 

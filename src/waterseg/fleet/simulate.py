@@ -15,7 +15,7 @@ from typing import Any
 from waterseg.config import dump_yaml
 from waterseg.errors import ConfigError
 from waterseg.fleet.engines import EngineOptions, WorkerContext, engine_session
-from waterseg.fleet.run import drive, read_fleet
+from waterseg.fleet.run import LOCK_WAIT, drive, read_fleet
 from waterseg.io import atomic_write_text
 from waterseg.run_folder import MANIFEST, RunFolder
 
@@ -51,6 +51,7 @@ def simulate_one(
     jpeg_quality: int = 95,
     overwrite: bool = False,
     progress: Callable[[Any], None] | None = None,
+    lock_wait: float = 0.0,
 ) -> int:
     """One simulated sequence into its own folder (``waterseg simulate``): the folder claimed (a folder of
     other files refused, an earlier dataset replaced only with ``overwrite``), every file recorded before
@@ -60,7 +61,7 @@ def simulate_one(
 
     if layout not in LAYOUTS:
         raise ConfigError(f"unknown layout {layout!r}; choose one of {', '.join(LAYOUTS)}")
-    folder = RunFolder.open(out, command=f"simulate {layout}", overwrite=overwrite)
+    folder = RunFolder.open(out, command=f"simulate {layout}", overwrite=overwrite, lock_wait=lock_wait)
     try:
         with record_writes(folder.record):
             return write_sequence(
@@ -91,6 +92,7 @@ class SimulateJob:
             jpeg_quality=self.jpeg_quality,
             overwrite=(out / MANIFEST).is_file(),
             progress=lambda _f: ctx.report(kind="frame", name=self.name, total=total),
+            lock_wait=LOCK_WAIT,
         )
         wall = time.perf_counter() - t0
         return {
