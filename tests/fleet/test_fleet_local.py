@@ -355,7 +355,17 @@ def test_resume_after_a_killed_ray_driver_waits_for_its_workers(fleet_input: Pat
     same folder, and no frame is logged twice."""
     pytest.importorskip("ray", reason="the ray extra is not installed")
     out = tmp_path / "out"
-    base = [sys.executable, "-m", "waterseg.cli.main", "run", "stereo", "--input", str(fleet_input), "--out", str(out)]
+    base = [
+        sys.executable,
+        "-m",
+        "waterseg.cli.main",
+        "run",
+        "stereo",
+        "--input",
+        str(fleet_input),
+        "--out",
+        str(out),
+    ]
     cmd = [*base, *CORE, "--engine", "ray", "--workers", "2"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
