@@ -83,11 +83,13 @@ def _stereo_rows(frames: int, threads: int) -> tuple[list[Row], list[Any]]:
     onnx = export_appearance()
     configs = {
         "stereo fused (default: auto)": ("fused", {}),
+        "stereo fused, proposals after RWPS (auto)": ("fused", {"early_proposals": False}),
         "stereo fused, no graph proposals (auto)": ("fused", {"proposer": "none"}),
         "stereo fused, the network's own segments (auto)": ("fused", {"proposer": "learned"}),
         "stereo fused (torch)": ("fused", {"learned": {"backend": "torch"}}),
         "stereo fused (onnxruntime fp32)": ("fused", {"learned": {"weights": str(onnx)}}),
         "stereo waterseg (core, no network)": ("waterseg", {}),
+        "stereo waterseg, proposals after RWPS": ("waterseg", {"early_proposals": False}),
     }
     rows = []
     for name, (preset, over) in configs.items():

@@ -102,7 +102,9 @@ def test_fused_without_proposals_runs_and_finds_the_water():
     for i in range(3):
         f = sim.frame(i)
         a, b = direct.segment(f.left, f.right), fused.segment(f.left, f.right)
-        assert a.timings.get("proposals", 0.0) < 1e-3 < b.timings["proposals"]
+        # the fused preset's proposals run beside SGBM (their own time), the direct one has none
+        assert a.timings.get("proposals", 0.0) < 1e-3 < b.timings["proposals_beside"]
+        assert "proposals_beside" not in a.timings
         truth = f.labels == 1
 
         def iou(labels, truth=truth):

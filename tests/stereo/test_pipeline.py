@@ -121,6 +121,47 @@ def test_a_failing_proposer_degrades_the_frame(harbour):
     np.testing.assert_array_equal(r.water, r.variants["rwps"])  # the plane mask alone
 
 
+class _Recording:
+    """A proposer that records the horizon each call crops at, and on which thread it ran."""
+
+    name = "recording"
+
+    def __init__(self) -> None:
+        from waterseg.appearance.graph import GraphProposer
+
+        self.inner = GraphProposer()
+        self.calls: list[tuple[object, str]] = []
+
+    def propose(self, image, horizon=None, margin_px=50.0) -> Proposals:
+        import threading
+
+        self.calls.append((horizon, threading.current_thread().name))
+        return self.inner.propose(image, horizon, margin_px)
+
+
+def test_early_proposals_run_beside_sgbm_at_the_last_frames_horizon(harbour):
+    sim_cfg, frames = harbour
+    rec = _Recording()
+    seg = StereoWaterSegmenter(frames[0].calibration, _config(sim_cfg, early_proposals=True), proposer=rec)
+    results = [seg.segment(f.left, f.right) for f in frames]
+    assert all(name.startswith("waterseg-appearance") for _, name in rec.calls)  # the worker thread
+    assert rec.calls[0][0] is None  # the first frame has no horizon before it: the whole image
+    for (horizon, _), before in zip(rec.calls[1:], results, strict=False):
+        assert horizon == before.horizon  # each frame cropped at the one before's horizon
+    assert all("proposals_beside" in r.timings for r in results)
+    late = StereoWaterSegmenter(frames[0].calibration, _config(sim_cfg, early_proposals=False))
+    ious = [_iou(r.water, f) for r, f in zip(results, frames, strict=True)]
+    ref = [_iou(late.segment(f.left, f.right).water, f) for f in frames]
+    assert np.mean(ious) > 0.93 and abs(np.mean(ious) - np.mean(ref)) < 0.01
+    seg.close()
+    broken = StereoWaterSegmenter(
+        frames[0].calibration, _config(sim_cfg, early_proposals=True), proposer=_Broken()
+    )
+    r = broken.segment(frames[0].left, frames[0].right)
+    assert r.status == "proposer_failed" and "boom" in (r.error or "") and r.stages["proposer"] == "failed"
+    broken.close()
+
+
 def test_calm_mirror_falls_back_to_appearance():
     sim_cfg, frames = _frames("harbour-day", n=10, calm_spans=((6, 10),))
     seg = StereoWaterSegmenter(frames[0].calibration, _config(sim_cfg))

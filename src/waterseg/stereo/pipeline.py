@@ -98,6 +98,12 @@ class StereoPipelineConfig:
     output_frame: Literal["input", "rectified"] = (
         "input"  # raw input pairs: masks mapped back to the raw image
     )
+    #: the proposer runs on the worker thread beside SGBM (after the appearance network, when it runs
+    #: there), its crop at the last frame's horizon instead of this frame's: the step is shorter by the
+    #: proposals' time where a core is free (fused: 2.77x SGBM -> 2.25x; waterseg: 2.42x -> 1.77x), the
+    #: segments those of a crop a few rows different (nine simulator presets: every one within 0.0005
+    #: mIoU of the late proposals; docs/benchmarks.md). False: after RWPS, cropped at this frame's horizon
+    early_proposals: bool = True
 
     def __post_init__(self) -> None:
         if self.sgbm not in SGBM_PRESETS:
@@ -115,6 +121,7 @@ PIPELINE_PRESETS: dict[str, StereoPipelineConfig] = {
         rwps=create_rwps_config("fusedwss-paper"),
         proposer="fastsam",
         fusion=FusionConfig(rule="iou", iou_threshold=0.1),
+        early_proposals=False,  # the paper's order: FastSAM on the crop at this frame's horizon
     ),
     # the graph proposer's segments judged by the plane and by the learned appearance network (nn extra)
     # (rwps.appearance_gate=0.5 also gates RANSAC by the network's water: measured on the nine presets it
@@ -320,13 +327,13 @@ class StereoWaterSegmenter:
                 left_r, right_r = rectify_pair(left, right, self._maps)
             else:
                 left_r, right_r = left, right
-        pending = None
+        pending = early = None
         if self._appearance_first():
             # the network needs only the image and the last frame's horizon: it runs on a worker thread
             # while SGBM (one core) matches; both release the GIL
-            if self._worker is None:
-                self._worker = ThreadPoolExecutor(1, thread_name_prefix="waterseg-appearance")
-            pending = self._worker.submit(self._predict_appearance, left_r, self._last_horizon)
+            pending = self._pool().submit(self._predict_appearance, left_r, self._last_horizon)
+        if self._early_proposals():  # after the network on the same thread: beside SGBM, then RWPS
+            early = self._pool().submit(self._propose, left_r, self._last_horizon)
         try:
             with sw("disparity"):
                 if self._matcher is None or self._matcher_width != left.shape[1]:
@@ -337,9 +344,47 @@ class StereoWaterSegmenter:
             if pending is not None:
                 with sw("appearance_wait"):
                     pending.exception()  # never leave the worker running past this step
-        return self._finish(
-            left_r, disparity, imu, id, sw.timings, input_shape=left.shape[:2], pending=pending
-        )
+        try:
+            return self._finish(
+                left_r,
+                disparity,
+                imu,
+                id,
+                sw.timings,
+                input_shape=left.shape[:2],
+                pending=pending,
+                early=early,
+            )
+        finally:
+            if early is not None:
+                early.exception()  # never leave the worker running past this step
+
+    def _pool(self) -> ThreadPoolExecutor:
+        if self._worker is None:
+            self._worker = ThreadPoolExecutor(1, thread_name_prefix="waterseg-appearance")
+        return self._worker
+
+    def _early_proposals(self) -> bool:
+        """Whether the proposer runs beside SGBM (``early_proposals``, a proposer that needs the image only:
+        not the learned one reusing the network's probabilities)."""
+        if not self.config.early_proposals or self.proposer is None:
+            return False
+        return not (self._appearance is not None and hasattr(self.proposer, "propose_from"))
+
+    def _propose(
+        self, left: np.ndarray, horizon: HorizonLine | None
+    ) -> tuple[Proposals | None, str | None, float]:
+        """(the proposals, or the error that stopped them; the seconds) of ``left`` cropped at ``horizon``."""
+        assert self.proposer is not None
+        t = time.perf_counter()
+        try:
+            return (
+                self.proposer.propose(left, horizon, self.config.crop_margin_px),
+                None,
+                time.perf_counter() - t,
+            )
+        except Exception as exc:  # a proposer failure degrades the frame, never ends the run
+            return None, f"proposer: {type(exc).__name__}: {exc}", time.perf_counter() - t
 
     def step_disparity(
         self, left: np.ndarray, disparity: np.ndarray, imu: Attitude | None = None, id: str = ""
@@ -349,7 +394,15 @@ class StereoWaterSegmenter:
         disparity = np.asarray(disparity, np.float32)
         if disparity.shape != left.shape[:2]:
             raise ValueError(f"disparity must have shape {left.shape[:2]}, got {disparity.shape}")
-        return self._finish(left, disparity, imu, id, {}, input_shape=None)
+        # the proposals as step() makes them (beside the rest, at the last frame's horizon): the same result
+        early = (
+            self._pool().submit(self._propose, left, self._last_horizon) if self._early_proposals() else None
+        )
+        try:
+            return self._finish(left, disparity, imu, id, {}, input_shape=None, early=early)
+        finally:
+            if early is not None:
+                early.exception()
 
     # -- internals ---------------------------------------------------------------------------------
     def _finish(
@@ -361,15 +414,22 @@ class StereoWaterSegmenter:
         timings: dict[str, float],
         input_shape: tuple[int, int] | None,
         pending: Future[tuple[np.ndarray, float]] | None = None,
+        early: Future[tuple[Proposals | None, str | None, float]] | None = None,
     ) -> FrameResult:
         """One frame after its disparity: the plane (RWPS, with the network first where it informs it),
-        the proposals, their fusion, and the outputs in the frame the caller asked for."""
+        the proposals (``early``: made beside SGBM), their fusion, and the outputs in the frame the caller
+        asked for."""
         sw = Stopwatch(timings)
         rw, app_prob, guessed, stages = self._geometry(left, disparity, imu, timings, sw, pending)
         proposals: Proposals | None = None
         error = None
         with sw("proposals"):
-            if self.proposer is not None:
+            if early is not None:
+                proposals, error, seconds = early.result()
+                timings["proposals_beside"] = seconds
+                if error is not None:
+                    stages["proposer"] = "failed"
+            elif self.proposer is not None:
                 try:
                     if app_prob is not None and hasattr(self.proposer, "propose_from"):
                         proposals = self.proposer.propose_from(
