@@ -124,3 +124,33 @@ def test_the_core_default_stays_graph_and_coverage_and_fused_names_the_nn_extra(
     assert r.returncode == 5, r.stderr
     assert "waterseg[nn]" in r.stderr and "Traceback" not in r.stderr
     assert len([line for line in r.stderr.splitlines() if "error" in line]) == 1
+
+
+NO_RAY = NO_TORCH.replace('("torch", "openvino", "nncf")', '("torch", "openvino", "nncf", "ray")')
+
+
+def test_engine_ray_without_the_ray_extra_names_it_and_writes_nothing(tmp_path):
+    """A fleet with --engine ray where ray is not installed: one line naming the ray extra, exit 5, and no
+    output folder (the engine is checked before the fleet claims its folder)."""
+    import subprocess
+    import sys
+
+    for name in ("dawn", "dusk"):
+        (tmp_path / "fleet" / name / "left").mkdir(parents=True)
+        (tmp_path / "fleet" / name / "right").mkdir(parents=True)
+    args = [
+        "run",
+        "stereo",
+        "--input",
+        str(tmp_path / "fleet"),
+        "--out",
+        str(tmp_path / "o"),
+        "--engine",
+        "ray",
+        "--preset",  # (the blocker above raises in find_spec, which no real install does)
+        "waterseg",
+    ]
+    r = subprocess.run([sys.executable, "-c", NO_RAY, *args], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 5, r.stderr
+    assert "waterseg[ray]" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "o").exists()

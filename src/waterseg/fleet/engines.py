@@ -25,7 +25,7 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from waterseg.errors import ConfigError
+from waterseg.errors import ConfigError, DependencyError
 
 __all__ = ["ENGINES", "EngineOptions", "Job", "WorkerContext", "engine_session", "execute"]
 
@@ -192,9 +192,7 @@ def _ray() -> Any:
     try:
         import ray
     except ImportError:
-        raise ConfigError(
-            "--engine ray needs the ray extra: pip install -c constraints.txt 'waterseg[ray]'"
-        ) from None
+        raise DependencyError("ray", "ray", "--engine ray") from None
     return ray
 
 
