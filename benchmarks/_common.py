@@ -92,3 +92,38 @@ def export_appearance(size: tuple[int, int] | None = None) -> Path:
         cmd += ["--size", f"{size[0]}x{size[1]}"]
     subprocess.run(cmd, check=True, capture_output=True)
     return path
+
+
+def random_cm_network(
+    work: Path, batch: dict[str, Any], preset: str = "cpu-small", arch: str = "cm-unet"
+) -> Any:
+    """A randomly initialised CM network of ``arch`` (640x320, 16k points) saved to ``work``, exported to ONNX
+    and opened: (torch model, OnnxCMNetwork, the batch's first frame as numpy with the image scaled to
+    0..1, as the ONNX graph takes it)."""
+    import torch
+
+    from waterseg.config import to_dict
+    from waterseg.export import export_cm_onnx
+    from waterseg.lidar.onnx_runtime import OnnxCMNetwork
+    from waterseg.models import CMNet
+    from waterseg.models.checkpoint import save_checkpoint
+    from waterseg.train import create_train_config
+
+    lo, hi = batch["image"].min(), batch["image"].max()
+    frame = {k: v[0].numpy() for k, v in batch.items()} | {
+        "image": ((batch["image"][0] - lo) / (hi - lo)).numpy()
+    }
+    torch.manual_seed(0)
+    cfg = create_train_config(preset, arch)
+    model = CMNet(cfg.model).eval()
+    ck = work / f"{arch}.pt"
+    meta = {"train_config": {"size": [640, 320], "num_points": 16384}}
+    save_checkpoint(
+        {
+            "model": model.state_dict(),
+            "model_config": json.dumps(to_dict(cfg.model)),
+            "meta": json.dumps(meta),
+        },
+        ck,
+    )
+    return model, OnnxCMNetwork(export_cm_onnx(work / f"{arch}.onnx", ck)), frame

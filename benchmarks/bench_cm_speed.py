@@ -27,6 +27,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from _common import random_cm_network
+
 KITTI = Path(__file__).resolve().parents[1].parent / "shared" / "realdata" / "kitti-object"
 ARCHS = ("cm-unet", "unet", "cm-fcn", "fcn", "cm-deeplabv3plus", "deeplabv3plus")
 
@@ -44,33 +46,9 @@ def _median_ms(fn, runs: int) -> tuple[float, float, float]:
 def _network_row(arch: str, preset: str, runs: int, work: Path, batch: dict) -> dict:
     import torch
 
-    from waterseg.config import to_dict
-    from waterseg.export import export_cm_onnx
     from waterseg.lidar.neighbourhoods import cm_neighbourhoods
-    from waterseg.lidar.onnx_runtime import OnnxCMNetwork
-    from waterseg.models import CMNet
-    from waterseg.models.checkpoint import save_checkpoint
-    from waterseg.train import create_train_config
 
-    lo, hi = batch["image"].min(), batch["image"].max()
-    frame = {k: v[0].numpy() for k, v in batch.items()} | {
-        "image": ((batch["image"][0] - lo) / (hi - lo)).numpy()
-    }
-    torch.manual_seed(0)
-    cfg = create_train_config(preset, arch)
-    model = CMNet(cfg.model).eval()
-    ck = work / f"{arch}.pt"
-    meta = {"train_config": {"size": [640, 320], "num_points": 16384}}
-    save_checkpoint(
-        {
-            "model": model.state_dict(),
-            "model_config": json.dumps(to_dict(cfg.model)),
-            "meta": json.dumps(meta),
-        },
-        ck,
-    )
-    path = export_cm_onnx(work / f"{arch}.onnx", ck)
-    net = OnnxCMNetwork(path)
+    model, net, frame = random_cm_network(work, batch, preset, arch)
 
     def run_torch() -> None:
         with torch.no_grad():
@@ -122,7 +100,7 @@ def _network_row(arch: str, preset: str, runs: int, work: Path, batch: dict) -> 
         "onnx_range_ms": [o_min, o_max],
         "onnx_session_ms": s_med,
         "onnx_indices_ms": i_med,
-        "onnx_mb": path.stat().st_size / 1e6,
+        "onnx_mb": net.path.stat().st_size / 1e6,
     }
 
 

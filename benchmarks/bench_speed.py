@@ -42,7 +42,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import cpu_info, export_appearance, write_json
+from _common import cpu_info, export_appearance, random_cm_network, write_json
 
 REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
 WARMUP = 3
@@ -146,32 +146,8 @@ def _cm_rows(work: Path) -> tuple[list[Row], list[Any]]:
     import torch
     from bench_cm import _timing_batch
 
-    from waterseg.config import to_dict
-    from waterseg.export import export_cm_onnx
-    from waterseg.lidar.onnx_runtime import OnnxCMNetwork
-    from waterseg.models import CMNet
-    from waterseg.models.checkpoint import save_checkpoint
-    from waterseg.train import create_train_config
-
     batch = _timing_batch()
-    lo, hi = batch["image"].min(), batch["image"].max()
-    frame = {k: v[0].numpy() for k, v in batch.items()} | {
-        "image": ((batch["image"][0] - lo) / (hi - lo)).numpy()
-    }
-    torch.manual_seed(0)
-    cfg = create_train_config("cpu-small", "cm-unet")
-    model = CMNet(cfg.model).eval()
-    ck = work / "cm-unet.pt"
-    meta = {"train_config": {"size": [640, 320], "num_points": 16384}}
-    save_checkpoint(
-        {
-            "model": model.state_dict(),
-            "model_config": json.dumps(to_dict(cfg.model)),
-            "meta": json.dumps(meta),
-        },
-        ck,
-    )
-    net = OnnxCMNetwork(export_cm_onnx(work / "cm-unet.onnx", ck))
+    model, net, frame = random_cm_network(work, batch)
 
     def run_torch(_: Any) -> dict[str, float]:
         t0 = time.perf_counter()

@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -201,37 +202,37 @@ def test_overwrite_removes_the_fleets_files_and_nothing_else(fleet_input: Path, 
     assert (out / "day" / "my-notes.txt").read_text() == "mine too"
 
 
-@pytest.mark.slow
-def test_resume_after_a_killed_driver_finishes_only_what_was_left(fleet_input: Path, tmp_path: Path) -> None:
-    out = tmp_path / "out"
-    cmd = [
-        sys.executable,
-        "-m",
-        "waterseg.cli.main",
-        "run",
-        "stereo",
-        "--input",
-        str(fleet_input),
-        "--out",
-        str(out),
-        *CORE,
-    ]
-    env = os.environ | {"PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+def _cli(fleet_input: Path, out: Path, *extra: str) -> list[str]:
+    """``waterseg run stereo`` over the fleet into ``out`` as its own process."""
+    run = ["run", "stereo", "--input", str(fleet_input), "--out", str(out)]
+    return [sys.executable, "-m", "waterseg.cli.main", *run, *CORE, *extra]
+
+
+def _kill_when(cmd: list[str], ready: Callable[[], bool]) -> None:
+    """Start ``cmd``, and SIGKILL it (no clean-up at all) as soon as ``ready()``; fails the test when it
+    ends first."""
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 240
-        while time.monotonic() < deadline:  # kill it (SIGKILL: no clean-up) once a sequence is done and the
-            report = _peek(out)  # next one has frames logged
-            done = [r for r in report.get("sequences", []) if r.get("status") == "done"]
-            logs = [p for p in out.glob("*/frames.jsonl") if p.stat().st_size > 0]
-            if done and len(logs) > len(done):
-                break
+        while time.monotonic() < deadline and not ready():
             if proc.poll() is not None:
                 pytest.fail("the fleet ended before it could be killed")
             time.sleep(0.02)
         proc.send_signal(signal.SIGKILL)
     finally:
         proc.wait(60)
+
+
+@pytest.mark.slow
+def test_resume_after_a_killed_driver_finishes_only_what_was_left(fleet_input: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+
+    def one_done_and_the_next_started() -> bool:
+        done = [r for r in _peek(out).get("sequences", []) if r.get("status") == "done"]
+        logs = [p for p in out.glob("*/frames.jsonl") if p.stat().st_size > 0]
+        return bool(done) and len(logs) > len(done)
+
+    _kill_when(_cli(fleet_input, out), one_done_and_the_next_started)
     killed = _peek(out)
     finished = {r["name"] for r in killed["sequences"] if r.get("status") == "done"}
     assert finished and len(finished) < len(SEQUENCES)
@@ -325,27 +326,17 @@ def test_a_text_file_that_names_no_input_is_no_fleet(tmp_path: Path) -> None:
 
 
 def test_an_unreachable_ray_cluster_is_one_line_and_leaves_nothing(fleet_input: Path, tmp_path: Path) -> None:
-    ray = pytest.importorskip("ray", reason="the ray extra is not installed")
-    if ray.is_initialized():
-        pytest.skip("this process is connected to Ray already")
+    pytest.importorskip("ray", reason="the ray extra is not installed")
     out = tmp_path / "o"
-    res = runner.invoke(
-        app,
-        [
-            "run",
-            "stereo",
-            "--input",
-            str(fleet_input),
-            "--out",
-            str(out),
-            "--engine",
-            "ray",
-            "--address",
-            "auto",
-        ],
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}  # its own process: never connected
+    res = subprocess.run(
+        _cli(fleet_input, out, "--engine", "ray", "--address", "auto"),
+        capture_output=True,
+        text=True,
+        env=env,
     )
-    assert res.exit_code == 2 and "cannot reach the Ray cluster at auto" in res.output
-    assert "Traceback" not in res.output and not out.exists()
+    assert res.returncode == 2 and "cannot reach the Ray cluster at auto" in res.stderr, res.stderr
+    assert "Traceback" not in res.stderr and not out.exists()
 
 
 @pytest.mark.slow
@@ -355,32 +346,11 @@ def test_resume_after_a_killed_ray_driver_waits_for_its_workers(fleet_input: Pat
     same folder, and no frame is logged twice."""
     pytest.importorskip("ray", reason="the ray extra is not installed")
     out = tmp_path / "out"
-    base = [
-        sys.executable,
-        "-m",
-        "waterseg.cli.main",
-        "run",
-        "stereo",
-        "--input",
-        str(fleet_input),
-        "--out",
-        str(out),
-    ]
-    cmd = [*base, *CORE, "--engine", "ray", "--workers", "2"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        deadline = time.monotonic() + 240
-        while time.monotonic() < deadline:
-            logs = [p for p in out.glob("*/frames.jsonl") if p.stat().st_size > 0]
-            if logs:
-                break
-            if proc.poll() is not None:
-                pytest.fail("the fleet ended before it could be killed")
-            time.sleep(0.05)
-        proc.send_signal(signal.SIGKILL)
-    finally:
-        proc.wait(60)
-    res = subprocess.run([*base, *CORE, "--resume"], capture_output=True, text=True, timeout=600)
+    _kill_when(
+        _cli(fleet_input, out, "--engine", "ray", "--workers", "2"),
+        lambda: any(p.stat().st_size > 0 for p in out.glob("*/frames.jsonl")),
+    )
+    res = subprocess.run(_cli(fleet_input, out, "--resume"), capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr
     report = read_fleet(out)
     assert report is not None and report["status"] == "done"

@@ -174,7 +174,7 @@ def run_fleet_with_progress(
             resume=resume,
             overwrite=overwrite,
             on_event=prog.event,
-            on_sequence=prog.ended,
+            on_done=prog.ended,
         )
     fleet_exit(report, out)
     return report

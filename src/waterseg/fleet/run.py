@@ -163,12 +163,12 @@ def run_fleet(
     resume: bool = False,
     overwrite: bool = False,
     on_event: Callable[[dict[str, Any]], None] | None = None,
-    on_sequence: Callable[[dict[str, Any]], None] | None = None,
+    on_done: Callable[[dict[str, Any]], None] | None = None,
     on_frame: FrameHook | None = None,
 ) -> dict[str, Any]:
     """Run every sequence of the fleet ``options.input`` (:func:`~waterseg.fleet.discover_fleet`, or
     ``entries``) through ``pipeline`` on ``engine`` (default: here, one after another); returns the
-    fleet report (what fleet.json holds). ``on_sequence(record)`` as each sequence ends, ``on_event`` for
+    fleet report (what fleet.json holds). ``on_done(record)`` as each sequence ends, ``on_event`` for
     the workers' progress events, ``on_frame`` in the worker after each frame (see :data:`FrameHook`)."""
     spec = get_pipeline(pipeline) if isinstance(pipeline, str) else pipeline
     cfg = config if config is not None else spec.resolve_config()
@@ -194,7 +194,7 @@ def run_fleet(
             resume,
             overwrite,
             on_event,
-            on_sequence,
+            on_done,
             on_frame,
         )
 
@@ -210,7 +210,7 @@ def _run_fleet(
     resume: bool,
     overwrite: bool,
     on_event: Callable[[dict[str, Any]], None] | None,
-    on_sequence: Callable[[dict[str, Any]], None] | None,
+    on_done: Callable[[dict[str, Any]], None] | None,
     on_frame: FrameHook | None,
 ) -> dict[str, Any]:
     from waterseg.sinks import SINKS
@@ -250,7 +250,7 @@ def _run_fleet(
                 SequenceJob(entry.name, spec, _per_sequence(options, entry), cfg, str(run_out), on_frame)
             )
         inputs = {e.name: str(e.input) for e in entries}
-        return drive(folder, spec.name, list(inputs), inputs, jobs, records, engine, on_event, on_sequence)
+        return drive(folder, spec.name, list(inputs), inputs, jobs, records, engine, on_event, on_done)
     finally:
         folder.close()
 
