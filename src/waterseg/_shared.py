@@ -15,7 +15,14 @@ from collections.abc import Callable, Hashable, Iterator
 from pathlib import Path
 from typing import Any, TypeVar
 
-__all__ = ["file_key", "shared", "shared_networks", "sharing"]
+__all__ = [
+    "file_key",
+    "set_worker_threads",
+    "share_for_process",
+    "shared",
+    "shared_networks",
+    "worker_threads",
+]
 
 T = TypeVar("T")
 _memo: dict[Hashable, Any] | None = None
@@ -34,8 +41,11 @@ def shared_networks() -> Iterator[None]:
         _memo = outer
 
 
-def sharing() -> bool:
-    return _memo is not None
+def share_for_process() -> None:
+    """Share networks in this process for the rest of its life (a fleet worker's process is the worker's)."""
+    global _memo
+    if _memo is None:
+        _memo = {}
 
 
 def file_key(path: str | Path | None) -> Hashable:

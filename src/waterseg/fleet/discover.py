@@ -139,7 +139,7 @@ def discover_fleet(
     p = Path(path).expanduser()
     if not p.exists():
         raise DataError("input not found", p)
-    if p.is_file() and (fleet or _is_list(p)) and not (readable(p, kind, layout) and not fleet):
+    if p.is_file() and (fleet or (_is_list(p) and not readable(p, kind, layout))):
         paths = _read_list(p)
     elif p.is_dir():
         paths = _entries(p, kind, layout)

@@ -179,7 +179,7 @@ class _Worker:
         from waterseg import _shared
 
         _shared.set_worker_threads(threads)
-        _shared._memo = {}  # this process is the worker's for its life: share its networks
+        _shared.share_for_process()  # this process is the worker's for its life: share its networks
         self.hub, self.name = hub, name
 
     def run(self, job: Job, attempt: int) -> dict[str, Any]:
