@@ -340,7 +340,9 @@ def test_an_unreachable_ray_cluster_is_one_line_and_leaves_nothing(fleet_input: 
 
 
 @pytest.mark.slow
-def test_resume_after_a_killed_ray_driver_waits_for_its_workers(fleet_input: Path, tmp_path: Path) -> None:
+def test_resume_right_after_a_killed_ray_driver_logs_no_frame_twice(
+    fleet_input: Path, tmp_path: Path
+) -> None:
     """Killing the command that drives a Ray fleet (SIGKILL) can leave its workers running for a moment:
     each holds its sequence's folder, so a --resume started at once waits for them instead of writing the
     same folder, and no frame is logged twice."""
