@@ -160,3 +160,35 @@ def test_graph_proposer_on_real_photo():
     assert (p.labels >= 0).all()
     assert 2 <= len(p) < 2000
     assert p.areas().max() > 0.05 * img.shape[0] * img.shape[1]  # merging leaves large regions
+
+
+@pytest.mark.parametrize("count", [1, 7, 254, 255, 300])
+def test_label_map_counts_and_unions_equal_the_plain_definitions(count):
+    """The per-segment counts (one bincount over segment-and-mask keys), the unions (OpenCV's table
+    lookup under 255 segments, numpy's gather above) and the segment means equal their definitions
+    pixel by pixel, for maps with uncovered pixels (-1)."""
+    from waterseg.fusion.select import segment_means
+
+    rng = np.random.default_rng(count)
+    lab = rng.integers(-1, count, (37, 53)).astype(np.int32)
+    lab.flat[rng.choice(lab.size, count, replace=False)] = np.arange(count)  # every id present
+    p = Proposals(lab.shape, labels=lab)
+    assert p.count == count
+    assert p.flat_ids().dtype == (np.uint8 if count < 255 else np.intp)
+    mask = rng.random(lab.shape) > 0.4
+    ids = np.arange(count)
+    np.testing.assert_array_equal(p.areas(), [(lab == k).sum() for k in ids])
+    np.testing.assert_array_equal(p.overlaps(mask), [((lab == k) & mask).sum() for k in ids])
+    assert not p.areas().flags.writeable  # computed once and shared: nobody may change it
+    for sel in (rng.random(count) > 0.5, np.ones(count, bool), np.zeros(count, bool)):
+        union = p.union(sel)
+        assert union.dtype == bool and union.shape == lab.shape
+        np.testing.assert_array_equal(union, np.isin(lab, ids[sel]))
+    values = rng.random(lab.shape).astype(np.float32)
+    want = [values[lab == k].astype(np.float64).sum() / max((lab == k).sum(), 1) for k in ids]
+    np.testing.assert_allclose(segment_means(p, values), want, rtol=1e-12)
+
+
+def test_flat_ids_needs_a_label_map():
+    with pytest.raises(ValueError, match="label map"):
+        _mask_props().flat_ids()

@@ -128,3 +128,21 @@ def test_stereo_finds_the_horizon_behind_a_receding_shore_and_a_near_boat():
     lab2, truth2 = _labels(horizon_v=90.0, slope=-0.04)
     hint2 = vis.observe(lab2, np.full(lab2.shape, np.nan, np.float32), baseline=B, height=H)
     assert vis.kind == "sky" and np.allclose(_rows(hint2), _rows(truth2), atol=1.0)
+
+
+def test_lines_from_a_given_water_top_equal_those_computed_afresh():
+    """The visual horizon finds the water's top once and hands it to the three lines: the same lines as
+    each finding it itself."""
+    from waterseg.geometry.labels import horizon_from_labels, water_edge_points
+
+    rng = np.random.default_rng(0)
+    for k in range(20):
+        lab = np.full((60, 80), Label.SKY, np.uint8)
+        edge = 20 + (np.arange(80) * rng.uniform(-0.2, 0.2) + rng.normal(0, 1.5 * (k % 3), 80)).astype(int)
+        for u, e in enumerate(edge):
+            lab[max(e, 0) :, u] = Label.WATER
+        lab[rng.integers(25, 60, 40), rng.integers(0, 80, 40)] = Label.OBSTACLE
+        top = water_top(lab)
+        assert horizon_from_labels(lab, top=top) == horizon_from_labels(lab)
+        for got, want in zip(water_edge_points(lab, top), water_edge_points(lab), strict=True):
+            np.testing.assert_array_equal(got, want)

@@ -62,3 +62,25 @@ def test_below_horizon_uses_pixel_centres_on_a_tilted_line():
     prior = prior_map(line, (8, 12))
     np.testing.assert_array_equal(prior > 0, below)  # the prior's +1 side is the same region
     assert below_horizon(None, (3, 4)).all()
+
+
+def test_below_horizon_is_shared_read_only_and_keyed_by_line_and_shape():
+    """A frame asks for its horizon's region several times: the same read-only array comes back for the
+    same line and shape, and a different line or shape gets its own."""
+    from waterseg import HorizonLine
+    from waterseg.geometry.horizon import below_horizon, horizon_distance_map
+
+    line = HorizonLine(0.02, 1.0, -20.3)
+    a = below_horizon(line, (48, 64))
+    assert below_horizon(HorizonLine(0.02, 1.0, -20.3), (48, 64)) is a
+    assert not a.flags.writeable
+    with pytest.raises(ValueError):
+        a[0, 0] = True
+    np.testing.assert_array_equal(a, horizon_distance_map(line, (48, 64)) > 0)
+    other = below_horizon(HorizonLine(0.02, 1.0, -30.3), (48, 64))
+    assert np.count_nonzero(other) < np.count_nonzero(a)
+    assert below_horizon(line, (40, 64)).shape == (40, 64)
+    for k in range(20):  # the cache stays small
+        below_horizon(HorizonLine(0.0, 1.0, -float(k)), (8, 8))
+    np.testing.assert_array_equal(below_horizon(line, (48, 64)), a)
+    assert below_horizon(None, (4, 5)).all()

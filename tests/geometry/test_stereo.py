@@ -125,3 +125,28 @@ def test_rectification_aligns_rows(rng):
     img = rng.integers(0, 255, (480, 640, 3), dtype=np.uint8)
     rl, rr = rectify_pair(img, img, maps)
     assert rl.shape == img.shape and rr.shape == img.shape
+
+
+@pytest.mark.parametrize("general", [False, True])
+def test_disparity_to_points_equals_q_times_uvd1_bit_for_bit(general):
+    """Q (u, v, d, 1) in float32 as the full sum has it, divided by W; the terms a rectified Q lacks are
+    skipped, which changes no value. Invalid disparities (NaN, inf, 0, negative) give NaN points, also for
+    a Q whose W does not depend on the disparity."""
+    rng = np.random.default_rng(3)
+    Q = StereoCalibration.from_rectified(K, 0.12, (64, 48)).Q.copy()
+    if general:  # every coefficient non-zero, and W without the disparity
+        Q = Q + rng.uniform(0.01, 0.1, (4, 4))
+        Q[3, 2] = 0.0
+        Q[3, 3] = 2.0
+    disp = rng.uniform(0.5, 60, (48, 64)).astype(np.float32)
+    disp[0, :4] = [np.nan, np.inf, 0.0, -3.0]
+    pts = disparity_to_points(disp, Q)
+    q = Q.astype(np.float32)
+    v, u = np.mgrid[0:48, 0:64].astype(np.float32)
+    rows = [q[i, 0] * u + q[i, 1] * v + q[i, 2] * disp + q[i, 3] for i in range(4)]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = np.float32(1.0) / rows[3]
+        want = np.stack([r * inv for r in rows[:3]], axis=-1)
+    want[0, :4] = np.nan
+    np.testing.assert_array_equal(pts, want)  # NaN where NaN, every other value the same float
+    assert pts.dtype == np.float32

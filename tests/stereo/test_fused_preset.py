@@ -70,6 +70,11 @@ def test_the_network_alongside_sgbm_changes_nothing_and_its_errors_reach_the_cal
         b = serial.step_disparity(f.left, compute_disparity(f.left, f.right, matcher=matcher))
         assert np.array_equal(a.labels, b.labels) and a.horizon == b.horizon
         assert a.stages == b.stages and a.timings["appearance"] > 0
+        # the point sample and the bird's-eye grid come from the worker thread: the same as computed here
+        assert np.array_equal(a.cloud, b.cloud) and np.array_equal(a.cloud_labels, b.cloud_labels)
+        assert a.bev is not None and np.array_equal(a.bev.cells, b.bev.cells)
+        assert [o.box for o in a.obstacles] == [o.box for o in b.obstacles]
+        assert np.array_equal(a.water_edge, b.water_edge)
     assert threaded._worker is not None
 
     real = threaded._appearance.predict
@@ -138,4 +143,23 @@ def test_the_learned_proposer_shares_the_networks_one_pass():
         r = seg.segment(f.left, f.right)
         assert r.stages["fusion"] == "agreed" and r.timings["proposals"] < r.timings["appearance"]
     assert len(calls) == 2
+    seg.close()
+
+
+def test_the_learned_backend_reaches_the_stereo_network():
+    """``learned.backend`` (and ``learned.threads``) choose the agree rule's network in the stereo pipeline
+    as they do in mono: torch here, not the install's fastest backend."""
+    from waterseg.appearance.learned import LearnedSegmenter
+
+    sim = _sim("harbour-day", frames=1, seed=6)
+    pipe = create_pipeline_config(
+        "fused",
+        rwps={"nominal_height": sim.config.camera.height_above_water},
+        learned={"backend": "torch"},
+    )
+    seg = StereoWaterSegmenter(sim.calibration, pipe)
+    assert isinstance(seg._appearance, LearnedSegmenter)
+    f = sim.frame(0)
+    r = seg.segment(f.left, f.right)
+    assert r.stages["fusion"] in ("agreed", "appearance_only")
     seg.close()

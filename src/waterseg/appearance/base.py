@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
+import cv2
 import numpy as np
 
 from waterseg.types import HorizonLine
@@ -28,6 +29,8 @@ class Proposals:
     scores: np.ndarray | None = None
     count: int = 0
     timings: dict[str, float] = field(default_factory=dict)
+    _areas: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
+    _shifted: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if (self.labels is None) == (self.masks is None):
@@ -54,15 +57,33 @@ class Proposals:
         return self.count
 
     def areas(self) -> np.ndarray:
-        """(N,) pixels per segment."""
-        return self.overlaps(None)
+        """(N,) pixels per segment (computed once: a proposal's segments do not change)."""
+        if self._areas is None:
+            self._areas = self.overlaps(None)
+            self._areas.flags.writeable = False
+        return self._areas
+
+    def flat_ids(self) -> np.ndarray:
+        """(H * W,) the labels plus one, flat (0 = no pixel of a segment), computed once: the keys of
+        per-segment counts and lookups with no -1 to filter out. uint8 for fewer than 255 segments."""
+        if self.labels is None:
+            raise ValueError("flat_ids needs proposals given as a label map (labels), not as masks")
+        if self._shifted is None:
+            # uint8 where the ids fit (cv2.LUT's table), else intp
+            dtype = np.uint8 if self.count < 255 else np.intp
+            self._shifted = (self.labels.ravel() + 1).astype(dtype)
+        return self._shifted
 
     def overlaps(self, mask: np.ndarray | None) -> np.ndarray:
         """(N,) pixels of ``mask`` (H, W) bool inside each segment (all pixels when mask is None)."""
         if self.labels is not None:
-            lab = self.labels if mask is None else self.labels[mask]
-            lab = lab[lab >= 0]
-            return np.bincount(lab.ravel(), minlength=self.count).astype(np.int64)
+            ids = self.flat_ids()
+            n = self.count
+            if mask is None:
+                return np.bincount(ids, minlength=n + 1)[1:].astype(np.int64)
+            # one pass over (segment, inside) keys instead of gathering the masked pixels
+            keys = ids.astype(np.intp) * 2 + np.asarray(mask, bool).ravel()
+            return np.bincount(keys, minlength=2 * (n + 1))[3::2].astype(np.int64)
         assert self.masks is not None
         if mask is None:
             return self.masks.reshape(self.count, -1).sum(axis=1).astype(np.int64)
@@ -72,9 +93,14 @@ class Proposals:
         """(H, W) bool union of the segments where ``selected`` (N,) bool is true."""
         selected = np.asarray(selected, bool)
         if self.labels is not None:
+            ids = self.flat_ids()
+            if ids.dtype == np.uint8:  # a 256-entry table: OpenCV's lookup, several times numpy's gather
+                lut = np.zeros(256, np.uint8)
+                lut[1 : self.count + 1] = selected
+                return cv2.LUT(ids, lut).reshape(self.shape).view(bool)
             lut = np.zeros(self.count + 1, bool)
-            lut[:-1] = selected
-            return lut[self.labels]  # -1 indexes the trailing False
+            lut[1:] = selected
+            return np.take(lut, ids).reshape(self.shape)
         assert self.masks is not None
         if not selected.any():
             return np.zeros(self.shape, bool)

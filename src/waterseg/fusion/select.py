@@ -261,9 +261,8 @@ def segment_means(proposals: Proposals, values: np.ndarray) -> np.ndarray:
     vals = np.asarray(values, np.float64)
     area = proposals.areas().astype(np.float64)
     if proposals.labels is not None:
-        lab = proposals.labels
-        keep = lab >= 0
-        sums = np.bincount(lab[keep], weights=vals[keep], minlength=proposals.count)
+        # bin 0 collects the pixels of no segment; each segment's sum adds its pixels in the same order
+        sums = np.bincount(proposals.flat_ids(), weights=vals.ravel(), minlength=proposals.count + 1)[1:]
     else:
         assert proposals.masks is not None
         sums = (proposals.masks * vals[None]).reshape(proposals.count, -1).sum(axis=1)

@@ -122,15 +122,16 @@ class VisualHorizon:
         baseline: float | None,
         height: float | None,
     ) -> HorizonLine | None:
-        line = horizon_from_labels(labels)
+        top = water_top(labels)  # once for the three lines below
+        line = horizon_from_labels(labels, top=top)
         if line is not None:
             self._seen, self.kind = ("sky", line), "sky"
             off = self.offset("sky")
             return line if off is None else shift_line(line, -off)
-        shore = self._shore(labels)
+        shore = self._shore(labels, top)
         self._seen = ("shore", shore) if shore is not None else None
         if disparity is not None and baseline and height:
-            hint = self.stereo_horizon(labels, disparity, baseline, height)
+            hint = self.stereo_horizon(labels, disparity, baseline, height, top=top)
             if hint is not None:
                 self.kind = "shore_stereo"
                 return hint
@@ -149,14 +150,15 @@ class VisualHorizon:
         height: float,
         band: tuple[int, int] = (2, 10),
         min_disparities: int = 3,
+        top: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> HorizonLine | None:
         """The horizon from the water's top in each column, raised by height x disparity / baseline, the
         disparity the median of the rows ``band`` pixels above the top (at least ``min_disparities`` of
         them valid; no offset where water meets sky): a robust line through the columns, kept when at
         least ``stereo_share`` of the image's columns lie within the shore tolerance of it (see the module
-        docstring)."""
+        docstring). ``top``: :func:`~waterseg.geometry.labels.water_top` of ``labels``, when known."""
         h, w = labels.shape
-        u, v = water_top(labels)
+        u, v = water_top(labels) if top is None else top
         if u.size < max(10, w // 4):
             return None
         ui, vi = u.astype(int), v.astype(int)
@@ -178,9 +180,11 @@ class VisualHorizon:
         near = np.abs(np.asarray(line.v_at(cols)) - rows_h) <= tol
         return line if np.count_nonzero(near) >= self.stereo_share * w else None
 
-    def _shore(self, labels: np.ndarray) -> HorizonLine | None:
+    def _shore(
+        self, labels: np.ndarray, top: tuple[np.ndarray, np.ndarray] | None = None
+    ) -> HorizonLine | None:
         h, w = labels.shape
-        u, v = water_edge_points(labels)
+        u, v = water_edge_points(labels, top)
         line = fit_horizon_line(u, v, w, min_points=max(10, w // 4))
         if line is None:
             return None

@@ -37,12 +37,28 @@ def horizon_distance_map(horizon: HorizonLine, shape: tuple[int, int]) -> np.nda
 
 
 def below_horizon(horizon: HorizonLine | None, shape: tuple[int, int]) -> np.ndarray:
-    """(H, W) bool: the pixels whose centre lies strictly below ``horizon`` (every pixel without one).
+    """(H, W) bool, read-only: the pixels whose centre lies strictly below ``horizon`` (every pixel without one).
     The one definition of "the region below the horizon" that every pipeline, fusion rule and metric
     uses (pixel centres: :func:`horizon_distance_map`)."""
     if horizon is None:
         return np.ones(shape, bool)
-    return horizon_distance_map(horizon, shape) > 0
+    key = (horizon.a, horizon.b, horizon.c, int(shape[0]), int(shape[1]))
+    hit = _BELOW.get(key)
+    if (
+        hit is None
+    ):  # a frame asks for its horizon's region several times: computed once, handed out read-only
+        hit = horizon_distance_map(horizon, shape) > 0
+        hit.flags.writeable = False
+        if len(_BELOW) >= _BELOW_SIZE:
+            _BELOW.pop(next(iter(_BELOW)), None)
+        _BELOW[key] = hit
+    return hit
+
+
+#: the last few regions :func:`below_horizon` computed (a dict is safe to share between threads here:
+#: each entry is a pure function of its key)
+_BELOW: dict[tuple[float, float, float, int, int], np.ndarray] = {}
+_BELOW_SIZE = 8
 
 
 def horizon_from_plane(plane: Plane, K: np.ndarray) -> HorizonLine:

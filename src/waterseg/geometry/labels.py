@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from waterseg.classes import Label
+from waterseg.geometry.horizon import horizon_distance_map
 from waterseg.types import HorizonLine
 
 __all__ = [
@@ -40,11 +41,14 @@ def water_top(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return cols.astype(np.float64), top[keep].astype(np.float64)
 
 
-def water_edge_points(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def water_edge_points(
+    labels: np.ndarray, top: tuple[np.ndarray, np.ndarray] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """(u, v) image points of the water's top edge: in each column of :func:`water_top`, the boundary
     between the first water pixel (row ``top``, centre at v = top) and the pixel above it, v = top - 0.5.
-    A line fitted to them is the boundary itself, not half a pixel below it."""
-    u, v = water_top(labels)
+    A line fitted to them is the boundary itself, not half a pixel below it. ``top``: :func:`water_top`
+    of these labels, when the caller has it already."""
+    u, v = water_top(labels) if top is None else top
     return u, v - 0.5
 
 
@@ -73,14 +77,16 @@ def fit_horizon_line(
     return HorizonLine.from_points((0.0, c), (width - 1.0, m * (width - 1.0) + c))
 
 
-def horizon_from_labels(labels: np.ndarray, *, sky_only: bool = True) -> HorizonLine | None:
+def horizon_from_labels(
+    labels: np.ndarray, *, sky_only: bool = True, top: tuple[np.ndarray, np.ndarray] | None = None
+) -> HorizonLine | None:
     """The horizon a label map implies: a robust line through the columns where water meets sky directly
     (``sky_only``; the sea horizon), or through the top of the water in every column. None when too few
     columns show it (a shore hides it), or when the line is not a horizon: more than 1 % of the water lies
-    more than 3 px above it."""
+    more than 3 px above it. ``top``: :func:`water_top` of these labels, when the caller has it already."""
     lab = np.asarray(labels)
     h, w = lab.shape
-    u, top = water_top(lab)
+    u, top = water_top(lab) if top is None else top
     if sky_only and u.size:
         sky = lab[np.clip(top.astype(int) - 1, 0, h - 1), u.astype(int)] == Label.SKY  # above the first water
         u, top = u[sky], top[sky]
@@ -88,9 +94,11 @@ def horizon_from_labels(labels: np.ndarray, *, sky_only: bool = True) -> Horizon
     if line is None:
         return None
     water = lab == Label.WATER
-    if water.any():
-        vv, uu = np.nonzero(water)
-        if np.mean(line.signed_distance(uu, vv) < -3.0) > 0.01:  # pixel centres
+    n_water = int(np.count_nonzero(water))
+    if n_water:
+        # pixel centres; the distance of every pixel, then counted over the water (no gather of its pixels)
+        above = horizon_distance_map(line, (h, w)) < -3.0
+        if np.count_nonzero(above & water) / n_water > 0.01:
             return None
     return line
 

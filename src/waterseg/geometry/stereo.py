@@ -235,15 +235,26 @@ def disparity_to_points(disparity: np.ndarray, Q: np.ndarray) -> np.ndarray:
     h, w = disp.shape
     u = np.arange(w, dtype=np.float32)[None, :]
     v = np.arange(h, dtype=np.float32)[:, None]
-    valid = np.isfinite(disp) & (disp > 0)
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(disp) & (disp > 0)
     d = np.where(valid, disp, np.float32(np.nan))
     q = Q.astype(np.float32)
-    X = q[0, 0] * u + q[0, 1] * v + q[0, 2] * d + q[0, 3]
-    Y = q[1, 0] * u + q[1, 1] * v + q[1, 2] * d + q[1, 3]
-    Z = q[2, 0] * u + q[2, 1] * v + q[2, 2] * d + q[2, 3]
-    W = q[3, 0] * u + q[3, 1] * v + q[3, 2] * d + q[3, 3]
+
+    def row(i: int) -> np.ndarray | np.float32:
+        # q[i] . (u, v, d, 1), in the order the full sum takes, without the terms whose coefficient is 0
+        # (a rectified Q has several): adding an exact 0 changes no finite value, and an invalid pixel is
+        # NaN whatever its sum
+        out: np.ndarray | np.float32 | None = None
+        for coef, term in ((q[i, 0], u), (q[i, 1], v), (q[i, 2], d)):
+            if coef != 0:
+                out = coef * term if out is None else out + coef * term
+        return q[i, 3] if out is None else out + q[i, 3]
+
     with np.errstate(divide="ignore", invalid="ignore"):
-        inv = np.float32(1.0) / W
-        pts = np.stack([X * inv, Y * inv, np.broadcast_to(Z * inv, X.shape)], axis=-1)
-    pts[~valid] = np.nan
-    return pts.astype(np.float32, copy=False)
+        inv = np.float32(1.0) / row(3)
+        pts = np.empty((h, w, 3), np.float32)
+        for i in range(3):
+            np.multiply(row(i), inv, out=pts[..., i])
+    if q[3, 2] == 0:  # W does not carry the disparity's NaN: mark the invalid pixels
+        pts[~valid] = np.nan
+    return pts

@@ -44,7 +44,7 @@ from waterseg.fusion import (
     water_edge,
 )
 from waterseg.fusion.visual_horizon import VisualHorizon
-from waterseg.geometry.bev import BEVConfig, bev_grid
+from waterseg.geometry.bev import BEVConfig, BEVGrid, bev_grid
 from waterseg.geometry.stereo import (
     SGBM_PRESETS,
     compute_disparity,
@@ -247,6 +247,8 @@ class StereoWaterSegmenter:
             # learned.weights may be an .onnx export: onnxruntime then runs it (about twice torch's speed)
             self._appearance = create_segmenter(
                 cfg.learned.weights,
+                backend=cfg.learned.backend,
+                threads=cfg.learned.threads,
                 device=cfg.learned.device,
                 size=cfg.learned.size,
                 optimize=cfg.learned.optimize,
@@ -598,9 +600,41 @@ class StereoWaterSegmenter:
         probability, variants and disagreement mapped back to the input frame when asked, obstacles (with
         their range on the plane) and the water edge."""
         cfg = self.config
-        cloud, cloud_labels = _cloud_sample(rw.points, labels, CLOUD_STRIDE)
         K = self.calibration.rectified.K
-        bev = bev_grid(labels, rw.plane, K, cfg.bev) if cfg.bev is not None else None
+
+        def side() -> tuple[np.ndarray | None, np.ndarray | None, BEVGrid | None]:
+            cloud, cloud_labels = _cloud_sample(rw.points, labels, CLOUD_STRIDE)
+            return (
+                cloud,
+                cloud_labels,
+                bev_grid(labels, rw.plane, K, cfg.bev) if cfg.bev is not None else None,
+            )
+
+        # the point sample and the bird's-eye grid on the worker thread (idle by now) while this one finds
+        # the obstacles and the water's edge: both read the rectified labels only
+        pending = self._worker.submit(side) if self._worker is not None else None
+        try:
+            out = self._frame_outputs(labels, prob, variants, disagreement, rw, input_shape)
+        except BaseException:
+            if pending is not None:
+                pending.exception()  # never leave the worker running past this step
+            raise
+        cloud, cloud_labels, bev = pending.result() if pending is not None else side()
+        return out | {"bev": bev, "cloud": cloud, "cloud_labels": cloud_labels}
+
+    def _frame_outputs(
+        self,
+        labels: np.ndarray,
+        prob: np.ndarray,
+        variants: dict[str, np.ndarray],
+        disagreement: np.ndarray | None,
+        rw: RWPSResult,
+        input_shape: tuple[int, int] | None,
+    ) -> dict[str, Any]:
+        """Labels, probability, variants and disagreement in the frame the caller asked for, the obstacles
+        and the water edge."""
+        cfg = self.config
+        K = self.calibration.rectified.K
         obstacle_mask = (labels == Label.OBSTACLE) & below_horizon(rw.horizon, labels.shape)
         if input_shape is not None and self._rectify and cfg.output_frame == "input":
             extra = {"_disagreement": disagreement} if disagreement is not None else {}
@@ -619,9 +653,6 @@ class StereoWaterSegmenter:
             "disagreement": disagreement,
             "obstacles": obstacles,
             "edge": water_edge(labels == Label.WATER),
-            "bev": bev,
-            "cloud": cloud,
-            "cloud_labels": cloud_labels,
         }
 
     def _to_input_frame(
