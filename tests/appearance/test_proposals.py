@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
@@ -174,7 +175,7 @@ def test_label_map_counts_and_unions_equal_the_plain_definitions(count):
     lab.flat[rng.choice(lab.size, count, replace=False)] = np.arange(count)  # every id present
     p = Proposals(lab.shape, labels=lab)
     assert p.count == count
-    assert p.flat_ids().dtype == (np.uint8 if count < 255 else np.intp)
+    assert p.flat_ids().dtype == np.intp
     mask = rng.random(lab.shape) > 0.4
     ids = np.arange(count)
     np.testing.assert_array_equal(p.areas(), [(lab == k).sum() for k in ids])
@@ -192,3 +193,24 @@ def test_label_map_counts_and_unions_equal_the_plain_definitions(count):
 def test_flat_ids_needs_a_label_map():
     with pytest.raises(ValueError, match="label map"):
         _mask_props().flat_ids()
+
+
+@pytest.mark.parametrize("regions", [3, 40, 3000])
+def test_adjacent_pairs_are_the_unique_sorted_touching_pairs(regions):
+    """The region pairs merge_regions walks: every 4-neighbour pair of different regions once, (a < b),
+    in lexicographic order, whether found by counting keys (few regions) or sorting them (many)."""
+    from waterseg.appearance.graph import _adjacent_pairs
+
+    rng = np.random.default_rng(regions)
+    lab = rng.integers(0, regions, (30, 41)).astype(np.int32)
+    # blocks, so regions touch some neighbours, not all
+    lab = cv2.resize(lab, (82, 60), interpolation=cv2.INTER_NEAREST)
+    pairs = np.concatenate(
+        [
+            np.stack([lab[:, :-1].ravel(), lab[:, 1:].ravel()], axis=1),
+            np.stack([lab[:-1].ravel(), lab[1:].ravel()], axis=1),
+        ]
+    )
+    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+    want = np.unique(np.sort(pairs, axis=1), axis=0)
+    np.testing.assert_array_equal(_adjacent_pairs(lab, int(lab.max()) + 1), want)

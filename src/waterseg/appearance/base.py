@@ -31,6 +31,7 @@ class Proposals:
     timings: dict[str, float] = field(default_factory=dict)
     _areas: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
     _shifted: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
+    _ids8: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if (self.labels is None) == (self.masks is None):
@@ -64,14 +65,13 @@ class Proposals:
         return self._areas
 
     def flat_ids(self) -> np.ndarray:
-        """(H * W,) the labels plus one, flat (0 = no pixel of a segment), computed once: the keys of
-        per-segment counts and lookups with no -1 to filter out. uint8 for fewer than 255 segments."""
+        """(H * W,) intp: the labels plus one, flat (0 = no pixel of a segment), computed once: the keys of
+        per-segment counts and sums with no -1 to filter out (intp: numpy's bincount casts any other
+        integer type on every call)."""
         if self.labels is None:
             raise ValueError("flat_ids needs proposals given as a label map (labels), not as masks")
         if self._shifted is None:
-            # uint8 where the ids fit (cv2.LUT's table), else intp
-            dtype = np.uint8 if self.count < 255 else np.intp
-            self._shifted = (self.labels.ravel() + 1).astype(dtype)
+            self._shifted = self.labels.ravel().astype(np.intp) + 1
         return self._shifted
 
     def overlaps(self, mask: np.ndarray | None) -> np.ndarray:
@@ -82,7 +82,7 @@ class Proposals:
             if mask is None:
                 return np.bincount(ids, minlength=n + 1)[1:].astype(np.int64)
             # one pass over (segment, inside) keys instead of gathering the masked pixels
-            keys = ids.astype(np.intp) * 2 + np.asarray(mask, bool).ravel()
+            keys = ids * 2 + np.asarray(mask, bool).ravel()
             return np.bincount(keys, minlength=2 * (n + 1))[3::2].astype(np.int64)
         assert self.masks is not None
         if mask is None:
@@ -93,14 +93,15 @@ class Proposals:
         """(H, W) bool union of the segments where ``selected`` (N,) bool is true."""
         selected = np.asarray(selected, bool)
         if self.labels is not None:
-            ids = self.flat_ids()
-            if ids.dtype == np.uint8:  # a 256-entry table: OpenCV's lookup, several times numpy's gather
+            if self.count < 255:  # a 256-entry table: OpenCV's lookup, several times numpy's gather
+                if self._ids8 is None:
+                    self._ids8 = self.flat_ids().astype(np.uint8)
                 lut = np.zeros(256, np.uint8)
                 lut[1 : self.count + 1] = selected
-                return cv2.LUT(ids, lut).reshape(self.shape).view(bool)
+                return cv2.LUT(self._ids8, lut).reshape(self.shape).view(bool)
             lut = np.zeros(self.count + 1, bool)
             lut[1:] = selected
-            return np.take(lut, ids).reshape(self.shape)
+            return np.take(lut, self.flat_ids()).reshape(self.shape)
         assert self.masks is not None
         if not selected.any():
             return np.zeros(self.shape, bool)

@@ -49,20 +49,13 @@ def merge_regions(labels: np.ndarray, lab_image: np.ndarray, threshold: float) -
     n = int(labels.max()) + 1
     if threshold <= 0 or n < 2:
         return labels
-    flat = labels.ravel()
+    flat = labels.ravel().astype(np.intp)  # bincount casts other ints on every call
     area = np.bincount(flat, minlength=n).astype(np.float64)
     sums = np.stack([np.bincount(flat, lab_image[..., c].ravel(), minlength=n) for c in range(3)], axis=1)
     means = sums / np.maximum(area, 1)[:, None]
-    pairs = np.concatenate(
-        [
-            np.stack([labels[:, :-1].ravel(), labels[:, 1:].ravel()], axis=1),
-            np.stack([labels[:-1].ravel(), labels[1:].ravel()], axis=1),
-        ]
-    )
-    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+    pairs = _adjacent_pairs(labels, n)
     if pairs.size == 0:
         return labels
-    pairs = np.unique(np.sort(pairs, axis=1), axis=0)
     dist = np.linalg.norm(means[pairs[:, 0]] - means[pairs[:, 1]], axis=1)
     order = np.argsort(dist, kind="stable")
     order = order[dist[order] < threshold]
@@ -90,6 +83,22 @@ def merge_regions(labels: np.ndarray, lab_image: np.ndarray, threshold: float) -
     roots = np.array([find(i) for i in range(n)])
     _, compact = np.unique(roots, return_inverse=True)
     return compact.astype(np.int32)[labels]
+
+
+def _adjacent_pairs(labels: np.ndarray, n: int) -> np.ndarray:
+    """(P, 2) the pairs (a < b) of regions that touch (4-neighbours), in lexicographic order: each pair one
+    key a n + b, the keys present found by a count (n^2 bins) or a sort (many regions)."""
+    keys = []
+    for a, b in ((labels[:, :-1], labels[:, 1:]), (labels[:-1], labels[1:])):
+        differ = a != b
+        lo, hi = np.minimum(a[differ], b[differ]), np.maximum(a[differ], b[differ])
+        keys.append(lo.astype(np.int64) * n + hi)
+    key = np.concatenate(keys)
+    if n * n <= 4 * key.size + 4096:
+        key = np.flatnonzero(np.bincount(key, minlength=n * n))
+    else:
+        key = np.unique(key)
+    return np.stack([key // n, key % n], axis=1)
 
 
 class GraphProposer:
