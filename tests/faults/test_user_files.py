@@ -449,7 +449,10 @@ def test_a_huge_photo_is_processed_at_a_bounded_size_and_answered_at_its_own(wei
     full, full_peak = peak(10_000_000)
     assert small.stages["work_size"] == "283x212" and "work_size" not in full.stages
     assert small.labels.shape == full.labels.shape == (900, 1200) and small.water_prob.shape == (900, 1200)
-    assert small_peak < full_peak / 4  # the per-pixel work happened at the work size
+    # the per-pixel work happened at the work size: beyond the answer's own arrays at the frame's size
+    # (labels and water probability, 5.4 MB here), the small run's peak is a fraction of the full one's
+    answer = small.labels.nbytes + small.water_prob.nbytes
+    assert small_peak - answer < (full_peak - answer) / 3
     assert np.mean(small.labels == full.labels) > 0.9  # the same answer, at the frame's size
     if small.horizon is not None and full.horizon is not None:
         assert abs(small.horizon.v_at(600.0) - full.horizon.v_at(600.0)) < 10

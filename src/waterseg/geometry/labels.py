@@ -98,7 +98,8 @@ def horizon_from_labels(
     if n_water:
         # pixel centres; the distance of every pixel, then counted over the water (no gather of its pixels)
         above = horizon_distance_map(line, (h, w)) < -3.0
-        if np.count_nonzero(above & water) / n_water > 0.01:
+        above &= water  # the water more than 3 px above the line
+        if np.count_nonzero(above) > 0.01 * n_water:
             return None
     return line
 
