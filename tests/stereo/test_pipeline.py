@@ -190,6 +190,12 @@ def test_raw_distorted_pair_is_rectified_and_mapped_back(harbour):
         frames[0].left, frames[0].right
     )
     assert not np.array_equal(r.labels, rect.labels)  # the mapping back did something
+    # the water's edge is that of the labels each returns (the input frame's, or the rectified one's)
+    from waterseg.classes import Label
+    from waterseg.fusion.outputs import water_edge
+
+    np.testing.assert_array_equal(r.water_edge, water_edge(r.labels == Label.WATER))
+    np.testing.assert_array_equal(rect.water_edge, water_edge(rect.labels == Label.WATER))
 
 
 def test_config_presets_and_yaml_roundtrip(tmp_path):

@@ -44,7 +44,7 @@ from waterseg.fusion import (
     water_edge,
 )
 from waterseg.fusion.visual_horizon import VisualHorizon
-from waterseg.geometry.bev import BEVConfig, BEVGrid, bev_grid
+from waterseg.geometry.bev import BEVConfig, bev_grid
 from waterseg.geometry.stereo import (
     SGBM_PRESETS,
     compute_disparity,
@@ -601,26 +601,29 @@ class StereoWaterSegmenter:
         their range on the plane) and the water edge."""
         cfg = self.config
         K = self.calibration.rectified.K
+        remap = input_shape is not None and self._rectify and cfg.output_frame == "input"
 
-        def side() -> tuple[np.ndarray | None, np.ndarray | None, BEVGrid | None]:
+        def side() -> dict[str, Any]:
             cloud, cloud_labels = _cloud_sample(rw.points, labels, CLOUD_STRIDE)
-            return (
-                cloud,
-                cloud_labels,
-                bev_grid(labels, rw.plane, K, cfg.bev) if cfg.bev is not None else None,
-            )
+            out = {
+                "cloud": cloud,
+                "cloud_labels": cloud_labels,
+                "bev": bev_grid(labels, rw.plane, K, cfg.bev) if cfg.bev is not None else None,
+            }
+            if not remap:  # the water's edge of the labels as they are returned
+                out["edge"] = water_edge(labels == Label.WATER)
+            return out
 
-        # the point sample and the bird's-eye grid on the worker thread (idle by now) while this one finds
-        # the obstacles and the water's edge: both read the rectified labels only
+        # the point sample, the bird's-eye grid and the water's edge (all from the rectified labels) on the
+        # worker thread, idle by now, while this one finds the obstacles
         pending = self._worker.submit(side) if self._worker is not None else None
         try:
-            out = self._frame_outputs(labels, prob, variants, disagreement, rw, input_shape)
+            out = self._frame_outputs(labels, prob, variants, disagreement, rw, remap)
         except BaseException:
             if pending is not None:
                 pending.exception()  # never leave the worker running past this step
             raise
-        cloud, cloud_labels, bev = pending.result() if pending is not None else side()
-        return out | {"bev": bev, "cloud": cloud, "cloud_labels": cloud_labels}
+        return out | (pending.result() if pending is not None else side())
 
     def _frame_outputs(
         self,
@@ -629,14 +632,14 @@ class StereoWaterSegmenter:
         variants: dict[str, np.ndarray],
         disagreement: np.ndarray | None,
         rw: RWPSResult,
-        input_shape: tuple[int, int] | None,
+        remap: bool,
     ) -> dict[str, Any]:
-        """Labels, probability, variants and disagreement in the frame the caller asked for, the obstacles
-        and the water edge."""
+        """Labels, probability, variants and disagreement in the frame the caller asked for (``remap``: the
+        input frame), the obstacles, and there the water edge."""
         cfg = self.config
         K = self.calibration.rectified.K
         obstacle_mask = (labels == Label.OBSTACLE) & below_horizon(rw.horizon, labels.shape)
-        if input_shape is not None and self._rectify and cfg.output_frame == "input":
+        if remap:
             extra = {"_disagreement": disagreement} if disagreement is not None else {}
             labels, prob, variants = self._to_input_frame(labels, prob, variants | extra)
             disagreement = variants.pop("_disagreement", None)
@@ -646,14 +649,16 @@ class StereoWaterSegmenter:
             obstacles = [_with_distance(o, rw.plane, K, self._unmaps) for o in obstacles]
         else:
             obstacles = connected_obstacles(obstacle_mask, cfg.fusion.min_obstacle_area, rw.plane, K)
-        return {
+        out = {
             "labels": labels,
             "prob": prob,
             "variants": variants,
             "disagreement": disagreement,
             "obstacles": obstacles,
-            "edge": water_edge(labels == Label.WATER),
         }
+        if remap:
+            out["edge"] = water_edge(labels == Label.WATER)
+        return out
 
     def _to_input_frame(
         self, labels: np.ndarray, prob: np.ndarray, variants: dict[str, np.ndarray]
