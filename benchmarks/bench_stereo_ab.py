@@ -1,0 +1,138 @@
+"""The stereo step of this checkout against an earlier commit, on the same host state: the two run
+alternately, each in its own process, so a host whose speed drifts slows both alike.
+
+    python benchmarks/bench_stereo_ab.py --against REV [--preset fused] [--runs 4] [--frames 40]
+                                         [--name stereo_ab]
+
+``REV`` is checked out with ``git worktree`` into a temporary folder (removed at the end) and imported
+from there (``PYTHONPATH``). Each run: 640x480 harbour-day simulator frames (seed 1) held in memory, 5
+warm-up frames, then per frame SGBM alone and ``StereoWaterSegmenter.segment`` (the preset, nominal
+height from the simulator); the run's numbers are the medians of the step, of SGBM alone and of their
+ratio per frame. A fingerprint of every frame's labels and water probability (rounded to 1e-4) says
+whether the two commits give the same results. Prints a table; writes benchmarks/results/NAME.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _common import write_json
+
+ROOT = Path(__file__).resolve().parents[1]
+
+CHILD = r"""
+import dataclasses, hashlib, json, sys, time
+import numpy as np
+from waterseg.geometry import compute_disparity, create_sgbm, create_sgbm_config
+from waterseg.sim import Simulator, create_config
+from waterseg.stereo import StereoWaterSegmenter, create_pipeline_config
+preset, n = sys.argv[1], int(sys.argv[2])
+cfg = create_config("harbour-day", frames=n, seed=1)
+cfg = dataclasses.replace(cfg, lidar=dataclasses.replace(cfg.lidar, enabled=False))
+sim = Simulator(cfg)
+frames = [sim.frame(i) for i in range(n)]
+pipe = create_pipeline_config(preset, rwps={"nominal_height": cfg.camera.height_above_water})
+seg = StereoWaterSegmenter(sim.calibration, pipe)
+matcher = create_sgbm(create_sgbm_config(pipe.sgbm, cfg.camera.width))
+step, sgbm, stages, h = [], [], {}, hashlib.sha1()
+for i, f in enumerate(frames):
+    t0 = time.perf_counter()
+    compute_disparity(f.left, f.right, matcher=matcher)
+    t1 = time.perf_counter()
+    out = seg.segment(f.left, f.right)
+    t2 = time.perf_counter()
+    h.update(out.labels.tobytes())
+    h.update(np.round(out.water_prob, 4).tobytes())
+    if i >= 5:
+        sgbm.append(t1 - t0)
+        step.append(t2 - t1)
+        for k, v in (out.timings or {}).items():
+            stages.setdefault(k, []).append(v)
+seg.close()
+ratio = np.array(step) / np.array(sgbm)
+print(json.dumps({
+    "step_ms": 1000 * float(np.median(step)), "sgbm_ms": 1000 * float(np.median(sgbm)),
+    "ratio": float(np.median(ratio)), "fingerprint": h.hexdigest(),
+    "stages_ms": {k: 1000 * float(np.median(v)) for k, v in stages.items()},
+}))
+"""
+
+
+def _run(src: Path, preset: str, frames: int) -> dict:
+    env = dict(os.environ, PYTHONPATH=str(src))
+    out = subprocess.run(
+        [sys.executable, "-c", CHILD, preset, str(frames)],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--against", required=True, help="the earlier commit (any git revision)")
+    ap.add_argument("--preset", default="fused")
+    ap.add_argument("--runs", type=int, default=4)
+    ap.add_argument("--frames", type=int, default=40)
+    ap.add_argument("--name", default="stereo_ab", help="results file benchmarks/results/NAME.json")
+    args = ap.parse_args()
+    rev = subprocess.run(
+        ["git", "-C", str(ROOT), "rev-parse", "--short", args.against], capture_output=True, text=True
+    ).stdout.strip()
+    if not rev:
+        sys.exit(f"error: {args.against!r} is not a revision of this repository")
+    with tempfile.TemporaryDirectory() as tmp:
+        tree = Path(tmp) / "before"
+        subprocess.run(
+            ["git", "-C", str(ROOT), "worktree", "add", "-q", "--detach", str(tree), rev], check=True
+        )
+        try:
+            runs: dict[str, list[dict]] = {"before": [], "now": []}
+            for i in range(args.runs):
+                for label, src in (("before", tree / "src"), ("now", ROOT / "src")):
+                    r = _run(src, args.preset, args.frames)
+                    runs[label].append(r)
+                    print(
+                        f"run {i + 1} {label:6s} step {r['step_ms']:6.1f} ms, SGBM {r['sgbm_ms']:5.1f} ms, "
+                        f"{r['ratio']:.2f}x",
+                        flush=True,
+                    )
+        finally:
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)], check=False)
+    rows = {}
+    for label, rs in runs.items():
+        rows[label] = {
+            "step_ms": float(np.median([r["step_ms"] for r in rs])),
+            "sgbm_ms": float(np.median([r["sgbm_ms"] for r in rs])),
+            "ratio": float(np.median([r["ratio"] for r in rs])),
+            "ratio_range": [min(r["ratio"] for r in rs), max(r["ratio"] for r in rs)],
+            "fingerprints": sorted({r["fingerprint"] for r in rs}),
+            "stages_ms": {
+                k: float(np.median([r["stages_ms"].get(k, np.nan) for r in rs])) for k in rs[0]["stages_ms"]
+            },
+        }
+    same = rows["before"]["fingerprints"] == rows["now"]["fingerprints"]
+    print(f"\n| code | step ms | SGBM alone ms | x SGBM (median, range over {args.runs} runs) |")
+    print("|---|---:|---:|---|")
+    for label, name in (("before", rev), ("now", "this checkout")):
+        r = rows[label]
+        lo, hi = r["ratio_range"]
+        print(f"| {name} | {r['step_ms']:.1f} | {r['sgbm_ms']:.1f} | {r['ratio']:.2f}x ({lo:.2f}-{hi:.2f}) |")
+    print(f"\nsame labels and probabilities on every frame: {'yes' if same else 'NO'}")
+    write_json(args.name, {"args": vars(args) | {"against": rev}, "rows": rows, "same_results": same})
+
+
+if __name__ == "__main__":
+    main()
