@@ -18,7 +18,10 @@ Rows:
   does not depend on them): torch, and onnxruntime with the point indices from compiled code (timed apart);
   the indices alone, compiled and by the numpy FPS loop with one-thread cKDTree queries (the same indices);
 - ``run mono``: the command end to end in its own process, on 32 photos at 512x384 (decode, network,
-  masks written) and on one photo (process start included), the default and ``--backend torch``.
+  masks written) and on one photo (process start included), the default and ``--backend torch``: its
+  wall time (process start included), the step's frames per second (``summary.json``) and, for the 32
+  photos, end to end: the 31 photos beyond the first over what they add to the one-photo run's wall
+  (decode, network and every output written: masks, water probability, overlays, video).
 Each round runs every row of a group once over the same frames, the rows' order rotating; a row's number
 is the median over rounds of its median per frame (the first 3 frames of a round are a warm-up), and its
 ``x SGBM`` the median over rounds of its time over SGBM's in the same round. Prints a
@@ -206,6 +209,8 @@ def _run_mono_cli(work: Path, photos: list[np.ndarray]) -> list[dict[str, Any]]:
         ("run mono, 32 photos", folder, []),
         ("run mono, one photo", folder / "000.jpg", []),
         ("run mono, one photo, --backend torch", folder / "000.jpg", ["--backend", "torch"]),
+        ("run mono, 32 photos, masks and probabilities only (--no-overlays)", folder, ["--no-overlays"]),
+        ("run mono, one photo, --no-overlays", folder / "000.jpg", ["--no-overlays"]),
     )
     for k, (name, inp, extra) in enumerate(cases):
         walls, fps = [], []
@@ -240,6 +245,13 @@ def _run_mono_cli(work: Path, photos: list[np.ndarray]) -> list[dict[str, Any]]:
             }
         )
         print(f"{name}: {np.median(walls):.2f} s wall (process start included)", flush=True)
+    # end to end, everything included (decode, network, every output written): what each photo beyond the
+    # first adds to the command's wall time, the 32-photo run against the one-photo run
+    for many, one in ((0, 1), (3, 4)):
+        extra = out[many]["wall_s"] - out[one]["wall_s"]
+        out[many]["frames_per_s_end_to_end"] = (
+            (out[many]["frames"] - 1) / extra if extra > 0 else float("nan")
+        )
     return out
 
 
@@ -315,7 +327,9 @@ def main() -> None:
             print(f"| {row.name} | {ms:.1f} | {1000 / ms:.1f} | {rs} | {st} |")
     for r in runs:
         print(
-            f"| {r['name']} (own process) | {1000 * r['wall_s']:.0f} wall | {r['frames_per_s_in_run']:.1f} in run | | |"
+            f"| {r['name']} (own process) | {1000 * r['wall_s']:.0f} wall | {r['frames_per_s_in_run']:.1f} step"
+            + (f", {r['frames_per_s_end_to_end']:.1f} end to end" if "frames_per_s_end_to_end" in r else "")
+            + " | | |"
         )
     path = write_json(
         args.name,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from enum import IntEnum
 
+import cv2
 import numpy as np
 
 __all__ = ["ALERT_COLOR", "DISPLAY_COLORS", "LABEL_COLORS", "UNSCORED_COLOR", "Label", "colorize_labels"]
@@ -49,7 +50,10 @@ def colorize_labels(
     labels = np.asarray(labels)
     if labels.ndim != 2:
         raise ValueError(f"labels must be (H, W), got shape {labels.shape}")
-    lut = np.zeros((256, 3), dtype=np.uint8)
+    lut = np.zeros((256, 1, 3), dtype=np.uint8)
     for label, color in (palette or LABEL_COLORS).items():
-        lut[int(label)] = color
-    return lut[labels.astype(np.uint8)]
+        lut[int(label), 0] = color
+    ids = np.ascontiguousarray(labels, dtype=np.uint8)
+    # OpenCV's per-channel table lookup on the ids in three channels: the gather lut[ids], several times
+    # faster
+    return cv2.LUT(cv2.merge([ids, ids, ids]), lut)

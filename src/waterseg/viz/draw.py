@@ -9,7 +9,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from waterseg.classes import DISPLAY_COLORS, colorize_labels
+from waterseg.classes import DISPLAY_COLORS
 from waterseg.types import HorizonLine
 
 __all__ = [
@@ -25,11 +25,29 @@ __all__ = [
 def overlay_labels(image: np.ndarray, labels: np.ndarray, alpha: float = 0.45) -> np.ndarray:
     """Blend the display colours (:data:`waterseg.classes.DISPLAY_COLORS`) over ``image``; IGNORE pixels
     stay as they are."""
-    colors = colorize_labels(labels, DISPLAY_COLORS).astype(np.float32)
-    out = image.astype(np.float32)
-    mask = labels != 255
-    out[mask] = (1 - alpha) * out[mask] + alpha * colors[mask]
-    return np.clip(out, 0, 255).astype(np.uint8)
+    img = np.ascontiguousarray(image, dtype=np.uint8)
+    ids = np.ascontiguousarray(labels, dtype=np.uint8)
+    out = img.copy()
+    if ids.size == 0:
+        return out
+    values = np.arange(256, dtype=np.float32)[:, None]
+    present = cv2.calcHist([ids], [0], None, [256], [0, 256]).ravel() > 0  # which labels occur
+    for label, color in DISPLAY_COLORS.items():
+        if int(label) == 255 or not present[int(label)]:  # IGNORE pixels stay as they are
+            continue
+        where = (ids == int(label)).view(np.uint8)
+        # every (value, channel) blended once, in float32 as per pixel: (1 - a) x + a c, clipped, truncated;
+        # then OpenCV's table lookup and a masked copy instead of float arithmetic on every pixel
+        blend = (1 - alpha) * values + alpha * np.asarray(color, np.float32)[None, :]
+        lut = np.clip(blend, 0, 255).astype(np.uint8).reshape(256, 1, 3)
+        cv2.copyTo(cv2.LUT(img, lut), where, out)
+    # labels outside the display colours blend with black, as their colour is
+    present[[int(k) for k in DISPLAY_COLORS]] = False
+    if present.any():
+        other = ~np.isin(ids, [int(k) for k in DISPLAY_COLORS])
+        black = np.clip((1 - alpha) * values + alpha * np.zeros((1, 3), np.float32), 0, 255).astype(np.uint8)
+        cv2.copyTo(cv2.LUT(img, black.reshape(256, 1, 3)), other.view(np.uint8), out)
+    return out
 
 
 def colorize_scalar(

@@ -1,0 +1,41 @@
+"""The label pictures: colour maps and overlays, checked against their per-pixel definitions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from waterseg.classes import DISPLAY_COLORS, LABEL_COLORS, colorize_labels
+from waterseg.viz.draw import overlay_labels
+
+
+def _colorize(labels: np.ndarray, palette: dict) -> np.ndarray:
+    lut = np.zeros((256, 3), np.uint8)
+    for label, color in palette.items():
+        lut[int(label)] = color
+    return lut[np.asarray(labels).astype(np.uint8)]
+
+
+def _overlay(image: np.ndarray, labels: np.ndarray, alpha: float) -> np.ndarray:
+    """The definition: in float32, (1 - alpha) x + alpha c per pixel not IGNORE, clipped, truncated."""
+    colors = _colorize(labels, DISPLAY_COLORS).astype(np.float32)
+    out = image.astype(np.float32)
+    mask = labels != 255
+    out[mask] = (1 - alpha) * out[mask] + alpha * colors[mask]
+    return np.clip(out, 0, 255).astype(np.uint8)
+
+
+@pytest.mark.parametrize("alpha", [0.45, 0.4, 0.0, 1.0, 0.33])
+def test_overlay_and_colour_maps_equal_their_definitions(alpha):
+    rng = np.random.default_rng(int(alpha * 100))
+    image = rng.integers(0, 256, (57, 83, 3), dtype=np.uint8)
+    labels = rng.choice([0, 1, 2, 255, 7], size=(57, 83)).astype(np.uint8)  # 7: no display colour (black)
+    before = image.copy()
+    np.testing.assert_array_equal(overlay_labels(image, labels, alpha), _overlay(image, labels, alpha))
+    np.testing.assert_array_equal(image, before)  # the input is never modified
+    for palette in (LABEL_COLORS, DISPLAY_COLORS):
+        np.testing.assert_array_equal(colorize_labels(labels, palette), _colorize(labels, palette))
+    water = np.ones((57, 83), np.uint8)  # a single label, and IGNORE alone: unchanged pixels
+    np.testing.assert_array_equal(overlay_labels(image, water, alpha), _overlay(image, water, alpha))
+    np.testing.assert_array_equal(overlay_labels(image, np.full((57, 83), 255, np.uint8), alpha), image)
+    assert overlay_labels(image[:0], labels[:0], alpha).shape == (0, 83, 3)
