@@ -368,3 +368,70 @@ def test_sources_know_their_frame_count(sim_seq, tmp_path):
     assert layout == "sim" and [r.total for r in refs] == [6] * 6
     kind, frames, count = mono_frames(src / "left")
     assert kind == "folder" and count == 6 and {r.total for r in frames} == {6}
+
+
+def test_the_next_frame_is_read_while_this_one_steps_and_each_once(tmp_path):
+    """The run loop reads one frame ahead on a thread: frame n + 1's read starts before frame n's step
+    ends, every frame is read once, a resumed run never reads the frames it keeps, frames beyond
+    ``max_frames`` are never read, and an unreadable frame is still that frame's failure."""
+    import threading
+    import time
+
+    from waterseg.errors import DataError
+    from waterseg.results import FrameResult
+    from waterseg.run_config import RunOptions
+    from waterseg.runner import run_sequence
+    from waterseg.sources import Frame, FrameRef
+
+    events: list[str] = []
+    lock = threading.Lock()
+    img = np.full((16, 16, 3), 90, np.uint8)
+
+    def log(e: str) -> None:
+        with lock:
+            events.append(e)
+
+    def load(i: int) -> Frame:
+        log(f"read {i}")
+        if i == 2:
+            raise DataError("a broken file", f"{i}.png")
+        return Frame(img)
+
+    def frames(n: int = 6):
+        for i in range(n):
+            yield FrameRef(f"{i}", "", f"{i}", i, lambda i=i: load(i))
+
+    class Slow:
+        def reset(self) -> None:
+            pass
+
+        def close(self) -> None:
+            pass
+
+        def step(self, frame):
+            log(f"step {frame.id} begins")
+            time.sleep(0.05)  # long enough for the next read to start
+            log(f"step {frame.id} ends")
+            return FrameResult(np.ones((16, 16), np.uint8), np.ones((16, 16), np.float32), id=frame.id)
+
+    def run(out, **kw):
+        options = RunOptions(input=str(tmp_path / "in"), video="none", overlays=False, **kw.pop("opts", {}))
+        return run_sequence(frames(), lambda c: Slow(), out, None, "toy", tmp_path / "in", options, **kw)
+
+    summary = run(tmp_path / "o")
+    assert summary["frames"] == 6 and summary["statuses"] == {"ok": 5, "unreadable": 1}
+    assert sorted(e for e in events if e.startswith("read")) == [f"read {i}" for i in range(6)]
+    assert events.index("read 1") < events.index("step 0 ends")  # read ahead, during the step
+
+    events.clear()  # resume: the kept frames are not read again (the unreadable one is retried)
+    summary = run(tmp_path / "o", resume=True)
+    assert [e for e in events if e.startswith("read")] == ["read 2"]
+    assert summary["frames"] == 6
+
+    events.clear()
+    summary = run(tmp_path / "o2", opts={"max_frames": 3})
+    assert summary["frames"] == 3 and sorted(e for e in events if e.startswith("read")) == [
+        "read 0",
+        "read 1",
+        "read 2",
+    ]

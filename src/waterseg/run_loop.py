@@ -9,7 +9,8 @@ from __future__ import annotations
 import contextlib
 import time
 from collections import Counter, defaultdict
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -158,25 +159,43 @@ class _Loop:
     def process(self, frames: Iterable[FrameRef]) -> None:
         sequence: str | None = None
         history: list[FrameRef] = []
-        with self.log_path.open("a", encoding="utf-8") as log:
-            for n, ref in enumerate(frames):
-                if self.opts.max_frames is not None and n >= self.opts.max_frames:
-                    break
+        with (
+            self.log_path.open("a", encoding="utf-8") as log,
+            ThreadPoolExecutor(1, thread_name_prefix="waterseg-read") as reader,
+        ):
+            for ref, loaded in self._read_ahead(frames, reader):
                 if ref.sequence != sequence:
                     sequence, history = ref.sequence, []
                     if self.seg is not None:
                         self.seg.reset()
-                if ref.id not in self.done:
-                    rec = self._frame(ref, history)
+                if loaded is not None:
+                    rec = self._frame(ref, loaded, history)
                     log.write(dumps_json(rec) + "\n")
                     log.flush()
                     self.records.append(rec)
                 history.append(ref)
 
-    def _frame(self, ref: FrameRef, history: list[FrameRef]) -> dict[str, Any]:
+    def _read_ahead(
+        self, frames: Iterable[FrameRef], reader: ThreadPoolExecutor
+    ) -> Iterator[tuple[FrameRef, Future[Frame] | None]]:
+        """The frames to take (``max_frames``), each with its decoding under way on ``reader`` (None for a
+        frame a resumed run already has: it is not read): the next frame decodes while this one steps. One
+        frame ahead at most; the frames and their order are the source's."""
+        ahead: tuple[FrameRef, Future[Frame] | None] | None = None
+        for n, ref in enumerate(frames):
+            if self.opts.max_frames is not None and n >= self.opts.max_frames:
+                break
+            nxt = (ref, None if ref.id in self.done else reader.submit(_load, ref))
+            if ahead is not None:
+                yield ahead
+            ahead = nxt
+        if ahead is not None:
+            yield ahead
+
+    def _frame(self, ref: FrameRef, loaded: Future[Frame], history: list[FrameRef]) -> dict[str, Any]:
         """One frame read, checked, stepped and written: its frames.jsonl record."""
         try:
-            frame = _camera_frame(ref.load(), ref.id)
+            frame = loaded.result()
         except (DataError, OSError, ValueError) as exc:
             return _unreadable(ref, exc)
         t0 = time.perf_counter()
@@ -317,6 +336,11 @@ def _unreadable(ref: FrameRef, exc: BaseException) -> dict[str, Any]:
         "status": "unreadable",
         "error": str(exc),
     }
+
+
+def _load(ref: FrameRef) -> Frame:
+    """A frame read and its camera images made (H, W, 3) uint8 RGB (on the read-ahead thread)."""
+    return _camera_frame(ref.load(), ref.id)
 
 
 def _camera_frame(frame: Frame, id: str) -> Frame:
