@@ -86,11 +86,11 @@ def horizon_from_labels(
     more than 3 px above it. ``top``: :func:`water_top` of these labels, when the caller has it already."""
     lab = np.asarray(labels)
     h, w = lab.shape
-    u, top = water_top(lab) if top is None else top
+    u, v = water_top(lab) if top is None else top
     if sky_only and u.size:
-        sky = lab[np.clip(top.astype(int) - 1, 0, h - 1), u.astype(int)] == Label.SKY  # above the first water
-        u, top = u[sky], top[sky]
-    line = fit_horizon_line(u, top - 0.5, w, min_points=max(10, w // 20))  # through the edge above it
+        sky = lab[np.clip(v.astype(int) - 1, 0, h - 1), u.astype(int)] == Label.SKY  # above the first water
+        u, v = u[sky], v[sky]
+    line = fit_horizon_line(u, v - 0.5, w, min_points=max(10, w // 20))  # through the edge above it
     if line is None:
         return None
     water = lab == Label.WATER
