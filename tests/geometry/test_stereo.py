@@ -143,8 +143,8 @@ def test_disparity_to_points_equals_q_times_uvd1_bit_for_bit(general):
     pts = disparity_to_points(disp, Q)
     q = Q.astype(np.float32)
     v, u = np.mgrid[0:48, 0:64].astype(np.float32)
-    rows = [q[i, 0] * u + q[i, 1] * v + q[i, 2] * disp + q[i, 3] for i in range(4)]
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        rows = [q[i, 0] * u + q[i, 1] * v + q[i, 2] * disp + q[i, 3] for i in range(4)]
         inv = np.float32(1.0) / rows[3]
         want = np.stack([r * inv for r in rows[:3]], axis=-1)
     want[0, :4] = np.nan
