@@ -44,9 +44,8 @@ def below_horizon(horizon: HorizonLine | None, shape: tuple[int, int]) -> np.nda
         return np.ones(shape, bool)
     key = (horizon.a, horizon.b, horizon.c, int(shape[0]), int(shape[1]))
     hit = _BELOW.get(key)
-    if (
-        hit is None
-    ):  # a frame asks for its horizon's region several times: computed once, handed out read-only
+    # a frame asks for its horizon's region several times: computed once, handed out read-only
+    if hit is None:
         hit = horizon_distance_map(horizon, shape) > 0
         hit.flags.writeable = False
         if len(_BELOW) >= _BELOW_SIZE:

@@ -596,9 +596,9 @@ class StereoWaterSegmenter:
         rw: RWPSResult,
         input_shape: tuple[int, int] | None,
     ) -> dict[str, Any]:
-        """The frame's outputs: the point cloud sample, the bird's-eye grid (rectified frame), then labels,
-        probability, variants and disagreement mapped back to the input frame when asked, obstacles (with
-        their range on the plane) and the water edge."""
+        """The frame's outputs: the point cloud sample and the bird's-eye grid (rectified frame) on the worker
+        thread; labels, probability, variants and disagreement mapped back to the input frame when asked,
+        obstacles (with their range on the plane), and the water edge of the labels returned."""
         cfg = self.config
         K = self.calibration.rectified.K
         remap = input_shape is not None and self._rectify and cfg.output_frame == "input"
@@ -610,7 +610,7 @@ class StereoWaterSegmenter:
                 "cloud_labels": cloud_labels,
                 "bev": bev_grid(labels, rw.plane, K, cfg.bev) if cfg.bev is not None else None,
             }
-            if not remap:  # the water's edge of the labels as they are returned
+            if not remap:  # the labels are returned as they are: their water's edge here too
                 out["edge"] = water_edge(labels == Label.WATER)
             return out
 
@@ -623,7 +623,10 @@ class StereoWaterSegmenter:
             if pending is not None:
                 pending.exception()  # never leave the worker running past this step
             raise
-        return out | (pending.result() if pending is not None else side())
+        out |= pending.result() if pending is not None else side()
+        if remap:  # the water's edge of the labels in the input frame
+            out["edge"] = water_edge(out["labels"] == Label.WATER)
+        return out
 
     def _frame_outputs(
         self,
@@ -635,7 +638,7 @@ class StereoWaterSegmenter:
         remap: bool,
     ) -> dict[str, Any]:
         """Labels, probability, variants and disagreement in the frame the caller asked for (``remap``: the
-        input frame), the obstacles, and there the water edge."""
+        input frame) and the obstacles."""
         cfg = self.config
         K = self.calibration.rectified.K
         obstacle_mask = (labels == Label.OBSTACLE) & below_horizon(rw.horizon, labels.shape)
@@ -649,16 +652,13 @@ class StereoWaterSegmenter:
             obstacles = [_with_distance(o, rw.plane, K, self._unmaps) for o in obstacles]
         else:
             obstacles = connected_obstacles(obstacle_mask, cfg.fusion.min_obstacle_area, rw.plane, K)
-        out = {
+        return {
             "labels": labels,
             "prob": prob,
             "variants": variants,
             "disagreement": disagreement,
             "obstacles": obstacles,
         }
-        if remap:
-            out["edge"] = water_edge(labels == Label.WATER)
-        return out
 
     def _to_input_frame(
         self, labels: np.ndarray, prob: np.ndarray, variants: dict[str, np.ndarray]

@@ -9,7 +9,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from waterseg.classes import DISPLAY_COLORS
+from waterseg.classes import DISPLAY_COLORS, Label
 from waterseg.types import HorizonLine
 
 __all__ = [
@@ -31,22 +31,15 @@ def overlay_labels(image: np.ndarray, labels: np.ndarray, alpha: float = 0.45) -
     if ids.size == 0:
         return out
     values = np.arange(256, dtype=np.float32)[:, None]
-    present = cv2.calcHist([ids], [0], None, [256], [0, 256]).ravel() > 0  # which labels occur
-    for label, color in DISPLAY_COLORS.items():
-        if int(label) == 255 or not present[int(label)]:  # IGNORE pixels stay as they are
+    palette = {int(k): c for k, c in DISPLAY_COLORS.items()}
+    for label in np.flatnonzero(cv2.calcHist([ids], [0], None, [256], [0, 256]).ravel()):  # those present
+        if label == Label.IGNORE:  # IGNORE pixels stay as they are
             continue
-        where = (ids == int(label)).view(np.uint8)
+        color = np.asarray(palette.get(int(label), (0, 0, 0)), np.float32)  # unknown labels: black
         # every (value, channel) blended once, in float32 as per pixel: (1 - a) x + a c, clipped, truncated;
         # then OpenCV's table lookup and a masked copy instead of float arithmetic on every pixel
-        blend = (1 - alpha) * values + alpha * np.asarray(color, np.float32)[None, :]
-        lut = np.clip(blend, 0, 255).astype(np.uint8).reshape(256, 1, 3)
-        cv2.copyTo(cv2.LUT(img, lut), where, out)
-    # labels outside the display colours blend with black, as their colour is
-    present[[int(k) for k in DISPLAY_COLORS]] = False
-    if present.any():
-        other = ~np.isin(ids, [int(k) for k in DISPLAY_COLORS])
-        black = np.clip((1 - alpha) * values + alpha * np.zeros((1, 3), np.float32), 0, 255).astype(np.uint8)
-        cv2.copyTo(cv2.LUT(img, black.reshape(256, 1, 3)), other.view(np.uint8), out)
+        lut = np.clip((1 - alpha) * values + alpha * color[None, :], 0, 255).astype(np.uint8)
+        cv2.copyTo(cv2.LUT(img, lut.reshape(256, 1, 3)), (ids == label).view(np.uint8), out)
     return out
 
 
