@@ -73,10 +73,15 @@ def time_fastsam(frames, n: int = 8) -> dict | None:
     model = YOLO("yolov8s-seg.yaml")
     for branch in model.model.model[-1].cv3:
         branch[-1].bias.data.fill_(4.0)
-    path = tmp / "random-fastsam-s.pt"
-    model.save(str(path))
+    original = tmp / "random-fastsam-s.pt"
+    model.save(str(original))
     from waterseg.appearance import create_proposer
+    from waterseg.cli.main import main as cli
 
+    # waterseg never unpickles a checkpoint: the random one is converted once, as a user converts theirs
+    path = tmp / "random-fastsam-s.safetensors"
+    if cli(["convert", "fastsam", str(original), str(path), "--trust-weights"]) != 0:
+        raise SystemExit("error: converting the random FastSAM checkpoint failed")
     prop = create_proposer("fastsam", weights=str(path))  # paper settings: imgsz 1024, conf 0.4, iou 0.9
     ts = []
     for i, f in enumerate(frames[: n + 2]):
