@@ -316,7 +316,9 @@ def _report(
     statuses = Counter(str(r.get("status")) for r in seqs)
     frame_statuses: Counter[str] = Counter()
     for r in seqs:
-        frame_statuses.update({str(k): int(v) for k, v in r.get("statuses", {}).items()})
+        counts = r.get("statuses")
+        if isinstance(counts, dict):
+            frame_statuses.update({str(k): int(v) for k, v in counts.items()})
     return {
         "waterseg_version": __version__,
         "pipeline": pipeline,

@@ -127,7 +127,8 @@ def connected_obstacles(
 def water_edge(water: np.ndarray) -> np.ndarray:
     """(W,) int: per column, the top row of the water region connected to the bottom row (-1: none)."""
     w = water.shape[1]
-    n, lab = cv2.connectedComponents(water.astype(np.uint8), connectivity=4)
+    n, comp = cv2.connectedComponents(water.astype(np.uint8), connectivity=4)
+    lab = np.asarray(comp, np.int32)
     bottom = np.unique(lab[-1])
     bottom = bottom[bottom > 0]
     if bottom.size == 0:

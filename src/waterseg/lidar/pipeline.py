@@ -120,7 +120,8 @@ class TorchCMNetwork:
         self.arch = ("cm-" if cfg.point_branch else "") + str(cfg.net2d)
         tc = meta.get("train_config")
         train_cfg: dict[str, Any] = tc if isinstance(tc, dict) else {}
-        self.size: tuple[int, int] = tuple(size or train_cfg.get("size") or (320, 160))
+        w, h = (int(v) for v in (size or train_cfg.get("size") or (320, 160)))
+        self.size: tuple[int, int] = (w, h)
         self.num_points = int(num_points or train_cfg.get("num_points") or 4096)
         self.device = device
 

@@ -103,7 +103,8 @@ def render_bev(grid: BEVGrid, scale: int = 2) -> np.ndarray:
         out[cells == cls] = DISPLAY_COLORS[cls]
     out[cells == Label.SKY] = DISPLAY_COLORS[Label.OBSTACLE]  # beyond the horizon on the plane: not water
     if scale > 1:
-        out = cv2.resize(out, (out.shape[1] * scale, out.shape[0] * scale), interpolation=cv2.INTER_NEAREST)
+        size = (out.shape[1] * scale, out.shape[0] * scale)
+        out = np.asarray(cv2.resize(out, size, interpolation=cv2.INTER_NEAREST), np.uint8)
     px = scale / grid.resolution_m
     cx, cy = out.shape[1] / 2, out.shape[0]
     for r in range(10, int(grid.forward_m) + 1, 10):
