@@ -7,7 +7,15 @@ from enum import IntEnum
 import cv2
 import numpy as np
 
-__all__ = ["ALERT_COLOR", "DISPLAY_COLORS", "LABEL_COLORS", "UNSCORED_COLOR", "Label", "colorize_labels"]
+__all__ = [
+    "ALERT_COLOR",
+    "DISPLAY_COLORS",
+    "LABEL_COLORS",
+    "UNSCORED_COLOR",
+    "Label",
+    "argmax_labels",
+    "colorize_labels",
+]
 
 
 class Label(IntEnum):
@@ -57,3 +65,27 @@ def colorize_labels(
     # OpenCV's per-channel table lookup on the ids in three channels: the gather lut[ids], several times
     # faster
     return cv2.LUT(cv2.merge([ids, ids, ids]), lut)
+
+
+def argmax_labels(prob: np.ndarray) -> np.ndarray:
+    """``prob.argmax(axis=-1).astype(uint8)`` for (..., C) class scores: the most likely class of each pixel,
+    the first one on a tie. For three classes (obstacle, water, sky) it is two strict comparisons instead of
+    numpy's argmax over the short last axis: the same labels, on an (H, W, 3) float32 map by OpenCV's
+    per-pixel operations about six times faster (for finite scores: argmax would pick a NaN, this never)."""
+    p = np.asarray(prob)
+    if p.ndim < 2 or p.shape[-1] != 3:
+        return p.argmax(axis=-1).astype(np.uint8)
+    if p.ndim == 3 and p.dtype == np.float32:
+        p0, p1, p2 = cv2.split(p)
+        one = cv2.compare(p1, p0, cv2.CMP_GT)  # 255 where class 1 beats class 0 (a tie keeps class 0)
+        two = cv2.compare(p2, cv2.max(p0, p1), cv2.CMP_GT)  # 255 where class 2 beats both
+        ones, twos = np.full_like(one, 1), np.full_like(two, 2)
+        return np.asarray(
+            cv2.bitwise_or(cv2.bitwise_and(one, ones, mask=cv2.bitwise_not(two)), cv2.bitwise_and(two, twos)),
+            np.uint8,
+        )
+    q0, q1, q2 = p[..., 0], p[..., 1], p[..., 2]
+    second = q1 > q0
+    labels = second.astype(np.uint8)
+    np.putmask(labels, q2 > np.maximum(q0, q1), 2)
+    return labels

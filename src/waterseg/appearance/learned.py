@@ -28,6 +28,7 @@ from waterseg._shipped import (
 )
 from waterseg.appearance.base import Proposals, Segmenter, check_rgb, crop_rows
 from waterseg.appearance.net_io import network_inputs, network_output
+from waterseg.classes import argmax_labels
 from waterseg.errors import ConfigError, DataError, DependencyError
 from waterseg.types import HorizonLine
 
@@ -356,7 +357,7 @@ def probability_regions(
     """Segments = the connected regions (4-connected) of each class of the (H, W, C) probabilities' argmax,
     below the horizon crop; regions under ``min_area`` pixels are left out."""
     h, w = prob.shape[:2]
-    cls = prob.argmax(axis=2).astype(np.uint8)
+    cls = argmax_labels(prob)
     top = crop_rows(horizon, (h, w), margin_px)
     labels = np.full((h, w), -1, np.int32)
     nxt = 0

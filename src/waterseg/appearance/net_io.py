@@ -22,7 +22,10 @@ def network_inputs(
     h, w = img.shape[:2]
     W, H = size
     x = cv2.resize(img, (W, H), interpolation=cv2.INTER_AREA if w > W else cv2.INTER_LINEAR)
-    x = np.ascontiguousarray(x.transpose(2, 0, 1)[None], dtype=np.float32) / np.float32(255.0)
+    planes = np.empty((1, 3, H, W), np.float32)  # each channel's plane divided by 255 in float32
+    for c, plane in enumerate(cv2.split(x)):
+        np.divide(plane, np.float32(255.0), out=planes[0, c], dtype=np.float32)
+    x = planes
     prior = None
     if horizon is not None:
         scaled = HorizonLine.from_points(
@@ -48,7 +51,10 @@ def network_feed(
 def network_output(prob: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """(3, h, w) probabilities at the network's size -> (H, W, 3) float32 at the image's ``shape`` (W, H).
     Bilinear weights sum to one, so the resized probabilities still sum to one (within 1e-6)."""
-    out = np.ascontiguousarray(np.asarray(prob, dtype=np.float32).transpose(1, 2, 0))
+    planes = np.asarray(prob, dtype=np.float32)
+    out = cv2.merge(list(planes)) if planes.shape[0] <= 4 else np.ascontiguousarray(planes.transpose(1, 2, 0))
+    if out.ndim == 2:  # a single class: OpenCV's merge gives (h, w)
+        out = out[..., None]
     w, h = shape
     if (out.shape[1], out.shape[0]) != (w, h):
         out = np.asarray(cv2.resize(out, (w, h), interpolation=cv2.INTER_LINEAR), dtype=np.float32)

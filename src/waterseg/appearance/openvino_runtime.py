@@ -23,7 +23,7 @@ from waterseg.errors import ConfigError, DataError, DependencyError
 from waterseg.onnxrt import metadata_size
 from waterseg.types import HorizonLine
 
-__all__ = ["OpenVinoSegmenter", "cache_dir", "cpu_precisions", "openvino_metadata"]
+__all__ = ["OpenVinoSegmenter", "cache_dir", "cpu_precisions", "import_openvino", "openvino_metadata"]
 
 
 def cache_dir() -> Path | None:
@@ -37,12 +37,20 @@ def cache_dir() -> Path | None:
     return Path(base).expanduser() / "waterseg" / "openvino"
 
 
-def _core() -> Any:
+def import_openvino() -> Any:
+    """The ``openvino`` module, imported with its usage telemetry off (``OPENVINO_TELEMETRY_OPTOUT=1``
+    unless the environment says otherwise): a tool on a boat sends nothing anywhere, and OpenVINO's
+    telemetry would otherwise start a sender thread in every run. A DependencyError without the extra."""
+    os.environ.setdefault("OPENVINO_TELEMETRY_OPTOUT", "1")
     try:
         import openvino as ov
     except ImportError:
         raise DependencyError("openvino", "openvino", "The openvino backend") from None
-    return ov.Core()
+    return ov
+
+
+def _core() -> Any:
+    return import_openvino().Core()
 
 
 def cpu_precisions() -> list[str]:

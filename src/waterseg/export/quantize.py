@@ -24,6 +24,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import logging
+import os
 import re
 import tempfile
 from collections.abc import Iterator, Sequence
@@ -193,9 +194,9 @@ def _agreement(fp32: Path, int8: Path, runtime: str, feeds: list[dict[str, np.nd
     runs = []
     for path, rt in ((fp32, "onnxruntime"), (int8, runtime)):
         if rt == "openvino":
-            import openvino as ov
+            from waterseg.appearance.openvino_runtime import import_openvino
 
-            compiled = ov.Core().compile_model(str(path), "CPU")
+            compiled = import_openvino().Core().compile_model(str(path), "CPU")
             runs.append(lambda f, c=compiled: c(f)[c.outputs[0]])
         else:
             import onnxruntime as ort
@@ -290,6 +291,7 @@ def export_appearance_int8(
 
 
 def _nncf(proto: Any, calibration: CalibrationSet, keep: list[str]) -> Any:
+    os.environ.setdefault("OPENVINO_TELEMETRY_OPTOUT", "1")  # NNCF reports through OpenVINO's telemetry
     try:
         import nncf
     except ImportError:

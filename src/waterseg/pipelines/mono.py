@@ -18,7 +18,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from waterseg.classes import Label
+from waterseg.classes import Label, argmax_labels
 from waterseg.errors import ConfigError
 from waterseg.fusion.outputs import connected_obstacles, water_edge
 from waterseg.geometry.horizon import below_horizon
@@ -209,7 +209,7 @@ class MonoWaterSegmenter:
 def _clean_labels(prob: np.ndarray, min_share: float) -> np.ndarray:
     """argmax labels, with small water blobs that do not reach the bottom of the image given their next most
     likely class."""
-    labels = prob.argmax(axis=2).astype(np.uint8)
+    labels = argmax_labels(prob)
     if min_share <= 0:
         return labels
     water = (labels == Label.WATER).astype(np.uint8)

@@ -27,7 +27,7 @@ from waterseg.appearance import (
     Proposals,
     create_proposer,
 )
-from waterseg.classes import Label
+from waterseg.classes import Label, argmax_labels
 from waterseg.errors import ConfigError, DataError
 from waterseg.fusion import (
     FusionConfig,
@@ -500,7 +500,7 @@ class StereoWaterSegmenter:
             with sw("visual_horizon"):
                 if cfg.appearance_horizon and imu is None:
                     hint = self._visual.observe(
-                        app_prob.argmax(axis=2).astype(np.uint8),
+                        argmax_labels(app_prob),
                         disparity,
                         self.calibration.baseline,
                         self.rwps.nominal_plane.d,
