@@ -435,3 +435,113 @@ def test_the_next_frame_is_read_while_this_one_steps_and_each_once(tmp_path):
         "read 1",
         "read 2",
     ]
+
+
+def test_a_frame_is_written_while_the_next_one_steps_and_logged_once_written(tmp_path):
+    """The sinks of frame n run on a thread while frame n + 1 steps; frames.jsonl gets frame n's line, in
+    the source's order, only once all its outputs are written. A write that fails ends the run with the
+    frames before it logged; an interrupt keeps the last stepped frame whose outputs were written."""
+    import threading
+    import time
+
+    from waterseg.errors import DataError
+    from waterseg.results import FrameResult
+    from waterseg.run_config import RunOptions
+    from waterseg.runner import run_sequence
+    from waterseg.sinks import Sink
+    from waterseg.sources import Frame, FrameRef
+
+    events: list[str] = []
+    lock = threading.Lock()
+    img = np.full((16, 16, 3), 90, np.uint8)
+
+    def log(e: str) -> None:
+        with lock:
+            events.append(e)
+
+    def frames(n: int = 6):
+        for i in range(n):
+            yield FrameRef(f"{i}", "", f"{i}", i, lambda: Frame(img))
+
+    class Toy:
+        stop_at: int | None = None
+
+        def reset(self) -> None:
+            pass
+
+        def close(self) -> None:
+            pass
+
+        def step(self, frame):
+            if int(frame.id) == self.stop_at:
+                raise KeyboardInterrupt
+            log(f"step {frame.id} begins")
+            time.sleep(0.03)
+            log(f"step {frame.id} ends")
+            return FrameResult(np.ones((16, 16), np.uint8), np.ones((16, 16), np.float32), id=frame.id)
+
+    class Recorder(Sink):
+        name = "recorder"
+        keys = ()
+
+        def __init__(self, out, fail_at=None):
+            self.out, self.fail_at = out, fail_at
+
+        def write(self, ctx, ref, frame, result, rec):
+            logged = (self.out / "frames.jsonl").read_text().splitlines()
+            log(f"write {ref.id} begins, {len(logged)} logged")
+            if int(ref.id) == self.fail_at:
+                raise OSError(28, "No space left on device")
+            time.sleep(0.03)
+            log(f"write {ref.id} ends")
+
+    def run(out, fail_at=None, stop_at=None):
+        toy = Toy()
+        toy.stop_at = stop_at
+        options = RunOptions(input=str(tmp_path / "in"), video="none", overlays=False)
+        return run_sequence(
+            frames(),
+            lambda c: toy,
+            out,
+            None,
+            "toy",
+            tmp_path / "in",
+            options,
+            sinks=[Recorder(out, fail_at)],
+        )
+
+    def logged(out):
+        return [json.loads(line)["id"] for line in (out / "frames.jsonl").read_text().splitlines()]
+
+    summary = run(tmp_path / "o")
+    assert summary["frames"] == 6 and summary["statuses"] == {"ok": 6}
+    assert logged(tmp_path / "o") == [str(i) for i in range(6)]
+    for i in range(6):  # when frame i's outputs are being written, its line is not in frames.jsonl yet
+        assert f"write {i} begins, {i} logged" in events or f"write {i} begins, {i - 1} logged" in events
+    assert events.index("write 0 begins, 0 logged") < events.index("step 1 ends")  # beside the next step
+    recs = [json.loads(line) for line in (tmp_path / "o" / "frames.jsonl").read_text().splitlines()]
+    assert all((tmp_path / "o" / r["mask"]).is_file() for r in recs)
+
+    events.clear()
+    with pytest.raises(DataError, match="No space left"):
+        run(tmp_path / "full", fail_at=3)
+    assert logged(tmp_path / "full") == ["0", "1", "2"]  # the frame whose write failed is not logged
+
+    events.clear()
+    with pytest.raises(KeyboardInterrupt):
+        run(tmp_path / "stopped", stop_at=4)
+    assert logged(tmp_path / "stopped") == ["0", "1", "2", "3"]  # frame 3 was being written: kept
+    events.clear()  # a resumed run writes the frames after it (those before are stepped to warm up only)
+    summary = run_sequence(
+        frames(),
+        lambda c: Toy(),
+        tmp_path / "stopped",
+        None,
+        "toy",
+        tmp_path / "in",
+        RunOptions(input=str(tmp_path / "in"), video="none", overlays=False),
+        resume=True,
+        sinks=[Recorder(tmp_path / "stopped")],
+    )
+    assert summary["statuses"] == {"ok": 6} and logged(tmp_path / "stopped") == [str(i) for i in range(6)]
+    assert [e.split(",")[0] for e in events if "begins," in e] == ["write 4 begins", "write 5 begins"]

@@ -11,8 +11,9 @@ import time
 from collections import Counter, defaultdict
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 
@@ -157,23 +158,50 @@ class _Loop:
 
     # -- the frames --------------------------------------------------------------------------------------
     def process(self, frames: Iterable[FrameRef]) -> None:
+        """Each frame read one ahead (``waterseg-read``), stepped here, and written one behind
+        (``waterseg-write``: the sinks of a frame run while the next one steps); a frame's frames.jsonl line
+        is written, in the source's order, once its outputs are all written, so a stopped run logs no frame
+        whose mask is missing."""
         sequence: str | None = None
         history: list[FrameRef] = []
+        pending: _Written | None = None
         with (
             self.log_path.open("a", encoding="utf-8") as log,
             ThreadPoolExecutor(1, thread_name_prefix="waterseg-read") as reader,
+            ThreadPoolExecutor(1, thread_name_prefix="waterseg-write") as writer,
         ):
-            for ref, loaded in self._read_ahead(frames, reader):
-                if ref.sequence != sequence:
-                    sequence, history = ref.sequence, []
-                    if self.seg is not None:
-                        self.seg.reset()
-                if loaded is not None:
-                    rec = self._frame(ref, loaded, history)
-                    log.write(dumps_json(rec) + "\n")
-                    log.flush()
-                    self.records.append(rec)
-                history.append(ref)
+            try:
+                for ref, loaded in self._read_ahead(frames, reader):
+                    if ref.sequence != sequence:
+                        sequence, history = ref.sequence, []
+                        if self.seg is not None:
+                            self.seg.reset()
+                    if loaded is not None:
+                        before, pending = pending, self._frame(ref, loaded, history, writer)
+                        if before is not None:
+                            try:
+                                self._log(log, before)
+                            except BaseException:
+                                pending = None  # no frame is logged after one whose outputs failed
+                                raise
+                    history.append(ref)
+            except BaseException:
+                if pending is not None:  # the last frame stepped keeps its outputs when they are written
+                    with contextlib.suppress(Exception):
+                        self._log(log, pending)
+                raise
+            if pending is not None:
+                self._log(log, pending)
+
+    def _log(self, log: IO[str], written: _Written) -> None:
+        """A frame's frames.jsonl line once its outputs are written (a write error is raised here)."""
+        if written.outputs is not None:
+            written.outputs.result()
+        log.write(dumps_json(written.rec) + "\n")
+        log.flush()
+        self.records.append(written.rec)
+        if self.progress is not None and written.result is not None:
+            self.progress(written.ref, written.result)
 
     def _read_ahead(
         self, frames: Iterable[FrameRef], reader: ThreadPoolExecutor
@@ -192,12 +220,14 @@ class _Loop:
         if ahead is not None:
             yield ahead
 
-    def _frame(self, ref: FrameRef, loaded: Future[Frame], history: list[FrameRef]) -> dict[str, Any]:
-        """One frame read, checked, stepped and written: its frames.jsonl record."""
+    def _frame(
+        self, ref: FrameRef, loaded: Future[Frame], history: list[FrameRef], writer: ThreadPoolExecutor
+    ) -> _Written:
+        """One frame read, checked and stepped, its outputs being written on ``writer``."""
         try:
             frame = loaded.result()
         except (DataError, OSError, ValueError) as exc:
-            return _unreadable(ref, exc)
+            return _Written(ref, _unreadable(ref, exc))
         t0 = time.perf_counter()
         result = self._checked(frame, ref)
         if result is None:
@@ -208,12 +238,9 @@ class _Loop:
         result.timings["total"] = time.perf_counter() - t0
         result.index = ref.index
         rec = result.log_record() | {"sequence": ref.sequence, "stem": ref.stem}
-        self._write(ref, frame, result, rec)
         self.processed += 1
         self.succeeded += result.status not in FAILED_STATUSES
-        if self.progress is not None:
-            self.progress(ref, result)
-        return rec
+        return _Written(ref, rec, result, writer.submit(self._write, ref, frame, result, rec))
 
     def _checked(self, frame: Frame, ref: FrameRef) -> FrameResult | None:
         """The failed result of a frame that does not fit its calibration (``check``), else None."""
@@ -284,6 +311,17 @@ class _Loop:
         finally:
             self.folder.close()
         return summary
+
+
+@dataclass
+class _Written:
+    """A frame on its way to frames.jsonl: its record, its result and the sinks' writing of its outputs
+    (None for a frame that could not be read: it has none)."""
+
+    ref: FrameRef
+    rec: dict[str, Any]
+    result: FrameResult | None = None
+    outputs: Future[None] | None = None
 
 
 def _default_sinks(opts: RunOptions) -> list[Sink]:
