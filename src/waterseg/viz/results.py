@@ -178,7 +178,9 @@ def write_video(
                 bitrate=None,
                 macro_block_size=2,
                 ffmpeg_log_level="error",
-                output_params=["-crf", "23", "-preset", "veryfast", "-movflags", "+faststart"],
+                # ultrafast: a quarter of veryfast's CPU a frame (2 ms at 512x384) for files about 1.5x
+                # larger at the same quality target; the run's cores belong to the network
+                output_params=["-crf", "23", "-preset", "ultrafast", "-movflags", "+faststart"],
             )
             gen.send(None)
             try:
