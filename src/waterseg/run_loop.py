@@ -171,13 +171,13 @@ class _Loop:
             ThreadPoolExecutor(1, thread_name_prefix="waterseg-write") as writer,
         ):
             try:
-                for ref, loaded in self._read_ahead(frames, reader):
+                for ref, loaded, upcoming in self._read_ahead(frames, reader):
                     if ref.sequence != sequence:
                         sequence, history = ref.sequence, []
                         if self.seg is not None:
                             self.seg.reset()
                     if loaded is not None:
-                        before, pending = pending, self._frame(ref, loaded, history, writer)
+                        before, pending = pending, self._frame(ref, loaded, upcoming, history, writer)
                         if before is not None:
                             try:
                                 self._log(log, before)
@@ -205,25 +205,33 @@ class _Loop:
 
     def _read_ahead(
         self, frames: Iterable[FrameRef], reader: ThreadPoolExecutor
-    ) -> Iterator[tuple[FrameRef, Future[Frame] | None]]:
+    ) -> Iterator[tuple[FrameRef, Future[Frame] | None, Future[Frame] | None]]:
         """The frames to take (``max_frames``), each with its decoding under way on ``reader`` (None for a
-        frame a resumed run already has: it is not read): the next frame decodes while this one steps. One
-        frame ahead at most; the frames and their order are the source's."""
+        frame a resumed run already has: it is not read) and the next frame's (None at the end): the next
+        frame decodes while this one steps. One frame ahead at most; the frames and their order are the
+        source's."""
         ahead: tuple[FrameRef, Future[Frame] | None] | None = None
         for n, ref in enumerate(frames):
             if self.opts.max_frames is not None and n >= self.opts.max_frames:
                 break
             nxt = (ref, None if ref.id in self.done else reader.submit(_load, ref))
             if ahead is not None:
-                yield ahead
+                yield (*ahead, nxt[1])
             ahead = nxt
         if ahead is not None:
-            yield ahead
+            yield (*ahead, None)
 
     def _frame(
-        self, ref: FrameRef, loaded: Future[Frame], history: list[FrameRef], writer: ThreadPoolExecutor
+        self,
+        ref: FrameRef,
+        loaded: Future[Frame],
+        upcoming: Future[Frame] | None,
+        history: list[FrameRef],
+        writer: ThreadPoolExecutor,
     ) -> _Written:
-        """One frame read, checked and stepped, its outputs being written on ``writer``."""
+        """One frame read, checked and stepped, its outputs being written on ``writer``; a pipeline with a
+        ``prefetch`` method is given this frame and the ``upcoming`` one first (its network can run while
+        this frame's post-processing does)."""
         try:
             frame = loaded.result()
         except (DataError, OSError, ValueError) as exc:
@@ -234,6 +242,11 @@ class _Loop:
             if self._pipeline(frame, history):
                 t0 = time.perf_counter()  # building the pipeline is not the frame's time
             assert self.seg is not None
+            prefetch = getattr(self.seg, "prefetch", None)
+            if prefetch is not None:
+                prefetch(frame)
+                if upcoming is not None:
+                    prefetch(upcoming)
             result = _step(self.seg, frame, ref)
         result.timings["total"] = time.perf_counter() - t0
         result.index = ref.index

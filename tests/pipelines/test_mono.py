@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import cv2
@@ -182,3 +183,57 @@ def test_run_mono_on_real_usv_frames_with_imu(tmp_path, weights):
     s = run_mono(root / "images", tmp_path / "out", _cfg(weights), imu=root / "imus", video="none")
     assert s["frames"] == 6
     assert all(r["stages"]["horizon"] == "imu" for r in _log(tmp_path / "out"))
+
+
+def test_prefetched_frames_give_the_same_results_and_the_worker_stops(weights):
+    """prefetch() runs the network on a worker thread ahead of step(); every result is the one step()
+    gives without it: frames prefetched as frames or as futures of a read, out of the run loop's order, a
+    frame never stepped, a read that failed, a frame too large (processed at the work size), an IMU
+    horizon, a cut and smoothing. close() stops the worker."""
+    import threading
+    from concurrent.futures import Future
+
+    from waterseg.types import Frame
+
+    cfg = dataclasses.replace(_cfg(weights), max_work_pixels=4096)  # 64x96 and larger: the work size
+    hz = HorizonLine(0.0, 1.0, -24.0)
+    photos = [_photo(0), _photo(0), _photo(1, 96, 128), _photo(2), _photo(3)]
+    horizons = [None, None, None, hz, None]
+
+    def frames():
+        return [
+            Frame(p.copy(), horizon=h, id=str(i))
+            for i, (p, h) in enumerate(zip(photos, horizons, strict=True))
+        ]
+
+    plain = MonoWaterSegmenter(cfg)
+    expected = [plain.step(f) for f in frames()]
+
+    seg = MonoWaterSegmenter(cfg)
+    fs = frames()
+    failed: Future = Future()
+    failed.set_exception(DataError("a broken file", "x.png"))
+    read: Future = Future()
+    seg.prefetch(fs[0])
+    seg.prefetch(read)  # the future of frame 1, still being read
+    seg.prefetch(failed)  # a read that failed: nothing to run
+    read.set_result(fs[1])
+    got = [seg.step(fs[0]), seg.step(fs[1])]
+    seg.prefetch(Frame(_photo(9), id="never stepped"))
+    seg.prefetch(fs[3])  # before the frame stepped next: still the same results
+    seg.prefetch(fs[2])
+    got += [seg.step(f) for f in fs[2:]]
+    for a, b in zip(got, expected, strict=True):
+        np.testing.assert_array_equal(a.labels, b.labels)
+        np.testing.assert_array_equal(a.water_prob, b.water_prob)
+        assert a.horizon == b.horizon and a.stages == b.stages and a.status == b.status
+    assert all("network_wait" in r.timings for r in got[:4]) and "network_wait" not in got[4].timings
+    assert got[2].stages["work_size"] == "74x55"
+    assert any(t.name.startswith("waterseg-network") for t in threading.enumerate())
+    seg.close()
+    assert not any(t.name.startswith("waterseg-network") for t in threading.enumerate())
+    seg.reset()
+    plain.reset()
+    again = frames()[4]
+    r = seg.step(again)  # stepped again after close: computed as before
+    np.testing.assert_array_equal(r.labels, plain.step(again).labels)

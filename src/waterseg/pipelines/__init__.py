@@ -47,7 +47,11 @@ __all__ = [
 
 @runtime_checkable
 class Pipeline(Protocol):
-    """What every pipeline offers the runner, the ROS 2 node and a user's own loop."""
+    """What every pipeline offers the runner, the ROS 2 node and a user's own loop.
+
+    A pipeline may also have ``prefetch(frame_or_future)``: the run loop then hands it the frame it is
+    about to step and the one after (a future while it is being read), so work that depends on the frame
+    alone (the mono pipeline's network) runs ahead on a thread; results are the same without it."""
 
     def reset(self) -> None:
         """Forget all temporal state (a new sequence starts)."""

@@ -12,8 +12,11 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -102,42 +105,91 @@ class MonoWaterSegmenter:
             optimize=cfg.optimize,
             tta=cfg.tta,
         )
+        self._ahead: _Ahead | None = None
         self.reset()
 
     def reset(self) -> None:
+        """Forget the temporal state (a new sequence); frames prefetched stay (the network has no state)."""
         self._prob: np.ndarray | None = None
         self._thumb: np.ndarray | None = None
         self._same = 0
 
     def step(self, frame: Frame) -> FrameResult:
         """One frame (``image``, and ``horizon``: an IMU horizon, optional) -> FrameResult: the
-        :class:`~waterseg.pipelines.Pipeline` protocol."""
-        return self.segment(frame.image, frame.horizon, frame.id)
+        :class:`~waterseg.pipelines.Pipeline` protocol. A frame given to :meth:`prefetch` before has its
+        network's probabilities under way already (the same ones)."""
+        ahead = self._ahead.take(frame) if self._ahead is not None else None
+        return self._segment(frame.image, frame.horizon, frame.id, ahead)
+
+    def prefetch(self, frame: Frame | Future[Frame]) -> None:
+        """Start the network on a frame that a later :meth:`step` will get (a Frame, or the future of one
+        being read): it runs on a worker thread while this frame's post-processing and outputs go on, so
+        a run keeps both cores busy. The results are the same as without it; the run loop calls it for
+        the frame it is about to step and the one after."""
+        if self._ahead is None:
+            self._ahead = _Ahead(self._predict)
+        self._ahead.start(frame, self._network_input)
 
     def close(self) -> None:
-        """Nothing to release."""
+        """Stop the prefetching worker thread, if there is one (it starts again when needed)."""
+        if self._ahead is not None:
+            self._ahead.close()
+            self._ahead = None
 
     def segment(self, image: np.ndarray, imu_horizon: HorizonLine | None = None, id: str = "") -> FrameResult:
+        return self._segment(image, imu_horizon, id, None)
+
+    def _work_size(self, h: int, w: int) -> tuple[int, int] | None:
+        """The (width, height) a frame of more than ``max_work_pixels`` is processed at, else None."""
+        if h * w <= self.config.max_work_pixels:
+            return None
+        k = math.sqrt(self.config.max_work_pixels / (h * w))
+        return max(32, round(w * k)), max(32, round(h * k))
+
+    def _network_input(self, frame: Frame) -> tuple[np.ndarray, HorizonLine | None] | None:
+        """What the network is given for a frame, as :meth:`_segment` gives it (None: it is not run)."""
+        img = np.asarray(frame.image)
+        if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+            return None
+        hz = frame.horizon
+        work = self._work_size(*img.shape[:2])
+        if work is not None:
+            sx, sy = img.shape[1] / work[0], img.shape[0] / work[1]
+            img = cv2.resize(img, work, interpolation=cv2.INTER_AREA)
+            hz = hz.scaled(1 / sx, 1 / sy) if hz is not None else None
+        return img, hz
+
+    def _predict(self, img: np.ndarray, imu_horizon: HorizonLine | None) -> np.ndarray:
+        return self.segmenter.predict(img, imu_horizon if self.config.use_prior else None)
+
+    def _segment(
+        self, image: np.ndarray, imu_horizon: HorizonLine | None, id: str, ahead: Future[Any] | None
+    ) -> FrameResult:
         img = np.asarray(image)
         if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
             raise ValueError(f"image must be (H, W, 3) uint8 RGB, got {img.shape} {img.dtype}")
         h, w = img.shape[:2]
-        if h * w <= self.config.max_work_pixels:
-            return self._step(img, imu_horizon, id)
+        work = self._work_size(h, w)
+        if work is None:
+            return self._step(img, imu_horizon, id, ahead)
         t0 = time.perf_counter()
-        k = math.sqrt(self.config.max_work_pixels / (h * w))
-        ws, hs = max(32, round(w * k)), max(32, round(h * k))
+        ws, hs = work
         sx, sy = w / ws, h / hs
         small = cv2.resize(img, (ws, hs), interpolation=cv2.INTER_AREA)
         hz = imu_horizon.scaled(1 / sx, 1 / sy) if imu_horizon is not None else None
-        res = self._step(small, hz, id)
+        res = self._step(small, hz, id, ahead)
         out = res.resized((h, w))
         out.stages["work_size"] = f"{ws}x{hs}"
-        out.timings["network"] = res.timings.get("network", 0.0)
-        out.timings["post"] = time.perf_counter() - t0 - out.timings["network"]  # resizing both ways included
+        net = res.timings.get("network", 0.0) if ahead is None else res.timings.get("network_wait", 0.0)
+        for key in ("network", "network_wait"):
+            if key in res.timings:
+                out.timings[key] = res.timings[key]
+        out.timings["post"] = time.perf_counter() - t0 - net  # resizing both ways included
         return out
 
-    def _step(self, img: np.ndarray, imu_horizon: HorizonLine | None, id: str) -> FrameResult:
+    def _step(
+        self, img: np.ndarray, imu_horizon: HorizonLine | None, id: str, ahead: Future[Any] | None
+    ) -> FrameResult:
         cfg = self.config
         t0 = time.perf_counter()
         h, w = img.shape[:2]
@@ -163,8 +215,13 @@ class MonoWaterSegmenter:
             return res
         stages["camera"] = "ok"
         t1 = time.perf_counter()
-        prob = self.segmenter.predict(img, imu_horizon if cfg.use_prior else None)
-        t_net = time.perf_counter() - t1
+        if ahead is not None:  # under way on the worker since the frame was prefetched
+            prob, t_own = ahead.result()
+        elif self._ahead is not None:  # through the worker: one thread uses the backend
+            prob, t_own = self._ahead.predict(img, imu_horizon)
+        else:
+            prob, t_own = self._predict(img, imu_horizon), None
+        t_net = time.perf_counter() - t1  # the step's wait for the network
         if cut:
             stages["temporal"] = "reset"
         else:
@@ -201,9 +258,88 @@ class MonoWaterSegmenter:
             water_edge=edge,
             id=id,
         )
-        res.timings["network"] = t_net
+        res.timings["network"] = t_net if t_own is None else t_own
+        if ahead is not None:
+            res.timings["network_wait"] = t_net
         res.timings["post"] = time.perf_counter() - t0 - t_net
         return res
+
+
+class _Ahead:
+    """The network on one worker thread, a frame ahead: :meth:`start` queues a frame (or the future of one
+    being read), :meth:`take` hands the step its probabilities' future. Every call of the network goes
+    through this one thread once it exists, so a backend (one OpenVINO request, one onnxruntime session)
+    is never used by two threads at once. At most three frames are kept queued (the run loop queues the
+    one it steps next and the one after); a frame that is never stepped (it failed its check) is dropped
+    as later ones come."""
+
+    def __init__(self, predict: Callable[[np.ndarray, HorizonLine | None], np.ndarray]) -> None:
+        self._predict = predict
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="waterseg-network")
+        self._queued: list[tuple[Frame | Future[Frame], Future[Any]]] = []
+
+    def start(
+        self,
+        source: Frame | Future[Frame],
+        inputs: Callable[[Frame], tuple[np.ndarray, HorizonLine | None] | None],
+    ) -> None:
+        if any(_same(s, source) for s, _ in self._queued):
+            return
+        job = self._pool.submit(self._run, source, inputs)
+        self._queued = [*self._queued[-2:], (source, job)]
+
+    def _run(
+        self,
+        source: Frame | Future[Frame],
+        inputs: Callable[[Frame], tuple[np.ndarray, HorizonLine | None] | None],
+    ) -> tuple[np.ndarray, float] | None:
+        frame = _frame_of(source, wait=True)
+        work = inputs(frame) if frame is not None else None
+        if work is None:
+            return None
+        t = time.perf_counter()
+        prob = self._predict(*work)
+        return prob, time.perf_counter() - t
+
+    def take(self, frame: Frame) -> Future[Any] | None:
+        """The queued network job of this frame (None when it was not queued or could not be run)."""
+        for k, (s, job) in enumerate(self._queued):
+            if _same(s, frame):
+                del self._queued[k]
+                if job.done() and job.exception() is None and job.result() is None:
+                    return None
+                return job
+        return None
+
+    def predict(self, img: np.ndarray, horizon: HorizonLine | None) -> tuple[np.ndarray, float]:
+        """The network now, on the worker (after what is queued)."""
+        t = time.perf_counter()
+        job = self._pool.submit(self._predict, img, horizon)
+        return job.result(), time.perf_counter() - t
+
+    def close(self) -> None:
+        self._queued = []
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _same(a: Frame | Future[Frame], b: Frame | Future[Frame]) -> bool:
+    """The same frame: the same object, or a read's future and the frame it gave."""
+    if a is b:
+        return True
+    fa = _frame_of(a)
+    return fa is not None and fa is _frame_of(b)
+
+
+def _frame_of(source: Frame | Future[Frame], wait: bool = False) -> Frame | None:
+    """The frame itself, or that of a future read (None while it is being read, or when it failed)."""
+    if not isinstance(source, Future):
+        return source
+    if not wait and not source.done():
+        return None
+    try:
+        return source.result()
+    except Exception:  # an unreadable frame: the run loop logs it; no network for it
+        return None
 
 
 def _clean_labels(prob: np.ndarray, min_share: float) -> np.ndarray:
