@@ -17,11 +17,12 @@ Rows:
 - ``cm-unet (<backend>)``: the camera + LiDAR network at 640x320 with 16384 points (random weights: speed
   does not depend on them): torch, and onnxruntime with the point indices from compiled code (timed apart);
   the indices alone, compiled and by the numpy FPS loop with one-thread cKDTree queries (the same indices);
-- ``run mono``: the command end to end in its own process, on 32 photos at 512x384 (decode, network,
-  masks written) and on one photo (process start included), the default and ``--backend torch``: its
-  wall time (process start included), the step's frames per second (``summary.json``) and, for the 32
-  photos, end to end: the 31 photos beyond the first over what they add to the one-photo run's wall
-  (decode, network and every output written: masks, water probability, overlays, video).
+- ``run mono``: the command end to end in its own process, on 128 photos at 512x384 (``--run-photos``:
+  32 real photos under 128 names; decode, network, masks written) and on one photo (process start
+  included), the default, ``--no-overlays`` and ``--backend torch``: its wall time (process start
+  included), the step's frames per second (``summary.json``) and, for the many photos, end to end: the
+  photos beyond the first over what they add to the one-photo run's wall in the same round, the median
+  over three rounds (decode, network and every output written: masks, water probability, overlays, video).
 Each round runs every row of a group once over the same frames, the rows' order rotating; a row's number
 is the median over rounds of its median per frame (the first 3 frames of a round are a warm-up), and its
 ``x SGBM`` the median over rounds of its time over SGBM's in the same round. Prints a
@@ -197,61 +198,72 @@ def _interleave(rows: list[Row], frames: list[Any], rounds: int) -> None:
         print(f"  round {r + 1}/{rounds} done", flush=True)
 
 
-def _run_mono_cli(work: Path, photos: list[np.ndarray]) -> list[dict[str, Any]]:
+def _run_mono_cli(work: Path, photos: list[np.ndarray], n_photos: int) -> list[dict[str, Any]]:
+    """``waterseg run mono`` in its own process: ``n_photos`` photos (the photos repeated under their own
+    names) and one photo, the default, ``--no-overlays`` and (one photo) ``--backend torch``; three rounds,
+    the cases' order rotating each round, a case's numbers the median over rounds."""
     from waterseg.io import write_image
 
     folder = work / "photos"
     folder.mkdir(exist_ok=True)
-    for i, img in enumerate(photos[:32]):
-        write_image(folder / f"{i:03d}.jpg", img)
-    out = []
+    for i in range(n_photos):
+        write_image(folder / f"{i:04d}.jpg", photos[i % len(photos)])
+    one = folder / "0000.jpg"
     cases = (
-        ("run mono, 32 photos", folder, []),
-        ("run mono, one photo", folder / "000.jpg", []),
-        ("run mono, one photo, --backend torch", folder / "000.jpg", ["--backend", "torch"]),
-        ("run mono, 32 photos, masks and probabilities only (--no-overlays)", folder, ["--no-overlays"]),
-        ("run mono, one photo, --no-overlays", folder / "000.jpg", ["--no-overlays"]),
+        (f"run mono, {n_photos} photos", folder, []),
+        ("run mono, one photo", one, []),
+        ("run mono, one photo, --backend torch", one, ["--backend", "torch"]),
+        (
+            f"run mono, {n_photos} photos, masks and probabilities only (--no-overlays)",
+            folder,
+            ["--no-overlays"],
+        ),
+        ("run mono, one photo, --no-overlays", one, ["--no-overlays"]),
     )
-    for k, (name, inp, extra) in enumerate(cases):
-        walls, fps = [], []
-        for r in range(3):
+    walls: list[list[float]] = [[] for _ in cases]
+    fps: list[list[float]] = [[] for _ in cases]
+    for r in range(3):
+        for k in [(r + j) % len(cases) for j in range(len(cases))]:
+            name, inp, extra = cases[k]
             dst = work / f"out-{k}-{r}"
+            cmd = [
+                sys.executable,
+                "-m",
+                "waterseg.cli.main",
+                "run",
+                "mono",
+                "--input",
+                str(inp),
+                "--out",
+                str(dst),
+            ]
             t0 = time.perf_counter()
-            subprocess.run(
-                [
-                    sys.executable,
-                    "-m",
-                    "waterseg.cli.main",
-                    "run",
-                    "mono",
-                    "--input",
-                    str(inp),
-                    "--out",
-                    str(dst),
-                    *extra,
-                ],
-                check=True,
-                capture_output=True,
-            )
-            walls.append(time.perf_counter() - t0)
+            subprocess.run([*cmd, *extra], check=True, capture_output=True)
+            walls[k].append(time.perf_counter() - t0)
             summary = json.loads((dst / "summary.json").read_text())
-            fps.append(float(summary.get("frames_per_second") or 0.0))
+            fps[k].append(float(summary.get("frames_per_second") or 0.0))
+        print(f"  run mono round {r + 1}/3 done", flush=True)
+    out = []
+    for k, (name, inp, _) in enumerate(cases):
         out.append(
             {
                 "name": name,
-                "wall_s": float(np.median(walls)),
-                "frames_per_s_in_run": float(np.median(fps)),
-                "frames": len(photos[:32]) if inp == folder else 1,
+                "wall_s": float(np.median(walls[k])),
+                "wall_s_each": walls[k],
+                "frames_per_s_in_run": float(np.median(fps[k])),
+                "frames": n_photos if inp == folder else 1,
             }
         )
-        print(f"{name}: {np.median(walls):.2f} s wall (process start included)", flush=True)
+        print(f"{name}: {np.median(walls[k]):.2f} s wall (process start included)", flush=True)
     # end to end, everything included (decode, network, every output written): what each photo beyond the
-    # first adds to the command's wall time, the 32-photo run against the one-photo run
-    for many, one in ((0, 1), (3, 4)):
-        extra = out[many]["wall_s"] - out[one]["wall_s"]
-        out[many]["frames_per_s_end_to_end"] = (
-            (out[many]["frames"] - 1) / extra if extra > 0 else float("nan")
-        )
+    # first adds to the command's wall time, the many-photo run against the one-photo run of the same round
+    for many, single in ((0, 1), (3, 4)):
+        per_round = [
+            (n_photos - 1) / (a - b) if a > b else float("nan")
+            for a, b in zip(walls[many], walls[single], strict=True)
+        ]
+        out[many]["frames_per_s_end_to_end"] = float(np.median(per_round))
+        out[many]["frames_per_s_end_to_end_each"] = per_round
     return out
 
 
@@ -261,6 +273,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=20, help="stereo frames and mono photos per round")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--only", default="stereo,mono,lidar,run")
+    ap.add_argument("--run-photos", type=int, default=128, help="photos of the run mono rows")
     ap.add_argument("--name", default="speed", help="results file benchmarks/results/NAME.json")
     args = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", str(args.threads))
@@ -280,7 +293,7 @@ def main() -> None:
     for rows, frames in groups:
         print(f"{rows[0].group}: {len(rows)} rows x {len(frames)} frames x {args.rounds} rounds", flush=True)
         _interleave(rows, frames, args.rounds)
-    runs = _run_mono_cli(work, photos) if "run" in only else []
+    runs = _run_mono_cli(work, photos[:32], args.run_photos) if "run" in only else []
     sgbm_row = next((r for rows, _ in groups for r in rows if r.name == "sgbm alone"), None)
     sgbm = sgbm_row.median() if sgbm_row is not None else None
     table = []
