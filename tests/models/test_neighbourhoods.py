@@ -110,6 +110,21 @@ def test_rank_is_a_lexsort_by_distance_then_index():
     np.testing.assert_array_equal(dist, np.take_along_axis(d, order, 1))
 
 
+def test_depth_order_is_a_stable_argsort_of_the_depths():
+    """The scatter's depth order (one int64 key sort) is numpy's stable argsort of the depths, invalid
+    points last: negative depths, -0 and 0, infinities, NaNs of either sign and ties included."""
+    rng = np.random.default_rng(4)
+    n = 3000
+    depth = rng.normal(5.0, 10.0, n).astype(np.float32)
+    for value, count in ((0.0, 40), (-0.0, 40), (np.inf, 10), (-np.inf, 10), (np.nan, 10), (-np.nan, 10)):
+        depth[rng.integers(0, n, count)] = value
+    depth[rng.integers(0, n, 300)] = depth[rng.integers(0, n, 300)]  # equal depths
+    valid = rng.random(n) > 0.2
+    order, rank = nb._depth_order(depth, valid)
+    np.testing.assert_array_equal(order, np.argsort(np.where(valid, depth, np.inf), kind="stable"))
+    np.testing.assert_array_equal(rank[order], np.arange(n))
+
+
 def _brute_scatter(pixels, depth, valid, size, radius):
     w, h = size
     index = np.full((h, w), -1, np.int64)
