@@ -15,7 +15,8 @@ Rows:
 - ``mono (<backend>)``: ``MonoWaterSegmenter.step`` on real photos (oasis-dev, MaSTr1325 val: the
   network at 512x384): auto, torch, onnxruntime fp32, OpenVINO fp32;
 - ``cm-unet (<backend>)``: the camera + LiDAR network at 640x320 with 16384 points (random weights: speed
-  does not depend on them): torch, and onnxruntime with the point indices from compiled code (timed apart);
+  does not depend on them): torch, and onnxruntime with the point indices from compiled code (timed apart;
+  the session's threads sleeping between runs, the default, and spinning, onnxruntime's own default);
   the indices alone, compiled and by the numpy FPS loop with one-thread cKDTree queries (the same indices);
 - ``run mono``: the command end to end in its own process, on 128 photos at 512x384 (``--run-photos``:
   32 real photos under 128 names; decode, network, masks written) and on one photo (process start
@@ -159,15 +160,27 @@ def _cm_rows(work: Path) -> tuple[list[Row], list[Any]]:
             model(batch)
         return {"step": time.perf_counter() - t0}
 
-    def run_onnx(_: Any) -> dict[str, float]:
-        timings: dict[str, float] = {}
-        t0 = time.perf_counter()
-        net.infer(frame, timings)
-        return {
-            "step": time.perf_counter() - t0,
-            "indices": timings["neighbourhoods"],
-            "session": timings["network"],
-        }
+    import onnxruntime as ort
+
+    from waterseg.lidar.onnx_runtime import OnnxCMNetwork
+
+    spinning = OnnxCMNetwork(net.path)  # the same file, its session's threads spinning between runs
+    opts = ort.SessionOptions()
+    opts.add_session_config_entry("session.intra_op.allow_spinning", "1")
+    spinning.session = ort.InferenceSession(str(net.path), opts, providers=["CPUExecutionProvider"])
+
+    def run_onnx(cm: Any) -> Any:
+        def run(_: Any) -> dict[str, float]:
+            timings: dict[str, float] = {}
+            t0 = time.perf_counter()
+            cm.infer(frame, timings)
+            return {
+                "step": time.perf_counter() - t0,
+                "indices": timings["neighbourhoods"],
+                "session": timings["network"],
+            }
+
+        return run
 
     def indices(compiled: bool) -> Any:
         def run(_: Any) -> dict[str, float]:
@@ -178,7 +191,8 @@ def _cm_rows(work: Path) -> tuple[list[Row], list[Any]]:
         return run
 
     rows = [Row("cm-unet 640x320 16k points (torch)", "cm", run_torch)]
-    rows.append(Row("cm-unet 640x320 16k points (onnxruntime)", "cm", run_onnx))
+    rows.append(Row("cm-unet 640x320 16k points (onnxruntime)", "cm", run_onnx(net)))
+    rows.append(Row("cm-unet 640x320 16k points (onnxruntime, threads spinning)", "cm", run_onnx(spinning)))
     rows.append(Row("cm point indices alone (compiled: fpsample, pykdtree)", "cm", indices(True)))
     rows.append(Row("cm point indices alone (numpy FPS, one-thread cKDTree)", "cm", indices(False)))
     return rows, [None] * 8

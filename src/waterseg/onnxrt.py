@@ -101,8 +101,13 @@ def onnx_metadata(session: Any) -> dict[str, str]:
     return dict(session.get_modelmeta().custom_metadata_map)
 
 
-def open_session(path: str | Path, model: str, threads: int | None = None) -> tuple[Any, dict[str, str]]:
-    """(session, metadata) of an exported ``model`` ("appearance" or "cm") on the CPU provider."""
+def open_session(
+    path: str | Path, model: str, threads: int | None = None, spin: bool = True
+) -> tuple[Any, dict[str, str]]:
+    """(session, metadata) of an exported ``model`` ("appearance" or "cm") on the CPU provider.
+    ``spin=False``: its threads sleep as soon as a run ends instead of spinning for the next one, for a
+    session whose runs alternate with other multi-threaded work (the CM network's point indices: 21 ->
+    14 ms a frame beside it; a network that runs back to back is faster spinning)."""
     try:
         import onnxruntime as ort
     except ImportError:
@@ -113,6 +118,8 @@ def open_session(path: str | Path, model: str, threads: int | None = None) -> tu
     opts = ort.SessionOptions()
     if threads:
         opts.intra_op_num_threads = int(threads)
+    if not spin:
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
     try:
         session = ort.InferenceSession(str(p), opts, providers=["CPUExecutionProvider"])
     except Exception as exc:  # onnxruntime raises its own exception types for a bad file

@@ -143,6 +143,10 @@ def test_every_architecture_exports_with_parity(tmp_path, arch, over):
     assert main(["export", "onnx", "--model", arch, "--weights", str(ck), "--out", str(out)]) == 0
     net = OnnxCMNetwork(out)
     assert net.arch == arch and net.size == (64, 32) and net.num_points == 256
+    # its threads sleep between runs: the point indices' threads run there
+    assert (
+        net.session.get_session_options().get_session_config_entry("session.intra_op.allow_spinning") == "0"
+    )
     rng = np.random.default_rng(1)
     from waterseg.types import LidarCameraCalibration
 

@@ -33,7 +33,8 @@ class OnnxCMNetwork:
         threads: int | None = None,
     ) -> None:
         self.path = Path(path)
-        self.session, self.meta = open_session(self.path, "cm", threads)
+        # the point indices (pykdtree's and fpsample's threads) run between the session's runs
+        self.session, self.meta = open_session(self.path, "cm", threads, spin=False)
         w, h = metadata_size(self.meta, self.path)
         n = int(self.meta["num_points"])
         if size is not None and tuple(size) != (w, h):
