@@ -163,3 +163,32 @@ def test_the_learned_backend_reaches_the_stereo_network():
     r = seg.segment(f.left, f.right)
     assert r.stages["fusion"] in ("agreed", "appearance_only")
     seg.close()
+
+
+def test_the_stereo_network_on_onnxruntime_sleeps_between_runs(tmp_path):
+    """Beside SGBM the network's onnxruntime threads must not spin on SGBM's core between runs; mono's
+    network (run back to back) keeps onnxruntime's spinning default."""
+    pytest.importorskip("onnxruntime")
+    from waterseg.appearance.onnx_runtime import OnnxSegmenter
+    from waterseg.cli.main import main
+    from waterseg.pipelines.mono import MonoPipelineConfig, MonoWaterSegmenter
+
+    onnx = tmp_path / "appearance.onnx"
+    assert main(["export", "onnx", "--model", "appearance", "--out", str(onnx)]) == 0
+    sim = _sim("harbour-day", frames=1, seed=6)
+    pipe = create_pipeline_config(
+        "fused",
+        rwps={"nominal_height": sim.config.camera.height_above_water},
+        learned={"weights": str(onnx), "backend": "onnx"},
+    )
+    seg = StereoWaterSegmenter(sim.calibration, pipe)
+    assert isinstance(seg._appearance, OnnxSegmenter)
+    key = "session.intra_op.allow_spinning"
+    assert seg._appearance.session.get_session_options().get_session_config_entry(key) == "0"
+    f = sim.frame(0)
+    assert seg.segment(f.left, f.right).stages["fusion"] in ("agreed", "appearance_only")
+    seg.close()
+    mono = MonoWaterSegmenter(MonoPipelineConfig(weights=str(onnx), backend="onnx"))
+    assert isinstance(mono.segmenter, OnnxSegmenter)
+    with pytest.raises(RuntimeError, match="does not have configuration"):  # not set: the default, spinning
+        mono.segmenter.session.get_session_options().get_session_config_entry(key)

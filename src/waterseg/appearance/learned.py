@@ -208,6 +208,7 @@ def create_segmenter(
     threads: int | None = None,
     optimize: bool = True,
     tta: bool = False,
+    beside: bool = False,
 ) -> Segmenter:
     """The appearance network on a backend: ``torch`` (a waterseg checkpoint; None: the shipped weights),
     ``onnx`` (a file from ``waterseg export onnx``, run by onnxruntime) or ``openvino`` (an export or IR run
@@ -215,13 +216,16 @@ def create_segmenter(
     file's runtime, and for the shipped network the fastest this install has at equal accuracy (OpenVINO's
     INT8 where openvino is installed and the network runs at its size on the CPU, else torch).
     ``optimize``: torch on the CPU runs the traced, frozen graph (see :class:`LearnedSegmenter`);
-    ``tta``: average with the mirror image (:class:`FlipAveraged`, twice the time)."""
+    ``tta``: average with the mirror image (:class:`FlipAveraged`, twice the time); ``beside``: the network
+    runs beside other multi-threaded work (the stereo step's SGBM): onnxruntime's threads then sleep
+    between runs instead of spinning on the other's core."""
     from waterseg._shared import file_key, shared, worker_threads
 
     threads = worker_threads(threads)
     key = ("appearance", file_key(weights), backend, device, None if size is None else tuple(size), threads)
     seg = shared(
-        (*key, optimize), lambda: _create_segmenter(weights, backend, device, size, threads, optimize)
+        (*key, optimize, beside),
+        lambda: _create_segmenter(weights, backend, device, size, threads, optimize, beside),
     )
     return FlipAveraged(seg) if tta else seg
 
@@ -268,12 +272,13 @@ def _create_segmenter(
     size: tuple[int, int] | None,
     threads: int | None,
     optimize: bool,
+    beside: bool = False,
 ) -> Segmenter:
     kind, _ = default_backend(weights, backend, device, size, optimize)
     if kind == "onnx":
         from waterseg.appearance.onnx_runtime import OnnxSegmenter
 
-        return OnnxSegmenter(weights, threads=threads, size=size)  # type: ignore[arg-type]
+        return OnnxSegmenter(weights, threads=threads, size=size, spin=not beside)  # type: ignore[arg-type]
     if kind == "openvino":
         from waterseg.appearance.openvino_runtime import OpenVinoSegmenter
 

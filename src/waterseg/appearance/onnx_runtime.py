@@ -17,13 +17,19 @@ __all__ = ["OnnxSegmenter", "onnx_metadata"]
 
 
 class OnnxSegmenter:
-    """``predict(image, horizon=None) -> (H, W, 3)`` probabilities from an exported appearance network."""
+    """``predict(image, horizon=None) -> (H, W, 3)`` probabilities from an exported appearance network.
+    ``spin=False``: the session's threads sleep between runs (see :func:`waterseg.onnxrt.open_session`)."""
 
     def __init__(
-        self, path: str | Path, *, threads: int | None = None, size: tuple[int, int] | None = None
+        self,
+        path: str | Path,
+        *,
+        threads: int | None = None,
+        size: tuple[int, int] | None = None,
+        spin: bool = True,
     ) -> None:
         self.path = Path(path)
-        self.session, self.meta = open_session(self.path, "appearance", threads)
+        self.session, self.meta = open_session(self.path, "appearance", threads, spin)
         w, h = metadata_size(self.meta, self.path)
         if size is not None and tuple(size) != (w, h):
             raise ConfigError(

@@ -253,6 +253,7 @@ class StereoWaterSegmenter:
                 size=cfg.learned.size,
                 optimize=cfg.learned.optimize,
                 tta=cfg.learned.tta,
+                beside=True,  # beside SGBM: onnxruntime's spinning threads took its core (3.46x -> 2.66x)
             )
         self._rectify = not calibration.is_rectified
         self._maps = rectification_maps(calibration) if self._rectify else None
