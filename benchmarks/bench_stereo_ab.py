@@ -2,7 +2,7 @@
 alternately, each in its own process, so a host whose speed drifts slows both alike.
 
     python benchmarks/bench_stereo_ab.py --against REV [--preset fused] [--runs 4] [--frames 40]
-                                         [--name stereo_ab]
+                                         [--weights FILE --backend onnx] [--name stereo_ab]
 
 ``REV`` is checked out with ``git worktree`` into a temporary folder (removed at the end) and imported
 from there (``PYTHONPATH``). Each run: 640x480 harbour-day simulator frames (seed 1) held in memory, 5
@@ -36,12 +36,12 @@ import numpy as np
 from waterseg.geometry import compute_disparity, create_sgbm, create_sgbm_config
 from waterseg.sim import Simulator, create_config
 from waterseg.stereo import StereoWaterSegmenter, create_pipeline_config
-preset, n = sys.argv[1], int(sys.argv[2])
+preset, n, learned = sys.argv[1], int(sys.argv[2]), json.loads(sys.argv[3])
 cfg = create_config("harbour-day", frames=n, seed=1)
 cfg = dataclasses.replace(cfg, lidar=dataclasses.replace(cfg.lidar, enabled=False))
 sim = Simulator(cfg)
 frames = [sim.frame(i) for i in range(n)]
-pipe = create_pipeline_config(preset, rwps={"nominal_height": cfg.camera.height_above_water})
+pipe = create_pipeline_config(preset, rwps={"nominal_height": cfg.camera.height_above_water}, **learned)
 seg = StereoWaterSegmenter(sim.calibration, pipe)
 matcher = create_sgbm(create_sgbm_config(pipe.sgbm, cfg.camera.width))
 step, sgbm, stages, h = [], [], {}, hashlib.sha1()
@@ -68,10 +68,10 @@ print(json.dumps({
 """
 
 
-def _run(src: Path, preset: str, frames: int) -> dict:
+def _run(src: Path, preset: str, frames: int, learned: dict) -> dict:
     env = dict(os.environ, PYTHONPATH=str(src))
     out = subprocess.run(
-        [sys.executable, "-c", CHILD, preset, str(frames)],
+        [sys.executable, "-c", CHILD, preset, str(frames), json.dumps(learned)],
         env=env,
         capture_output=True,
         text=True,
@@ -86,8 +86,12 @@ def main() -> None:
     ap.add_argument("--preset", default="fused")
     ap.add_argument("--runs", type=int, default=4)
     ap.add_argument("--frames", type=int, default=40)
+    ap.add_argument("--weights", help="the appearance network file both commits run (e.g. an ONNX export)")
+    ap.add_argument("--backend", help="its backend (auto, torch, onnx, openvino)")
     ap.add_argument("--name", default="stereo_ab", help="results file benchmarks/results/NAME.json")
     args = ap.parse_args()
+    chosen = {"weights": args.weights, "backend": args.backend}
+    learned = {"learned": {k: v for k, v in chosen.items() if v}} if any(chosen.values()) else {}
     rev = subprocess.run(
         ["git", "-C", str(ROOT), "rev-parse", "--short", args.against], capture_output=True, text=True
     ).stdout.strip()
@@ -102,7 +106,7 @@ def main() -> None:
             runs: dict[str, list[dict]] = {"before": [], "now": []}
             for i in range(args.runs):
                 for label, src in (("before", tree / "src"), ("now", ROOT / "src")):
-                    r = _run(src, args.preset, args.frames)
+                    r = _run(src, args.preset, args.frames, learned)
                     runs[label].append(r)
                     print(
                         f"run {i + 1} {label:6s} step {r['step_ms']:6.1f} ms, SGBM {r['sgbm_ms']:5.1f} ms, "
