@@ -6,9 +6,11 @@ alternately, each in its own process, so a host whose speed drifts slows both al
 
 ``REV`` is checked out with ``git worktree`` into a temporary folder (removed at the end) and imported
 from there (``PYTHONPATH``). Each run: 640x480 harbour-day simulator frames (seed 1) held in memory, 5
-warm-up frames, then per frame SGBM alone and ``StereoWaterSegmenter.segment`` (the preset, nominal
-height from the simulator); the run's numbers are the medians of the step, of SGBM alone and of their
-ratio per frame. A fingerprint of every frame's labels and water probability (rounded to 1e-4) says
+warm-up frames; SGBM alone over the frames, then ``StereoWaterSegmenter.step`` over them (the preset,
+nominal height from the simulator), handed the frame and the next one first (``prefetch``) as the run
+loop does where the commit's pipeline has it; the run's numbers are the step's mean per frame (its
+throughput: work started for the next frame moves time between steps), SGBM alone's median, and their
+ratio. A fingerprint of every frame's labels and water probability (rounded to 1e-4) says
 whether the two commits give the same results. Prints a table; writes benchmarks/results/NAME.json.
 """
 
@@ -45,24 +47,32 @@ pipe = create_pipeline_config(preset, rwps={"nominal_height": cfg.camera.height_
 seg = StereoWaterSegmenter(sim.calibration, pipe)
 matcher = create_sgbm(create_sgbm_config(pipe.sgbm, cfg.camera.width))
 step, sgbm, stages, h = [], [], {}, hashlib.sha1()
-for i, f in enumerate(frames):
+for i, f in enumerate(frames):  # SGBM alone first, in its own pass
     t0 = time.perf_counter()
     compute_disparity(f.left, f.right, matcher=matcher)
+    if i >= 5:
+        sgbm.append(time.perf_counter() - t0)
+from waterseg.types import Frame
+seq = [Frame(f.left, right=f.right, id=str(i)) for i, f in enumerate(frames)]
+ahead = hasattr(seg, "prefetch")  # as the run loop does: the frame stepped and the next one
+for i, fr in enumerate(seq):
+    if ahead:
+        seg.prefetch(fr)
+        if i + 1 < len(seq):
+            seg.prefetch(seq[i + 1])
     t1 = time.perf_counter()
-    out = seg.segment(f.left, f.right)
+    out = seg.step(fr)
     t2 = time.perf_counter()
     h.update(out.labels.tobytes())
     h.update(np.round(out.water_prob, 4).tobytes())
     if i >= 5:
-        sgbm.append(t1 - t0)
         step.append(t2 - t1)
         for k, v in (out.timings or {}).items():
             stages.setdefault(k, []).append(v)
 seg.close()
-ratio = np.array(step) / np.array(sgbm)
 print(json.dumps({
-    "step_ms": 1000 * float(np.median(step)), "sgbm_ms": 1000 * float(np.median(sgbm)),
-    "ratio": float(np.median(ratio)), "fingerprint": h.hexdigest(),
+    "step_ms": 1000 * float(np.mean(step)), "sgbm_ms": 1000 * float(np.median(sgbm)),
+    "ratio": float(np.mean(step) / np.median(sgbm)), "fingerprint": h.hexdigest(),
     "stages_ms": {k: 1000 * float(np.median(v)) for k, v in stages.items()},
 }))
 """

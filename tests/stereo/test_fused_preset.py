@@ -192,3 +192,70 @@ def test_the_stereo_network_on_onnxruntime_sleeps_between_runs(tmp_path):
     assert isinstance(mono.segmenter, OnnxSegmenter)
     with pytest.raises(RuntimeError, match="does not have configuration"):  # not set: the default, spinning
         mono.segmenter.session.get_session_options().get_session_config_entry(key)
+
+
+def test_the_next_frames_network_and_proposals_started_ahead_give_the_same_results(monkeypatch):
+    """Handed the next frame (``prefetch``, as the run loop does), the step starts that frame's network and
+    graph proposals once its own RWPS has fitted; every label and probability is the one of a pipeline
+    that is not handed anything: across a reset, a dead-camera frame, a frame handed as a future of its
+    read, a read that failed and a frame handed but never stepped. close() stops the thread."""
+    import threading
+    from concurrent.futures import Future
+
+    from waterseg.stereo.ahead import NextFrame
+    from waterseg.types import Frame
+
+    taken: list[bool] = []
+    take = NextFrame.take
+
+    def counted(self, left, horizon):
+        jobs = take(self, left, horizon)
+        taken.append(jobs is not None)
+        return jobs
+
+    monkeypatch.setattr(NextFrame, "take", counted)
+    sim = _sim("harbour-day", frames=9, seed=5)
+    pipe = create_pipeline_config("fused", rwps={"nominal_height": sim.config.camera.height_above_water})
+    images = [sim.frame(i) for i in range(9)]
+    black = np.zeros_like(images[0].left)
+
+    def frames():
+        out = [Frame(f.left.copy(), right=f.right.copy(), id=str(i)) for i, f in enumerate(images)]
+        out[6] = Frame(black.copy(), right=black.copy(), id="6")  # a dead camera
+        return out
+
+    plain = StereoWaterSegmenter(sim.calibration, pipe)
+    expected = []
+    for i, fr in enumerate(frames()):
+        if i == 4:
+            plain.reset()
+        expected.append(plain.step(fr))
+    plain.close()
+
+    seg = StereoWaterSegmenter(sim.calibration, pipe)
+    fs = frames()
+    failed: Future = Future()
+    failed.set_exception(OSError("a broken file"))
+    taken.clear()
+    for i, fr in enumerate(fs):
+        if i == 4:
+            seg.reset()
+        seg.prefetch(fr)
+        if i == 2:
+            seg.prefetch(failed)  # the next read failed: nothing starts ahead
+        elif i == 7:
+            seg.prefetch(Frame(images[0].left.copy(), right=images[0].right.copy(), id="never stepped"))
+        elif i + 1 < len(fs):
+            read: Future = Future()
+            read.set_result(fs[i + 1])
+            seg.prefetch(read)
+        r = seg.step(fr)
+        np.testing.assert_array_equal(r.labels, expected[i].labels)
+        np.testing.assert_array_equal(r.water_prob, expected[i].water_prob)
+        assert r.status == expected[i].status and r.horizon == expected[i].horizon
+        if i == 0:
+            assert any(t.name.startswith("waterseg-ahead") for t in threading.enumerate())
+    # taken at frames 1, 2 and 5; not at 0, 3 (the read failed), 4 (reset), 7 (after the dead camera), 8
+    assert taken == [False, True, True, False, False, True, False, False]
+    seg.close()
+    assert not any(t.name.startswith("waterseg-ahead") for t in threading.enumerate())

@@ -28,6 +28,7 @@ from waterseg.geometry.horizon import below_horizon
 from waterseg.geometry.labels import horizon_from_labels, shore_line_from_labels
 from waterseg.onnxrt import APPEARANCE_BACKENDS
 from waterseg.pipelines import ConfigFlag, PipelineSpec
+from waterseg.pipelines.ahead import frame_of, same_frame
 from waterseg.pipelines.health import camera_health
 from waterseg.results import FrameResult
 from waterseg.types import Frame, HorizonLine
@@ -283,7 +284,7 @@ class _Ahead:
         source: Frame | Future[Frame],
         inputs: Callable[[Frame], tuple[np.ndarray, HorizonLine | None] | None],
     ) -> None:
-        if any(_same(s, source) for s, _ in self._queued):
+        if any(same_frame(s, source) for s, _ in self._queued):
             return
         job = self._pool.submit(self._run, source, inputs)
         self._queued = [*self._queued[-2:], (source, job)]
@@ -293,7 +294,7 @@ class _Ahead:
         source: Frame | Future[Frame],
         inputs: Callable[[Frame], tuple[np.ndarray, HorizonLine | None] | None],
     ) -> tuple[np.ndarray, float] | None:
-        frame = _frame_of(source, wait=True)
+        frame = frame_of(source, wait=True)
         work = inputs(frame) if frame is not None else None
         if work is None:
             return None
@@ -304,7 +305,7 @@ class _Ahead:
     def take(self, frame: Frame) -> Future[Any] | None:
         """The queued network job of this frame (None when it was not queued or could not be run)."""
         for k, (s, job) in enumerate(self._queued):
-            if _same(s, frame):
+            if same_frame(s, frame):
                 del self._queued[k]
                 if job.done() and job.exception() is None and job.result() is None:
                     return None
@@ -320,26 +321,6 @@ class _Ahead:
     def close(self) -> None:
         self._queued = []
         self._pool.shutdown(wait=True, cancel_futures=True)
-
-
-def _same(a: Frame | Future[Frame], b: Frame | Future[Frame]) -> bool:
-    """The same frame: the same object, or a read's future and the frame it gave."""
-    if a is b:
-        return True
-    fa = _frame_of(a)
-    return fa is not None and fa is _frame_of(b)
-
-
-def _frame_of(source: Frame | Future[Frame], wait: bool = False) -> Frame | None:
-    """The frame itself, or that of a future read (None while it is being read, or when it failed)."""
-    if not isinstance(source, Future):
-        return source
-    if not wait and not source.done():
-        return None
-    try:
-        return source.result()
-    except Exception:  # an unreadable frame: the run loop logs it; no network for it
-        return None
 
 
 def _clean_labels(prob: np.ndarray, min_share: float) -> np.ndarray:

@@ -55,6 +55,7 @@ from waterseg.geometry.stereo import (
 )
 from waterseg.pipelines.health import FrozenDetector, camera_health
 from waterseg.results import FrameResult
+from waterseg.stereo.ahead import NextFrame
 from waterseg.stereo.rwps import RWPS, Mounting, RWPSConfig, RWPSResult, RWPSStatus, create_rwps_config
 from waterseg.timing import Stopwatch
 from waterseg.types import Attitude, Frame, HorizonLine, Plane, StereoCalibration
@@ -237,6 +238,7 @@ class StereoWaterSegmenter:
         self._last_horizon: HorizonLine | None = None
         self._visual = VisualHorizon()
         self._worker: ThreadPoolExecutor | None = None
+        self._next = NextFrame()  # the next frame's network and proposals, once this frame's RWPS fits
         if cfg.fusion.rule == "agree" and hasattr(self.proposer, "propose_from"):
             # the learned proposer's own network is the appearance cue: it runs beside SGBM and its
             # probabilities give the segments too (one pass)
@@ -279,8 +281,9 @@ class StereoWaterSegmenter:
         return prob, time.perf_counter() - t
 
     def close(self) -> None:
-        """Stop the appearance worker thread (a later step starts it again) and write the mounting learned
-        so far to ``config.mounting_file`` (atomically), when there is one."""
+        """Stop the appearance worker thread and the next frame's (a later step starts them again) and write
+        the mounting learned so far to ``config.mounting_file`` (atomically), when there is one."""
+        self._next.close()
         if self._worker is not None:
             self._worker.shutdown(wait=True)
             self._worker = None
@@ -296,6 +299,7 @@ class StereoWaterSegmenter:
         self._index = 0
         self._last_horizon = None
         self._visual.reset()
+        self._next.drop()
 
     # -- steps -------------------------------------------------------------------------------------
     def step(self, frame: Frame) -> FrameResult:
@@ -303,12 +307,21 @@ class StereoWaterSegmenter:
         the :class:`~waterseg.pipelines.Pipeline` protocol."""
         if frame.right is None:
             raise ValueError("a stereo frame needs its right image (Frame.right)")
+        self._next.stepping = frame
         return self.segment(frame.image, frame.right, frame.imu, frame.id)
+
+    def prefetch(self, frame: Frame | Future[Frame]) -> None:
+        """The frame a later step will get (a Frame, or the future of one being read): its network and
+        graph proposals start on a thread of their own as soon as this frame's RWPS has fitted (they need
+        its horizon), while this frame's fusion and outputs go on; the same results. The run loop calls it
+        with the frame it steps and then the next one (the last call is the one kept)."""
+        self._next.upcoming = frame
 
     def segment(
         self, left: np.ndarray, right: np.ndarray, imu: Attitude | None = None, id: str = ""
     ) -> FrameResult:
         """One stereo pair -> FrameResult (:meth:`step` from arrays)."""
+        given = left  # the caller's array: the next frame's jobs were started for it
         left = _check_image(left, "left")
         right = _check_image(right, "right")
         if left.shape != right.shape:
@@ -330,12 +343,14 @@ class StereoWaterSegmenter:
                 left_r, right_r = rectify_pair(left, right, self._maps)
             else:
                 left_r, right_r = left, right
-        pending = early = None
-        if self._appearance_first():
+        ahead = self._next.take(given, self._last_horizon)  # started by the step before, if any
+        pending = ahead.network if ahead is not None else None
+        early = ahead.proposals if ahead is not None else None
+        if self._appearance_first() and pending is None:
             # the network needs only the image and the last frame's horizon: it runs on a worker thread
             # while SGBM (one core) matches; both release the GIL
             pending = self._pool().submit(self._predict_appearance, left_r, self._last_horizon)
-        if self._early_proposals():  # after the network on the same thread: beside SGBM, then RWPS
+        if self._early_proposals() and early is None:  # after the network on the same thread
             early = self._pool().submit(self._propose, left_r, self._last_horizon)
         try:
             with sw("disparity"):
@@ -361,6 +376,28 @@ class StereoWaterSegmenter:
         finally:
             if early is not None:
                 early.exception()  # never leave the worker running past this step
+
+    def _start_next(self) -> None:
+        """The next frame's network and proposals, with the horizon this frame has just given them."""
+        if self._next.upcoming is None:
+            return
+        w, h = self.calibration.left.image_size
+
+        def fits(frame: Frame) -> bool:
+            img = np.asarray(frame.image)
+            return img.shape[:2] == (h, w) and np.asarray(frame.right).shape[:2] == (h, w)
+
+        def rectify(left: np.ndarray, right: np.ndarray) -> np.ndarray:
+            left, right = _check_image(left, "left"), _check_image(right, "right")
+            return rectify_pair(left, right, self._maps)[0] if self._maps is not None else left
+
+        self._next.start(
+            self._last_horizon,
+            fits,
+            rectify,
+            self._predict_appearance if self._appearance_first() else None,
+            self._propose if self._early_proposals() else None,
+        )
 
     def _pool(self) -> ThreadPoolExecutor:
         if self._worker is None:
@@ -518,6 +555,7 @@ class StereoWaterSegmenter:
         # network's water nor fills its prior channel (a prior tens of pixels off costs more than none)
         guessed = imu is None and rw.source in ("nominal", "hint")
         self._last_horizon = None if guessed else rw.horizon
+        self._start_next()
         stages = {"rwps": rw.status.value, "nominal": rw.nominal, "plane": rw.source}
         if cfg.appearance_horizon and app_prob is not None and imu is None:
             stages["visual_horizon"] = self._visual.kind
