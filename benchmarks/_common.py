@@ -7,6 +7,7 @@ import json
 import os
 import platform
 import subprocess
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -127,3 +128,30 @@ def random_cm_network(
         ck,
     )
     return model, OnnxCMNetwork(export_cm_onnx(work / f"{arch}.onnx", ck)), frame
+
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def short_revision(rev: str) -> str:
+    """The short hash of a revision of this repository (the A/B scripts' ``--against``); exits with a
+    one-line error for one it does not have."""
+    out = subprocess.run(
+        ["git", "-C", str(ROOT), "rev-parse", "--short", rev], capture_output=True, text=True
+    )
+    if out.returncode or not out.stdout.strip():
+        raise SystemExit(f"error: {rev!r} is not a revision of this repository")
+    return out.stdout.strip()
+
+
+@contextlib.contextmanager
+def checkout(rev: str, folder: Path) -> Iterator[Path]:
+    """``rev`` checked out with ``git worktree`` at ``folder`` for the block (removed after it): its
+    ``src`` folder, to import the earlier code from (``PYTHONPATH``)."""
+    subprocess.run(
+        ["git", "-C", str(ROOT), "worktree", "add", "-q", "--detach", str(folder), rev], check=True
+    )
+    try:
+        yield folder / "src"
+    finally:
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(folder)], check=False)

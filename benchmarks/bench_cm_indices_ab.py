@@ -24,9 +24,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import cpu_info, random_cm_network, write_json
+from _common import ROOT, cpu_info, random_cm_network, short_revision, write_json
 
-ROOT = Path(__file__).resolve().parents[1]
 MODULE = "src/waterseg/lidar/neighbourhoods.py"
 
 
@@ -37,9 +36,8 @@ def main() -> None:
     ap.add_argument("--calls", type=int, default=20)
     ap.add_argument("--name", default="cm_indices_ab", help="results file benchmarks/results/NAME.json")
     args = ap.parse_args()
-    show = subprocess.run(
-        ["git", "-C", str(ROOT), "show", f"{args.against}:{MODULE}"], capture_output=True, text=True
-    )
+    rev = short_revision(args.against)
+    show = subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:{MODULE}"], capture_output=True, text=True)
     if show.returncode:
         sys.exit(f"error: {args.against!r} has no {MODULE}")
     from bench_cm import _timing_batch
@@ -68,9 +66,6 @@ def main() -> None:
                 mod.cm_neighbourhoods(*call)
                 ts.append(time.perf_counter() - t0)
             ms[label].append(1000 * float(np.median(ts)))
-    rev = subprocess.run(
-        ["git", "-C", str(ROOT), "rev-parse", "--short", args.against], capture_output=True, text=True
-    ).stdout.strip()
     print(f"\n| code | indices ms (median over {args.rounds} rounds) | range |")
     print("|---|---:|---|")
     for label, name in (("before", rev), ("now", "this checkout")):

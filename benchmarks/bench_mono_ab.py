@@ -27,9 +27,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import cpu_info, write_json
-
-ROOT = Path(__file__).resolve().parents[1]
+from _common import ROOT, checkout, cpu_info, short_revision, write_json
 
 
 def _wall(src: Path, inp: Path, out: Path, extra: list[str]) -> float:
@@ -55,11 +53,7 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--name", default="mono_ab", help="results file benchmarks/results/NAME.json")
     args = ap.parse_args()
-    rev = subprocess.run(
-        ["git", "-C", str(ROOT), "rev-parse", "--short", args.against], capture_output=True, text=True
-    ).stdout.strip()
-    if not rev:
-        sys.exit(f"error: {args.against!r} is not a revision of this repository")
+    rev = short_revision(args.against)
     from bench_speed import _photos
 
     from waterseg.io import write_image
@@ -73,14 +67,10 @@ def main() -> None:
         folder.mkdir()
         for i in range(args.photos):
             write_image(folder / f"{i:04d}.jpg", photos[i % len(photos)])
-        tree = work / "before"
-        subprocess.run(
-            ["git", "-C", str(ROOT), "worktree", "add", "-q", "--detach", str(tree), rev], check=True
-        )
-        try:
+        with checkout(rev, work / "before") as before:
             for r in range(args.rounds):
                 for case, extra in cases.items():
-                    for label, src in (("before", tree / "src"), ("now", ROOT / "src")):
+                    for label, src in (("before", before), ("now", ROOT / "src")):
                         many = _wall(src, folder, work / f"{label}-{r}-{len(extra)}", extra)
                         one = _wall(src, folder / "0000.jpg", work / f"{label}-{r}-{len(extra)}-one", extra)
                         fps[case][label].append((args.photos - 1) / (many - one))
@@ -89,8 +79,6 @@ def main() -> None:
                             flush=True,
                         )
             same = _same_outputs(work / "before-0-0", work / "now-0-0")
-        finally:
-            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)], check=False)
     print(f"\n| outputs | {rev} frames/s | this checkout frames/s | ratio (median of rounds) |")
     print("|---|---:|---:|---:|")
     rows = {}

@@ -28,9 +28,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import write_json
-
-ROOT = Path(__file__).resolve().parents[1]
+from _common import ROOT, checkout, short_revision, write_json
 
 CHILD = r"""
 import dataclasses, hashlib, json, sys, time
@@ -102,29 +100,18 @@ def main() -> None:
     args = ap.parse_args()
     chosen = {"weights": args.weights, "backend": args.backend}
     learned = {"learned": {k: v for k, v in chosen.items() if v}} if any(chosen.values()) else {}
-    rev = subprocess.run(
-        ["git", "-C", str(ROOT), "rev-parse", "--short", args.against], capture_output=True, text=True
-    ).stdout.strip()
-    if not rev:
-        sys.exit(f"error: {args.against!r} is not a revision of this repository")
-    with tempfile.TemporaryDirectory() as tmp:
-        tree = Path(tmp) / "before"
-        subprocess.run(
-            ["git", "-C", str(ROOT), "worktree", "add", "-q", "--detach", str(tree), rev], check=True
-        )
-        try:
-            runs: dict[str, list[dict]] = {"before": [], "now": []}
-            for i in range(args.runs):
-                for label, src in (("before", tree / "src"), ("now", ROOT / "src")):
-                    r = _run(src, args.preset, args.frames, learned)
-                    runs[label].append(r)
-                    print(
-                        f"run {i + 1} {label:6s} step {r['step_ms']:6.1f} ms, SGBM {r['sgbm_ms']:5.1f} ms, "
-                        f"{r['ratio']:.2f}x",
-                        flush=True,
-                    )
-        finally:
-            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)], check=False)
+    rev = short_revision(args.against)
+    with tempfile.TemporaryDirectory() as tmp, checkout(rev, Path(tmp) / "before") as before:
+        runs: dict[str, list[dict]] = {"before": [], "now": []}
+        for i in range(args.runs):
+            for label, src in (("before", before), ("now", ROOT / "src")):
+                r = _run(src, args.preset, args.frames, learned)
+                runs[label].append(r)
+                print(
+                    f"run {i + 1} {label:6s} step {r['step_ms']:6.1f} ms, SGBM {r['sgbm_ms']:5.1f} ms, "
+                    f"{r['ratio']:.2f}x",
+                    flush=True,
+                )
     rows = {}
     for label, rs in runs.items():
         rows[label] = {

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import shutil
+import threading
 
 import numpy as np
 import pytest
@@ -370,11 +371,22 @@ def test_sources_know_their_frame_count(sim_seq, tmp_path):
     assert kind == "folder" and count == 6 and {r.total for r in frames} == {6}
 
 
+def _event_log():
+    """(events, log): a list the run loop's threads append to through ``log``, under a lock."""
+    events: list[str] = []
+    lock = threading.Lock()
+
+    def log(e: str) -> None:
+        with lock:
+            events.append(e)
+
+    return events, log
+
+
 def test_the_next_frame_is_read_while_this_one_steps_and_each_once(tmp_path):
     """The run loop reads one frame ahead on a thread: frame n + 1's read starts before frame n's step
     ends, every frame is read once, a resumed run never reads the frames it keeps, frames beyond
     ``max_frames`` are never read, and an unreadable frame is still that frame's failure."""
-    import threading
     import time
 
     from waterseg.errors import DataError
@@ -383,13 +395,8 @@ def test_the_next_frame_is_read_while_this_one_steps_and_each_once(tmp_path):
     from waterseg.runner import run_sequence
     from waterseg.sources import Frame, FrameRef
 
-    events: list[str] = []
-    lock = threading.Lock()
+    events, log = _event_log()
     img = np.full((16, 16, 3), 90, np.uint8)
-
-    def log(e: str) -> None:
-        with lock:
-            events.append(e)
 
     def load(i: int) -> Frame:
         log(f"read {i}")
@@ -441,7 +448,6 @@ def test_a_frame_is_written_while_the_next_one_steps_and_logged_once_written(tmp
     """The sinks of frame n run on a thread while frame n + 1 steps; frames.jsonl gets frame n's line, in
     the source's order, only once all its outputs are written. A write that fails ends the run with the
     frames before it logged; an interrupt keeps the last stepped frame whose outputs were written."""
-    import threading
     import time
 
     from waterseg.errors import DataError
@@ -451,13 +457,8 @@ def test_a_frame_is_written_while_the_next_one_steps_and_logged_once_written(tmp
     from waterseg.sinks import Sink
     from waterseg.sources import Frame, FrameRef
 
-    events: list[str] = []
-    lock = threading.Lock()
+    events, log = _event_log()
     img = np.full((16, 16, 3), 90, np.uint8)
-
-    def log(e: str) -> None:
-        with lock:
-            events.append(e)
 
     def frames(n: int = 6):
         for i in range(n):

@@ -32,6 +32,7 @@ __all__ = [
     "disparity_to_depth",
     "disparity_to_points",
     "rectification_maps",
+    "rectify_left",
     "rectify_pair",
     "stereo_rectify",
 ]
@@ -62,10 +63,16 @@ def rectify_pair(
     left: np.ndarray, right: np.ndarray, maps: RectificationMaps, interpolation: int = cv2.INTER_LINEAR
 ) -> tuple[np.ndarray, np.ndarray]:
     """Remap a raw stereo pair with precomputed :func:`rectification_maps`."""
-    return (
-        cv2.remap(left, maps.left_x, maps.left_y, interpolation),
-        cv2.remap(right, maps.right_x, maps.right_y, interpolation),
+    return rectify_left(left, maps, interpolation), cv2.remap(
+        right, maps.right_x, maps.right_y, interpolation
     )
+
+
+def rectify_left(
+    left: np.ndarray, maps: RectificationMaps, interpolation: int = cv2.INTER_LINEAR
+) -> np.ndarray:
+    """The left image of :func:`rectify_pair` alone."""
+    return cv2.remap(left, maps.left_x, maps.left_y, interpolation)
 
 
 @dataclass(frozen=True)

@@ -147,18 +147,26 @@ class MonoWaterSegmenter:
         k = math.sqrt(self.config.max_work_pixels / (h * w))
         return max(32, round(w * k)), max(32, round(h * k))
 
+    def _to_work(
+        self, img: np.ndarray, horizon: HorizonLine | None
+    ) -> tuple[np.ndarray, HorizonLine | None, tuple[int, int] | None]:
+        """(the image and horizon at the work size, that size): the frame itself below ``max_work_pixels``
+        (size None), else resized (aspect kept) with its horizon scaled alike."""
+        h, w = img.shape[:2]
+        work = self._work_size(h, w)
+        if work is None:
+            return img, horizon, None
+        sx, sy = w / work[0], h / work[1]
+        small = cv2.resize(img, work, interpolation=cv2.INTER_AREA)
+        return small, horizon.scaled(1 / sx, 1 / sy) if horizon is not None else None, work
+
     def _network_input(self, frame: Frame) -> tuple[np.ndarray, HorizonLine | None] | None:
         """What the network is given for a frame, as :meth:`_segment` gives it (None: it is not run)."""
         img = np.asarray(frame.image)
         if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
             return None
-        hz = frame.horizon
-        work = self._work_size(*img.shape[:2])
-        if work is not None:
-            sx, sy = img.shape[1] / work[0], img.shape[0] / work[1]
-            img = cv2.resize(img, work, interpolation=cv2.INTER_AREA)
-            hz = hz.scaled(1 / sx, 1 / sy) if hz is not None else None
-        return img, hz
+        small, hz, _ = self._to_work(img, frame.horizon)
+        return small, hz
 
     def _predict(self, img: np.ndarray, imu_horizon: HorizonLine | None) -> np.ndarray:
         return self.segmenter.predict(img, imu_horizon if self.config.use_prior else None)
@@ -169,18 +177,13 @@ class MonoWaterSegmenter:
         img = np.asarray(image)
         if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
             raise ValueError(f"image must be (H, W, 3) uint8 RGB, got {img.shape} {img.dtype}")
-        h, w = img.shape[:2]
-        work = self._work_size(h, w)
+        t0 = time.perf_counter()
+        small, hz, work = self._to_work(img, imu_horizon)
         if work is None:
             return self._step(img, imu_horizon, id, ahead)
-        t0 = time.perf_counter()
-        ws, hs = work
-        sx, sy = w / ws, h / hs
-        small = cv2.resize(img, (ws, hs), interpolation=cv2.INTER_AREA)
-        hz = imu_horizon.scaled(1 / sx, 1 / sy) if imu_horizon is not None else None
         res = self._step(small, hz, id, ahead)
-        out = res.resized((h, w))
-        out.stages["work_size"] = f"{ws}x{hs}"
+        out = res.resized(img.shape[:2])
+        out.stages["work_size"] = f"{work[0]}x{work[1]}"
         net = res.timings.get("network", 0.0) if ahead is None else res.timings.get("network_wait", 0.0)
         for key in ("network", "network_wait"):
             if key in res.timings:

@@ -50,7 +50,7 @@ class NextFrame:
         self,
         horizon: HorizonLine | None,
         fits: Callable[[Frame], bool],
-        rectify: Callable[[np.ndarray, np.ndarray], np.ndarray],
+        rectify: Callable[[np.ndarray], np.ndarray],
         network: Callable[[np.ndarray, HorizonLine | None], Any] | None,
         proposals: Callable[[np.ndarray, HorizonLine | None], Any] | None,
     ) -> None:
@@ -64,8 +64,8 @@ class NextFrame:
         self.drop()
         if self._pool is None:
             self._pool = ThreadPoolExecutor(1, thread_name_prefix="waterseg-ahead")
-        left, right = frame.image, frame.right
-        rect = self._pool.submit(rectify, left, right)
+        left = frame.image
+        rect = self._pool.submit(rectify, left)
         net = self._pool.submit(lambda: network(rect.result(), horizon)) if network is not None else None
         prop = self._pool.submit(lambda: proposals(rect.result(), horizon)) if proposals is not None else None
         self._jobs = _Jobs(left, horizon, net, prop)

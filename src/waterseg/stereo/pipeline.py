@@ -51,6 +51,7 @@ from waterseg.geometry.stereo import (
     create_sgbm,
     create_sgbm_config,
     rectification_maps,
+    rectify_left,
     rectify_pair,
 )
 from waterseg.pipelines.health import FrozenDetector, camera_health
@@ -387,9 +388,9 @@ class StereoWaterSegmenter:
             img = np.asarray(frame.image)
             return img.shape[:2] == (h, w) and np.asarray(frame.right).shape[:2] == (h, w)
 
-        def rectify(left: np.ndarray, right: np.ndarray) -> np.ndarray:
-            left, right = _check_image(left, "left"), _check_image(right, "right")
-            return rectify_pair(left, right, self._maps)[0] if self._maps is not None else left
+        def rectify(left: np.ndarray) -> np.ndarray:  # as the step rectifies its left image
+            left = _check_image(left, "left")
+            return rectify_left(left, self._maps) if self._maps is not None else left
 
         self._next.start(
             self._last_horizon,
