@@ -180,6 +180,40 @@ def test_refine_in_disparity_is_exact_for_a_plane():
     assert np.nanmax(np.abs(pts[water] @ plane.normal + plane.d)) < 1e-3
 
 
+def test_refine_in_disparity_is_the_trimmed_least_squares_fit():
+    # noisy samples of d = a u + b v + c with 10 % gross outliers: the result is numpy's SVD least squares
+    # on the samples within 3 MAD of that fit (the trimming rounds converge), to float precision
+    rng = np.random.default_rng(4)
+    n = 6000
+    u, v = rng.uniform(0, 640, n), rng.uniform(250, 480, n)
+    d = 0.002 * u + 0.21 * v - 40.0 + rng.normal(0, 0.3, n)
+    d[: n // 10] += rng.uniform(5, 30, n // 10)
+    uvd = np.column_stack([u, v, d])
+    K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
+    fb = 500.0 * 0.3
+    plane = refine_in_disparity(uvd, K, fb, rounds=20)
+    A = np.column_stack([u, v, np.ones(n)])
+    keep = np.ones(n, bool)
+    for _ in range(20):
+        coef = np.linalg.lstsq(A[keep], d[keep], rcond=None)[0]
+        r = np.abs(d - A @ coef)
+        new = r <= 3.0 * max(float(np.median(r[keep])) * 1.4826, 1e-3)
+        if np.array_equal(new, keep):
+            break
+        keep = new
+    assert not keep[: n // 10].any() and keep[n // 10 :].mean() > 0.98  # the outliers are trimmed
+    a, b, c = coef
+    want = np.array([a * 500.0, b * 500.0, a * 320 + b * 240 + c])
+    want_plane = Plane(-want / np.linalg.norm(want), fb / np.linalg.norm(want))
+    assert plane is not None
+    np.testing.assert_allclose(plane.normal, want_plane.normal, rtol=0, atol=1e-10)
+    assert plane.d == pytest.approx(want_plane.d, rel=1e-10)
+    # samples on one line of the image pin no plane down
+    line = np.column_stack([u, 2 * u + 5, d])
+    assert refine_in_disparity(line, K, fb) is None
+    assert refine_in_disparity(uvd[:9], K, fb) is None  # too few
+
+
 def test_presets_and_config_errors():
     assert create_rwps_config("fusedwss-paper").fallback == "nominal"
     assert create_rwps_config("fusedwss-paper").check_tilt_deg == 5.0

@@ -135,10 +135,13 @@ def fit_plane_ransac(
         sub = P[idx]
         return sub[np.isfinite(sub).all(axis=1)]
 
+    def all_finite_rows() -> np.ndarray:  # the same rows as finite_rows(arange), P itself when all are
+        return P if np.isfinite(P).all() else P[np.isfinite(P).all(axis=1)]
+
     # subsets are drawn from all rows and NaN rows dropped; only a cloud that is mostly NaN needs a full scan
     S = P if n_all <= score_subset else finite_rows(gen.integers(0, n_all, score_subset))
     if S is P:
-        S = finite_rows(np.arange(n_all))
+        S = all_finite_rows()
     if S.shape[0] < max(3, min(score_subset, n_all) // 8):
         finite_idx = np.flatnonzero(np.isfinite(P).all(axis=1))
         if finite_idx.size < 3:
@@ -191,7 +194,7 @@ def fit_plane_ransac(
     # local optimisation on a fixed subset (a least-squares fit on 2^15 inliers is as good as on all),
     # then one classification of every point
     if n_all <= max(score_subset, refine_subset):
-        L = finite_rows(np.arange(n_all))
+        L = all_finite_rows()
     else:  # a strided sample with a random start: uniform over the cloud and cache friendly
         step = n_all // refine_subset
         L = np.ascontiguousarray(P[int(gen.integers(0, step)) :: step])

@@ -582,23 +582,22 @@ def refine_in_disparity(
         return None
     if uvd.shape[0] > 20000:  # 2e4 samples pin a 3-parameter plane down far below the stereo noise
         uvd = uvd[:: uvd.shape[0] // 20000]
-    A = np.column_stack([uvd[:, 0], uvd[:, 1], np.ones(len(uvd))])
-    y = uvd[:, 2]
+    u, v, y = (np.ascontiguousarray(uvd[:, i]) for i in range(3))
     keep = np.isfinite(y)
     coef = None
     for _ in range(rounds):
-        if keep.sum() < 10:
+        coef = _fit_uvd(u, v, y, keep)
+        if coef is None:
             return None
-        coef, *_ = np.linalg.lstsq(A[keep], y[keep], rcond=None)
-        r = y - A @ coef
-        mad = float(np.median(np.abs(r[keep]))) * 1.4826
-        new = np.isfinite(r) & (np.abs(r) <= 3.0 * max(mad, 1e-3))
+        r = np.abs(y - (coef[0] * u + coef[1] * v + coef[2]))  # NaN where y is: never kept
+        mad = float(np.median(r[keep])) * 1.4826
+        new = r <= 3.0 * max(mad, 1e-3)
         if np.array_equal(new, keep):
             break
         keep = new
     if coef is None:
         return None
-    a, b, c = (float(v) for v in coef)
+    a, b, c = coef
     f = float(K[0, 0])
     cx, cy = float(K[0, 2]), float(K[1, 2])
     n = np.array([a * f, b * f * (K[0, 0] / K[1, 1]), a * cx + b * cy + c])
@@ -607,6 +606,29 @@ def refine_in_disparity(
         return None
     # n . X - f B = 0  ->  flip so the camera (origin) is on the positive side
     return Plane(-n / norm, focal_baseline / norm)
+
+
+def _fit_uvd(
+    u: np.ndarray, v: np.ndarray, y: np.ndarray, keep: np.ndarray
+) -> tuple[float, float, float] | None:
+    """Least squares y = a u + b v + c over the kept samples (at least 10), from their centred moments:
+    the normal equations of a 3-parameter fit, well conditioned once centred (pixel coordinates span
+    hundreds), a few vector passes instead of an SVD of the (M, 3) design matrix."""
+    m = int(np.count_nonzero(keep))
+    if m < 10:
+        return None
+    if m < y.size:
+        u, v, y = u[keep], v[keep], y[keep]
+    mu, mv, my = float(u.mean()), float(v.mean()), float(y.mean())
+    du, dv, dy = u - mu, v - mv, y - my
+    suu, suv, svv = float(du @ du), float(du @ dv), float(dv @ dv)
+    suy, svy = float(du @ dy), float(dv @ dy)
+    det = suu * svv - suv * suv
+    if not det > 1e-12 * max(suu * svv, 1e-300):  # the samples on one line: no plane
+        return None
+    a = (svv * suy - suv * svy) / det
+    b = (suu * svy - suv * suy) / det
+    return a, b, my - a * mu - b * mv
 
 
 def _median_plane(planes: list[Plane]) -> Plane:
