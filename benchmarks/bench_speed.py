@@ -11,7 +11,10 @@ Rows:
   OpenVINO where the openvino extra is installed), the same without the graph proposals (the network's
   verdict per pixel alone), with the network's own regions as the segments (``proposer=learned``: no
   second pass), with the network on torch (the frozen graph) and on onnxruntime fp32, and the
-  core install's ``waterseg`` preset (no network);
+  core install's ``waterseg`` preset (no network); and the default stepped as ``waterseg run`` steps a
+  sequence (``prefetch``: handed the next frame, whose network and proposals start once this frame's plane
+  is fitted), its number the mean per frame of a round (its throughput: work moves between steps), the
+  other rows' the median;
 - ``mono (<backend>)``: ``MonoWaterSegmenter.step`` on real photos (oasis-dev, MaSTr1325 val: the
   network at 512x384): auto, torch, onnxruntime fp32, OpenVINO fp32;
 - ``cm-unet (<backend>)``: the camera + LiDAR network at 640x320 with 16384 points (random weights: speed
@@ -57,8 +60,11 @@ WARMUP = 3
 class Row:
     name: str
     group: str
-    run: Any  # frame -> dict of stage seconds ("step": the whole)
+    run: Any  # (frame, next frame or None) -> dict of stage seconds ("step": the whole)
     rounds: list[dict[str, float]] = dataclasses.field(default_factory=list)
+    #: a round's number per key: the median per frame, or the mean (a row that starts work for the next
+    #: frame moves time between steps: its mean is its throughput)
+    per_round: Any = np.median
 
     def median(self, key: str = "step") -> float:
         vals = [r[key] for r in self.rounds if key in r]
@@ -66,7 +72,7 @@ class Row:
 
 
 def _timed(fn) -> Any:
-    def run(frame: Any) -> dict[str, float]:
+    def run(frame: Any, _next: Any = None) -> dict[str, float]:
         t0 = time.perf_counter()
         out = fn(frame)
         step = time.perf_counter() - t0
@@ -100,16 +106,47 @@ def _stereo_rows(frames: int, threads: int) -> tuple[list[Row], list[Any]]:
     for name, (preset, over) in configs.items():
         seg = StereoWaterSegmenter(sim.calibration, create_pipeline_config(preset, rwps=nominal, **over))
         rows.append(Row(name, "stereo", _timed(lambda f, s=seg: s.segment(f.left, f.right))))
+    seg = StereoWaterSegmenter(sim.calibration, create_pipeline_config("fused", rwps=nominal))
+    rows.insert(
+        1, Row("stereo fused (default), as a run steps it: the next frame ahead", "stereo", _ahead(seg))
+    )
+    rows[1].per_round = np.mean
     base = create_pipeline_config("fused")
     matcher = create_sgbm(create_sgbm_config(base.sgbm, cfg.camera.width))
 
-    def sgbm(f: Any) -> dict[str, float]:
+    def sgbm(f: Any, _next: Any = None) -> dict[str, float]:
         t0 = time.perf_counter()
         compute_disparity(f.left, f.right, matcher=matcher)
         return {"step": time.perf_counter() - t0}
 
     rows.insert(0, Row("sgbm alone", "stereo", sgbm))
     return rows, data
+
+
+def _ahead(seg: Any) -> Any:
+    """``step`` handed the frame and then the next one first (``prefetch``), as ``waterseg run`` steps a
+    sequence: the next frame's network and proposals start once this frame's plane is fitted."""
+    from waterseg.types import Frame
+
+    made: dict[
+        int, Any
+    ] = {}  # one Frame per simulator frame: the step knows the frame it started by its image
+
+    def frame(f: Any) -> Any:
+        if id(f) not in made:
+            made[id(f)] = Frame(f.left, right=f.right, id=str(len(made)))
+        return made[id(f)]
+
+    def run(f: Any, upcoming: Any = None) -> dict[str, float]:
+        seg.prefetch(frame(f))
+        if upcoming is not None:
+            seg.prefetch(frame(upcoming))
+        t0 = time.perf_counter()
+        out = seg.step(frame(f))
+        step = time.perf_counter() - t0
+        return {**(out.timings or {}), "step": step}
+
+    return run
 
 
 def _photos(limit: int) -> list[np.ndarray]:
@@ -154,7 +191,7 @@ def _cm_rows(work: Path) -> tuple[list[Row], list[Any]]:
     batch = _timing_batch()
     model, net, frame = random_cm_network(work, batch)
 
-    def run_torch(_: Any) -> dict[str, float]:
+    def run_torch(_: Any, _next: Any = None) -> dict[str, float]:
         t0 = time.perf_counter()
         with torch.no_grad():
             model(batch)
@@ -170,7 +207,7 @@ def _cm_rows(work: Path) -> tuple[list[Row], list[Any]]:
     spinning.session = ort.InferenceSession(str(net.path), opts, providers=["CPUExecutionProvider"])
 
     def run_onnx(cm: Any) -> Any:
-        def run(_: Any) -> dict[str, float]:
+        def run(_: Any, _next: Any = None) -> dict[str, float]:
             timings: dict[str, float] = {}
             t0 = time.perf_counter()
             cm.infer(frame, timings)
@@ -183,7 +220,7 @@ def _cm_rows(work: Path) -> tuple[list[Row], list[Any]]:
         return run
 
     def indices(compiled: bool) -> Any:
-        def run(_: Any) -> dict[str, float]:
+        def run(_: Any, _next: Any = None) -> dict[str, float]:
             t0 = time.perf_counter()
             net.indices(frame, compiled=compiled)
             return {"step": time.perf_counter() - t0}
@@ -204,11 +241,11 @@ def _interleave(rows: list[Row], frames: list[Any], rounds: int) -> None:
         for row in rows[k:] + rows[:k]:
             per: dict[str, list[float]] = {}
             for i, f in enumerate(frames):
-                t = row.run(f)
+                t = row.run(f, frames[i + 1] if i + 1 < len(frames) else None)
                 if i >= WARMUP:
                     for key, v in t.items():
                         per.setdefault(key, []).append(v)
-            row.rounds.append({key: float(np.median(v)) for key, v in per.items()})
+            row.rounds.append({key: float(row.per_round(v)) for key, v in per.items()})
         print(f"  round {r + 1}/{rounds} done", flush=True)
 
 
