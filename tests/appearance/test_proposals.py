@@ -64,6 +64,18 @@ def test_mask_proposals_overlap():
     assert lm[5, 3] == 1 and lm[2, 0] == 0 and lm[0, 0] == 2  # smaller masks painted over larger ones
 
 
+@pytest.mark.parametrize("make", [_label_props, _mask_props])
+def test_overlaps_of_a_mask_and_a_part_of_it(make):
+    p = make()
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        mask, part = rng.random((2, 6, 8)) < 0.6
+        n, inner = p.overlaps_of(mask, part)
+        np.testing.assert_array_equal(n, p.overlaps(mask))
+        np.testing.assert_array_equal(inner, p.overlaps(mask & part))
+        assert n.dtype == inner.dtype == np.int64
+
+
 def test_proposals_validation():
     with pytest.raises(ValueError, match="exactly one"):
         Proposals((2, 2))

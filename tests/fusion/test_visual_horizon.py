@@ -146,3 +146,14 @@ def test_lines_from_a_given_water_top_equal_those_computed_afresh():
         assert horizon_from_labels(lab, top=top) == horizon_from_labels(lab)
         for got, want in zip(water_edge_points(lab, top), water_edge_points(lab), strict=True):
             np.testing.assert_array_equal(got, want)
+
+
+def test_column_median_is_numpys_nanmedian_to_the_bit():
+    from waterseg.fusion.visual_horizon import _column_nanmedian
+
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        d = rng.random((9, 200)) * rng.uniform(1, 100)
+        d[rng.random(d.shape) < rng.uniform(0, 0.8)] = np.nan
+        d[rng.integers(0, 9, 200), np.arange(200)] = rng.random(200)  # a finite value in every column
+        np.testing.assert_array_equal(_column_nanmedian(d), np.nanmedian(d, axis=0))

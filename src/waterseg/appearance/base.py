@@ -89,6 +89,18 @@ class Proposals:
             return self.masks.reshape(self.count, -1).sum(axis=1).astype(np.int64)
         return np.count_nonzero(self.masks & mask[None], axis=(1, 2)).astype(np.int64)
 
+    def overlaps_of(self, mask: np.ndarray, part: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N,) pixels of ``mask`` and (N,) pixels of ``mask & part`` inside each segment ((H, W) bool
+        each): :meth:`overlaps` of the two, with a label map in one pass over (segment, mask, part) keys."""
+        m = np.asarray(mask, bool)
+        inner = m & np.asarray(part, bool)
+        if self.labels is None:
+            return self.overlaps(m), self.overlaps(inner)
+        keys = self.flat_ids() * 4
+        keys += m.ravel().view(np.uint8) * np.uint8(2) + inner.ravel().view(np.uint8)
+        counts = np.bincount(keys, minlength=4 * (self.count + 1))[4:].reshape(self.count, 4)
+        return (counts[:, 2] + counts[:, 3]).astype(np.int64), counts[:, 3].astype(np.int64)
+
     def union(self, selected: np.ndarray) -> np.ndarray:
         """(H, W) bool union of the segments where ``selected`` (N,) bool is true."""
         selected = np.asarray(selected, bool)

@@ -143,8 +143,8 @@ def _valid_share(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per segment: its pixels with a 3D point below the horizon, and the share of them in ``part``."""
     valid = (np.ones(below.shape, bool) if valid_3d is None else np.asarray(valid_3d, bool)) & below
-    n_valid = proposals.overlaps(valid).astype(np.float64)
-    inside = proposals.overlaps(np.asarray(part, bool) & valid).astype(np.float64)
+    counts = proposals.overlaps_of(valid, part)
+    n_valid, inside = counts[0].astype(np.float64), counts[1].astype(np.float64)
     return n_valid, np.divide(inside, n_valid, out=np.zeros_like(inside), where=n_valid > 0)
 
 

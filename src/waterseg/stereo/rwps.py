@@ -226,6 +226,8 @@ class RWPS:
         self.config = config or RWPSConfig()
         self._prior_mounting = mounting
         self._mounting = MountingEstimator(self.config.mounting_window, mounting)
+        self._grid_key: tuple[int, int, int] | None = None
+        self._grid_uv: tuple[np.ndarray, np.ndarray] = (np.empty((0, 0), int), np.empty((0, 0), int))
         self.reset()
 
     def reset(self, keep_mounting: bool = False) -> None:
@@ -421,7 +423,7 @@ class RWPS:
         assert horizon_ref is not None
         s = cfg.stride
         sub = pts[::s, ::s]
-        vv, uu = np.mgrid[0:h:s, 0:w:s]
+        vv, uu = self._grid(h, w, s)
         below = horizon_ref.signed_distance(uu, vv) > cfg.horizon_margin_px  # pixel centres
         z = sub[..., 2]
         with np.errstate(invalid="ignore"):
@@ -439,13 +441,24 @@ class RWPS:
             if n_gated >= max(cfg.min_points, cfg.appearance_min_share * np.count_nonzero(cand)):
                 cand = gated
                 self.gated = True
+        idx = np.flatnonzero(cand)  # one gather per array (a flat take is twice a strided mask's speed)
         cand_uvd = None
         if cfg.refine == "disparity" and disparity is not None and focal_baseline is not None:
-            cand_uvd = np.column_stack([uu[cand], vv[cand], np.asarray(disparity)[::s, ::s][cand]]).astype(
-                np.float64
-            )
-        cand_wp = wp[::s, ::s][cand] if wp is not None else None
-        return sub[cand].astype(np.float64), cand_uvd, cand_wp
+            cand_uvd = np.empty((idx.size, 3))
+            cand_uvd[:, 0] = uu.ravel()[idx]
+            cand_uvd[:, 1] = vv.ravel()[idx]
+            cand_uvd[:, 2] = np.ascontiguousarray(np.asarray(disparity)[::s, ::s]).ravel()[idx]
+        cand_wp = np.ascontiguousarray(wp[::s, ::s]).ravel()[idx] if wp is not None else None
+        flat = np.ascontiguousarray(sub).reshape(-1, 3)
+        return np.take(flat, idx, axis=0).astype(np.float64), cand_uvd, cand_wp
+
+    def _grid(self, h: int, w: int, s: int) -> tuple[np.ndarray, np.ndarray]:
+        """(rows, columns) of the candidates' pixels, read-only and kept for the image size."""
+        if self._grid_key != (h, w, s):
+            vv, uu = np.mgrid[0:h:s, 0:w:s]
+            vv.flags.writeable = uu.flags.writeable = False
+            self._grid_key, self._grid_uv = (h, w, s), (vv, uu)
+        return self._grid_uv
 
     def _fit(
         self,
