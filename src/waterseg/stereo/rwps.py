@@ -634,8 +634,10 @@ def _fit_uvd(
         u, v, y = u[keep], v[keep], y[keep]
     mu, mv, my = float(u.mean()), float(v.mean()), float(y.mean())
     du, dv, dy = u - mu, v - mv, y - my
-    suu, suv, svv = float(du @ du), float(du @ dv), float(dv @ dv)
-    suy, svy = float(du @ dy), float(dv @ dy)
+    # sums of products, not BLAS dot products: OpenBLAS runs a dot of over 10^4 values on a second thread,
+    # which then spins on the core the network and SGBM share (the step took 1.5x as long)
+    suu, suv, svv = float(np.sum(du * du)), float(np.sum(du * dv)), float(np.sum(dv * dv))
+    suy, svy = float(np.sum(du * dy)), float(np.sum(dv * dy))
     det = suu * svv - suv * suv
     if not det > 1e-12 * max(suu * svv, 1e-300):  # the samples on one line: no plane
         return None
