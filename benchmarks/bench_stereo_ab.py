@@ -10,7 +10,9 @@ warm-up frames; SGBM alone over the frames, then ``StereoWaterSegmenter.step`` o
 nominal height from the simulator), handed the frame and the next one first (``prefetch``) as the run
 loop does where the commit's pipeline has it; the run's numbers are the step's mean per frame (its
 throughput: work started for the next frame moves time between steps), SGBM alone's median, and their
-ratio. A fingerprint of every frame's labels and water probability (rounded to 1e-4) says
+ratio; SGBM alone runs once before the steps and once after them (a host whose speed drifts moves it
+with the steps), and the run's CPU time a frame, both cores together (the work, whatever the order).
+A fingerprint of every frame's labels and water probability (rounded to 1e-4) says
 whether the two commits give the same results. Prints a table; writes benchmarks/results/NAME.json.
 """
 
@@ -31,7 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import ROOT, checkout, short_revision, write_json
 
 CHILD = r"""
-import dataclasses, hashlib, json, sys, time
+import dataclasses, hashlib, json, os, sys, time
 import numpy as np
 from waterseg.geometry import compute_disparity, create_sgbm, create_sgbm_config
 from waterseg.sim import Simulator, create_config
@@ -45,15 +47,19 @@ pipe = create_pipeline_config(preset, rwps={"nominal_height": cfg.camera.height_
 seg = StereoWaterSegmenter(sim.calibration, pipe)
 matcher = create_sgbm(create_sgbm_config(pipe.sgbm, cfg.camera.width))
 step, sgbm, stages, h = [], [], {}, hashlib.sha1()
-for i, f in enumerate(frames):  # SGBM alone first, in its own pass
-    t0 = time.perf_counter()
-    compute_disparity(f.left, f.right, matcher=matcher)
-    if i >= 5:
-        sgbm.append(time.perf_counter() - t0)
+def sgbm_alone():  # a pass of SGBM alone over the frames, before the steps and after them
+    for i, f in enumerate(frames):
+        t0 = time.perf_counter()
+        compute_disparity(f.left, f.right, matcher=matcher)
+        if i >= 5:
+            sgbm.append(time.perf_counter() - t0)
+sgbm_alone()
 from waterseg.types import Frame
 seq = [Frame(f.left, right=f.right, id=str(i)) for i, f in enumerate(frames)]
 ahead = hasattr(seg, "prefetch")  # as the run loop does: the frame stepped and the next one
 for i, fr in enumerate(seq):
+    if i == 5:
+        cpu0 = os.times()
     if ahead:
         seg.prefetch(fr)
         if i + 1 < len(seq):
@@ -67,8 +73,11 @@ for i, fr in enumerate(seq):
         step.append(t2 - t1)
         for k, v in (out.timings or {}).items():
             stages.setdefault(k, []).append(v)
+cpu1 = os.times()
 seg.close()
+sgbm_alone()
 print(json.dumps({
+    "cpu_ms": 1000 * (cpu1.user + cpu1.system - cpu0.user - cpu0.system) / len(step),
     "step_ms": 1000 * float(np.mean(step)), "sgbm_ms": 1000 * float(np.median(sgbm)),
     "ratio": float(np.mean(step) / np.median(sgbm)), "fingerprint": h.hexdigest(),
     "stages_ms": {k: 1000 * float(np.median(v)) for k, v in stages.items()},
@@ -109,7 +118,7 @@ def main() -> None:
                 runs[label].append(r)
                 print(
                     f"run {i + 1} {label:6s} step {r['step_ms']:6.1f} ms, SGBM {r['sgbm_ms']:5.1f} ms, "
-                    f"{r['ratio']:.2f}x",
+                    f"{r['ratio']:.2f}x, CPU {r['cpu_ms']:5.1f} ms a frame",
                     flush=True,
                 )
     rows = {}
@@ -117,6 +126,7 @@ def main() -> None:
         rows[label] = {
             "step_ms": float(np.median([r["step_ms"] for r in rs])),
             "sgbm_ms": float(np.median([r["sgbm_ms"] for r in rs])),
+            "cpu_ms": float(np.median([r["cpu_ms"] for r in rs])),
             "ratio": float(np.median([r["ratio"] for r in rs])),
             "ratio_range": [min(r["ratio"] for r in rs), max(r["ratio"] for r in rs)],
             "fingerprints": sorted({r["fingerprint"] for r in rs}),
@@ -125,12 +135,17 @@ def main() -> None:
             },
         }
     same = rows["before"]["fingerprints"] == rows["now"]["fingerprints"]
-    print(f"\n| code | step ms | SGBM alone ms | x SGBM (median, range over {args.runs} runs) |")
-    print("|---|---:|---:|---|")
+    print(
+        f"\n| code | step ms | SGBM alone ms | x SGBM (median, range over {args.runs} runs) | CPU ms a frame |"
+    )
+    print("|---|---:|---:|---|---:|")
     for label, name in (("before", rev), ("now", "this checkout")):
         r = rows[label]
         lo, hi = r["ratio_range"]
-        print(f"| {name} | {r['step_ms']:.1f} | {r['sgbm_ms']:.1f} | {r['ratio']:.2f}x ({lo:.2f}-{hi:.2f}) |")
+        print(
+            f"| {name} | {r['step_ms']:.1f} | {r['sgbm_ms']:.1f} | {r['ratio']:.2f}x ({lo:.2f}-{hi:.2f}) "
+            f"| {r['cpu_ms']:.1f} |"
+        )
     print(f"\nsame labels and probabilities on every frame: {'yes' if same else 'NO'}")
     write_json(args.name, {"args": vars(args) | {"against": rev}, "rows": rows, "same_results": same})
 
