@@ -107,10 +107,8 @@ def _stereo_rows(frames: int, threads: int) -> tuple[list[Row], list[Any]]:
         seg = StereoWaterSegmenter(sim.calibration, create_pipeline_config(preset, rwps=nominal, **over))
         rows.append(Row(name, "stereo", _timed(lambda f, s=seg: s.segment(f.left, f.right))))
     seg = StereoWaterSegmenter(sim.calibration, create_pipeline_config("fused", rwps=nominal))
-    rows.insert(
-        1, Row("stereo fused (default), as a run steps it: the next frame ahead", "stereo", _ahead(seg))
-    )
-    rows[1].per_round = np.mean
+    name = "stereo fused (default), as a run steps it: the next frame ahead"
+    rows.insert(1, Row(name, "stereo", _ahead(seg), per_round=np.mean))
     base = create_pipeline_config("fused")
     matcher = create_sgbm(create_sgbm_config(base.sgbm, cfg.camera.width))
 
