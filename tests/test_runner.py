@@ -444,6 +444,65 @@ def test_the_next_frame_is_read_while_this_one_steps_and_each_once(tmp_path):
     ]
 
 
+def test_a_pipeline_is_handed_as_many_frames_ahead_as_its_lookahead(tmp_path):
+    """prefetch gets the frame about to be stepped, then the next ``lookahead`` frames (1 without the
+    attribute; the reads of the next two frames are under way), fewer at the end, none to a frame that a
+    resumed run keeps; every frame is read once."""
+    from concurrent.futures import Future
+
+    from waterseg.results import FrameResult
+    from waterseg.run_config import RunOptions
+    from waterseg.runner import run_sequence
+    from waterseg.sources import Frame, FrameRef
+
+    img = np.full((16, 16, 3), 90, np.uint8)
+    reads: list[int] = []
+
+    def load(i: int) -> Frame:
+        reads.append(i)
+        return Frame(img, id=str(i))
+
+    def frames(n: int = 5):
+        for i in range(n):
+            yield FrameRef(f"{i}", "", f"{i}", i, lambda i=i: load(i))
+
+    class Ahead:
+        def __init__(self, lookahead: int | None) -> None:
+            if lookahead is not None:
+                self.lookahead = lookahead
+            self.calls: list[list[str]] = []  # the frames handed to prefetch before each step
+            self.pending: list[str] = []
+
+        def reset(self) -> None:
+            pass
+
+        def close(self) -> None:
+            pass
+
+        def prefetch(self, frame) -> None:
+            self.pending.append((frame.result() if isinstance(frame, Future) else frame).id)
+
+        def step(self, frame):
+            self.calls.append(self.pending)
+            self.pending = []
+            return FrameResult(np.ones((16, 16), np.uint8), np.ones((16, 16), np.float32), id=frame.id)
+
+    def run(out, lookahead, resume=False):
+        toy = Ahead(lookahead)
+        options = RunOptions(input=str(tmp_path / "in"), video="none", overlays=False)
+        run_sequence(frames(), lambda c: toy, out, None, "toy", tmp_path / "in", options, resume=resume)
+        return toy.calls
+
+    assert run(tmp_path / "one", None) == [["0", "1"], ["1", "2"], ["2", "3"], ["3", "4"], ["4"]]
+    two = [["0", "1", "2"], ["1", "2", "3"], ["2", "3", "4"], ["3", "4"], ["4"]]
+    assert run(tmp_path / "two", 2) == two and sorted(reads) == sorted([0, 1, 2, 3, 4] * 2)
+    (tmp_path / "two" / "frames.jsonl").write_text(
+        "\n".join((tmp_path / "two" / "frames.jsonl").read_text().splitlines()[:3]) + "\n"
+    )
+    resumed = run(tmp_path / "two", 2, resume=True)  # frames 0-2 are kept (stepped to warm up alone)
+    assert resumed[-2:] == [["3", "4"], ["4"]] and not any(resumed[:-2])
+
+
 def test_a_frame_is_written_while_the_next_one_steps_and_logged_once_written(tmp_path):
     """The sinks of frame n run on a thread while frame n + 1 steps; frames.jsonl gets frame n's line, in
     the source's order, only once all its outputs are written. A write that fails ends the run with the

@@ -21,6 +21,7 @@ __all__ = [
     "share_for_process",
     "shared",
     "shared_networks",
+    "usable_cpus",
     "worker_threads",
 ]
 
@@ -95,3 +96,11 @@ def set_worker_threads(threads: int | None) -> None:
 def worker_threads(threads: int | None = None) -> int | None:
     """``threads`` when given, else the worker's share (:func:`set_worker_threads`), else None."""
     return threads if threads else _threads
+
+
+def usable_cpus() -> int:
+    """The CPUs this process may run on (its affinity where the OS tells it, else the machine's count)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not Linux
+        return os.cpu_count() or 1

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import time
-from collections import Counter, defaultdict
+from collections import Counter, defaultdict, deque
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
@@ -29,7 +29,11 @@ from waterseg.sinks import SINKS, RunContext, Sink, create_sink
 from waterseg.sinks.files import mask_path
 from waterseg.sources import Frame, FrameRef
 
-__all__ = ["run_sequence"]
+__all__ = ["READ_AHEAD", "run_sequence"]
+
+#: how many frames after the one being stepped are read ahead (a pipeline's ``lookahead`` of them get its
+#: ``prefetch``: the mono network runs two frames at once)
+READ_AHEAD = 2
 
 
 def run_sequence(
@@ -158,7 +162,7 @@ class _Loop:
 
     # -- the frames --------------------------------------------------------------------------------------
     def process(self, frames: Iterable[FrameRef]) -> None:
-        """Each frame read one ahead (``waterseg-read``), stepped here, and written one behind
+        """Each frame read ahead (``waterseg-read``; ``READ_AHEAD`` frames), stepped here, and written one behind
         (``waterseg-write``: the sinks of a frame run while the next one steps); a frame's frames.jsonl line
         is written, in the source's order, once its outputs are all written, so a stopped run logs no frame
         whose mask is missing."""
@@ -205,33 +209,32 @@ class _Loop:
 
     def _read_ahead(
         self, frames: Iterable[FrameRef], reader: ThreadPoolExecutor
-    ) -> Iterator[tuple[FrameRef, Future[Frame] | None, Future[Frame] | None]]:
+    ) -> Iterator[tuple[FrameRef, Future[Frame] | None, tuple[Future[Frame], ...]]]:
         """The frames to take (``max_frames``), each with its decoding under way on ``reader`` (None for a
-        frame a resumed run already has: it is not read) and the next frame's (None at the end): the next
-        frame decodes while this one steps. One frame ahead at most; the frames and their order are the
-        source's."""
-        ahead: tuple[FrameRef, Future[Frame] | None] | None = None
+        frame a resumed run already has: it is not read) and the reads of the next ``READ_AHEAD`` frames
+        (fewer at the end, and none of a frame not read): the next frames decode while this one steps.
+        The frames and their order are the source's."""
+        window: deque[tuple[FrameRef, Future[Frame] | None]] = deque()
         for n, ref in enumerate(frames):
             if self.opts.max_frames is not None and n >= self.opts.max_frames:
                 break
-            nxt = (ref, None if ref.id in self.done else reader.submit(_load, ref))
-            if ahead is not None:
-                yield (*ahead, nxt[1])
-            ahead = nxt
-        if ahead is not None:
-            yield (*ahead, None)
+            window.append((ref, None if ref.id in self.done else reader.submit(_load, ref)))
+            if len(window) > READ_AHEAD:
+                yield (*window.popleft(), tuple(f for _, f in window if f is not None))
+        while window:
+            yield (*window.popleft(), tuple(f for _, f in window if f is not None))
 
     def _frame(
         self,
         ref: FrameRef,
         loaded: Future[Frame],
-        upcoming: Future[Frame] | None,
+        upcoming: tuple[Future[Frame], ...],
         history: list[FrameRef],
         writer: ThreadPoolExecutor,
     ) -> _Written:
         """One frame read, checked and stepped, its outputs being written on ``writer``; a pipeline with a
-        ``prefetch`` method is given this frame and the ``upcoming`` one first (its network can run while
-        this frame's post-processing does)."""
+        ``prefetch`` method is given this frame and the first ``lookahead`` (its attribute; 1 without it)
+        of the ``upcoming`` ones first (their network can run while this frame's post-processing does)."""
         try:
             frame = loaded.result()
         except (DataError, OSError, ValueError) as exc:
@@ -245,8 +248,8 @@ class _Loop:
             prefetch = getattr(self.seg, "prefetch", None)
             if prefetch is not None:
                 prefetch(frame)
-                if upcoming is not None:
-                    prefetch(upcoming)
+                for nxt in upcoming[: max(1, int(getattr(self.seg, "lookahead", 1)))]:
+                    prefetch(nxt)
             result = _step(self.seg, frame, ref)
         result.timings["total"] = time.perf_counter() - t0
         result.index = ref.index

@@ -168,6 +168,37 @@ def test_the_compile_cache_and_its_switch(tmp_path, small_fp32, monkeypatch):
     assert cache_dir() is None and OpenVinoSegmenter(small_fp32).cache is None
 
 
+def _sim_photos(n: int) -> list[np.ndarray]:
+    from waterseg.sim import create_config, generate
+
+    return [f.left for f in generate(create_config("harbour-day", seed=5, frames=n))]
+
+
+def test_openvino_streams_run_images_side_by_side_with_the_same_probabilities():
+    """Two streams: two threads run images at once (a third waits for a free request) and every image
+    gets the probabilities the one-stream network gives it."""
+    pytest.importorskip("openvino")
+    from concurrent.futures import ThreadPoolExecutor
+
+    from waterseg.appearance.openvino_runtime import OpenVinoSegmenter
+
+    one = OpenVinoSegmenter(shipped_appearance_int8())
+    two = OpenVinoSegmenter(shipped_appearance_int8(), streams=2)
+    assert one.parallel == 1 and two.parallel == 2
+    photos = _sim_photos(6)
+    expected = [one.predict(p) for p in photos]
+    with ThreadPoolExecutor(3) as pool:
+        got = list(pool.map(two.predict, photos))
+    for a, b in zip(expected, got, strict=True):
+        assert b.shape == a.shape
+        np.testing.assert_allclose(b, a, atol=1e-5)
+        assert np.mean(a.argmax(-1) == b.argmax(-1)) > 0.9999
+    with pytest.raises(ConfigError, match="streams must be at least 1"):
+        OpenVinoSegmenter(shipped_appearance_int8(), streams=0)
+    # only OpenVINO has streams: the other backends are built as they are
+    assert not hasattr(create_segmenter(backend="torch", streams=2), "parallel")
+
+
 def test_openvino_errors(tmp_path, small_fp32):
     pytest.importorskip("openvino")
     from waterseg.appearance.openvino_runtime import OpenVinoSegmenter

@@ -11,7 +11,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from waterseg import DataError, Label  # noqa: E402
+from waterseg import ConfigError, DataError, Label  # noqa: E402
 from waterseg.cli.main import main  # noqa: E402
 from waterseg.models.appearance import AppearanceNet, AppearanceNetConfig, save_appearance  # noqa: E402
 from waterseg.pipelines.mono import MonoPipelineConfig, MonoWaterSegmenter, camera_health  # noqa: E402
@@ -237,3 +237,60 @@ def test_prefetched_frames_give_the_same_results_and_the_worker_stops(weights):
     again = frames()[4]
     r = seg.step(again)  # stepped again after close: computed as before
     np.testing.assert_array_equal(r.labels, plain.step(again).labels)
+
+
+def test_a_run_of_frames_runs_two_at_once_on_openvino_with_the_same_results(monkeypatch):
+    """On OpenVINO a run of frames (``prefetch``, as the run loop hands them: the frame stepped and the
+    next ``lookahead``) runs the network two frames at once from the second frame queued on; every result
+    is the one frames stepped one by one get. A run of one frame never builds the two-stream network;
+    torch and onnxruntime run one frame at a time; auto is 1 on one core or a one-thread worker share."""
+    import threading
+
+    pytest.importorskip("openvino")
+    from waterseg import _shared
+    from waterseg.sim import create_config, generate
+    from waterseg.types import Frame
+
+    photos = [f.left for f in generate(create_config("harbour-day", seed=4, frames=6))]
+    plain = MonoWaterSegmenter(MonoPipelineConfig(streams=1))
+    assert plain.streams == 1 and plain.lookahead == 1
+    expected = [plain.step(Frame(p, id=str(i))) for i, p in enumerate(photos)]
+
+    seg = MonoWaterSegmenter(MonoPipelineConfig(streams=2))
+    assert seg.streams == 2 and seg.lookahead == 2
+    frames = [Frame(p, id=str(i)) for i, p in enumerate(photos)]
+    got = []
+    for k, frame in enumerate(frames):
+        for f in frames[k : k + 1 + seg.lookahead]:
+            seg.prefetch(f)
+        got.append(seg.step(frame))
+        if k == 1:
+            names = [t.name for t in threading.enumerate() if t.name.startswith("waterseg-network")]
+            assert len(names) >= 2
+    assert seg._wide is not None and seg._wide.parallel == 2
+    for a, b in zip(got, expected, strict=True):
+        np.testing.assert_allclose(a.water_prob, b.water_prob, atol=1e-5)
+        assert np.mean(a.labels == b.labels) > 0.9999 and a.stages == b.stages
+        assert "network_wait" in a.timings
+    seg.close()
+    assert not any(t.name.startswith("waterseg-network") for t in threading.enumerate())
+
+    single = MonoWaterSegmenter(MonoPipelineConfig(streams=2))
+    single.prefetch(frames[0])
+    np.testing.assert_array_equal(single.step(frames[0]).labels, got[0].labels)
+    assert single._wide is None  # one frame: the one-stream network alone
+    single.close()
+
+    monkeypatch.setattr(_shared, "usable_cpus", lambda: 1)
+    assert MonoWaterSegmenter().streams == 1
+    monkeypatch.setattr(_shared, "usable_cpus", lambda: 2)
+    assert MonoWaterSegmenter().streams == 2
+    monkeypatch.setattr(_shared, "_threads", 1)  # a fleet worker's one-thread share
+    assert MonoWaterSegmenter().streams == 1
+
+
+def test_torch_runs_one_frame_at_a_time(weights):
+    seg = MonoWaterSegmenter(MonoPipelineConfig(weights=str(weights), size=(64, 64), streams=2))
+    assert seg.streams == 1 and seg.lookahead == 1
+    with pytest.raises(ConfigError, match="streams must be 0"):
+        MonoPipelineConfig(streams=-1)

@@ -209,6 +209,7 @@ def create_segmenter(
     optimize: bool = True,
     tta: bool = False,
     beside: bool = False,
+    streams: int = 1,
 ) -> Segmenter:
     """The appearance network on a backend: ``torch`` (a waterseg checkpoint; None: the shipped weights),
     ``onnx`` (a file from ``waterseg export onnx``, run by onnxruntime) or ``openvino`` (an export or IR run
@@ -218,14 +219,18 @@ def create_segmenter(
     ``optimize``: torch on the CPU runs the traced, frozen graph (see :class:`LearnedSegmenter`);
     ``tta``: average with the mirror image (:class:`FlipAveraged`, twice the time); ``beside``: the network
     runs beside other multi-threaded work (the stereo step's SGBM): onnxruntime's threads then sleep
-    between runs instead of spinning on the other's core."""
+    between runs instead of spinning on the other's core; ``streams``: how many images OpenVINO runs at once
+    (see :class:`~waterseg.appearance.openvino_runtime.OpenVinoSegmenter`, whose ``parallel`` says how many
+    threads may call it at once; the other backends run one image at a time and take no ``streams``)."""
     from waterseg._shared import file_key, shared, worker_threads
 
     threads = worker_threads(threads)
+    if streams != 1 and default_backend(weights, backend, device, size, optimize)[0] != "openvino":
+        streams = 1  # only OpenVINO runs several images at once: the others are the same network
     key = ("appearance", file_key(weights), backend, device, None if size is None else tuple(size), threads)
     seg = shared(
-        (*key, optimize, beside),
-        lambda: _create_segmenter(weights, backend, device, size, threads, optimize, beside),
+        (*key, optimize, beside, streams),
+        lambda: _create_segmenter(weights, backend, device, size, threads, optimize, beside, streams),
     )
     return FlipAveraged(seg) if tta else seg
 
@@ -273,6 +278,7 @@ def _create_segmenter(
     threads: int | None,
     optimize: bool,
     beside: bool = False,
+    streams: int = 1,
 ) -> Segmenter:
     kind, _ = default_backend(weights, backend, device, size, optimize)
     if kind == "onnx":
@@ -288,7 +294,7 @@ def _create_segmenter(
                 "the shipped INT8 appearance network is missing from this install",
                 shipped_path(SHIPPED_APPEARANCE_INT8),
             )
-        return OpenVinoSegmenter(path, threads=threads, size=size)
+        return OpenVinoSegmenter(path, threads=threads, size=size, streams=streams)
     return LearnedSegmenter(weights, device=device, size=size, threads=threads, optimize=optimize)
 
 

@@ -13,6 +13,7 @@ forces f32.
 from __future__ import annotations
 
 import os
+import queue
 from pathlib import Path
 from typing import Any
 
@@ -74,7 +75,11 @@ def openvino_metadata(model: Any) -> dict[str, str]:
 class OpenVinoSegmenter:
     """``predict(image, horizon=None) -> (H, W, 3)`` probabilities from an exported appearance network on
     OpenVINO's CPU plugin. ``threads``: its inference threads (None: OpenVINO's choice); ``precision``:
-    None (the CPU's default) or "f32"."""
+    None (the CPU's default) or "f32"; ``streams``: how many images it runs at once (OpenVINO's streams,
+    the threads shared among them, one inference request each). One stream runs an image on every thread
+    (the lowest latency); two run two images side by side, each on half the threads: on 2 cores 1.4x the
+    images a second for 0.7x the CPU time an image, each image taking longer. The probabilities are the
+    same. ``predict`` may be called from up to ``parallel`` (= ``streams``) threads at once; more wait."""
 
     def __init__(
         self,
@@ -83,7 +88,10 @@ class OpenVinoSegmenter:
         threads: int | None = None,
         size: tuple[int, int] | None = None,
         precision: str | None = None,
+        streams: int = 1,
     ) -> None:
+        if int(streams) < 1:
+            raise ConfigError(f"OpenVINO streams must be at least 1, got {streams}")
         self.path = Path(path)
         if not self.path.is_file():
             raise DataError("appearance network not found", self.path)
@@ -114,12 +122,17 @@ class OpenVinoSegmenter:
         if precision not in (None, "f32"):
             raise ConfigError(f"OpenVINO precision must be the CPU's default or f32, got {precision!r}")
         config: dict[str, Any] = {"PERFORMANCE_HINT": "LATENCY"}
+        if streams > 1:
+            config = {"PERFORMANCE_HINT": "THROUGHPUT", "NUM_STREAMS": int(streams)}
         if threads:
             config["INFERENCE_NUM_THREADS"] = int(threads)
         if precision == "f32":
             config["INFERENCE_PRECISION_HINT"] = "f32"
         self.compiled = core.compile_model(model, "CPU", config)
-        self.request = self.compiled.create_infer_request()
+        self.parallel = int(streams)
+        self._requests: queue.SimpleQueue[Any] = queue.SimpleQueue()  # the idle ones
+        for _ in range(self.parallel):
+            self._requests.put(self.compiled.create_infer_request())
         self.size = (w, h)
         self.inputs = [i.get_any_name() for i in self.compiled.inputs]
         self.uses_prior = "prior" in self.inputs
@@ -128,5 +141,8 @@ class OpenVinoSegmenter:
 
     def predict(self, image: np.ndarray, horizon: HorizonLine | None = None) -> np.ndarray:
         feed, shape = network_feed(image, self.size, horizon, self.uses_prior)
-        prob = self.request.infer(feed)[self._output]
-        return network_output(prob[0], shape)
+        request = self._requests.get()  # a request runs one image at a time
+        try:  # read out before the request (whose output buffer the next image reuses) is handed back
+            return network_output(request.infer(feed)[self._output][0], shape)
+        finally:
+            self._requests.put(request)

@@ -21,6 +21,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from waterseg.appearance.base import Segmenter
 from waterseg.classes import Label, argmax_labels
 from waterseg.errors import ConfigError
 from waterseg.fusion.outputs import connected_obstacles, water_edge
@@ -73,10 +74,19 @@ class MonoPipelineConfig:
     #: ``size`` anyway) and its labels, probabilities, horizon, obstacles and water edge are brought back
     #: to the frame's own size: memory stays bounded (an 8000x6000 photo: 1.8 GB in all, torch included)
     max_work_pixels: int = 4_000_000
+    #: how many frames the network runs at once in a run of frames (``prefetch``: ``waterseg run``), on
+    #: OpenVINO: 2 runs two frames side by side, each on half the cores (on 2 cores 1.4x the frames a
+    #: second, the same probabilities, each frame taking longer); 1: one at a time, on every core; 0
+    #: (auto): 2 where the process has at least 2 cores and its worker share is not 1 thread. Frames
+    #: stepped one by one (a live camera, :meth:`MonoWaterSegmenter.segment`) run one at a time, the
+    #: lowest latency, and so does a run of a single frame
+    streams: int = 0
 
     def __post_init__(self) -> None:
         if self.max_work_pixels < 4096:
             raise ConfigError(f"max_work_pixels must be at least 4096, got {self.max_work_pixels}")
+        if self.streams < 0:
+            raise ConfigError(f"streams must be 0 (auto) or at least 1, got {self.streams}")
 
 
 #: "default": the shipped weights at the checkpoint's inference size with temporal smoothing; "fast": a
@@ -95,7 +105,7 @@ class MonoWaterSegmenter:
     ``reset()`` at a new sequence."""
 
     def __init__(self, config: MonoPipelineConfig | None = None) -> None:
-        from waterseg.appearance.learned import create_segmenter
+        from waterseg.appearance.learned import create_segmenter, default_backend
 
         self.config = cfg = config or MonoPipelineConfig()
         self.segmenter = create_segmenter(
@@ -106,8 +116,32 @@ class MonoWaterSegmenter:
             optimize=cfg.optimize,
             tta=cfg.tta,
         )
+        # OpenVINO alone runs several frames at once (streams); torch and onnxruntime run one at a time
+        kind = default_backend(cfg.weights, cfg.backend, cfg.device, cfg.size, cfg.optimize)[0]
+        self._can_stream = kind == "openvino"
         self._ahead: _Ahead | None = None
+        self._wide: Segmenter | None = None  # the network that runs ``streams`` frames at once, once built
         self.reset()
+
+    @property
+    def streams(self) -> int:
+        """How many frames the network runs at once in a run of frames (the config's, auto resolved; 1 on a
+        backend that runs one at a time: torch, onnxruntime)."""
+        if not self._can_stream:
+            return 1
+        if self.config.streams:
+            return self.config.streams
+        from waterseg._shared import usable_cpus, worker_threads
+
+        share = worker_threads()
+        return 2 if usable_cpus() >= 2 and (share is None or share >= 2) else 1
+
+    @property
+    def lookahead(self) -> int:
+        """How many frames after the one it steps the run loop hands :meth:`prefetch` (``streams`` of them):
+        with two frames at once, this frame's post-processing and outputs overlap the next two frames'
+        network."""
+        return max(1, self.streams)
 
     def reset(self) -> None:
         """Forget the temporal state (a new sequence); frames prefetched stay (the network has no state)."""
@@ -126,10 +160,36 @@ class MonoWaterSegmenter:
         """Start the network on a frame that a later :meth:`step` will get (a Frame, or the future of one
         being read): it runs on a worker thread while this frame's post-processing and outputs go on, so
         a run keeps both cores busy. The results are the same as without it; the run loop calls it for
-        the frame it is about to step and the one after."""
+        the frame it is about to step and the ``lookahead`` ones after. From the second frame queued on, the
+        network runs ``streams`` frames at once (a network built for that, once: a run of one frame never
+        builds it)."""
         if self._ahead is None:
             self._ahead = _Ahead(self._predict)
+            if self._wide is not None:
+                self._widen(self._ahead, self._wide)
+        elif self._wide is None and self.streams > 1 and self._ahead.queued():
+            from waterseg.appearance.learned import create_segmenter
+
+            cfg = self.config
+            self._wide = create_segmenter(
+                cfg.weights,
+                backend=cfg.backend,
+                device=cfg.device,
+                size=cfg.size,
+                optimize=cfg.optimize,
+                tta=cfg.tta,
+                streams=self.streams,
+            )
+            self._widen(self._ahead, self._wide)
         self._ahead.start(frame, self._network_input)
+
+    def _widen(self, ahead: _Ahead, wide: Segmenter) -> None:
+        use_prior = self.config.use_prior
+
+        def predict(img: np.ndarray, hz: HorizonLine | None) -> np.ndarray:
+            return wide.predict(img, hz if use_prior else None)
+
+        ahead.widen(predict, max(1, int(getattr(wide, "parallel", 1))))
 
     def close(self) -> None:
         """Stop the prefetching worker thread, if there is one (it starts again when needed)."""
@@ -270,17 +330,30 @@ class MonoWaterSegmenter:
 
 
 class _Ahead:
-    """The network on one worker thread, a frame ahead: :meth:`start` queues a frame (or the future of one
+    """The network on a worker thread, frames ahead: :meth:`start` queues a frame (or the future of one
     being read), :meth:`take` hands the step its probabilities' future. Every call of the network goes
-    through this one thread once it exists, so a backend (one OpenVINO request, one onnxruntime session)
-    is never used by two threads at once. At most three frames are kept queued (the run loop queues the
-    one it steps next and the one after); a frame that is never stepped (it failed its check) is dropped
-    as later ones come."""
+    through the worker once it exists: one thread, so that a backend (one OpenVINO request, one
+    onnxruntime session) is never used by two threads at once, until :meth:`widen` hands later frames to a
+    backend that several threads may call (OpenVINO's streams) on as many threads. At most four frames are
+    kept queued (the run loop queues the one it steps next and the ``lookahead`` after it); a frame that is
+    never stepped (it failed its check) is dropped as later ones come."""
 
     def __init__(self, predict: Callable[[np.ndarray, HorizonLine | None], np.ndarray]) -> None:
         self._predict = predict
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="waterseg-network")
+        self._retired: list[ThreadPoolExecutor] = []
         self._queued: list[tuple[Frame | Future[Frame], Future[Any]]] = []
+
+    def queued(self) -> int:
+        return len(self._queued)
+
+    def widen(self, predict: Callable[[np.ndarray, HorizonLine | None], np.ndarray], workers: int) -> None:
+        """Later frames go to ``predict`` (a backend that ``workers`` threads may call at once) on that
+        many worker threads; the frames already under way finish on the thread they started on (their
+        backend is used by that one thread alone)."""
+        self._predict = predict
+        self._retired.append(self._pool)
+        self._pool = ThreadPoolExecutor(workers, thread_name_prefix="waterseg-network")
 
     def start(
         self,
@@ -289,11 +362,12 @@ class _Ahead:
     ) -> None:
         if any(same_frame(s, source) for s, _ in self._queued):
             return
-        job = self._pool.submit(self._run, source, inputs)
-        self._queued = [*self._queued[-2:], (source, job)]
+        job = self._pool.submit(self._run, self._predict, source, inputs)
+        self._queued = [*self._queued[-3:], (source, job)]
 
+    @staticmethod
     def _run(
-        self,
+        predict: Callable[[np.ndarray, HorizonLine | None], np.ndarray],
         source: Frame | Future[Frame],
         inputs: Callable[[Frame], tuple[np.ndarray, HorizonLine | None] | None],
     ) -> tuple[np.ndarray, float] | None:
@@ -302,7 +376,7 @@ class _Ahead:
         if work is None:
             return None
         t = time.perf_counter()
-        prob = self._predict(*work)
+        prob = predict(*work)
         return prob, time.perf_counter() - t
 
     def take(self, frame: Frame) -> Future[Any] | None:
@@ -323,7 +397,9 @@ class _Ahead:
 
     def close(self) -> None:
         self._queued = []
-        self._pool.shutdown(wait=True, cancel_futures=True)
+        for pool in (*self._retired, self._pool):
+            pool.shutdown(wait=True, cancel_futures=True)
+        self._retired = []
 
 
 def _clean_labels(prob: np.ndarray, min_share: float) -> np.ndarray:
