@@ -163,7 +163,10 @@ class VariantsSink(Sink):
 
 @register_sink
 class VideoSink(Sink):
-    """``video.mp4`` (or ``.gif``) of the run's overlays, in frame order, at the end of the run."""
+    """``video.mp4`` (or ``.gif``) of the run's overlays, in frame order. Each overlay goes to the encoder
+    as soon as it is written (the encoder works beside the run, and the video is done when the last frame
+    is); a run that keeps frames from before (``--resume``), or whose overlays the encoder did not all get
+    in order, has its video made from the overlay files at the end instead. The same video either way."""
 
     name = "video"
     keys = ()
@@ -172,19 +175,59 @@ class VideoSink(Sink):
         if format not in VIDEO_FORMATS:
             raise ConfigError(f"unknown video format {format!r} ({', '.join(VIDEO_FORMATS)})")
         self.format = format
+        self._encoder: Any = None
+        self._streamed: list[str] = []  # the overlays the encoder has, in order
+        self._broken = False  # the encoder failed on a frame: the video is made from the files
+
+    def start(self, ctx: RunContext) -> None:
+        self._encoder, self._streamed, self._broken = None, [], False
+
+    def write(
+        self, ctx: RunContext, ref: FrameRef, frame: Frame, result: FrameResult, rec: dict[str, Any]
+    ) -> None:
+        overlay = rec.get("overlay")
+        if self.format == "none" or not overlay or self._broken:
+            return
+        from waterseg.io import read_image
+        from waterseg.viz import VideoEncoder
+
+        try:
+            if self._encoder is None:  # the run's file from now on (its manifest says so)
+                self._encoder = VideoEncoder(ctx.claim(ctx.out / f"video.{self.format}"))
+            self._encoder.add(read_image(ctx.out / str(overlay)))  # the picture as its file has it
+            self._streamed.append(str(overlay))
+        except (OSError, ValueError, DataError):
+            self._broken = True  # the end makes the video from the files, and says why if it fails too
+            self._drop()
 
     def finish(self, ctx: RunContext, records: list[dict[str, Any]], summary: dict[str, Any]) -> None:
         from waterseg.viz import write_video
 
-        files = [ctx.out / str(r["overlay"]) for r in records if r.get("overlay")]
-        present = [f for f in files if f.is_file()]
-        if len(present) < len(files):
-            summary["overlays_missing"] = len(files) - len(present)
+        names = [str(r["overlay"]) for r in records if r.get("overlay")]
+        present = [n for n in names if (ctx.out / n).is_file()]
+        if len(present) < len(names):
+            summary["overlays_missing"] = len(names) - len(present)
         if self.format == "none" or not present:
+            self._drop()
             return
         path = ctx.claim(ctx.out / f"video.{self.format}")
         try:
-            write_video(present, path)
+            if self._encoder is not None and self._streamed == present:
+                encoder, self._encoder = self._encoder, None
+                encoder.close()
+            else:
+                self._drop()
+                write_video([ctx.out / n for n in present], path)
             summary["video"] = path.name
         except (OSError, ValueError, DataError) as exc:
             summary["video_error"] = str(exc)
+        finally:
+            self._drop()
+
+    def abort(self, ctx: RunContext) -> None:
+        self._drop()
+
+    def _drop(self) -> None:
+        encoder, self._encoder = self._encoder, None
+        if encoder is not None:
+            encoder.abort()

@@ -1,20 +1,15 @@
-"""Pictures of pipeline results: the overlay of one frame, the bird's-eye view, videos."""
+"""Pictures of pipeline results: the overlay of one frame, the bird's-eye view (videos: :mod:`waterseg.viz.video`)."""
 
 from __future__ import annotations
-
-import os
-from collections.abc import Sequence
-from pathlib import Path
-from typing import Any
 
 import cv2
 import numpy as np
 
 from waterseg.classes import ALERT_COLOR, DISPLAY_COLORS, Label
 from waterseg.geometry.bev import BEVGrid
-from waterseg.io import read_image
+from waterseg.viz.video import write_video
 
-__all__ = ["draw_legend", "render_bev", "render_result", "write_video"]
+__all__ = ["draw_legend", "render_bev", "render_result", "write_video"]  # write_video: from viz.video
 
 
 #: the overlay's colour for pixels where camera and geometry disagree
@@ -120,85 +115,3 @@ def render_bev(grid: BEVGrid, scale: int = 2) -> np.ndarray:
         )
     cv2.drawMarker(out, (round(cx), out.shape[0] - 4), (255, 255, 255), cv2.MARKER_TRIANGLE_UP, 10, 2)
     return out
-
-
-def _h264_writer() -> Any:
-    """imageio-ffmpeg's frame writer (its wheel ships an ffmpeg with libx264), or None without it."""
-    try:
-        from imageio_ffmpeg import write_frames
-    except ImportError:
-        return None
-    return write_frames
-
-
-def write_video(
-    frames: Sequence[str | Path], path: str | Path, fps: float = 10.0, max_width: int = 960
-) -> Path:
-    """Write image files as an H.264 MP4 (imageio-ffmpeg; OpenCV's mp4v without it) or, for a .gif path,
-    an animated GIF; atomically.
-    Frames of another size are resized to the first frame's size."""
-    path = Path(path)
-    if not frames:
-        raise ValueError("no frames to write")
-    first = read_image(frames[0])
-    h, w = first.shape[:2]
-    if w > max_width:
-        h, w = round(h * max_width / w), max_width
-    h, w = h - h % 2, w - w % 2  # codecs want even sizes
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    path.parent.mkdir(parents=True, exist_ok=True)
-
-    def load(p: str | Path) -> np.ndarray:
-        img = read_image(p)
-        if img.ndim == 2:
-            img = np.repeat(img[..., None], 3, axis=2)
-        return cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA) if img.shape[:2] != (h, w) else img
-
-    try:
-        if path.suffix.lower() == ".gif":
-            import imageio.v2 as iio2
-
-            # streamed frame by frame: memory stays at one frame, not the whole sequence
-            gif: Any = iio2.get_writer(tmp, format="GIF", mode="I", duration=1000 / fps, loop=0)
-            with gif:
-                for p in frames:
-                    gif.append_data(load(p))
-        elif _h264_writer() is not None:
-            write_frames = _h264_writer()
-            assert write_frames is not None
-            # H.264 (yuv420p, moov atom first): what every browser plays, also inside the demo report
-            gen = write_frames(
-                str(tmp),
-                (w, h),
-                fps=fps,
-                codec="libx264",
-                pix_fmt_in="rgb24",
-                pix_fmt_out="yuv420p",
-                quality=None,
-                bitrate=None,
-                macro_block_size=2,
-                ffmpeg_log_level="error",
-                # ultrafast: a quarter of veryfast's CPU a frame (2 ms at 512x384) for files about 1.5x
-                # larger at the same quality target; the run's cores belong to the network
-                output_params=["-crf", "23", "-preset", "ultrafast", "-movflags", "+faststart"],
-            )
-            gen.send(None)
-            try:
-                for p in frames:
-                    gen.send(np.ascontiguousarray(load(p)))
-            finally:
-                gen.close()
-        else:  # no imageio-ffmpeg: OpenCV's MPEG-4 part 2 (plays in VLC, not in browsers)
-            writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter.fourcc(*"mp4v"), fps, (w, h))
-            if not writer.isOpened():
-                raise OSError(f"OpenCV cannot write MP4 here; use a .gif path instead: {path}")
-            try:
-                for p in frames:
-                    writer.write(np.ascontiguousarray(load(p)[..., ::-1]))
-            finally:
-                writer.release()
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
