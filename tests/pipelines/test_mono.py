@@ -294,3 +294,33 @@ def test_torch_runs_one_frame_at_a_time(weights):
     assert seg.streams == 1 and seg.lookahead == 1
     with pytest.raises(ConfigError, match="streams must be 0"):
         MonoPipelineConfig(streams=-1)
+
+
+def test_small_water_blobs_off_the_bottom_take_their_next_most_likely_class():
+    from waterseg.pipelines.mono import _clean_labels
+
+    rng = np.random.default_rng(3)
+    prob = rng.dirichlet((1.0, 1.0, 1.0), size=(60, 80)).astype(np.float32)
+    prob[..., Label.WATER] = 0.0  # no water but the blobs below
+    prob /= prob.sum(-1, keepdims=True)
+    blobs = {
+        "small, off the bottom": (slice(10, 13), slice(10, 13)),
+        "small, at the bottom": (slice(57, 60), slice(40, 43)),
+    }
+    blobs["large"] = (slice(20, 40), slice(50, 70))
+    for rows, cols in blobs.values():
+        prob[rows, cols] = prob[rows, cols] * 0.1
+        prob[rows, cols, Label.WATER] = 0.9
+    labels = _clean_labels(prob.copy(), min_share=0.01)  # 48 px: 9-pixel blobs are small, 400 not
+    plain = prob.argmax(-1)
+    keep = np.ones(plain.shape, bool)
+    rows, cols = blobs["small, off the bottom"]
+    keep[rows, cols] = False
+    np.testing.assert_array_equal(labels[keep], plain[keep])
+    other = prob[rows, cols].copy()
+    other[..., Label.WATER] = -1
+    np.testing.assert_array_equal(labels[rows, cols], other.argmax(-1))
+    assert (labels[blobs["small, at the bottom"]] == Label.WATER).all() and (
+        labels[blobs["large"]] == Label.WATER
+    ).all()
+    np.testing.assert_array_equal(_clean_labels(prob, 0.0), plain)

@@ -409,19 +409,19 @@ def _clean_labels(prob: np.ndarray, min_share: float) -> np.ndarray:
     if min_share <= 0:
         return labels
     water = (labels == Label.WATER).astype(np.uint8)
-    n, comp, stats, _ = cv2.connectedComponentsWithStats(water, connectivity=4)
+    n, comp = cv2.connectedComponents(water, connectivity=4)  # the areas by one count: half the stats' time
     if n <= 1:
         return labels
     h, w = labels.shape
     bottom = np.zeros(n, bool)
-    bottom[np.unique(comp[-1])] = True
-    small = (stats[:, cv2.CC_STAT_AREA] < min_share * h * w) & ~bottom
+    bottom[comp[-1]] = True
+    small = (np.bincount(comp.ravel(), minlength=n) < min_share * h * w) & ~bottom
     small[0] = False
     if small.any():
         drop = small[comp]
-        other = prob.copy()
-        other[..., Label.WATER] = -1.0
-        labels[drop] = other[drop].argmax(axis=1).astype(np.uint8)
+        other = prob[drop]  # the dropped pixels' scores alone (a copy)
+        other[:, Label.WATER] = -1.0
+        labels[drop] = other.argmax(axis=1).astype(np.uint8)
     return labels
 
 
