@@ -16,7 +16,9 @@ Rows:
   is fitted), its number the mean per frame of a round (its throughput: work moves between steps), the
   other rows' the median;
 - ``mono (<backend>)``: ``MonoWaterSegmenter.step`` on real photos (oasis-dev, MaSTr1325 val: the
-  network at 512x384): auto, torch, onnxruntime fp32, OpenVINO fp32;
+  network at 512x384): auto, torch, onnxruntime fp32, OpenVINO fp32; and the default stepped as ``waterseg
+  run`` steps frames (handed the next ``lookahead`` frames first: on OpenVINO the network runs two frames
+  at once), its number the mean per frame of a round;
 - ``cm-unet (<backend>)``: the camera + LiDAR network at 640x320 with 16384 points (random weights: speed
   does not depend on them): torch, and onnxruntime with the point indices from compiled code (timed apart;
   the session's threads sleeping between runs, the default, and spinning, onnxruntime's own default);
@@ -60,7 +62,7 @@ WARMUP = 3
 class Row:
     name: str
     group: str
-    run: Any  # (frame, next frame or None) -> dict of stage seconds ("step": the whole)
+    run: Any  # (frame, the next frames: up to 2) -> dict of stage seconds ("step": the whole)
     rounds: list[dict[str, float]] = dataclasses.field(default_factory=list)
     #: a round's number per key: the median per frame, or the mean (a row that starts work for the next
     #: frame moves time between steps: its mean is its throughput)
@@ -121,24 +123,26 @@ def _stereo_rows(frames: int, threads: int) -> tuple[list[Row], list[Any]]:
     return rows, data
 
 
-def _ahead(seg: Any) -> Any:
-    """``step`` handed the frame and then the next one first (``prefetch``), as ``waterseg run`` steps a
-    sequence: the next frame's network and proposals start once this frame's plane is fitted."""
+def _ahead(seg: Any, mono: bool = False) -> Any:
+    """``step`` handed the frame and then the next ``lookahead`` ones first (``prefetch``), as ``waterseg
+    run`` steps a sequence: stereo starts the next frame's network and proposals once this frame's plane is
+    fitted, mono runs its network on the next frames (two at once on OpenVINO) while this one is
+    post-processed."""
     from waterseg.types import Frame
 
-    made: dict[
-        int, Any
-    ] = {}  # one Frame per simulator frame: the step knows the frame it started by its image
+    made: dict[int, Any] = {}  # one Frame per input frame: the step knows the frame it started by it
 
     def frame(f: Any) -> Any:
         if id(f) not in made:
-            made[id(f)] = Frame(f.left, right=f.right, id=str(len(made)))
+            made[id(f)] = (
+                Frame(f, id=str(len(made))) if mono else Frame(f.left, right=f.right, id=str(len(made)))
+            )
         return made[id(f)]
 
-    def run(f: Any, upcoming: Any = None) -> dict[str, float]:
+    def run(f: Any, upcoming: Any = ()) -> dict[str, float]:
         seg.prefetch(frame(f))
-        if upcoming is not None:
-            seg.prefetch(frame(upcoming))
+        for nxt in upcoming[: getattr(seg, "lookahead", 1)]:
+            seg.prefetch(frame(nxt))
         t0 = time.perf_counter()
         out = seg.step(frame(f))
         step = time.perf_counter() - t0
@@ -179,6 +183,10 @@ def _mono_rows(threads: int) -> list[Row]:
             print(f"{name}: left out ({exc})", flush=True)
             continue
         rows.append(Row(name, "mono", _timed(lambda img, s=seg: s.step(Frame(img)))))
+    if rows and rows[0].name == "mono (default: auto)":
+        seg = MonoWaterSegmenter(MonoPipelineConfig())
+        name = "mono (default), as a run steps it: the next frames ahead"
+        rows.insert(1, Row(name, "mono", _ahead(seg, mono=True), per_round=np.mean))
     return rows
 
 
@@ -239,7 +247,7 @@ def _interleave(rows: list[Row], frames: list[Any], rounds: int) -> None:
         for row in rows[k:] + rows[:k]:
             per: dict[str, list[float]] = {}
             for i, f in enumerate(frames):
-                t = row.run(f, frames[i + 1] if i + 1 < len(frames) else None)
+                t = row.run(f, frames[i + 1 : i + 3])
                 if i >= WARMUP:
                     for key, v in t.items():
                         per.setdefault(key, []).append(v)
