@@ -41,6 +41,11 @@ def test_info_json_lists_extras_and_pipelines():
     ov = importlib.util.find_spec("openvino") is not None
     assert data["defaults"]["stereo"]["preset"] == ("fused" if nn or ov else "waterseg")
     assert data["appearance_backend"]["backend"] == ("openvino" if ov else "torch")
+    if ov:  # two frames at once in a run of frames on 2 cores or more
+        from waterseg._shared import usable_cpus
+
+        want = "2" if usable_cpus() >= 2 else "1"
+        assert data["appearance_backend"]["frames_at_once_in_a_run"] == want
 
 
 def test_run_stereo_without_a_preset_runs_the_installs_default(tmp_path):

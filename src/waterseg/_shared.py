@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 __all__ = [
+    "auto_streams",
     "file_key",
     "set_worker_threads",
     "share_for_process",
@@ -104,3 +105,11 @@ def usable_cpus() -> int:
         return len(os.sched_getaffinity(0))
     except (AttributeError, OSError):  # not Linux
         return os.cpu_count() or 1
+
+
+def auto_streams() -> int:
+    """How many frames at once the appearance network runs in a run of frames where the config leaves it
+    to waterseg (OpenVINO's streams): 2 where the process has 2 cores or more and its worker share (a fleet
+    worker's) is not one thread, else 1."""
+    share = worker_threads()
+    return 2 if usable_cpus() >= 2 and (share is None or share >= 2) else 1

@@ -185,7 +185,12 @@ def appearance_backend() -> dict[str, str]:
     from waterseg.appearance.learned import default_backend
 
     backend, why = default_backend()
-    return {"backend": backend, "why": why}
+    out = {"backend": backend, "why": why}
+    if backend == "openvino":  # OpenVINO alone runs several frames at once (mono's ``streams``)
+        from waterseg._shared import auto_streams
+
+        out["frames_at_once_in_a_run"] = str(auto_streams())
+    return out
 
 
 def point_indices() -> dict[str, str]:

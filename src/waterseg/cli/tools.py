@@ -79,6 +79,8 @@ def info(
         console.print(f"{pipe} default preset: [bold]{d['preset']}[/] ({escape(d['why'])})")
     ab = data["appearance_backend"]
     console.print(f"appearance network runs on: [bold]{ab['backend']}[/] ({escape(ab['why'])})")
+    if "frames_at_once_in_a_run" in ab:
+        console.print(f"  in a run of frames (run mono): {ab['frames_at_once_in_a_run']} frames at once")
     pi = data["point_indices"]
     console.print(f"CM point indices (onnxruntime): FPS by {pi['fps']}, neighbours by {pi['knn']}")
     have = {name for name, e in data["extras"].items() if e["installed"]}

@@ -131,10 +131,9 @@ class MonoWaterSegmenter:
             return 1
         if self.config.streams:
             return self.config.streams
-        from waterseg._shared import usable_cpus, worker_threads
+        from waterseg._shared import auto_streams
 
-        share = worker_threads()
-        return 2 if usable_cpus() >= 2 and (share is None or share >= 2) else 1
+        return auto_streams()
 
     @property
     def lookahead(self) -> int:
