@@ -351,6 +351,7 @@ class _Ahead:
         many worker threads; the frames already under way finish on the thread they started on (their
         backend is used by that one thread alone)."""
         self._predict = predict
+        self._pool.shutdown(wait=False)  # its thread ends once its frames are done
         self._retired.append(self._pool)
         self._pool = ThreadPoolExecutor(workers, thread_name_prefix="waterseg-network")
 
