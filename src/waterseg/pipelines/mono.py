@@ -105,20 +105,11 @@ class MonoWaterSegmenter:
     ``reset()`` at a new sequence."""
 
     def __init__(self, config: MonoPipelineConfig | None = None) -> None:
-        from waterseg.appearance.learned import create_segmenter, default_backend
-
-        self.config = cfg = config or MonoPipelineConfig()
-        self.segmenter = create_segmenter(
-            cfg.weights,
-            backend=cfg.backend,
-            device=cfg.device,
-            size=cfg.size,
-            optimize=cfg.optimize,
-            tta=cfg.tta,
-        )
-        # OpenVINO alone runs several frames at once (streams); torch and onnxruntime run one at a time
-        kind = default_backend(cfg.weights, cfg.backend, cfg.device, cfg.size, cfg.optimize)[0]
-        self._can_stream = kind == "openvino"
+        self.config = config or MonoPipelineConfig()
+        self.segmenter = self._network()
+        # OpenVINO alone runs several frames at once (its segmenter says how many threads may call it);
+        # torch and onnxruntime run one at a time
+        self._can_stream = hasattr(self.segmenter, "parallel")
         self._ahead: _Ahead | None = None
         self._wide: Segmenter | None = None  # the network that runs ``streams`` frames at once, once built
         self.reset()
@@ -167,20 +158,24 @@ class MonoWaterSegmenter:
             if self._wide is not None:
                 self._widen(self._ahead, self._wide)
         elif self._wide is None and self.streams > 1 and self._ahead.queued():
-            from waterseg.appearance.learned import create_segmenter
-
-            cfg = self.config
-            self._wide = create_segmenter(
-                cfg.weights,
-                backend=cfg.backend,
-                device=cfg.device,
-                size=cfg.size,
-                optimize=cfg.optimize,
-                tta=cfg.tta,
-                streams=self.streams,
-            )
+            self._wide = self._network(self.streams)
             self._widen(self._ahead, self._wide)
         self._ahead.start(frame, self._network_input)
+
+    def _network(self, streams: int = 1) -> Segmenter:
+        """The config's appearance network, built to run ``streams`` frames at once."""
+        from waterseg.appearance.learned import create_segmenter
+
+        cfg = self.config
+        return create_segmenter(
+            cfg.weights,
+            backend=cfg.backend,
+            device=cfg.device,
+            size=cfg.size,
+            optimize=cfg.optimize,
+            tta=cfg.tta,
+            streams=streams,
+        )
 
     def _widen(self, ahead: _Ahead, wide: Segmenter) -> None:
         use_prior = self.config.use_prior
