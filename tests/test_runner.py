@@ -583,7 +583,7 @@ def test_a_frame_is_written_while_the_next_one_steps_and_logged_once_written(tmp
     assert all((tmp_path / "o" / r["mask"]).is_file() for r in recs)
 
     events.clear()
-    with pytest.raises(DataError, match="No space left"):
+    with pytest.raises(DataError, match="no space left"):
         run(tmp_path / "full", fail_at=3)
     assert logged(tmp_path / "full") == ["0", "1", "2"]  # the frame whose write failed is not logged
 

@@ -14,13 +14,19 @@ from typing import Any
 import yaml
 
 __all__ = [
+    "MAX_YAML_BYTES",
     "MAX_YAML_DEPTH",
     "MAX_YAML_VALUES",
     "SAFE_LOADER",
     "YAMLTooLarge",
     "expanded_size",
     "load_bounded",
+    "read_yaml_text",
 ]
+
+#: the largest YAML input read at all (a config or a calibration is a few kB): refused before parsing, so a
+#: huge file costs neither the minute nor the gigabyte its parse would
+MAX_YAML_BYTES = 1 << 20
 
 #: the most values (scalars, list items, mapping entries) an expanded document may hold
 MAX_YAML_VALUES = 1_000_000
@@ -117,6 +123,25 @@ def expanded_size(obj: Any, limit: int = MAX_YAML_VALUES, max_depth: int = MAX_Y
 def load_bounded(text: str, loader: type | None = None, limit: int = MAX_YAML_VALUES) -> Any:
     """``yaml.load(text, loader)`` (default: :data:`SAFE_LOADER`), refused with YAMLTooLarge when the result
     expands to more than ``limit`` values. yaml.YAMLError passes through."""
+    size = len(text.encode("utf-8", "surrogatepass")) if len(text) * 4 > MAX_YAML_BYTES else len(text)
+    if size > MAX_YAML_BYTES:
+        raise YAMLTooLarge(
+            f"the document is {size} bytes; a YAML input is at most {MAX_YAML_BYTES} bytes (1 MiB)"
+        )
     doc = yaml.load(text, Loader=loader or SAFE_LOADER)
     expanded_size(doc, limit)
     return doc
+
+
+def read_yaml_text(path: Any) -> str:
+    """A YAML file's text, with its size checked before it is read (YAMLTooLarge above
+    :data:`MAX_YAML_BYTES`); OSError and UnicodeDecodeError pass through."""
+    from pathlib import Path
+
+    p = Path(path)
+    size = p.stat().st_size
+    if size > MAX_YAML_BYTES:
+        raise YAMLTooLarge(
+            f"the file is {size} bytes; a YAML input is at most {MAX_YAML_BYTES} bytes (1 MiB)"
+        )
+    return p.read_text(encoding="utf-8")

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import math
 import types
 import typing
 from collections.abc import Mapping
@@ -96,6 +97,8 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{where}: expected a number, got {value!r}")
+        if not math.isfinite(value):  # a flag's nan, YAML's .nan / .inf: never a setting
+            raise ConfigError(f"{where}: must be a finite number, got {value!r}")
         return float(value)
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
@@ -143,15 +146,20 @@ def dump_yaml(obj: Any) -> str:
 
 def load_yaml(cls: type[T], text_or_path: str | Path) -> T:
     """Dataclass ``cls`` from YAML text or a YAML file (safe loader)."""
+    from waterseg._yaml import YAMLTooLarge, load_bounded, read_yaml_text
+
     if isinstance(text_or_path, Path):
         try:
-            text = text_or_path.read_text(encoding="utf-8")
+            text = read_yaml_text(text_or_path)
         except OSError as exc:
             raise ConfigError(f"{text_or_path}: cannot read ({exc.strerror})") from None
+        except UnicodeDecodeError:
+            raise ConfigError(f"{text_or_path}: not a text file (not UTF-8)") from None
+        except YAMLTooLarge as exc:
+            raise ConfigError(f"{text_or_path}: {exc}") from None
         where = str(text_or_path)
     else:
         text, where = text_or_path, ""
-    from waterseg._yaml import YAMLTooLarge, load_bounded
 
     try:
         data = load_bounded(text)

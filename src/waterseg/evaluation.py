@@ -176,6 +176,10 @@ def evaluate_dataset(
     log = frame_log_by_id(log_path) if log_path.is_file() else {}
     by_stem = {(str(r.get("sequence", "")), str(r.get("stem", ""))): r for r in log.values() if r.get("stem")}
     run_log = any("mask" in r for r in log.values())  # written by `waterseg run` (not a horizon-only log)
+    if run_log:  # no mask it names is read from outside the run's folder
+        from waterseg.run_folder import check_records
+
+        check_records(pred_root, log.values(), ("mask",), log_path)
     metrics = metrics if metrics is not None else default_metrics(options)
     skipped: list[dict[str, str]] = []
     missing: list[str] = []

@@ -26,6 +26,7 @@ __all__ = [
     "read_kitti_velodyne",
     "record_writes",
     "truncate_log",
+    "user_named",
     "write_image",
     "write_kitti_velodyne",
 ]
@@ -51,6 +52,17 @@ def record_writes(record: Callable[[Path], None]) -> Iterator[None]:
 
 
 @contextlib.contextmanager
+def user_named() -> Iterator[None]:
+    """Within the block, atomic writes are of a file the user named themselves (``--mounting FILE``), not
+    of the run folder: no run's recorder sees them."""
+    token = _RECORDER.set(None)
+    try:
+        yield
+    finally:
+        _RECORDER.reset(token)
+
+
+@contextlib.contextmanager
 def atomic_open(path: str | Path, mode: str = "wb") -> Iterator[IO[Any]]:
     """Open a temporary file beside ``path``; on success it replaces ``path`` atomically.
 
@@ -62,8 +74,12 @@ def atomic_open(path: str | Path, mode: str = "wb") -> Iterator[IO[Any]]:
     recorder = _RECORDER.get()
     if recorder is not None:
         recorder(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as exc:
+        exc.filename = str(path)
+        raise
     os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; a written file gets the usual permissions
     try:
         fh: IO[Any] = (
@@ -74,9 +90,11 @@ def atomic_open(path: str | Path, mode: str = "wb") -> Iterator[IO[Any]]:
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
+    except BaseException as exc:
+        with contextlib.suppress(OSError):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and (exc.filename is None or exc.filename == tmp):
+            exc.filename = str(path)  # the file the user asked for, not its temporary
         raise
 
 
@@ -101,6 +119,10 @@ def read_image(path: str | Path, grey: bool = False) -> np.ndarray:
 
     path = Path(path)
     if not path.is_file():
+        if path.is_symlink() and not path.exists():
+            raise DataError("a symbolic link to nothing (its target is gone)", path)
+        if path.is_dir():
+            raise DataError("a folder, not an image file", path)
         raise DataError("file not found", path)
     size = _header_size(path)
     if size is not None and size[0] * size[1] > MAX_IMAGE_PIXELS:

@@ -41,8 +41,12 @@ class RunOptions:
     - ``overlays``, ``bev``, ``water_prob``, ``variants``: which per-frame outputs are written; ``video``:
       mp4, gif or none;
     - ``out_bag``: also write a ROS bag of the outputs; ``rerun``: also write a rerun recording;
-    - ``warmup``: frames replayed to rebuild the temporal state on ``--resume``; ``max_frames``: stop
-      after this many.
+    - ``warmup``: how ``--resume`` rebuilds the temporal state. None (the default): exactly, so that a
+      resumed run writes the same bytes as one never stopped: from the pipeline's last saved state
+      (``state_every``: saved every that many frames, ``state/<sequence>.npz``; a pipeline that cannot
+      save its state is replayed from the start of the sequence). A number: only that many frames before
+      the first new one are replayed (faster on a long sequence, and the first frames after it may
+      differ slightly, in the water probability's last digit); ``max_frames``: stop after this many.
     """
 
     input: str = ""
@@ -60,7 +64,8 @@ class RunOptions:
     video: str = "mp4"
     out_bag: str | None = None
     rerun: str | None = None
-    warmup: int = 10
+    warmup: int | None = None
+    state_every: int = 25
     max_frames: int | None = None
 
     def __post_init__(self) -> None:
@@ -71,8 +76,12 @@ class RunOptions:
             raise ConfigError(f"unknown video format {self.video!r} ({', '.join(VIDEO_FORMATS)})")
         if self.mask_format not in MASK_FORMATS:
             raise ConfigError(f"unknown mask format {self.mask_format!r} ({', '.join(MASK_FORMATS)})")
-        if self.warmup < 0:
-            raise ConfigError(f"warmup must be >= 0, got {self.warmup}")
+        for name in ("mask_dir", "method"):
+            _plain_relative(name, getattr(self, name), allow_empty=name == "mask_dir")
+        if self.warmup is not None and self.warmup < 0:
+            raise ConfigError(f"warmup must be >= 0 (or null: exact), got {self.warmup}")
+        if self.state_every < 1:
+            raise ConfigError(f"state_every must be >= 1, got {self.state_every}")
         if self.max_frames is not None and self.max_frames < 0:
             raise ConfigError(f"max_frames must be >= 0, got {self.max_frames}")
 
@@ -83,6 +92,25 @@ class RunOptions:
         if unknown:
             raise ConfigError(f"unknown run options {sorted(unknown)} (known: {', '.join(sorted(known))})")
         return replace(self, **{k: v for k, v in changes.items() if v is not None})
+
+
+def _plain_relative(name: str, value: str, allow_empty: bool) -> None:
+    """``value`` names a folder inside the output: relative, no ``..``, no empty part (a ConfigError)."""
+    import re
+
+    if not value and allow_empty:
+        return
+    parts = value.replace("\\", "/").split("/")
+    if (
+        not value
+        or value.startswith(("/", "~"))
+        or re.match(r"^[A-Za-z]:", value)
+        or any(p in ("", ".", "..") for p in parts)
+        or "\0" in value
+    ):
+        raise ConfigError(
+            f"{name} must be a folder name inside the output folder (relative, no '..'), got {value!r}"
+        )
 
 
 @dataclass(frozen=True)
@@ -116,10 +144,12 @@ def read_run_file(path: Path) -> RunFile | None:
     A run file that does not parse is a ConfigError naming the file and the problem."""
     import yaml
 
-    from waterseg._yaml import YAMLTooLarge, load_bounded
+    from waterseg._yaml import YAMLTooLarge, load_bounded, read_yaml_text
 
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        text = read_yaml_text(path)
+    except YAMLTooLarge as exc:
+        raise ConfigError(f"{path}: {exc}") from None
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read ({exc.strerror})") from None
     except UnicodeDecodeError:

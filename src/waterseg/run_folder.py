@@ -13,6 +13,10 @@ named in that frame's ``frames.jsonl`` record, under its sinks' keys. The rules:
   waterseg's atomic writes next to them), then the folders that this leaves empty. It removes nothing
   else.
 - ``--out`` must not be the input, lie inside it, or contain it.
+- Every path a run writes or removes goes through :func:`inside`: it lies inside ``--out`` with no
+  symbolic link on the way (a link anywhere under a run folder is refused, so nothing is ever written or
+  removed through one), and a file there that the run does not own (its manifest, its file log and its
+  frame records name what it owns) is never overwritten: the run stops with one line that names it.
 """
 
 from __future__ import annotations
@@ -21,16 +25,37 @@ import contextlib
 import json
 import os
 import re
+import threading
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
 from waterseg._version import __version__
-from waterseg.errors import ConfigError, DataError
+from waterseg.errors import ConfigError, DataError, WriteError, os_error
 from waterseg.io import atomic_write_text, dumps_json
+from waterseg.run_paths import (
+    check_records,
+    find_links,
+    first_missing,
+    inside,
+    inside_or_none,
+    lexical_absolute,
+    logged_files,
+    refuse_links,
+    remove_made,
+)
 
-__all__ = ["FILE_LOG", "MANIFEST", "RunFolder", "check_apart", "read_frame_log"]
+__all__ = [
+    "FILE_LOG",
+    "MANIFEST",
+    "RunFolder",
+    "check_apart",
+    "check_records",
+    "find_links",
+    "inside",
+    "read_frame_log",
+]
 
 MANIFEST = "waterseg-run.json"
 #: the append-only list of the files a command writes one by one (``simulate``: every frame's files)
@@ -63,6 +88,9 @@ def read_frame_log(path: Path) -> list[dict[str, Any]]:
             raise DataError(f"line {n}: invalid JSON ({exc.msg}); the log is corrupt", path) from None
         if not isinstance(rec, dict):
             raise DataError(f"line {n}: not a JSON object", path)
+        for key in ("id", "sequence", "stem"):
+            if key in rec and not isinstance(rec[key], str):
+                raise DataError(f"line {n}: {key!r} must be a string, got {json.dumps(rec[key])}", path)
         out.append(rec)
     return out
 
@@ -92,6 +120,16 @@ class RunFolder:
         self.created = created  # this run made the manifest (not a resumed one)
         self._log: Any = None
         self._lock = lock  # the folder held for this run (see _lock) until close()
+        self.made: Path | None = None  # the first folder on the way to ``out`` that this run made
+        self._guard = threading.RLock()  # the sinks write on a thread beside the run's own
+        #: the files of the folder this run owns (relative paths): the manifest's and the file log's, and
+        #: (``own``) those its frame records name; any other file is never overwritten
+        self.owned: set[str] = set(str(f) for f in manifest.get("files", []))
+        self.owned.add(MANIFEST)
+        if FILE_LOG in self.owned and (out / FILE_LOG).is_file() and not os.path.islink(out / FILE_LOG):
+            with contextlib.suppress(OSError, UnicodeDecodeError):
+                text = (out / FILE_LOG).read_text(encoding="utf-8")
+                self.owned.update(line for line in text.splitlines() if line)
 
     # -- opening -------------------------------------------------------------------------------------
     @classmethod
@@ -115,14 +153,18 @@ class RunFolder:
         if out.exists() and not out.is_dir():
             raise ConfigError(f"--out {out} is a file, not a folder")
         check_apart(out, input)
+        made = first_missing(out)  # the folder this run makes (None: it is there already)
         lock = _lock(out, lock_wait) if out.is_dir() else None
         try:
-            return cls._open(
+            folder = cls._open(
                 out, command, input, resume, overwrite, tuple(frame_keys), fleet, lock, lock_wait
             )
         except BaseException:
             _unlock(lock)
+            remove_made(out, made)
             raise
+        folder.made = made
+        return folder
 
     @classmethod
     def _open(
@@ -153,19 +195,23 @@ class RunFolder:
             what = "a fleet run (several sequences)" if existing.get("fleet") else "a single run"
             hint = "choose a new folder" if resume else "remove it yourself or choose a new folder"
             raise ConfigError(f"--out {out} holds {what} of another kind than this one: {hint}")
+        if existing is not None and not resume and not overwrite:
+            raise ConfigError(
+                f"--out {out} holds an earlier run ({MANIFEST}); pass --resume to continue it or "
+                "--overwrite to replace it"
+            )
+        if existing is not None:
+            refuse_links(out)  # before anything is written or removed
         if existing is not None and not resume:
-            if not overwrite:
-                raise ConfigError(
-                    f"--out {out} holds an earlier run ({MANIFEST}); pass --resume to continue it or "
-                    "--overwrite to replace it"
-                )
             remove_run(out, existing, frame_keys)
             existing = None
         _probe(out)
         if lock is None:
             lock = _lock(out, lock_wait)
         if existing is not None:
-            return cls(out, existing, created=False, lock=lock)
+            folder = cls(out, existing, created=False, lock=lock)
+            folder.drop_temporaries()
+            return folder
         manifest = {
             "waterseg_run": 1,
             "command": command,
@@ -181,36 +227,89 @@ class RunFolder:
         return folder
 
     # -- claiming files ------------------------------------------------------------------------------
+    def own(self, records: Iterable[dict[str, Any]], keys: Iterable[str]) -> None:
+        """The files ``records`` (the frame log a resumed run keeps) name under ``keys`` are this run's."""
+        keys = tuple(keys)
+        with self._guard:
+            for rec in records:
+                self.owned.update(Path(name).as_posix() for name in logged_files(rec, keys))
+
+    def drop_temporaries(self) -> int:
+        """Remove the temporaries that atomic writes of a killed run left beside the run's files (the
+        folders of its own files only; ``.<name>.<random>.tmp``); returns how many went."""
+        folders = {(self.out / rel).parent for rel in self.owned}
+        folders.add(self.out)
+        removed = 0
+        for folder in folders:
+            try:
+                inside(self.out, folder, name=False) if folder != self.out else None
+                entries = list(os.scandir(folder))
+            except (ConfigError, OSError):
+                continue
+            for entry in entries:
+                if _TMP.match(entry.name) and entry.is_file(follow_symlinks=False):
+                    with contextlib.suppress(OSError):
+                        os.unlink(entry.path)
+                        removed += 1
+        return removed
+
+    def writable(self, path: str | Path) -> tuple[Path, str, bool]:
+        """``path`` checked for writing (:func:`inside`, and no file there that this run does not own: a
+        ConfigError naming it); returns the path, its name relative to the folder and whether it is new to
+        the run."""
+        p = inside(self.out, path, name=False)
+        rel = p.relative_to(self.out).as_posix()
+        if rel in self.owned:
+            return p, rel, False
+        if os.path.lexists(p):
+            raise ConfigError(
+                f"{p} is in the run folder but is not one of the run's files (its manifest and logs do not "
+                "name it): waterseg never overwrites a file it did not write; move it away and run again"
+            )
+        self.owned.add(rel)
+        return p, rel, True
+
     def claim(self, path: str | Path) -> Path:
-        """Record ``path`` (inside the folder) in the manifest before it is written; returns it."""
-        rel = self._rel(path)
-        if rel is None:
-            raise ValueError(f"{path} is not inside the run folder {self.out}")
-        if rel not in self.manifest["files"]:
-            self.manifest["files"] = sorted([*self.manifest["files"], rel])
-            self._save()
-        return self.out / rel
+        """Record ``path`` (inside the folder, :meth:`writable`) in the manifest before it is written;
+        returns it."""
+        with self._guard:
+            p, rel, _ = self.writable(path)
+            if rel not in self.manifest["files"]:
+                self.manifest["files"] = sorted([*self.manifest["files"], rel])
+                self._save()
+        return p
 
     def claim_run(self, name: str) -> Path:
         """Record the run folder ``name`` (a fleet's sequence) in the manifest before it is made; returns
-        its path. ``--overwrite`` of the fleet removes that run's own files (and nothing else in it)."""
+        its path. ``--overwrite`` of the fleet removes that run's own files (and nothing else in it). A
+        sequence folder that is a link, or leads out of the fleet's folder, is a ConfigError."""
+        path = inside(self.out, name, "a sequence's folder")
+        if path.parent != self.out:
+            raise ConfigError(f"{name!r} is not a sequence folder's name (one name, no folders in it)")
         runs = self.manifest.setdefault("runs", [])
-        if name not in runs:
-            self.manifest["runs"] = sorted([*runs, name])
-            self._save()
-        return self.out / name
+        with self._guard:
+            if name not in runs:
+                self.manifest["runs"] = sorted([*runs, name])
+                self._save()
+        return path
 
     def record(self, path: str | Path) -> None:
-        """Append ``path`` (inside the folder) to the folder's file log before it is written: for commands
-        that write many files (one line each, flushed; a torn last line names nothing that was written)."""
-        rel = self._rel(path)
-        if rel is None:
-            return  # outside the folder: not the folder's to remove
-        if self._log is None:
-            self.claim(FILE_LOG)
-            self._log = (self.out / FILE_LOG).open("a", encoding="utf-8")
-        self._log.write(rel + "\n")
-        self._log.flush()
+        """``path`` checked (:meth:`writable`) and appended to the folder's file log before it is written:
+        for the files a command writes one by one (one line each, flushed; a torn last line names nothing
+        that was written), so that ``--overwrite`` removes exactly those. :func:`waterseg.io.record_writes`
+        calls it before every atomic write."""
+        with self._guard:
+            _, rel, new = self.writable(path)
+            if not new:
+                return
+            if self._log is None:
+                log_path, _, _ = self.writable(FILE_LOG)
+                if FILE_LOG not in self.manifest["files"]:
+                    self.manifest["files"] = sorted([*self.manifest["files"], FILE_LOG])
+                    self._save()
+                self._log = log_path.open("a", encoding="utf-8")
+            self._log.write(rel + "\n")
+            self._log.flush()
 
     def close(self) -> None:
         """The run is over: its file log closed, the folder free for the next run."""
@@ -220,21 +319,6 @@ class RunFolder:
         _unlock(self._lock)
         self._lock = None
 
-    def _rel(self, path: str | Path) -> str | None:
-        """``path`` relative to the folder (a path already relative to it stays so); None outside it."""
-        p = Path(path)
-        for base in (self.out, self.out.resolve()):
-            try:
-                return p.relative_to(base).as_posix()
-            except ValueError:
-                continue
-        if p.is_absolute():
-            try:
-                return p.resolve().relative_to(self.out.resolve()).as_posix()
-            except ValueError:
-                return None
-        return p.as_posix()
-
     def release(self) -> None:
         """A set-up error before the first frame: remove what this run wrote, leave no run behind."""
         if self._log is not None:
@@ -243,6 +327,8 @@ class RunFolder:
         if self.created:
             remove_run(self.out, self.manifest, ())
         self.close()
+        if self.created:
+            remove_made(self.out, self.made)
 
     def _save(self) -> None:
         atomic_write_text(self.out / MANIFEST, dumps_json(self.manifest, indent=2) + "\n")
@@ -293,7 +379,8 @@ def _probe(out: Path) -> None:
         probe.write_bytes(b"")
         probe.unlink()
     except OSError as exc:
-        raise DataError(f"cannot write the output folder ({exc.strerror or exc})", out) from None
+        err = os_error(exc, "cannot write the output folder")
+        raise WriteError(str(err).removeprefix(f"{exc.filename}: "), out, exc.errno) from None
 
 
 def _read_manifest(path: Path) -> dict[str, Any]:
@@ -306,25 +393,14 @@ def _read_manifest(path: Path) -> dict[str, Any]:
     return data
 
 
-def logged_files(rec: dict[str, Any], keys: Iterable[str]) -> Iterator[str]:
-    """The files a frames.jsonl record names under ``keys`` (a path, or a ``{name: path}`` map)."""
-    for key in keys:
-        value = rec.get(key)
-        if isinstance(value, str) and value:
-            yield value
-        elif isinstance(value, dict):
-            yield from (str(v) for v in value.values() if isinstance(v, str) and v)
-
-
 def remove_run(out: Path, manifest: dict[str, Any], frame_keys: tuple[str, ...]) -> int:
     """Remove exactly the files of the run in ``out``: the manifest's, those its frame records name under
     ``frame_keys``, the temporaries of atomic writes beside them, then the folders left empty; returns how
     many files went. Never follows a path out of ``out``."""
-    root = out.resolve()
     removed = 0
     for run in manifest.get("runs", []):  # a fleet's sequence runs, each by its own manifest
-        sub = (out / str(run)).resolve()
-        if root in sub.parents and (sub / MANIFEST).is_file():
+        sub = inside_or_none(out, str(run))
+        if sub is not None and sub.parent == out and (sub / MANIFEST).is_file():
             try:
                 inner = _read_manifest(sub / MANIFEST)
             except DataError:
@@ -333,27 +409,31 @@ def remove_run(out: Path, manifest: dict[str, Any], frame_keys: tuple[str, ...])
             with contextlib.suppress(OSError):
                 sub.rmdir()  # only when it is empty now
     names = {str(f) for f in manifest.get("files", [])}
-    if FILE_LOG in names and (out / FILE_LOG).is_file():
-        names.update(line for line in (out / FILE_LOG).read_text(encoding="utf-8").splitlines() if line)
-    if "frames.jsonl" in names:
-        for rec in read_frame_log(out / "frames.jsonl"):
+    log = inside_or_none(out, FILE_LOG)
+    if FILE_LOG in names and log is not None and log.is_file():
+        names.update(line for line in log.read_text(encoding="utf-8", errors="replace").splitlines() if line)
+    frames = inside_or_none(out, "frames.jsonl")
+    if "frames.jsonl" in names and frames is not None:
+        for rec in read_frame_log(frames):
             names.update(logged_files(rec, frame_keys))
     names.add(MANIFEST)
     folders: set[Path] = set()
     for rel in sorted(names):
-        p = (out / rel).resolve()
-        if root not in p.parents:
-            continue  # a record naming a path outside the folder is never followed
+        p = inside_or_none(out, rel)
+        if p is None:
+            continue  # a name leading out of the folder, or through a link, is never followed
         folders.add(p.parent)
-        if p.is_file() or p.is_symlink():
+        if p.is_file():
             p.unlink()
             removed += 1
     for folder in folders:
-        if folder.is_dir():
+        if folder.is_dir() and not folder.is_symlink():
             for tmp in folder.iterdir():
-                if _TMP.match(tmp.name) and tmp.is_file():
+                if _TMP.match(tmp.name) and tmp.is_file() and not tmp.is_symlink():
                     tmp.unlink()
     for folder in sorted(folders, key=lambda f: len(f.parts), reverse=True):  # deepest first
+        folder = lexical_absolute(folder)
+        root = lexical_absolute(out)
         while folder != root and root in folder.parents:
             try:
                 folder.rmdir()  # only when empty

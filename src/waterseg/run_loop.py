@@ -7,6 +7,7 @@ registered pipeline.
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import time
 from collections import Counter, defaultdict, deque
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -19,12 +20,13 @@ import numpy as np
 
 from waterseg._version import __version__
 from waterseg.config import to_dict
-from waterseg.errors import ConfigError, DataError, FrameError, WatersegError
-from waterseg.io import atomic_write_text, dumps_json
-from waterseg.pipelines import Pipeline
+from waterseg.errors import ConfigError, DataError, FrameError, WatersegError, WriteError, os_error
+from waterseg.io import atomic_write_text, dumps_json, record_writes
+from waterseg.pipelines import Checkpointable, Pipeline
 from waterseg.results import FAILED_STATUSES, FrameResult
 from waterseg.run_config import RunOptions, run_file_text
-from waterseg.run_folder import RunFolder, read_frame_log
+from waterseg.run_folder import RunFolder, check_records, read_frame_log
+from waterseg.run_state import load_frame, restore_state, save_state
 from waterseg.sinks import SINKS, RunContext, Sink, create_sink
 from waterseg.sinks.files import mask_path
 from waterseg.sources import Frame, FrameRef
@@ -68,12 +70,14 @@ def run_sequence(
     loop = _Loop(Path(out), opts, make, check, _default_sinks(opts) + list(sinks), progress)
     loop.lock_wait = lock_wait  # how long to wait for another run still writing ``out`` (then an error)
     loop.open(layout, input, pipeline, cfg, resume, overwrite)
-    try:
-        loop.process(frames)
-    except BaseException as exc:  # an interrupt or a set-up error: the sinks keep what they have, whole
-        loop.abort(exc)
-        raise
-    return loop.finish(cfg, layout, input)
+    # every file written from here on is checked and logged by the folder first (run_folder.inside)
+    with record_writes(loop.folder.record):
+        try:
+            loop.process(frames)
+        except BaseException as exc:  # an interrupt or a set-up error: the sinks keep what they have, whole
+            loop.abort(exc)
+            raise
+        return loop.finish(cfg, layout, input)
 
 
 class _Loop:
@@ -104,6 +108,7 @@ class _Loop:
         self.processed = 0
         self.resume = False
         self.lock_wait = 0.0
+        self._stepped: dict[str, int] = {}  # frames the pipeline stepped, by sequence (its state's count)
         self.t_start = time.perf_counter()
 
     # -- the run folder ----------------------------------------------------------------------------------
@@ -142,12 +147,17 @@ class _Loop:
         self.resume = resume
         self.log_path = folder.claim("frames.jsonl")
         previous = read_frame_log(self.log_path) if resume else []
+        keys = tuple(k for sink in SINKS.values() for k in sink.keys)
+        check_records(out, previous, keys, self.log_path)  # no path in it leads out of the folder
+        folder.own(previous, keys)
         self.done = {r["id"] for r in previous if "id" in r and self._kept(r)}
         self.records = [r for r in previous if r.get("id") in self.done]
         self.succeeded = sum(1 for r in self.records if r.get("status") not in FAILED_STATUSES)
         try:
-            atomic_write_text(self.log_path, "".join(dumps_json(r) + "\n" for r in self.records))
-            atomic_write_text(folder.claim("config.yaml"), run_file_text(pipeline or self.layout, opts, cfg))
+            with record_writes(folder.record):
+                atomic_write_text(self.log_path, "".join(dumps_json(r) + "\n" for r in self.records))
+                text = run_file_text(pipeline or self.layout, opts, cfg)
+                atomic_write_text(folder.claim("config.yaml"), text)
         except OSError as exc:
             raise _write_error(exc, out) from None
 
@@ -218,7 +228,7 @@ class _Loop:
         for n, ref in enumerate(frames):
             if self.opts.max_frames is not None and n >= self.opts.max_frames:
                 break
-            window.append((ref, None if ref.id in self.done else reader.submit(_load, ref)))
+            window.append((ref, None if ref.id in self.done else reader.submit(load_frame, ref)))
             if len(window) > READ_AHEAD:
                 yield (*window.popleft(), tuple(f for _, f in window if f is not None))
         while window:
@@ -244,6 +254,11 @@ class _Loop:
         if result is None:
             if self._pipeline(frame, history):
                 t0 = time.perf_counter()  # building the pipeline is not the frame's time
+            elif self.resume and history and history[-1].id in self.done:
+                # a new frame after frames the earlier run did: the state it would have had after them
+                assert self.seg is not None
+                self._restore(self.seg, history)
+                t0 = time.perf_counter()
             assert self.seg is not None
             prefetch = getattr(self.seg, "prefetch", None)
             if prefetch is not None:
@@ -251,12 +266,31 @@ class _Loop:
                 for nxt in upcoming[: max(1, int(getattr(self.seg, "lookahead", 1)))]:
                     prefetch(nxt)
             result = _step(self.seg, frame, ref)
+        state = self._state_due(ref)
         result.timings["total"] = time.perf_counter() - t0
         result.index = ref.index
         rec = result.log_record() | {"sequence": ref.sequence, "stem": ref.stem}
         self.processed += 1
         self.succeeded += result.status not in FAILED_STATUSES
-        return _Written(ref, rec, result, writer.submit(self._write, ref, frame, result, rec))
+        # the writer thread runs in this thread's context: its writes go through the folder's check too
+        context = contextvars.copy_context()
+        return _Written(
+            ref, rec, result, writer.submit(context.run, self._write, ref, frame, result, rec, state)
+        )
+
+    def _state_due(self, ref: FrameRef) -> dict[str, Any] | None:
+        """The pipeline's state after this frame when it is to be saved (every ``state_every`` frames of
+        the sequence that the pipeline stepped), else None."""
+        seg = self.seg
+        if seg is None or not isinstance(seg, Checkpointable):
+            return None
+        self._stepped[ref.sequence] = n = self._stepped.get(ref.sequence, 0) + 1
+        if n % self.opts.state_every:
+            return None
+        try:
+            return seg.state_dict()
+        except Exception:  # no state this time: --resume replays further back
+            return None
 
     def _checked(self, frame: Frame, ref: FrameRef) -> FrameResult | None:
         """The failed result of a frame that does not fit its calibration (``check``), else None."""
@@ -284,10 +318,23 @@ class _Loop:
         self.seg = self.make(frame.calibration)
         self.seg_calib = frame.calibration
         if self.resume and history:  # rebuild the temporal state from the frames before this one
-            _warm_up(self.seg, history[-self.opts.warmup :] if self.opts.warmup > 0 else [])
+            self._restore(self.seg, history)
         return True
 
-    def _write(self, ref: FrameRef, frame: Frame, result: FrameResult, rec: dict[str, Any]) -> None:
+    def _restore(self, seg: Pipeline, history: list[FrameRef]) -> None:
+        """The temporal state a run never stopped would have before this frame (:func:`restore_state`)."""
+        restore_state(seg, history, self.opts.warmup, self.out)
+
+    def _write(
+        self,
+        ref: FrameRef,
+        frame: Frame,
+        result: FrameResult,
+        rec: dict[str, Any],
+        state: dict[str, Any] | None = None,
+    ) -> None:
+        if state is not None:  # before the frame's log line: a logged frame's state is whole
+            save_state(self.out, ref, state)
         for sink in self.sinks:
             try:
                 sink.write(self.ctx, ref, frame, result, rec)
@@ -374,11 +421,13 @@ def _step(seg: Pipeline, frame: Frame, ref: FrameRef) -> FrameResult:
 
 
 def _write_error(exc: OSError, out: Path) -> DataError:
-    """A file the run could not write (a full disk, a lost mount): one line, exit 3; the frames already
-    logged are kept, so the run continues with ``--resume`` once the cause is fixed."""
-    what = exc.strerror or str(exc)
-    where = f" ({exc.filename})" if getattr(exc, "filename", None) else ""
-    return DataError(f"cannot write the run's outputs: {what}{where}; fix it and continue with --resume", out)
+    """A file the run could not write (a full disk: exit 7, a read-only folder: exit 8, a lost mount: 3):
+    one line; the frames already logged are kept, so the run continues with ``--resume`` once the cause is
+    fixed."""
+    err = os_error(exc, "cannot write the run's outputs", "fix it and continue with --resume")
+    if exc.filename is None:
+        err = WriteError(str(err), out, exc.errno)
+    return err
 
 
 def _unreadable(ref: FrameRef, exc: BaseException) -> dict[str, Any]:
@@ -390,31 +439,6 @@ def _unreadable(ref: FrameRef, exc: BaseException) -> dict[str, Any]:
         "status": "unreadable",
         "error": str(exc),
     }
-
-
-def _load(ref: FrameRef) -> Frame:
-    """A frame read and its camera images made (H, W, 3) uint8 RGB (on the read-ahead thread)."""
-    return _camera_frame(ref.load(), ref.id)
-
-
-def _camera_frame(frame: Frame, id: str) -> Frame:
-    """The frame with its camera images as (H, W, 3) uint8 RGB (:func:`waterseg.io.as_rgb8`: grey, 16-bit
-    and RGBA frames are converted); a DataError (the frame unreadable) for anything that is no image."""
-    from waterseg.io import as_rgb8
-
-    frame.id = id
-    frame.image = as_rgb8(frame.image)
-    if frame.right is not None:
-        frame.right = as_rgb8(frame.right)
-    return frame
-
-
-def _warm_up(seg: Pipeline, refs: Sequence[FrameRef]) -> None:
-    for old in refs:
-        try:
-            seg.step(_camera_frame(old.load(), old.id))
-        except (WatersegError, ValueError, OSError):
-            continue
 
 
 def _whole_image(path: Path) -> bool:

@@ -42,6 +42,10 @@ __all__ = [
 ]
 
 _ROTATION_TOL = 1e-4
+#: a stereo camera's baseline, metres: from a phone's (a few mm) to a ship's widest rig
+BASELINE_RANGE_M = (1e-3, 100.0)
+#: the farthest a LiDAR sits from the camera it is calibrated to (one vehicle), metres
+MAX_LIDAR_OFFSET_M = 1000.0
 
 
 def _values_equal(a: Any, b: Any) -> bool:
@@ -221,8 +225,12 @@ class StereoCalibration(ArrayValue):
         R = frozen_array(self.R, "R", (3, 3))
         _check_rotation(R, "R")
         T = frozen_array(np.asarray(self.T, dtype=np.float64).ravel(), "T", (3,))
-        if np.linalg.norm(T) <= 0:
-            raise ValueError("T must be a non-zero baseline")
+        baseline = float(np.linalg.norm(T))
+        if not BASELINE_RANGE_M[0] <= baseline <= BASELINE_RANGE_M[1]:
+            raise ValueError(
+                f"T is a baseline of {baseline:.6g} m; a stereo camera's is between {BASELINE_RANGE_M[0] * 1e3:g} "
+                f"mm and {BASELINE_RANGE_M[1]:g} m (a calibration in other units, or not this camera's?)"
+            )
         _set(self, "R", R)
         _set(self, "T", T)
         given = [self.R1, self.R2, self.P1, self.P2, self.Q]
@@ -289,6 +297,12 @@ class LidarCameraCalibration(ArrayValue):
         if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0]):
             raise ValueError("T_cam_lidar must have last row (0, 0, 0, 1)")
         _check_rotation(T[:3, :3], "T_cam_lidar rotation")
+        offset = float(np.linalg.norm(T[:3, 3]))
+        if offset > MAX_LIDAR_OFFSET_M:
+            raise ValueError(
+                f"T_cam_lidar puts the LiDAR {offset:.6g} m from the camera; on one vehicle it is at most "
+                f"{MAX_LIDAR_OFFSET_M:g} m (a calibration in other units, or not this rig's?)"
+            )
         dist = _distortion(self.distortion)
         if dist.size and np.any(P[:, 3]):
             raise ValueError("distortion can only be used with a projection P = K [I | 0]")

@@ -89,8 +89,9 @@ def test_opencv_modd2_millimetres_to_metres(tmp_path):
     assert pytest.approx([-0.30125, 0.0012, -0.0023]) == c.T
     assert c.baseline == pytest.approx(0.3013, abs=1e-3)
     assert c.left.distortion.size == 5
-    as_m = cal.read_opencv_stereo(p, translation_unit="m")
-    assert as_m.baseline == pytest.approx(301.2, abs=0.5)
+    # read as metres, the same file is a 301 m baseline: no stereo camera's, so it is refused by name
+    with pytest.raises(CalibrationError, match="baseline of 301.26"):
+        cal.read_opencv_stereo(p, translation_unit="m")
     # the rectified baseline from P2 matches, in metres
     assert -c.P2[0, 3] / c.P2[0, 0] == pytest.approx(c.baseline, rel=1e-6)
 

@@ -12,7 +12,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from waterseg.cli.main import main  # noqa: E402
-from waterseg.errors import ConfigError, DataError  # noqa: E402
+from waterseg.errors import EXIT_NOT_WRITABLE, ConfigError, DataError  # noqa: E402
 from waterseg.models.appearance import AppearanceNet, AppearanceNetConfig, save_appearance  # noqa: E402
 from waterseg.pipelines.mono import MonoPipelineConfig  # noqa: E402
 from waterseg.runner import run_mono  # noqa: E402
@@ -105,7 +105,7 @@ def test_out_is_a_file_or_read_only(tmp_path, cfg, capsys, monkeypatch):
         run_mono(src, tmp_path / "ro", cfg)
     rc = main(["run", "mono", "--input", str(src), "--out", str(tmp_path / "ro"), "--weights", cfg.weights])
     err = capsys.readouterr().err
-    assert rc == 3 and "Read-only" in err and "Traceback" not in err
+    assert rc == EXIT_NOT_WRITABLE and "permission denied" in err and "Traceback" not in err
 
 
 def test_eval_scores_only_the_frames_the_run_logged(tmp_path, cfg, capsys):

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from waterseg.cli.main import main
-from waterseg.errors import EXIT_PARTIAL, CalibrationError, ConfigError, DataError
+from waterseg.errors import EXIT_NO_SPACE, EXIT_PARTIAL, CalibrationError, ConfigError, DataError
 
 torch = pytest.importorskip("torch")
 
@@ -483,7 +483,7 @@ def test_resized_results_map_pixel_centres_onto_pixel_centres():
 
 
 # -- write errors and weights files --------------------------------------------------------------------------
-def test_a_full_disk_is_one_line_exit_3_and_the_run_resumes(tmp_path, weights, monkeypatch, capsys):
+def test_a_full_disk_is_one_line_exit_7_and_the_run_resumes(tmp_path, weights, monkeypatch, capsys):
     import errno
 
     import waterseg.io as wio
@@ -501,9 +501,9 @@ def test_a_full_disk_is_one_line_exit_3_and_the_run_resumes(tmp_path, weights, m
         return real(path, data)
 
     monkeypatch.setattr(wio, "atomic_write_bytes", full)
-    assert _mono(src, out, weights) == 3
+    assert _mono(src, out, weights) == EXIT_NO_SPACE
     err = capsys.readouterr().err
-    assert _one_line(err) and "No space left on device" in err and "--resume" in err
+    assert _one_line(err) and "no space left on the device" in err and "--resume" in err
     monkeypatch.setattr(wio, "atomic_write_bytes", real)
     assert _mono(src, out, weights, "--resume") == 0
     assert [r["id"] for r in _log(out)] == ["000", "001", "002", "003"]

@@ -107,10 +107,7 @@ class OpenVinoSegmenter:
         try:
             model = core.read_model(str(self.path))
         except Exception as exc:  # OpenVINO raises its own exception types for a bad file
-            first = str(exc).strip().splitlines()[0][:300] if str(exc).strip() else ""
-            raise DataError(
-                f"not a model OpenVINO can read: {type(exc).__name__}: {first}", self.path
-            ) from None
+            raise DataError(f"not a model OpenVINO can read: {openvino_reason(exc)}", self.path) from None
         self.meta = openvino_metadata(model)
         if self.meta.get("waterseg_model") != "appearance":
             raise DataError("not an appearance network exported by waterseg export onnx", self.path)
@@ -146,3 +143,15 @@ class OpenVinoSegmenter:
             return network_output(request.infer(feed)[self._output][0], shape)
         finally:
             self._requests.put(request)
+
+
+def openvino_reason(exc: BaseException) -> str:
+    """OpenVINO's reason for an error, in one line: its message without the "Exception from
+    src/...cpp:NN:" lines of its C++ call stack (which come first and say nothing to a user)."""
+    import re
+
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    reasons = [line for line in lines if not re.match(r"^Exception from \S+:\d+:?$", line)]
+    text = " ".join(reasons) or type(exc).__name__
+    text = re.sub(r"\s*Available frontends:.*$", "", text)
+    return text[:300]

@@ -77,6 +77,12 @@ def _root(
     version: Annotated[
         bool, typer.Option("--version", callback=_version_callback, is_eager=True, help="Print the version.")
     ] = False,
+    debug: Annotated[
+        bool,
+        typer.Option(
+            "--debug", help="Show an error's traceback beside its one line (also WATERSEG_DEBUG=1)."
+        ),
+    ] = False,
 ) -> None:
     """waterseg: water segmentation for USVs by fusing 3D geometry with image appearance."""
 

@@ -189,6 +189,16 @@ def read_prediction(path: Path, grey: str = "ids") -> tuple[np.ndarray, np.ndarr
     if grey not in GREY_FORMATS:
         raise ValueError(f"grey must be one of {GREY_FORMATS}, got {grey!r}")
     img = read_image(path)
+    if img.ndim == 3 and img.dtype != np.uint8:
+        raise DataError(f"a colour prediction must be 8-bit RGB, got {img.dtype} values", path)
+    if img.ndim == 2 and img.dtype.kind == "f":
+        return _float_probability(img, path)
+    if img.ndim == 2 and img.dtype not in (np.uint8, np.uint16):
+        raise DataError(
+            f"a grey prediction must be 8- or 16-bit (class ids or a 0-255 / 0-65535 water probability) or "
+            f"float in [0, 1], got {img.dtype} values",
+            path,
+        )
     if img.ndim == 2:
         if grey == "probability":
             prob = img.astype(np.float64) / (65535.0 if img.dtype == np.uint16 else 255.0)
@@ -206,3 +216,20 @@ def read_prediction(path: Path, grey: str = "ids") -> tuple[np.ndarray, np.ndarr
         if not np.any(lab == Label.IGNORE):
             return lab, None
     raise DataError("colour prediction matches no known palette (MODS, LaRS, MaSTr)", path)
+
+
+def _float_probability(img: np.ndarray, path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """A float map (a TIFF, an EXR) is a water probability, read as it is, when every value is in [0, 1]; a
+    NaN or a value outside is a DataError (a bad frame: ``--skip-bad`` skips it), never divided by 255."""
+    prob = np.asarray(img, np.float64)
+    finite = np.isfinite(prob)
+    if not finite.all():
+        raise DataError(f"float prediction holds {int((~finite).sum())} NaN or infinite values", path)
+    lo, hi = float(prob.min()), float(prob.max())
+    if lo < 0.0 or hi > 1.0:
+        raise DataError(
+            f"float prediction holds values in [{lo:g}, {hi:g}]: a float map is read as a water probability, "
+            "in [0, 1] (class ids go in an 8-bit PNG)",
+            path,
+        )
+    return np.where(prob >= 0.5, Label.WATER, Label.OBSTACLE).astype(np.uint8), prob

@@ -7,6 +7,7 @@ from a checkpoint: :func:`waterseg.models.cm.load_model`.
 from __future__ import annotations
 
 import io
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -30,10 +31,16 @@ def load_error(exc: BaseException) -> str:
     paragraph): the global the pickle would have called, or the first line of the error."""
     import re
 
-    text = str(exc)
+    text = re.sub(r"\x1b\[[0-9;]*m", "", str(exc))
     m = re.search(r"Unsupported global: GLOBAL ([\w.]+)", text)
     if m:
         return f"refused: its pickle calls {m.group(1)}, which a file of plain tensors never holds (it could run code)"
+    m = re.search(r"WeightsUnpickler error: ([^\n]+)", text)
+    if m:  # torch's reason, without its advice to load the file with weights_only=False
+        reason = re.split(r"\. (?:Please|Check|To )|\s+Please ", m.group(1))[0].strip().rstrip(".")
+        return f"refused: {reason[:160]} (a file of plain tensors never needs more; it could run code)"
+    if "weights only load failed" in text.lower() or "weights_only" in text:
+        return "refused: it is not a file of plain tensors (loading it could run code)"
     first = next((line.strip() for line in text.splitlines() if line.strip()), type(exc).__name__)
     return f"{type(exc).__name__}: {first[:200]}"
 
@@ -44,7 +51,9 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     if not p.is_file():
         raise DataError("checkpoint not found", p)
     try:
-        obj = torch.load(p, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # torch's notes on a stranger's pickle protocol: noise for a user
+            warnings.simplefilter("ignore")
+            obj = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as exc:
         raise DataError(f"not a waterseg checkpoint: {load_error(exc)}", p) from None
     if not isinstance(obj, dict):

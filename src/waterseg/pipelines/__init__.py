@@ -26,7 +26,7 @@ import importlib
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 from waterseg.errors import ConfigError
 from waterseg.results import FrameResult
@@ -35,6 +35,7 @@ from waterseg.types import Frame
 
 __all__ = [
     "PIPELINES",
+    "Checkpointable",
     "ConfigFlag",
     "Pipeline",
     "PipelineSpec",
@@ -64,6 +65,23 @@ class Pipeline(Protocol):
 
     def close(self) -> None:
         """Release what the pipeline holds (threads, files); it may be stepped again afterwards."""
+        ...
+
+
+@runtime_checkable
+class Checkpointable(Protocol):
+    """A pipeline whose temporal state can be saved and restored exactly (optional, beside
+    :class:`Pipeline`): the run loop saves it every ``RunOptions.state_every`` frames, and ``--resume``
+    restores the last one and replays the frames after it, so a resumed run gives the same bytes as one
+    never stopped without replaying the whole sequence. A pipeline without it is replayed from the start
+    of the sequence. The state is plain arrays (saved with numpy, read back without pickle)."""
+
+    def state_dict(self) -> dict[str, Any]:
+        """The temporal state after the last step: name -> numpy array (copies)."""
+        ...
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict`'s state (a ValueError for one that does not fit this pipeline)."""
         ...
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from waterseg.errors import ConfigError, DataError
+from waterseg.errors import ConfigError, DataError, FrameError
 from waterseg.lidar.pipeline import LIDAR_PRESETS, LidarCameraWaterSegmenter, LidarPipelineConfig
 from waterseg.pipelines import ConfigFlag, PipelineSpec
 from waterseg.types import Frame
@@ -29,8 +29,21 @@ def build(config: object, calibration: object) -> LidarCameraWaterSegmenter:
 
 
 def check(calibration: object, frame: Frame) -> None:
+    """A frame the calibration can score: it has its points, and at least one of them projects into its
+    image (none, on the run's first frame, is a calibration that cannot see the scene: a set-up error)."""
     if frame.points is None:
         raise DataError(f"frame {frame.id} has no LiDAR points")
+    from waterseg.geometry import project_lidar
+    from waterseg.types import LidarCameraCalibration
+
+    if isinstance(calibration, LidarCameraCalibration) and len(frame.points):
+        h, w = frame.image.shape[:2]
+        if not project_lidar(frame.points, calibration, (w, h)).valid.any():
+            raise FrameError(
+                f"frame {frame.id}: none of its {len(frame.points)} LiDAR points projects into the "
+                f"{w}x{h} image with this calibration (check the LiDAR-to-camera transform, e.g. KITTI's "
+                "Tr_velo_to_cam, and the projection P)"
+            )
 
 
 def _load_calibration(path: Path) -> object:

@@ -12,8 +12,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,6 +20,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from waterseg._checks import MAX_IMAGE_PIXELS
 from waterseg.appearance.base import Segmenter
 from waterseg.classes import Label, argmax_labels
 from waterseg.errors import ConfigError
@@ -29,7 +29,7 @@ from waterseg.geometry.horizon import below_horizon
 from waterseg.geometry.labels import horizon_from_labels, shore_line_from_labels
 from waterseg.onnxrt import APPEARANCE_BACKENDS
 from waterseg.pipelines import ConfigFlag, PipelineSpec
-from waterseg.pipelines.ahead import frame_of, same_frame
+from waterseg.pipelines.ahead import NetworkAhead as _Ahead
 from waterseg.pipelines.health import camera_health
 from waterseg.results import FrameResult
 from waterseg.types import Frame, HorizonLine
@@ -41,6 +41,11 @@ __all__ = [
     "camera_health",
     "imu_horizon_from_mask",
 ]
+
+
+#: the largest network input ``size`` may ask for (16 megapixels: 4096x4096, eight times the shipped 512x384's
+#: side; the network's activations take about 1 kB a pixel)
+MAX_NETWORK_PIXELS = 1 << 24
 
 
 @dataclass(frozen=True)
@@ -83,6 +88,27 @@ class MonoPipelineConfig:
     streams: int = 0
 
     def __post_init__(self) -> None:
+        if self.size is not None:
+            w, h = self.size
+            if w < 32 or h < 32 or w % 32 or h % 32:
+                raise ConfigError(
+                    f"size must be WIDTHxHEIGHT in multiples of 32, at least 32x32, got {w}x{h}"
+                )
+            if w * h > MAX_NETWORK_PIXELS:
+                raise ConfigError(
+                    f"size {w}x{h} is beyond the largest network input ({MAX_NETWORK_PIXELS / 1e6:.0f} "
+                    "megapixels): the network's memory grows with it"
+                )
+        if not 0.0 < self.smoothing <= 1.0:
+            raise ConfigError(f"smoothing must be in (0, 1] (1: no temporal smoothing), got {self.smoothing}")
+        if not 0.0 <= self.cut_threshold <= 255.0 or not 0.0 <= self.flat_std <= 255.0:
+            raise ConfigError("cut_threshold and flat_std are grey levels: in [0, 255]")
+        if not 0.0 <= self.dark_level < self.bright_level <= 255.0:
+            raise ConfigError("dark_level < bright_level, both grey levels in [0, 255], are required")
+        if not 0.0 <= self.min_water_blob < 1.0 or self.min_obstacle_area < 0 or self.frozen_frames < 0:
+            raise ConfigError("min_water_blob in [0, 1), min_obstacle_area >= 0 and frozen_frames >= 0")
+        if self.max_work_pixels > MAX_IMAGE_PIXELS:
+            raise ConfigError(f"max_work_pixels must be at most {MAX_IMAGE_PIXELS}")
         if self.max_work_pixels < 4096:
             raise ConfigError(f"max_work_pixels must be at least 4096, got {self.max_work_pixels}")
         if self.streams < 0:
@@ -138,6 +164,35 @@ class MonoWaterSegmenter:
         self._prob: np.ndarray | None = None
         self._thumb: np.ndarray | None = None
         self._same = 0
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        """The temporal state (the probability average, the last thumbnail, the frozen-frame count) as
+        arrays: :class:`~waterseg.pipelines.Checkpointable`, for an exact ``--resume``."""
+        state = {"same": np.array(self._same, np.int64)}
+        if self._prob is not None:
+            state["prob"] = np.array(self._prob, copy=True)
+        if self._thumb is not None:
+            state["thumb"] = np.array(self._thumb, copy=True)
+        return state
+
+    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
+        """Restore :meth:`state_dict`'s state (a ValueError for one of another shape or kind)."""
+        unknown = set(state) - {"same", "prob", "thumb"}
+        if unknown or "same" not in state:
+            raise ValueError(f"not a mono pipeline state (keys {sorted(state)})")
+        same = np.asarray(state["same"])
+        prob = state.get("prob")
+        thumb = state.get("thumb")
+        if same.shape != () or same.dtype.kind not in "iu" or int(same) < 0:
+            raise ValueError("mono state: 'same' must be a count")
+        for name, arr, ndim in (("prob", prob, 3), ("thumb", thumb, 3)):
+            if arr is not None and (arr.dtype.kind != "f" or arr.ndim != ndim or not np.isfinite(arr).all()):
+                raise ValueError(f"mono state: {name!r} must be a finite float array of {ndim} dimensions")
+        if thumb is not None and thumb.shape != (24, 32, 3):
+            raise ValueError("mono state: 'thumb' must be 24x32x3")
+        self._same = int(same)
+        self._prob = None if prob is None else np.array(prob, copy=True)
+        self._thumb = None if thumb is None else np.array(thumb, np.float32, copy=True)
 
     def step(self, frame: Frame) -> FrameResult:
         """One frame (``image``, and ``horizon``: an IMU horizon, optional) -> FrameResult: the
@@ -321,80 +376,6 @@ class MonoWaterSegmenter:
             res.timings["network_wait"] = t_net
         res.timings["post"] = time.perf_counter() - t0 - t_net
         return res
-
-
-class _Ahead:
-    """The network on a worker thread, frames ahead: :meth:`start` queues a frame (or the future of one
-    being read), :meth:`take` hands the step its probabilities' future. Every call of the network goes
-    through the worker once it exists: one thread, so that a backend (one OpenVINO request, one
-    onnxruntime session) is never used by two threads at once, until :meth:`widen` hands later frames to a
-    backend that several threads may call (OpenVINO's streams) on as many threads. At most four frames are
-    kept queued (the run loop queues the one it steps next and the ``lookahead`` after it); a frame that is
-    never stepped (it failed its check) is dropped as later ones come."""
-
-    def __init__(self, predict: Callable[[np.ndarray, HorizonLine | None], np.ndarray]) -> None:
-        self._predict = predict
-        self._pool = ThreadPoolExecutor(1, thread_name_prefix="waterseg-network")
-        self._retired: list[ThreadPoolExecutor] = []
-        self._queued: list[tuple[Frame | Future[Frame], Future[Any]]] = []
-
-    def queued(self) -> int:
-        return len(self._queued)
-
-    def widen(self, predict: Callable[[np.ndarray, HorizonLine | None], np.ndarray], workers: int) -> None:
-        """Later frames go to ``predict`` (a backend that ``workers`` threads may call at once) on that
-        many worker threads; the frames already under way finish on the thread they started on (their
-        backend is used by that one thread alone)."""
-        self._predict = predict
-        self._pool.shutdown(wait=False)  # its thread ends once its frames are done
-        self._retired.append(self._pool)
-        self._pool = ThreadPoolExecutor(workers, thread_name_prefix="waterseg-network")
-
-    def start(
-        self,
-        source: Frame | Future[Frame],
-        inputs: Callable[[Frame], tuple[np.ndarray, HorizonLine | None] | None],
-    ) -> None:
-        if any(same_frame(s, source) for s, _ in self._queued):
-            return
-        job = self._pool.submit(self._run, self._predict, source, inputs)
-        self._queued = [*self._queued[-3:], (source, job)]
-
-    @staticmethod
-    def _run(
-        predict: Callable[[np.ndarray, HorizonLine | None], np.ndarray],
-        source: Frame | Future[Frame],
-        inputs: Callable[[Frame], tuple[np.ndarray, HorizonLine | None] | None],
-    ) -> tuple[np.ndarray, float] | None:
-        frame = frame_of(source, wait=True)
-        work = inputs(frame) if frame is not None else None
-        if work is None:
-            return None
-        t = time.perf_counter()
-        prob = predict(*work)
-        return prob, time.perf_counter() - t
-
-    def take(self, frame: Frame) -> Future[Any] | None:
-        """The queued network job of this frame (None when it was not queued or could not be run)."""
-        for k, (s, job) in enumerate(self._queued):
-            if same_frame(s, frame):
-                del self._queued[k]
-                if job.done() and job.exception() is None and job.result() is None:
-                    return None
-                return job
-        return None
-
-    def predict(self, img: np.ndarray, horizon: HorizonLine | None) -> tuple[np.ndarray, float]:
-        """The network now, on the worker (after what is queued)."""
-        t = time.perf_counter()
-        job = self._pool.submit(self._predict, img, horizon)
-        return job.result(), time.perf_counter() - t
-
-    def close(self) -> None:
-        self._queued = []
-        for pool in (*self._retired, self._pool):
-            pool.shutdown(wait=True, cancel_futures=True)
-        self._retired = []
 
 
 def _clean_labels(prob: np.ndarray, min_share: float) -> np.ndarray:

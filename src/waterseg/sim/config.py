@@ -26,6 +26,10 @@ __all__ = [
 RGB = tuple[float, float, float]
 
 
+#: the largest simulated camera (a frame's ground truth and rays take about 200 bytes a pixel)
+SIM_MAX_PIXELS = 1 << 24
+
+
 @dataclass(frozen=True)
 class CameraConfig:
     """The stereo rig: identical, rectified cameras; the right one ``baseline`` m to the right."""
@@ -41,6 +45,11 @@ class CameraConfig:
     def __post_init__(self) -> None:
         if self.width < 16 or self.height < 16:
             raise ConfigError(f"camera size must be at least 16x16, got {self.width}x{self.height}")
+        if self.width * self.height > SIM_MAX_PIXELS or max(self.width, self.height) > 16384:
+            raise ConfigError(
+                f"camera size {self.width}x{self.height} is beyond what the simulator renders "
+                f"(16384 px a side, {SIM_MAX_PIXELS / 1e6:.0f} megapixels)"
+            )
         if not 10 <= self.hfov_deg <= 150:
             raise ConfigError(f"hfov_deg must be in [10, 150], got {self.hfov_deg}")
         if self.baseline <= 0:

@@ -20,7 +20,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from waterseg.classes import ALERT_COLOR, DISPLAY_COLORS, UNSCORED_COLOR, Label
-from waterseg.errors import ConfigError, DependencyError
+from waterseg.errors import ConfigError, DependencyError, os_error
 from waterseg.results import FrameResult
 from waterseg.sinks.base import RunContext, Sink, register_sink
 from waterseg.sources.base import Frame, FrameRef
@@ -37,10 +37,19 @@ def frame_stamp_ns(ref: FrameRef) -> int:
 
 
 def _check_target(path: Path, ctx: RunContext, what: str) -> None:
+    """``path`` may be written: new (or ``--overwrite``), in a folder that exists and takes files (a
+    read-only or full folder is one line before the first frame, not an error at the end)."""
     if path.exists() and not ctx.overwrite:
         raise ConfigError(f"{what} {path} exists; pass --overwrite to replace it")
     if not path.parent.is_dir():
         raise ConfigError(f"{what} {path}: the folder {path.parent} does not exist")
+    probe = path.with_name(f".{path.name}.waterseg-write-test")
+    try:
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        exc.filename = str(path)
+        raise os_error(exc, f"{what}: its folder cannot be written") from None
 
 
 def _replace(partial: Path, target: Path) -> None:
@@ -83,7 +92,10 @@ class _TargetSink(Sink):
             summary[self.summary_key] = self._summary()
 
     def abort(self, ctx: RunContext) -> None:
-        self._close()
+        try:
+            self._close()
+        except Exception:  # the error that ended the run is the one to report; the partial file stays
+            return
 
 
 @register_sink
@@ -125,8 +137,9 @@ class RosBagSink(_TargetSink):
             shutil.rmtree(self._partial)
         self._ts = get_typestore(Stores(self.store))
         self._make = rosbags_factory(self._ts)
-        self._writer = Writer(self._partial, version=9, storage_plugin=StoragePlugin.MCAP)
-        self._writer.open()
+        writer = Writer(self._partial, version=9, storage_plugin=StoragePlugin.MCAP)
+        writer.open()
+        self._writer = writer  # only a bag that opened is closed
 
     def write(
         self, ctx: RunContext, ref: FrameRef, frame: Frame, result: FrameResult, rec: dict[str, Any]

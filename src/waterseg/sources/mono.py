@@ -66,11 +66,13 @@ def image_frames(path: Path, options: SourceOptions) -> Iterator[FrameRef]:
 
 
 def _folder_images(root: Path) -> list[Path]:
+    """Every entry named like an image (a file; a link to nothing and a folder so named are frames too,
+    which fail as unreadable and are listed among the run's failed frames, never dropped silently)."""
     return sorted(
         p
         for p in root.rglob("*")
-        if p.is_file()
-        and IMAGE_FILE.match(p.name)
+        if IMAGE_FILE.match(p.name)
+        and (p.is_file() or p.is_symlink() or p.is_dir())
         and not LABEL_DIR.match(p.relative_to(root).parent.as_posix())
     )
 

@@ -784,6 +784,7 @@ def read_mounting(path: Path) -> Mounting:
 def write_mounting(path: Path, mounting: Mounting) -> None:
     """``mounting`` to ``path`` as JSON, atomically, with the version that learned it."""
     from waterseg._version import __version__
-    from waterseg.io import atomic_write_text, dumps_json
+    from waterseg.io import atomic_write_text, dumps_json, user_named
 
-    atomic_write_text(path, dumps_json(mounting.as_dict() | {"waterseg_version": __version__}, indent=2))
+    with user_named():  # the user's own file (--mounting), wherever they keep it: not the run folder's
+        atomic_write_text(path, dumps_json(mounting.as_dict() | {"waterseg_version": __version__}, indent=2))
