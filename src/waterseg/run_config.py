@@ -65,7 +65,7 @@ class RunOptions:
     out_bag: str | None = None
     rerun: str | None = None
     warmup: int | None = None
-    state_every: int = 25
+    state_every: int = 100
     max_frames: int | None = None
 
     def __post_init__(self) -> None:

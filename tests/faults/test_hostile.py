@@ -445,10 +445,13 @@ def test_a_run_killed_at_frame_25_resumes_byte_for_byte(tmp_path, cfg):  # noqa:
     full = tmp_path / "full"
     env = os.environ | {"PYTHONPATH": os.pathsep.join(sys.path)}
     subprocess.run(_cmd(src, full, cfg), check=True, capture_output=True, env=env)
+    # the same run with its state saved every 10 frames (the default is every 100)
+    run_file = tmp_path / "run.yaml"
+    run_file.write_text((full / "config.yaml").read_text().replace("state_every: 100", "state_every: 10"))
+    assert "state_every: 10" in run_file.read_text()
     part = tmp_path / "part"
-    proc = subprocess.Popen(
-        _cmd(src, part, cfg), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env
-    )
+    again = [sys.executable, "-m", "waterseg.cli.main", "run", "--config", str(run_file), "--out", str(part)]
+    proc = subprocess.Popen(again, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
     log = part / "frames.jsonl"
     deadline = time.monotonic() + 120
     while proc.poll() is None and time.monotonic() < deadline:
@@ -463,8 +466,8 @@ def test_a_run_killed_at_frame_25_resumes_byte_for_byte(tmp_path, cfg):  # noqa:
         log.write_text("\n".join(lines) + "\n")
         logged = 25
     assert 0 < logged < 40
-    assert (part / "state").is_dir()  # the temporal state saved along the way
-    subprocess.run(_cmd(src, part, cfg, "--resume"), check=True, capture_output=True, env=env)
+    assert (part / "state" / "sequence.npz").is_file()  # the temporal state saved along the way
+    subprocess.run([*again, "--resume"], check=True, capture_output=True, env=env)
     a, b = _outputs(full), _outputs(part)
     assert len(a) == 80 and a == b
 
