@@ -21,6 +21,11 @@ sitting finishes over two. The learning curve of each fold is its ``log.jsonl``.
         --epoch-frames 1300 --shares oasis=0.5,mastr1325=0.4,sim=0.1 --sim-frames 200 --equal-types
     python benchmarks/bench_appearance_dev.py --runs baseline --preset baseline ...  # the plain recipe
     python benchmarks/bench_appearance_dev.py --report   # the table of every run so far
+    python benchmarks/bench_appearance_dev.py --shipped  # only the shipped weights, no training (a minute)
+
+Every row has LaRS' semantic track beside IoU (``waterseg.metrics.lars``, pooled; these photos have no
+instances, so the proxy: obstacle blobs on the water are the dynamic obstacles): its mIoU, dynamic-obstacle
+F1 (precision / recall), water-edge accuracy and Q = mIoU x F1 / 100.
 """
 
 from __future__ import annotations
@@ -53,12 +58,18 @@ def _shares(text: str) -> dict[str, float]:
 def _score_model(model, items, cfg):
     import torch
 
+    from waterseg.metrics.calibration import CalibrationCounts
     from waterseg.train.appearance import predict_items
     from waterseg.train.appearance_cv import score_predictions
 
     probs = predict_items(model, items, cfg, device=torch.device("cpu"))
     preds = [p.argmax(-1).astype("uint8") for p in probs]
-    return preds, score_predictions(preds, [it.labels for it in items], [it.group for it in items])
+    scores = score_predictions(preds, [it.labels for it in items], [it.group for it in items])
+    calib = CalibrationCounts()  # the water probability's calibration error, all the frames pooled
+    for p, it in zip(probs, items, strict=True):
+        calib.update(p[..., 1], it.labels == 1, it.labels != 255)
+    scores["overall"]["ece"] = calib.summary()["ece"]
+    return preds, scores
 
 
 def main() -> None:
@@ -86,10 +97,18 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=RESULTS / "appearance_dev")
     ap.add_argument("--name", default="appearance_dev")
     ap.add_argument("--report", action="store_true", help="print the table of the runs recorded so far")
+    ap.add_argument(
+        "--shipped", action="store_true", help="score only the shipped weights on the protocol's frames"
+    )
     args = ap.parse_args()
     out_path = RESULTS / f"{args.name}.json"
     results = json.loads(out_path.read_text())["runs"] if out_path.is_file() else {}
     if args.report:
+        _print(results)
+        return
+    if args.shipped:
+        results["shipped"] = _shipped(args)
+        write_json(args.name, {"folds": [int(f) for f in args.folds.split(",")], "runs": _clean(results)})
         _print(results)
         return
     for root in (args.oasis, args.mastr):
@@ -182,6 +201,32 @@ def main() -> None:
     _print(results)
 
 
+def _shipped(args: argparse.Namespace) -> dict:
+    """The shipped weights on the protocol's frames: MaSTr1325 val (never seen in training) and the
+    oasis-dev folds (their own training photos, for reference), grouped as the cross-validation groups them."""
+    from waterseg.appearance import LearnedSegmenter
+    from waterseg.train.appearance import create_appearance_config, load_labelled
+    from waterseg.train.appearance_cv import assign_folds, near_duplicate_groups
+
+    oasis = load_labelled([f"oasis:{args.oasis}"])
+    mastr_val = load_labelled([f"mastr1325:{args.mastr}?split=val"])
+    for it in mastr_val:
+        it.group = "mastr1325-val"
+    folds = [int(f) for f in args.folds.split(",")]
+    types = [it.group for it in oasis]
+    groups = near_duplicate_groups([it.image for it in oasis], [it.id for it in oasis], types)
+    held = [it for it, f in zip(oasis, assign_folds(groups, types, 5), strict=True) if f in folds]
+    shipped = LearnedSegmenter(optimize=False)
+    cfg = create_appearance_config("cpu", size=shipped.size, model=shipped.config)
+    _, s_oasis = _score_model(shipped.model, held, cfg)
+    _, s_val = _score_model(shipped.model, mastr_val, cfg)
+    return {
+        "oasis_folds": s_oasis,
+        "mastr1325_val": s_val["overall"],
+        "note": "trained on every oasis-dev photo: its oasis rows score its own training photos",
+    }
+
+
 def _folds(work: Path) -> list[int]:
     data = json.loads((work / "folds.json").read_text())
     return list(data["folds"].values())
@@ -192,14 +237,22 @@ def _f(x: object, digits: int = 4) -> str:
 
 
 def _print(results: dict) -> None:
-    print(f"{'run':28s} {'frames':14s} {'water IoU':>9s} {'mIoU':>6s} {'obst rec':>8s} {'edge px':>7s}")
+    print(
+        "| run | frames | water IoU | mIoU | LaRS mIoU | F1 (Pr / Re) | TP / FP / FN | WE acc | Q | ECE |\n"
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"
+    )
     for run, r in results.items():
         rows = [(f"oasis {TYPES.get(t, t)}", s) for t, s in sorted(r["oasis_folds"].items())]
         rows.append(("mastr1325 val", r["mastr1325_val"]))
         for name, s in rows:
+            if "f1" not in s:  # a run recorded before LaRS' numbers were
+                print(f"| {run} | {name} | {_f(s['water_iou'])} | {_f(s['miou'])} | - | - | - | - | - | - |")
+                continue
             print(
-                f"{run:28s} {name:14s} {_f(s['water_iou']):>9s} {_f(s['miou']):>6s} "
-                f"{_f(s['obstacle_recall']):>8s} {_f(s['water_edge_px'], 2):>7s}"
+                f"| {run} | {name} | {_f(s['water_iou'])} | {_f(s['miou'])} | {_f(s['lars_miou'], 1)} | "
+                f"{_f(s['f1'], 1)} ({_f(s['precision'], 1)} / {_f(s['recall'], 1)}) | "
+                f"{int(s['tp'])} / {int(s['fp'])} / {int(s['fn'])} | {_f(s['we_acc'], 1)} | {_f(s['q'], 1)} | "
+                f"{_f(s.get('ece'), 4)} |"
             )
 
 

@@ -89,8 +89,12 @@ def test_perfect_predictions_score_perfectly_with_horizon_log(layouts, tmp_path)
     (pred / "frames.jsonl").write_text("\n".join(lines) + "\n")
     r = evaluate("sim", root / "waterseg", pred)
     m = r["metrics"]
-    assert m["frames_evaluated"] == 3 and m["miou"] == 1.0 and m["segmentation"]["miou_dataset"] == 1.0
-    assert m["road"]["MaxF"] == 100.0 and m["obstacles"]["FN"] == 0
+    assert m["frames_evaluated"] == 3 and m["water_miou_by_sequence"] == 1.0
+    assert m["segmentation"]["miou_dataset"] == 1.0 and m["obstacles"]["FN"] == 0
+    # a maritime dataset: LaRS' semantic track on the simulator's own instances, no road metrics
+    assert "road" not in m and m["lars"]["miou"] == 100.0 and m["lars"]["f1"] in (0.0, 100.0)
+    assert m["lars"]["fp"] == 0 and m["lars"]["fn"] == 0 and m["lars"]["instances"] == {"simulator": 3}
+    assert r["schema_version"] == 2
     # the logged horizon is 2 px above the truth everywhere
     assert m["horizon_rmsd"] == pytest.approx(2.0, abs=1e-6)
     assert m["attitude"]["roll_deg"]["median"] == pytest.approx(0.5)
@@ -177,5 +181,5 @@ def test_eval_cli_writes_json_and_handles_bad_frames(layouts, tmp_path, capsys):
     assert main([*base, str(pred), "--skip-bad", "--json", str(out)]) == 0
     data = json.loads(out.read_text())
     assert data["metrics"]["frames_evaluated"] == 2 and len(data["metrics"]["frames_skipped"]) == 1
-    assert data["metrics"]["miou"] == 1.0 and data["dataset"] == "sim"
+    assert data["metrics"]["water_miou_by_sequence"] == 1.0 and data["dataset"] == "sim"
     assert main([*base, str(tmp_path / "none")]) == 3

@@ -99,7 +99,7 @@ def test_run_stereo_with_a_corrupt_frame(sim_seq, tmp_path):
     rc, metrics = _eval("sim", data, out, js, "--skip-bad")
     assert rc == 0
     m = metrics
-    assert m["frames_evaluated"] == 5 and m["miou"] > 0.9 and m["horizon_rmsd"] < 5.0
+    assert m["frames_evaluated"] == 5 and m["water_miou_by_sequence"] > 0.9 and m["horizon_rmsd"] < 5.0
 
 
 def test_resume_continues_an_interrupted_run(sim_seq, tmp_path):
@@ -146,7 +146,7 @@ def test_modd2_layout_run_and_eval(tmp_path):
     rc, metrics = _eval("modd2", data, out, js, "--skip-first", "2")
     assert rc == 0
     res = metrics
-    assert 0.9 < res["miou"] <= 1.0 and np.isfinite(res["horizon_rmsd"])
+    assert 0.9 < res["water_miou_by_sequence"] <= 1.0 and np.isfinite(res["horizon_rmsd"])
     s = res["sequences"][seq]
     assert {"miou", "miou_without_init", "miou_without_failed", "horizon_rmsd"} <= set(s)
 

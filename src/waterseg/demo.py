@@ -110,11 +110,13 @@ def run_demo(
         v = np.asarray(per[name])
         sm = scored[name]["metrics"]
         obstacle = sm["segmentation"]["iou_dataset"].get("obstacle", float("nan"))
-        det = sm.get("obstacles_danger_zone") or sm.get("obstacles") or {}
+        lars = sm.get("lars", {})
         methods[name] = {
-            # MODS obstacle detection (inside the danger zone when the frames give one) and water edge
-            "obstacles": {k: det.get(k) for k in ("TP", "FP", "FN", "F1")},
-            "obstacles_where": "danger zone" if sm.get("obstacles_danger_zone") else "whole frame",
+            # LaRS' semantic track on the simulator's exact instances (boats, buoys, debris on the water)
+            "lars": {
+                k: lars.get(k)
+                for k in ("miou", "f1", "precision", "recall", "tp", "fp", "fn", "we_acc", "q", "instances")
+            },
             "water_edge_px": sm.get("water_edge", {}).get("edge_mean_px"),
             "miou": float(v.mean()),
             "miou_calm": float(v[in_calm].mean()),
@@ -252,7 +254,7 @@ def _lidar_part(out: Path, seed: int, frames: int = 6) -> dict[str, Any]:
         "frames": frames,
         "preset": "fog",
         "checkpoint": SHIPPED_CM.name,
-        "miou": ev["miou"],
+        "miou": ev["water_miou_by_sequence"],
         "maxf_2d": ev["road"]["MaxF"],
         "maxf_points": ev.get("road_points", {}).get("MaxF"),
         "fps": summary["frames_per_second"],
@@ -273,17 +275,18 @@ def _count(v: Any) -> str:
 def _rows(result: dict[str, Any]) -> list[tuple[str, ...]]:
     rows: list[tuple[str, ...]] = []
     for name, m in result["methods"].items():
-        det = m.get("obstacles", {})
+        lars = m.get("lars", {})
         rows.append(
             (
                 name,
                 _fmt(m["miou"]),
                 _fmt(m["miou_outside_calm"]),
                 _fmt(m["miou_calm"]),
-                _fmt(m["obstacle_iou"]),
-                " / ".join(_count(det.get(k)) for k in ("TP", "FP", "FN")),
-                _fmt(det.get("F1")),
-                _fmt(m.get("water_edge_px"), 1),
+                _fmt(lars.get("miou"), 1),
+                " / ".join(_count(lars.get(k)) for k in ("tp", "fp", "fn")),
+                _fmt(lars.get("f1"), 1),
+                _fmt(lars.get("we_acc"), 1),
+                _fmt(lars.get("q"), 1),
                 _fmt(m["horizon_rmsd"], 2),
             )
         )
@@ -295,10 +298,11 @@ _HEAD = (
     "water mIoU",
     "mIoU outside calm",
     "mIoU in calm stretch",
-    "obstacle IoU",
-    "obstacles TP / FP / FN (MODS)",
-    "obstacle F1",
-    "water edge (px)",
+    "LaRS mIoU (%)",
+    "obstacles on the water TP / FP / FN",
+    "obstacle F1 (%)",
+    "water-edge accuracy (%)",
+    "Q",
     "horizon RMSD (px, mean per frame)",
 )
 _CAPTIONS = {
@@ -364,12 +368,14 @@ def _intro(result: dict[str, Any], summary: dict[str, Any]) -> str:
 
 def _report(result: dict[str, Any], pictures: dict[str, np.ndarray], summary: dict[str, Any]) -> Report:
     scored = (
-        "Every number is waterseg eval's on the run's outputs (waterseg eval --dataset sim: mIoU "
-        f"{result['evaluation']['miou']:.4f}): water IoU per frame, mean over the sequence; obstacle IoU "
-        "over the sequence; obstacles as MODS scores them (a true obstacle is found when predicted obstacle "
-        "covers 15 % of its box; a false one is a predicted obstacle on the water outside every box; inside "
-        "the danger zone when the frames give one) with F1; the water-edge error per column; horizon RMSD "
-        "against the true horizon every 8 columns, mean per frame."
+        "Every number is waterseg eval's on the run's outputs (waterseg eval --dataset sim: water mIoU "
+        f"{result['evaluation']['water_miou_by_sequence']:.4f}): water IoU per frame, mean over the sequence; "
+        "then LaRS' semantic track with the simulator's exact instances (the boats, buoys and debris on the "
+        "water are the dynamic obstacles, the shore and quays static): mIoU over obstacle, water and sky; "
+        "a boat is found when predicted obstacle covers more than 70 % of it (its mask grown by 3 px); every "
+        "obstacle blob on open water (the water shrunk by 10 px) is a false one; F1 from those; the "
+        "accuracy in the band where shore meets water; Q = mIoU x F1 / 100. Horizon RMSD against the true "
+        "horizon every 8 columns, mean per frame."
     )
     return Report(
         "waterseg demo",

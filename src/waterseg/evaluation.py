@@ -26,8 +26,10 @@ from waterseg.data.predictions import frame_path, prediction_candidates, read_pr
 from waterseg.errors import ConfigError, DataError
 from waterseg.metrics.accumulators import (
     AttitudeMetric,
+    CalibrationMetric,
     FrameEval,
     HorizonMetric,
+    LarsMetric,
     Metric,
     ObstacleMetric,
     PointRoadMetric,
@@ -36,9 +38,16 @@ from waterseg.metrics.accumulators import (
     SequenceMetric,
 )
 from waterseg.metrics.horizon import horizon_reference_points
+from waterseg.metrics.lars import LarsInstances, instances_from_ids
 from waterseg.types import Attitude
 
+#: the layout of ``evaluate``'s result (2: LaRS' semantic track under ``lars`` for maritime datasets, road
+#: metrics for road datasets only, the per-sequence water mIoU as ``water_miou_by_sequence``)
+EVAL_SCHEMA_VERSION = 2
+
 __all__ = [
+    "EVAL_SCHEMA_VERSION",
+    "ROAD_DATASETS",
     "EvalOptions",
     "default_metrics",
     "evaluate",
@@ -150,17 +159,44 @@ def _danger_zone(sample: Sample, range_m: float) -> np.ndarray | None:
     return danger_zone_mask(plane_from_attitude(att), K, (w, h), range_m)
 
 
-def default_metrics(options: EvalOptions) -> list[Metric]:
-    """The metrics ``waterseg eval`` reports (each adds what the dataset supports)."""
+#: the datasets of roads (KITTI): scored by the KITTI-road metrics; every other one is maritime, scored
+#: by LaRS' semantic track
+ROAD_DATASETS = ("kitti-road", "kitti-object", "kitti-raw")
+
+
+def is_road_dataset(dataset: str) -> bool:
+    return dataset in ROAD_DATASETS
+
+
+def default_metrics(options: EvalOptions, dataset: str = "") -> list[Metric]:
+    """The metrics ``waterseg eval`` reports for ``dataset`` (each adds what the dataset supports): KITTI
+    road's for road datasets, LaRS' semantic track for maritime ones (every other dataset)."""
+    domain: list[Metric] = (
+        [RoadMetric(), PointRoadMetric()] if is_road_dataset(dataset) else [LarsMetric(), PointRoadMetric()]
+    )
     return [
         SegmentationMetric(),
         SequenceMetric(options.skip_first),
-        RoadMetric(),
-        PointRoadMetric(),
+        *domain,
+        CalibrationMetric(),
         ObstacleMetric(options.max_edge_distance, options.min_overlap, options.area_threshold),
         HorizonMetric(),
         AttitudeMetric(),
     ]
+
+
+def frame_instances(sample: Sample) -> LarsInstances | None:
+    """The sample's own obstacle instances for LaRS' metric (None: the dataset has none, the proxy is
+    used)."""
+    if sample.instance_ids is None or sample.labels is None:
+        return None
+    return instances_from_ids(
+        sample.labels,
+        sample.instance_ids,
+        sample.dynamic_ids,
+        sample.static_obstacles,
+        source=sample.instances_source or "dataset",
+    )
 
 
 def evaluate_dataset(
@@ -179,8 +215,8 @@ def evaluate_dataset(
     if run_log:  # no mask it names is read from outside the run's folder
         from waterseg.run_folder import check_records
 
-        check_records(pred_root, log.values(), ("mask",), log_path)
-    metrics = metrics if metrics is not None else default_metrics(options)
+        check_records(pred_root, log.values(), ("mask", "water_prob"), log_path)
+    metrics = metrics if metrics is not None else default_metrics(options, ds.name)
     skipped: list[dict[str, str]] = []
     missing: list[str] = []
     per_frame: list[dict[str, Any]] = []
@@ -232,6 +268,8 @@ def evaluate_dataset(
             horizon_points=_horizon_points(sample),
             attitude=sample.attitude,
             danger_zone=_danger_zone(sample, options.danger_range) if sample.water_edge else None,
+            instances=frame_instances(sample),
+            probability=prob if prob is not None else _run_probability(pred_root, rec_log, pred.shape),
         )
         if (
             sample.points is not None
@@ -269,6 +307,24 @@ def evaluate_dataset(
     result["sequences"] = sequences
     result["per_frame"] = per_frame
     return result
+
+
+def _run_probability(
+    pred_root: Path, rec: dict[str, Any] | None, shape: tuple[int, ...]
+) -> np.ndarray | None:
+    """The water probability a run wrote for the frame (``water_prob/``, 0-255 grey), for the calibration
+    error; None when it wrote none (or one of another size)."""
+    from waterseg.io import read_image
+
+    if not rec or not rec.get("water_prob"):
+        return None
+    path = pred_root / str(rec["water_prob"])
+    if not path.is_file():
+        return None
+    img = read_image(path)
+    if img.ndim != 2 or img.shape != tuple(shape) or img.dtype != np.uint8:
+        return None
+    return img.astype(np.float64) / 255.0
 
 
 def _point_scores(
@@ -321,6 +377,7 @@ def evaluate(
             pred,
         )
     return {
+        "schema_version": EVAL_SCHEMA_VERSION,
         "waterseg_version": __version__,
         "dataset": dataset,
         "root": str(root),

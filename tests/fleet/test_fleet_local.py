@@ -311,9 +311,14 @@ def test_eval_scores_a_fleet_sequence_by_sequence(fleet_input: Path, tmp_path: P
         ],
     )
     assert single.exit_code == 0, single.output
-    night = json.loads((tmp_path / "night.json").read_text())["metrics"]["miou"]
-    assert next(r for r in m["sequences"] if r["name"] == "night")["miou"] == pytest.approx(night)
-    assert m["miou"] == pytest.approx(sum(r["miou"] for r in m["sequences"]) / len(SEQUENCES))
+    night = json.loads((tmp_path / "night.json").read_text())["metrics"]["water_miou_by_sequence"]
+    rec = next(r for r in m["sequences"] if r["name"] == "night")
+    assert rec["water_miou_by_sequence"] == pytest.approx(night)
+    assert m["water_miou_by_sequence"] == pytest.approx(
+        sum(r["water_miou_by_sequence"] for r in m["sequences"]) / len(SEQUENCES)
+    )
+    # LaRS' counts pooled over the sequences (not a mean of their F1)
+    assert m["lars"]["tp"] == sum(r["result"]["metrics"]["lars"]["tp"] for r in m["sequences"])
 
 
 def test_a_text_file_that_names_no_input_is_no_fleet(tmp_path: Path) -> None:

@@ -161,4 +161,6 @@ def test_the_cli_runs_and_scores_a_fleet_on_ray(cluster: None, fleet_input: Path
     import json
 
     m = json.loads((tmp_path / "m.json").read_text())
-    assert m["engine"] == "ray" and m["sequences_scored"] == len(SEQUENCES) and m["miou"] > 0.9
+    assert (
+        m["engine"] == "ray" and m["sequences_scored"] == len(SEQUENCES) and m["water_miou_by_sequence"] > 0.9
+    )

@@ -238,23 +238,29 @@ def eval_fleet(
             **dataset_options,
         )
     table = Table(title=f"waterseg eval: {dataset}, fleet of {result['sequences_total']} sequences")
-    for col in ("sequence", "frames", "mIoU", "water IoU", "note"):
+    for col in ("sequence", "frames", "water mIoU", "water IoU", "obstacle F1 (%)", "note"):
         table.add_column(col, justify="left" if col in ("sequence", "note") else "right")
+
+    def num(v: Any, fmt: str = ".4f") -> str:
+        return format(v, fmt) if v is not None else ""
+
     for r in result["sequences"]:
         ok = r.get("status") == "done"
         table.add_row(
             r["name"],
             str(r.get("frames", "")) if ok else "",
-            f"{r['miou']:.4f}" if ok and r.get("miou") is not None else "",
-            f"{r['water_iou']:.4f}" if ok else "",
+            num(r.get("water_miou_by_sequence")) if ok else "",
+            num(r.get("water_iou")) if ok else "",
+            num(r.get("lars_f1"), ".2f") if ok else "",
             "" if ok else escape(str(r.get("error", ""))),
         )
-    if result["miou"] is not None:
+    if result["water_miou_by_sequence"] is not None:
         table.add_row(
-            "mean over sequences",
+            "fleet (mean; F1 pooled)",
             str(result["frames_evaluated"]),
-            f"{result['miou']:.4f}",
-            f"{result['water_iou']:.4f}",
+            num(result["water_miou_by_sequence"]),
+            num(result["water_iou"]),
+            num(result.get("lars", {}).get("f1"), ".2f"),
             "",
         )
     console.print(table)

@@ -327,18 +327,57 @@ def eval_cmd(
     )
     table.add_column("metric")
     table.add_column("value", justify="right")
+    for name, value in _eval_rows(m):
+        table.add_row(name, f"{value:.4f}" if isinstance(value, float) else str(value))
+    console.print(table)
+    if "lars" in m:
+        inst = ", ".join(f"{k}: {v} frames" for k, v in m["lars"]["instances"].items())
+        proxy = (
+            " (proxy: obstacle blobs on the water; the dataset has no instances)" if "proxy" in inst else ""
+        )
+        console.print(f"LaRS dynamic obstacles from {inst}{proxy}")
+    console.print(f"scored {m['frames_evaluated']} of {m['frames_total']} frames")
+    if m["frames_missing_prediction"]:
+        err_console.print(
+            f"[yellow]warning:[/] {m['frames_missing_prediction']} frames have no prediction and are not "
+            "scored (--allow-missing)"
+        )
+    if m["frames_skipped"]:
+        err_console.print(f"[yellow]warning:[/] skipped {len(m['frames_skipped'])} unreadable frames")
+    if json_out is not None:
+        atomic_write_text(json_out, dumps_json(result, indent=2))
+        console.print(f"wrote {json_out}")
+
+
+def _eval_rows(m: dict[str, Any]) -> list[tuple[str, Any]]:
+    """``waterseg eval``'s table: LaRS' semantic track for maritime datasets, KITTI road's for roads, then
+    what the dataset adds (points, horizon, MODS water edge and obstacles, attitude)."""
     seg = m["segmentation"]
-    rows = [
-        ("mIoU (water IoU per frame, mean over sequences)", m["miou"]),
-        ("mIoU dataset-wide (obstacle, water, sky)", seg["miou_dataset"]),
-        ("water IoU dataset-wide", seg["iou_dataset"]["water"]),
+    rows: list[tuple[str, Any]] = []
+    if "lars" in m:
+        lars = m["lars"]
+        rows += [
+            ("mIoU (obstacle, water, sky; LaRS, %)", lars["miou"]),
+            ("water IoU (%)", lars["water_iou"]),
+            ("dynamic obstacles F1 (%)", lars["f1"]),
+            ("  precision / recall (%)", f"{lars['precision']:.2f} / {lars['recall']:.2f}"),
+            ("  TP / FP / FN", f"{lars['tp']} / {lars['fp']} / {lars['fn']}"),
+            ("water-edge accuracy (%)", lars["we_acc"] if lars["we_acc"] is not None else "-"),
+            ("Q = mIoU x F1 / 100", lars["q"] if lars["q"] is not None else "-"),
+        ]
+    if "calibration" in m:
+        rows.append(("water probability ECE (15 bins)", m["calibration"]["ece"]))
+    rows += [
+        ("water IoU per frame, mean over sequences (FusedWSS mIoU)", m["water_miou_by_sequence"]),
         ("pixel accuracy dataset-wide", seg["pixel_accuracy_dataset"]),
     ]
-    rows += [
-        (f"road {k} (%)", v)
-        for k, v in m["road"].items()
-        if k in ("MaxF", "AvgPrec", "PRE", "REC", "FPR", "FNR", "Acc")
-    ]
+    if "road" in m:
+        rows.insert(0, ("mIoU dataset-wide (obstacle, water, sky)", seg["miou_dataset"]))
+        rows += [
+            (f"road {k} (%)", v)
+            for k, v in m["road"].items()
+            if k in ("MaxF", "AvgPrec", "PRE", "REC", "FPR", "FNR", "Acc")
+        ]
     if "road_points" in m:
         rows += [(f"points {k} (%)", m["road_points"][k]) for k in ("MaxF", "AvgPrec", "PRE")]
     if "horizon_rmsd" in m:
@@ -346,10 +385,10 @@ def eval_cmd(
     if "water_edge" in m:
         rows.append(("water edge mean error (px)", m["water_edge"]["edge_mean_px"]))
         rows.append(("water edge detected share", m["water_edge"]["edge_detected"]))
-        rows += [(f"obstacles {k}", m["obstacles"][k]) for k in ("TP", "FP", "FN", "F1")]
+        rows += [(f"MODS obstacle boxes {k}", m["obstacles"][k]) for k in ("TP", "FP", "FN", "F1")]
         if "obstacles_danger_zone" in m:
             zone = m["obstacles_danger_zone"]
-            rows += [(f"obstacles in the danger zone {k}", zone[k]) for k in ("TP", "FP", "FN", "F1")]
+            rows += [(f"MODS boxes in the danger zone {k}", zone[k]) for k in ("TP", "FP", "FN", "F1")]
     for key, label in (
         ("roll_deg", "roll error (deg)"),
         ("pitch_deg", "pitch error (deg)"),
@@ -362,20 +401,7 @@ def eval_cmd(
                     f"{m['attitude'][key]['median']:.3f} / {m['attitude'][key]['p95']:.3f}",
                 )
             )
-    for name, value in rows:
-        table.add_row(name, f"{value:.4f}" if isinstance(value, float) else str(value))
-    console.print(table)
-    console.print(f"scored {m['frames_evaluated']} of {m['frames_total']} frames")
-    if m["frames_missing_prediction"]:
-        err_console.print(
-            f"[yellow]warning:[/] {m['frames_missing_prediction']} frames have no prediction and are not "
-            "scored (--allow-missing)"
-        )
-    if m["frames_skipped"]:
-        err_console.print(f"[yellow]warning:[/] skipped {len(m['frames_skipped'])} unreadable frames")
-    if json_out is not None:
-        atomic_write_text(json_out, dumps_json(result, indent=2))
-        console.print(f"wrote {json_out}")
+    return rows
 
 
 @app.command()

@@ -201,7 +201,16 @@ def train_appearance_cmd(
         prog = epoch_progress(
             bar,
             cfg.epochs,
-            (lambda i, n, info: f"val water IoU {info['water_iou']:.4f}") if val_items else None,
+            (
+                (
+                    lambda i, n, info: (
+                        f"val water IoU {info['water_iou']:.4f}, obstacle F1 "
+                        f"{info.get('f1', float('nan')):.1f} %, Q {info.get('q', float('nan')):.1f}"
+                    )
+                )
+                if val_items
+                else None
+            ),
         )
         train_appearance(
             cfg,

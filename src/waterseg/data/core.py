@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from waterseg.classes import LABEL_COLORS, Label
+from waterseg.data.instances import load_instances
 from waterseg.errors import CalibrationError, DataError
 from waterseg.io import read_image, read_kitti_velodyne
 from waterseg.types import Attitude, HorizonLine, LidarCameraCalibration, StereoCalibration
@@ -60,6 +61,14 @@ class Sample:
     obstacles: np.ndarray = field(default_factory=lambda: np.zeros((0, 4), np.int64))
     timestamp_ns: int | None = None
     record: FrameRecord | None = None
+    #: the dataset's own obstacle instances, where it has them (LaRS' panoptic masks, the simulator's
+    #: instances): (H, W) int instance ids, the ids that are dynamic obstacles (boats, buoys, swimmers:
+    #: LaRS' detection metric), the static obstacles (H, W) bool (None: every other obstacle pixel) and
+    #: where they came from ("panoptic", "simulator")
+    instance_ids: np.ndarray | None = None
+    dynamic_ids: tuple[int, ...] = ()
+    static_obstacles: np.ndarray | None = None
+    instances_source: str | None = None
 
     @property
     def valid(self) -> np.ndarray | None:
@@ -288,6 +297,7 @@ class Dataset:
         if rec.imu is not None:
             m = read_image(rec.imu, grey=True)
             imu = m > 0
+        instances = load_instances(rec.meta.get("instances"), image.shape[:2])
         return Sample(
             id=rec.id,
             sequence=rec.sequence,
@@ -306,6 +316,7 @@ class Dataset:
             obstacles=np.asarray(rec.meta.get("obstacles", np.zeros((0, 4))), dtype=np.int64).reshape(-1, 4),
             timestamp_ns=rec.meta.get("timestamp_ns"),
             record=rec,
+            **instances,
         )
 
     def iter(

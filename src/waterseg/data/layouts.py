@@ -16,6 +16,7 @@ import numpy as np
 
 import waterseg.calibration as cal
 from waterseg.data.core import FrameRecord, read_json
+from waterseg.data.instances import lars_dynamic_segments, sim_in_water
 from waterseg.errors import DataError
 from waterseg.types import Attitude, HorizonLine, LidarCameraCalibration, Plane, StereoCalibration
 
@@ -99,12 +100,16 @@ def parse_lars(root: Path, split: str | None = None) -> list[FrameRecord]:
             paths.append(p)
     else:
         paths = _images(images)
+    segments = lars_dynamic_segments(base / "panoptic_annotations.json")
     out = []
     for i, img in enumerate(paths):
         sem = _first_existing(base / "semantic_masks" / f"{img.stem}.png")
         pan = _first_existing(base / "panoptic_masks" / f"{img.stem}.png")
         fmt, lab = ("lars-semantic", sem) if sem is not None else ("lars-panoptic", pan)
-        out.append(FrameRecord(img.stem, base.name, i, image=img, labels=lab, label_format=fmt))
+        meta: dict[str, Any] = {}
+        if pan is not None and segments is not None and img.stem in segments:
+            meta["instances"] = {"kind": "panoptic", "mask": pan, "dynamic": segments[img.stem]}
+        out.append(FrameRecord(img.stem, base.name, i, image=img, labels=lab, label_format=fmt, meta=meta))
     return out
 
 
@@ -384,6 +389,7 @@ def parse_sim(root: Path) -> list[FrameRecord]:
     meta_dir = _need_dir(root / "meta", "waterseg-layout meta")
     stereo = _first_existing(root / "calibration" / "stereo.yaml")
     lidar = _first_existing(root / "calibration" / "lidar_to_left.txt")
+    in_water = sim_in_water(root / "instances.json")
     seq = root.name
     out = []
     for i, meta_path in enumerate(sorted(meta_dir.glob("*.json"))):
@@ -409,6 +415,9 @@ def parse_sim(root: Path) -> list[FrameRecord]:
             "timestamp_ns": meta.get("timestamp_ns"),
             "depth": root / "depth" / f"{stem}.npy",
         }
+        instances = _first_existing(root / "instances" / f"{stem}.png")
+        if instances is not None and in_water is not None:  # the obstacles on the water: LaRS' dynamic ones
+            rec_meta["instances"] = {"kind": "simulator", "mask": instances, "dynamic": in_water}
         out.append(
             FrameRecord(
                 stem,

@@ -3,9 +3,10 @@ one job per sequence on the engine, and put the scores together.
 
 Each sequence's predictions ``FLEET_OUT/<name>/`` are scored against its dataset root: the input that
 fleet.json records for it, or ``ROOT/<that input's name>`` when ``root`` is given (the fleet's input
-folder, moved or mounted elsewhere). The fleet's numbers: ``miou`` and ``water_iou`` are the means over
-its sequences (MODS' mIoU is the water IoU per frame, mean over sequences: with one sequence per fleet
-entry the two agree), ``frames_evaluated`` the sum."""
+folder, moved or mounted elsewhere). The fleet's numbers: ``water_miou_by_sequence`` and ``water_iou`` are
+the means over its sequences (FusedWSS' mIoU is the water IoU per frame, mean over sequences: with one
+sequence per fleet entry the two agree), ``lars`` LaRS' semantic track with every sequence's counts pooled,
+``frames_evaluated`` the sum."""
 
 from __future__ import annotations
 
@@ -50,8 +51,9 @@ class EvalJob:
             "status": "done",
             "root": self.root,
             "frames": int(m["frames_evaluated"]),
-            "miou": m.get("miou"),
+            "water_miou_by_sequence": m.get("water_miou_by_sequence"),
             "water_iou": m["segmentation"]["iou_dataset"]["water"],
+            "lars_f1": m["lars"]["f1"] if "lars" in m else None,
             "result": result,
         }
 
@@ -103,9 +105,23 @@ def evaluate_fleet(
         "predictions": str(pred),
         "sequences_total": len(jobs),
         "sequences_scored": len(scored),
-        "miou": mean("miou"),
+        "water_miou_by_sequence": mean("water_miou_by_sequence"),
         "water_iou": mean("water_iou"),
+        **_pooled_lars(scored),
         "frames_evaluated": sum(int(r.get("frames", 0)) for r in scored),
         **facts,
         "sequences": [records[j.name] for j in jobs],
     }
+
+
+def _pooled_lars(scored: list[dict[str, Any]]) -> dict[str, Any]:
+    """LaRS' semantic track over the whole fleet: the sequences' counts pooled (not a mean of their F1)."""
+    from waterseg.metrics.lars import LarsCounts
+
+    counts = [r["result"]["metrics"]["lars"]["counts"] for r in scored if "lars" in r["result"]["metrics"]]
+    if not counts:
+        return {}
+    total = LarsCounts()
+    for c in counts:
+        total = total.merge(LarsCounts.from_counts(c))
+    return {"lars": total.summary()}

@@ -4,8 +4,11 @@
 - :mod:`~waterseg.metrics.segmentation`: IoU per class, mIoU (dataset-wide and per-frame), pixel accuracy
 - :mod:`~waterseg.metrics.horizon`: horizon RMSD (one definition: mean of per-frame RMSDs), roll / pitch / height errors
 - :mod:`~waterseg.metrics.mods`: MODS-style water edge and obstacle detection with a danger zone
+- :mod:`~waterseg.metrics.lars`: LaRS' semantic track (mIoU, water-edge accuracy, dynamic-obstacle F1, Q)
+- :mod:`~waterseg.metrics.calibration`: the water probability's expected calibration error (15 bins)
 """
 
+from waterseg.metrics.calibration import ECE_BINS, CalibrationCounts
 from waterseg.metrics.horizon import (
     angle_error_deg,
     attitude_errors,
@@ -14,6 +17,7 @@ from waterseg.metrics.horizon import (
     horizon_rmsd,
     rms,
 )
+from waterseg.metrics.lars import LarsCounts, LarsInstances, instances_from_ids, proxy_instances
 from waterseg.metrics.mods import (
     DetectionCounts,
     danger_zone_mask,
@@ -34,8 +38,12 @@ from waterseg.metrics.segmentation import (
 )
 
 __all__ = [
+    "ECE_BINS",
     "THRESHOLDS",
+    "CalibrationCounts",
     "DetectionCounts",
+    "LarsCounts",
+    "LarsInstances",
     "RoadCounts",
     "RoadMetrics",
     "SegmentationEvaluator",
@@ -48,10 +56,12 @@ __all__ = [
     "episode_horizon_rmsd",
     "horizon_reference_points",
     "horizon_rmsd",
+    "instances_from_ids",
     "iou_per_class",
     "mean_iou",
     "obstacle_detection",
     "pixel_accuracy",
+    "proxy_instances",
     "rms",
     "road_counts",
     "road_metrics",

@@ -16,7 +16,9 @@ from typing import Any
 import numpy as np
 
 from waterseg.classes import Label
+from waterseg.metrics.calibration import CalibrationCounts
 from waterseg.metrics.horizon import attitude_errors, episode_horizon_rmsd, horizon_rmsd, horizon_sq_errors
+from waterseg.metrics.lars import LarsCounts, LarsInstances
 from waterseg.metrics.mods import DetectionCounts, obstacle_detection, water_edge_errors
 from waterseg.metrics.road import RoadCounts, road_metrics
 from waterseg.metrics.segmentation import SegmentationEvaluator, binary_iou
@@ -24,8 +26,10 @@ from waterseg.types import Attitude, HorizonLine
 
 __all__ = [
     "AttitudeMetric",
+    "CalibrationMetric",
     "FrameEval",
     "HorizonMetric",
+    "LarsMetric",
     "Metric",
     "ObstacleMetric",
     "PointRoadMetric",
@@ -58,6 +62,11 @@ class FrameEval:
     danger_zone: np.ndarray | None = None
     point_prob: np.ndarray | None = None
     point_truth: np.ndarray | None = None
+    #: the frame's obstacles as LaRS splits them (static / dynamic instances); None: the proxy of the gt
+    instances: LarsInstances | None = None
+    #: the prediction's own water probability (a probability map, or a run's water_prob/ image); None when
+    #: the prediction holds class ids only (then no calibration is scored)
+    probability: np.ndarray | None = None
 
     @property
     def valid(self) -> np.ndarray:
@@ -96,6 +105,42 @@ class SegmentationMetric(Metric):
 
     def summary(self) -> dict[str, Any]:
         return {"segmentation": self.evaluator.result()}
+
+
+class LarsMetric(Metric):
+    """LaRS' semantic track (:mod:`waterseg.metrics.lars`): mIoU, water IoU, water-edge accuracy,
+    dynamic-obstacle F1 (Pr / Re, TP / FP / FN) and Q, pooled over the dataset; per frame its TP / FP / FN
+    and water-edge accuracy. The frame's own instances where the dataset has them, else the proxy."""
+
+    def __init__(self) -> None:
+        self.counts = LarsCounts()
+
+    def update(self, frame: FrameEval, record: dict[str, Any]) -> None:
+        f = self.counts.update(frame.pred, frame.gt, frame.instances)
+        record["lars"] = {k: f[k] for k in ("tp", "fp", "fn", "we_acc")}
+
+    def summary(self) -> dict[str, Any]:
+        return {"lars": self.counts.summary()} if self.counts.frames else {}
+
+
+class CalibrationMetric(Metric):
+    """The water probability's expected calibration error (15 bins, pooled over the scored pixels) of the
+    frames whose prediction has a probability (:mod:`waterseg.metrics.calibration`)."""
+
+    def __init__(self) -> None:
+        self.counts = CalibrationCounts()
+        self.frames = 0
+
+    def update(self, frame: FrameEval, record: dict[str, Any]) -> None:
+        if frame.probability is None:
+            return
+        self.counts.update(frame.probability, frame.gt == Label.WATER, frame.valid)
+        self.frames += 1
+
+    def summary(self) -> dict[str, Any]:
+        if not self.frames:
+            return {}
+        return {"calibration": {"frames": self.frames, **self.counts.summary()}}
 
 
 class RoadMetric(Metric):
@@ -278,4 +323,4 @@ class SequenceMetric(Metric):
 
     def summary(self) -> dict[str, Any]:
         mious = [s["miou"] for s in self.by_sequence().values() if np.isfinite(s["miou"])]
-        return {"miou": float(np.mean(mious)) if mious else float("nan")}
+        return {"water_miou_by_sequence": float(np.mean(mious)) if mious else float("nan")}

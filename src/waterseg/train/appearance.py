@@ -39,6 +39,7 @@ from waterseg.config import to_dict
 from waterseg.errors import ConfigError, DataError
 from waterseg.geometry.labels import horizon_from_labels
 from waterseg.io import atomic_write_text, dumps_json, truncate_log
+from waterseg.metrics.lars import LarsCounts
 from waterseg.models.appearance import AppearanceNet, AppearanceNetConfig, load_imagenet_encoder
 from waterseg.models.checkpoint import load_checkpoint, save_checkpoint
 from waterseg.train._epoch import train_epoch
@@ -721,11 +722,21 @@ def train_appearance(
             probs = predict_items(inner, val_items, cfg, device=device)
             conf = np.zeros((cfg.model.classes, cfg.model.classes + 1), np.int64)
             ious = []
+            lars = LarsCounts()  # LaRS' semantic track: are the boats found, and no phantom on the water?
             for it_, p in zip(val_items, probs, strict=True):
                 pred = p.argmax(-1).astype(np.uint8)
                 conf += confusion_matrix(pred, it_.labels, cfg.model.classes)
                 ious.append(water_iou(pred, it_.labels))
-            val = {"water_iou": float(np.mean(ious)), "miou": float(mean_iou(conf))}
+                lars.update(pred, it_.labels)
+            ls = lars.summary()
+            val = {
+                "water_iou": float(np.mean(ious)),
+                "miou": float(mean_iou(conf)),
+                "f1": float(ls["f1"]),
+                "precision": float(ls["precision"]),
+                "recall": float(ls["recall"]),
+                "q": float(ls["q"] or 0.0),
+            }
         score = val.get("water_iou", float(epoch))
         record = {
             "epoch": epoch,
@@ -755,7 +766,8 @@ def train_appearance(
         if is_best:
             save_checkpoint(ck, out / "best.pt")
         if progress is not None:
-            progress("epoch", epoch + 1, cfg.epochs, {"water_iou": val.get("water_iou", float("nan"))})
+            nan = float("nan")
+            progress("epoch", epoch + 1, cfg.epochs, {k: val.get(k, nan) for k in ("water_iou", "f1", "q")})
     if world > 1:
         dist.barrier()
         dist.destroy_process_group()

@@ -110,7 +110,11 @@ def score_predictions(
     preds: Sequence[np.ndarray], gts: Sequence[np.ndarray], types: Sequence[str]
 ) -> dict[str, dict[str, float]]:
     """Per type and "overall": water IoU (mean per image), mIoU (pooled), IoU per class, obstacle recall
-    (pooled), water-edge error in px (mean per image), frames."""
+    (pooled), water-edge error in px (mean per image), frames; and LaRS' semantic track (pooled,
+    :mod:`waterseg.metrics.lars`, the proxy instances: these photos have none): its mIoU, dynamic-obstacle
+    F1 with precision, recall and TP / FP / FN, water-edge accuracy and Q (percentages)."""
+    from waterseg.metrics.lars import LarsCounts
+
     by: dict[str, list[int]] = defaultdict(list)
     for i, t in enumerate(types):
         by[t].append(i)
@@ -119,8 +123,10 @@ def score_predictions(
     for t, idx in sorted(by.items()):
         conf = np.zeros((3, 4), np.int64)
         wiou, edge = [], []
+        lars = LarsCounts()
         for i in idx:
             p, g = preds[i], gts[i]
+            lars.update(p, g)
             conf += confusion_matrix(p, g, 3)
             wiou.append(water_iou(p, g))
             e = water_top_error(p, g)
@@ -138,6 +144,20 @@ def score_predictions(
             "obstacle_recall": float(conf[0, 0] / obst) if obst else float("nan"),
             "water_edge_px": float(np.mean(edge)) if edge else float("nan"),
         }
+        ls = lars.summary()
+        out[t].update(
+            {
+                "lars_miou": float(ls["miou"]) if ls["miou"] is not None else float("nan"),
+                "f1": float(ls["f1"]),
+                "precision": float(ls["precision"]),
+                "recall": float(ls["recall"]),
+                "tp": float(ls["tp"]),
+                "fp": float(ls["fp"]),
+                "fn": float(ls["fn"]),
+                "we_acc": float(ls["we_acc"]) if ls["we_acc"] is not None else float("nan"),
+                "q": float(ls["q"]) if ls["q"] is not None else float("nan"),
+            }
+        )
     return out
 
 
