@@ -549,60 +549,50 @@ def test_an_unexpected_error_is_one_line_and_debug_shows_the_traceback(monkeypat
     assert rc == 70 and "Traceback" in err and "RuntimeError" in err
 
 
+def _writers(where: Path, gt: Path, pred: Path, src: Path, cfg) -> dict[str, list[str]]:  # noqa: F811
+    """A command of each kind that writes into ``where``."""
+    run = ["run", "mono", "--input", str(src), "--out", str(where / "r"), "--weights", str(cfg.weights)]
+    return {
+        "simulate": ["simulate", "--frames", "2", "--size", "160x120", "--out", str(where / "s")],
+        "eval --json": [
+            *("eval", "--dataset", "oasis", "--root", str(gt), "--predictions", str(pred)),
+            *("--json", str(where / "m.json")),
+        ],
+        "export onnx": ["export", "onnx", "--model", "appearance", "--out", str(where / "a.onnx")],
+        "train appearance": [
+            *("train", "appearance", "--data", f"oasis:{gt}", "--out", str(where / "t")),
+            *("--preset", "tiny", "--epochs", "1"),
+        ],
+        "run": run,
+        "run --overwrite": [*run, "--overwrite"],
+        "run --resume": [*run, "--resume"],
+    }
+
+
+def _each_one_line(cases: dict[str, list[str]], code: int, words: str, capsys) -> None:
+    for what, args in cases.items():
+        capsys.readouterr()
+        rc = main(args)
+        err = capsys.readouterr().err
+        assert rc == code and _one_line(err) and words in err, (what, rc, err)
+
+
 def test_disk_full_is_one_line_exit_7_for_every_command(tmp_path, cfg, capsys):  # noqa: F811
+    pytest.importorskip("onnx")
     src = _images(tmp_path / "in")
     gt = _oasis(tmp_path / "gt")
     pred = tmp_path / "pred"
     assert _mono(gt, pred, cfg) == 0
     with _mount(tmp_path / "full", "size=256k") as full:
         _fill(full)
-        cases = {
-            "simulate": ["simulate", "--frames", "2", "--size", "160x120", "--out", str(full / "s")],
-            "eval --json": [
-                "eval",
-                "--dataset",
-                "oasis",
-                "--root",
-                str(gt),
-                "--predictions",
-                str(pred),
-                "--json",
-                str(full / "m.json"),
-            ],
-            "export onnx": ["export", "onnx", "--model", "appearance", "--out", str(full / "a.onnx")],
-            "train appearance": [
-                "train",
-                "appearance",
-                "--data",
-                f"oasis:{gt}",
-                "--out",
-                str(full / "t"),
-                "--preset",
-                "tiny",
-                "--epochs",
-                "1",
-            ],
-            "run": [
-                "run",
-                "mono",
-                "--input",
-                str(src),
-                "--out",
-                str(full / "r"),
-                "--weights",
-                str(cfg.weights),
-            ],
-        }
-        for what, args in cases.items():
-            if what == "export onnx":
-                pytest.importorskip("onnx")
-            capsys.readouterr()
-            rc = main(args)
-            err = capsys.readouterr().err
-            assert rc == EXIT_NO_SPACE and _one_line(err) and "no space left" in err, (what, rc, err)
+        cases = _writers(full, gt, pred, src, cfg)
+        _each_one_line(
+            {k: v for k, v in cases.items() if k != "run --resume"}, EXIT_NO_SPACE, "no space left", capsys
+        )
 
 
 def test_a_read_only_folder_is_one_line_exit_8_for_every_command(tmp_path, cfg, capsys):  # noqa: F811
+    pytest.importorskip("onnx")
     src = _images(tmp_path / "in")
     gt = _oasis(tmp_path / "gt")
     pred = tmp_path / "pred"
@@ -611,60 +601,8 @@ def test_a_read_only_folder_is_one_line_exit_8_for_every_command(tmp_path, cfg, 
         assert _mono(src, ro / "r", cfg) == 0  # a run, then the file system goes read-only under it
         subprocess.run(["mount", "-o", "remount,ro", str(ro)], check=True)
         before = _tree(ro)
-        cases = {
-            "simulate": ["simulate", "--frames", "2", "--size", "160x120", "--out", str(ro / "s")],
-            "eval --json": [
-                "eval",
-                "--dataset",
-                "oasis",
-                "--root",
-                str(gt),
-                "--predictions",
-                str(pred),
-                "--json",
-                str(ro / "m.json"),
-            ],
-            "export onnx": ["export", "onnx", "--model", "appearance", "--out", str(ro / "a.onnx")],
-            "train appearance": [
-                "train",
-                "appearance",
-                "--data",
-                f"oasis:{gt}",
-                "--out",
-                str(ro / "t"),
-                "--preset",
-                "tiny",
-                "--epochs",
-                "1",
-            ],
-            "run --overwrite": [
-                "run",
-                "mono",
-                "--input",
-                str(src),
-                "--out",
-                str(ro / "r"),
-                "--weights",
-                str(cfg.weights),
-                "--overwrite",
-            ],
-            "run --resume": [
-                "run",
-                "mono",
-                "--input",
-                str(src),
-                "--out",
-                str(ro / "r"),
-                "--weights",
-                str(cfg.weights),
-                "--resume",
-            ],
-        }
-        for what, args in cases.items():
-            capsys.readouterr()
-            rc = main(args)
-            err = capsys.readouterr().err
-            assert rc == EXIT_NOT_WRITABLE and _one_line(err) and "read-only" in err, (what, rc, err)
+        cases = _writers(ro, gt, pred, src, cfg)
+        _each_one_line({k: v for k, v in cases.items() if k != "run"}, EXIT_NOT_WRITABLE, "read-only", capsys)
         assert _tree(ro) == before
         # --out-bag into a read-only folder: one line before the first frame, no run folder left behind
         pytest.importorskip("rosbags")

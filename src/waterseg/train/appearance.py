@@ -98,6 +98,12 @@ class AppearanceTrainConfig:
     focal_weight: float = 1.0
     balance: bool = False  # inverse-log-frequency class weights from the training labels (held-out photos:
     # obstacle recall +0.07, water IoU -0.013, mIoU -0.024; docs/benchmarks.md)
+    #: per-instance weights by inverse area (0: off): each pixel of an obstacle on the water (LaRS' dynamic
+    #: obstacles, by the proxy of the crop's labels) weighs ``instance_weight x instance_ref_area / its
+    #: area``, at least 1 and at most ``instance_max_weight``: a 30-pixel buoy counts, not only the sea
+    instance_weight: float = 0.0
+    instance_ref_area: float = 1000.0
+    instance_max_weight: float = 50.0
     prior_dropout: float = 0.5
     prior_jitter_px: float = 12.0  # at the training height; the prior line moves up to this much
     prior_tilt_deg: float = 2.0
@@ -127,6 +133,10 @@ class AppearanceTrainConfig:
             raise ConfigError("prior_dropout must lie in [0, 1]")
         if self.epoch_frames is not None and self.epoch_frames < 1:
             raise ConfigError(f"epoch_frames must be at least 1, got {self.epoch_frames}")
+        if self.instance_weight < 0 or self.instance_ref_area <= 0 or self.instance_max_weight < 1:
+            raise ConfigError(
+                "instance_weight >= 0, instance_ref_area > 0 and instance_max_weight >= 1 are required"
+            )
 
 
 #: "cpu": trains on 2 cores well within an hour on oasis-dev; "baseline": the plain recipe (FPN, plain CE,
@@ -470,11 +480,32 @@ class AppearanceFrames(torch.utils.data.Dataset):
             it.image, it.labels, prior, self.cfg.size, rng, self.cfg.augment if self.augment else None
         )
         h, w = lab.shape
-        return {
+        out = {
             "image": torch.from_numpy(img.transpose(2, 0, 1).astype(np.float32) / 255.0),
             "prior": torch.from_numpy((pr if pr is not None else np.zeros((h, w), np.float32))[None].copy()),
             "target": torch.from_numpy(lab.astype(np.int64)),
         }
+        if self.cfg.instance_weight > 0:
+            out["pixel_weight"] = torch.from_numpy(instance_pixel_weights(lab, self.cfg))
+        return out
+
+
+def instance_pixel_weights(labels: np.ndarray, cfg: AppearanceTrainConfig) -> np.ndarray:
+    """(H, W) float32 loss weights: 1, and on each obstacle on the water (the LaRS proxy's dynamic
+    obstacles of ``labels``) ``instance_weight x instance_ref_area / area``, clipped to [1,
+    ``instance_max_weight``]."""
+    from waterseg.metrics.lars import proxy_instances
+
+    inst = proxy_instances(labels).dynamic
+    weights = np.ones(labels.shape, np.float32)
+    if not inst.any():
+        return weights
+    area = np.bincount(inst.ravel())
+    per = np.ones(area.size, np.float32)
+    per[1:] = np.clip(
+        cfg.instance_weight * cfg.instance_ref_area / np.maximum(area[1:], 1), 1.0, cfg.instance_max_weight
+    )
+    return per[inst]
 
 
 # -- loss, training -----------------------------------------------------------------------------------
@@ -491,20 +522,27 @@ def class_weights(items: Sequence[LabelledImage], classes: int = 3) -> list[floa
 
 
 def appearance_loss(
-    logits: torch.Tensor, target: torch.Tensor, cfg: AppearanceTrainConfig, weights: torch.Tensor | None
+    logits: torch.Tensor,
+    target: torch.Tensor,
+    cfg: AppearanceTrainConfig,
+    weights: torch.Tensor | None,
+    pixel_weight: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, dict[str, float]]:
-    """Class-weighted cross-entropy (+ focal loss), ignore 255."""
+    """Class-weighted cross-entropy (+ focal loss), ignore 255; each pixel's terms times ``pixel_weight``
+    (the per-instance weights, :func:`instance_pixel_weights`) when given. Normalised by the valid pixels'
+    count, so weights add emphasis without rescaling the sea's share."""
     ce_map = F.cross_entropy(logits, target, weight=weights, ignore_index=IGNORE, reduction="none")
     valid = target != IGNORE
     n = valid.sum().clamp(min=1)
-    ce = ce_map.sum() / n
+    pw = pixel_weight if pixel_weight is not None else torch.ones_like(ce_map)
+    ce = (ce_map * pw).sum() / n
     terms = {"ce": float(ce.detach())}
     loss = ce
     if cfg.loss == "ce+focal":
         logp = F.log_softmax(logits, 1)
         t = target.clamp(max=logits.shape[1] - 1)
         lp = logp.gather(1, t[:, None])[:, 0]
-        focal = (-((1 - lp.exp()) ** cfg.focal_gamma) * lp)[valid].sum() / n
+        focal = (-((1 - lp.exp()) ** cfg.focal_gamma) * lp * pw)[valid].sum() / n
         loss = loss + cfg.focal_weight * focal
         terms["focal"] = float(focal.detach())
     return loss, terms
@@ -708,7 +746,7 @@ def train_appearance(
 
         def loss_fn(b: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
             logits = model({"image": b["image"], "prior": b["prior"]})["logits"]
-            return appearance_loss(logits, b["target"], cfg, weights)
+            return appearance_loss(logits, b["target"], cfg, weights, b.get("pixel_weight"))
 
         means, seen, train_s = train_epoch(
             loader, loss_fn, opt, sched, device, epoch=epoch, progress=progress, rank=rank
