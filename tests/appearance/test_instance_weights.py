@@ -27,7 +27,9 @@ def _labels():
 
 
 def test_small_obstacles_weigh_by_their_inverse_area_clipped():
-    cfg = create_appearance_config("tiny", instance_weight=1.0, instance_ref_area=1000.0, instance_max_weight=30.0)
+    cfg = create_appearance_config(
+        "tiny", instance_weight=1.0, instance_ref_area=1000.0, instance_max_weight=30.0
+    )
     w = instance_pixel_weights(_labels(), cfg)
     assert w.dtype == np.float32 and w.shape == (64, 96)
     assert w[42, 12] == pytest.approx(30.0)  # 1000 / 20 = 50, clipped to 30
