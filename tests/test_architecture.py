@@ -240,7 +240,7 @@ TOO_LONG = {
     "fusion/select.py:fuse": "the four fusion rules' shared frame logic",
     "geometry/plane.py:fit_plane_ransac": "vectorised RANSAC with its early-stop and refit, kept in one body for speed",
     "lidar/inputs.py:prepare_frame": "a CM frame's projection, sampling and neighbourhoods",
-    "sim/generator.py:frame": "one simulated frame's truths",
+    "sim/generator.py:Simulator.frame": "one simulated frame's truths",
     "sim/scene.py:build_scene": "the scene's objects, one block per kind",
     "train/appearance.py:train_appearance": "the appearance training loop with mixing, resume and DDP",
     "train/appearance_cv.py:cross_validate": "grouped folds, their training and their scores",
@@ -254,10 +254,22 @@ def _sizes() -> tuple[dict[str, int], dict[str, int]]:
         rel = p.relative_to(SRC / "waterseg").as_posix()
         text = p.read_text(encoding="utf-8")
         files[f"waterseg/{rel}"] = len(text.splitlines())
-        for node in ast.walk(ast.parse(text)):
-            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
-                funcs[f"{rel}:{node.name}"] = node.end_lineno - node.lineno + 1  # type: ignore[operator]
+        for name, n in _functions(ast.parse(text)):
+            funcs[f"{rel}:{name}"] = n
     return files, funcs
+
+
+def _functions(node: ast.AST, prefix: str = "") -> Iterator[tuple[str, int]]:
+    """(qualified name, lines) of every function under ``node``: ``Class.method``, ``outer.inner``, so that a
+    long method cannot hide behind a short function of the same name."""
+    for child in ast.iter_child_nodes(node):
+        if isinstance(child, ast.FunctionDef | ast.AsyncFunctionDef):
+            yield prefix + child.name, child.end_lineno - child.lineno + 1  # type: ignore[operator]
+            yield from _functions(child, f"{prefix}{child.name}.")
+        elif isinstance(child, ast.ClassDef):
+            yield from _functions(child, f"{prefix}{child.name}.")
+        else:
+            yield from _functions(child, prefix)
 
 
 def test_no_file_over_500_lines_and_no_function_over_80():
