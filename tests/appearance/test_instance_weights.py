@@ -57,3 +57,24 @@ def test_the_loss_weighs_the_instances_and_the_frames_carry_the_weights():
     assert "pixel_weight" in frames[0] and frames[0]["pixel_weight"].max() > 1
     off = AppearanceFrames([item], create_appearance_config("tiny", size=(96, 64)), augment=False)
     assert "pixel_weight" not in off[0]
+
+
+def test_band_crops_zoom_on_the_waters_far_edge():
+    from waterseg.train.appearance import AppearanceAugment, augment_frame
+
+    lab = np.full((384, 512), 1, np.uint8)
+    lab[:150] = 2  # sky down to row 150: the far edge of the water
+    img = np.zeros((384, 512, 3), np.uint8)
+    aug = AppearanceAugment(band=1.0, band_scale=(0.3, 0.3), roll_deg=0.0, flip=0.0)
+    rows = []
+    for seed in range(20):
+        _, out, _ = augment_frame(img, lab, None, (128, 96), np.random.default_rng(seed), aug)
+        water = (out == 1).any(axis=1)
+        assert water.any() and (~water).any()  # every crop holds the edge
+        rows.append(int(water.argmax()))
+    assert 96 * 0.25 - 1 <= np.mean(rows) <= 96 * 0.75 + 1  # the edge near the crop's middle
+    # without water there is no edge to zoom on: a plain scale crop
+    _, out, _ = augment_frame(
+        img, np.full((384, 512), 2, np.uint8), None, (128, 96), np.random.default_rng(0), aug
+    )
+    assert out.shape == (96, 128)

@@ -81,6 +81,10 @@ class AppearanceAugment:
     rain: float = 0.1
     night: float = 0.15
     plain: bool = False
+    #: the share of crops that zoom on the band around the water's far edge (where the small boats and buoys
+    #: are), their side a ``band_scale`` share of the image's (0: off; the other crops as ``scale``)
+    band: float = 0.0
+    band_scale: tuple[float, float] = (0.3, 0.6)
 
 
 @dataclass(frozen=True)
@@ -322,6 +326,15 @@ def _prior_for(
     return prior_map(line, (h, w))
 
 
+def _water_edge_row(labels: np.ndarray) -> float | None:
+    """The median over columns of the water's first row (its far edge), or None without water."""
+    water = labels == Label.WATER
+    cols = water.any(axis=0)
+    if not cols.any():
+        return None
+    return float(np.median(water[:, cols].argmax(axis=0)))
+
+
 def augment_frame(
     image: np.ndarray,
     labels: np.ndarray,
@@ -340,12 +353,17 @@ def augment_frame(
             None if prior is None else np.asarray(cv2.resize(prior, (w, h), interpolation=cv2.INTER_LINEAR)),
         )
     H, W = labels.shape
-    # scale crop with the output aspect, a small roll about the crop centre
-    s = rng.uniform(*aug.scale)
+    # scale crop with the output aspect (or, a ``band`` share of the time, a closer one centred on the
+    # water's far edge), a small roll about the crop centre
+    edge = _water_edge_row(labels) if aug.band > 0 and rng.random() < aug.band else None
+    s = rng.uniform(*(aug.scale if edge is None else aug.band_scale))
     cw = min(W, H * w / h) * s
     ch = cw * h / w
     cx = rng.uniform(cw / 2, W - cw / 2)
-    cy = rng.uniform(ch / 2, H - ch / 2)
+    if edge is None:
+        cy = rng.uniform(ch / 2, H - ch / 2)
+    else:
+        cy = float(np.clip(edge + rng.uniform(-ch / 4, ch / 4), ch / 2, H - ch / 2))
     angle = rng.uniform(-aug.roll_deg, aug.roll_deg) if not aug.plain else 0.0
     M = cv2.getRotationMatrix2D((cx, cy), angle, w / cw)
     M[:, 2] += (w / 2 - cx, h / 2 - cy)
