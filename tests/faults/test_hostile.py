@@ -67,6 +67,21 @@ def _images(root: Path, n: int = 3, size: tuple[int, int] = (56, 40), seed: int 
     return root
 
 
+def _mono_config(tmp_path: Path, src: Path, yaml_text: str) -> list[str]:
+    """``run mono`` with ``yaml_text`` as its pipeline config file, into ``tmp_path/o``."""
+    (tmp_path / "c.yaml").write_text(yaml_text)
+    return [
+        "run",
+        "mono",
+        "--input",
+        str(src),
+        "--out",
+        str(tmp_path / "o"),
+        "--config",
+        str(tmp_path / "c.yaml"),
+    ]
+
+
 def _mono(src, out, cfg, *extra):  # noqa: F811
     args = ["run", "mono", "--input", str(src), "--out", str(out), "--weights", str(cfg.weights)]
     return main([*args, "--size", "64x64", "--video", "none", *extra])
@@ -244,18 +259,13 @@ def test_a_resume_record_with_an_id_that_is_no_string_is_one_line(tmp_path, cfg,
 def test_non_finite_or_out_of_range_numbers_are_refused_everywhere(tmp_path, cfg, capsys, how):  # noqa: F811
     src = _images(tmp_path / "in")
     if how[0] == "config":
-        (tmp_path / "c.yaml").write_text(f"weights: {cfg.weights}\nsize: [64, 64]\n" + how[1])
-        args = [
-            "run",
-            "mono",
-            "--input",
-            str(src),
-            "--out",
-            str(tmp_path / "o"),
-            "--config",
-            str(tmp_path / "c.yaml"),
-        ]
-        rc = main([*args, "--video", "none"])
+        rc = main(
+            [
+                *_mono_config(tmp_path, src, f"weights: {cfg.weights}\nsize: [64, 64]\n" + how[1]),
+                "--video",
+                "none",
+            ]
+        )
     else:
         rc = _mono(src, tmp_path / "o", cfg, *how)
     err = capsys.readouterr().err
@@ -489,18 +499,7 @@ def test_resume_without_a_saved_state_replays_the_sequence_exactly(tmp_path, cfg
 def test_sizes_are_bounded_one_line(tmp_path, cfg, capsys, size):  # noqa: F811
     src = _images(tmp_path / "in")
     if size == "CONFIG":
-        (tmp_path / "c.yaml").write_text(f"weights: {cfg.weights}\nsize: [100000, 100000]\n")
-        args = [
-            "run",
-            "mono",
-            "--input",
-            str(src),
-            "--out",
-            str(tmp_path / "o"),
-            "--config",
-            str(tmp_path / "c.yaml"),
-        ]
-        rc = main(args)
+        rc = main(_mono_config(tmp_path, src, f"weights: {cfg.weights}\nsize: [100000, 100000]\n"))
     else:
         args = [
             "run",
@@ -725,10 +724,7 @@ def test_nothing_outside_out_changes_whatever_is_drawn_into_the_run(tmp_path_fac
         (out / MANIFEST).write_text(json.dumps(m))
     args = [attack["flag"]]
     if attack["mask_dir"]:
-        cfg_file = base / "c.yaml"
-        cfg_file.write_text(
-            f"weights: {cfg.weights}\nsize: [64, 64]\n"
-        )  # a pipeline config; the run's mask_dir goes through a run file
+        cfg_file = base / "c.yaml"  # a run file: the run's mask_dir is a run option
         text = f"""waterseg_run: 1
 pipeline: mono
 run: {{input: {src}, mask_dir: '{fill(attack["mask_dir"])}', video: none}}

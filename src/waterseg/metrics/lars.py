@@ -124,9 +124,9 @@ def instances_from_ids(
     return LarsInstances(static=np.asarray(static, bool), dynamic=dynamic, source=source)
 
 
-def _dilated_instances(dynamic: np.ndarray) -> list[tuple[tuple[slice, slice], np.ndarray, np.ndarray, int]]:
-    """Per dynamic obstacle: its window (its box grown by the dilation's reach, clipped), its mask and its
-    7x7-dilated mask in that window, and its area."""
+def _dilated_instances(dynamic: np.ndarray) -> list[tuple[tuple[slice, slice], np.ndarray, int]]:
+    """Per dynamic obstacle: its window (its box grown by the dilation's reach, clipped), its 7x7-dilated
+    mask in that window, and its area."""
     from scipy import ndimage
 
     out = []
@@ -141,7 +141,7 @@ def _dilated_instances(dynamic: np.ndarray) -> list[tuple[tuple[slice, slice], n
             slice(max(xs.start - r, 0), min(xs.stop + r, w)),
         )
         mask = (dynamic[win] == k).astype(np.uint8)
-        out.append((win, mask, cv2.dilate(mask, _square(LARS_OBJECT_DILATION)), int(mask.sum())))
+        out.append((win, cv2.dilate(mask, _square(LARS_OBJECT_DILATION)), int(mask.sum())))
     return out
 
 
@@ -190,7 +190,7 @@ class LarsCounts:
         found_by = pred_obstacle & ~inst.static
         near_dynamic = np.zeros(gt.shape, bool)
         tp = fn = 0
-        for win, _mask, dilated, area in _dilated_instances(inst.dynamic):
+        for win, dilated, area in _dilated_instances(inst.dynamic):
             d = dilated.astype(bool)
             near_dynamic[win] |= d
             covered = int(np.count_nonzero(found_by[win] & d))
