@@ -10,6 +10,8 @@ import numpy as np
 from waterseg.classes import Label
 from waterseg.fusion.outputs import Obstacle
 from waterseg.geometry.bev import BEVGrid
+from waterseg.navigation.free_space import FreeSpace
+from waterseg.navigation.tracking import Track
 from waterseg.types import Attitude, HorizonLine, Plane
 
 __all__ = ["FAILED_STATUSES", "OK_STATUSES", "FrameResult"]
@@ -58,6 +60,12 @@ class FrameResult:
     disagreement: np.ndarray | None = None
     #: the camera mounting learned so far (stereo: height, roll_deg, pitch_deg, frames, IMU offsets)
     mounting: dict[str, Any] | None = None
+    #: free space by bearing in the water frame (None without a water plane)
+    free_space: FreeSpace | None = None
+    #: the obstacle tracks after this frame (None where tracking is off; a sequence's first frame has none)
+    tracks: list[Track] | None = None
+    #: (N, 3) float32 obstacle points in the water frame (what a costmap's obstacle layer marks), or None
+    obstacle_points: np.ndarray | None = None
 
     @property
     def water(self) -> np.ndarray:
@@ -94,6 +102,10 @@ class FrameResult:
             }
         rec["water_fraction"] = round(float(np.mean(self.labels == Label.WATER)), 6)
         rec["obstacles"] = [o.as_dict() for o in self.obstacles]
+        if self.tracks is not None:
+            rec["tracks"] = [t.as_dict() for t in self.tracks]
+        if self.free_space is not None:
+            rec["free_space"] = self.free_space.as_dict()
         rec["timings_ms"] = {k: round(v * 1000, 3) for k, v in self.timings.items()}
         if self.point_water_prob is not None:
             pp = self.point_water_prob[np.isfinite(self.point_water_prob)]
@@ -146,8 +158,14 @@ class FrameResult:
             e = np.asarray(edge)[cols]
             edge = np.where(e >= 0, np.minimum(np.rint(e * sy), h - 1), -1).astype(np.int32)
         near = cv2.INTER_NEAREST
+        fs = self.free_space
+        if fs is not None and fs.pixels is not None:  # the boundary's pixels too (ranges stay)
+            fs = dataclasses.replace(
+                fs, pixels=((fs.pixels + 0.5) * np.array([sx, sy]) - 0.5).astype(np.float32)
+            )
         return dataclasses.replace(
             self,
+            free_space=fs,
             labels=cv2.resize(self.labels, (w, h), interpolation=near),
             water_prob=np.asarray(
                 cv2.resize(

@@ -388,13 +388,13 @@ class _Written:
 
 
 def _default_sinks(opts: RunOptions) -> list[Sink]:
-    """The sinks the run options ask for (masks and points always: points writes only what a frame
-    has)."""
+    """The sinks the run options ask for (masks, points and free space always: points and free space
+    write only what the frames have)."""
     names = ["masks"]
     names += ["overlays"] if opts.overlays else []
     names += ["water_prob"] if opts.water_prob else []
     names += ["bev"] if opts.bev else []
-    names += ["points"]
+    names += ["points", "free_space"]
     names += ["variants"] if opts.variants else []
     sinks = [create_sink(n) for n in names]
     sinks.append(create_sink("video", format=opts.video))

@@ -30,8 +30,10 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from waterseg.ros2.messages import rosbags_factory
+from waterseg.ros2.planner import register_types
 
 TS = get_typestore(Stores.ROS2_HUMBLE)
+register_types(TS)  # vision_msgs and waterseg_msgs, as the bag writer adds them
 
 
 def _read_bag(path: Path) -> dict[str, list[tuple[int, object]]]:
@@ -41,8 +43,14 @@ def _read_bag(path: Path) -> dict[str, list[tuple[int, object]]]:
         for conn, t, raw in r.messages():
             out.setdefault(conn.topic, []).append((t, r.deserialize(raw, conn.msgtype)))
         types = {c.topic: c.msgtype for c in r.connections}
+    from waterseg.ros2.planner import PLANNER_TOPIC_TYPES, TF_TOPIC, TF_TYPE
+
     for topic, msgtype in types.items():
-        assert TOPIC_TYPES[topic.removeprefix("/waterseg/")] == msgtype
+        if topic == TF_TOPIC:
+            assert msgtype == TF_TYPE
+            continue
+        name = topic.removeprefix("/waterseg/")
+        assert (TOPIC_TYPES | PLANNER_TOPIC_TYPES)[name] == msgtype
     return out
 
 
@@ -142,7 +150,8 @@ def test_frame_messages_carry_everything_and_serialise():
             make, res, 3_000_000_123, frame_id="cam", overlay=np.zeros((6, 8, 3), np.uint8)
         )
     }
-    assert set(msgs) == {f"/waterseg/{t}" for t in TOPIC_TYPES}
+    # the planner's: the TF (the frame has a plane); no free space, grid, cloud or tracks in this result
+    assert set(msgs) == {f"/waterseg/{t}" for t in TOPIC_TYPES} | {"/tf"}
     for m in msgs.values():  # every message serialises as its type
         assert TS.deserialize_cdr(TS.serialize_cdr(m.msg, m.msgtype), m.msgtype) is not None
     lab = msgs["/waterseg/labels"].msg

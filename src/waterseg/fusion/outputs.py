@@ -14,6 +14,7 @@ __all__ = [
     "connected_obstacles",
     "ground_point",
     "ground_range",
+    "obstacle_components",
     "obstacle_position",
     "water_edge",
 ]
@@ -27,10 +28,24 @@ class Obstacle:
     box: tuple[int, int, int, int]
     area: int
     centroid: tuple[float, float]
-    distance_m: float | None = None  # along the water plane to the box's bottom centre, when known
+    #: the horizontal range (m) from the camera's foot point on the water, from the best evidence (below)
+    distance_m: float | None = None
     contact: tuple[float, float] | None = None  # (u, v) lowest pixel of the region that sits on water
-    #: the water point under the box's bottom centre, (x, y, z) m in the (rectified left) camera frame
+    #: the obstacle's position (x, y, z) m in the (rectified left) camera frame: the median of its own 3D
+    #: points where it has them (``evidence``), else the water point under its contact (or box bottom)
     position: tuple[float, float, float] | None = None
+    #: (x forward, y left) m in the water frame (origin under the camera), from the same evidence
+    water_xy: tuple[float, float] | None = None
+    #: (width across the line of sight, height above the water) m, where known
+    size_m: tuple[float, float] | None = None
+    #: what measured distance_m and position: "disparity" (stereo points), "lidar" (LiDAR points),
+    #: "contact" (the water contact on the water plane), None (not measured)
+    evidence: str | None = None
+    #: the mean obstacle-or-sky probability (1 - water probability) over the region
+    confidence: float | None = None
+    danger: bool = False  # distance_m within the danger range (MODS: 15 m)
+    #: a shore, quay or pier (bounds the free space, not tracked) rather than an obstacle on the water
+    static: bool = False
 
     def as_dict(self) -> dict[str, object]:
         return {
@@ -43,6 +58,12 @@ class Obstacle:
             if self.contact is None
             else [round(self.contact[0], 2), round(self.contact[1], 2)],
             "position": None if self.position is None else [round(float(c), 3) for c in self.position],
+            "water_xy": None if self.water_xy is None else [round(float(c), 3) for c in self.water_xy],
+            "size_m": None if self.size_m is None else [round(float(c), 3) for c in self.size_m],
+            "evidence": self.evidence,
+            "confidence": self.confidence,
+            "danger": self.danger,
+            "static": self.static,
         }
 
 
@@ -87,7 +108,22 @@ def connected_obstacles(
     """8-connected regions of ``obstacle`` (H, W) bool with at least ``min_area`` pixels, largest first.
     With ``water`` (H, W) bool, each region's contact point is its lowest pixel with water right below it
     (the median column of that row), None where it touches no water."""
-    n, _lab, stats, cents = cv2.connectedComponentsWithStats(obstacle.astype(np.uint8), connectivity=8)
+    return obstacle_components(obstacle, min_area, plane, K, water)[0]
+
+
+def obstacle_components(
+    obstacle: np.ndarray,
+    min_area: int = 30,
+    plane: Plane | None = None,
+    K: np.ndarray | None = None,
+    water: np.ndarray | None = None,
+    connectivity: int = 8,
+) -> tuple[list[Obstacle], np.ndarray]:
+    """:func:`connected_obstacles` and its regions: (H, W) int32, each pixel the id of its obstacle (0:
+    none)."""
+    n, _lab, stats, cents = cv2.connectedComponentsWithStats(
+        obstacle.astype(np.uint8), connectivity=connectivity
+    )
     contact: dict[int, tuple[float, float]] = {}
     if water is not None and n > 1:
         on_water = np.zeros(obstacle.shape, bool)
@@ -105,6 +141,8 @@ def connected_obstacles(
     out = []
     keep = [k for k in range(1, n) if stats[k, cv2.CC_STAT_AREA] >= min_area]
     keep.sort(key=lambda k: -int(stats[k, cv2.CC_STAT_AREA]))
+    lut = np.zeros(max(n, 1), np.int32)
+    lut[np.asarray(keep, np.intp)] = np.arange(1, len(keep) + 1, dtype=np.int32)
     for i, k in enumerate(keep):
         x, y, w, h, a = (int(s) for s in stats[k])
         dist = pos = None
@@ -121,7 +159,7 @@ def connected_obstacles(
                 pos,
             )
         )
-    return out
+    return out, lut[np.asarray(_lab, np.intp)]
 
 
 def water_edge(water: np.ndarray) -> np.ndarray:

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
@@ -29,10 +29,12 @@ from waterseg.fusion import connected_obstacles, water_edge
 from waterseg.fusion.outputs import Obstacle
 from waterseg.geometry.horizon import below_horizon
 from waterseg.lidar.inputs import prepare_frame
+from waterseg.navigation import NavigationConfig, NavigationOutputs, Navigator
+from waterseg.navigation.measure import EVIDENCE_POINTS_LIDAR, Evidence
 from waterseg.onnxrt import BACKENDS, choose_backend
 from waterseg.pipelines.health import FrozenDetector, camera_health
 from waterseg.results import FrameResult
-from waterseg.types import Frame, LidarCameraCalibration
+from waterseg.types import Frame, LidarCameraCalibration, Plane
 
 __all__ = [
     "LIDAR_PRESETS",
@@ -60,6 +62,9 @@ class LidarPipelineConfig:
     #: "torch", "onnx" (a file from ``waterseg export onnx --model cm-unet``, run by onnxruntime with the
     #: point branch's indices from numpy: no torch needed), or "auto" (onnx for a .onnx checkpoint)
     backend: str = "auto"
+    #: the planner outputs: obstacles measured from the LiDAR points that fall on them, free space by
+    #: bearing on the water plane fitted to the points the network calls water, tracks
+    navigation: NavigationConfig = field(default_factory=NavigationConfig)
 
     def __post_init__(self) -> None:
         if not 0.0 < self.threshold < 1.0:
@@ -168,8 +173,11 @@ class LidarCameraWaterSegmenter:
         num_points: int | None = None,
         threshold: float = 0.5,
         backend: str = "auto",
+        navigation: NavigationConfig | None = None,
     ) -> None:
-        cfg = LidarPipelineConfig(str(checkpoint), device, size, num_points, threshold, backend)
+        cfg = LidarPipelineConfig(
+            str(checkpoint), device, size, num_points, threshold, backend, navigation or NavigationConfig()
+        )
         if not isinstance(calibration, LidarCameraCalibration):
             raise ConfigError("the camera + LiDAR pipeline needs a LidarCameraCalibration")
         self.network: CMNetwork
@@ -186,6 +194,8 @@ class LidarCameraWaterSegmenter:
         self.config = dataclasses.replace(cfg, size=self.size, num_points=self.num_points)
         self._index = 0
         self._frozen = FrozenDetector()
+        self._plane: Plane | None = None
+        self.navigator = Navigator(self.config.navigation)
 
     @property
     def model(self) -> Any:
@@ -204,11 +214,51 @@ class LidarCameraWaterSegmenter:
             num_points=config.num_points,
             threshold=config.threshold,
             backend=config.backend,
+            navigation=config.navigation,
         )
 
     def reset(self) -> None:
         self._index = 0  # the network has no temporal state; the frozen-camera count restarts
         self._frozen.reset()
+        self._plane = None  # the last water plane fitted to the LiDAR's water points
+        self.navigator.reset()
+
+    def _navigate(
+        self,
+        labels: np.ndarray,
+        prob: np.ndarray,
+        pts: np.ndarray,
+        per_point: np.ndarray,
+        cal: LidarCameraCalibration,
+    ) -> NavigationOutputs:
+        """The planner outputs: the water plane of the LiDAR's water points, the obstacles on the water
+        (as :func:`obstacles_on_water` finds them) measured from the points that fall on them."""
+        from waterseg.geometry.labels import fit_horizon_line, water_edge_points
+
+        T = np.asarray(cal.T_cam_lidar, np.float64)
+        K = np.asarray(cal.K, np.float64)
+        xyz = pts[:, :3].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
+        front = xyz[:, 2] > 0.1
+        xyz, scores = xyz[front], per_point[front]
+        uvw = xyz @ K.T
+        uv = uvw[:, :2] / uvw[:, 2:3]
+        with np.errstate(invalid="ignore"):
+            wet = scores >= self.threshold
+        self._plane = water_plane(xyz[wet], self._plane)
+        h, w = labels.shape
+        water = labels == Label.WATER
+        u, v = water_edge_points(labels)
+        below = below_horizon(fit_horizon_line(u, v, w, min_points=max(10, w // 20)), (h, w))
+        return self.navigator.update(
+            labels,
+            ~water & below,
+            plane=self._plane,
+            K=K,
+            min_area=30,
+            evidence=Evidence(EVIDENCE_POINTS_LIDAR, uv=uv[~wet], xyz=xyz[~wet]),
+            water_prob=prob,
+            require_contact=True,
+        )
 
     def step(self, frame: Frame) -> FrameResult:
         """One frame (``image`` and ``points``) -> FrameResult: the :class:`~waterseg.pipelines.Pipeline`
@@ -256,7 +306,12 @@ class LidarCameraWaterSegmenter:
             idx = frame["index"]
             ok = idx >= 0
             per_point[idx[ok]] = point_prob[ok]
-        obstacles = obstacles_on_water(labels)
+        nav = None
+        if self.config.navigation.enabled:
+            nav = self._navigate(labels, prob, pts, per_point, cal)
+            obstacles = nav.obstacles
+        else:
+            obstacles = obstacles_on_water(labels)
         result = FrameResult(
             labels=labels,
             water_prob=prob,
@@ -269,6 +324,9 @@ class LidarCameraWaterSegmenter:
             id=id,
         )
         result.point_water_prob = per_point
+        if nav is not None:
+            result.free_space, result.tracks, result.obstacle_points = nav.free_space, nav.tracks, nav.points
+            result.plane = self._plane
         result.cloud = np.ascontiguousarray(pts[:, :3], np.float32)
         with np.errstate(invalid="ignore"):
             result.cloud_labels = np.where(
@@ -279,6 +337,30 @@ class LidarCameraWaterSegmenter:
         timings["outputs"] = time.perf_counter() - t
         self._index += 1
         return result
+
+
+#: the water plane fit to the LiDAR's water points: the inlier distance (m), the points it needs, and how far
+#: (degrees) its normal may lean from the camera's up (a fit to a hull's flank is no water plane)
+PLANE_INLIER_M = 0.15
+PLANE_MIN_POINTS = 20
+PLANE_MAX_TILT_DEG = 25.0
+
+
+def water_plane(points_cam: np.ndarray, last: Plane | None = None) -> Plane | None:
+    """The water plane in the camera frame from points (N, 3) the network calls water (RANSAC), or
+    ``last`` where they are too few or the fit leans too far from level."""
+    from waterseg.geometry.plane import fit_plane_ransac
+
+    if points_cam.shape[0] < PLANE_MIN_POINTS:
+        return last
+    fit = fit_plane_ransac(points_cam, PLANE_INLIER_M, final_refit=True)
+    if fit.plane is None or np.count_nonzero(fit.inliers) < PLANE_MIN_POINTS:
+        return last
+    n = np.asarray(fit.plane.normal)
+    plane = fit.plane if n[1] < 0 else Plane(-n, -fit.plane.d)
+    if np.degrees(np.arccos(min(1.0, -float(plane.normal[1])))) > PLANE_MAX_TILT_DEG or plane.d <= 0:
+        return last
+    return plane
 
 
 def obstacles_on_water(labels: np.ndarray, min_area: int = 30) -> list[Obstacle]:

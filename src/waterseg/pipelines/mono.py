@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 import time
 from concurrent.futures import Future
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -24,9 +24,11 @@ from waterseg._checks import MAX_IMAGE_PIXELS
 from waterseg.appearance.base import Segmenter
 from waterseg.classes import Label, argmax_labels
 from waterseg.errors import ConfigError
-from waterseg.fusion.outputs import connected_obstacles, water_edge
+from waterseg.fusion.outputs import Obstacle, connected_obstacles, water_edge
 from waterseg.geometry.horizon import below_horizon
 from waterseg.geometry.labels import horizon_from_labels, shore_line_from_labels
+from waterseg.navigation import NavigationConfig, NavigationOutputs, Navigator
+from waterseg.navigation.navigator import camera_plane
 from waterseg.onnxrt import APPEARANCE_BACKENDS
 from waterseg.pipelines import ConfigFlag, PipelineSpec
 from waterseg.pipelines.ahead import NetworkAhead as _Ahead
@@ -86,6 +88,13 @@ class MonoPipelineConfig:
     #: stepped one by one (a live camera, :meth:`MonoWaterSegmenter.segment`) run one at a time, the
     #: lowest latency, and so does a run of a single frame
     streams: int = 0
+    #: the camera's height above the water (m) and its horizontal field of view (degrees): with both, each
+    #: obstacle gets its range from where it meets the water (on the plane that the horizon and the height
+    #: give) and the frame gets free space by bearing; without them, neither
+    camera_height_m: float | None = None
+    hfov_deg: float | None = None
+    #: the planner outputs: danger range, free-space bearings, the obstacle tracker
+    navigation: NavigationConfig = field(default_factory=NavigationConfig)
 
     def __post_init__(self) -> None:
         if self.size is not None:
@@ -113,6 +122,10 @@ class MonoPipelineConfig:
             raise ConfigError(f"max_work_pixels must be at least 4096, got {self.max_work_pixels}")
         if self.streams < 0:
             raise ConfigError(f"streams must be 0 (auto) or at least 1, got {self.streams}")
+        if self.camera_height_m is not None and not 0.0 < self.camera_height_m <= 100.0:
+            raise ConfigError(f"camera_height_m must be in (0, 100] m, got {self.camera_height_m}")
+        if self.hfov_deg is not None and not 1.0 <= self.hfov_deg <= 179.0:
+            raise ConfigError(f"hfov_deg must be in [1, 179] degrees, got {self.hfov_deg}")
 
 
 #: "default": the shipped weights at the checkpoint's inference size with temporal smoothing; "fast": a
@@ -138,6 +151,7 @@ class MonoWaterSegmenter:
         self._can_stream = hasattr(self.segmenter, "parallel")
         self._ahead: _Ahead | None = None
         self._wide: Segmenter | None = None  # the network that runs ``streams`` frames at once, once built
+        self.navigator = Navigator(self.config.navigation)
         self.reset()
 
     @property
@@ -164,11 +178,13 @@ class MonoWaterSegmenter:
         self._prob: np.ndarray | None = None
         self._thumb: np.ndarray | None = None
         self._same = 0
+        self.navigator.reset()
 
     def state_dict(self) -> dict[str, np.ndarray]:
         """The temporal state (the probability average, the last thumbnail, the frozen-frame count) as
         arrays: :class:`~waterseg.pipelines.Checkpointable`, for an exact ``--resume``."""
         state = {"same": np.array(self._same, np.int64)}
+        state |= self.navigator.state_dict()
         if self._prob is not None:
             state["prob"] = np.array(self._prob, copy=True)
         if self._thumb is not None:
@@ -177,7 +193,7 @@ class MonoWaterSegmenter:
 
     def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
         """Restore :meth:`state_dict`'s state (a ValueError for one of another shape or kind)."""
-        unknown = set(state) - {"same", "prob", "thumb"}
+        unknown = {k for k in state if not k.startswith("track_")} - {"same", "prob", "thumb"}
         if unknown or "same" not in state:
             raise ValueError(f"not a mono pipeline state (keys {sorted(state)})")
         same = np.asarray(state["same"])
@@ -193,6 +209,7 @@ class MonoWaterSegmenter:
         self._same = int(same)
         self._prob = None if prob is None else np.array(prob, copy=True)
         self._thumb = None if thumb is None else np.array(thumb, np.float32, copy=True)
+        self.navigator.load_state_dict(state)
 
     def step(self, frame: Frame) -> FrameResult:
         """One frame (``image``, and ``horizon``: an IMU horizon, optional) -> FrameResult: the
@@ -300,6 +317,21 @@ class MonoWaterSegmenter:
         out.timings["post"] = time.perf_counter() - t0 - net  # resizing both ways included
         return out
 
+    def _obstacles(
+        self, labels: np.ndarray, below: np.ndarray, horizon: HorizonLine | None, prob: np.ndarray
+    ) -> tuple[list[Obstacle], NavigationOutputs | None]:
+        """The obstacles below the horizon, with the planner outputs where navigation is on (ranges and free
+        space where the camera's height and field of view are known)."""
+        cfg = self.config
+        mask = (labels == Label.OBSTACLE) & below
+        if not cfg.navigation.enabled:
+            return connected_obstacles(mask, cfg.min_obstacle_area, water=labels == Label.WATER), None
+        plane, K = camera_plane(horizon, labels.shape[:2], cfg.camera_height_m, cfg.hfov_deg)
+        nav = self.navigator.update(
+            labels, mask, plane=plane, K=K, min_area=cfg.min_obstacle_area, water_prob=prob[..., Label.WATER]
+        )
+        return nav.obstacles, nav
+
     def _step(
         self, img: np.ndarray, imu_horizon: HorizonLine | None, id: str, ahead: Future[Any] | None
     ) -> FrameResult:
@@ -337,6 +369,7 @@ class MonoWaterSegmenter:
         t_net = time.perf_counter() - t1  # the step's wait for the network
         if cut:
             stages["temporal"] = "reset"
+            self.navigator.reset()
         else:
             assert self._prob is not None
             a = cfg.smoothing
@@ -355,9 +388,7 @@ class MonoWaterSegmenter:
                 stages["horizon"] = "shore_line" if horizon is not None else "hidden"
         below = below_horizon(horizon, (h, w))
         water = labels == Label.WATER
-        obstacles = connected_obstacles(
-            (labels == Label.OBSTACLE) & below, cfg.min_obstacle_area, water=water
-        )
+        obstacles, nav = self._obstacles(labels, below, horizon, prob)
         # the edge of the water body: thin threads (anti-aliased ridges read as water) do not carry it
         body = cv2.morphologyEx(water.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) > 0
         edge = water_edge(body & below)
@@ -371,6 +402,9 @@ class MonoWaterSegmenter:
             water_edge=edge,
             id=id,
         )
+        if nav is not None:
+            res.free_space, res.tracks, res.obstacle_points = nav.free_space, nav.tracks, nav.points
+            res.plane = nav.plane
         res.timings["network"] = t_net if t_own is None else t_own
         if ahead is not None:
             res.timings["network_wait"] = t_net

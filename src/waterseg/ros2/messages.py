@@ -34,6 +34,9 @@ frame (``water_frame_id``): origin on the water right below the camera, z up alo
 camera's viewing direction along the water, y to the left (REP 103). ``horizon``, ``attitude``,
 ``camera_pose`` and the markers are published only when the pipeline has a water plane (stereo) or a
 horizon; a frame without one still gets labels, water probability and status.
+
+The planner's topics (free space as a LaserScan, the bird's-eye grid, the obstacle cloud, the tracks and
+the water -> camera TF) are in :mod:`waterseg.ros2.planner`.
 """
 
 from __future__ import annotations
@@ -46,8 +49,8 @@ from typing import Any
 import numpy as np
 
 from waterseg.classes import Label
+from waterseg.navigation.frames import quaternion_from_matrix, water_frame
 from waterseg.results import OK_STATUSES, FrameResult
-from waterseg.types import Plane
 
 __all__ = [
     "DEFAULT_NAMESPACE",
@@ -98,41 +101,6 @@ def diagnostic_level(status: str) -> int:
     if status in OK_STATUSES:
         return OK
     return ERROR if status in _ERROR_STATUSES else WARN
-
-
-def water_frame(plane: Plane) -> np.ndarray:
-    """(3, 3) rotation from the camera's optical frame (x right, y down, z forward) to the water frame
-    (x forward along the water, y left, z up = the plane normal): ``X_water = R @ (X_cam - foot)``."""
-    up = np.asarray(plane.normal, np.float64)
-    fwd = np.array([0.0, 0.0, 1.0]) - up[2] * up
-    if np.linalg.norm(fwd) < 1e-6:  # looking straight down: any forward will do
-        fwd = np.array([0.0, -1.0, 0.0]) - up[1] * up
-    fwd /= np.linalg.norm(fwd)
-    left = np.cross(up, fwd)
-    return np.stack([fwd, left, up])
-
-
-def quaternion_from_matrix(R: np.ndarray) -> tuple[float, float, float, float]:
-    """(x, y, z, w) of a rotation matrix (Shepperd's method), w >= 0."""
-    m = np.asarray(R, np.float64)
-    tr = float(np.trace(m))
-    if tr > 0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        w, x, y, z = 0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        w, x, y, z = (m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        w, x, y, z = (m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s
-    else:
-        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        w, x, y, z = (m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s
-    q = np.array([x, y, z, w])
-    q /= np.linalg.norm(q)
-    if q[3] < 0:
-        q = -q
-    return float(q[0]), float(q[1]), float(q[2]), float(q[3])
 
 
 def _header(make: MakeMsg, stamp_ns: int, frame_id: str) -> Any:
@@ -259,9 +227,11 @@ def frame_messages(
     overlay: np.ndarray | None = None,
     jpeg_quality: int = 80,
     name: str = "waterseg",
+    planner: bool = True,
 ) -> list[OutMessage]:
-    """Every message of one frame (see the module's table). ``overlay``: an RGB picture to publish as
-    ``overlay/compressed`` (None: not published)."""
+    """Every message of one frame (see the module's table, and :mod:`waterseg.ros2.planner`'s for the
+    planner's: free space, grid, obstacle cloud, tracks, TF; ``planner=False`` leaves them out).
+    ``overlay``: an RGB picture to publish as ``overlay/compressed`` (None: not published)."""
     ns = namespace.rstrip("/")
     cam = _header(make, stamp_ns, frame_id)
     water = _header(make, stamp_ns, water_frame_id)
@@ -308,7 +278,13 @@ def frame_messages(
         out.append(("camera_pose", make("geometry_msgs/msg/PoseStamped", header=water, pose=pose)))
     out.append(("obstacles", obstacle_markers(make, result, water)))
     out.append(("status", status_message(make, result, cam, name)))
-    return [OutMessage(f"{ns}/{t}", TOPIC_TYPES[t], m) for t, m in out]
+    msgs = [OutMessage(f"{ns}/{t}", TOPIC_TYPES[t], m) for t, m in out]
+    if planner:
+        from waterseg.ros2.planner import planner_messages
+
+        for t, kind, m in planner_messages(make, result, water, frame_id):
+            msgs.append(OutMessage(t if t.startswith("/") else f"{ns}/{t}", kind, m))
+    return msgs
 
 
 def rosbags_factory(typestore: Any) -> MakeMsg:
@@ -351,6 +327,12 @@ def rosbags_factory(typestore: Any) -> MakeMsg:
         return [default(sub) for _ in range(n)] if kind == Nodetype.ARRAY else []
 
     def make(msgtype: str, **fields: Any) -> Any:
+        if msgtype not in typestore.types:
+            from waterseg.ros2.planner import MissingMessageType
+
+            raise MissingMessageType(
+                f"{msgtype} is not in the typestore (ros2.planner.register_types adds it)"
+            )
         cls = typestore.types[msgtype]
         for fname, desc in typestore.fielddefs[msgtype][1]:
             if fname not in fields:

@@ -271,8 +271,13 @@ def rclpy_factory() -> MakeMsg:  # pragma: no cover - needs rclpy (a ROS 2 insta
     """``make`` for rclpy: the message class from its type name, each field through :func:`rclpy_value`."""
     from rosidl_runtime_py.utilities import get_message
 
+    from waterseg.ros2.planner import MissingMessageType
+
     def make(msgtype: str, **fields: Any) -> Any:
-        cls = get_message(msgtype)
+        try:
+            cls = get_message(msgtype)
+        except (AttributeError, ModuleNotFoundError, ValueError) as exc:
+            raise MissingMessageType(msgtype) from exc
         types = cls.get_fields_and_field_types()
         msg = cls()
         for k, v in fields.items():

@@ -11,7 +11,7 @@ import numpy as np
 from waterseg.classes import Label
 from waterseg.data.predictions import MASK_FORMATS, frame_path, prediction_path, write_prediction
 from waterseg.errors import ConfigError, DataError
-from waterseg.io import atomic_write_bytes, write_image
+from waterseg.io import atomic_write_bytes, atomic_write_text, write_image
 from waterseg.results import FrameResult
 from waterseg.sinks.base import RunContext, Sink, register_sink
 from waterseg.sources.base import Frame, FrameRef
@@ -116,7 +116,7 @@ class BevSink(Sink):
         from waterseg.viz import render_bev
 
         p = frame_path(ctx.out / "bev", ref.sequence, ref.stem, ".png")
-        write_image(p, render_bev(result.bev))
+        write_image(p, render_bev(result.bev, free_space=result.free_space, tracks=result.tracks))
         rec["bev"] = str(p.relative_to(ctx.out))
 
 
@@ -159,6 +159,33 @@ class VariantsSink(Sink):
             p = write_prediction(frame_path(ctx.out / "variants" / name, ref.sequence, ref.stem, ".png"), lab)
             paths[name] = str(p.relative_to(ctx.out))
         rec["variants"] = paths
+
+
+@register_sink
+class FreeSpaceSink(Sink):
+    """``free_space.jsonl``: one line a frame that has free space (its ``id``, ``sequence``, ``index`` and
+    the free space of :meth:`~waterseg.navigation.FreeSpace.as_dict`: the first bearing, the step, the
+    ranges and how each bearing ends), written whole at the run's end from the frame log (so a resumed run
+    has every frame's). No frame with a water plane: no file."""
+
+    name = "free_space"
+    keys = ()
+
+    def finish(self, ctx: RunContext, records: list[dict[str, Any]], summary: dict[str, Any]) -> None:
+        import json
+
+        lines = [
+            json.dumps(
+                {"id": r.get("id"), "sequence": r.get("sequence"), "index": r.get("index"), **r["free_space"]}
+            )
+            for r in records
+            if isinstance(r.get("free_space"), dict)
+        ]
+        if not lines:
+            return
+        path = ctx.claim(ctx.out / "free_space.jsonl")
+        atomic_write_text(path, "\n".join(lines) + "\n")
+        summary["free_space"] = path.name
 
 
 @register_sink

@@ -132,10 +132,12 @@ class RosBagSink(_TargetSink):
         from rosbags.typesys import Stores, get_typestore
 
         from waterseg.ros2.messages import rosbags_factory
+        from waterseg.ros2.planner import register_types
 
         if self._partial.exists():
             shutil.rmtree(self._partial)
         self._ts = get_typestore(Stores(self.store))
+        register_types(self._ts)
         self._make = rosbags_factory(self._ts)
         writer = Writer(self._partial, version=9, storage_plugin=StoragePlugin.MCAP)
         writer.open()
@@ -266,7 +268,7 @@ class RerunSink(_TargetSink):
         if result.bev is not None:
             from waterseg.viz import render_bev
 
-            r.log("bev", rr.Image(render_bev(result.bev)))
+            r.log("bev", rr.Image(render_bev(result.bev, free_space=result.free_space, tracks=result.tracks)))
         if result.cloud is not None and len(result.cloud):
             cls = result.cloud_labels if result.cloud_labels is not None else None
             r.log("world/points", rr.Points3D(result.cloud, class_ids=cls, radii=0.05))

@@ -54,6 +54,9 @@ from waterseg.geometry.stereo import (
     rectify_left,
     rectify_pair,
 )
+from waterseg.navigation import NavigationConfig, NavigationOutputs, Navigator
+from waterseg.navigation.measure import EVIDENCE_POINTS_STEREO, Evidence
+from waterseg.navigation.navigator import free_space_points
 from waterseg.pipelines.health import FrozenDetector, camera_health
 from waterseg.results import FrameResult
 from waterseg.stereo.ahead import NextFrame
@@ -106,6 +109,8 @@ class StereoPipelineConfig:
     #: segments those of a crop a few rows different (nine simulator presets: every one within 0.0005
     #: mIoU of the late proposals; docs/benchmarks.md). False: after RWPS, cropped at this frame's horizon
     early_proposals: bool = True
+    #: the planner outputs: obstacles measured from their disparity, free space by bearing, tracks
+    navigation: NavigationConfig = field(default_factory=NavigationConfig)
 
     def __post_init__(self) -> None:
         if self.sgbm not in SGBM_PRESETS:
@@ -261,6 +266,7 @@ class StereoWaterSegmenter:
         self._rectify = not calibration.is_rectified
         self._maps = rectification_maps(calibration) if self._rectify else None
         self._unmaps: tuple[np.ndarray, np.ndarray] | None = None
+        self.navigator = Navigator(self.config.navigation)
         self._matcher: Any = None
         self._matcher_width = -1
         self._temporal = TemporalFilter(cfg.fusion.temporal_frames)
@@ -295,6 +301,7 @@ class StereoWaterSegmenter:
     def reset(self) -> None:
         """Forget all temporal state (call at every new sequence)."""
         self.rwps.reset()
+        self.navigator.reset()
         self._temporal.reset()
         self._frozen.reset()
         self._index = 0
@@ -507,6 +514,9 @@ class StereoWaterSegmenter:
             cloud=out["cloud"],
             cloud_labels=out["cloud_labels"],
             disagreement=out["disagreement"],
+            free_space=out.get("free_space"),
+            tracks=out.get("tracks"),
+            obstacle_points=out.get("obstacle_points"),
         )
         self._index += 1
         return result
@@ -649,6 +659,10 @@ class StereoWaterSegmenter:
                 "cloud": cloud,
                 "cloud_labels": cloud_labels,
                 "bev": bev_grid(labels, rw.plane, K, cfg.bev) if cfg.bev is not None else None,
+                # free space needs only the rectified labels and the plane: here, beside the obstacles
+                "free_space": self.navigator.free_space(labels, rw.plane, K)
+                if cfg.navigation.enabled
+                else None,
             }
             if not remap:  # the labels are returned as they are: their water's edge here too
                 out["edge"] = water_edge(labels == Label.WATER)
@@ -664,6 +678,8 @@ class StereoWaterSegmenter:
                 pending.exception()  # never leave the worker running past this step
             raise
         out |= pending.result() if pending is not None else side()
+        if out["obstacle_points"] is not None and not out["obstacle_points"].size and out["free_space"]:
+            out["obstacle_points"] = free_space_points(out["free_space"])
         if remap:  # the water's edge of the labels in the input frame
             out["edge"] = water_edge(out["labels"] == Label.WATER)
         return out
@@ -678,27 +694,76 @@ class StereoWaterSegmenter:
         remap: bool,
     ) -> dict[str, Any]:
         """Labels, probability, variants and disagreement in the frame the caller asked for (``remap``: the
-        input frame) and the obstacles."""
+        input frame) and the obstacles (the free space comes from the worker's side outputs)."""
         cfg = self.config
         K = self.calibration.rectified.K
         obstacle_mask = (labels == Label.OBSTACLE) & below_horizon(rw.horizon, labels.shape)
+        rectified = labels
         if remap:
             extra = {"_disagreement": disagreement} if disagreement is not None else {}
             labels, prob, variants = self._to_input_frame(labels, prob, variants | extra)
             disagreement = variants.pop("_disagreement", None)
             obstacle_mask = self._to_input_frame(obstacle_mask, prob, {})[0]
             assert self._unmaps is not None
+        nav = None
+        if cfg.navigation.enabled:
+            nav = self._navigate(labels, obstacle_mask, prob, rw, rectified if remap else None)
+            obstacles = nav.obstacles
+        elif remap:
+            assert self._unmaps is not None
             obstacles = connected_obstacles(obstacle_mask, cfg.fusion.min_obstacle_area)
             obstacles = [_with_distance(o, rw.plane, K, self._unmaps) for o in obstacles]
         else:
             obstacles = connected_obstacles(obstacle_mask, cfg.fusion.min_obstacle_area, rw.plane, K)
         return {
+            "tracks": nav.tracks if nav is not None else None,
+            "obstacle_points": nav.points if nav is not None else None,
             "labels": labels,
             "prob": prob,
             "variants": variants,
             "disagreement": disagreement,
             "obstacles": obstacles,
         }
+
+    def _navigate(
+        self,
+        labels: np.ndarray,
+        obstacle_mask: np.ndarray,
+        prob: np.ndarray,
+        rw: RWPSResult,
+        rectified: np.ndarray | None,
+    ) -> NavigationOutputs:
+        """The planner outputs: obstacles measured from their own stereo points (mapped into the input
+        frame with the labels when ``rectified``, the rectified labels, is given), free space on the
+        rectified labels."""
+        points = rw.points
+        shape = labels.shape
+        if points is not None and rectified is not None:
+            assert self._unmaps is not None
+            mx, my = self._unmaps
+            points = cv2.remap(
+                np.ascontiguousarray(points, np.float32),
+                mx,
+                my,
+                cv2.INTER_NEAREST,
+                borderMode=cv2.BORDER_CONSTANT,
+                borderValue=(np.nan, np.nan, np.nan, np.nan),
+            )
+        evidence = None
+        if points is not None and points.shape[:2] == shape:
+            evidence = Evidence(EVIDENCE_POINTS_STEREO, points=points)
+        return self.navigator.update(
+            labels,
+            obstacle_mask,
+            plane=rw.plane,
+            K=self.calibration.rectified.K,
+            min_area=self.config.fusion.min_obstacle_area,
+            evidence=evidence,
+            water_prob=prob,
+            free_labels=rectified,
+            pixel_map=self._unmaps if rectified is not None else None,
+            free=False,  # on the worker, beside this (side())
+        )
 
     def _to_input_frame(
         self, labels: np.ndarray, prob: np.ndarray, variants: dict[str, np.ndarray]

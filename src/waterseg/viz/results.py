@@ -14,6 +14,19 @@ __all__ = ["draw_legend", "render_bev", "render_result", "write_video"]  # write
 
 #: the overlay's colour for pixels where camera and geometry disagree
 DISAGREEMENT_RGB = (255, 0, 255)
+#: the free-space boundary (where each bearing's free water ends) and the tracks' ids
+FREE_SPACE_RGB = (255, 230, 0)
+TRACK_RGB = (0, 255, 255)
+
+
+def _free_space_polyline(out: np.ndarray, pts: np.ndarray) -> None:
+    """Join consecutive finite points (P, 2) of a boundary, in place; a gap breaks the line."""
+    ok = np.all(np.isfinite(pts), axis=1)
+    for a, b in zip(range(len(pts) - 1), range(1, len(pts)), strict=True):
+        if ok[a] and ok[b]:
+            p0 = (int(round(pts[a, 0])), int(round(pts[a, 1])))
+            p1 = (int(round(pts[b, 0])), int(round(pts[b, 1])))
+            cv2.line(out, p0, p1, FREE_SPACE_RGB, 1, cv2.LINE_AA)
 
 
 def render_result(image: np.ndarray, result: object, text: str | None = None) -> np.ndarray:
@@ -33,9 +46,27 @@ def render_result(image: np.ndarray, result: object, text: str | None = None) ->
         out[yy[hatch], xx[hatch]] = DISAGREEMENT_RGB
         contours, _ = cv2.findContours(dis.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
         cv2.drawContours(out, contours, -1, DISAGREEMENT_RGB, 1)
+    fs = getattr(result, "free_space", None)
+    if fs is not None and fs.pixels is not None:
+        h, w = labels.shape[:2]
+        inside = (fs.pixels[:, 0] < w) & (fs.pixels[:, 1] < h)
+        _free_space_polyline(out, np.where(inside[:, None], fs.pixels, np.nan))
+    track_of = {
+        t.obstacle_id: t.id for t in getattr(result, "tracks", None) or [] if t.obstacle_id is not None
+    }
     for o in getattr(result, "obstacles", [])[:20]:
         x0, y0, x1, y1 = o.box
-        cv2.rectangle(out, (x0, y0), (x1, y1), (255, 40, 40), 1)
+        cv2.rectangle(out, (x0, y0), (x1, y1), (160, 160, 160) if o.static else (255, 40, 40), 1)
+        if o.id in track_of:
+            cv2.putText(
+                out,
+                f"#{track_of[o.id]}",
+                (x0, min(y1 + 10, out.shape[0] - 2)),
+                cv2.FONT_HERSHEY_SIMPLEX,
+                0.35,
+                TRACK_RGB,
+                1,
+            )
         if o.distance_m is not None:
             cv2.putText(
                 out,
@@ -90,8 +121,9 @@ def draw_legend(image: np.ndarray) -> np.ndarray:
     return out
 
 
-def render_bev(grid: BEVGrid, scale: int = 2) -> np.ndarray:
-    """The bird's-eye grid as RGB: water, obstacles, unknown grey; 10 m range rings; camera at the bottom."""
+def render_bev(grid: BEVGrid, scale: int = 2, free_space: object = None, tracks: object = None) -> np.ndarray:
+    """The bird's-eye grid as RGB: water, obstacles, unknown grey; 10 m range rings; camera at the bottom;
+    with ``free_space`` its boundary (yellow), with ``tracks`` each track's position, id and velocity."""
     cells = grid.cells
     out = np.full((*cells.shape, 3), 60, np.uint8)
     for cls in (Label.OBSTACLE, Label.WATER, Label.SKY):
@@ -114,4 +146,19 @@ def render_bev(grid: BEVGrid, scale: int = 2) -> np.ndarray:
             1,
         )
     cv2.drawMarker(out, (round(cx), out.shape[0] - 4), (255, 255, 255), cv2.MARKER_TRIANGLE_UP, 10, 2)
+
+    def to_px(x: np.ndarray, y: np.ndarray) -> np.ndarray:  # water frame (x forward, y left) -> picture
+        return np.stack([cx - y * px, cy - x * px], -1)
+
+    if free_space is not None:
+        th = np.radians(free_space.bearings_deg)  # type: ignore[attr-defined]
+        r = np.minimum(free_space.ranges_m.astype(np.float64), grid.forward_m * 1.5)  # type: ignore[attr-defined]
+        _free_space_polyline(out, to_px(r * np.cos(th), r * np.sin(th)))
+    for t in tracks or []:  # type: ignore[attr-defined]
+        (u, v), (vx, vy) = to_px(np.array(t.position[0]), np.array(t.position[1])), t.velocity
+        p = (int(round(u)), int(round(v)))
+        cv2.circle(out, p, 4, TRACK_RGB, 1, cv2.LINE_AA)
+        tip = (int(round(u - vy * px * 2)), int(round(v - vx * px * 2)))  # where it is in 2 s
+        cv2.arrowedLine(out, p, tip, TRACK_RGB, 1, cv2.LINE_AA, tipLength=0.3)
+        cv2.putText(out, f"#{t.id}", (p[0] + 5, p[1] - 5), cv2.FONT_HERSHEY_SIMPLEX, 0.35, TRACK_RGB, 1)
     return out

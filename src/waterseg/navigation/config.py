@@ -1,0 +1,87 @@
+"""The planner outputs' settings: one section, ``navigation:``, in every pipeline's config."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from waterseg.errors import ConfigError
+
+__all__ = ["NavigationConfig", "TrackConfig"]
+
+
+@dataclass(frozen=True)
+class TrackConfig:
+    """The obstacle tracker (constant velocity in the water frame, one Kalman filter a track, assignment by
+    scipy's ``linear_sum_assignment``).
+
+    max_missed: a track not seen in this many frames in a row is dropped (it coasts until then);
+    min_hits: frames a new track must be seen in before it is reported (a single photo has no tracks);
+    gate_m / gate_fraction / bearing_gate_fraction: a detection joins a track only within
+    ``max(gate_m, gate_fraction x range)`` along its line of sight and ``max(gate_m / 2,
+    bearing_gate_fraction x range)`` across it of where the track was predicted (a range error grows with
+    the range, a bearing error much less); frame_interval_s: the time between
+    frames where the frames carry no stamps; accel_sigma: the white-noise acceleration (m/s^2) of the
+    motion model; range_sigma_fraction / bearing_sigma_fraction: a measured position's standard deviation along / across
+    the line of sight as a share of its range."""
+
+    enabled: bool = True
+    max_missed: int = 3
+    min_hits: int = 2
+    gate_m: float = 3.0
+    gate_fraction: float = 0.15
+    bearing_gate_fraction: float = 0.04
+    frame_interval_s: float = 0.1
+    accel_sigma: float = 1.0
+    range_sigma_fraction: float = 0.03
+    bearing_sigma_fraction: float = 0.005
+
+    def __post_init__(self) -> None:
+        if self.max_missed < 0 or self.min_hits < 1:
+            raise ConfigError("navigation.track: max_missed >= 0 and min_hits >= 1 are required")
+        for name in (
+            "gate_m",
+            "gate_fraction",
+            "bearing_gate_fraction",
+            "frame_interval_s",
+            "accel_sigma",
+            "range_sigma_fraction",
+            "bearing_sigma_fraction",
+        ):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"navigation.track.{name} must be positive")
+
+
+@dataclass(frozen=True)
+class NavigationConfig:
+    """danger_range_m: an obstacle this close (m) is in the danger zone (MODS: 15 m); bearing_step_deg: free
+    space every this many degrees across the camera's field of view; min_range_m / max_range_m: the ranges
+    free space is looked for in (beyond max: no obstacle, +inf); static_width_m: an obstacle region wider
+    than this (m) is static (a shore, a quay), as is one wider than tall_static_width_m that goes on above the
+    horizon (the land behind a quay), one that touches the image's bottom row, and one that runs out of the
+    image's side against the sky; depth_edge: a jump of this share of the range between neighbouring measured pixels
+    splits one region into two obstacles (a boat moored in front of a quay); min_points: the measured
+    points an obstacle needs for its range to come from them (else from its water contact)."""
+
+    enabled: bool = True
+    danger_range_m: float = 15.0
+    bearing_step_deg: float = 1.0
+    min_range_m: float = 0.5
+    max_range_m: float = 200.0
+    static_width_m: float = 40.0
+    tall_static_width_m: float = 10.0
+    depth_edge: float = 0.12
+    min_points: int = 8
+    track: TrackConfig = field(default_factory=TrackConfig)
+
+    def __post_init__(self) -> None:
+        if not 0 < self.bearing_step_deg <= 30:
+            raise ConfigError("navigation.bearing_step_deg must be in (0, 30]")
+        if not 0 < self.min_range_m < self.max_range_m or not math.isfinite(self.max_range_m):
+            raise ConfigError("navigation: 0 < min_range_m < max_range_m (finite) is required")
+        if min(self.danger_range_m, self.static_width_m, self.tall_static_width_m, self.depth_edge) <= 0:
+            raise ConfigError(
+                "navigation: danger_range_m, static_width_m, tall_static_width_m and depth_edge must be positive"
+            )
+        if self.min_points < 1:
+            raise ConfigError("navigation.min_points must be at least 1")

@@ -1,0 +1,269 @@
+"""Obstacles measured, not only seen: each region's range, position and size from the best evidence a
+pipeline has, its confidence, whether it is in the danger zone, and whether it is static.
+
+Evidence, best first: the region's own 3D points (stereo: its disparity; camera + LiDAR: the LiDAR points
+that project into it), a robust statistic of them (the median of their positions in the water frame);
+else the point where the region meets the water, on the water plane (mono: the plane from the horizon and
+the camera's height). Ranges are horizontal, from the camera's foot point on the water.
+
+With 3D points, one connected region is split where the range jumps between neighbouring pixels (a boat
+moored in front of a quay), so that what floats is kept apart from the shore behind it. A region is static
+(shore, quay, pier: it bounds the free space but is not tracked) when it is wider than
+``static_width_m`` (or than ``tall_static_width_m`` where it goes on above the horizon: the land behind a
+quay), touches the image's bottom row, or runs out of the image's side against the sky.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+
+from waterseg.fusion.outputs import Obstacle
+from waterseg.navigation.config import NavigationConfig
+from waterseg.navigation.frames import water_frame_transform
+from waterseg.types import Plane
+
+__all__ = ["Evidence", "measure_obstacles", "split_by_depth"]
+
+EVIDENCE_POINTS_STEREO = "disparity"
+EVIDENCE_POINTS_LIDAR = "lidar"
+EVIDENCE_CONTACT = "contact"
+#: at most this many of an obstacle's points are used (an even sample): enough for its statistics
+MAX_POINTS = 2000
+#: the region's points are its evidence when they cover this share of its pixels (stereo), and when their
+#: range is not more than this many times its water contact's (else they are of what lies behind it: a boat
+#: whose own disparity is missing in front of a quay that has one)
+MIN_COVERAGE = 0.25
+MAX_BEHIND = 1.25
+
+
+@dataclass(frozen=True)
+class Evidence:
+    """The 3D evidence of a frame, camera frame (the frame of K): ``points`` (H, W, 3) one point a pixel
+    (NaN: none; stereo), or ``uv`` (N, 2) pixels of ``xyz`` (N, 3) points (LiDAR). ``kind`` names it."""
+
+    kind: str
+    points: np.ndarray | None = None
+    uv: np.ndarray | None = None
+    xyz: np.ndarray | None = None
+
+
+def _horizontal_range(points: np.ndarray, plane: Plane) -> np.ndarray:
+    T = water_frame_transform(plane)
+    w = points @ T[:3, :3].T + T[:3, 3]
+    return np.asarray(np.hypot(w[..., 0], w[..., 1]))
+
+
+#: pixels apart that a range jump is looked for over (SGBM spreads a depth edge over a few pixels)
+EDGE_SPAN = 3
+
+
+def split_by_depth(mask: np.ndarray, points: np.ndarray, plane: Plane, edge: float) -> np.ndarray:
+    """``mask`` (H, W) bool less the pixels on the far side of a range jump of more than ``edge`` (a share
+    of the nearer range) to a pixel ``EDGE_SPAN`` away: what separates a boat from the quay behind it. The
+    ranges are median-filtered (5 x 5) first, so that stereo noise does not cut a hull. Only the rows the
+    mask spans are looked at."""
+    rows = np.flatnonzero(mask.any(axis=1))
+    if not rows.size:
+        return mask
+    r0, r1 = max(0, int(rows[0]) - 2), min(mask.shape[0], int(rows[-1]) + 3)
+    sub = mask[r0:r1]
+    pts = points[r0:r1]
+    sel = sub & np.isfinite(pts[..., 2])
+    raw = np.zeros(sub.shape, np.float32)
+    raw[sel] = _horizontal_range(pts[sel].astype(np.float64), plane)
+    rng = np.asarray(cv2.medianBlur(raw, 5))
+    cut = np.zeros(sub.shape, bool)
+    d = EDGE_SPAN
+    for axis in (1, 0):
+        a = rng[:, :-d] if axis else rng[:-d, :]
+        b = rng[:, d:] if axis else rng[d:, :]
+        jump = (a > 0) & (b > 0) & (np.abs(a - b) > edge * np.minimum(a, b))
+        if axis:
+            cut[:, :-d] |= jump & (a > b)
+            cut[:, d:] |= jump & (b >= a)
+        else:
+            cut[:-d, :] |= jump & (a > b)
+            cut[d:, :] |= jump & (b >= a)
+    out = mask.copy()
+    out[r0:r1] &= ~cut
+    return out
+
+
+def measure_obstacles(
+    obstacles: list[Obstacle],
+    components: np.ndarray,
+    *,
+    plane: Plane | None,
+    K: np.ndarray | None,
+    config: NavigationConfig,
+    evidence: Evidence | None = None,
+    water_prob: np.ndarray | None = None,
+    sky: np.ndarray | None = None,
+    pixel_map: tuple[np.ndarray, np.ndarray] | None = None,
+    above: np.ndarray | None = None,
+    bottom: bool = True,
+) -> list[Obstacle]:
+    """``obstacles`` (ids = their labels in ``components``, (H, W) int32) with range, position, size,
+    evidence, confidence, danger and static filled in. Without a plane and K they keep no range. ``above``:
+    the obstacle pixels left out above the horizon; ``bottom``: whether the last row is the image's."""
+    if not obstacles:
+        return []
+    h, w = components.shape
+    n = int(components.max()) + 1
+    pts_of = _points_by_region(components, n, evidence, config.min_points) if plane is not None else {}
+    conf = None
+    if water_prob is not None:
+        nz = np.flatnonzero(components)
+        lab = components.reshape(-1)[nz]
+        sums = np.bincount(lab, weights=1.0 - water_prob.reshape(-1)[nz], minlength=n)
+        conf = sums / np.maximum(np.bincount(lab, minlength=n), 1)
+    sky_touch = None
+    if sky is not None and sky.any():
+        near_sky = cv2.dilate(sky.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        sky_touch = np.bincount(components[near_sky], minlength=n) > 0
+    tall = None
+    if above is not None and above.any():  # regions that go on above the horizon (into the far shore)
+        over = np.zeros(components.shape, bool)
+        over[1:] = above[:-1]
+        tall = np.bincount(components[over], minlength=n) > 0
+    T = water_frame_transform(plane) if plane is not None else None
+    out = []
+    for o in obstacles:
+        x0, _y0, x1, y1 = o.box
+        m = _measured(o, pts_of.get(o.id), plane, K, T, evidence, pixel_map)
+        side = x0 == 0 or x1 == w - 1
+        static = (bottom and y1 == h - 1) or (side and sky_touch is not None and bool(sky_touch[o.id]))
+        width = m["size_m"][0] if m.get("size_m") is not None else 0.0
+        if width > config.static_width_m or (
+            tall is not None and tall[o.id] and width > config.tall_static_width_m
+        ):
+            static = True
+        rng = m.get("distance_m")
+        out.append(
+            dataclasses.replace(
+                o,
+                **m,
+                confidence=None if conf is None else round(float(conf[o.id]), 4),
+                danger=rng is not None and rng <= config.danger_range_m,
+                static=static,
+            )
+        )
+    return out
+
+
+def _points_by_region(
+    components: np.ndarray, n: int, evidence: Evidence | None, min_points: int
+) -> dict[int, np.ndarray]:
+    """Region id -> its evidence points (camera frame; at most MAX_POINTS, an even sample), for the regions
+    with enough of them (stereo: covering MIN_COVERAGE of the region)."""
+    h, w = components.shape
+    pts_of: dict[int, np.ndarray] = {}
+    if evidence is None:
+        return pts_of
+    if evidence.points is not None:
+        nz = np.flatnonzero(components)
+        ids = components.reshape(-1)[nz]
+        pts = evidence.points.reshape(-1, 3)[nz]
+        sel = np.all(np.isfinite(pts), axis=1)
+        ids, pts = ids[sel], pts[sel]
+    elif evidence.uv is not None and evidence.xyz is not None:
+        u = np.rint(evidence.uv[:, 0]).astype(np.intp)
+        v = np.rint(evidence.uv[:, 1]).astype(np.intp)
+        ok = (u >= 0) & (u < w) & (v >= 0) & (v < h) & np.all(np.isfinite(evidence.xyz), axis=1)
+        ids = components[v[ok], u[ok]]
+        pts = evidence.xyz[ok][ids > 0]
+        ids = ids[ids > 0]
+    else:
+        ids, pts = np.zeros(0, np.int32), np.zeros((0, 3))
+    order = np.argsort(ids, kind="stable")
+    ids, pts = ids[order], pts[order]
+    bounds = np.searchsorted(ids, np.arange(n + 1))
+    area = np.bincount(components.reshape(-1), minlength=n) if evidence.points is not None else None
+    for k in range(1, n):
+        count = int(bounds[k + 1] - bounds[k])
+        if count < min_points or (area is not None and count < MIN_COVERAGE * area[k]):
+            continue
+        step = max(1, count // MAX_POINTS)
+        pts_of[k] = pts[bounds[k] : bounds[k + 1] : step]
+    return pts_of
+
+
+def _measured(
+    o: Obstacle,
+    pts: np.ndarray | None,
+    plane: Plane | None,
+    K: np.ndarray | None,
+    T: np.ndarray | None,
+    evidence: Evidence | None,
+    pixel_map: tuple[np.ndarray, np.ndarray] | None = None,
+) -> dict[str, Any]:
+    """distance_m, position (camera frame), water_xy, size_m and evidence of one obstacle."""
+    if plane is None or K is None or T is None:
+        return {"evidence": None}
+    contact = _on_contact(o, plane, K, T, pixel_map)
+    if pts is not None and evidence is not None:
+        wp = pts @ T[:3, :3].T + T[:3, 3]
+        r = _quantile(np.hypot(wp[:, 0], wp[:, 1]), 0.5)
+        dense = evidence.points is not None
+        if (
+            dense
+            and o.contact is not None
+            and contact is not None
+            and r > MAX_BEHIND * float(contact["distance_m"])
+        ):
+            return contact
+        x, y = _quantile(wp[:, 0], 0.5), _quantile(wp[:, 1], 0.5)
+        bearing = np.arctan2(y, x)
+        lateral = np.sort(-wp[:, 0] * np.sin(bearing) + wp[:, 1] * np.cos(bearing))
+        lo, hi = _quantile(lateral, 0.05, True), _quantile(lateral, 0.95, True)
+        height = max(0.0, _quantile(wp[:, 2], 0.95))
+        cam = [_quantile(pts[:, k], 0.5) for k in range(3)]
+        return {
+            "distance_m": r,
+            "position": (float(cam[0]), float(cam[1]), float(cam[2])),
+            "water_xy": (x, y),
+            "size_m": (float(hi - lo), height),
+            "evidence": evidence.kind,
+        }
+    return contact or {"distance_m": None, "position": None, "evidence": None}
+
+
+def _quantile(a: np.ndarray, q: float, is_sorted: bool = False) -> float:
+    """The nearest-rank ``q`` quantile of ``a`` (one partial sort: several times np.percentile's speed)."""
+    k = int(round(q * (a.size - 1)))
+    return float(a[k] if is_sorted else np.partition(a, k)[k])
+
+
+def _on_contact(
+    o: Obstacle,
+    plane: Plane,
+    K: np.ndarray,
+    T: np.ndarray,
+    pixel_map: tuple[np.ndarray, np.ndarray] | None,
+) -> dict[str, Any] | None:
+    """The measurement from the region's water contact (its box's bottom centre without one) on the plane."""
+    from waterseg.fusion.outputs import obstacle_position
+
+    x0, y0, x1, y1 = o.box
+    u, v = o.contact if o.contact is not None else ((x0 + x1) / 2, float(y1))
+    if pixel_map is not None:  # the contact's place in the frame of K
+        ui, vi = int(round(u)), int(round(v))
+        u, v = float(pixel_map[0][vi, ui]), float(pixel_map[1][vi, ui])
+    pos, r = obstacle_position(u, v, plane, K)
+    if pos is None or r is None:
+        return None
+    wp = T[:3, :3] @ np.asarray(pos) + T[:3, 3]
+    f = float(K[0, 0])
+    depth = max(float(pos[2]), 1e-6)
+    return {
+        "distance_m": r,
+        "position": pos,
+        "water_xy": (float(wp[0]), float(wp[1])),
+        "size_m": ((x1 - x0 + 1) * depth / f, (y1 - y0 + 1) * depth / float(K[1, 1])),
+        "evidence": EVIDENCE_CONTACT,
+    }

@@ -1,0 +1,243 @@
+"""The per-frame planner outputs of any pipeline: obstacles measured and split, free space, tracks."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from waterseg.classes import Label
+from waterseg.fusion.outputs import Obstacle, obstacle_components
+from waterseg.navigation.config import NavigationConfig
+from waterseg.navigation.free_space import FreeSpace, free_space
+from waterseg.navigation.measure import Evidence, measure_obstacles, split_by_depth
+from waterseg.navigation.tracking import Track, Tracker
+from waterseg.types import HorizonLine, Plane
+
+__all__ = ["NavigationOutputs", "Navigator", "camera_plane", "intrinsics_from_fov"]
+
+
+def intrinsics_from_fov(width: int, height: int, hfov_deg: float) -> np.ndarray:
+    """(3, 3) K of a pinhole camera with square pixels, its principal point at the image centre."""
+    f = (width / 2) / math.tan(math.radians(hfov_deg) / 2)
+    return np.array([[f, 0.0, (width - 1) / 2], [0.0, f, (height - 1) / 2], [0.0, 0.0, 1.0]])
+
+
+def camera_plane(
+    horizon: HorizonLine | None, shape: tuple[int, int], height_m: float | None, hfov_deg: float | None
+) -> tuple[Plane | None, np.ndarray | None]:
+    """(water plane, K) of a camera of known height and field of view from its horizon (mono), or (None,
+    None) where one of them is not known."""
+    if horizon is None or height_m is None or hfov_deg is None:
+        return None, None
+    from waterseg.geometry.horizon import plane_from_horizon
+
+    K = intrinsics_from_fov(shape[1], shape[0], hfov_deg)
+    return plane_from_horizon(horizon, K, height_m), K
+
+
+@dataclass
+class NavigationOutputs:
+    """obstacles (measured; their ids are their labels in ``components``); free_space (None without a
+    plane); tracks (None where tracking is off)."""
+
+    obstacles: list[Obstacle]
+    free_space: FreeSpace | None
+    tracks: list[Track] | None
+    components: np.ndarray
+    #: (N, 3) float32 points of the obstacles in the water frame (a costmap's obstacle layer): their
+    #: measured 3D points (every other pixel's, stereo), else where free space meets them, on the water
+    points: np.ndarray | None = None
+    #: the water plane the outputs were measured on (None: no plane, no ranges)
+    plane: Plane | None = None
+
+
+class Navigator:
+    """Held by a pipeline: ``update(...)`` once a frame, ``reset()`` where its sequence starts or cuts."""
+
+    def __init__(self, config: NavigationConfig | None = None) -> None:
+        self.config = config or NavigationConfig()
+        self.tracker = Tracker(self.config.track)
+
+    def reset(self) -> None:
+        self.tracker.reset()
+
+    def free_space(self, labels: np.ndarray, plane: Plane, K: np.ndarray) -> FreeSpace:
+        """Free space by bearing with this config's bearings and ranges."""
+        cfg = self.config
+        return free_space(
+            labels,
+            plane,
+            K,
+            step_deg=cfg.bearing_step_deg,
+            min_range_m=cfg.min_range_m,
+            max_range_m=cfg.max_range_m,
+        )
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        """The tracks as arrays, their keys prefixed ``track_`` (to sit beside a pipeline's own state)."""
+        return {f"track_{k}": v for k, v in self.tracker.state_dict().items()}
+
+    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
+        """Restore :meth:`state_dict`'s tracks from ``state`` (other keys are ignored; none: no change); a
+        ValueError for a malformed one."""
+        tracks = {k[len("track_") :]: v for k, v in state.items() if k.startswith("track_")}
+        if tracks:
+            try:
+                self.tracker.load_state_dict(tracks)
+            except (KeyError, TypeError, ValueError) as exc:
+                raise ValueError(f"a bad tracker state ({exc})") from None
+
+    def update(
+        self,
+        labels: np.ndarray,
+        obstacle_mask: np.ndarray,
+        *,
+        plane: Plane | None,
+        K: np.ndarray | None,
+        min_area: int,
+        evidence: Evidence | None = None,
+        water_prob: np.ndarray | None = None,
+        dt: float | None = None,
+        track: bool = True,
+        free_labels: np.ndarray | None = None,
+        pixel_map: tuple[np.ndarray, np.ndarray] | None = None,
+        require_contact: bool = False,
+        free: FreeSpace | bool = True,
+    ) -> NavigationOutputs:
+        """One frame: ``labels`` (H, W) Label and the obstacle pixels to measure (below the horizon),
+        ``plane`` and ``K`` in the frame of those pixels, the 3D ``evidence`` if any. ``free_labels``: the
+        labels free space is read from where they are in another frame than these (stereo's rectified
+        frame when it returns the input frame's), with ``plane`` and ``K`` of that frame; then
+        ``pixel_map`` (map x, map y: each of these pixels' place in that frame) takes a water contact
+        there. ``require_contact``: only regions that meet the water are obstacles. ``free``: the free space
+        computed already (:meth:`free_space`), or False: none here (the caller computes it elsewhere, e.g.
+        on another thread, and adds it)."""
+        cfg = self.config
+        obstacles, comps = self._obstacles(
+            labels, obstacle_mask, plane, K, min_area, evidence, water_prob, pixel_map, require_contact
+        )
+        fs = free if isinstance(free, FreeSpace) else None
+        if free is True and plane is not None and K is not None:
+            fs = self.free_space(labels if free_labels is None else free_labels, plane, K)
+        tracks = None
+        if cfg.track.enabled and track:
+            tracks = self.tracker.update(obstacles, dt)
+        points = _obstacle_points(comps, plane, evidence, fs) if plane is not None else None
+        return NavigationOutputs(obstacles, fs, tracks, comps, points, plane)
+
+    def _obstacles(
+        self,
+        labels: np.ndarray,
+        obstacle_mask: np.ndarray,
+        plane: Plane | None,
+        K: np.ndarray | None,
+        min_area: int,
+        evidence: Evidence | None,
+        water_prob: np.ndarray | None,
+        pixel_map: tuple[np.ndarray, np.ndarray] | None,
+        require_contact: bool,
+    ) -> tuple[list[Obstacle], np.ndarray]:
+        """The obstacles, split and measured, and their regions. The work is done in the band of rows the
+        obstacle pixels span (one row more each side, for the water under them and what lies above), with
+        K shifted to it: obstacles sit in a narrow band about the horizon."""
+        cfg = self.config
+        h, w = labels.shape
+        rows = np.flatnonzero(obstacle_mask.any(axis=1))
+        comps_full = np.zeros((h, w), np.int32)
+        if not rows.size:
+            return [], comps_full
+        r0, r1 = max(0, int(rows[0]) - 1), min(h, int(rows[-1]) + 2)
+        lab, mask = labels[r0:r1], obstacle_mask[r0:r1]
+        Kc = None if K is None else np.asarray(K, np.float64) - np.array([[0, 0, 0], [0, 0, r0], [0, 0, 0]])
+        ev = evidence
+        if evidence is not None and evidence.points is not None:
+            ev = Evidence(evidence.kind, points=evidence.points[r0:r1])
+        elif evidence is not None and evidence.uv is not None:
+            ev = Evidence(evidence.kind, uv=evidence.uv - np.array([0.0, r0]), xyz=evidence.xyz)
+        split = mask
+        if ev is not None and ev.points is not None and plane is not None:
+            split = split_by_depth(mask, ev.points, plane, cfg.depth_edge)
+        found, comps = obstacle_components(
+            split, min_area, water=lab == Label.WATER, connectivity=4 if split is not mask else 8
+        )
+        if require_contact:
+            keep = [o for o in found if o.contact is not None]
+            lut = np.zeros(len(found) + 1, np.int32)
+            lut[[o.id for o in keep]] = np.arange(1, len(keep) + 1, dtype=np.int32)
+            comps = lut[comps]
+            found = with_ids(keep)
+        sky = lab == Label.SKY
+        measured = measure_obstacles(
+            found,
+            comps,
+            plane=plane,
+            K=Kc,
+            config=cfg,
+            evidence=ev,
+            water_prob=None if water_prob is None else water_prob[r0:r1],
+            sky=sky if sky.any() else None,
+            # the map's rows are the whole frame's; K is shifted to the band
+            pixel_map=None if pixel_map is None else (pixel_map[0][r0:r1], pixel_map[1][r0:r1] - r0),
+            above=(lab == Label.OBSTACLE) & ~mask,
+            bottom=r1 == h,
+        )
+        comps_full[r0:r1] = comps
+        return [_shifted(o, r0) for o in measured], comps_full
+
+
+def _shifted(o: Obstacle, rows: int) -> Obstacle:
+    """``o`` found in a band of rows starting at row ``rows``, in the whole image's pixels."""
+    if not rows:
+        return o
+    x0, y0, x1, y1 = o.box
+    return dataclasses.replace(
+        o,
+        box=(x0, y0 + rows, x1, y1 + rows),
+        centroid=(o.centroid[0], o.centroid[1] + rows),
+        contact=None if o.contact is None else (o.contact[0], o.contact[1] + rows),
+    )
+
+
+#: every how many pixels (in u and v) a stereo point of an obstacle goes into the obstacle cloud
+POINT_STRIDE = 2
+
+
+def free_space_points(fs: FreeSpace) -> np.ndarray:
+    """(N, 3) float32 water-frame points on the water where free space meets an obstacle."""
+    from waterseg.navigation.free_space import END_OBSTACLE
+
+    hit = fs.ends == END_OBSTACLE
+    th = np.radians(fs.bearings_deg[hit])
+    r = fs.ranges_m[hit].astype(np.float64)
+    return np.ascontiguousarray(np.stack([r * np.cos(th), r * np.sin(th), np.zeros_like(r)], -1), np.float32)
+
+
+def _obstacle_points(
+    comps: np.ndarray, plane: Plane, evidence: Evidence | None, fs: FreeSpace | None
+) -> np.ndarray:
+    from waterseg.navigation.frames import to_water
+
+    pts = np.zeros((0, 3))
+    if evidence is not None and evidence.points is not None:
+        sub = evidence.points[::POINT_STRIDE, ::POINT_STRIDE]
+        pts = sub[comps[::POINT_STRIDE, ::POINT_STRIDE] > 0]
+    elif evidence is not None and evidence.uv is not None and evidence.xyz is not None:
+        h, w = comps.shape
+        u = np.rint(evidence.uv[:, 0]).astype(np.intp)
+        v = np.rint(evidence.uv[:, 1]).astype(np.intp)
+        ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        hit = np.zeros(u.shape, bool)
+        hit[ok] = comps[v[ok], u[ok]] > 0
+        pts = evidence.xyz[hit]
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    if pts.shape[0]:
+        return np.ascontiguousarray(to_water(pts, plane), np.float32)
+    return np.zeros((0, 3), np.float32) if fs is None else free_space_points(fs)
+
+
+def with_ids(obstacles: list[Obstacle]) -> list[Obstacle]:
+    """``obstacles`` renumbered 1.. in their order."""
+    return [dataclasses.replace(o, id=i + 1) for i, o in enumerate(obstacles)]

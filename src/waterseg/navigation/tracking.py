@@ -1,0 +1,220 @@
+"""Obstacle tracks: stable ids across the frames of a sequence, with a position and a velocity in the water
+frame (relative to the own ship, whose frame it is).
+
+One constant-velocity Kalman filter a track (state x, y, vx, vy; white-noise acceleration), detections
+assigned to the predicted tracks by scipy's ``linear_sum_assignment`` on their distance, within a gate that
+grows with the range, narrower across the line of sight than along it (a camera's bearing is better than
+its range: ``gate_fraction`` of the range radially, ``bearing_gate_fraction`` across). A new track is reported once seen in ``min_hits`` frames; a track coasts on its
+prediction while missed and is dropped after ``max_missed`` frames in a row without a detection.
+
+Why not a tracking library: norfair pins numpy below 2 (waterseg runs numpy 2), supervision's ByteTrack
+matches image boxes by their overlap (not metric positions, and it brings video and plotting
+dependencies), and filterpy (unmaintained since 2018) would supply only the twenty lines of the filter.
+The assignment, the part worth a library, is scipy's.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from waterseg.fusion.outputs import Obstacle
+from waterseg.navigation.config import TrackConfig
+
+__all__ = ["Track", "Tracker"]
+
+#: a position measured from the water contact (no 3D points) is this many times less certain
+CONTACT_SIGMA_FACTOR = 2.0
+MIN_SIGMA_M = 0.2
+#: the bearing gate's floor, as a share of gate_m
+BEARING_GATE_SHARE = 0.5
+INITIAL_SPEED_SIGMA = 3.0  # m/s: what a new track's velocity may be before it has been seen twice
+
+
+@dataclass(frozen=True)
+class Track:
+    """A tracked obstacle in the water frame: position (m), velocity (m/s, relative to the own ship),
+    hits (frames seen), missed (frames in a row not seen: > 0 while it coasts), obstacle_id (the id of this
+    frame's obstacle it was matched to, None while coasting), size_m of its last detection."""
+
+    id: int
+    position: tuple[float, float]
+    velocity: tuple[float, float]
+    hits: int
+    missed: int
+    age: int
+    obstacle_id: int | None
+    size_m: tuple[float, float] | None = None
+
+    @property
+    def range_m(self) -> float:
+        return math.hypot(*self.position)
+
+    @property
+    def bearing_deg(self) -> float:
+        return math.degrees(math.atan2(self.position[1], self.position[0]))
+
+    @property
+    def closing_speed(self) -> float:
+        """m/s towards the own ship (positive: approaching)."""
+        r = self.range_m
+        if r < 1e-9:
+            return 0.0
+        return -(self.position[0] * self.velocity[0] + self.position[1] * self.velocity[1]) / r
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "id": self.id,
+            "position": [round(self.position[0], 3), round(self.position[1], 3)],
+            "velocity": [round(self.velocity[0], 3), round(self.velocity[1], 3)],
+            "range_m": round(self.range_m, 3),
+            "bearing_deg": round(self.bearing_deg, 3),
+            "closing_speed": round(self.closing_speed, 3),
+            "hits": self.hits,
+            "missed": self.missed,
+            "age": self.age,
+            "obstacle_id": self.obstacle_id,
+            "size_m": None if self.size_m is None else [round(float(c), 3) for c in self.size_m],
+        }
+
+
+class Tracker:
+    """``update(obstacles, dt)`` -> the reported tracks after this frame; ``reset()`` at a cut."""
+
+    def __init__(self, config: TrackConfig | None = None) -> None:
+        self.config = config or TrackConfig()
+        self._next_id = 1
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every track (a new sequence, a cut); ids keep counting, so they stay unique in a run."""
+        self._ids = np.zeros(0, np.int64)
+        self._x = np.zeros((0, 4))
+        self._P = np.zeros((0, 4, 4))
+        self._hits = np.zeros(0, np.int64)
+        self._missed = np.zeros(0, np.int64)
+        self._age = np.zeros(0, np.int64)
+        self._size: dict[int, tuple[float, float] | None] = {}
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        return {
+            "next_id": np.array(self._next_id),
+            "ids": self._ids.copy(),
+            "x": self._x.copy(),
+            "P": self._P.copy(),
+            "hits": self._hits.copy(),
+            "missed": self._missed.copy(),
+            "age": self._age.copy(),
+        }
+
+    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
+        self._next_id = int(state["next_id"])
+        self._ids = np.array(state["ids"], np.int64).reshape(-1)
+        n = self._ids.size
+        self._x = np.array(state["x"], np.float64).reshape(n, 4)
+        self._P = np.array(state["P"], np.float64).reshape(n, 4, 4)
+        self._hits = np.array(state["hits"], np.int64).reshape(n)
+        self._missed = np.array(state["missed"], np.int64).reshape(n)
+        self._age = np.array(state["age"], np.int64).reshape(n)
+        self._size = {}
+
+    def _predict(self, dt: float) -> None:
+        F = np.eye(4)
+        F[0, 2] = F[1, 3] = dt
+        G = np.array([[dt * dt / 2, 0], [0, dt * dt / 2], [dt, 0], [0, dt]])
+        Q = self.config.accel_sigma**2 * (G @ G.T)
+        self._x = self._x @ F.T
+        self._P = F @ self._P @ F.T + Q
+
+    def update(self, obstacles: list[Obstacle], dt: float | None = None) -> list[Track]:
+        """Advance by ``dt`` seconds (None: ``frame_interval_s``) and take this frame's obstacles (those on
+        the water with a position; static ones are not tracked)."""
+        cfg = self.config
+        dt = cfg.frame_interval_s if dt is None or not dt > 0 else float(dt)
+        dets = [o for o in obstacles if not o.static and o.water_xy is not None]
+        z = np.array([o.water_xy for o in dets], np.float64).reshape(-1, 2)
+        rng = np.hypot(z[:, 0], z[:, 1])
+        sigma = np.maximum(MIN_SIGMA_M, cfg.range_sigma_fraction * rng)
+        sigma *= np.array(
+            [1.0 if o.evidence in ("disparity", "lidar") else CONTACT_SIGMA_FACTOR for o in dets]
+        )
+        sigma_t = np.maximum(MIN_SIGMA_M, cfg.bearing_sigma_fraction * rng)
+        self._predict(dt)
+        self._age += 1
+        matched_det = np.full(len(dets), -1)
+        matched_trk = np.full(self._ids.size, -1)
+        # polar frames of the detections: a camera's bearing is far better than its range
+        radial = z / np.maximum(rng, 1e-9)[:, None]
+        tangent = np.stack([-radial[:, 1], radial[:, 0]], -1)
+        if dets and self._ids.size:
+            from scipy.optimize import linear_sum_assignment
+
+            diff = self._x[:, None, :2] - z[None, :, :]  # (tracks, detections, 2)
+            gate_r = np.maximum(cfg.gate_m, cfg.gate_fraction * rng)[None, :]
+            gate_t = np.maximum(cfg.gate_m * BEARING_GATE_SHARE, cfg.bearing_gate_fraction * rng)[None, :]
+            cost = np.hypot(
+                np.einsum("tdk,dk->td", diff, radial) / gate_r,
+                np.einsum("tdk,dk->td", diff, tangent) / gate_t,
+            )
+            rows, cols = linear_sum_assignment(np.where(cost <= 1.0, cost, 1e6))
+            for r, c in zip(rows, cols, strict=True):
+                if cost[r, c] <= 1.0:
+                    matched_trk[r], matched_det[c] = c, r
+        H = np.zeros((2, 4))
+        H[0, 0] = H[1, 1] = 1.0
+        for t in np.flatnonzero(matched_trk >= 0):
+            c = matched_trk[t]
+            U = np.stack([radial[c], tangent[c]], -1)
+            Rm = U @ np.diag([sigma[c] ** 2, (sigma_t[c]) ** 2]) @ U.T
+            P = self._P[t]
+            S = H @ P @ H.T + Rm
+            Kg = P @ H.T @ np.linalg.inv(S)
+            self._x[t] = self._x[t] + Kg @ (z[c] - H @ self._x[t])
+            self._P[t] = (np.eye(4) - Kg @ H) @ P
+            self._hits[t] += 1
+            self._missed[t] = 0
+            self._size[int(self._ids[t])] = dets[c].size_m
+        self._missed[matched_trk < 0] += 1
+        keep = self._missed <= cfg.max_missed
+        # a track that was never confirmed is dropped at its first miss: a phantom does not coast
+        keep &= (self._hits >= cfg.min_hits) | (self._missed == 0)
+        obstacle_of = {int(self._ids[t]): dets[matched_trk[t]].id for t in np.flatnonzero(matched_trk >= 0)}
+        self._ids, self._x, self._P = self._ids[keep], self._x[keep], self._P[keep]
+        self._hits, self._missed, self._age = self._hits[keep], self._missed[keep], self._age[keep]
+        new = np.flatnonzero(matched_det < 0)
+        if new.size:
+            ids = np.arange(self._next_id, self._next_id + new.size)
+            self._next_id += int(new.size)
+            x = np.zeros((new.size, 4))
+            x[:, :2] = z[new]
+            P = np.zeros((new.size, 4, 4))
+            P[:, 0, 0] = P[:, 1, 1] = sigma[new] ** 2
+            P[:, 2, 2] = P[:, 3, 3] = INITIAL_SPEED_SIGMA**2
+            self._ids = np.concatenate([self._ids, ids])
+            self._x = np.concatenate([self._x, x])
+            self._P = np.concatenate([self._P, P])
+            self._hits = np.concatenate([self._hits, np.ones(new.size, np.int64)])
+            self._missed = np.concatenate([self._missed, np.zeros(new.size, np.int64)])
+            self._age = np.concatenate([self._age, np.ones(new.size, np.int64)])
+            for i, c in zip(ids, new, strict=True):
+                obstacle_of[int(i)] = dets[c].id
+                self._size[int(i)] = dets[c].size_m
+        live = set(int(i) for i in self._ids)
+        self._size = {k: v for k, v in self._size.items() if k in live}
+        return [
+            Track(
+                int(self._ids[t]),
+                (float(self._x[t, 0]), float(self._x[t, 1])),
+                (float(self._x[t, 2]), float(self._x[t, 3])),
+                int(self._hits[t]),
+                int(self._missed[t]),
+                int(self._age[t]),
+                obstacle_of.get(int(self._ids[t])),
+                self._size.get(int(self._ids[t])),
+            )
+            for t in range(self._ids.size)
+            if self._hits[t] >= cfg.min_hits
+        ]

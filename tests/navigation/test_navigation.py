@@ -1,0 +1,200 @@
+"""The planner outputs on hand-made frames whose answers are known: free space on a level plane, obstacles
+measured from their points or their water contact, static regions, tracks across frames."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from waterseg.classes import Label
+from waterseg.errors import ConfigError
+from waterseg.fusion.outputs import Obstacle
+from waterseg.navigation import (
+    FreeSpace,
+    NavigationConfig,
+    Navigator,
+    TrackConfig,
+    Tracker,
+    free_space,
+    water_frame_transform,
+)
+from waterseg.navigation.free_space import END_EDGE, END_MAX, END_NONE, END_OBSTACLE
+from waterseg.navigation.measure import Evidence
+from waterseg.navigation.navigator import intrinsics_from_fov
+from waterseg.navigation.truth import IdentityCounter, RangeBands, free_space_errors
+from waterseg.types import Plane
+
+W, H = 320, 240
+K = intrinsics_from_fov(W, H, 70.0)
+PLANE = Plane.horizontal(2.0)  # a level camera 2 m above the water
+
+
+def _row_of_range(r: float) -> float:
+    """The image row where the water r m straight ahead is (level camera, 2 m up)."""
+    return K[1, 2] + K[1, 1] * 2.0 / r
+
+
+def _scene(obstacle_range: float | None = 20.0, cols=(140, 180)):
+    """Water below the horizon (row cy), sky above; an obstacle standing on the water at obstacle_range."""
+    labels = np.full((H, W), Label.SKY, np.uint8)
+    labels[int(math.ceil(K[1, 2])) :] = Label.WATER
+    if obstacle_range is not None:
+        v = int(round(_row_of_range(obstacle_range)))
+        labels[v - 12 : v + 1, cols[0] : cols[1]] = Label.OBSTACLE
+    return labels
+
+
+def test_free_space_on_a_level_plane_ends_where_an_obstacle_stands():
+    labels = _scene(20.0)
+    fs = free_space(labels, PLANE, K, step_deg=1.0)
+    half = math.degrees(math.atan((W / 2) / K[0, 0]))
+    assert fs.bearings_deg[0] >= -half and fs.bearings_deg[-1] <= half
+    assert np.all(np.diff(fs.bearings_deg) == pytest.approx(1.0))
+    ahead = fs.range_at(0.0)  # column 160 looks straight ahead: the obstacle is there
+    assert ahead == pytest.approx(20.0, rel=0.03)
+    assert fs.ends[np.argmin(np.abs(fs.bearings_deg))] == END_OBSTACLE
+    # beside it the water runs to the horizon: free up to max_range
+    assert math.isinf(fs.range_at(-30.0)) and fs.ends[0] == END_MAX
+
+
+def test_free_space_ends_at_the_edge_of_the_water_and_round_trips_through_json():
+    labels = _scene(None)
+    labels[: int(round(_row_of_range(50.0)))] = Label.SKY  # the water ends 50 m out (a low fog bank)
+    fs = free_space(labels, PLANE, K, step_deg=2.0, max_range_m=150.0)
+    assert fs.range_at(0.0) == pytest.approx(50.0, rel=0.03)
+    assert fs.ends[fs.ends.size // 2] == END_EDGE
+    back = FreeSpace.from_dict(fs.as_dict())
+    np.testing.assert_allclose(back.ranges_m, fs.ranges_m, rtol=1e-4)
+    np.testing.assert_array_equal(back.ends, fs.ends)
+    assert back.step_deg == 2.0
+
+
+def test_a_bearing_the_camera_does_not_see_is_nan():
+    fs = free_space(_scene(None), PLANE, K)
+    assert np.isnan(fs.range_at(80.0)) and END_NONE == 0
+
+
+def test_contact_range_on_the_plane_and_danger():
+    labels = _scene(12.0)
+    nav = Navigator(NavigationConfig(danger_range_m=15.0))
+    out = nav.update(labels, labels == Label.OBSTACLE, plane=PLANE, K=K, min_area=10)
+    (o,) = out.obstacles
+    assert o.evidence == "contact" and o.distance_m == pytest.approx(12.0, rel=0.05)
+    assert o.danger and not o.static
+    assert o.water_xy[0] == pytest.approx(12.0, rel=0.05) and abs(o.water_xy[1]) < 0.5
+    assert o.size_m[0] == pytest.approx(40 * 12.0 / K[0, 0], rel=0.1)  # 40 px wide at 12 m
+    assert out.tracks == []  # seen once: not reported yet
+
+
+def test_points_measure_a_region_and_a_range_jump_splits_it():
+    labels = _scene(None)
+    v_near, v_far = int(round(_row_of_range(10.0))), int(round(_row_of_range(40.0)))
+    labels[v_far - 20 : v_far + 1, 100:220] = Label.OBSTACLE  # a quay at 40 m ...
+    labels[v_near - 30 : v_near + 1, 150:170] = Label.OBSTACLE  # ... and a boat at 10 m before it
+    labels[v_far : v_near - 30, 150:170] = Label.OBSTACLE  # joined to it in the image
+    points = np.full((H, W, 3), np.nan)
+    vs, us = np.mgrid[0:H, 0:W]
+    rays = np.stack([us, vs, np.ones_like(us)], -1) @ np.linalg.inv(K).T
+    depth = np.where(labels == Label.OBSTACLE, 40.0, np.nan)
+    depth[:, 150:170] = np.where(labels[:, 150:170] == Label.OBSTACLE, 10.0, np.nan)
+    points = rays * depth[..., None]
+    nav = Navigator()
+    mask = labels == Label.OBSTACLE
+    out = nav.update(
+        labels, mask, plane=PLANE, K=K, min_area=10, evidence=Evidence("disparity", points=points)
+    )
+    ranges = sorted(o.distance_m for o in out.obstacles if o.evidence == "disparity")
+    # the boat at its own range, the quay behind it (split in two by it) at its own (off-axis: a little more)
+    assert ranges[0] == pytest.approx(10.0, rel=0.02)
+    assert len(ranges) == 3 and all(40.0 <= r <= 42.0 for r in ranges[1:])
+    assert out.points is not None and out.points.shape[1] == 3 and out.points.shape[0] > 0
+
+
+def test_a_wide_region_is_static_and_not_tracked():
+    labels = _scene(None)
+    v = int(round(_row_of_range(30.0)))
+    labels[v - 10 : v + 1, :] = Label.OBSTACLE  # a quay across the whole view, 30 m out
+    nav = Navigator()
+    for _ in range(3):
+        out = nav.update(labels, labels == Label.OBSTACLE, plane=PLANE, K=K, min_area=10)
+    (o,) = out.obstacles
+    assert o.static and o.size_m[0] > 40
+    assert out.tracks == []
+
+
+def _ob(i, x, y, static=False):
+    return Obstacle(
+        i, (0, 0, 1, 1), 4, (0.0, 0.0), math.hypot(x, y), water_xy=(x, y), evidence="disparity", static=static
+    )
+
+
+def test_tracks_keep_their_ids_coast_and_are_dropped():
+    tr = Tracker(TrackConfig(max_missed=2, min_hits=2, frame_interval_s=0.1))
+    assert tr.update([_ob(1, 20.0, 0.0), _ob(2, 40.0, 5.0)]) == []  # new: not confirmed yet
+    ids = None
+    for k in range(1, 11):  # the first closes at 2 m/s, the second stays
+        got = tr.update([_ob(2, 40.0, 5.0), _ob(1, 20.0 - 0.2 * k, 0.0)])
+        now = {round(t.position[0] / 10): t.id for t in got}
+        assert len(got) == 2
+        ids = ids or now
+        assert now == ids  # the same ids, whichever order the detections come in
+    near = next(t for t in got if t.position[0] < 30)
+    assert near.velocity[0] == pytest.approx(-2.0, abs=0.35) and near.closing_speed > 1.5
+    got = tr.update([_ob(1, 40.0, 5.0)])  # the near one is missed: it coasts
+    assert {t.id for t in got} == set(ids.values())
+    assert next(t for t in got if t.id == ids[2]).missed == 1
+    tr.update([_ob(1, 40.0, 5.0)])
+    got = tr.update([_ob(1, 40.0, 5.0)])  # missed a third time: dropped
+    assert {t.id for t in got} == {ids[4]}
+
+
+def test_static_obstacles_and_phantoms_make_no_tracks():
+    tr = Tracker()
+    tr.update([_ob(1, 30.0, 0.0, static=True), _ob(2, 15.0, 3.0)])
+    got = tr.update([_ob(1, 30.0, 0.0, static=True)])  # the phantom is gone after one frame
+    assert got == []
+
+
+def test_tracker_state_round_trips():
+    a = Tracker()
+    for k in range(3):
+        a.update([_ob(1, 20.0 - k, 1.0)])
+    b = Tracker()
+    b.load_state_dict(a.state_dict())
+    assert a.update([_ob(1, 17.0, 1.0)]) == b.update([_ob(1, 17.0, 1.0)])
+
+
+def test_config_refuses_bad_values():
+    with pytest.raises(ConfigError):
+        NavigationConfig(bearing_step_deg=0)
+    with pytest.raises(ConfigError):
+        NavigationConfig(min_range_m=10, max_range_m=5)
+    with pytest.raises(ConfigError):
+        TrackConfig(min_hits=0)
+
+
+def test_water_frame_transform_puts_the_camera_above_its_foot_point():
+    T = water_frame_transform(PLANE)
+    assert T[:3, 3] == pytest.approx([0.0, 0.0, 2.0])
+    ahead = T[:3, :3] @ np.array([0.0, 0.0, 1.0])  # the optical axis is forward, along the water's x
+    assert ahead == pytest.approx([1.0, 0.0, 0.0])
+
+
+def test_scores_of_the_truth_module():
+    bands = RangeBands()
+    bands.add(10.5, 10.0)
+    bands.add(33.0, 30.0)
+    s = bands.summary()
+    assert s["0-15"]["median"] == pytest.approx(0.05) and s["15-50"]["n"] == 1 and s["50+"]["n"] == 0
+    truth = free_space(_scene(20.0), PLANE, K)
+    assert free_space_errors(truth, truth, 30.0) == [0.0] * len(free_space_errors(truth, truth, 30.0))
+    assert set(free_space_errors(None, truth, 30.0)) == {1.0}
+    ids = IdentityCounter()
+    ids.update({7: 1})
+    ids.update({7: 1})
+    ids.update({7: [3, 1]})  # split in two: the track it had is kept
+    assert ids.switches == 0
+    ids.update({7: 2})
+    assert ids.switches == 1 and ids.matches == 4
