@@ -10,7 +10,8 @@ Each round runs, for each commit in turn, the default outputs and ``--no-overlay
 probabilities) on all the photos and on one photo; end to end is what the photos beyond the first add to
 the one-photo run's wall in the same round (decode, network, every output written; process start and
 network load cancel out). Every mask, water probability and overlay of the two commits is compared byte for
-byte. Prints a table; writes benchmarks/results/NAME.json.
+byte. ``--now-set KEY=VALUE`` (repeatable) goes to this checkout's runs only. Prints a table; writes
+benchmarks/results/NAME.json.
 """
 
 from __future__ import annotations
@@ -38,12 +39,13 @@ def _wall(src: Path, inp: Path, out: Path, extra: list[str]) -> float:
     return time.perf_counter() - t0
 
 
-def _same_outputs(a: Path, b: Path) -> bool:
+def _same_outputs(a: Path, b: Path) -> dict[str, bool]:
+    """Per output folder: whether every file of the two runs is the same, byte for byte."""
+    out = {}
     for sub in ("masks", "water_prob", "overlays"):
         files = sorted(p.relative_to(a) for p in (a / sub).rglob("*") if p.is_file())
-        if not files or any(not filecmp.cmp(a / f, b / f, shallow=False) for f in files):
-            return False
-    return True
+        out[sub] = bool(files) and all(filecmp.cmp(a / f, b / f, shallow=False) for f in files)
+    return out
 
 
 def main() -> None:
@@ -52,7 +54,14 @@ def main() -> None:
     ap.add_argument("--photos", type=int, default=128)
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--name", default="mono_ab", help="results file benchmarks/results/NAME.json")
+    ap.add_argument(
+        "--now-set",
+        action="append",
+        default=[],
+        help="KEY=VALUE for this checkout's runs only (--set; e.g. settings the earlier commit lacks)",
+    )
     args = ap.parse_args()
+    now_extra = [a for kv in args.now_set for a in ("--set", kv)]
     rev = short_revision(args.against)
     from bench_speed import _photos
 
@@ -71,8 +80,9 @@ def main() -> None:
             for r in range(args.rounds):
                 for case, extra in cases.items():
                     for label, src in (("before", before), ("now", ROOT / "src")):
-                        many = _wall(src, folder, work / f"{label}-{r}-{len(extra)}", extra)
-                        one = _wall(src, folder / "0000.jpg", work / f"{label}-{r}-{len(extra)}-one", extra)
+                        ex = extra + (now_extra if label == "now" else [])
+                        many = _wall(src, folder, work / f"{label}-{r}-{len(extra)}", ex)
+                        one = _wall(src, folder / "0000.jpg", work / f"{label}-{r}-{len(extra)}-one", ex)
                         fps[case][label].append((args.photos - 1) / (many - one))
                         print(
                             f"round {r + 1} {label:6s} {case}: {fps[case][label][-1]:.1f} frames/s",
@@ -90,7 +100,7 @@ def main() -> None:
             f"| {case} | {np.median(b):.1f} ({min(b):.1f}-{max(b):.1f}) | {np.median(n):.1f} "
             f"({min(n):.1f}-{max(n):.1f}) | {ratio:.2f}x |"
         )
-    print(f"\nthe same masks, water probabilities and overlays: {'yes' if same else 'NO'}")
+    print("\nthe same, byte for byte: " + ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in same.items()))
     write_json(
         args.name,
         {"args": vars(args) | {"against": rev}, "rows": rows, "same_outputs": same, "cpu": cpu_info()},

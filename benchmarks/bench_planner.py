@@ -208,13 +208,13 @@ def main() -> None:
         on, off = timing[kind]
         pooled[kind]["step_ms_on"] = 1000 * on / max(1, tot.frames)
         pooled[kind]["step_ms_off"] = 1000 * off / max(1, tot.frames)
-    hdr = f"{'pipeline':<8} {'range 0-15':>11} {'15-50':>11} {'50+':>11} {'free<=30':>11} {'free<=50':>11} {'IDSW/100':>8} {'danger F1':>10} {'ms on/off':>11}"
+    hdr = f"{'pipeline':<8} {'range 0-15':>11} {'15-50':>11} {'0-50':>11} {'50+':>11} {'free<=30':>11} {'free<=50':>11} {'IDSW/100':>8} {'danger F1':>10} {'ms on/off':>11}"
     print(hdr)
     for kind, s in pooled.items():
         r = s["range_error"]
         cell = lambda d: f"{100 * d['median']:.1f}/{100 * d['p90']:.1f}"  # noqa: E731
         print(
-            f"{kind:<8} {cell(r['0-15']):>11} {cell(r['15-50']):>11} {cell(r['50+']):>11} "
+            f"{kind:<8} {cell(r['0-15']):>11} {cell(r['15-50']):>11} {cell(r['0-50']):>11} {cell(r['50+']):>11} "
             f"{cell(s['free_space_error_30m']):>11} {cell(s['free_space_error_50m']):>11} "
             f"{s['id_switches_per_100']:>8.2f} {s['danger']['f1']:>10.1f} "
             f"{s['step_ms_on']:>5.1f}/{s['step_ms_off']:<5.1f}"

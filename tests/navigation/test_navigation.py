@@ -188,6 +188,7 @@ def test_scores_of_the_truth_module():
     bands.add(33.0, 30.0)
     s = bands.summary()
     assert s["0-15"]["median"] == pytest.approx(0.05) and s["15-50"]["n"] == 1 and s["50+"]["n"] == 0
+    assert s["0-50"]["n"] == 2 and s["0-50"]["median"] == pytest.approx(0.075)
     truth = free_space(_scene(20.0), PLANE, K)
     assert free_space_errors(truth, truth, 30.0) == [0.0] * len(free_space_errors(truth, truth, 30.0))
     assert set(free_space_errors(None, truth, 30.0)) == {1.0}
@@ -198,3 +199,29 @@ def test_scores_of_the_truth_module():
     assert ids.switches == 0
     ids.update({7: 2})
     assert ids.switches == 1 and ids.matches == 4
+
+
+def test_the_lidar_water_plane_is_fitted_level_and_refused_when_tilted():
+    from waterseg.lidar.pipeline import water_plane
+
+    rng = np.random.default_rng(0)
+    xz = rng.uniform([-10, 5], [10, 60], size=(300, 2))
+    pts = np.stack([xz[:, 0], np.full(300, 1.8) + rng.normal(0, 0.02, 300), xz[:, 1]], -1)  # 1.8 m below
+    plane = water_plane(pts)
+    assert plane is not None and plane.d == pytest.approx(1.8, abs=0.02) and plane.normal[1] < -0.999
+    wall = np.stack(
+        [np.full(300, 3.0), rng.uniform(-2, 2, 300), rng.uniform(5, 60, 300)], -1
+    )  # a hull's flank
+    assert water_plane(wall, last=plane) is plane  # too steep for water: the last plane is kept
+    assert water_plane(pts[:5]) is None  # too few points, no plane before
+
+
+def test_mono_camera_settings_are_checked():
+    from waterseg.pipelines.mono import MonoPipelineConfig
+
+    with pytest.raises(ConfigError, match="camera_height_m"):
+        MonoPipelineConfig(camera_height_m=0.0)
+    with pytest.raises(ConfigError, match="hfov_deg"):
+        MonoPipelineConfig(hfov_deg=200.0)
+    cfg = MonoPipelineConfig(camera_height_m=1.4, hfov_deg=70.0)
+    assert cfg.navigation.danger_range_m == 15.0

@@ -26,7 +26,7 @@ class TrackConfig:
     the line of sight as a share of its range."""
 
     enabled: bool = True
-    max_missed: int = 3
+    max_missed: int = 10
     min_hits: int = 2
     gate_m: float = 3.0
     gate_fraction: float = 0.15

@@ -39,6 +39,10 @@ MAX_POINTS = 2000
 #: whose own disparity is missing in front of a quay that has one)
 MIN_COVERAGE = 0.25
 MAX_BEHIND = 1.25
+#: points more than this far (m) under the water plane are reflections' (calm water mirrors a hull): left
+#: out; a region with fewer than MIN_ABOVE points above it is measured from its contact
+BELOW_WATER_M = 0.3
+MIN_ABOVE = 8
 
 
 @dataclass(frozen=True)
@@ -208,6 +212,10 @@ def _measured(
     contact = _on_contact(o, plane, K, T, pixel_map)
     if pts is not None and evidence is not None:
         wp = pts @ T[:3, :3].T + T[:3, 3]
+        above = wp[:, 2] > -BELOW_WATER_M  # a point under the water is a reflection's, not the hull's
+        if np.count_nonzero(above) < min(MIN_ABOVE, len(wp)):
+            return contact or {"distance_m": None, "position": None, "evidence": None}
+        wp, pts = wp[above], pts[above]
         r = _quantile(np.hypot(wp[:, 0], wp[:, 1]), 0.5)
         dense = evidence.points is not None
         if (

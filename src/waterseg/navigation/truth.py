@@ -78,8 +78,10 @@ class RangeBands:
                 self.errors[_band_name((lo, hi))].append(abs(measured - true) / true)
 
     def summary(self) -> dict[str, dict[str, float | int]]:
+        """Per band, and within 50 m (the first two bands pooled): n, median, 90th percentile."""
         out: dict[str, dict[str, float | int]] = {}
-        for name, e in self.errors.items():
+        pooled = {"0-50": [e for band in ("0-15", "15-50") for e in self.errors.get(band, [])]}
+        for name, e in (self.errors | pooled).items():
             a = np.asarray(e)
             out[name] = {
                 "n": int(a.size),
