@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import math
+import sys
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,6 +20,19 @@ from waterseg.navigation.tracking import Track, Tracker
 from waterseg.types import HorizonLine, Plane
 
 __all__ = ["NavigationOutputs", "Navigator", "camera_plane", "intrinsics_from_fov"]
+
+
+_EARLY: list[threading.Thread] = []
+
+
+def _import_assignment_early() -> None:
+    """Import scipy.optimize (the tracker's assignment; 0.2 s) on a thread of its own, once a process, while
+    the pipeline loads its network: the first frame with two tracks to assign does not wait for it."""
+    if _EARLY or "scipy.optimize" in sys.modules:
+        return
+    t = threading.Thread(target=importlib.import_module, args=("scipy.optimize",), daemon=True)
+    _EARLY.append(t)
+    t.start()
 
 
 def intrinsics_from_fov(width: int, height: int, hfov_deg: float) -> np.ndarray:
@@ -60,6 +76,8 @@ class Navigator:
     def __init__(self, config: NavigationConfig | None = None) -> None:
         self.config = config or NavigationConfig()
         self.tracker = Tracker(self.config.track)
+        if self.config.enabled and self.config.track.enabled:
+            _import_assignment_early()
 
     def reset(self) -> None:
         self.tracker.reset()
