@@ -93,6 +93,30 @@ def field_of_view(plane: Plane, K: np.ndarray, shape: tuple[int, int]) -> tuple[
     return float(bearing[1].max()), float(bearing[0].min())
 
 
+def _look(
+    labels: np.ndarray,
+    origin: np.ndarray,
+    dirs: np.ndarray,
+    r: np.ndarray,
+    uv: list[np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(inside the image, its label) of the water points ``origin + r * dirs`` (image coordinates before the
+    division) at ranges r (B, N) or (B,) along bearings dirs (B, 3); ``uv``: gets their pixels appended."""
+    h, w = labels.shape
+    X = origin + r[..., None] * (dirs if r.ndim == 1 else dirs[:, None, :])
+    z = X[..., 2]
+    ok = z > 1e-9
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.rint(X[..., 0] / np.where(ok, z, 1.0))
+        v = np.rint(X[..., 1] / np.where(ok, z, 1.0))
+    inside = ok & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    if uv is not None:
+        uv.append(np.stack([np.where(inside, u, np.nan), np.where(inside, v, np.nan)], -1))
+    ui = np.where(inside, u, 0).astype(np.intp)
+    vi = np.where(inside, v, 0).astype(np.intp)
+    return inside, np.asarray(labels)[vi, ui]
+
+
 def free_space(
     labels: np.ndarray,
     plane: Plane,
@@ -118,26 +142,7 @@ def free_space(
     th = np.radians(bearings)
     dirs = np.stack([np.cos(th), np.sin(th), np.zeros_like(th)], -1) @ P.T  # (B, 3)
 
-    def look(
-        r: np.ndarray, rows: np.ndarray | slice = slice(None), uv: list[np.ndarray] | None = None
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """(inside the image, its label) of the water points at ranges r (B, N) or (B,); ``uv``: gets
-        their pixels appended."""
-        d = dirs[rows]
-        X = origin + r[..., None] * (d if r.ndim == 1 else d[:, None, :])
-        z = X[..., 2]
-        ok = z > 1e-9
-        with np.errstate(divide="ignore", invalid="ignore"):
-            u = np.rint(X[..., 0] / np.where(ok, z, 1.0))
-            v = np.rint(X[..., 1] / np.where(ok, z, 1.0))
-        inside = ok & (u >= 0) & (u < w) & (v >= 0) & (v < h)
-        if uv is not None:
-            uv.append(np.stack([np.where(inside, u, np.nan), np.where(inside, v, np.nan)], -1))
-        ui = np.where(inside, u, 0).astype(np.intp)
-        vi = np.where(inside, v, 0).astype(np.intp)
-        return inside, np.asarray(labels)[vi, ui]
-
-    inside, lab = look(np.broadcast_to(ranges, (bearings.size, n)))
+    inside, lab = _look(labels, origin, dirs, np.broadcast_to(ranges, (bearings.size, n)))
     is_water = inside & (lab == Label.WATER)
     seen = inside.any(axis=1)
     k0 = np.argmax(inside, axis=1)
@@ -153,12 +158,12 @@ def free_space(
     lo = np.where(kk > k0[rows], ranges[np.maximum(kk - 1, 0)], hi)
     for _ in range(BISECTIONS):  # the first non-water point lies in (lo, hi]
         mid = np.sqrt(lo * hi)
-        ins, lb = look(mid, rows)
+        ins, lb = _look(labels, origin, dirs[rows], mid)
         ok = ins & (lb == Label.WATER) & (kk > k0[rows])
         lo = np.where(ok, mid, lo)
         hi = np.where(ok, hi, mid)
     where: list[np.ndarray] = []
-    ins, lb = look(hi, rows, where)
+    ins, lb = _look(labels, origin, dirs[rows], hi, where)
     pixels = np.full((bearings.size, 2), np.nan, np.float32)
     pixels[rows] = where[0]
     out[rows] = np.where(kk > k0[rows], np.sqrt(lo * hi), hi)

@@ -129,6 +129,55 @@ class Tracker:
         self._x = self._x @ F.T
         self._P = F @ self._P @ F.T + Q
 
+    def _associate(
+        self, z: np.ndarray, rng: np.ndarray, radial: np.ndarray, tangent: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(detection of each track, track of each detection; -1: none): scipy's optimal assignment on the
+        distance to the predicted positions, each axis over its gate (along and across the line of sight)."""
+        from scipy.optimize import linear_sum_assignment
+
+        cfg = self.config
+        matched_det = np.full(len(z), -1)
+        matched_trk = np.full(self._ids.size, -1)
+        diff = self._x[:, None, :2] - z[None, :, :]  # (tracks, detections, 2)
+        gate_r = np.maximum(cfg.gate_m, cfg.gate_fraction * rng)[None, :]
+        gate_t = np.maximum(cfg.gate_m * BEARING_GATE_SHARE, cfg.bearing_gate_fraction * rng)[None, :]
+        cost = np.hypot(
+            np.einsum("tdk,dk->td", diff, radial) / gate_r, np.einsum("tdk,dk->td", diff, tangent) / gate_t
+        )
+        rows, cols = linear_sum_assignment(np.where(cost <= 1.0, cost, 1e6))
+        for r, c in zip(rows, cols, strict=True):
+            if cost[r, c] <= 1.0:
+                matched_trk[r], matched_det[c] = c, r
+        return matched_trk, matched_det
+
+    def _spawn(
+        self,
+        new: np.ndarray,
+        z: np.ndarray,
+        sigma: np.ndarray,
+        dets: list[Obstacle],
+        obstacle_of: dict[int, int],
+    ) -> None:
+        """Start a track at each detection ``new`` matched to none."""
+        if new.size:
+            ids = np.arange(self._next_id, self._next_id + new.size)
+            self._next_id += int(new.size)
+            x = np.zeros((new.size, 4))
+            x[:, :2] = z[new]
+            P = np.zeros((new.size, 4, 4))
+            P[:, 0, 0] = P[:, 1, 1] = sigma[new] ** 2
+            P[:, 2, 2] = P[:, 3, 3] = INITIAL_SPEED_SIGMA**2
+            self._ids = np.concatenate([self._ids, ids])
+            self._x = np.concatenate([self._x, x])
+            self._P = np.concatenate([self._P, P])
+            self._hits = np.concatenate([self._hits, np.ones(new.size, np.int64)])
+            self._missed = np.concatenate([self._missed, np.zeros(new.size, np.int64)])
+            self._age = np.concatenate([self._age, np.ones(new.size, np.int64)])
+            for i, c in zip(ids, new, strict=True):
+                obstacle_of[int(i)] = dets[c].id
+                self._size[int(i)] = dets[c].size_m
+
     def update(self, obstacles: list[Obstacle], dt: float | None = None) -> list[Track]:
         """Advance by ``dt`` seconds (None: ``frame_interval_s``) and take this frame's obstacles (those on
         the water with a position; static ones are not tracked)."""
@@ -150,19 +199,7 @@ class Tracker:
         radial = z / np.maximum(rng, 1e-9)[:, None]
         tangent = np.stack([-radial[:, 1], radial[:, 0]], -1)
         if dets and self._ids.size:
-            from scipy.optimize import linear_sum_assignment
-
-            diff = self._x[:, None, :2] - z[None, :, :]  # (tracks, detections, 2)
-            gate_r = np.maximum(cfg.gate_m, cfg.gate_fraction * rng)[None, :]
-            gate_t = np.maximum(cfg.gate_m * BEARING_GATE_SHARE, cfg.bearing_gate_fraction * rng)[None, :]
-            cost = np.hypot(
-                np.einsum("tdk,dk->td", diff, radial) / gate_r,
-                np.einsum("tdk,dk->td", diff, tangent) / gate_t,
-            )
-            rows, cols = linear_sum_assignment(np.where(cost <= 1.0, cost, 1e6))
-            for r, c in zip(rows, cols, strict=True):
-                if cost[r, c] <= 1.0:
-                    matched_trk[r], matched_det[c] = c, r
+            matched_trk, matched_det = self._associate(z, rng, radial, tangent)
         H = np.zeros((2, 4))
         H[0, 0] = H[1, 1] = 1.0
         for t in np.flatnonzero(matched_trk >= 0):
@@ -184,24 +221,7 @@ class Tracker:
         obstacle_of = {int(self._ids[t]): dets[matched_trk[t]].id for t in np.flatnonzero(matched_trk >= 0)}
         self._ids, self._x, self._P = self._ids[keep], self._x[keep], self._P[keep]
         self._hits, self._missed, self._age = self._hits[keep], self._missed[keep], self._age[keep]
-        new = np.flatnonzero(matched_det < 0)
-        if new.size:
-            ids = np.arange(self._next_id, self._next_id + new.size)
-            self._next_id += int(new.size)
-            x = np.zeros((new.size, 4))
-            x[:, :2] = z[new]
-            P = np.zeros((new.size, 4, 4))
-            P[:, 0, 0] = P[:, 1, 1] = sigma[new] ** 2
-            P[:, 2, 2] = P[:, 3, 3] = INITIAL_SPEED_SIGMA**2
-            self._ids = np.concatenate([self._ids, ids])
-            self._x = np.concatenate([self._x, x])
-            self._P = np.concatenate([self._P, P])
-            self._hits = np.concatenate([self._hits, np.ones(new.size, np.int64)])
-            self._missed = np.concatenate([self._missed, np.zeros(new.size, np.int64)])
-            self._age = np.concatenate([self._age, np.ones(new.size, np.int64)])
-            for i, c in zip(ids, new, strict=True):
-                obstacle_of[int(i)] = dets[c].id
-                self._size[int(i)] = dets[c].size_m
+        self._spawn(np.flatnonzero(matched_det < 0), z, sigma, dets, obstacle_of)
         live = set(int(i) for i in self._ids)
         self._size = {k: v for k, v in self._size.items() if k in live}
         return [
