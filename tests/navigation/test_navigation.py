@@ -125,8 +125,17 @@ def test_a_wide_region_is_static_and_not_tracked():
 
 
 def _ob(i, x, y, static=False):
+    """An obstacle at (x, y) in the water frame, its image box where a camera would see it (nearer: lower)."""
+    u, v = int(300 - 10 * y), int(400 - 4 * x)
     return Obstacle(
-        i, (0, 0, 1, 1), 4, (0.0, 0.0), math.hypot(x, y), water_xy=(x, y), evidence="disparity", static=static
+        i,
+        (u - 5, v - 5, u + 5, v),
+        60,
+        (float(u), float(v)),
+        math.hypot(x, y),
+        water_xy=(x, y),
+        evidence="disparity",
+        static=static,
     )
 
 
@@ -225,3 +234,17 @@ def test_mono_camera_settings_are_checked():
         MonoPipelineConfig(hfov_deg=200.0)
     cfg = MonoPipelineConfig(camera_height_m=1.4, hfov_deg=70.0)
     assert cfg.navigation.danger_range_m == 15.0
+
+
+def test_a_region_that_jumps_in_range_but_keeps_its_box_keeps_its_track():
+    tr = Tracker(TrackConfig(min_hits=2))
+    box = (100, 200, 140, 230)
+    at = lambda x: Obstacle(1, box, 900, (120.0, 215.0), x, water_xy=(x, 0.0), evidence="disparity")  # noqa: E731
+    tr.update([at(20.0)])
+    (t,) = tr.update([at(20.0)])
+    (u,) = tr.update([at(35.0)])  # merged with the quay behind: its median range jumps, its box stays
+    assert u.id == t.id and u.missed == 0
+    off = Tracker(TrackConfig(min_hits=2, iou_gate=0.0))
+    off.update([at(20.0)])
+    (t,) = off.update([at(20.0)])
+    assert [x.id for x in off.update([at(35.0)]) if x.missed == 0] != [t.id]  # without it: a new track

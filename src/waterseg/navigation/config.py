@@ -23,7 +23,8 @@ class TrackConfig:
     the range, a bearing error much less); frame_interval_s: the time between
     frames where the frames carry no stamps; accel_sigma: the white-noise acceleration (m/s^2) of the
     motion model; range_sigma_fraction / bearing_sigma_fraction: a measured position's standard deviation along / across
-    the line of sight as a share of its range."""
+    the line of sight as a share of its range; iou_gate: a detection whose image box overlaps a track's last
+    box by this much joins it even beyond the metric gate (0: never)."""
 
     enabled: bool = True
     max_missed: int = 10
@@ -35,8 +36,11 @@ class TrackConfig:
     accel_sigma: float = 1.0
     range_sigma_fraction: float = 0.03
     bearing_sigma_fraction: float = 0.005
+    iou_gate: float = 0.3
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.iou_gate <= 1.0:
+            raise ConfigError("navigation.track.iou_gate must be in [0, 1]")
         if self.max_missed < 0 or self.min_hits < 1:
             raise ConfigError("navigation.track: max_missed >= 0 and min_hits >= 1 are required")
         for name in (

@@ -81,6 +81,19 @@ class Track:
         }
 
 
+def _box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(len(a), len(b)) IoU of inclusive pixel boxes (x0, y0, x1, y1); an empty box (x1 < x0) has none."""
+    x0 = np.maximum(a[:, None, 0], b[None, :, 0])
+    y0 = np.maximum(a[:, None, 1], b[None, :, 1])
+    x1 = np.minimum(a[:, None, 2], b[None, :, 2])
+    y1 = np.minimum(a[:, None, 3], b[None, :, 3])
+    inter = np.clip(x1 - x0 + 1, 0, None) * np.clip(y1 - y0 + 1, 0, None)
+    area_a = np.clip(a[:, 2] - a[:, 0] + 1, 0, None) * np.clip(a[:, 3] - a[:, 1] + 1, 0, None)
+    area_b = np.clip(b[:, 2] - b[:, 0] + 1, 0, None) * np.clip(b[:, 3] - b[:, 1] + 1, 0, None)
+    union = area_a[:, None] + area_b[None, :] - inter
+    return np.where(union > 0, inter / np.maximum(union, 1e-9), 0.0)
+
+
 class Tracker:
     """``update(obstacles, dt)`` -> the reported tracks after this frame; ``reset()`` at a cut."""
 
@@ -98,6 +111,7 @@ class Tracker:
         self._missed = np.zeros(0, np.int64)
         self._age = np.zeros(0, np.int64)
         self._size: dict[int, tuple[float, float] | None] = {}
+        self._box: dict[int, tuple[int, int, int, int]] = {}  # each track's last image box
 
     def state_dict(self) -> dict[str, np.ndarray]:
         return {
@@ -120,6 +134,7 @@ class Tracker:
         self._missed = np.array(state["missed"], np.int64).reshape(n)
         self._age = np.array(state["age"], np.int64).reshape(n)
         self._size = {}
+        self._box = {}
 
     def _predict(self, dt: float) -> None:
         F = np.eye(4)
@@ -130,10 +145,12 @@ class Tracker:
         self._P = F @ self._P @ F.T + Q
 
     def _associate(
-        self, z: np.ndarray, rng: np.ndarray, radial: np.ndarray, tangent: np.ndarray
+        self, z: np.ndarray, rng: np.ndarray, radial: np.ndarray, tangent: np.ndarray, boxes: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """(detection of each track, track of each detection; -1: none): scipy's optimal assignment on the
-        distance to the predicted positions, each axis over its gate (along and across the line of sight)."""
+        distance to the predicted positions, each axis over its gate (along and across the line of sight);
+        a detection whose image box overlaps a track's last one by ``iou_gate`` or more may join it however
+        far its position jumped (its region merged with a neighbour's for a frame), at cost 1 - IoU."""
         from scipy.optimize import linear_sum_assignment
 
         cfg = self.config
@@ -145,6 +162,12 @@ class Tracker:
         cost = np.hypot(
             np.einsum("tdk,dk->td", diff, radial) / gate_r, np.einsum("tdk,dk->td", diff, tangent) / gate_t
         )
+        if cfg.iou_gate > 0:
+            last = np.array([self._box.get(int(i), (0, 0, -1, -1)) for i in self._ids], np.float64).reshape(
+                -1, 4
+            )
+            iou = _box_iou(last, boxes)
+            cost = np.where(iou >= cfg.iou_gate, np.minimum(cost, 1.0 - iou), cost)
         rows, cols = linear_sum_assignment(np.where(cost <= 1.0, cost, 1e6))
         for r, c in zip(rows, cols, strict=True):
             if cost[r, c] <= 1.0:
@@ -177,6 +200,7 @@ class Tracker:
             for i, c in zip(ids, new, strict=True):
                 obstacle_of[int(i)] = dets[c].id
                 self._size[int(i)] = dets[c].size_m
+                self._box[int(i)] = dets[c].box
 
     def update(self, obstacles: list[Obstacle], dt: float | None = None) -> list[Track]:
         """Advance by ``dt`` seconds (None: ``frame_interval_s``) and take this frame's obstacles (those on
@@ -199,7 +223,8 @@ class Tracker:
         radial = z / np.maximum(rng, 1e-9)[:, None]
         tangent = np.stack([-radial[:, 1], radial[:, 0]], -1)
         if dets and self._ids.size:
-            matched_trk, matched_det = self._associate(z, rng, radial, tangent)
+            boxes = np.array([o.box for o in dets], np.float64).reshape(-1, 4)
+            matched_trk, matched_det = self._associate(z, rng, radial, tangent, boxes)
         H = np.zeros((2, 4))
         H[0, 0] = H[1, 1] = 1.0
         for t in np.flatnonzero(matched_trk >= 0):
@@ -214,6 +239,7 @@ class Tracker:
             self._hits[t] += 1
             self._missed[t] = 0
             self._size[int(self._ids[t])] = dets[c].size_m
+            self._box[int(self._ids[t])] = dets[c].box
         self._missed[matched_trk < 0] += 1
         keep = self._missed <= cfg.max_missed
         # a track that was never confirmed is dropped at its first miss: a phantom does not coast
@@ -224,6 +250,7 @@ class Tracker:
         self._spawn(np.flatnonzero(matched_det < 0), z, sigma, dets, obstacle_of)
         live = set(int(i) for i in self._ids)
         self._size = {k: v for k, v in self._size.items() if k in live}
+        self._box = {k: v for k, v in self._box.items() if k in live}
         return [
             Track(
                 int(self._ids[t]),
