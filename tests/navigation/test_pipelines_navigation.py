@@ -34,6 +34,7 @@ def test_mono_with_its_height_and_field_of_view_measures_on_the_water(frames):
         assert r.plane is not None and r.plane.d == pytest.approx(cfg.camera.height_above_water)
         assert r.plane.angle_to(f.plane) < 0.01  # the IMU horizon's plane is the true one
         assert r.free_space is not None and r.free_space.bearings_deg.size > 30
+        assert r.bev is not None and (r.bev.cells == 1).any()  # the grid on its plane: water in it
         measured = [o for o in r.obstacles if o.distance_m is not None]
         assert measured and {o.evidence for o in measured} == {"contact"}
         assert "free_space" in r.log_record() and "tracks" in r.log_record()
@@ -41,7 +42,7 @@ def test_mono_with_its_height_and_field_of_view_measures_on_the_water(frames):
     assert all(r.tracks is not None and all(t.hits >= 2 for t in r.tracks) for r in results)
     # without the camera's height: no plane, no ranges, no free space; obstacles as before
     plain = MonoWaterSegmenter(MonoPipelineConfig()).step(Frame(fr[0].left, horizon=fr[0].horizon))
-    assert plain.plane is None and plain.free_space is None
+    assert plain.plane is None and plain.free_space is None and plain.bev is None
     assert all(o.distance_m is None for o in plain.obstacles)
 
 
@@ -53,7 +54,7 @@ def test_lidar_fits_its_water_plane_and_measures_from_its_points(frames):
     results = [seg.step(Frame(f.left, points=f.points)) for f in fr]
     for r, f in zip(results, fr, strict=True):
         assert r.plane is not None and abs(r.plane.d - f.plane.d) < 0.2  # fitted to its water points
-        assert r.free_space is not None
+        assert r.free_space is not None and r.bev is not None
         assert r.obstacle_points is not None and r.obstacle_points.shape[1] == 3
     evidence = {o.evidence for r in results for o in r.obstacles}
     assert "lidar" in evidence

@@ -258,6 +258,7 @@ class LidarCameraWaterSegmenter:
             evidence=Evidence(EVIDENCE_POINTS_LIDAR, uv=uv[~wet], xyz=xyz[~wet]),
             water_prob=prob,
             require_contact=True,
+            grid=True,
         )
 
     def step(self, frame: Frame) -> FrameResult:
@@ -326,7 +327,7 @@ class LidarCameraWaterSegmenter:
         result.point_water_prob = per_point
         if nav is not None:
             result.free_space, result.tracks, result.obstacle_points = nav.free_space, nav.tracks, nav.points
-            result.plane = self._plane
+            result.plane, result.bev = self._plane, nav.bev
         result.cloud = np.ascontiguousarray(pts[:, :3], np.float32)
         with np.errstate(invalid="ignore"):
             result.cloud_labels = np.where(

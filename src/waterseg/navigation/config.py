@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass, field
 
 from waterseg.errors import ConfigError
+from waterseg.geometry.bev import BEVConfig
 
 __all__ = ["NavigationConfig", "TrackConfig"]
 
@@ -77,6 +78,9 @@ class NavigationConfig:
     depth_edge: float = 0.12
     min_points: int = 8
     track: TrackConfig = field(default_factory=TrackConfig)
+    #: the bird's-eye grid (the OccupancyGrid topic) of a pipeline without one of its own (mono, LiDAR: on
+    #: their water plane); stereo's is its ``bev``. None: no grid
+    grid: BEVConfig | None = field(default_factory=BEVConfig)
 
     def __post_init__(self) -> None:
         if not 0 < self.bearing_step_deg <= 30:

@@ -13,6 +13,7 @@ import numpy as np
 
 from waterseg.classes import Label
 from waterseg.fusion.outputs import Obstacle, obstacle_components
+from waterseg.geometry.bev import BEVGrid, bev_grid
 from waterseg.navigation.config import NavigationConfig
 from waterseg.navigation.free_space import FreeSpace, free_space
 from waterseg.navigation.measure import Evidence, measure_obstacles, split_by_depth
@@ -68,6 +69,8 @@ class NavigationOutputs:
     points: np.ndarray | None = None
     #: the water plane the outputs were measured on (None: no plane, no ranges)
     plane: Plane | None = None
+    #: the bird's-eye grid on that plane (``grid=True`` in :meth:`Navigator.update`)
+    bev: BEVGrid | None = None
 
 
 class Navigator:
@@ -124,6 +127,7 @@ class Navigator:
         pixel_map: tuple[np.ndarray, np.ndarray] | None = None,
         require_contact: bool = False,
         free: FreeSpace | bool = True,
+        grid: bool = False,
     ) -> NavigationOutputs:
         """One frame: ``labels`` (H, W) Label and the obstacle pixels to measure (below the horizon),
         ``plane`` and ``K`` in the frame of those pixels, the 3D ``evidence`` if any. ``free_labels``: the
@@ -132,7 +136,8 @@ class Navigator:
         ``pixel_map`` (map x, map y: each of these pixels' place in that frame) takes a water contact
         there. ``require_contact``: only regions that meet the water are obstacles. ``free``: the free space
         computed already (:meth:`free_space`), or False: none here (the caller computes it elsewhere, e.g.
-        on another thread, and adds it)."""
+        on another thread, and adds it). ``grid``: also the bird's-eye grid (the config's ``grid``) on the
+        plane."""
         cfg = self.config
         obstacles, comps = self._obstacles(
             labels, obstacle_mask, plane, K, min_area, evidence, water_prob, pixel_map, require_contact
@@ -144,7 +149,10 @@ class Navigator:
         if cfg.track.enabled and track:
             tracks = self.tracker.update(obstacles, dt)
         points = _obstacle_points(comps, plane, evidence, fs) if plane is not None else None
-        return NavigationOutputs(obstacles, fs, tracks, comps, points, plane)
+        bev = None
+        if grid and cfg.grid is not None and plane is not None and K is not None:
+            bev = bev_grid(labels, plane, K, cfg.grid)
+        return NavigationOutputs(obstacles, fs, tracks, comps, points, plane, bev)
 
     def _obstacles(
         self,

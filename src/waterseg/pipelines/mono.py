@@ -327,9 +327,8 @@ class MonoWaterSegmenter:
         if not cfg.navigation.enabled:
             return connected_obstacles(mask, cfg.min_obstacle_area, water=labels == Label.WATER), None
         plane, K = camera_plane(horizon, labels.shape[:2], cfg.camera_height_m, cfg.hfov_deg)
-        nav = self.navigator.update(
-            labels, mask, plane=plane, K=K, min_area=cfg.min_obstacle_area, water_prob=prob[..., Label.WATER]
-        )
+        wp, area = prob[..., Label.WATER], cfg.min_obstacle_area
+        nav = self.navigator.update(labels, mask, plane=plane, K=K, min_area=area, water_prob=wp, grid=True)
         return nav.obstacles, nav
 
     def _step(
@@ -404,7 +403,7 @@ class MonoWaterSegmenter:
         )
         if nav is not None:
             res.free_space, res.tracks, res.obstacle_points = nav.free_space, nav.tracks, nav.points
-            res.plane = nav.plane
+            res.plane, res.bev = nav.plane, nav.bev
         res.timings["network"] = t_net if t_own is None else t_own
         if ahead is not None:
             res.timings["network_wait"] = t_net
