@@ -22,6 +22,7 @@ sitting finishes over two. The learning curve of each fold is its ``log.jsonl``.
     python benchmarks/bench_appearance_dev.py --runs baseline --preset baseline ...  # the plain recipe
     python benchmarks/bench_appearance_dev.py --report   # the table of every run so far
     python benchmarks/bench_appearance_dev.py --shipped  # only the shipped weights, no training (a minute)
+    python benchmarks/bench_appearance_dev.py --shipped --weights runs/x/best.pt --runs x  # any weights, alike
 
 Every row has LaRS' semantic track beside IoU (``waterseg.metrics.lars``, pooled; these photos have no
 instances, so the proxy: obstacle blobs on the water are the dynamic obstacles): its mIoU, dynamic-obstacle
@@ -100,6 +101,13 @@ def main() -> None:
     ap.add_argument(
         "--shipped", action="store_true", help="score only the shipped weights on the protocol's frames"
     )
+    ap.add_argument(
+        "--weights",
+        type=Path,
+        default=None,
+        help="with --shipped: score this appearance checkpoint (a run's best.pt / last.pt, an export) instead, "
+        "recorded under --runs",
+    )
     args = ap.parse_args()
     out_path = RESULTS / f"{args.name}.json"
     results = json.loads(out_path.read_text())["runs"] if out_path.is_file() else {}
@@ -107,7 +115,7 @@ def main() -> None:
         _print(results)
         return
     if args.shipped:
-        results["shipped"] = _shipped(args)
+        results["shipped" if args.weights is None else args.runs] = _shipped(args)
         write_json(args.name, {"folds": [int(f) for f in args.folds.split(",")], "runs": _clean(results)})
         _print(results)
         return
@@ -186,7 +194,7 @@ def main() -> None:
         "wall_s": time.perf_counter() - t0,
     }
     if "shipped" not in results:  # the shipped weights on the same frames
-        shipped = LearnedSegmenter(optimize=False)
+        shipped = LearnedSegmenter(args.weights, optimize=False)
         model = shipped.model
         shipped_cfg = create_appearance_config("cpu", size=shipped.size, model=shipped.config)
         held = [it for it, fold in zip(oasis, _folds(args.work / run), strict=True) if fold in folds]
@@ -195,7 +203,9 @@ def main() -> None:
         results["shipped"] = {
             "oasis_folds": s_oasis,
             "mastr1325_val": s_val["overall"],
-            "note": "trained on every oasis-dev photo: its oasis rows score its own training photos",
+            "note": "trained on every oasis-dev photo: its oasis rows score its own training photos"
+            if args.weights is None
+            else f"{args.weights}: its oasis rows score photos it may have trained on",
         }
     write_json(args.name, {"folds": folds, "runs": _clean(results)})
     _print(results)
@@ -216,14 +226,16 @@ def _shipped(args: argparse.Namespace) -> dict:
     types = [it.group for it in oasis]
     groups = near_duplicate_groups([it.image for it in oasis], [it.id for it in oasis], types)
     held = [it for it, f in zip(oasis, assign_folds(groups, types, 5), strict=True) if f in folds]
-    shipped = LearnedSegmenter(optimize=False)
+    shipped = LearnedSegmenter(args.weights, optimize=False)
     cfg = create_appearance_config("cpu", size=shipped.size, model=shipped.config)
     _, s_oasis = _score_model(shipped.model, held, cfg)
     _, s_val = _score_model(shipped.model, mastr_val, cfg)
     return {
         "oasis_folds": s_oasis,
         "mastr1325_val": s_val["overall"],
-        "note": "trained on every oasis-dev photo: its oasis rows score its own training photos",
+        "note": "trained on every oasis-dev photo: its oasis rows score its own training photos"
+        if args.weights is None
+        else f"{args.weights}: its oasis rows score photos it may have trained on",
     }
 
 
