@@ -123,18 +123,16 @@ class Navigator:
         water_prob: np.ndarray | None = None,
         dt: float | None = None,
         track: bool = True,
-        free_labels: np.ndarray | None = None,
         pixel_map: tuple[np.ndarray, np.ndarray] | None = None,
         require_contact: bool = False,
         free: FreeSpace | bool = True,
         grid: bool = False,
     ) -> NavigationOutputs:
         """One frame: ``labels`` (H, W) Label and the obstacle pixels to measure (below the horizon),
-        ``plane`` and ``K`` in the frame of those pixels, the 3D ``evidence`` if any. ``free_labels``: the
-        labels free space is read from where they are in another frame than these (stereo's rectified
-        frame when it returns the input frame's), with ``plane`` and ``K`` of that frame; then
-        ``pixel_map`` (map x, map y: each of these pixels' place in that frame) takes a water contact
-        there. ``require_contact``: only regions that meet the water are obstacles. ``free``: the free space
+        ``plane`` and ``K`` in the frame of those pixels, the 3D ``evidence`` if any. Where ``plane``
+        and ``K`` are of another frame than these pixels (stereo's rectified frame when it returns the
+        input frame's), ``pixel_map`` (map x, map y: each of these pixels' place in that frame) takes a
+        water contact there. ``require_contact``: only regions that meet the water are obstacles. ``free``: the free space
         computed already (:meth:`free_space`), or False: none here (the caller computes it elsewhere, e.g.
         on another thread, and adds it). ``grid``: also the bird's-eye grid (the config's ``grid``) on the
         plane."""
@@ -144,7 +142,7 @@ class Navigator:
         )
         fs = free if isinstance(free, FreeSpace) else None
         if free is True and plane is not None and K is not None:
-            fs = self.free_space(labels if free_labels is None else free_labels, plane, K)
+            fs = self.free_space(labels, plane, K)
         tracks = None
         if cfg.track.enabled and track:
             tracks = self.tracker.update(obstacles, dt)

@@ -760,7 +760,6 @@ class StereoWaterSegmenter:
             min_area=self.config.fusion.min_obstacle_area,
             evidence=evidence,
             water_prob=prob,
-            free_labels=rectified,
             pixel_map=self._unmaps if rectified is not None else None,
             free=False,  # on the worker, beside this (side())
         )
