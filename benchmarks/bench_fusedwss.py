@@ -77,7 +77,7 @@ def run_preset(
     out = work / preset / "pred"
     t0 = time.perf_counter()
     if pipeline == "mono":  # the appearance network alone: `waterseg run mono` on the left frames
-        from waterseg.pipelines.mono import MONO_PRESETS
+        from waterseg.mono import MONO_PRESETS
         from waterseg.runner import run_mono
 
         left = work / preset / "left" / seq

@@ -30,7 +30,8 @@ from _common import RESULTS, write_json
 from waterseg.appearance.prior import horizon_from_labels
 from waterseg.data.core import MASTR_RGB, decode_rgb
 from waterseg.io import read_image, write_image
-from waterseg.pipelines.mono import MonoPipelineConfig, MonoWaterSegmenter, imu_horizon_from_mask
+from waterseg.mono import MonoPipelineConfig, MonoWaterSegmenter
+from waterseg.sources.mono import imu_horizon_from_mask
 from waterseg.train.appearance_cv import score_predictions
 from waterseg.viz import render_result
 

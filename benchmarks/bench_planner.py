@@ -54,8 +54,8 @@ def _pipeline(kind: str, first, cam, navigation: bool):
 
         cfg = LidarPipelineConfig(navigation=NavigationConfig(enabled=navigation))
         return LidarCameraWaterSegmenter.from_config(cfg, first.lidar_calibration)
+    from waterseg.mono import MonoPipelineConfig, MonoWaterSegmenter
     from waterseg.navigation import NavigationConfig
-    from waterseg.pipelines.mono import MonoPipelineConfig, MonoWaterSegmenter
 
     return MonoWaterSegmenter(
         MonoPipelineConfig(

@@ -165,7 +165,7 @@ def _photos(limit: int) -> list[np.ndarray]:
 
 
 def _mono_rows(threads: int) -> list[Row]:
-    from waterseg.pipelines.mono import MonoPipelineConfig, MonoWaterSegmenter
+    from waterseg.mono import MonoPipelineConfig, MonoWaterSegmenter
     from waterseg.types import Frame
 
     onnx = export_appearance()

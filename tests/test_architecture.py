@@ -111,6 +111,103 @@ def test_no_import_cycle():
     assert _cycles(_graph()) == []
 
 
+#: the layer order, lowest first: a package (or root module) imports only from its own layer and those below
+#: (lazy and TYPE_CHECKING imports included). ``waterseg/__init__`` is the facade over all of them.
+LAYERS: tuple[tuple[str, frozenset[str]], ...] = (
+    (
+        "core",
+        frozenset(
+            [
+                "_checks",
+                "_cm_archs",
+                "_shared",
+                "_shipped",
+                "_version",
+                "_yaml",
+                "classes",
+                "config",
+                "errors",
+                "io",
+                "onnxrt",
+                "timing",
+                "types",
+            ]
+        ),
+    ),
+    (
+        "building blocks",
+        frozenset(
+            [
+                "appearance",
+                "calibration",
+                "data",
+                "fusion",
+                "geometry",
+                "metrics",
+                "models",
+                "navigation",
+                "sim",
+                "stream",
+                "viz",
+            ]
+        ),
+    ),
+    (
+        "inputs and results",
+        frozenset(["evaluation", "results", "run_config", "run_folder", "run_paths", "sources"]),
+    ),
+    ("algorithms", frozenset(["lidar", "mono", "stereo"])),
+    ("pipelines and tasks", frozenset(["export", "pipelines", "train"])),
+    ("outputs", frozenset(["info", "ros2", "run_state", "sinks"])),
+    ("the run", frozenset(["run_loop", "runner"])),
+    ("applications", frozenset(["cli", "demo", "fleet"])),
+)
+
+
+def _top(module: str) -> str:
+    """The package (or root module) a module belongs to: ``waterseg.stereo.rwps`` -> ``stereo``."""
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else "waterseg"
+
+
+def _package_graph() -> dict[str, dict[str, list[str]]]:
+    """package -> package it imports -> the module imports that make the arrow (the facade left out)."""
+    out: dict[str, dict[str, list[str]]] = {}
+    for a, deps in _graph().items():
+        pa = _top(a)
+        if pa == "waterseg":
+            continue
+        out.setdefault(pa, {})
+        for d in deps:
+            pd = _top(d)
+            if pd not in (pa, "waterseg"):
+                out[pa].setdefault(pd, []).append(f"{a} -> {d}")
+    return out
+
+
+def test_no_import_cycle_between_packages():
+    """Counting lazy imports, no two packages import each other, however far round."""
+    graph = _package_graph()
+    cycles = _cycles({p: set(ds) for p, ds in graph.items()})
+    arrows = [arrow for c in cycles for p in c for q in c if q in graph[p] for arrow in graph[p][q]]
+    assert cycles == [], arrows
+
+
+def test_every_package_has_a_layer_and_imports_none_above_it():
+    layer = {p: i for i, (_, members) in enumerate(LAYERS) for p in members}
+    graph = _package_graph()
+    assert sorted(set(graph) - set(layer)) == [], "a new package: give it a layer in LAYERS"
+    assert sorted(set(layer) - set(graph)) == [], "LAYERS names a package that is gone"
+    up = [
+        f"{arrow} ({LAYERS[layer[p]][0]} imports {LAYERS[layer[q]][0]})"
+        for p, deps in graph.items()
+        for q, arrows in deps.items()
+        if layer[q] > layer[p]
+        for arrow in arrows
+    ]
+    assert up == []
+
+
 def test_the_cycle_finder_finds_a_cycle():
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
 

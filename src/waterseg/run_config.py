@@ -70,7 +70,7 @@ class RunOptions:
 
     def __post_init__(self) -> None:
         from waterseg.data.predictions import MASK_FORMATS
-        from waterseg.sinks.files import VIDEO_FORMATS
+        from waterseg.viz.video import VIDEO_FORMATS
 
         if self.video not in VIDEO_FORMATS:
             raise ConfigError(f"unknown video format {self.video!r} ({', '.join(VIDEO_FORMATS)})")

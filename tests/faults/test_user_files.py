@@ -21,7 +21,7 @@ torch = pytest.importorskip("torch")
 
 from tests.faults.test_runs import cfg  # noqa: E402, F401 - the random appearance network, a fixture
 from tests.test_runner import _simulate  # noqa: E402
-from waterseg.pipelines.mono import MonoPipelineConfig, MonoWaterSegmenter  # noqa: E402
+from waterseg.mono import MonoPipelineConfig, MonoWaterSegmenter  # noqa: E402
 from waterseg.run_folder import MANIFEST  # noqa: E402
 
 

@@ -226,7 +226,7 @@ def test_the_lidar_water_plane_is_fitted_level_and_refused_when_tilted():
 
 
 def test_mono_camera_settings_are_checked():
-    from waterseg.pipelines.mono import MonoPipelineConfig
+    from waterseg.mono import MonoPipelineConfig
 
     with pytest.raises(ConfigError, match="camera_height_m"):
         MonoPipelineConfig(camera_height_m=0.0)

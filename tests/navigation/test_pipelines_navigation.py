@@ -23,7 +23,7 @@ def frames():
 
 
 def test_mono_with_its_height_and_field_of_view_measures_on_the_water(frames):
-    from waterseg.pipelines.mono import MonoPipelineConfig, MonoWaterSegmenter
+    from waterseg.mono import MonoPipelineConfig, MonoWaterSegmenter
 
     cfg, fr = frames
     mono = MonoWaterSegmenter(

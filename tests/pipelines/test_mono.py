@@ -14,8 +14,9 @@ torch = pytest.importorskip("torch")
 from waterseg import ConfigError, DataError, Label  # noqa: E402
 from waterseg.cli.main import main  # noqa: E402
 from waterseg.models.appearance import AppearanceNet, AppearanceNetConfig, save_appearance  # noqa: E402
-from waterseg.pipelines.mono import MonoPipelineConfig, MonoWaterSegmenter, camera_health  # noqa: E402
+from waterseg.mono import MonoPipelineConfig, MonoWaterSegmenter  # noqa: E402
 from waterseg.runner import mono_frames, run_mono  # noqa: E402
+from waterseg.stream.health import camera_health  # noqa: E402
 from waterseg.types import HorizonLine  # noqa: E402
 
 
@@ -297,7 +298,7 @@ def test_torch_runs_one_frame_at_a_time(weights):
 
 
 def test_small_water_blobs_off_the_bottom_take_their_next_most_likely_class():
-    from waterseg.pipelines.mono import _clean_labels
+    from waterseg.mono.pipeline import _clean_labels
 
     rng = np.random.default_rng(3)
     prob = rng.dirichlet((1.0, 1.0, 1.0), size=(60, 80)).astype(np.float32)

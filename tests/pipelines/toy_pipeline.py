@@ -10,8 +10,8 @@ import numpy as np
 from waterseg.classes import Label
 from waterseg.errors import ConfigError
 from waterseg.pipelines import ConfigFlag, PipelineSpec
-from waterseg.pipelines.health import camera_health
 from waterseg.results import FrameResult
+from waterseg.stream.health import camera_health
 from waterseg.types import Frame
 
 

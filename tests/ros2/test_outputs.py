@@ -373,7 +373,7 @@ def _replay(path: Path, core: NodeCore, roles: dict[str, str]):
 @pytest.mark.realdata
 def test_the_node_replays_a_real_bag_as_run_mono_would(tmp_path):
     pytest.importorskip("torch", reason="the mono pipeline needs the nn extra")
-    from waterseg.pipelines.mono import MonoWaterSegmenter
+    from waterseg.mono import MonoWaterSegmenter
 
     seq = realdata_path("wasr-t-sequence")
     images = [read_image(seq / f"{i:05d}.jpg") for i in (10, 11, 12)]

@@ -171,7 +171,7 @@ def test_the_stereo_network_on_onnxruntime_sleeps_between_runs(tmp_path):
     pytest.importorskip("onnxruntime")
     from waterseg.appearance.onnx_runtime import OnnxSegmenter
     from waterseg.cli.main import main
-    from waterseg.pipelines.mono import MonoPipelineConfig, MonoWaterSegmenter
+    from waterseg.mono import MonoPipelineConfig, MonoWaterSegmenter
 
     onnx = tmp_path / "appearance.onnx"
     assert main(["export", "onnx", "--model", "appearance", "--out", str(onnx)]) == 0

@@ -16,7 +16,7 @@ from rich.markup import escape
 from waterseg._version import __version__
 from waterseg.data.predictions import MASK_FORMATS
 from waterseg.errors import EXIT_PARTIAL, WatersegError
-from waterseg.sinks.files import VIDEO_FORMATS
+from waterseg.viz.video import VIDEO_FORMATS
 
 app = typer.Typer(
     name="waterseg",

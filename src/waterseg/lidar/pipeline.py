@@ -7,7 +7,7 @@ obstacle elsewhere (the CM networks are binary). The refined 3D water probabilit
 is in ``FrameResult.point_water_prob`` (NaN for points outside the image or not sampled).
 
 A frame whose camera image cannot be trusted (all black, all white, flat, or the same image three times in
-a row: :mod:`waterseg.pipelines.health`) is not given to the network, which fuses image features into
+a row: :mod:`waterseg.stream.health`) is not given to the network, which fuses image features into
 every point: it gets status ``camera_degraded``, no confident water (probability 0 everywhere, every point
 NaN) and ``stages["camera"]`` says why.
 """
@@ -32,8 +32,8 @@ from waterseg.lidar.inputs import prepare_frame
 from waterseg.navigation import NavigationConfig, NavigationOutputs, Navigator
 from waterseg.navigation.measure import EVIDENCE_POINTS_LIDAR, Evidence
 from waterseg.onnxrt import BACKENDS, choose_backend
-from waterseg.pipelines.health import FrozenDetector, camera_health
 from waterseg.results import FrameResult
+from waterseg.stream.health import FrozenDetector, camera_health
 from waterseg.types import Frame, LidarCameraCalibration, Plane
 
 __all__ = [

@@ -14,7 +14,7 @@ Built in (the algorithms live in their own packages; each spec is a few lines he
 - ``lidar`` (CM, camera + LiDAR, ``nn`` extra): :class:`waterseg.lidar.LidarCameraWaterSegmenter`, spec in
   :mod:`waterseg.pipelines.lidar`;
 - ``mono`` (the learned network on one camera, ``nn`` extra):
-  :class:`waterseg.pipelines.mono.MonoWaterSegmenter`.
+  :class:`waterseg.mono.MonoWaterSegmenter`.
 
 A new pipeline is one module with its config dataclass, its class and its spec, plus one line:
 ``register_pipeline(SPEC)``.

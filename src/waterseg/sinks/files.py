@@ -17,7 +17,6 @@ from waterseg.sinks.base import RunContext, Sink, register_sink
 from waterseg.sources.base import Frame, FrameRef
 
 __all__ = [
-    "VIDEO_FORMATS",
     "BevSink",
     "MaskSink",
     "OverlaySink",
@@ -27,8 +26,6 @@ __all__ = [
     "WaterProbSink",
     "mask_path",
 ]
-
-VIDEO_FORMATS = ("mp4", "gif", "none")
 
 
 def mask_path(ctx: RunContext, sequence: str, stem: str, kitti_name: str | None = None) -> Path:
@@ -199,6 +196,8 @@ class VideoSink(Sink):
     keys = ()
 
     def __init__(self, format: str = "mp4") -> None:
+        from waterseg.viz.video import VIDEO_FORMATS
+
         if format not in VIDEO_FORMATS:
             raise ConfigError(f"unknown video format {format!r} ({', '.join(VIDEO_FORMATS)})")
         self.format = format

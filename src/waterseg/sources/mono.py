@@ -10,12 +10,13 @@ from typing import Any
 import numpy as np
 
 from waterseg.errors import ConfigError, DataError
+from waterseg.geometry.labels import fit_horizon_line
 from waterseg.io import read_image
 from waterseg.sources.base import IMAGE_FILE, Frame, FrameRef, SourceOptions, is_bag, register_source
 from waterseg.sources.stereo import image_topics
 from waterseg.types import HorizonLine
 
-__all__ = ["LABEL_DIR", "VIDEO_SUFFIXES", "imu_horizon_lookup"]
+__all__ = ["LABEL_DIR", "VIDEO_SUFFIXES", "imu_horizon_from_mask", "imu_horizon_lookup"]
 
 #: folders of a dataset root that hold labels or IMU masks, not camera images (skipped by a folder input)
 LABEL_DIR = re.compile(
@@ -25,13 +26,25 @@ LABEL_DIR = re.compile(
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg")
 
 
+def imu_horizon_from_mask(path: str | Path) -> HorizonLine | None:
+    """The horizon of an IMU mask (1 or 255 below the horizon, 0 above; WaSR's ``imus/*.png``): a line
+    fitted to the edge above the first below-horizon pixel of each column."""
+    m = read_image(path, grey=True) > 0
+    _h, w = m.shape
+    has = m.any(axis=0)
+    cols = np.flatnonzero(has)
+    rows = np.argmax(m[:, cols], axis=0).astype(float)
+    keep = rows > 0  # a column below the horizon from the top row on says nothing
+    # the horizon is the edge above each column's first below-horizon pixel (pixel centres: row - 0.5)
+    return fit_horizon_line(cols[keep], rows[keep] - 0.5, w, min_points=max(10, w // 20))
+
+
 def imu_horizon_lookup(imu: Path | None) -> Callable[[str], HorizonLine | None]:
     """stem -> the horizon of ``imu/<stem>.png`` (WaSR's IMU masks: non-zero below the horizon), if any."""
     if imu is None:
         return lambda stem: None
     if not imu.is_dir():
         raise DataError("IMU mask folder not found", imu)
-    from waterseg.pipelines.mono import imu_horizon_from_mask
 
     def get(stem: str) -> HorizonLine | None:
         for ext in (".png", ".jpg", ".bmp"):

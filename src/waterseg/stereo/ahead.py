@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from waterseg.pipelines.ahead import frame_of
+from waterseg.stream.ahead import frame_of
 from waterseg.types import Frame, HorizonLine
 
 __all__ = ["NextFrame"]

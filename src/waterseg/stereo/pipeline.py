@@ -57,10 +57,10 @@ from waterseg.geometry.stereo import (
 from waterseg.navigation import NavigationConfig, NavigationOutputs, Navigator
 from waterseg.navigation.measure import EVIDENCE_POINTS_STEREO, Evidence
 from waterseg.navigation.navigator import free_space_points
-from waterseg.pipelines.health import FrozenDetector, camera_health
 from waterseg.results import FrameResult
 from waterseg.stereo.ahead import NextFrame
 from waterseg.stereo.rwps import RWPS, Mounting, RWPSConfig, RWPSResult, RWPSStatus, create_rwps_config
+from waterseg.stream.health import FrozenDetector, camera_health
 from waterseg.timing import Stopwatch
 from waterseg.types import Attitude, Frame, HorizonLine, Plane, StereoCalibration
 

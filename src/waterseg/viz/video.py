@@ -16,7 +16,10 @@ import numpy as np
 
 from waterseg.io import read_image
 
-__all__ = ["VideoEncoder", "write_video"]
+__all__ = ["VIDEO_FORMATS", "VideoEncoder", "write_video"]
+
+#: what a run's video may be (``none``: no video)
+VIDEO_FORMATS = ("mp4", "gif", "none")
 
 
 class VideoEncoder:
