@@ -5,8 +5,6 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import math
-import sys
-import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,17 +21,12 @@ from waterseg.types import HorizonLine, Plane
 __all__ = ["NavigationOutputs", "Navigator", "camera_plane", "intrinsics_from_fov"]
 
 
-_EARLY: list[threading.Thread] = []
-
-
-def _import_assignment_early() -> None:
-    """Import scipy.optimize (the tracker's assignment; 0.2 s) on a thread of its own, once a process, while
-    the pipeline loads its network: the first frame with two tracks to assign does not wait for it."""
-    if _EARLY or "scipy.optimize" in sys.modules:
-        return
-    t = threading.Thread(target=importlib.import_module, args=("scipy.optimize",), daemon=True)
-    _EARLY.append(t)
-    t.start()
+def _import_assignment() -> None:
+    """Import scipy.optimize (the tracker's assignment; 0.2 s) when the pipeline is built, not on its first
+    frame with two tracks to assign. On this thread: scipy's submodules import one another through lazy
+    attributes, and an import on a thread of its own raced the pipeline's own scipy imports (a partly
+    initialised scipy.spatial, one frame's proposer failing)."""
+    importlib.import_module("scipy.optimize")
 
 
 def intrinsics_from_fov(width: int, height: int, hfov_deg: float) -> np.ndarray:
@@ -80,7 +73,7 @@ class Navigator:
         self.config = config or NavigationConfig()
         self.tracker = Tracker(self.config.track)
         if self.config.enabled and self.config.track.enabled:
-            _import_assignment_early()
+            _import_assignment()
 
     def reset(self) -> None:
         self.tracker.reset()
