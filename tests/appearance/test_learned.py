@@ -292,6 +292,41 @@ def test_exact_resume(tmp_path):
     assert epochs == [0, 1, 2]
 
 
+@pytest.mark.slow
+def test_a_time_budget_stops_between_epochs_and_resume_finishes_the_same_network(tmp_path):
+    """The budget is spent after the first epoch (an invocation always trains one): the run stops there,
+    its checkpoint is that epoch's, and --resume without a budget ends where an unbudgeted run ends."""
+    items = [_scene(64, 96, seed=s) for s in range(4)]
+    cfg = _tiny_cfg(epochs=3)
+    train_appearance(cfg, items, tmp_path / "full")
+    rec = train_appearance(dataclasses.replace(cfg, time_budget_s=1e-3), items, tmp_path / "part")
+    assert rec["stopped"] == "time_budget" and rec["epoch"] == 0 and rec["budget_s"] == 1e-3
+    assert rec["longest_epoch_s"] > 0
+    assert torch.load(tmp_path / "part" / "last.pt", weights_only=True)["epoch"] == 0
+    log = tmp_path / "part" / "log.jsonl"
+    assert [json.loads(line)["epoch"] for line in log.read_text().splitlines()] == [0]
+    rec = train_appearance(cfg, items, tmp_path / "part", resume=True)
+    assert "stopped" not in rec and rec["epoch"] == 2
+    a = torch.load(tmp_path / "full" / "last.pt", weights_only=True)["model"]
+    b = torch.load(tmp_path / "part" / "last.pt", weights_only=True)["model"]
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+
+
+def test_best_by_names_the_score_best_pt_keeps(tmp_path):
+    with pytest.raises(ConfigError, match="best_by"):
+        _tiny_cfg(best_by="loss")
+    with pytest.raises(ConfigError, match="time_budget_s"):
+        _tiny_cfg(time_budget_s=0)
+    items = [_scene(64, 96, seed=s) for s in range(4)]
+    train_appearance(_tiny_cfg(epochs=3, best_by="miou"), items, tmp_path / "run", val_items=items[:2])
+    log = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    best = torch.load(tmp_path / "run" / "best.pt", weights_only=True)
+    want = max(range(3), key=lambda e: (log[e]["val"]["miou"], -e))  # the first of equal scores
+    assert best["epoch"] == want
+    assert best["best"] == pytest.approx(log[want]["val"]["miou"])
+
+
 def test_truncate_log_drops_epochs_past_the_checkpoint_and_torn_lines(tmp_path):
     log = tmp_path / "log.jsonl"
     log.write_text('{"epoch": 0}\n{"epoch": 1}\n{"epoch": 2}\n{"epo')

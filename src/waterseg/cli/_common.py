@@ -234,6 +234,15 @@ SeedOpt = Annotated[int | None, typer.Option("--seed", help="Random seed.")]
 TrainDeviceOpt = Annotated[str, typer.Option("--device", help="auto, cpu or cuda.")]
 WorkersOpt = Annotated[int, typer.Option("--workers", min=0, help="DataLoader workers.")]
 TrainResumeOpt = Annotated[bool, typer.Option("--resume", help="Continue from OUT/last.pt.")]
+TimeBudgetOpt = Annotated[
+    float | None,
+    typer.Option(
+        "--time-budget",
+        min=1.0,
+        help="Seconds this run may train: it stops before an epoch that would end past them, and --resume "
+        "goes on (time_budget_s).",
+    ),
+]
 HalfOpt = Annotated[
     bool, typer.Option("--half", help="Store the exported weights as float16 (half the file size).")
 ]

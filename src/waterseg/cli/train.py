@@ -14,6 +14,7 @@ from waterseg.cli._common import (
     HalfOpt,
     SeedOpt,
     SetOpt,
+    TimeBudgetOpt,
     TrainDeviceOpt,
     TrainResumeOpt,
     WorkersOpt,
@@ -66,6 +67,7 @@ def train_cm_cmd(
     device: TrainDeviceOpt = "auto",
     workers: WorkersOpt = 0,
     resume: TrainResumeOpt = False,
+    time_budget: TimeBudgetOpt = None,
     export: Annotated[
         Path | None, typer.Option("--export", help="Also write the best model, weights only, here.")
     ] = None,
@@ -76,7 +78,13 @@ def train_cm_cmd(
     from waterseg.train import create_train_config, load_model, save_model, train
 
     over: dict[str, Any] = {**parse_sets(sets), "device": device, "workers": workers}
-    for k, v in (("epochs", epochs), ("batch_size", batch_size), ("lr", lr), ("seed", seed)):
+    for k, v in (
+        ("epochs", epochs),
+        ("batch_size", batch_size),
+        ("lr", lr),
+        ("seed", seed),
+        ("time_budget_s", time_budget),
+    ):
         if v is not None:
             over[k] = v
     from waterseg.config import load_yaml
@@ -87,6 +95,7 @@ def train_cm_cmd(
     with progress_bar("train cm", None) as bar:
         prog = epoch_progress(bar, cfg.epochs, lambda i, n, info: f"val MaxF (refined 2D) {info['MaxF']:.2f}")
         rec = train(cfg, data, out, resume=resume, progress=prog)
+    _say_stopped(rec, cfg.epochs)
     if export is not None and (out / "best.pt").is_file():
         model, meta = load_model(out / "best.pt")
         save_model(
@@ -100,6 +109,14 @@ def train_cm_cmd(
     if val:
         console.print("val: " + ", ".join(f"{k} MaxF {v['MaxF']:.2f}" for k, v in val.items()))
     console.print(f"checkpoints in {out}")
+
+
+def _say_stopped(record: dict[str, Any], epochs: int) -> None:
+    if record.get("stopped") == "time_budget":
+        console.print(
+            f"stopped by the time budget ({record['budget_s']:.0f} s) after epoch {record.get('epoch', -1) + 1} "
+            f"of {epochs} (the longest took {record['longest_epoch_s']:.0f} s); --resume goes on"
+        )
 
 
 @train_app.command("appearance")
@@ -123,7 +140,11 @@ def train_appearance_cmd(
         typer.Option("--config", help="A training config YAML (e.g. a train_config written before)."),
     ] = None,
     val: Annotated[
-        list[str] | None, typer.Option("--val", help="Validation data as LAYOUT:PATH (best.pt by water IoU).")
+        list[str] | None,
+        typer.Option(
+            "--val",
+            help="Validation data as LAYOUT:PATH (best.pt by its best_by score: water IoU unless --set best_by=q).",
+        ),
     ] = None,
     epochs: EpochsOpt = None,
     sim_frames: Annotated[
@@ -136,6 +157,7 @@ def train_appearance_cmd(
     device: TrainDeviceOpt = "auto",
     workers: WorkersOpt = 0,
     resume: TrainResumeOpt = False,
+    time_budget: TimeBudgetOpt = None,
     export: Annotated[
         Path | None, typer.Option("--export", help="Also write the final model, weights only, here.")
     ] = None,
@@ -172,7 +194,7 @@ def train_appearance_cmd(
     sim_weight = None
     if sim_frames is not None:
         over["sim_frames"], sim_weight = parse_sim_spec(sim_frames)
-    for k, v in (("epochs", epochs), ("seed", seed)):
+    for k, v in (("epochs", epochs), ("seed", seed), ("time_budget_s", time_budget)):
         if v is not None:
             over[k] = v
     base = load_yaml(AppearanceTrainConfig, config) if config is not None else None
@@ -212,7 +234,7 @@ def train_appearance_cmd(
                 else None
             ),
         )
-        train_appearance(
+        rec = train_appearance(
             cfg,
             items,
             out,
@@ -222,6 +244,7 @@ def train_appearance_cmd(
             shares=shares,
             equal_groups=[src.name for src in sources if src.equal_groups],
         )
+    _say_stopped(rec, cfg.epochs)
     if export is not None:
         src = out / ("best.pt" if val_items and (out / "best.pt").is_file() else "last.pt")
         export_appearance(src, export, half=half, data=data)

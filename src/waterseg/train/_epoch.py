@@ -8,7 +8,47 @@ from typing import Any
 
 import torch
 
-__all__ = ["train_epoch"]
+__all__ = ["TimeBudget", "train_epoch"]
+
+
+class TimeBudget:
+    """A training run's wall-clock budget (``seconds``; None: none): :meth:`stop_before` says, at the start
+    of each epoch, whether the next one would end past the budget, by the longest epoch so far. An
+    invocation always trains one epoch; the checkpoints are the last finished epoch's, so ``--resume``
+    continues where the budget stopped. Under torchrun every rank gets rank 0's answer."""
+
+    def __init__(self, seconds: float | None) -> None:
+        if seconds is not None and not seconds > 0:
+            raise ValueError(f"a time budget is a positive number of seconds, got {seconds}")
+        self.seconds = seconds
+        self.start = time.monotonic()
+        self.longest = 0.0
+        self._last: float | None = None
+        self.stopped = False
+
+    def stop_before(self, device: torch.device | None = None) -> bool:
+        now = time.monotonic()
+        if self._last is not None:
+            self.longest = max(self.longest, now - self._last)
+        first, self._last = self._last is None, now
+        if self.seconds is None or first:
+            return False
+        stop = now - self.start + self.longest > self.seconds
+        import torch.distributed as dist
+
+        if dist.is_available() and dist.is_initialized():
+            flag = torch.tensor([float(stop)], device=device)
+            dist.broadcast(flag, 0)
+            stop = bool(flag.item())
+        self.stopped = stop
+        return stop
+
+    def summary(self) -> dict[str, float | None]:
+        return {
+            "budget_s": self.seconds,
+            "elapsed_s": round(time.monotonic() - self.start, 1),
+            "longest_epoch_s": round(self.longest, 1),
+        }
 
 
 def train_epoch(

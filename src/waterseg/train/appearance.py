@@ -42,12 +42,13 @@ from waterseg.io import atomic_write_text, dumps_json, truncate_log
 from waterseg.metrics.lars import LarsCounts
 from waterseg.models.appearance import AppearanceNet, AppearanceNetConfig, load_imagenet_encoder
 from waterseg.models.checkpoint import load_checkpoint, save_checkpoint
-from waterseg.train._epoch import train_epoch
+from waterseg.train._epoch import TimeBudget, train_epoch
 from waterseg.train.mix import DataSource, MixSampler, build_pools, parse_source, restore_aspect, split_ids
 from waterseg.types import HorizonLine
 
 __all__ = [
     "APPEARANCE_PRESETS",
+    "BEST_BY",
     "AppearanceAugment",
     "AppearanceFrames",
     "AppearanceTrainConfig",
@@ -87,6 +88,10 @@ class AppearanceAugment:
     band_scale: tuple[float, float] = (0.3, 0.6)
 
 
+#: the validation scores ``best_by`` may name
+BEST_BY = ("water_iou", "miou", "f1", "q")
+
+
 @dataclass(frozen=True)
 class AppearanceTrainConfig:
     model: AppearanceNetConfig = field(default_factory=AppearanceNetConfig)
@@ -118,6 +123,11 @@ class AppearanceTrainConfig:
     #: fine-tune: start the whole network from this appearance checkpoint or exported weights file (the
     #: shipped ``appearance-lite0-fpn.pt``, a ``last.pt``); its model config must equal ``model``
     init_weights: str | None = None
+    #: the validation score ``best.pt`` keeps the best of: water_iou, miou, f1 or q (LaRS' mIoU x F1)
+    best_by: str = "water_iou"
+    #: wall-clock seconds this invocation may train (None: no limit): it stops before an epoch that would
+    #: end past it (by the longest epoch so far), and ``--resume`` goes on from there
+    time_budget_s: float | None = None
     sim_frames: int = 0  # simulator frames rendered at the start and mixed in
     sim_seed: int = 1000
     #: frames drawn per epoch when the sources are mixed in shares (None: as many as there are frames)
@@ -137,6 +147,10 @@ class AppearanceTrainConfig:
             raise ConfigError("prior_dropout must lie in [0, 1]")
         if self.epoch_frames is not None and self.epoch_frames < 1:
             raise ConfigError(f"epoch_frames must be at least 1, got {self.epoch_frames}")
+        if self.best_by not in BEST_BY:
+            raise ConfigError(f"unknown best_by {self.best_by!r} ({', '.join(BEST_BY)})")
+        if self.time_budget_s is not None and not self.time_budget_s > 0:
+            raise ConfigError(f"time_budget_s must be a positive number of seconds, got {self.time_budget_s}")
         if self.instance_weight < 0 or self.instance_ref_area <= 0 or self.instance_max_weight < 1:
             raise ConfigError(
                 "instance_weight >= 0, instance_ref_area > 0 and instance_max_weight >= 1 are required"
@@ -746,7 +760,11 @@ def train_appearance(
             mix_info = {"shares": shares, "frames": counts, "equal_groups": list(equal_groups)}
             atomic_write_text(out / "data_mix.json", json.dumps(mix_info, indent=2))
     record: dict[str, Any] = {}
+    budget = TimeBudget(cfg.time_budget_s)
     for epoch in range(start_epoch, cfg.epochs):
+        if budget.stop_before(device):
+            record = {**record, "stopped": "time_budget", **budget.summary()}
+            break
         frames.epoch = epoch
         sampler: Any
         if mix is not None:
@@ -793,7 +811,7 @@ def train_appearance(
                 "recall": float(ls["recall"]),
                 "q": float(ls["q"] or 0.0),
             }
-        score = val.get("water_iou", float(epoch))
+        score = val.get(cfg.best_by, float(epoch))
         record = {
             "epoch": epoch,
             "lr": float(sched.get_last_lr()[-1]),

@@ -33,7 +33,7 @@ from waterseg.io import atomic_write_text, dumps_json, truncate_log
 from waterseg.metrics import RoadCounts, road_metrics
 from waterseg.models.checkpoint import load_checkpoint, save_checkpoint
 from waterseg.models.cm import CMModelConfig, CMNet, load_model
-from waterseg.train._epoch import train_epoch
+from waterseg.train._epoch import TimeBudget, train_epoch
 from waterseg.train.data import AugmentConfig, CMFrames
 
 __all__ = [
@@ -74,8 +74,12 @@ class TrainConfig:
     seed: int = 0
     workers: int = 0
     device: str = "auto"  # auto, cpu, cuda
+    #: wall-clock seconds this invocation may train (None: no limit); ``--resume`` goes on from there
+    time_budget_s: float | None = None
 
     def __post_init__(self) -> None:
+        if self.time_budget_s is not None and not self.time_budget_s > 0:
+            raise ConfigError(f"time_budget_s must be a positive number of seconds, got {self.time_budget_s}")
         if self.optimizer not in ("radam-lookahead", "radam", "adam", "sgd"):
             raise ConfigError(f"unknown optimizer {self.optimizer!r}")
         if self.epochs < 1 or self.batch_size < 1 or self.num_points < 16:
@@ -387,7 +391,11 @@ def train(
     log_path = out / "log.jsonl"
     if rank == 0 and not resume:
         atomic_write_text(log_path, "")
+    budget = TimeBudget(cfg.time_budget_s)
     for epoch in range(start_epoch, cfg.epochs):
+        if budget.stop_before(device):
+            record = {**record, "stopped": "time_budget", **budget.summary()}
+            break
         train_frames.epoch = epoch
         gen = torch.Generator().manual_seed(cfg.seed * 1000 + epoch)
         sampler: Any
