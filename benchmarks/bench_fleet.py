@@ -74,7 +74,7 @@ def main() -> None:
 
     from waterseg.fleet import EngineOptions, run_fleet
     from waterseg.pipelines import get_pipeline
-    from waterseg.runner import run_options
+    from waterseg.run import run_options
 
     size = tuple(int(v) for v in args.size.split("x"))
     spec = get_pipeline("stereo")

@@ -8,7 +8,7 @@
 horizon from the segmentation) and scores it the same way.
 
 For each simulator preset: the sequence is written in the MODD2 layout (JPEG frames, calibration.yaml
-in millimetres, sea edge + obstacle boxes), run through ``waterseg.runner.run_stereo`` (what
+in millimetres, sea edge + obstacle boxes), run through ``waterseg.run.run_stereo`` (what
 ``waterseg run stereo`` does) with the RWPS-alone and point-prompt variants, and scored with
 ``waterseg.evaluation.evaluate("modd2", ...)`` (what ``waterseg eval --dataset modd2`` does): mIoU per
 episode, without the initialisation frames (--skip-first 5) and without failed frames, and horizon
@@ -39,7 +39,7 @@ from waterseg.config import parse_sets
 from waterseg.evaluation import EvalOptions, evaluate
 from waterseg.io import read_image, write_image
 from waterseg.metrics import binary_iou
-from waterseg.runner import run_stereo
+from waterseg.run import run_stereo
 from waterseg.sim import PRESETS, Simulator, create_config
 from waterseg.sim.layouts import _write_modd2_header, write_frame
 from waterseg.stereo import create_pipeline_config
@@ -78,7 +78,7 @@ def run_preset(
     t0 = time.perf_counter()
     if pipeline == "mono":  # the appearance network alone: `waterseg run mono` on the left frames
         from waterseg.mono import MONO_PRESETS
-        from waterseg.runner import run_mono
+        from waterseg.run import run_mono
 
         left = work / preset / "left" / seq
         left.mkdir(parents=True, exist_ok=True)

@@ -154,12 +154,12 @@ LAYERS: tuple[tuple[str, frozenset[str]], ...] = (
     ),
     (
         "inputs and results",
-        frozenset(["evaluation", "results", "run_config", "run_folder", "run_paths", "sources"]),
+        frozenset(["results", "run_config", "sources"]),
     ),
     ("algorithms", frozenset(["lidar", "mono", "stereo"])),
     ("pipelines and tasks", frozenset(["export", "pipelines", "train"])),
-    ("outputs", frozenset(["info", "ros2", "run_state", "sinks"])),
-    ("the run", frozenset(["run_loop", "runner"])),
+    ("outputs", frozenset(["info", "ros2", "sinks"])),
+    ("the run", frozenset(["evaluation", "run"])),
     ("applications", frozenset(["cli", "demo", "fleet"])),
 )
 
@@ -267,7 +267,7 @@ def test_a_toy_source_and_a_toy_sink_plug_into_run_mono(tmp_path, request):
     its file in frames.jsonl, and its files are removed by --overwrite like the built-in outputs."""
     pytest.importorskip("torch")
     from waterseg.io import atomic_write_text
-    from waterseg.runner import read_frame_log, run_mono
+    from waterseg.run import read_frame_log, run_mono
     from waterseg.sinks import SINKS, RunContext, Sink, register_sink
     from waterseg.sources import SOURCES, Frame, FrameRef, SourceOptions, register_source, source_names
 

@@ -361,7 +361,7 @@ def test_stereo_folder_without_left_is_one_line(tmp_path, capsys):
 
 def test_sources_know_their_frame_count(sim_seq, tmp_path):
     """Dataset and folder sources tell the progress bar their total."""
-    from waterseg.runner import mono_frames, stereo_frames
+    from waterseg.run import mono_frames, stereo_frames
 
     src, _ = sim_seq
     layout, frames = stereo_frames(src)
@@ -391,8 +391,8 @@ def test_the_next_frame_is_read_while_this_one_steps_and_each_once(tmp_path):
 
     from waterseg.errors import DataError
     from waterseg.results import FrameResult
+    from waterseg.run import run_sequence
     from waterseg.run_config import RunOptions
-    from waterseg.runner import run_sequence
     from waterseg.sources import Frame, FrameRef
 
     events, log = _event_log()
@@ -451,8 +451,8 @@ def test_a_pipeline_is_handed_as_many_frames_ahead_as_its_lookahead(tmp_path):
     from concurrent.futures import Future
 
     from waterseg.results import FrameResult
+    from waterseg.run import run_sequence
     from waterseg.run_config import RunOptions
-    from waterseg.runner import run_sequence
     from waterseg.sources import Frame, FrameRef
 
     img = np.full((16, 16, 3), 90, np.uint8)
@@ -511,8 +511,8 @@ def test_a_frame_is_written_while_the_next_one_steps_and_logged_once_written(tmp
 
     from waterseg.errors import DataError
     from waterseg.results import FrameResult
+    from waterseg.run import run_sequence
     from waterseg.run_config import RunOptions
-    from waterseg.runner import run_sequence
     from waterseg.sinks import Sink
     from waterseg.sources import Frame, FrameRef
 

@@ -43,7 +43,7 @@ def run_demo(
     """Simulate, run, score, report. Returns the metrics (also written to ``out/demo.json``)."""
     from waterseg.data import open_dataset
     from waterseg.evaluation import EvalOptions, evaluate
-    from waterseg.runner import run_stereo
+    from waterseg.run import run_stereo
     from waterseg.sim import create_config, generate, write_sequence
     from waterseg.stereo import create_pipeline_config
 
@@ -205,7 +205,7 @@ def _learned_part(
     """The ``fused`` stereo preset (graph segments judged by the plane and the learned appearance network)
     on the demo's sequence, scored by eval; {"skipped": why} without the nn extra."""
     from waterseg.evaluation import evaluate
-    from waterseg.runner import run_stereo
+    from waterseg.run import run_stereo
     from waterseg.stereo import create_pipeline_config, default_preset
 
     preset, why = default_preset()  # what `run stereo` finds: the fused preset only with the nn extra
@@ -239,7 +239,7 @@ def _lidar_part(out: Path, seed: int, frames: int = 6) -> dict[str, Any]:
     if not SHIPPED_CM.is_file():
         return {"skipped": f"no shipped checkpoint at {SHIPPED_CM}"}
     from waterseg.evaluation import evaluate
-    from waterseg.runner import run_lidar
+    from waterseg.run import run_lidar
     from waterseg.sim import create_config, generate, write_sequence
 
     cfg = create_config("fog", frames=frames, seed=seed + 7)

@@ -114,9 +114,9 @@ def _point_predictions(pred_root: Path, sample: Sample, n: int) -> np.ndarray | 
 
 
 def frame_log_by_id(path: Path) -> dict[str, dict[str, Any]]:
-    """id -> record of a run's frames.jsonl (:func:`waterseg.run_folder.read_frame_log`: a torn last line is
+    """id -> record of a run's frames.jsonl (:func:`waterseg.run.folder.read_frame_log`: a torn last line is
     dropped, as ``--resume`` drops it; a malformed line elsewhere raises DataError naming the line)."""
-    from waterseg.run_folder import read_frame_log
+    from waterseg.run.folder import read_frame_log
 
     return {str(rec.get("id", rec.get("frame", n))): rec for n, rec in enumerate(read_frame_log(path))}
 
@@ -213,7 +213,7 @@ def evaluate_dataset(
     by_stem = {(str(r.get("sequence", "")), str(r.get("stem", ""))): r for r in log.values() if r.get("stem")}
     run_log = any("mask" in r for r in log.values())  # written by `waterseg run` (not a horizon-only log)
     if run_log:  # no mask it names is read from outside the run's folder
-        from waterseg.run_folder import check_records
+        from waterseg.run.folder import check_records
 
         check_records(pred_root, log.values(), ("mask", "water_prob"), log_path)
     metrics = metrics if metrics is not None else default_metrics(options, ds.name)

@@ -29,7 +29,7 @@ from tests.faults.test_runs import cfg  # noqa: E402, F401 - the random appearan
 from tests.test_runner import _simulate  # noqa: E402
 from waterseg.cli.main import main  # noqa: E402
 from waterseg.errors import EXIT_NO_SPACE, EXIT_NOT_WRITABLE  # noqa: E402
-from waterseg.run_folder import MANIFEST  # noqa: E402
+from waterseg.run.folder import MANIFEST  # noqa: E402
 
 
 # -- helpers ----------------------------------------------------------------------------------------------

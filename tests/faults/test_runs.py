@@ -15,7 +15,7 @@ from waterseg.cli.main import main  # noqa: E402
 from waterseg.errors import EXIT_NOT_WRITABLE, ConfigError, DataError  # noqa: E402
 from waterseg.models.appearance import AppearanceNet, AppearanceNetConfig, save_appearance  # noqa: E402
 from waterseg.mono import MonoPipelineConfig  # noqa: E402
-from waterseg.runner import run_mono  # noqa: E402
+from waterseg.run import run_mono  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -22,7 +22,7 @@ torch = pytest.importorskip("torch")
 from tests.faults.test_runs import cfg  # noqa: E402, F401 - the random appearance network, a fixture
 from tests.test_runner import _simulate  # noqa: E402
 from waterseg.mono import MonoPipelineConfig, MonoWaterSegmenter  # noqa: E402
-from waterseg.run_folder import MANIFEST  # noqa: E402
+from waterseg.run.folder import MANIFEST  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -151,7 +151,7 @@ def test_two_runs_never_write_one_folder_at_once(tmp_path, weights, capsys):
     import subprocess
     import sys
 
-    from waterseg.run_folder import RunFolder
+    from waterseg.run.folder import RunFolder
 
     src = _images(tmp_path / "in", n=2)
     out = tmp_path / "out"
@@ -164,7 +164,7 @@ def test_two_runs_never_write_one_folder_at_once(tmp_path, weights, capsys):
         assert "being written by another waterseg run" in capsys.readouterr().err
         assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*")) == before
         # another process sees the same (the lock is the kernel's, per open folder)
-        code = f"from waterseg.run_folder import RunFolder; RunFolder.open({str(out)!r}, command='x', resume=True)"
+        code = f"from waterseg.run.folder import RunFolder; RunFolder.open({str(out)!r}, command='x', resume=True)"
         proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=os.environ)
         assert proc.returncode != 0 and "being written by another waterseg run" in proc.stderr
     finally:

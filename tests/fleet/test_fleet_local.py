@@ -20,7 +20,7 @@ from waterseg.cli.main import app
 from waterseg.errors import EXIT_PARTIAL, ConfigError
 from waterseg.fleet import discover_fleet, is_fleet, read_fleet, run_fleet
 from waterseg.pipelines import get_pipeline
-from waterseg.runner import run, run_options
+from waterseg.run import run, run_options
 
 runner = CliRunner()
 CORE = ["--preset", "waterseg", "--video", "none"]  # the graph proposer: no network, fast

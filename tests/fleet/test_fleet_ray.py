@@ -14,7 +14,7 @@ import pytest
 from tests.fleet.conftest import FRAMES, SEQUENCES, frame_ids, tree
 from waterseg.fleet import EngineOptions, read_fleet, run_fleet
 from waterseg.pipelines import get_pipeline
-from waterseg.runner import run_options
+from waterseg.run import run_options
 
 ray = pytest.importorskip("ray", reason="the ray extra is not installed")
 

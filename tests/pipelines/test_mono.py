@@ -15,7 +15,7 @@ from waterseg import ConfigError, DataError, Label  # noqa: E402
 from waterseg.cli.main import main  # noqa: E402
 from waterseg.models.appearance import AppearanceNet, AppearanceNetConfig, save_appearance  # noqa: E402
 from waterseg.mono import MonoPipelineConfig, MonoWaterSegmenter  # noqa: E402
-from waterseg.runner import mono_frames, run_mono  # noqa: E402
+from waterseg.run import mono_frames, run_mono  # noqa: E402
 from waterseg.stream.health import camera_health  # noqa: E402
 from waterseg.types import HorizonLine  # noqa: E402
 

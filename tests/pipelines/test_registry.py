@@ -13,7 +13,7 @@ import yaml
 from waterseg.cli.main import main
 from waterseg.io import read_image, write_image
 from waterseg.pipelines import PIPELINES, Pipeline, register_pipeline, unregister_pipeline
-from waterseg.run_folder import read_frame_log
+from waterseg.run.folder import read_frame_log
 
 from .toy_pipeline import SPEC, ToyPipeline
 
@@ -103,8 +103,8 @@ def test_a_run_repeats_from_its_own_config_yaml(toy, tmp_path):
 
 def test_the_toy_runs_with_resume_and_every_sink(toy, tmp_path):
     pytest.importorskip("rosbags", reason="the 'ros' extra (rosbags) is not installed")
+    from waterseg.run import run
     from waterseg.run_config import RunOptions
-    from waterseg.runner import run
 
     src = _frames(tmp_path / "in", n=5)
     out = tmp_path / "out"

@@ -319,8 +319,8 @@ def test_run_stereo_bag_folder_and_rerun_have_the_plane(tmp_path):
 
 
 def test_an_interrupted_run_keeps_a_whole_bag(tmp_path):
+    from waterseg.run import run_sequence
     from waterseg.run_config import RunOptions
-    from waterseg.runner import run_sequence
     from waterseg.sinks import create_sink
     from waterseg.sources import Frame, FrameRef
 

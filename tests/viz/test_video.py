@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from waterseg.results import FrameResult
+from waterseg.run import run_sequence
 from waterseg.run_config import RunOptions
-from waterseg.runner import run_sequence
 from waterseg.sources import Frame, FrameRef
 from waterseg.viz import VideoEncoder, write_video
 
@@ -85,7 +85,7 @@ def test_a_runs_video_is_encoded_while_it_runs_and_is_the_video_of_its_overlays(
     and the video is the one made of the overlay files. A resumed run (frames kept from before) makes its
     video of every overlay file at the end."""
     import waterseg.viz as viz
-    from waterseg.run_folder import MANIFEST
+    from waterseg.run.folder import MANIFEST
 
     made = []
     real = viz.write_video

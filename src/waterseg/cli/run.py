@@ -220,8 +220,8 @@ def _flag_value(flag: ConfigFlag, value: Any) -> Any:
 def run_command(spec: PipelineSpec, **kw: Any) -> dict[str, Any]:
     """What ``waterseg run <spec.name>`` does with its parsed options."""
     from waterseg.config import merge_overrides, parse_sets
+    from waterseg.run import run_options
     from waterseg.run_config import read_run_file
-    from waterseg.runner import run_options
 
     overrides: dict[str, Any] = {}
     late: list[tuple[ConfigFlag, Any]] = []
@@ -296,7 +296,7 @@ def _dispatch(spec: PipelineSpec, options: Any, out: Path, cfg: Any, kw: dict[st
             f"--engine {engine.engine} runs a fleet, and --input {options.input} is one sequence (run it "
             "without --engine; a folder of sequences or a list of them is a fleet)"
         )
-    from waterseg.runner import run
+    from waterseg.run import run
 
     return run_with_progress(
         f"run {spec.name}",

@@ -32,8 +32,8 @@ from waterseg.fleet.discover import FleetEntry, discover_fleet
 from waterseg.fleet.engines import EngineOptions, WorkerContext, engine_session, execute
 from waterseg.io import atomic_write_text, dumps_json
 from waterseg.pipelines import PipelineSpec, get_pipeline
+from waterseg.run.folder import MANIFEST, RunFolder
 from waterseg.run_config import RunOptions, run_file_text
-from waterseg.run_folder import MANIFEST, RunFolder
 
 __all__ = ["FrameHook", "SequenceJob", "fleet_status", "read_fleet", "run_fleet"]
 
@@ -49,7 +49,7 @@ LOCK_WAIT = 120.0
 
 @dataclass(frozen=True)
 class SequenceJob:
-    """One sequence's run, to be done on a worker: ``waterseg.runner.run`` into ``out`` (continued when the
+    """One sequence's run, to be done on a worker: ``waterseg.run.run`` into ``out`` (continued when the
     folder holds this fleet's earlier, unfinished run of it)."""
 
     name: str
@@ -60,7 +60,7 @@ class SequenceJob:
     on_frame: FrameHook | None = None
 
     def __call__(self, ctx: WorkerContext) -> dict[str, Any]:
-        from waterseg.runner import run
+        from waterseg.run import run
 
         out = Path(self.out)
         resume = (out / MANIFEST).is_file()  # the fleet's own run of this sequence, from before

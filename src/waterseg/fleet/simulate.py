@@ -17,7 +17,7 @@ from waterseg.errors import ConfigError
 from waterseg.fleet.engines import EngineOptions, WorkerContext, engine_session
 from waterseg.fleet.run import LOCK_WAIT, drive, read_fleet
 from waterseg.io import atomic_write_text
-from waterseg.run_folder import MANIFEST, RunFolder
+from waterseg.run.folder import MANIFEST, RunFolder
 
 __all__ = ["SimulateJob", "parse_seed_range", "simulate_one", "simulate_seeds"]
 

@@ -5,7 +5,7 @@ A pipeline is built from its config (and the camera's calibration), knows nothin
 the end. A :class:`PipelineSpec` says how to build one, which inputs it needs and which convenience flags
 its command has; :data:`PIPELINES` holds them by name. Everything that runs a pipeline is generated from
 this registry: the ``waterseg run <name>`` commands (their ``--preset`` / ``--config`` / ``--set``), the
-runner (:func:`waterseg.runner.run`), the ROS 2 node's ``--pipeline`` modes and ``waterseg info``.
+runner (:func:`waterseg.run.run`), the ROS 2 node's ``--pipeline`` modes and ``waterseg info``.
 
 Built in (the algorithms live in their own packages; each spec is a few lines here):
 
@@ -136,7 +136,7 @@ class PipelineSpec:
     - ``check(calibration, frame)``: before the pipeline is built, whether this frame fits (raise
       :class:`~waterseg.errors.FrameError`; on the run's first frame it is a set-up error);
     - ``flags``: the convenience flags of its command; ``topics``: bag topic flags (``--left-topic``) by
-      role; ``run_defaults``: :class:`~waterseg.runner.RunOptions` fields it changes (no bird's-eye view
+      role; ``run_defaults``: :class:`~waterseg.run.RunOptions` fields it changes (no bird's-eye view
       without a water plane, ...); ``run_flags``: the optional run flags its command shows;
     - ``extra``: the pip extra it needs (None: the core install; "a|b": either).
     """

@@ -34,7 +34,7 @@ from typing import Any
 from waterseg._version import __version__
 from waterseg.errors import ConfigError, DataError, WriteError, os_error
 from waterseg.io import atomic_write_text, dumps_json
-from waterseg.run_paths import (
+from waterseg.run.paths import (
     check_records,
     find_links,
     first_missing,

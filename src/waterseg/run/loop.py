@@ -1,6 +1,6 @@
 """The loop every run shares (:func:`run_sequence`): frames from a source -> a pipeline's ``step`` -> the
 sinks, with the run folder's bookkeeping (manifest, ``frames.jsonl``, ``config.yaml``, ``summary.json``),
-resume and the per-frame error policy. :func:`waterseg.runner.run` builds its arguments from a
+resume and the per-frame error policy. :func:`waterseg.run.run` builds its arguments from a
 registered pipeline.
 """
 
@@ -24,9 +24,9 @@ from waterseg.errors import ConfigError, DataError, FrameError, WatersegError, W
 from waterseg.io import atomic_write_text, dumps_json, record_writes
 from waterseg.pipelines import Checkpointable, Pipeline
 from waterseg.results import FAILED_STATUSES, FrameResult
+from waterseg.run.folder import RunFolder, check_records, read_frame_log
+from waterseg.run.state import load_frame, restore_state, save_state
 from waterseg.run_config import RunOptions, run_file_text
-from waterseg.run_folder import RunFolder, check_records, read_frame_log
-from waterseg.run_state import load_frame, restore_state, save_state
 from waterseg.sinks import SINKS, RunContext, Sink, create_sink
 from waterseg.sinks.files import mask_path
 from waterseg.sources import Frame, FrameRef
@@ -70,7 +70,7 @@ def run_sequence(
     loop = _Loop(Path(out), opts, make, check, _default_sinks(opts) + list(sinks), progress)
     loop.lock_wait = lock_wait  # how long to wait for another run still writing ``out`` (then an error)
     loop.open(layout, input, pipeline, cfg, resume, overwrite)
-    # every file written from here on is checked and logged by the folder first (run_folder.inside)
+    # every file written from here on is checked and logged by the folder first (paths.inside)
     with record_writes(loop.folder.record):
         try:
             loop.process(frames)

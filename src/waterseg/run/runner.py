@@ -1,6 +1,6 @@
 """``waterseg run <pipeline>``: a whole sequence through a registered pipeline
 (:data:`waterseg.pipelines.PIPELINES`), with every output a user needs, written atomically, resumable:
-:func:`run` (the loop itself: :mod:`waterseg.run_loop`). ``run_stereo`` / ``run_lidar`` / ``run_mono``
+:func:`run` (the loop itself: :mod:`waterseg.run.loop`). ``run_stereo`` / ``run_lidar`` / ``run_mono``
 are the same with the run options as keywords.
 
 Inputs of the stereo pipeline (``layout``, detected when "auto"; each pipeline's are its source kind's,
@@ -36,9 +36,9 @@ from typing import Any, cast
 from waterseg.errors import ConfigError, DataError
 from waterseg.pipelines import PipelineSpec, get_pipeline
 from waterseg.results import FrameResult
+from waterseg.run.folder import read_frame_log
+from waterseg.run.loop import run_sequence
 from waterseg.run_config import RunOptions
-from waterseg.run_folder import read_frame_log
-from waterseg.run_loop import run_sequence
 from waterseg.sinks import Sink
 from waterseg.sources import Frame, FrameRef, SourceOptions, open_source, source_names
 from waterseg.sources.mono import imu_horizon_lookup

@@ -15,7 +15,7 @@ import numpy as np
 from waterseg.errors import ConfigError, WatersegError
 from waterseg.io import atomic_write_bytes
 from waterseg.pipelines import Checkpointable, Pipeline
-from waterseg.run_paths import inside
+from waterseg.run.paths import inside
 from waterseg.sources import Frame, FrameRef
 
 __all__ = [

@@ -1,7 +1,7 @@
 """Sinks: the registered writers of a run's outputs (masks, overlays, water probabilities, bird's-eye
 views, per-point probabilities, variant masks, the video).
 
-``waterseg.runner.run_sequence`` hands every processed frame to each sink of the run; a sink writes its
+``waterseg.run.run_sequence`` hands every processed frame to each sink of the run; a sink writes its
 files and records their paths in the frame's frames.jsonl record. A new output (rerun, a ROS bag, ...) is
 one :class:`Sink` subclass with :func:`register_sink`.
 """

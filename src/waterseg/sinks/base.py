@@ -33,7 +33,7 @@ class RunContext:
     input: Path | None = None
     layout: str = ""
     overwrite: bool = False  # the run may replace outputs it finds (``--overwrite``)
-    #: the run's claim on ``out`` (:class:`waterseg.run_folder.RunFolder`): a sink that writes a run-level
+    #: the run's claim on ``out`` (:class:`waterseg.run.folder.RunFolder`): a sink that writes a run-level
     #: file inside ``out`` calls ``claim(path)`` before writing it, so that the manifest names it
     folder: Any = None
 
