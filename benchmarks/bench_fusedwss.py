@@ -39,7 +39,7 @@ from waterseg.config import parse_sets
 from waterseg.evaluation import EvalOptions, evaluate
 from waterseg.io import read_image, write_image
 from waterseg.metrics import binary_iou
-from waterseg.run import run_stereo
+from waterseg.run import run, run_options
 from waterseg.sim import PRESETS, Simulator, create_config
 from waterseg.sim.layouts import _write_modd2_header, write_frame
 from waterseg.stereo import create_pipeline_config
@@ -78,7 +78,6 @@ def run_preset(
     t0 = time.perf_counter()
     if pipeline == "mono":  # the appearance network alone: `waterseg run mono` on the left frames
         from waterseg.mono import MONO_PRESETS
-        from waterseg.run import run_mono
 
         left = work / preset / "left" / seq
         left.mkdir(parents=True, exist_ok=True)
@@ -86,14 +85,24 @@ def run_preset(
             (left / src.name).unlink(missing_ok=True)
             (left / src.name).symlink_to(src.resolve())
         mono = dataclasses.replace(MONO_PRESETS["default"], **(sets or {}))
-        summary = run_mono(left.parent, out, mono, overlays=False, video="none", overwrite=True)
+        summary = run(
+            "mono",
+            run_options("mono", input=str(left.parent), overlays=False, video="none"),
+            out,
+            mono,
+            overwrite=True,
+        )
         variants = {"appearance alone": ""}
     else:
         over = dict(sets or {})
         over["rwps"] = {**over.get("rwps", {}), "nominal_height": cfg.camera.height_above_water}
         pipe = create_pipeline_config(pipeline, **over)
-        summary = run_stereo(
-            root, out, pipe, variants=True, overlays=False, bev=False, video="none", overwrite=True
+        summary = run(
+            "stereo",
+            run_options("stereo", input=str(root), variants=True, overlays=False, bev=False, video="none"),
+            out,
+            pipe,
+            overwrite=True,
         )
         variants = VARIANTS
     t_run = time.perf_counter() - t0

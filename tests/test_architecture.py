@@ -267,7 +267,7 @@ def test_a_toy_source_and_a_toy_sink_plug_into_run_mono(tmp_path, request):
     its file in frames.jsonl, and its files are removed by --overwrite like the built-in outputs."""
     pytest.importorskip("torch")
     from waterseg.io import atomic_write_text
-    from waterseg.run import read_frame_log, run_mono
+    from waterseg.run import read_frame_log, run, run_options
     from waterseg.sinks import SINKS, RunContext, Sink, register_sink
     from waterseg.sources import SOURCES, Frame, FrameRef, SourceOptions, register_source, source_names
 
@@ -305,7 +305,9 @@ def test_a_toy_source_and_a_toy_sink_plug_into_run_mono(tmp_path, request):
     )
     out = tmp_path / "out"
     sink = MeanSink()
-    summary = run_mono(data, out, video="none", overlays=False, sinks=[sink])  # auto-detected
+    summary = run(
+        "mono", run_options("mono", input=str(data), video="none", overlays=False), out, sinks=[sink]
+    )  # auto-detected
     assert summary["layout"] == "npz" and summary["water_share_frames"] == 2 and sink.frames == 2
     log = read_frame_log(out / "frames.jsonl")
     assert [r["id"] for r in log] == ["a", "b"]
@@ -314,7 +316,12 @@ def test_a_toy_source_and_a_toy_sink_plug_into_run_mono(tmp_path, request):
     # --overwrite removes the toy sink's files too (it knows them from the registry's keys)
     stale = out / log[1]["water_share_file"]
     np.savez(data, a=rng.integers(0, 255, (96, 128, 3), np.uint8))
-    run_mono(data, out, video="none", overlays=False, overwrite=True, layout="npz")
+    run(
+        "mono",
+        run_options("mono", input=str(data), video="none", overlays=False, layout="npz"),
+        out,
+        overwrite=True,
+    )
     assert not stale.exists() and len(read_frame_log(out / "frames.jsonl")) == 1
 
 

@@ -1,8 +1,8 @@
 """``waterseg demo``: the whole stereo pipeline on a simulated harbour sequence with a calm-mirror stretch,
 scored against the simulator's exact ground truth, with a self-contained report.
 
-Steps: simulate (the simulator's layout, LiDAR off) -> ``run_stereo`` with the RWPS-alone and
-point-prompt variants -> with the nn extra, a second ``run_stereo`` with the ``fused`` preset (the learned
+Steps: simulate (the simulator's layout, LiDAR off) -> a stereo run (``waterseg.run.run``) with the RWPS-alone and
+point-prompt variants -> with the nn extra, a second stereo run with the ``fused`` preset (the learned
 appearance network judging the segments with the plane) -> ``waterseg.evaluation.evaluate`` of the runs
 and of each variant (every number in the report is eval's, per frame and overall) -> report.html (pictures embedded) or report.md (pictures
 beside it), built with :mod:`waterseg.viz.report`.
@@ -43,7 +43,7 @@ def run_demo(
     """Simulate, run, score, report. Returns the metrics (also written to ``out/demo.json``)."""
     from waterseg.data import open_dataset
     from waterseg.evaluation import EvalOptions, evaluate
-    from waterseg.run import run_stereo
+    from waterseg.run import run, run_options
     from waterseg.sim import create_config, generate, write_sequence
     from waterseg.stereo import create_pipeline_config
 
@@ -78,8 +78,13 @@ def run_demo(
         if progress:
             progress("segmenting", done[0], frames)
 
-    summary = run_stereo(
-        data, run_dir, pipe_cfg, variants=True, video="mp4", progress=run_step, overwrite=True
+    summary = run(
+        "stereo",
+        run_options("stereo", input=str(data), variants=True, video="mp4"),
+        run_dir,
+        pipe_cfg,
+        progress=run_step,
+        overwrite=True,
     )
     if progress:
         progress("scoring", frames, frames)
@@ -205,7 +210,7 @@ def _learned_part(
     """The ``fused`` stereo preset (graph segments judged by the plane and the learned appearance network)
     on the demo's sequence, scored by eval; {"skipped": why} without the nn extra."""
     from waterseg.evaluation import evaluate
-    from waterseg.run import run_stereo
+    from waterseg.run import run, run_options
     from waterseg.stereo import create_pipeline_config, default_preset
 
     preset, why = default_preset()  # what `run stereo` finds: the fused preset only with the nn extra
@@ -224,7 +229,14 @@ def _learned_part(
             progress("segmenting (learned appearance)", done[0], frames)
 
     run_dir = out / "run-fused"
-    summary = run_stereo(data, run_dir, cfg, variants=False, video="none", progress=step, overwrite=True)
+    summary = run(
+        "stereo",
+        run_options("stereo", input=str(data), variants=False, video="none"),
+        run_dir,
+        cfg,
+        progress=step,
+        overwrite=True,
+    )
     return {"preset": "fused", "evaluation": evaluate("sim", data, run_dir), "summary": summary}
 
 
@@ -239,7 +251,8 @@ def _lidar_part(out: Path, seed: int, frames: int = 6) -> dict[str, Any]:
     if not SHIPPED_CM.is_file():
         return {"skipped": f"no shipped checkpoint at {SHIPPED_CM}"}
     from waterseg.evaluation import evaluate
-    from waterseg.run import run_lidar
+    from waterseg.lidar.pipeline import LidarPipelineConfig
+    from waterseg.run import run, run_options
     from waterseg.sim import create_config, generate, write_sequence
 
     cfg = create_config("fog", frames=frames, seed=seed + 7)
@@ -247,7 +260,13 @@ def _lidar_part(out: Path, seed: int, frames: int = 6) -> dict[str, Any]:
     data = out / "data" / "lidar-fog"
     write_sequence(data, cfg, "kitti", generate(cfg))
     run_dir = out / "run-lidar"
-    summary = run_lidar(data, run_dir, SHIPPED_CM, video="none", overwrite=True)
+    summary = run(
+        "lidar",
+        run_options("lidar", input=str(data), video="none"),
+        run_dir,
+        LidarPipelineConfig(checkpoint=str(SHIPPED_CM)),
+        overwrite=True,
+    )
     ev = evaluate("kitti-object", data, run_dir)["metrics"]
     over = sorted((run_dir / "overlays").rglob("*.jpg"))
     res: dict[str, Any] = {

@@ -15,7 +15,7 @@ from waterseg.cli.main import main  # noqa: E402
 from waterseg.errors import EXIT_NOT_WRITABLE, ConfigError, DataError  # noqa: E402
 from waterseg.models.appearance import AppearanceNet, AppearanceNetConfig, save_appearance  # noqa: E402
 from waterseg.mono import MonoPipelineConfig  # noqa: E402
-from waterseg.run import run_mono  # noqa: E402
+from waterseg.run import run, run_options  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -45,21 +45,21 @@ def _log(out):
 def test_resume_retries_unreadable_frames_once_fixed(tmp_path, cfg):
     src = _images(tmp_path / "in", bad=(1,))
     out = tmp_path / "out"
-    run_mono(src, out, cfg, video="none")
+    run("mono", run_options("mono", input=str(src), video="none"), out, cfg)
     assert {r["id"]: r["status"] for r in _log(out)}["001"] == "unreadable"
     _images(tmp_path / "in")  # the cause is fixed
-    s = run_mono(src, out, cfg, video="none", resume=True)
+    s = run("mono", run_options("mono", input=str(src), video="none"), out, cfg, resume=True)
     assert {r["status"] for r in _log(out)} == {"ok"} and s["frames_processed_this_run"] == 1
 
 
 def test_resume_redoes_empty_and_truncated_masks(tmp_path, cfg):
     src = _images(tmp_path / "in")
     out = tmp_path / "out"
-    run_mono(src, out, cfg, video="none")
+    run("mono", run_options("mono", input=str(src), video="none"), out, cfg)
     (out / "masks" / "000.png").write_bytes(b"")
     data = (out / "masks" / "002.png").read_bytes()
     (out / "masks" / "002.png").write_bytes(data[: len(data) // 2])
-    s = run_mono(src, out, cfg, video="none", resume=True)
+    s = run("mono", run_options("mono", input=str(src), video="none"), out, cfg, resume=True)
     assert s["frames_processed_this_run"] == 2 and s["frames"] == 4
     for k in ("000", "002"):
         assert cv2.imread(str(out / "masks" / f"{k}.png"), cv2.IMREAD_UNCHANGED) is not None
@@ -68,9 +68,9 @@ def test_resume_redoes_empty_and_truncated_masks(tmp_path, cfg):
 def test_missing_overlay_of_a_kept_frame_does_not_stop_the_summary(tmp_path, cfg):
     src = _images(tmp_path / "in")
     out = tmp_path / "out"
-    run_mono(src, out, cfg, max_frames=3)
+    run("mono", run_options("mono", input=str(src), max_frames=3), out, cfg)
     (out / "overlays" / "001.jpg").unlink()
-    s = run_mono(src, out, cfg, resume=True)
+    s = run("mono", run_options("mono", input=str(src)), out, cfg, resume=True)
     assert (out / "summary.json").is_file() and s["frames"] == 4
     assert s["overlays_missing"] == 1 and s.get("video") == "video.mp4"
 
@@ -78,10 +78,10 @@ def test_missing_overlay_of_a_kept_frame_does_not_stop_the_summary(tmp_path, cfg
 def test_an_output_folder_is_never_shared_by_two_runs(tmp_path, cfg):
     src = _images(tmp_path / "in", n=5)
     out = tmp_path / "out"
-    run_mono(src, out, cfg, video="none")
+    run("mono", run_options("mono", input=str(src), video="none"), out, cfg)
     with pytest.raises(ConfigError, match="--resume.*--overwrite"):
-        run_mono(src, out, cfg, video="none", max_frames=2)
-    run_mono(src, out, cfg, video="none", max_frames=2, overwrite=True)
+        run("mono", run_options("mono", input=str(src), video="none", max_frames=2), out, cfg)
+    run("mono", run_options("mono", input=str(src), video="none", max_frames=2), out, cfg, overwrite=True)
     assert sorted(p.name for p in (out / "masks").iterdir()) == ["000.png", "001.png"]
 
 
@@ -90,7 +90,7 @@ def test_out_is_a_file_or_read_only(tmp_path, cfg, capsys, monkeypatch):
     f = tmp_path / "file"
     f.write_text("x")
     with pytest.raises(ConfigError, match="is a file"):
-        run_mono(src, f, cfg)
+        run("mono", run_options("mono", input=str(src)), f, cfg)
     import pathlib
 
     real_write = pathlib.Path.write_bytes
@@ -102,7 +102,7 @@ def test_out_is_a_file_or_read_only(tmp_path, cfg, capsys, monkeypatch):
 
     monkeypatch.setattr(pathlib.Path, "write_bytes", read_only)
     with pytest.raises(DataError, match="cannot write the output folder"):
-        run_mono(src, tmp_path / "ro", cfg)
+        run("mono", run_options("mono", input=str(src)), tmp_path / "ro", cfg)
     rc = main(["run", "mono", "--input", str(src), "--out", str(tmp_path / "ro"), "--weights", cfg.weights])
     err = capsys.readouterr().err
     assert rc == EXIT_NOT_WRITABLE and "permission denied" in err and "Traceback" not in err
@@ -119,7 +119,7 @@ def test_eval_scores_only_the_frames_the_run_logged(tmp_path, cfg, capsys):
         cv2.imwrite(str(src / "images" / f"{i}.png"), np.full((40, 56, 3), 100, np.uint8))
         cv2.imwrite(str(src / "masks" / f"{i}.png"), lab)
     out = tmp_path / "out"
-    run_mono(src / "images" / "0.png", out, cfg, video="none")
+    run("mono", run_options("mono", input=str(src / "images" / "0.png"), video="none"), out, cfg)
     (out / "masks" / "1.png").parent.mkdir(exist_ok=True)
     cv2.imwrite(str(out / "masks" / "1.png"), lab)  # a stale mask of another run
     js = tmp_path / "m.json"
@@ -156,7 +156,7 @@ def test_json_outputs_never_hold_nan(tmp_path, cfg):
     cv2.imwrite(str(src / "images" / "0.png"), np.full((40, 56, 3), 90, np.uint8))
     cv2.imwrite(str(src / "masks" / "0.png"), np.ones((40, 56), np.uint8))  # water only: obstacle IoU is NaN
     out = tmp_path / "out"
-    run_mono(src / "images", out, cfg, video="none")
+    run("mono", run_options("mono", input=str(src / "images"), video="none"), out, cfg)
     js = tmp_path / "m.json"
     assert (
         main(

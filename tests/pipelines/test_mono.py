@@ -15,7 +15,7 @@ from waterseg import ConfigError, DataError, Label  # noqa: E402
 from waterseg.cli.main import main  # noqa: E402
 from waterseg.models.appearance import AppearanceNet, AppearanceNetConfig, save_appearance  # noqa: E402
 from waterseg.mono import MonoPipelineConfig, MonoWaterSegmenter  # noqa: E402
-from waterseg.run import mono_frames, run_mono  # noqa: E402
+from waterseg.run import mono_frames, run, run_options  # noqa: E402
 from waterseg.stream.health import camera_health  # noqa: E402
 from waterseg.types import HorizonLine  # noqa: E402
 
@@ -49,7 +49,7 @@ def _log(out):
 def test_single_image(tmp_path, weights):
     img = tmp_path / "shot.jpg"
     cv2.imwrite(str(img), _photo(0)[..., ::-1])
-    s = run_mono(img, tmp_path / "out", _cfg(weights))
+    s = run("mono", run_options("mono", input=str(img)), tmp_path / "out", _cfg(weights))
     mask = cv2.imread(str(tmp_path / "out" / "masks" / "shot.png"), cv2.IMREAD_UNCHANGED)
     assert mask.shape == (48, 64) and mask.dtype == np.uint8 and set(np.unique(mask)) <= {0, 1, 2}
     assert (tmp_path / "out" / "water_prob" / "shot.png").is_file()
@@ -68,7 +68,7 @@ def test_folder_is_recursive_keeps_relative_paths_and_skips_label_folders(tmp_pa
     (root / "a_mask").mkdir()
     cv2.imwrite(str(root / "a_mask" / "001m.png"), np.zeros((48, 64), np.uint8))
     out = tmp_path / "out"
-    s = run_mono(root, out, _cfg(weights), video="none")
+    s = run("mono", run_options("mono", input=str(root), video="none"), out, _cfg(weights))
     assert s["frames"] == 3
     for rel in ("a/001.png", "a/002.png", "b/c/003.png"):
         assert (out / "masks" / rel).is_file(), rel
@@ -90,7 +90,7 @@ def test_video_frames_and_temporal_smoothing(tmp_path, weights):
     vid = tmp_path / "clip.avi"
     _write_video(vid, [_photo(0)] * 2 + [_photo(1)] * 2)
     out = tmp_path / "out"
-    s = run_mono(vid, out, _cfg(weights))
+    s = run("mono", run_options("mono", input=str(vid)), out, _cfg(weights))
     assert s["frames"] == 4 and s["layout"] == "video"
     assert sorted(p.name for p in (out / "masks").iterdir()) == [f"{i:06d}.png" for i in range(4)]
     log = _log(out)
@@ -114,7 +114,7 @@ def test_bad_image_in_a_folder_degrades_that_frame_and_the_run_goes_on(tmp_path,
     cv2.imwrite(str(root / "000.png"), _photo(0)[..., ::-1])
     (root / "001.png").write_bytes(b"this is not a PNG")
     cv2.imwrite(str(root / "002.png"), _photo(2)[..., ::-1])
-    s = run_mono(root, tmp_path / "out", _cfg(weights), video="none")
+    s = run("mono", run_options("mono", input=str(root), video="none"), tmp_path / "out", _cfg(weights))
     st = {r["id"]: r["status"] for r in _log(tmp_path / "out")}
     assert st == {"000": "ok", "001": "unreadable", "002": "ok"}
     assert s["failed_frames"] == ["001"]
@@ -145,7 +145,12 @@ def test_bag_input(tmp_path, weights):
     _write(bag, "mcap")
     with pytest.raises(Exception, match="--topic"):
         list(mono_frames(bag)[1])
-    s = run_mono(bag, tmp_path / "out", _cfg(weights), topic="/left/image_raw", video="none")
+    s = run(
+        "mono",
+        run_options("mono", input=str(bag), topics={"left": "/left/image_raw"}, video="none"),
+        tmp_path / "out",
+        _cfg(weights),
+    )
     assert s["frames"] >= 3 and s["layout"] == "bag"
     assert (tmp_path / "out" / "masks" / "000000.png").is_file()
 
@@ -181,7 +186,12 @@ def test_run_mono_on_real_usv_frames_with_imu(tmp_path, weights):
     from tests.conftest import realdata_path
 
     root = realdata_path("wasr-examples")
-    s = run_mono(root / "images", tmp_path / "out", _cfg(weights), imu=root / "imus", video="none")
+    s = run(
+        "mono",
+        run_options("mono", input=str(root / "images"), imu=str(root / "imus"), video="none"),
+        tmp_path / "out",
+        _cfg(weights),
+    )
     assert s["frames"] == 6
     assert all(r["stages"]["horizon"] == "imu" for r in _log(tmp_path / "out"))
 

@@ -226,7 +226,7 @@ def test_stereo_pipeline_never_imports_torch():
         "import sys, numpy as np\n"
         "from waterseg import StereoWaterSegmenter\n"
         "from waterseg.types import StereoCalibration\n"
-        "from waterseg.run import run_stereo\n"
+        "from waterseg.run import run\n"
         "cal = StereoCalibration.from_rectified(np.array([[300.,0,160],[0,300,120],[0,0,1]]), 0.3, (320, 240))\n"
         "seg = StereoWaterSegmenter(cal)\n"
         "img = np.random.default_rng(0).integers(0, 255, (240, 320, 3), dtype=np.uint8)\n"

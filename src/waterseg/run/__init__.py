@@ -31,11 +31,8 @@ if TYPE_CHECKING:  # the names as mypy sees them; at run time they load on first
         mono_frames,
         read_frame_log,
         run,
-        run_lidar,
-        run_mono,
         run_options,
         run_sequence,
-        run_stereo,
         stereo_frames,
     )
 
@@ -51,11 +48,8 @@ __all__ = [
     "mono_frames",
     "read_frame_log",
     "run",
-    "run_lidar",
-    "run_mono",
     "run_options",
     "run_sequence",
-    "run_stereo",
     "stereo_frames",
 ]
 

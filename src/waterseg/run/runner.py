@@ -1,7 +1,7 @@
 """``waterseg run <pipeline>``: a whole sequence through a registered pipeline
 (:data:`waterseg.pipelines.PIPELINES`), with every output a user needs, written atomically, resumable:
-:func:`run` (the loop itself: :mod:`waterseg.run.loop`). ``run_stereo`` / ``run_lidar`` / ``run_mono``
-are the same with the run options as keywords.
+:func:`run` (the loop itself: :mod:`waterseg.run.loop`), with the run's settings as
+:class:`~waterseg.run_config.RunOptions` (:func:`run_options`: a pipeline's defaults, then keywords).
 
 Inputs of the stereo pipeline (``layout``, detected when "auto"; each pipeline's are its source kind's,
 :mod:`waterseg.sources`):
@@ -28,10 +28,9 @@ continues after them; the tracker is warmed up on the ``warmup`` frames before t
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Any, cast
+from typing import Any
 
 from waterseg.errors import ConfigError, DataError
 from waterseg.pipelines import PipelineSpec, get_pipeline
@@ -55,11 +54,8 @@ __all__ = [
     "mono_frames",
     "read_frame_log",
     "run",
-    "run_lidar",
-    "run_mono",
     "run_options",
     "run_sequence",
-    "run_stereo",
     "stereo_frames",
 ]
 
@@ -199,63 +195,3 @@ def run(
         sinks=sinks,
         lock_wait=lock_wait,
     )
-
-
-def _legacy(pipeline: str, input: str | Path, kw: dict[str, Any]) -> tuple[RunOptions, dict[str, Any]]:
-    """The keyword arguments of ``run_stereo`` / ``run_lidar`` / ``run_mono`` as (RunOptions, the rest)."""
-    rest: dict[str, Any] = {k: kw.pop(k) for k in ("resume", "overwrite", "progress", "sinks") if k in kw}
-    for k in ("calib", "imu"):
-        if kw.get(k) is not None:
-            kw[k] = str(kw[k])
-    if "topics" in kw:
-        kw["topics"] = {k: v for k, v in (kw["topics"] or {}).items() if v is not None}
-    return run_options(pipeline, input=str(input), **{k: v for k, v in kw.items() if v is not None}), rest
-
-
-def run_stereo(
-    input: str | Path, out: str | Path, config: Any = None, *, mounting: str | Path | None = None, **kw: Any
-) -> dict[str, Any]:
-    """:func:`run` of the stereo pipeline with the options as keywords (layout, calib, topics, variants,
-    mask_format, method, overlays, bev, video, warmup, max_frames, resume, overwrite, progress, sinks).
-    ``mounting``: the config's ``mounting_file`` (a JSON file with the camera mounting learned before)."""
-    from waterseg.stereo.pipeline import StereoPipelineConfig
-
-    cfg = cast(StereoPipelineConfig, config or get_pipeline("stereo").resolve_config())
-    if mounting is not None:
-        cfg = dataclasses.replace(cfg, mounting_file=str(mounting))
-    options, rest = _legacy("stereo", input, kw)
-    summary = run("stereo", options, out, cfg, **rest)
-    if mounting is not None and summary.get("mounting"):
-        summary["mounting_file"] = str(mounting)
-    return summary
-
-
-def run_lidar(
-    input: str | Path, out: str | Path, config: Any = None, *, device: str | None = None, **kw: Any
-) -> dict[str, Any]:
-    """:func:`run` of the camera + LiDAR pipeline. ``config``: a
-    :class:`~waterseg.lidar.LidarPipelineConfig`, or a checkpoint path (None: the shipped checkpoint)."""
-    from waterseg.lidar.pipeline import LidarPipelineConfig
-
-    cfg = (
-        config
-        if isinstance(config, LidarPipelineConfig)
-        else LidarPipelineConfig(checkpoint=str(config) if config is not None else None)
-    )
-    if device is not None:
-        cfg = dataclasses.replace(cfg, device=device)
-    options, rest = _legacy("lidar", input, kw)
-    return run("lidar", options, out, cfg, **rest)
-
-
-def run_mono(
-    input: str | Path, out: str | Path, config: Any = None, *, topic: str | None = None, **kw: Any
-) -> dict[str, Any]:
-    """:func:`run` of the single-camera pipeline (see :func:`mono_frames` for the inputs): class-id masks
-    at ``out/masks/<path relative to the input>.png`` (a single image: ``out/masks/<stem>.png``; video and
-    bag frames: ``out/masks/<6-digit index>.png``), water probabilities under ``water_prob/``, overlays,
-    frames.jsonl, a video and summary.json, as the other runs."""
-    if topic is not None:
-        kw["topics"] = {"left": topic}
-    options, rest = _legacy("mono", input, kw)
-    return run("mono", options, out, config, **rest)
