@@ -445,9 +445,10 @@ def test_the_next_frame_is_read_while_this_one_steps_and_each_once(tmp_path):
 
 
 def test_a_pipeline_is_handed_as_many_frames_ahead_as_its_lookahead(tmp_path):
-    """prefetch gets the frame about to be stepped, then the next ``lookahead`` frames (1 without the
-    attribute; the reads of the next two frames are under way), fewer at the end, none to a frame that a
-    resumed run keeps; every frame is read once."""
+    """A Prefetching pipeline's prefetch gets the frame about to be stepped, then the next ``lookahead``
+    frames (the reads of the next two frames are under way), fewer at the end, none to a frame that a
+    resumed run keeps; every frame is read once. A ``prefetch`` without ``lookahead`` is not the protocol
+    and is never called."""
     from concurrent.futures import Future
 
     from waterseg.results import FrameResult
@@ -493,9 +494,10 @@ def test_a_pipeline_is_handed_as_many_frames_ahead_as_its_lookahead(tmp_path):
         run_sequence(frames(), lambda c: toy, out, None, "toy", tmp_path / "in", options, resume=resume)
         return toy.calls
 
-    assert run(tmp_path / "one", None) == [["0", "1"], ["1", "2"], ["2", "3"], ["3", "4"], ["4"]]
+    assert run(tmp_path / "none", None) == [[]] * 5
+    assert run(tmp_path / "one", 1) == [["0", "1"], ["1", "2"], ["2", "3"], ["3", "4"], ["4"]]
     two = [["0", "1", "2"], ["1", "2", "3"], ["2", "3", "4"], ["3", "4"], ["4"]]
-    assert run(tmp_path / "two", 2) == two and sorted(reads) == sorted([0, 1, 2, 3, 4] * 2)
+    assert run(tmp_path / "two", 2) == two and sorted(reads) == sorted([0, 1, 2, 3, 4] * 3)
     (tmp_path / "two" / "frames.jsonl").write_text(
         "\n".join((tmp_path / "two" / "frames.jsonl").read_text().splitlines()[:3]) + "\n"
     )

@@ -124,6 +124,9 @@ def test_the_toy_runs_with_resume_and_every_sink(toy, tmp_path):
     assert (out / "video.gif").is_file() and bag.exists()
     summary = json.loads((out / "summary.json").read_text())
     assert summary["config"] == {"horizon": 0.4, "dark": 128.0}
+    assert summary["toy_frames"] == 5  # its spec's summarize hook
+    # Prefetching: the loop handed every frame to the toy before stepping it
+    assert [r["stages"]["prefetched"] for r in log] == ["yes"] * 5
 
 
 def test_the_toy_is_a_ros2_node_mode_and_a_line_in_info(toy, capsys):

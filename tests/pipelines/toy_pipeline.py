@@ -3,6 +3,7 @@ presets, the pipeline, and its spec. ``register_pipeline(SPEC)`` is the one line
 
 from __future__ import annotations
 
+from concurrent.futures import Future
 from dataclasses import dataclass
 
 import numpy as np
@@ -11,6 +12,7 @@ from waterseg.classes import Label
 from waterseg.errors import ConfigError
 from waterseg.pipelines import ConfigFlag, PipelineSpec
 from waterseg.results import FrameResult
+from waterseg.stream.ahead import frame_of
 from waterseg.stream.health import camera_health
 from waterseg.types import Frame
 
@@ -36,9 +38,18 @@ class ToyPipeline:
         self.config = config
         self.frames = 0
         self.closed = 0
+        self.ahead: list[Frame | Future[Frame]] = []
 
     def reset(self) -> None:
         self.frames = 0
+
+    # Prefetching: the run loop hands it each frame (or the future of one being read) before its step
+    @property
+    def lookahead(self) -> int:
+        return 1
+
+    def prefetch(self, frame: Frame | Future[Frame]) -> None:
+        self.ahead.append(frame)
 
     def close(self) -> None:
         self.closed += 1
@@ -59,7 +70,10 @@ class ToyPipeline:
         labels[below] = np.where(grey[below] < self.config.dark, Label.WATER, Label.OBSTACLE)
         prob = (labels == Label.WATER).astype(np.float32)
         self.frames += 1
-        return FrameResult(labels, prob, stages={"toy": f"frame {self.frames}"}, id=frame.id)
+        seen = any(getattr(frame_of(a, wait=True), "id", None) == frame.id for a in self.ahead)
+        self.ahead = [a for a in self.ahead if getattr(frame_of(a, wait=True), "id", None) != frame.id]
+        stages = {"toy": f"frame {self.frames}", "prefetched": "yes" if seen else "no"}
+        return FrameResult(labels, prob, stages=stages, id=frame.id)
 
 
 def build(config: object, calibration: object) -> ToyPipeline:
@@ -78,4 +92,5 @@ SPEC = PipelineSpec(
     flags=(ConfigFlag("--dark", "dark", "Grey level under which a pixel is water", kind="float"),),
     topics={"left": "--topic"},
     run_defaults={"bev": False},
+    summarize=lambda records: {"toy_frames": len(records)},
 )

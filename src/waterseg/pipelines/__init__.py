@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Callable, Iterator, Mapping
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
@@ -39,6 +40,7 @@ __all__ = [
     "ConfigFlag",
     "Pipeline",
     "PipelineSpec",
+    "Prefetching",
     "get_pipeline",
     "pipeline_names",
     "register_pipeline",
@@ -50,9 +52,8 @@ __all__ = [
 class Pipeline(Protocol):
     """What every pipeline offers the runner, the ROS 2 node and a user's own loop.
 
-    A pipeline may also have ``prefetch(frame_or_future)``: the run loop then hands it the frame it is
-    about to step and the one after (a future while it is being read), so work that depends on the frame
-    alone (the mono pipeline's network) runs ahead on a thread; results are the same without it."""
+    A pipeline may also be :class:`Prefetching` (its frames handed to it ahead of their step) and
+    :class:`Checkpointable` (its temporal state saved for ``--resume``)."""
 
     def reset(self) -> None:
         """Forget all temporal state (a new sequence starts)."""
@@ -65,6 +66,23 @@ class Pipeline(Protocol):
 
     def close(self) -> None:
         """Release what the pipeline holds (threads, files); it may be stepped again afterwards."""
+        ...
+
+
+@runtime_checkable
+class Prefetching(Protocol):
+    """A pipeline that starts on frames before their step (optional, beside :class:`Pipeline`): the run
+    loop hands ``prefetch`` the frame it is about to step and then the ``lookahead`` frames after it (a
+    future while one is being read), so work that depends on the frame alone (the network) runs ahead on
+    a thread while this frame's post-processing goes on. Results are the same without it."""
+
+    @property
+    def lookahead(self) -> int:
+        """How many frames after the one being stepped it wants (at least 1)."""
+        ...
+
+    def prefetch(self, frame: Frame | Future[Frame]) -> None:
+        """A frame a later step gets, or the future of one still being read."""
         ...
 
 
@@ -136,8 +154,10 @@ class PipelineSpec:
     - ``check(calibration, frame)``: before the pipeline is built, whether this frame fits (raise
       :class:`~waterseg.errors.FrameError`; on the run's first frame it is a set-up error);
     - ``flags``: the convenience flags of its command; ``topics``: bag topic flags (``--left-topic``) by
-      role; ``run_defaults``: :class:`~waterseg.run.RunOptions` fields it changes (no bird's-eye view
+      role; ``run_defaults``: :class:`~waterseg.run_config.RunOptions` fields it changes (no bird's-eye view
       without a water plane, ...); ``run_flags``: the optional run flags its command shows;
+    - ``summarize(records)``: keys the run's ``summary.json`` gets from its frames' log records (the
+      stereo pipeline's camera mounting as learned by the end of the run);
     - ``extra``: the pip extra it needs (None: the core install; "a|b": either).
     """
 
@@ -155,6 +175,7 @@ class PipelineSpec:
     check: Callable[[object, Frame], None] | None = None
     adapt: Callable[[object, RunOptions], object] | None = None
     prepare: Callable[[object], None] | None = None
+    summarize: Callable[[list[dict[str, Any]]], dict[str, Any]] | None = None
     flags: tuple[ConfigFlag, ...] = ()
     topics: Mapping[str, str] = field(default_factory=dict)
     run_defaults: Mapping[str, object] = field(default_factory=dict)

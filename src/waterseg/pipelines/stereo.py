@@ -56,6 +56,12 @@ def adapt(config: object, options: RunOptions) -> object:
     return dataclasses.replace(config, variants=options.variants)
 
 
+def summarize(records: list[dict[str, Any]]) -> dict[str, Any]:
+    """The camera mounting as learned by the end of the run (the last frame's that has one)."""
+    mounting = next((r["mounting"] for r in reversed(records) if r.get("mounting")), None)
+    return {"mounting": mounting} if mounting is not None else {}
+
+
 def _proposer_weights(config: object, value: object) -> object:
     """``--proposer-weights FILE``: the weights of whichever proposer the config runs."""
     from waterseg.config import apply_overrides
@@ -97,6 +103,7 @@ SPEC = PipelineSpec(
     calibration_from_camera_info=_from_camera_info,
     check=check,
     adapt=adapt,
+    summarize=summarize,
     default_preset=lambda: default_preset()[0],
     flags=(
         ConfigFlag(

@@ -22,7 +22,7 @@ from waterseg._version import __version__
 from waterseg.config import to_dict
 from waterseg.errors import ConfigError, DataError, FrameError, WatersegError, WriteError, os_error
 from waterseg.io import atomic_write_text, dumps_json, record_writes
-from waterseg.pipelines import Checkpointable, Pipeline
+from waterseg.pipelines import Checkpointable, Pipeline, Prefetching, get_pipeline, pipeline_names
 from waterseg.results import FAILED_STATUSES, FrameResult
 from waterseg.run.folder import RunFolder, check_records, read_frame_log
 from waterseg.run.state import load_frame, restore_state, save_state
@@ -115,7 +115,7 @@ class _Loop:
     def open(self, layout: str, input: Path, pipeline: str, cfg: Any, resume: bool, overwrite: bool) -> None:
         """Claim the folder, start the sinks, keep what a resumed run already has, write config.yaml."""
         out, opts = self.out, self.opts
-        self.layout = layout
+        self.layout, self.pipeline = layout, pipeline
         frame_keys = tuple(k for sink in SINKS.values() for k in sink.keys)
         self.folder = folder = RunFolder.open(
             out,
@@ -260,11 +260,10 @@ class _Loop:
                 self._restore(self.seg, history)
                 t0 = time.perf_counter()
             assert self.seg is not None
-            prefetch = getattr(self.seg, "prefetch", None)
-            if prefetch is not None:
-                prefetch(frame)
-                for nxt in upcoming[: max(1, int(getattr(self.seg, "lookahead", 1)))]:
-                    prefetch(nxt)
+            if isinstance(self.seg, Prefetching):
+                self.seg.prefetch(frame)
+                for nxt in upcoming[: max(1, self.seg.lookahead)]:
+                    self.seg.prefetch(nxt)
             result = _step(self.seg, frame, ref)
         state = self._state_due(ref)
         result.timings["total"] = time.perf_counter() - t0
@@ -341,7 +340,7 @@ class _Loop:
             except (OSError, WatersegError):
                 raise
             except Exception as exc:  # one output of one frame: noted, the run goes on
-                if sink.name == "masks":
+                if sink.essential:
                     raise
                 rec.setdefault("output_errors", {})[sink.name] = f"{type(exc).__name__}: {exc}"
 
@@ -366,6 +365,9 @@ class _Loop:
                 self.seg.close()
             wall = time.perf_counter() - self.t_start
             summary = _summary(self.records, cfg, layout, input, self.out, wall, self.processed)
+            if self.pipeline in pipeline_names():  # the pipeline's own keys (stereo: its mounting)
+                summarize = get_pipeline(self.pipeline).summarize
+                summary |= summarize(self.records) if summarize is not None else {}
             for sink in self.sinks:
                 sink.finish(self.ctx, self.records, summary)
             atomic_write_text(self.folder.claim("summary.json"), dumps_json(summary, indent=2))
@@ -460,7 +462,6 @@ def _summary(
             stage_ms[k].append(float(v))
     mean_ms = {k: float(np.mean(v)) for k, v in stage_ms.items()}
     total = mean_ms.get("total")
-    mounting = next((r["mounting"] for r in reversed(records) if r.get("mounting")), None)
     out_summary = {
         "waterseg_version": __version__,
         "input": str(input),
@@ -476,6 +477,4 @@ def _summary(
         "wall_s_this_run": wall,
         "config": to_dict(cfg),
     }
-    if mounting is not None:  # the camera mounting as learned by the end of the run (stereo)
-        out_summary["mounting"] = mounting
     return out_summary

@@ -48,6 +48,9 @@ class Sink:
 
     name: ClassVar[str] = ""
     keys: ClassVar[tuple[str, ...]] = ()
+    #: a failure of it ends the run (the masks, which --resume and eval read); another sink's failure is
+    #: noted in the frame's ``output_errors`` and the run goes on
+    essential: ClassVar[bool] = False
 
     def start(self, ctx: RunContext) -> None:
         """Called once before the first frame."""

@@ -39,6 +39,7 @@ class MaskSink(Sink):
 
     name = "masks"
     keys = ("mask",)
+    essential = True
 
     def start(self, ctx: RunContext) -> None:
         if ctx.mask_format not in MASK_FORMATS:

@@ -318,6 +318,11 @@ class StereoWaterSegmenter:
         self._next.stepping = frame
         return self.segment(frame.image, frame.right, frame.imu, frame.id)
 
+    @property
+    def lookahead(self) -> int:
+        """One frame: the next one's proposals start as soon as this one's RWPS has fitted."""
+        return 1
+
     def prefetch(self, frame: Frame | Future[Frame]) -> None:
         """The frame a later step will get (a Frame, or the future of one being read): its network and
         graph proposals start on a thread of their own as soon as this frame's RWPS has fitted (they need
