@@ -159,6 +159,38 @@ def test_tracks_keep_their_ids_coast_and_are_dropped():
     assert {t.id for t in got} == {ids[4]}
 
 
+def test_a_region_split_in_two_is_one_track():
+    """A boat whose region splits (half of it in one box, half in the one beside it, at one range) is one
+    track, from its first frame on and when it splits later; without merge_fragments it is two."""
+
+    def halves(i: int, x: float, split: bool) -> list[Obstacle]:
+        left = Obstacle(i, (100, 200, 139, 230), 900, (120.0, 215.0), x, water_xy=(x, 1.0), evidence="lidar")
+        if not split:
+            return [left]
+        right = Obstacle(
+            i + 1, (141, 201, 170, 229), 600, (155.0, 215.0), x, water_xy=(x, -1.5), evidence="lidar"
+        )
+        return [left, right]
+
+    tr = Tracker(TrackConfig(min_hits=2))
+    tr.update(halves(1, 30.0, True))
+    frames = [tr.update(halves(1, 30.0, split=k % 2 == 0)) for k in range(6)]
+    assert all(len(got) == 1 for got in frames) and len({got[0].id for got in frames}) == 1
+    off = Tracker(TrackConfig(min_hits=2, merge_fragments=False))
+    off.update(halves(1, 30.0, True))
+    assert len(off.update(halves(1, 30.0, True))) == 2
+    # two boats apart at one range, or one in front of the other, are two tracks
+    far = lambda i, x, y, box: Obstacle(i, box, 400, (0.0, 0.0), x, water_xy=(x, y), evidence="lidar")  # noqa: E731
+    two = Tracker(TrackConfig(min_hits=2))
+    for _ in range(3):
+        got = two.update([far(1, 30.0, 5.0, (100, 200, 120, 230)), far(2, 30.0, -5.0, (300, 200, 320, 230))])
+    assert len(got) == 2
+    two = Tracker(TrackConfig(min_hits=2))
+    for _ in range(3):
+        got = two.update([far(1, 20.0, 0.0, (100, 210, 160, 240)), far(2, 45.0, 0.0, (161, 200, 200, 220))])
+    assert len(got) == 2
+
+
 def test_static_obstacles_and_phantoms_make_no_tracks():
     tr = Tracker()
     tr.update([_ob(1, 30.0, 0.0, static=True), _ob(2, 15.0, 3.0)])

@@ -25,7 +25,10 @@ class TrackConfig:
     frames where the frames carry no stamps; accel_sigma: the white-noise acceleration (m/s^2) of the
     motion model; range_sigma_fraction / bearing_sigma_fraction: a measured position's standard deviation along / across
     the line of sight as a share of its range; iou_gate: a detection whose image box overlaps a track's last
-    box by this much joins it even beyond the metric gate (0: never)."""
+    box by this much joins it even beyond the metric gate (0: never); merge_fragments: a detection inside
+    a track's gate that the track did not take starts no track of its own, nor does one at the range of a
+    tracked (or a larger new) detection whose box it overlaps or touches: a fragment of a region that
+    split."""
 
     enabled: bool = True
     max_missed: int = 10
@@ -38,6 +41,7 @@ class TrackConfig:
     range_sigma_fraction: float = 0.03
     bearing_sigma_fraction: float = 0.005
     iou_gate: float = 0.3
+    merge_fragments: bool = True
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.iou_gate <= 1.0:

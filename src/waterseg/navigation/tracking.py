@@ -94,6 +94,10 @@ def _box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.where(union > 0, inter / np.maximum(union, 1e-9), 0.0)
 
 
+#: boxes this far apart (px) or closer, at one range, are parts of one object (merge_fragments)
+FRAGMENT_GAP_PX = 3
+
+
 class Tracker:
     """``update(obstacles, dt)`` -> the reported tracks after this frame; ``reset()`` at a cut."""
 
@@ -144,10 +148,23 @@ class Tracker:
         self._x = self._x @ F.T
         self._P = F @ self._P @ F.T + Q
 
+    def _gate_cost(
+        self, positions: np.ndarray, z: np.ndarray, rng: np.ndarray, radial: np.ndarray, tangent: np.ndarray
+    ) -> np.ndarray:
+        """(len(positions), len(z)) distance of each position to each detection, each axis over its gate
+        (along and across the detection's line of sight): 1 is the gate's edge."""
+        cfg = self.config
+        diff = positions[:, None, :2] - z[None, :, :]
+        gate_r = np.maximum(cfg.gate_m, cfg.gate_fraction * rng)[None, :]
+        gate_t = np.maximum(cfg.gate_m * BEARING_GATE_SHARE, cfg.bearing_gate_fraction * rng)[None, :]
+        return np.hypot(
+            np.einsum("tdk,dk->td", diff, radial) / gate_r, np.einsum("tdk,dk->td", diff, tangent) / gate_t
+        )
+
     def _associate(
         self, z: np.ndarray, rng: np.ndarray, radial: np.ndarray, tangent: np.ndarray, boxes: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """(detection of each track, track of each detection; -1: none): scipy's optimal assignment on the
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(detection of each track, track of each detection; -1: none; the cost): scipy's optimal assignment on the
         distance to the predicted positions, each axis over its gate (along and across the line of sight);
         a detection whose image box overlaps a track's last one by ``iou_gate`` or more may join it however
         far its position jumped (its region merged with a neighbour's for a frame), at cost 1 - IoU."""
@@ -156,12 +173,7 @@ class Tracker:
         cfg = self.config
         matched_det = np.full(len(z), -1)
         matched_trk = np.full(self._ids.size, -1)
-        diff = self._x[:, None, :2] - z[None, :, :]  # (tracks, detections, 2)
-        gate_r = np.maximum(cfg.gate_m, cfg.gate_fraction * rng)[None, :]
-        gate_t = np.maximum(cfg.gate_m * BEARING_GATE_SHARE, cfg.bearing_gate_fraction * rng)[None, :]
-        cost = np.hypot(
-            np.einsum("tdk,dk->td", diff, radial) / gate_r, np.einsum("tdk,dk->td", diff, tangent) / gate_t
-        )
+        cost = self._gate_cost(self._x, z, rng, radial, tangent)
         if cfg.iou_gate > 0:
             last = np.array([self._box.get(int(i), (0, 0, -1, -1)) for i in self._ids], np.float64).reshape(
                 -1, 4
@@ -172,7 +184,53 @@ class Tracker:
         for r, c in zip(rows, cols, strict=True):
             if cost[r, c] <= 1.0:
                 matched_trk[r], matched_det[c] = c, r
-        return matched_trk, matched_det
+        return matched_trk, matched_det, cost
+
+    def _new_objects(
+        self,
+        unmatched: np.ndarray,
+        matched: np.ndarray,
+        cost: np.ndarray,
+        z: np.ndarray,
+        rng: np.ndarray,
+        radial: np.ndarray,
+        tangent: np.ndarray,
+        dets: list[Obstacle],
+    ) -> np.ndarray:
+        """The unmatched detections that start a track. Not a fragment of an object tracked already (its
+        region split and the track took the other part): inside a track's gate, or at the range of a
+        detection with a track (within the gate along the line of sight) with boxes that overlap or touch.
+        Of new detections that are fragments of one another in this frame (or inside one another's gate), only
+        the largest."""
+        if not self.config.merge_fragments or unmatched.size == 0:
+            return unmatched
+        if cost.size:
+            unmatched = unmatched[~(cost[:, unmatched] <= 1.0).any(axis=0)]
+        boxes = np.array([d.box for d in dets], np.float64).reshape(-1, 4)
+        areas = (boxes[:, 2] - boxes[:, 0] + 1) * (boxes[:, 3] - boxes[:, 1] + 1)
+        gate_r = np.maximum(self.config.gate_m, self.config.gate_fraction * rng)
+        owners = [int(i) for i in matched]
+        keep: list[int] = []
+        for c in unmatched[np.argsort(-areas[unmatched], kind="stable")]:
+            if keep:  # inside the gate of a larger new detection
+                near = self._gate_cost(
+                    z[keep], z[c : c + 1], rng[c : c + 1], radial[c : c + 1], tangent[c : c + 1]
+                )
+                if (near <= 1.0).any():
+                    continue
+            others = np.array(owners + keep, np.int64)
+            if others.size:
+                b = boxes[others]
+                touch = (
+                    (b[:, 0] <= boxes[c, 2] + FRAGMENT_GAP_PX)
+                    & (boxes[c, 0] <= b[:, 2] + FRAGMENT_GAP_PX)
+                    & (b[:, 1] <= boxes[c, 3] + FRAGMENT_GAP_PX)
+                    & (boxes[c, 1] <= b[:, 3] + FRAGMENT_GAP_PX)
+                )
+                if (touch & (np.abs(rng[others] - rng[c]) <= gate_r[c])).any():
+                    continue
+            keep.append(int(c))
+        return np.array(sorted(keep), np.int64)
 
     def _spawn(
         self,
@@ -219,12 +277,13 @@ class Tracker:
         self._age += 1
         matched_det = np.full(len(dets), -1)
         matched_trk = np.full(self._ids.size, -1)
+        cost = np.zeros((self._ids.size, len(dets)))
         # polar frames of the detections: a camera's bearing is far better than its range
         radial = z / np.maximum(rng, 1e-9)[:, None]
         tangent = np.stack([-radial[:, 1], radial[:, 0]], -1)
         if dets and self._ids.size:
             boxes = np.array([o.box for o in dets], np.float64).reshape(-1, 4)
-            matched_trk, matched_det = self._associate(z, rng, radial, tangent, boxes)
+            matched_trk, matched_det, cost = self._associate(z, rng, radial, tangent, boxes)
         H = np.zeros((2, 4))
         H[0, 0] = H[1, 1] = 1.0
         for t in np.flatnonzero(matched_trk >= 0):
@@ -245,9 +304,19 @@ class Tracker:
         # a track that was never confirmed is dropped at its first miss: a phantom does not coast
         keep &= (self._hits >= cfg.min_hits) | (self._missed == 0)
         obstacle_of = {int(self._ids[t]): dets[matched_trk[t]].id for t in np.flatnonzero(matched_trk >= 0)}
+        new = self._new_objects(
+            np.flatnonzero(matched_det < 0),
+            np.flatnonzero(matched_det >= 0),
+            cost,
+            z,
+            rng,
+            radial,
+            tangent,
+            dets,
+        )
         self._ids, self._x, self._P = self._ids[keep], self._x[keep], self._P[keep]
         self._hits, self._missed, self._age = self._hits[keep], self._missed[keep], self._age[keep]
-        self._spawn(np.flatnonzero(matched_det < 0), z, sigma, dets, obstacle_of)
+        self._spawn(new, z, sigma, dets, obstacle_of)
         live = set(int(i) for i in self._ids)
         self._size = {k: v for k, v in self._size.items() if k in live}
         self._box = {k: v for k, v in self._box.items() if k in live}
