@@ -208,6 +208,20 @@ def test_every_package_has_a_layer_and_imports_none_above_it():
     assert up == []
 
 
+def test_every_package_says_what_it_owns_and_its_layer():
+    """Each package's ``__init__`` docstring says what it owns and names its layer (what it may import)."""
+    bad = []
+    for layer, members in LAYERS:
+        for pkg in members:
+            name = f"waterseg.{pkg}"
+            if name not in MODULES or not MODULES[name][1]:
+                continue  # a root module: its own docstring says what it is
+            doc = ast.get_docstring(ast.parse(MODULES[name][0].read_text(encoding="utf-8"))) or ""
+            if f"Layer: {layer}." not in doc.replace("\n", " ") or len(doc) < 80:
+                bad.append(f"{name}: its docstring should say what it owns and 'Layer: {layer}.'")
+    assert bad == []
+
+
 def test_the_cycle_finder_finds_a_cycle():
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
 

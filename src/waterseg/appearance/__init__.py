@@ -8,6 +8,9 @@
 
 >>> from waterseg.appearance import create_proposer
 >>> proposer = create_proposer("graph", max_width=256)
+
+Layer: building blocks. It imports from its own layer and the ones below (core); never from above
+(tests/test_architecture.py's LAYERS).
 """
 
 from __future__ import annotations

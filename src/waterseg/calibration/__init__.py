@@ -15,6 +15,9 @@ format name             files                                       :func:`load`
 :func:`load_stereo` and :func:`load_lidar_camera` convert whatever they are given to the common
 types. Every malformed file raises :class:`~waterseg.errors.CalibrationError` naming the file,
 the key and the problem.
+
+Layer: building blocks. It imports from its own layer and the ones below (core); never from above
+(tests/test_architecture.py's LAYERS).
 """
 
 from __future__ import annotations

@@ -6,6 +6,9 @@
 ...     sample.image, sample.labels
 
 Names: mastr1325, oasis, lars, mods, modd2, kitti-road, kitti-object, kitti-raw, sim, folder.
+
+Layer: building blocks. It imports from its own layer and the ones below (core); never from above
+(tests/test_architecture.py's LAYERS).
 """
 
 from __future__ import annotations

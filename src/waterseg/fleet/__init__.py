@@ -6,6 +6,10 @@ through one pipeline, on this machine or on a Ray cluster, resumable, equal to a
 - :func:`simulate_seeds`: ``waterseg simulate --seeds A-B --engine ...``;
 - :func:`evaluate_fleet`: ``waterseg eval`` of a fleet's predictions, one job per sequence;
 - :mod:`waterseg.fleet.engines`: the engines (``local``: one process; ``ray``: Ray Core actors).
+
+Layer: applications. It imports from its own layer and the ones below (core, building blocks, inputs and
+results, algorithms, pipelines and tasks, outputs, the run); never from above (tests/test_architecture.py's
+LAYERS).
 """
 
 from waterseg.fleet.discover import FleetEntry, discover_fleet, is_fleet

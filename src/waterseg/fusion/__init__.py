@@ -1,5 +1,8 @@
 """FusedWSS fusion: segment selection against the plane mask, fallbacks, temporal filtering, and the
-outputs a USV consumes (connected obstacles, water edge)."""
+outputs a USV consumes (connected obstacles, water edge).
+
+Layer: building blocks. It imports from its own layer and the ones below (core); never from above
+(tests/test_architecture.py's LAYERS)."""
 
 from waterseg.fusion.outputs import (
     Obstacle,

@@ -1,4 +1,7 @@
-"""Pure-numpy geometry: cameras, stereo, LiDAR projection, planes and rigid transforms."""
+"""Pure-numpy geometry: cameras, stereo, LiDAR projection, planes and rigid transforms.
+
+Layer: building blocks. It imports from its own layer and the ones below (core); never from above
+(tests/test_architecture.py's LAYERS)."""
 
 from waterseg.geometry.camera import distort, project, undistort, unproject
 from waterseg.geometry.horizon import (

@@ -6,6 +6,9 @@
 - :mod:`~waterseg.metrics.mods`: MODS-style water edge and obstacle detection with a danger zone
 - :mod:`~waterseg.metrics.lars`: LaRS' semantic track (mIoU, water-edge accuracy, dynamic-obstacle F1, Q)
 - :mod:`~waterseg.metrics.calibration`: the water probability's expected calibration error (15 bins)
+
+Layer: building blocks. It imports from its own layer and the ones below (core); never from above
+(tests/test_architecture.py's LAYERS).
 """
 
 from waterseg.metrics.calibration import ECE_BINS, CalibrationCounts

@@ -4,6 +4,9 @@ pipeline import torch.
 >>> from waterseg.models import create_model
 >>> model = create_model("cm-unet")                      # doctest: +SKIP
 >>> out = model({"image": ..., "points": ..., "pixels": ..., "valid": ...})   # doctest: +SKIP
+
+Layer: building blocks. It imports from its own layer and the ones below (core); never from above
+(tests/test_architecture.py's LAYERS).
 """
 
 from __future__ import annotations

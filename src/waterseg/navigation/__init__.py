@@ -7,6 +7,9 @@ LiDAR points, or the water contact under a known camera height; :mod:`.measure`)
 
 May import: numpy, scipy, OpenCV, and waterseg's ``types``, ``classes``, ``errors``, ``geometry`` and
 ``fusion.outputs``. Never the pipelines, the run, the sinks or ROS: they import it.
+
+Layer: building blocks. It imports from its own layer and the ones below (core); never from above
+(tests/test_architecture.py's LAYERS).
 """
 
 from waterseg.navigation.config import NavigationConfig, TrackConfig

@@ -18,6 +18,9 @@ Built in (the algorithms live in their own packages; each spec is a few lines he
 
 A new pipeline is one module with its config dataclass, its class and its spec, plus one line:
 ``register_pipeline(SPEC)``.
+
+Layer: pipelines and tasks. It imports from its own layer and the ones below (core, building blocks, inputs
+and results, algorithms); never from above (tests/test_architecture.py's LAYERS).
 """
 
 from __future__ import annotations

@@ -12,7 +12,10 @@ It imports the pipelines, sources and sinks below it; the CLI, the fleet, the de
 The run's settings (:class:`~waterseg.run_config.RunOptions`, ``config.yaml``) stay below the pipelines,
 whose specs name their run defaults, and so does :class:`~waterseg.results.FrameResult`, which every
 pipeline makes and every sink writes. The names below load on first use: reading a run's folder needs no
-pipeline."""
+pipeline.
+
+Layer: the run. It imports from its own layer and the ones below (core, building blocks, inputs and results,
+algorithms, pipelines and tasks, outputs); never from above (tests/test_architecture.py's LAYERS)."""
 
 from __future__ import annotations
 

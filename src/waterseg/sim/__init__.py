@@ -7,6 +7,9 @@ water plane, horizon, attitude, water edge and obstacle boxes, in several condit
 (480, 640, 3)
 (480, 640, 3)
 (480, 640, 3)
+
+Layer: building blocks. It imports from its own layer and the ones below (core); never from above
+(tests/test_architecture.py's LAYERS).
 """
 
 from waterseg.sim.config import (

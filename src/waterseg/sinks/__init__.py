@@ -4,6 +4,9 @@ views, per-point probabilities, variant masks, the video).
 ``waterseg.run.run_sequence`` hands every processed frame to each sink of the run; a sink writes its
 files and records their paths in the frame's frames.jsonl record. A new output (rerun, a ROS bag, ...) is
 one :class:`Sink` subclass with :func:`register_sink`.
+
+Layer: outputs. It imports from its own layer and the ones below (core, building blocks, inputs and results,
+algorithms, pipelines and tasks); never from above (tests/test_architecture.py's LAYERS).
 """
 
 import waterseg.sinks.files  # the built-in sinks register themselves

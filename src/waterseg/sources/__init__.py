@@ -7,6 +7,9 @@
 A new source is one function ``open(path, options) -> Iterator[FrameRef]`` decorated with
 :func:`register_source` (kind, name, ``detect``); ``waterseg run <kind> --layout <name>`` and
 auto-detection use it from then on.
+
+Layer: inputs and results. It imports from its own layer and the ones below (core, building blocks); never
+from above (tests/test_architecture.py's LAYERS).
 """
 
 import waterseg.sources.lidar

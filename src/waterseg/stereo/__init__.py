@@ -1,4 +1,7 @@
-"""The stereo pipeline: RWPS (water plane), NHLE (horizon, attitude) and FusedWSS end to end. No torch."""
+"""The stereo pipeline: RWPS (water plane), NHLE (horizon, attitude) and FusedWSS end to end. No torch.
+
+Layer: algorithms. It imports from its own layer and the ones below (core, building blocks, inputs and
+results); never from above (tests/test_architecture.py's LAYERS)."""
 
 from waterseg.stereo.pipeline import (
     DEFAULT_PRESETS,

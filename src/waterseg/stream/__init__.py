@@ -3,4 +3,7 @@
 handed to a pipeline before its step, and the network run ahead on them).
 
 It imports only :mod:`waterseg.types` (and numpy, OpenCV); the stereo, LiDAR and mono algorithms and the
-pipeline specs import it."""
+pipeline specs import it.
+
+Layer: building blocks. It imports from its own layer and the ones below (core); never from above
+(tests/test_architecture.py's LAYERS)."""

@@ -1,5 +1,8 @@
 """Training and evaluation of the camera + LiDAR networks and the appearance network (needs the ``nn``
-extra)."""
+extra).
+
+Layer: pipelines and tasks. It imports from its own layer and the ones below (core, building blocks, inputs
+and results, algorithms); never from above (tests/test_architecture.py's LAYERS)."""
 
 from waterseg.errors import DependencyError
 

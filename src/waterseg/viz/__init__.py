@@ -4,6 +4,9 @@ view (:mod:`waterseg.viz.results`), videos (:mod:`waterseg.viz.video`), and repo
 
 All functions take and return (H, W, 3) uint8 RGB images and never modify their inputs. Every picture
 uses one palette, :data:`waterseg.classes.DISPLAY_COLORS`, with its legend (:func:`draw_legend`).
+
+Layer: building blocks. It imports from its own layer and the ones below (core); never from above
+(tests/test_architecture.py's LAYERS).
 """
 
 from waterseg.viz.draw import (
