@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import math
 from dataclasses import dataclass
 
@@ -19,14 +18,6 @@ from waterseg.navigation.tracking import Track, Tracker
 from waterseg.types import HorizonLine, Plane
 
 __all__ = ["NavigationOutputs", "Navigator", "camera_plane", "intrinsics_from_fov"]
-
-
-def _import_assignment() -> None:
-    """Import scipy.optimize (the tracker's assignment; 0.2 s) when the pipeline is built, not on its first
-    frame with two tracks to assign. On this thread: scipy's submodules import one another through lazy
-    attributes, and an import on a thread of its own raced the pipeline's own scipy imports (a partly
-    initialised scipy.spatial, one frame's proposer failing)."""
-    importlib.import_module("scipy.optimize")
 
 
 def intrinsics_from_fov(width: int, height: int, hfov_deg: float) -> np.ndarray:
@@ -73,7 +64,9 @@ class Navigator:
         self.config = config or NavigationConfig()
         self.tracker = Tracker(self.config.track)
         if self.config.enabled and self.config.track.enabled:
-            _import_assignment()
+            # scipy.optimize (the assignment; 0.2 s) now, not on the first frame with two tracks; on this
+            # thread: an import on a thread of its own raced the pipeline's own scipy imports
+            import scipy.optimize  # noqa: F401
 
     def reset(self) -> None:
         self.tracker.reset()

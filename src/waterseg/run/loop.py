@@ -22,7 +22,7 @@ from waterseg._version import __version__
 from waterseg.config import to_dict
 from waterseg.errors import ConfigError, DataError, FrameError, WatersegError, WriteError, os_error
 from waterseg.io import atomic_write_text, dumps_json, record_writes
-from waterseg.pipelines import Checkpointable, Pipeline, Prefetching, get_pipeline, pipeline_names
+from waterseg.pipelines import PIPELINES, Checkpointable, Pipeline, Prefetching
 from waterseg.results import FAILED_STATUSES, FrameResult
 from waterseg.run.folder import RunFolder, check_records, read_frame_log
 from waterseg.run.state import load_frame, restore_state, save_state
@@ -365,9 +365,9 @@ class _Loop:
                 self.seg.close()
             wall = time.perf_counter() - self.t_start
             summary = _summary(self.records, cfg, layout, input, self.out, wall, self.processed)
-            if self.pipeline in pipeline_names():  # the pipeline's own keys (stereo: its mounting)
-                summarize = get_pipeline(self.pipeline).summarize
-                summary |= summarize(self.records) if summarize is not None else {}
+            spec = PIPELINES.get(self.pipeline)  # the pipeline's own keys (stereo: its mounting)
+            if spec is not None and spec.summarize is not None:
+                summary |= spec.summarize(self.records)
             for sink in self.sinks:
                 sink.finish(self.ctx, self.records, summary)
             atomic_write_text(self.folder.claim("summary.json"), dumps_json(summary, indent=2))
