@@ -129,6 +129,7 @@ LAYERS: tuple[tuple[str, frozenset[str]], ...] = (
                 "errors",
                 "io",
                 "onnxrt",
+                "roles",
                 "timing",
                 "types",
             ]

@@ -431,7 +431,7 @@ def test_the_next_frame_is_read_while_this_one_steps_and_each_once(tmp_path):
     assert events.index("read 1") < events.index("step 0 ends")  # read ahead, during the step
 
     events.clear()  # resume: the kept frames are not read again (the unreadable one is retried)
-    summary = run(tmp_path / "o", resume=True)
+    summary = run(tmp_path / "o", opts={"resume": True})
     assert [e for e in events if e.startswith("read")] == ["read 2"]
     assert summary["frames"] == 6
 
@@ -490,8 +490,8 @@ def test_a_pipeline_is_handed_as_many_frames_ahead_as_its_lookahead(tmp_path):
 
     def run(out, lookahead, resume=False):
         toy = Ahead(lookahead)
-        options = RunOptions(input=str(tmp_path / "in"), video="none", overlays=False)
-        run_sequence(frames(), lambda c: toy, out, None, "toy", tmp_path / "in", options, resume=resume)
+        options = RunOptions(input=str(tmp_path / "in"), video="none", overlays=False, resume=resume)
+        run_sequence(frames(), lambda c: toy, out, None, "toy", tmp_path / "in", options)
         return toy.calls
 
     assert run(tmp_path / "none", None) == [[]] * 5
@@ -601,8 +601,7 @@ def test_a_frame_is_written_while_the_next_one_steps_and_logged_once_written(tmp
         None,
         "toy",
         tmp_path / "in",
-        RunOptions(input=str(tmp_path / "in"), video="none", overlays=False),
-        resume=True,
+        RunOptions(input=str(tmp_path / "in"), video="none", overlays=False, resume=True),
         sinks=[Recorder(tmp_path / "stopped")],
     )
     assert summary["statuses"] == {"ok": 6} and logged(tmp_path / "stopped") == [str(i) for i in range(6)]

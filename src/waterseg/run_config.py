@@ -22,7 +22,7 @@ from typing import Any, TypeVar
 from waterseg.config import dump_yaml, from_dict, to_dict
 from waterseg.errors import ConfigError
 
-__all__ = ["RUN_FILE_FORMAT", "RunFile", "RunOptions", "read_run_file", "run_file_text"]
+__all__ = ["RUN_FILE_FORMAT", "RUN_TIME_OPTIONS", "RunFile", "RunOptions", "read_run_file", "run_file_text"]
 
 RUN_FILE_FORMAT = 1
 T = TypeVar("T")
@@ -46,7 +46,11 @@ class RunOptions:
       (``state_every``: saved every that many frames, ``state/<sequence>.npz``; a pipeline that cannot
       save its state is replayed from the start of the sequence). A number: only that many frames before
       the first new one are replayed (faster on a long sequence, and the first frames after it may
-      differ slightly, in the water probability's last digit); ``max_frames``: stop after this many.
+      differ slightly, in the water probability's last digit); ``max_frames``: stop after this many;
+    - per invocation, never saved in ``config.yaml`` (:data:`RUN_TIME_OPTIONS`: a repeated run is not
+      resumed because the first one was): ``resume``: continue the run in the output folder; ``overwrite``:
+      replace the run there (removing only its own files); ``lock_wait``: seconds to wait for another run
+      still writing the folder (0: an error at once).
     """
 
     input: str = ""
@@ -67,6 +71,9 @@ class RunOptions:
     warmup: int | None = None
     state_every: int = 100
     max_frames: int | None = None
+    resume: bool = field(default=False, metadata={"saved": False})
+    overwrite: bool = field(default=False, metadata={"saved": False})
+    lock_wait: float = field(default=0.0, metadata={"saved": False})
 
     def __post_init__(self) -> None:
         from waterseg.data.predictions import MASK_FORMATS
@@ -84,6 +91,16 @@ class RunOptions:
             raise ConfigError(f"state_every must be >= 1, got {self.state_every}")
         if self.max_frames is not None and self.max_frames < 0:
             raise ConfigError(f"max_frames must be >= 0, got {self.max_frames}")
+        if not self.lock_wait >= 0:  # NaN too
+            raise ConfigError(f"lock_wait must be >= 0 seconds, got {self.lock_wait}")
+        if self.resume and self.overwrite:
+            raise ConfigError(
+                "--resume continues the run in the output folder and --overwrite replaces it; give one"
+            )
+
+    def saved(self) -> dict[str, Any]:
+        """The options as ``config.yaml`` holds them (without the per-invocation ones)."""
+        return {k: v for k, v in to_dict(self).items() if k not in RUN_TIME_OPTIONS}
 
     def with_(self, **changes: Any) -> RunOptions:
         """A copy with ``changes`` (None values are left as they are)."""
@@ -92,6 +109,10 @@ class RunOptions:
         if unknown:
             raise ConfigError(f"unknown run options {sorted(unknown)} (known: {', '.join(sorted(known))})")
         return replace(self, **{k: v for k, v in changes.items() if v is not None})
+
+
+#: the RunOptions of one invocation, never saved in (nor read from) a run's config.yaml
+RUN_TIME_OPTIONS = frozenset(f.name for f in fields(RunOptions) if not f.metadata.get("saved", True))
 
 
 def _plain_relative(name: str, value: str, allow_empty: bool) -> None:
@@ -133,7 +154,7 @@ def run_file_text(pipeline: str, options: RunOptions, config: Any) -> str:
         {
             "waterseg_run": RUN_FILE_FORMAT,
             "pipeline": pipeline,
-            "run": to_dict(options),
+            "run": options.saved(),
             "config": to_dict(config),
         }
     )
@@ -176,4 +197,10 @@ def read_run_file(path: Path) -> RunFile | None:
     run = data.get("run") or {}
     if not isinstance(run, dict):
         raise ConfigError(f"{path}: run must be a mapping")
+    given = sorted(RUN_TIME_OPTIONS & set(run))
+    if given:
+        raise ConfigError(
+            f"{path}: {', '.join(given)} belong to one invocation, not to a run file; give them on the command "
+            f"line (--{given[0].replace('_', '-')}) and delete them from the file"
+        )
     return RunFile(data["pipeline"], from_dict(RunOptions, run, f"{path}: run"), cfg, Path(path))

@@ -147,7 +147,7 @@ def test_bag_input(tmp_path, weights):
         list(mono_frames(bag)[1])
     s = run(
         "mono",
-        run_options("mono", input=str(bag), topics={"left": "/left/image_raw"}, video="none"),
+        run_options("mono", input=str(bag), topics={"image": "/left/image_raw"}, video="none"),
         tmp_path / "out",
         _cfg(weights),
     )

@@ -83,6 +83,20 @@ def test_a_run_repeats_from_its_own_config_yaml(toy, tmp_path):
     assert ra == rb and ra["run"]["input"] == str(src) and ra["run"]["overlays"] is False
     for r in read_frame_log(a / "frames.jsonl"):
         assert (a / r["mask"]).read_bytes() == (b / r["mask"]).read_bytes()
+    # resume / overwrite belong to one invocation: a repeated run is not resumed because the first one was
+    assert main(["run", "--config", str(a / "config.yaml"), "--out", str(b), "--overwrite"]) == 0
+    assert not {"resume", "overwrite", "lock_wait"} & set(
+        yaml.safe_load((b / "config.yaml").read_text())["run"]
+    )
+    edited = ra | {"run": ra["run"] | {"resume": True}}
+    (tmp_path / "edited.yaml").write_text(yaml.safe_dump(edited))
+    assert main(["run", "--config", str(tmp_path / "edited.yaml"), "--out", str(tmp_path / "d")]) == 2
+    assert not (tmp_path / "d").exists()
+    from waterseg.errors import ConfigError
+    from waterseg.run_config import RunOptions
+
+    with pytest.raises(ConfigError, match="give one"):
+        RunOptions(input=str(src), resume=True, overwrite=True)
     # the stereo command refuses the toy's run file by name
     assert (
         main(

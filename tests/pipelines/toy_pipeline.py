@@ -90,7 +90,6 @@ SPEC = PipelineSpec(
     source="mono",
     inputs=("image",),
     flags=(ConfigFlag("--dark", "dark", "Grey level under which a pixel is water", kind="float"),),
-    topics={"left": "--topic"},
     run_defaults={"bev": False},
     summarize=lambda records: {"toy_frames": len(records)},
 )

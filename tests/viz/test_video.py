@@ -76,8 +76,8 @@ def _run(tmp_path, out, n, resume=False):
         for i in range(n):
             yield FrameRef(f"{i}", "", f"{i}", i, lambda i=i: Frame(_picture(i), id=str(i)))
 
-    options = RunOptions(input=str(tmp_path / "in"), video="mp4")
-    return run_sequence(frames(), lambda c: _Toy(), out, None, "toy", tmp_path / "in", options, resume=resume)
+    options = RunOptions(input=str(tmp_path / "in"), video="mp4", resume=resume)
+    return run_sequence(frames(), lambda c: _Toy(), out, None, "toy", tmp_path / "in", options)
 
 
 def test_a_runs_video_is_encoded_while_it_runs_and_is_the_video_of_its_overlays(tmp_path, monkeypatch):

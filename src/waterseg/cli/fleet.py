@@ -157,8 +157,6 @@ def run_fleet_with_progress(
     engine: EngineOptions,
     *,
     fleet: bool,
-    resume: bool,
-    overwrite: bool,
 ) -> dict[str, Any]:
     from waterseg.fleet import discover_fleet, run_fleet
 
@@ -171,8 +169,6 @@ def run_fleet_with_progress(
             cfg,
             engine=engine,
             entries=entries,
-            resume=resume,
-            overwrite=overwrite,
             on_event=prog.event,
             on_done=prog.ended,
         )

@@ -100,11 +100,6 @@ def _parameters(spec: PipelineSpec) -> list[inspect.Parameter]:
     return params + _input_parameters(spec) + _output_parameters(spec)
 
 
-def _topic_name(spec: PipelineSpec, role: str) -> str:
-    """A source topic role as a user calls it: the camera of a single-image pipeline is its image."""
-    return "image" if role == "left" and spec.partner != "right" else role
-
-
 def _input_parameters(spec: PipelineSpec) -> list[inspect.Parameter]:
     """The spec's own flags, then where the frames come from: calibration, layout, topics, IMU."""
     params = []
@@ -140,12 +135,12 @@ def _input_parameters(spec: PipelineSpec) -> list[inspect.Parameter]:
             None,
         )
     )
-    for role, topic_flag in spec.topics.items():
+    for role in spec.roles():  # the role table names each input's topic flags
         params.append(
             _option(
-                f"topic_{role}",
+                role.dest,
                 Annotated[
-                    str | None, typer.Option(topic_flag, help=f"Bag: the {_topic_name(spec, role)} topic.")
+                    str | None, typer.Option(*role.flags, help=f"Bag: the topic of {role.help or role.name}.")
                 ],
                 None,
             )
@@ -251,7 +246,7 @@ def run_command(spec: PipelineSpec, **kw: Any) -> dict[str, Any]:
         cfg = flag.apply(cfg, value)
     base = run_file.options if run_file is not None else run_options(spec)
     topics = dict(base.topics)
-    topics.update({role: kw[f"topic_{role}"] for role in spec.topics if kw.get(f"topic_{role}") is not None})
+    topics.update({r.name: kw[r.dest] for r in spec.roles() if kw.get(r.dest) is not None})
     changes: dict[str, Any] = {
         "input": str(kw["input"]) if kw.get("input") is not None else None,
         "calib": str(kw["calib"]) if kw.get("calib") is not None else None,
@@ -263,6 +258,8 @@ def run_command(spec: PipelineSpec, **kw: Any) -> dict[str, Any]:
         "max_frames": kw.get("max_frames"),
         "out_bag": str(kw["out_bag"]) if kw.get("out_bag") is not None else None,
         "rerun": str(kw["rerun"]) if kw.get("rerun") is not None else None,
+        "resume": kw.get("resume") or None,
+        "overwrite": kw.get("overwrite") or None,
     }
     if kw.get("no_overlays"):
         changes |= {"overlays": False, "video": "none"}
@@ -288,8 +285,6 @@ def _dispatch(spec: PipelineSpec, options: Any, out: Path, cfg: Any, kw: dict[st
             cfg,
             engine,
             fleet=bool(kw.get("fleet")),
-            resume=kw.get("resume", False),
-            overwrite=kw.get("overwrite", False),
         )
     if engine.engine != "local":
         raise ConfigError(
@@ -306,8 +301,6 @@ def _dispatch(spec: PipelineSpec, options: Any, out: Path, cfg: Any, kw: dict[st
         options,
         out,
         cfg,
-        resume=kw.get("resume", False),
-        overwrite=kw.get("overwrite", False),
         limit=options.max_frames,
     )
 

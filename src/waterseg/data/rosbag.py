@@ -19,6 +19,7 @@ import numpy as np
 
 from waterseg.calibration.ros import RosCameraInfo, stereo_from_ros
 from waterseg.errors import ConfigError, DataError, DependencyError
+from waterseg.roles import ROLES
 from waterseg.types import StereoCalibration
 
 __all__ = [
@@ -181,14 +182,6 @@ def message_stamp_ns(msg: Any, fallback: int) -> int:
     return ns or fallback
 
 
-#: the message types each role of :func:`read_bag` takes (by the end of the type name)
-_ROLE_TYPES = {
-    "image": ("/Image", "/CompressedImage"),
-    "points": ("/PointCloud2",),
-    "info": ("/CameraInfo",),
-}
-
-
 def read_bag(
     path: str | Path,
     left: str,
@@ -224,13 +217,12 @@ def read_bag(
             if topic is None:
                 continue
             msgtype = str(topics[topic].msgtype)
-            kinds = _ROLE_TYPES[
-                "points" if role == "points" else "info" if role.endswith("info") else "image"
-            ]
-            if not msgtype.endswith(kinds):
-                fitting = sorted(t for t, c in topics.items() if str(c.msgtype).endswith(kinds))
+            row = ROLES[role]  # the role table says which message types a role takes
+            if not row.accepts(msgtype):
+                fitting = sorted(t for t, c in topics.items() if row.accepts(str(c.msgtype)))
+                kinds = " or ".join("/" + t.rsplit("/", 1)[-1] for t in row.msgtypes)
                 raise ConfigError(
-                    f"{path}: topic {topic!r} ({role}) holds {msgtype} messages, not {' or '.join(kinds)}; "
+                    f"{path}: topic {topic!r} ({role}) holds {msgtype} messages, not {kinds}; "
                     f"topics that do: {fitting or 'none'}"
                 )
         role_of = {t: r for r, t in wanted.items() if t is not None}

@@ -42,7 +42,7 @@ def readable(path: Path, kind: str, layout: str = "auto") -> bool:
     folder for the single-camera pipeline counts only when it holds images (any folder would be one)."""
     from waterseg.sources import SOURCES
 
-    registry = SOURCES[kind]
+    registry = SOURCES.get(kind, {})
     if not path.exists():
         return False
     candidates = [registry[layout]] if layout != "auto" and layout in registry else list(registry.values())

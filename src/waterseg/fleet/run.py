@@ -74,15 +74,8 @@ class SequenceJob:
                 self.on_frame(self.name, {"id": ref.id, "status": result.status}, ctx.attempt)
 
         t0 = time.perf_counter()
-        summary = run(
-            self.pipeline,
-            self.options,
-            out,
-            self.config,
-            resume=resume,
-            progress=progress,
-            lock_wait=LOCK_WAIT,
-        )
+        options = self.options.with_(resume=resume, overwrite=False, lock_wait=LOCK_WAIT)
+        summary = run(self.pipeline, options, out, self.config, progress=progress)
         return _record(self.name, summary, time.perf_counter() - t0) | {"resumed": resume}
 
 
@@ -160,8 +153,8 @@ def run_fleet(
     engine: EngineOptions | None = None,
     entries: Sequence[FleetEntry] | None = None,
     fleet: bool = False,
-    resume: bool = False,
-    overwrite: bool = False,
+    resume: bool | None = None,
+    overwrite: bool | None = None,
     on_event: Callable[[dict[str, Any]], None] | None = None,
     on_done: Callable[[dict[str, Any]], None] | None = None,
     on_frame: FrameHook | None = None,
@@ -169,8 +162,11 @@ def run_fleet(
     """Run every sequence of the fleet ``options.input`` (:func:`~waterseg.fleet.discover_fleet`, or
     ``entries``) through ``pipeline`` on ``engine`` (default: here, one after another); returns the
     fleet report (what fleet.json holds). ``on_done(record)`` as each sequence ends, ``on_event`` for
-    the workers' progress events, ``on_frame`` in the worker after each frame (see :data:`FrameHook`)."""
+    the workers' progress events, ``on_frame`` in the worker after each frame (see :data:`FrameHook`).
+    ``options.resume`` / ``options.overwrite`` (or ``resume`` / ``overwrite``, when given) act on the
+    fleet's folder; each sequence's own run resumes where the fleet's run of it stopped."""
     spec = get_pipeline(pipeline) if isinstance(pipeline, str) else pipeline
+    options = options.with_(resume=resume, overwrite=overwrite)
     cfg = config if config is not None else spec.resolve_config()
     engine = engine or EngineOptions()
     fleet_input = Path(options.input).expanduser()
@@ -191,8 +187,6 @@ def run_fleet(
             engine,
             entries,
             fleet_input,
-            resume,
-            overwrite,
             on_event,
             on_done,
             on_frame,
@@ -207,20 +201,19 @@ def _run_fleet(
     engine: EngineOptions,
     entries: Sequence[FleetEntry],
     fleet_input: Path,
-    resume: bool,
-    overwrite: bool,
     on_event: Callable[[dict[str, Any]], None] | None,
     on_done: Callable[[dict[str, Any]], None] | None,
     on_frame: FrameHook | None,
 ) -> dict[str, Any]:
     from waterseg.sinks import SINKS
 
+    resume = options.resume
     folder = RunFolder.open(
         out,
         command=f"fleet {spec.name}",
         input=fleet_input,
         resume=resume,
-        overwrite=overwrite,
+        overwrite=options.overwrite,
         frame_keys=tuple(k for sink in SINKS.values() for k in sink.keys),  # what its sequences' frames wrote
         fleet=True,
     )

@@ -34,6 +34,7 @@ from typing import Any, Protocol, runtime_checkable
 
 from waterseg.errors import ConfigError
 from waterseg.results import FrameResult
+from waterseg.roles import ROLES, Role
 from waterseg.run_config import RunFile, RunOptions
 from waterseg.types import Frame
 
@@ -144,8 +145,9 @@ class PipelineSpec:
     - ``build(config, calibration)``: the pipeline (called again when the calibration changes); raise
       ConfigError for a set-up problem (no calibration, a bad weights file);
     - ``source``: the kind of input its frames come from (a :mod:`waterseg.sources` kind);
-    - ``inputs``: the ROS 2 roles it subscribes to, the first being the image every frame is keyed on;
-      ``partner``: the role paired with it by stamp (None: none);
+    - ``inputs``: its sensor roles (:data:`waterseg.roles.ROLES`), the first being the image every frame
+      is keyed on: the bag topic flags of its command and the ROS 2 node's subscriptions come from them;
+      ``partner``: the role paired with it by stamp (None: none), which fills that role's Frame field;
     - ``load_calibration``: reads ``--calib FILE``; ``calibration_required``: a frame without one cannot
       be processed;
     - ``calibration_from_camera_info``: builds the calibration from the ROS 2 CameraInfo messages by role
@@ -156,8 +158,7 @@ class PipelineSpec:
       lacks (a DependencyError naming the extra);
     - ``check(calibration, frame)``: before the pipeline is built, whether this frame fits (raise
       :class:`~waterseg.errors.FrameError`; on the run's first frame it is a set-up error);
-    - ``flags``: the convenience flags of its command; ``topics``: bag topic flags (``--left-topic``) by
-      role; ``run_defaults``: :class:`~waterseg.run_config.RunOptions` fields it changes (no bird's-eye view
+    - ``flags``: the convenience flags of its command; ``run_defaults``: :class:`~waterseg.run_config.RunOptions` fields it changes (no bird's-eye view
       without a water plane, ...); ``run_flags``: the optional run flags its command shows;
     - ``summarize(records)``: keys the run's ``summary.json`` gets from its frames' log records (the
       stereo pipeline's camera mounting as learned by the end of the run);
@@ -180,7 +181,6 @@ class PipelineSpec:
     prepare: Callable[[object], None] | None = None
     summarize: Callable[[list[dict[str, Any]]], dict[str, Any]] | None = None
     flags: tuple[ConfigFlag, ...] = ()
-    topics: Mapping[str, str] = field(default_factory=dict)
     run_defaults: Mapping[str, object] = field(default_factory=dict)
     #: the optional run flags its command shows: "bev" (--no-bev), "variants" (--variants), "imu" (--imu)
     run_flags: tuple[str, ...] = ()
@@ -203,6 +203,40 @@ class PipelineSpec:
     def master(self) -> str:
         """The input role every frame is keyed on (the camera image)."""
         return self.inputs[0]
+
+    def check_roles(self) -> None:
+        """A ValueError unless every input is a registered sensor role and the first one a camera image
+        (checked when the spec is registered: a new role is registered first)."""
+        unknown_roles = [r for r in self.inputs if r not in ROLES]
+        if not self.inputs or unknown_roles:
+            raise ValueError(
+                f"pipeline {self.name!r}: inputs {unknown_roles or '()'} are no sensor roles "
+                f"({', '.join(ROLES)}; a new one is waterseg.roles.register_role)"
+            )
+        if ROLES[self.inputs[0]].field != "image":
+            raise ValueError(
+                f"pipeline {self.name!r}: its first input {self.inputs[0]!r} is not a camera image"
+            )
+
+    def roles(self) -> tuple[Role, ...]:
+        """Its input roles' rows of :data:`waterseg.roles.ROLES`."""
+        return tuple(ROLES[r] for r in self.inputs)
+
+    def topics_of(self, topics: Mapping[str, str | None]) -> dict[str, str]:
+        """Bag topics by role for this pipeline: a ConfigError for a role it does not take. ``left`` names
+        the camera of a pipeline without a ``left`` role (as runs before the role table wrote it)."""
+        out: dict[str, str] = {}
+        for role, topic in topics.items():
+            if topic is None:
+                continue
+            if role == "left" and "left" not in self.inputs:
+                role = self.master
+            if role not in self.inputs:
+                raise ConfigError(
+                    f"the {self.name} pipeline takes no {role!r} topic (its inputs: {', '.join(self.inputs)})"
+                )
+            out[role] = str(topic)
+        return out
 
     def preset_name(self, preset: str | None) -> str:
         """The preset a run uses when none is named."""
@@ -264,10 +298,12 @@ class _Registry(Mapping[str, PipelineSpec]):
             self._loaded = True
             for module in self._BUILTIN:
                 spec = importlib.import_module(module).SPEC
+                spec.check_roles()
                 self._specs.setdefault(spec.name, spec)
 
     def add(self, spec: PipelineSpec, replace: bool = False) -> None:
         self._load()
+        spec.check_roles()
         if spec.name in self._specs and not replace and self._specs[spec.name] is not spec:
             raise ValueError(f"a pipeline named {spec.name!r} is registered already")
         old = self._specs.get(spec.name)

@@ -81,7 +81,6 @@ SPEC = PipelineSpec(
             choices=("auto", "torch", "onnx"),
         ),
     ),
-    topics={"left": "--image-topic", "points": "--points-topic"},
     run_defaults={"bev": False},  # no water plane, no bird's-eye view
     extra="nn",
     input_help="KITTI object / raw layout (or the simulator's kitti layout), or a ROS bag.",

@@ -49,7 +49,6 @@ SPEC = PipelineSpec(
             choices=APPEARANCE_BACKENDS,
         ),
     ),
-    topics={"left": "--topic"},
     run_flags=("imu",),
     run_defaults={"bev": False, "water_prob": True, "mask_dir": "masks"},
     extra="nn|openvino",  # torch for the float network, or OpenVINO for its INT8 graph (no torch)

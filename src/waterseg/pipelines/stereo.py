@@ -135,7 +135,6 @@ SPEC = PipelineSpec(
             apply=_proposer_weights,
         ),
     ),
-    topics={"left": "--left-topic", "right": "--right-topic"},
     run_flags=("bev", "variants"),
     input_help="Sequence: MODD2 / simulator / left+right folders, or a ROS bag.",
 )

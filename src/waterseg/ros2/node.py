@@ -1,9 +1,10 @@
 """The ROS 2 node: ``python -m waterseg.ros2 --pipeline stereo|lidar|mono ...``.
 
 :class:`NodeCore` is everything the node does that is not rclpy: it takes each received message with its
-role (``image`` / ``left``, ``right``, ``left_info``, ``right_info``, ``points``), decodes it (the same
-decoders as the bag reader), pairs the image with its partner (the right image, the point cloud) by header
-stamp within a tolerance, runs the pipeline's ``step`` and returns the messages to publish (the bag writer's
+sensor role (:data:`waterseg.roles.ROLES`: ``image`` / ``left``, ``right``, ``left_info``, ``right_info``,
+``points``, ...), decodes it by the role's message kind (the same decoders as the bag reader), pairs the
+image with its partner (the right image, the point cloud: the role's Frame field) by header stamp within a
+tolerance, runs the pipeline's ``step`` and returns the messages to publish (the bag writer's
 conversion, :func:`waterseg.ros2.messages.frame_messages`). Tests replay a bag through it without rclpy.
 :func:`main` is the thin rclpy glue: subscriptions that call :meth:`NodeCore.on_message`, publishers per
 output topic, and :func:`rclpy_factory`, which builds rclpy's message classes from the same fields.
@@ -25,6 +26,7 @@ import numpy as np
 from waterseg.errors import ConfigError, WatersegError
 from waterseg.pipelines import Pipeline, get_pipeline
 from waterseg.results import FrameResult
+from waterseg.roles import ROLES
 from waterseg.ros2.messages import DEFAULT_NAMESPACE, MakeMsg, OutMessage, frame_messages
 from waterseg.types import Frame
 
@@ -32,6 +34,7 @@ __all__ = [
     "NodeCore",
     "NodeOptions",
     "build_segmenter",
+    "default_topics",
     "main",
     "rclpy_factory",
     "rclpy_value",
@@ -45,15 +48,9 @@ def _roles() -> dict[str, tuple[str, ...]]:
     return {name: spec.inputs for name, spec in PIPELINES.items()}
 
 
-#: default topics by role
-DEFAULT_TOPICS = {
-    "image": "/camera/image_raw",
-    "left": "/stereo/left/image_raw",
-    "right": "/stereo/right/image_raw",
-    "left_info": "/stereo/left/camera_info",
-    "right_info": "/stereo/right/camera_info",
-    "points": "/lidar/points",
-}
+def default_topics() -> dict[str, str]:
+    """The node's default topic of every sensor role (the role table's)."""
+    return {name: role.topic for name, role in ROLES.items()}
 
 
 @dataclass(frozen=True)
@@ -104,20 +101,20 @@ class NodeCore:
         if role not in self.roles:
             raise ConfigError(f"the {self.kind} pipeline has no input {role!r} ({', '.join(self.roles)})")
         stamp = message_stamp_ns(msg, receive_ns)
+        kind = ROLES[role].message
         try:
-            if role.endswith("_info"):
+            if kind == "camera_info":
                 info = camera_info(msg)
                 if self._infos.get(role) != info:  # CameraInfo repeats every frame: rebuild only on a change
                     self._infos[role] = info
                     self._calib = None
                 return []
-            if role == "points":
-                self._partners.append((stamp, decode_pointcloud2(msg)))
-            elif role == self.partner:
-                self._partners.append((stamp, decode_image(msg, msgtype)))
-            else:
+            value = decode_pointcloud2(msg) if kind == "points" else decode_image(msg, msgtype)
+            if role == self.partner:
+                self._partners.append((stamp, value))
+            elif role == self.spec.master:
                 frame_id = str(getattr(getattr(msg, "header", None), "frame_id", "") or "camera")
-                self._pending.append((stamp, decode_image(msg, msgtype), frame_id))
+                self._pending.append((stamp, value, frame_id))
                 while len(self._pending) > self.options.max_pending:
                     self._pending.popleft()
                     self.dropped += 1
@@ -152,7 +149,7 @@ class NodeCore:
     def _calibration(self) -> Any:
         """The calibration of the last CameraInfo messages (built once per change; the pipelines whose spec
         builds one from CameraInfo), or None."""
-        info_roles = {r for r in self.roles if r.endswith("_info")}
+        info_roles = {r for r in self.roles if ROLES[r].message == "camera_info"}
         build = self.spec.calibration_from_camera_info
         if build is None or not info_roles or not info_roles <= set(self._infos):
             return None
@@ -190,10 +187,10 @@ class NodeCore:
     def _step(self, image: np.ndarray, partner: Any, id: str) -> FrameResult:
         assert self._seg is not None
         frame = Frame(image, id=id)
-        if self.partner == "points":
-            frame.points = partner
-        elif self.partner is not None:
-            frame.right = partner
+        if self.partner is not None:
+            field = ROLES[self.partner].field
+            assert field is not None  # a partner is an image or a cloud (the spec checks it)
+            setattr(frame, field, partner)
         return self._seg.step(frame)
 
 
@@ -300,11 +297,10 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument(
         "--calib", type=Path, help="calibration file (stereo: instead of CameraInfo; lidar: required)"
     )
-    roles = dict.fromkeys([*DEFAULT_TOPICS, *(r for inputs in _roles().values() for r in inputs)])
-    for role in roles:
-        topic = DEFAULT_TOPICS.get(role, f"/{role}")
+    for name in dict.fromkeys(r for inputs in _roles().values() for r in inputs):
+        role = ROLES[name]
         p.add_argument(
-            f"--{role.replace('_', '-')}-topic", dest=f"topic_{role}", default=topic, help=f"default {topic}"
+            *role.flags, dest=role.dest, default=role.topic, help=f"{role.help} (default {role.topic})"
         )
     p.add_argument("--namespace", default=DEFAULT_NAMESPACE)
     p.add_argument("--tolerance-ms", type=float, default=20.0, help="image / partner pairing tolerance")
@@ -354,20 +350,8 @@ def main(argv: Sequence[str] | None = None) -> int:  # pragma: no cover - needs 
             pub.publish(m.msg)
 
     def subscribe(role: str) -> None:
-        topic = getattr(args, f"topic_{role}")
-        msgtype = (
-            "sensor_msgs/msg/CameraInfo"
-            if role.endswith("_info")
-            else (
-                "sensor_msgs/msg/PointCloud2"
-                if role == "points"
-                else (
-                    "sensor_msgs/msg/CompressedImage"
-                    if topic.endswith("/compressed")
-                    else "sensor_msgs/msg/Image"
-                )
-            )
-        )
+        topic = getattr(args, ROLES[role].dest)
+        msgtype = ROLES[role].msgtype_for(topic)
 
         def callback(msg: Any) -> None:
             try:

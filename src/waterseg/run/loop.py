@@ -49,11 +49,8 @@ def run_sequence(
     *,
     pipeline: str = "",
     check: Callable[[Any, Frame], None] | None = None,
-    resume: bool = False,
-    overwrite: bool = False,
     progress: Callable[[FrameRef, FrameResult], None] | None = None,
     sinks: Sequence[Sink] = (),
-    lock_wait: float = 0.0,
 ) -> dict[str, Any]:
     """Frames -> ``make(calibration).step(frame)`` -> sinks; returns the summary.
 
@@ -63,13 +60,13 @@ def run_sequence(
     flushed frames.jsonl line; a frame that cannot be read is logged ``unreadable``, one that
     ``check(calibration, frame)`` refuses with a :class:`~waterseg.errors.FrameError` gets that error's
     status (``bad_size``), one whose step raises ``failed``, and the run goes on; a set-up error
-    (``ConfigError``, or a ``FrameError`` on the run's first frame) ends it. ``resume`` keeps the logged
-    frames whose mask is whole and warms the pipeline up on the ``options.warmup`` frames before the first
-    new one."""
+    (``ConfigError``, or a ``FrameError`` on the run's first frame) ends it. ``options.resume`` keeps the
+    logged frames whose mask is whole and warms the pipeline up on the ``options.warmup`` frames before the
+    first new one; ``options.overwrite`` replaces an earlier run; ``options.lock_wait`` waits that long for
+    another run still writing ``out``."""
     opts = options or RunOptions(input=str(input))
     loop = _Loop(Path(out), opts, make, check, _default_sinks(opts) + list(sinks), progress)
-    loop.lock_wait = lock_wait  # how long to wait for another run still writing ``out`` (then an error)
-    loop.open(layout, input, pipeline, cfg, resume, overwrite)
+    loop.open(layout, input, pipeline, cfg)
     # every file written from here on is checked and logged by the folder first (paths.inside)
     with record_writes(loop.folder.record):
         try:
@@ -107,12 +104,11 @@ class _Loop:
         self.succeeded = 0
         self.processed = 0
         self.resume = False
-        self.lock_wait = 0.0
         self._stepped: dict[str, int] = {}  # frames the pipeline stepped, by sequence (its state's count)
         self.t_start = time.perf_counter()
 
     # -- the run folder ----------------------------------------------------------------------------------
-    def open(self, layout: str, input: Path, pipeline: str, cfg: Any, resume: bool, overwrite: bool) -> None:
+    def open(self, layout: str, input: Path, pipeline: str, cfg: Any) -> None:
         """Claim the folder, start the sinks, keep what a resumed run already has, write config.yaml."""
         out, opts = self.out, self.opts
         self.layout, self.pipeline = layout, pipeline
@@ -121,13 +117,13 @@ class _Loop:
             out,
             command=layout,
             input=input,
-            resume=resume,
-            overwrite=overwrite,
+            resume=opts.resume,
+            overwrite=opts.overwrite,
             frame_keys=frame_keys,
-            lock_wait=self.lock_wait,
+            lock_wait=opts.lock_wait,
         )
         self.ctx = RunContext(
-            out, opts.mask_format, opts.method, opts.mask_dir, input, layout, overwrite, folder
+            out, opts.mask_format, opts.method, opts.mask_dir, input, layout, opts.overwrite, folder
         )
         try:
             for sink in self.sinks:
@@ -136,7 +132,7 @@ class _Loop:
             folder.release()
             raise
         try:
-            self._continue(pipeline, cfg, resume)
+            self._continue(pipeline, cfg, opts.resume)
         except BaseException:
             folder.close()
             raise

@@ -73,10 +73,10 @@ def detect_layout(path: Path, kind: str = "stereo") -> str:
     path = Path(path)
     if not path.exists():
         raise DataError("input not found", path)
-    for src in SOURCES[kind].values():
+    for src in SOURCES.get(kind, {}).values():
         if src.detect is not None and src.detect(path):
             return src.name
-    expected = "; ".join(s.describe for s in SOURCES[kind].values() if s.describe)
+    expected = "; ".join(s.describe for s in SOURCES.get(kind, {}).values() if s.describe)
     raise DataError(f"cannot tell the input's layout (expected {expected}); pass --layout", path)
 
 
@@ -108,9 +108,11 @@ def _frames(
     calib: str | Path | None,
     topics: dict[str, str | None] | None,
 ) -> tuple[str, Iterator[FrameRef]]:
-    load = get_pipeline(kind).load_calibration
+    spec = get_pipeline(kind)
+    load = spec.load_calibration
     cal = load(Path(calib)) if calib is not None and load is not None else None
-    source, frames = open_source(kind, path, layout, SourceOptions(cal, dict(topics or {})))
+    options = SourceOptions(cal, spec.topics_of(topics or {}), camera=spec.master)
+    source, frames = open_source(spec.source, path, layout, options)
     return source.name, frames
 
 
@@ -122,7 +124,7 @@ def mono_frames(
     folder of IMU horizon masks by image stem."""
     path = Path(path)
     horizon_of = imu_horizon_lookup(Path(imu) if imu is not None else None)
-    options = SourceOptions(topics={"left": topic}, horizon_of=horizon_of)
+    options = SourceOptions(topics={"image": topic}, horizon_of=horizon_of)
     source, frames = open_source("mono", path, layout, options)
     return source.name, frames, source.count(path) if source.count is not None else None
 
@@ -141,18 +143,19 @@ def run(
     out: str | Path,
     config: Any = None,
     *,
-    resume: bool = False,
-    overwrite: bool = False,
+    resume: bool | None = None,
+    overwrite: bool | None = None,
     progress: Callable[[FrameRef, FrameResult], None] | None = None,
     sinks: Sequence[Sink] = (),
-    lock_wait: float = 0.0,
+    lock_wait: float | None = None,
 ) -> dict[str, Any]:
     """Run a registered pipeline (:data:`waterseg.pipelines.PIPELINES`) over ``options.input`` and write
     everything to ``out``; returns the summary. ``config``: the pipeline's config (None: its default
-    preset). ``sinks``: outputs beside the ones ``options`` asks for. ``lock_wait``: seconds to wait
-    for another run that is still writing ``out`` (default: none, an error at once). The run's ``config.yaml`` holds the
+    preset). ``sinks``: outputs beside the ones ``options`` asks for. ``resume``, ``overwrite`` and
+    ``lock_wait``, when given, set those :class:`RunOptions` fields (the per-invocation ones). The run's ``config.yaml`` holds the
     pipeline, ``options`` and ``config``: ``waterseg run --config OUT/config.yaml`` repeats it."""
     spec = get_pipeline(pipeline) if isinstance(pipeline, str) else pipeline
+    options = options.with_(resume=resume, overwrite=overwrite, lock_wait=lock_wait)
     cfg = config if config is not None else spec.resolve_config()
     if not isinstance(cfg, spec.config):
         raise ConfigError(
@@ -168,7 +171,7 @@ def run(
             raise ConfigError(f"the {spec.name} pipeline takes no calibration file (--calib)")
         calibration = spec.load_calibration(Path(options.calib))
     horizon_of = imu_horizon_lookup(Path(options.imu)) if options.imu is not None else None
-    source_options = SourceOptions(calibration, dict(options.topics), horizon_of)
+    source_options = SourceOptions(calibration, spec.topics_of(options.topics), horizon_of, spec.master)
     if spec.prepare is not None:
         spec.prepare(cfg)
     source, frames = open_source(spec.source, Path(options.input), options.layout, source_options)
@@ -189,9 +192,6 @@ def run(
         options,
         pipeline=spec.name,
         check=spec.check,
-        resume=resume,
-        overwrite=overwrite,
         progress=progress,
         sinks=sinks,
-        lock_wait=lock_wait,
     )

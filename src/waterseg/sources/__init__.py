@@ -1,4 +1,4 @@
-"""Sources: registered readers that turn an input into typed frames for one pipeline kind.
+"""Sources: registered readers that turn an input into typed frames of one source kind.
 
 - ``stereo``: ``modd2``, ``sim``, ``stereo-folder``, ``bag`` (:mod:`waterseg.sources.stereo`);
 - ``lidar``: ``kitti-object``, ``kitti-raw``, ``bag`` (:mod:`waterseg.sources.lidar`);
@@ -16,7 +16,6 @@ import waterseg.sources.lidar
 import waterseg.sources.mono
 import waterseg.sources.stereo  # noqa: F401 - the built-in sources register themselves
 from waterseg.sources.base import (
-    PIPELINE_KINDS,
     SOURCES,
     Frame,
     FrameRef,
@@ -28,7 +27,6 @@ from waterseg.sources.base import (
 )
 
 __all__ = [
-    "PIPELINE_KINDS",
     "SOURCES",
     "Frame",
     "FrameRef",

@@ -1,8 +1,10 @@
 """What every source yields, and the registry of sources.
 
 A source turns one kind of input (a dataset layout, a folder, a video, a ROS bag) into
-:class:`FrameRef` s for one pipeline kind (``stereo``, ``lidar`` or ``mono``); ``FrameRef.load()`` reads
-the frame into a typed :class:`Frame`. Sources register themselves with :func:`register_source`; a new
+:class:`FrameRef` s of one source kind: what its frames hold (``mono``: one camera image; ``stereo``: a
+left and a right image; ``lidar``: an image and a LiDAR cloud; a pipeline names the kind it reads in its
+spec's ``source``, and a new kind is whatever name a new source registers under); ``FrameRef.load()``
+reads the frame into a typed :class:`Frame`. Sources register themselves with :func:`register_source`; a new
 one is one function plus that decorator, and ``--layout`` / auto-detection pick it up at once.
 """
 
@@ -20,7 +22,6 @@ from waterseg.types import Frame, HorizonLine
 __all__ = [
     "BAG_SUFFIXES",
     "IMAGE_FILE",
-    "PIPELINE_KINDS",
     "SOURCES",
     "Frame",
     "FrameRef",
@@ -32,8 +33,6 @@ __all__ = [
     "source_names",
 ]
 
-#: the pipeline kinds a source can feed
-PIPELINE_KINDS = ("stereo", "lidar", "mono")
 IMAGE_FILE = re.compile(r".*\.(png|jpg|jpeg|bmp|tif|tiff)$", re.IGNORECASE)
 BAG_SUFFIXES = (".bag", ".mcap", ".db3")
 
@@ -63,12 +62,15 @@ class FrameRef:
 @dataclass(frozen=True)
 class SourceOptions:
     """What a user may hand every source: a calibration that overrides the input's own (already loaded),
-    bag topics by role (``left``, ``right``, ``left_info``, ``right_info``, ``points``), and (mono) a lookup
-    from an image stem to its IMU horizon."""
+    bag topics by sensor role (:data:`waterseg.roles.ROLES`: ``image``, ``left``, ``right``, ``left_info``,
+    ``right_info``, ``points``, ...), (mono) a lookup from an image stem to its IMU horizon, and
+    ``camera``: the role of the pipeline's camera image (a single-camera source reads that role's topic:
+    ``image``, or a thermal pipeline's ``thermal``)."""
 
     calibration: Any = None
     topics: dict[str, str | None] = field(default_factory=dict)
     horizon_of: Callable[[str], HorizonLine | None] | None = None
+    camera: str = "image"
 
 
 @dataclass(frozen=True)
@@ -85,8 +87,8 @@ class Source:
     count: Callable[[Path], int | None] | None = None
 
 
-#: kind -> name -> Source, in registration order
-SOURCES: dict[str, dict[str, Source]] = {kind: {} for kind in PIPELINE_KINDS}
+#: source kind -> name -> Source, in registration order (a kind exists once a source registers under it)
+SOURCES: dict[str, dict[str, Source]] = {}
 
 
 def register_source(
@@ -97,22 +99,25 @@ def register_source(
     describe: str = "",
     count: Callable[[Path], int | None] | None = None,
 ) -> Callable[[Callable[[Path, SourceOptions], Iterator[FrameRef]]], Callable[..., Iterator[FrameRef]]]:
-    """Decorator: register ``open(path, options) -> Iterator[FrameRef]`` as source ``name`` of ``kind``."""
-    if kind not in SOURCES:
-        raise ValueError(f"unknown pipeline kind {kind!r} ({', '.join(PIPELINE_KINDS)})")
+    """Decorator: register ``open(path, options) -> Iterator[FrameRef]`` as source ``name`` of ``kind`` (a
+    new kind starts with its first source)."""
+    if not kind.isidentifier() or not name or name == "auto":
+        raise ValueError(
+            f"a source needs a kind that is a name and a name other than 'auto', got {kind!r}/{name!r}"
+        )
 
     def deco(
         fn: Callable[[Path, SourceOptions], Iterator[FrameRef]],
     ) -> Callable[[Path, SourceOptions], Iterator[FrameRef]]:
-        SOURCES[kind][name] = Source(kind, name, fn, detect, describe, count)
+        SOURCES.setdefault(kind, {})[name] = Source(kind, name, fn, detect, describe, count)
         return fn
 
     return deco
 
 
 def source_names(kind: str, auto: bool = True) -> tuple[str, ...]:
-    """The ``--layout`` choices of a pipeline kind (with "auto" first)."""
-    return (("auto",) if auto else ()) + tuple(SOURCES[kind])
+    """The ``--layout`` choices of a source kind (with "auto" first)."""
+    return (("auto",) if auto else ()) + tuple(SOURCES.get(kind, {}))
 
 
 def open_source(
@@ -120,7 +125,9 @@ def open_source(
 ) -> tuple[Source, Iterator[FrameRef]]:
     """The source of ``kind`` named ``layout`` (or detected) and its frames."""
     path = Path(path)
-    registry = SOURCES[kind]
+    registry = SOURCES.get(kind)
+    if not registry:
+        raise ConfigError(f"no source reads {kind!r} inputs; the source kinds are {', '.join(SOURCES)}")
     if layout == "auto":
         if not path.exists():
             raise DataError("input not found", path)

@@ -62,7 +62,7 @@ def bag_lidar_frames(path: Path, options: SourceOptions) -> Iterator[FrameRef]:
         raise ConfigError(f"{path}: a bag needs --calib (the LiDAR-to-camera calibration)")
     images, found = image_topics(path)
     clouds = [t for t, ty in found.items() if ty.endswith("/PointCloud2")]
-    image = topics.get("left") or (images[0] if len(images) == 1 else None)
+    image = topics.get("image") or (images[0] if len(images) == 1 else None)
     cloud = topics.get("points") or (clouds[0] if len(clouds) == 1 else None)
     if image is None or cloud is None:
         raise ConfigError(f"{path}: pass --image-topic and --points-topic (images {images}, clouds {clouds})")

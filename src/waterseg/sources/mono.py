@@ -185,14 +185,18 @@ def _iter_video(cap: Any, first: np.ndarray, expected: int, path: Path) -> Itera
 
 @register_source("mono", "bag", detect=is_bag, describe="a ROS bag")
 def bag_mono_frames(path: Path, options: SourceOptions) -> Iterator[FrameRef]:
-    """A ROS bag's image topic (``topics["left"]``, or the bag's only image topic)."""
+    """A ROS bag's image topic: the topic of the pipeline's camera role (``options.camera``), or the bag's
+    only image topic."""
     from waterseg.data.rosbag import read_bag
+    from waterseg.roles import get_role
 
     images, _ = image_topics(path)
-    topic = options.topics.get("left")
+    topic = options.topics.get(options.camera)
     if topic is None:
         if len(images) != 1:
-            raise ConfigError(f"{path}: the bag has image topics {images}; pass --topic")
+            raise ConfigError(
+                f"{path}: the bag has image topics {images}; pass {' or '.join(get_role(options.camera).flags)}"
+            )
         topic = images[0]
 
     def frames() -> Iterator[FrameRef]:
