@@ -42,10 +42,6 @@ def run_demo(
 ) -> dict[str, Any]:
     """Simulate, run, score, report. Returns the metrics (also written to ``out/demo.json``)."""
     from waterseg.data import open_dataset
-    from waterseg.evaluation import EvalOptions, evaluate
-    from waterseg.run import run, run_options
-    from waterseg.sim import create_config, generate, write_sequence
-    from waterseg.stereo import create_pipeline_config
 
     if report_format not in ("html", "md"):
         raise ConfigError(f"--format must be html or md, got {report_format!r}")
@@ -53,6 +49,80 @@ def run_demo(
         raise ConfigError("the demo needs at least 10 frames")
     out = Path(out)
     calm = (frames // 3, 2 * frames // 3)
+    data, height = _simulate(out, frames, size, seed, calm, progress)
+    summary, scored, roots = _stereo_part(data, out / "run", height, frames, progress)
+    learned = _learned_part(data, out, height, frames, progress)
+    fused_summary = learned.pop("summary", None)
+    if "evaluation" in learned:
+        scored[LEARNED] = learned.pop("evaluation")
+        roots[LEARNED] = out / "run-fused"
+    per_frame = {name: ev["metrics"]["per_frame"] for name, ev in scored.items()}
+    per = {name: [f["water_iou"] for f in frames_] for name, frames_ in per_frame.items()}
+    index = np.array([f["index"] for f in per_frame["FusedWSS"]])
+    m = scored["FusedWSS"]["metrics"]
+    ds = open_dataset("sim", data)
+    panels: dict[str, np.ndarray] = {}
+    pick = {"normal": calm[0] // 2, "calm": (calm[0] + calm[1]) // 2}
+    for tag, idx in pick.items():
+        k = int(np.flatnonzero(index == idx)[0])
+        sample = ds[k]
+        assert sample.labels is not None
+        masks = {}
+        for name in scored:
+            f = per_frame[name][k]
+            labels, _ = read_prediction(roots[name] / f["prediction"])
+            masks[name] = (labels == Label.WATER, float(f["water_iou"]))
+        panels[tag] = method_panel(sample.image, masks, sample.labels)
+    result: dict[str, Any] = {
+        "waterseg_version": __version__,
+        "frames": frames,
+        "size": f"{size[0]}x{size[1]}",
+        "seed": seed,
+        "calm_span": list(calm),
+        "methods": _methods(scored, per, (index >= calm[0]) & (index < calm[1])),
+        "attitude": m.get("attitude"),
+        "fps": summary["frames_per_second"] or float("nan"),
+        "mean_stage_ms": summary["mean_stage_ms"],
+        "statuses": summary["statuses"],
+        "learned_appearance": learned
+        | (
+            {"fps": fused_summary["frames_per_second"], "statuses": fused_summary["statuses"]}
+            if fused_summary
+            else {}
+        ),
+        "evaluation": {k: v for k, v in m.items() if k != "per_frame"},
+        "per_frame_iou": per,
+    }
+    if progress:
+        progress("camera + LiDAR", 0, 1)
+    lidar = _lidar_part(out, seed)
+    result["lidar"] = {k: v for k, v in lidar.items() if k != "picture"}
+    pictures = {
+        "iou_per_frame": series_chart({k: per[k] for k in scored}, calm, "calm"),
+        **{f"frame_{k}": v for k, v in panels.items()},
+    }
+    bev_files = sorted((out / "run" / "bev").rglob("*.png"))
+    if bev_files:
+        pictures["birds_eye_view"] = read_image(bev_files[len(bev_files) // 4])
+    if "picture" in lidar:
+        pictures["lidar_frame"] = lidar["picture"]
+    result["report"] = str(_write_report(out, report_format, result, pictures, summary))
+    atomic_write_text(out / "demo.json", dumps_json(result, indent=2))
+    return result
+
+
+def _simulate(
+    out: Path,
+    frames: int,
+    size: tuple[int, int],
+    seed: int,
+    calm: tuple[int, int],
+    progress: Callable[[str, int, int], None] | None,
+) -> tuple[Path, float]:
+    """The demo's harbour sequence (calm over ``calm``, no LiDAR) written under ``out/data``: (its folder,
+    the camera's height above the water)."""
+    from waterseg.sim import create_config, generate, write_sequence
+
     sim_cfg = create_config("harbour-day", frames=frames, seed=seed)
     sim_cfg = dataclasses.replace(
         sim_cfg,
@@ -69,8 +139,19 @@ def run_demo(
             progress("simulating", count[0], frames)
 
     write_sequence(data, sim_cfg, "waterseg", generate(sim_cfg), progress=sim_step)
-    pipe_cfg = create_pipeline_config("waterseg", rwps={"nominal_height": sim_cfg.camera.height_above_water})
-    run_dir = out / "run"
+    return data, sim_cfg.camera.height_above_water
+
+
+def _stereo_part(
+    data: Path, run_dir: Path, height: float, frames: int, progress: Callable[[str, int, int], None] | None
+) -> tuple[dict[str, Any], dict[str, Any], dict[str, Path]]:
+    """FusedWSS over the sequence (with its variant masks), scored: (the run's summary, each method's
+    evaluation, each method's prediction folder)."""
+    from waterseg.evaluation import EvalOptions, evaluate
+    from waterseg.run import run, run_options
+    from waterseg.stereo import create_pipeline_config
+
+    pipe_cfg = create_pipeline_config("waterseg", rwps={"nominal_height": height})
     done = [0]
 
     def run_step(_ref: Any, _res: Any) -> None:
@@ -80,18 +161,16 @@ def run_demo(
 
     summary = run(
         "stereo",
-        run_options("stereo", input=str(data), variants=True, video="mp4"),
+        run_options("stereo", input=str(data), variants=True, video="mp4", overwrite=True),
         run_dir,
         pipe_cfg,
         progress=run_step,
-        overwrite=True,
     )
     if progress:
         progress("scoring", frames, frames)
     # every number comes from waterseg.evaluation (what `waterseg eval --dataset sim` reports), per method:
     # the FusedWSS run and its RWPS-alone / point-prompt variant masks
-    evaluation = evaluate("sim", data, run_dir)
-    scored = {"FusedWSS": evaluation}
+    scored = {"FusedWSS": evaluate("sim", data, run_dir)}
     for name in ("RWPS alone", "point prompt"):  # a frame that failed has no variant masks: scored without it
         scored[name] = evaluate(
             "sim", data, run_dir / "variants" / METHODS[name], EvalOptions(allow_missing=True)
@@ -99,17 +178,15 @@ def run_demo(
     roots = {
         name: run_dir if name == "FusedWSS" else run_dir / "variants" / METHODS[name] for name in METHODS
     }
-    learned = _learned_part(data, out, sim_cfg.camera.height_above_water, frames, progress)
-    fused_summary = learned.pop("summary", None)
-    if "evaluation" in learned:
-        scored[LEARNED] = learned.pop("evaluation")
-        roots[LEARNED] = out / "run-fused"
-    per_frame = {name: ev["metrics"]["per_frame"] for name, ev in scored.items()}
-    per = {name: [f["water_iou"] for f in frames_] for name, frames_ in per_frame.items()}
-    index = np.array([f["index"] for f in per_frame["FusedWSS"]])
-    in_calm = (index >= calm[0]) & (index < calm[1])
-    m = evaluation["metrics"]
-    hz_rmsd = float(m.get("horizon_rmsd", float("nan")))  # the one horizon RMSD (waterseg.metrics.horizon)
+    return summary, scored, roots
+
+
+def _methods(scored: dict[str, Any], per: dict[str, list[float]], in_calm: np.ndarray) -> dict[str, Any]:
+    """Each method's numbers for the report: LaRS' semantic track, mIoU (in and outside the calm span),
+    obstacle IoU, water edge and horizon."""
+    hz_rmsd = float(
+        scored["FusedWSS"]["metrics"].get("horizon_rmsd", float("nan"))
+    )  # waterseg.metrics.horizon
     methods = {}
     for name in scored:
         v = np.asarray(per[name])
@@ -131,69 +208,33 @@ def run_demo(
             "horizon_rmsd": (
                 float("nan")
                 if name == "point prompt"
-                else float(scored[name]["metrics"].get("horizon_rmsd", float("nan")))
+                else float(sm.get("horizon_rmsd", float("nan")))
                 if name == LEARNED
                 else hz_rmsd
             ),
         }
-    ds = open_dataset("sim", data)
-    panels: dict[str, np.ndarray] = {}
-    pick = {"normal": calm[0] // 2, "calm": (calm[0] + calm[1]) // 2}
-    for tag, idx in pick.items():
-        k = int(np.flatnonzero(index == idx)[0])
-        sample = ds[k]
-        assert sample.labels is not None
-        masks = {}
-        for name in scored:
-            f = per_frame[name][k]
-            labels, _ = read_prediction(roots[name] / f["prediction"])
-            masks[name] = (labels == Label.WATER, float(f["water_iou"]))
-        panels[tag] = method_panel(sample.image, masks, sample.labels)
-    result: dict[str, Any] = {
-        "waterseg_version": __version__,
-        "frames": frames,
-        "size": f"{size[0]}x{size[1]}",
-        "seed": seed,
-        "calm_span": list(calm),
-        "methods": methods,
-        "attitude": m.get("attitude"),
-        "fps": summary["frames_per_second"] or float("nan"),
-        "mean_stage_ms": summary["mean_stage_ms"],
-        "statuses": summary["statuses"],
-        "learned_appearance": learned
-        | (
-            {"fps": fused_summary["frames_per_second"], "statuses": fused_summary["statuses"]}
-            if fused_summary
-            else {}
-        ),
-        "evaluation": {k: v for k, v in m.items() if k != "per_frame"},
-        "per_frame_iou": per,
-    }
-    if progress:
-        progress("camera + LiDAR", 0, 1)
-    lidar = _lidar_part(out, seed)
-    result["lidar"] = {k: v for k, v in lidar.items() if k != "picture"}
-    chart = series_chart({k: per[k] for k in scored}, calm, "calm")
-    bev_files = sorted((run_dir / "bev").rglob("*.png"))
-    bev = read_image(bev_files[len(bev_files) // 4]) if bev_files else None
+    return methods
+
+
+def _write_report(
+    out: Path,
+    report_format: str,
+    result: dict[str, Any],
+    pictures: dict[str, np.ndarray],
+    summary: dict[str, Any],
+) -> Path:
+    """``out/report.html`` (pictures inline) or ``report.md`` (pictures in ``report_files/``)."""
     report = out / f"report.{report_format}"
-    pictures = {"iou_per_frame": chart, **{f"frame_{k}": v for k, v in panels.items()}}
-    if bev is not None:
-        pictures["birds_eye_view"] = bev
-    if "picture" in lidar:
-        pictures["lidar_frame"] = lidar["picture"]
     page = _report(result, pictures, summary)
     page.base = out
-    page.videos = {"The run's overlays as a video (H.264, run/video.mp4).": run_dir / "video.mp4"}
+    page.videos = {"The run's overlays as a video (H.264, run/video.mp4).": out / "run" / "video.mp4"}
     if report_format == "html":
         atomic_write_text(report, page.html())
     else:
         for name, img in pictures.items():
             write_image(out / "report_files" / f"{name}.png", img)
         atomic_write_text(report, page.markdown("report_files"))
-    result["report"] = str(report)
-    atomic_write_text(out / "demo.json", dumps_json(result, indent=2))
-    return result
+    return report
 
 
 #: the camera + LiDAR checkpoint shipped with waterseg (trained by waterseg on simulator data: docs/benchmarks.md)

@@ -230,53 +230,21 @@ def evaluate_dataset(
             progress(sample)
         if sample.labels is None:
             continue
-        rec_log = None
-        if run_log:  # a waterseg run: only the frames it logged, at the mask path it logged
-            rec_log = log.get(sample.id) or by_stem.get((sample.sequence, _stem(sample)))
-            path = pred_root / str(rec_log["mask"]) if rec_log and rec_log.get("mask") else None
-            if path is not None and not path.is_file():
-                path = None
-        else:
-            path = find_prediction(pred_root, sample, ds.name)
+        rec_log = (log.get(sample.id) or by_stem.get((sample.sequence, _stem(sample)))) if run_log else None
+        path = _prediction_path(pred_root, sample, ds.name, rec_log, run_log)
         if path is None:
             missing.append(sample.id)
             continue
         try:
-            pred, prob = read_prediction(path, _grey_format(options, ds.name, rec_log if run_log else None))
-            if pred.shape != sample.labels.shape:
-                raise DataError(
-                    f"prediction is {pred.shape[1]}x{pred.shape[0]}, ground truth "
-                    f"{sample.labels.shape[1]}x{sample.labels.shape[0]}",
-                    path,
-                )
+            frame, source = _frame_eval(
+                pred_root, path, sample, ds.name, options, rec_log if run_log else None, log
+            )
         except DataError as exc:
             if not options.skip_bad:
                 raise
             skipped.append({"id": sample.id, "error": str(exc)})
             continue
-        entry = log.get(sample.id) or log.get(Path(path).stem) or {}
-        frame = FrameEval(
-            id=sample.id,
-            sequence=sample.sequence,
-            index=sample.index,
-            pred=pred,
-            water_prob=prob if prob is not None else (pred == Label.WATER).astype(np.float64),
-            gt=sample.labels,
-            log=entry,
-            water_edge=sample.water_edge or None,
-            boxes=sample.obstacles,
-            horizon_points=_horizon_points(sample),
-            attitude=sample.attitude,
-            danger_zone=_danger_zone(sample, options.danger_range) if sample.water_edge else None,
-            instances=frame_instances(sample),
-            probability=prob if prob is not None else _run_probability(pred_root, rec_log, pred.shape),
-        )
-        if (
-            sample.points is not None
-            and sample.point_labels is not None
-            and sample.lidar_calibration is not None
-        ):
-            frame.point_prob, frame.point_truth, source = _point_scores(pred_root, sample, frame.water_prob)
+        if source is not None:
             point_sources[source] += 1
         record: dict[str, Any] = {
             "id": sample.id,
@@ -307,6 +275,58 @@ def evaluate_dataset(
     result["sequences"] = sequences
     result["per_frame"] = per_frame
     return result
+
+
+def _prediction_path(
+    pred_root: Path, sample: Sample, dataset: str, rec_log: dict[str, Any] | None, run_log: bool
+) -> Path | None:
+    """Where a frame's prediction is: a waterseg run's logged mask (only the frames it logged), else the
+    file found by the benchmark's naming; None where there is none."""
+    if not run_log:
+        return find_prediction(pred_root, sample, dataset)
+    path = pred_root / str(rec_log["mask"]) if rec_log and rec_log.get("mask") else None
+    return path if path is not None and path.is_file() else None
+
+
+def _frame_eval(
+    pred_root: Path,
+    path: Path,
+    sample: Sample,
+    dataset: str,
+    options: EvalOptions,
+    rec_log: dict[str, Any] | None,
+    log: dict[str, dict[str, Any]],
+) -> tuple[FrameEval, str | None]:
+    """One frame's prediction read and set beside its truth (a DataError for a bad file or a size that
+    differs): the FrameEval every metric updates from, and where its LiDAR points' scores came from."""
+    assert sample.labels is not None
+    pred, prob = read_prediction(path, _grey_format(options, dataset, rec_log))
+    if pred.shape != sample.labels.shape:
+        raise DataError(
+            f"prediction is {pred.shape[1]}x{pred.shape[0]}, ground truth "
+            f"{sample.labels.shape[1]}x{sample.labels.shape[0]}",
+            path,
+        )
+    frame = FrameEval(
+        id=sample.id,
+        sequence=sample.sequence,
+        index=sample.index,
+        pred=pred,
+        water_prob=prob if prob is not None else (pred == Label.WATER).astype(np.float64),
+        gt=sample.labels,
+        log=log.get(sample.id) or log.get(Path(path).stem) or {},
+        water_edge=sample.water_edge or None,
+        boxes=sample.obstacles,
+        horizon_points=_horizon_points(sample),
+        attitude=sample.attitude,
+        danger_zone=_danger_zone(sample, options.danger_range) if sample.water_edge else None,
+        instances=frame_instances(sample),
+        probability=prob if prob is not None else _run_probability(pred_root, rec_log, pred.shape),
+    )
+    source = None
+    if sample.points is not None and sample.point_labels is not None and sample.lidar_calibration is not None:
+        frame.point_prob, frame.point_truth, source = _point_scores(pred_root, sample, frame.water_prob)
+    return frame, source
 
 
 def _run_probability(

@@ -242,46 +242,51 @@ def _simulate_one(out: Path, cfg: Any, layout: str, jpeg_quality: int, overwrite
     )
 
 
+_EvalDatasetOpt = Annotated[str, typer.Option("--dataset", help=choices(DATASETS) + ".")]
+_EvalPredictionsOpt = Annotated[
+    Path, typer.Option("--predictions", help="Folder of prediction PNGs (+ frames.jsonl).")
+]
+_EvalRootOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--root",
+        help="Dataset root folder (a fleet run's predictions: default each sequence's input it recorded).",
+    ),
+]
+_EvalJsonOpt = Annotated[Path | None, typer.Option("--json", help="Write the metrics as JSON here.")]
+_SkipBadOpt = Annotated[bool, typer.Option("--skip-bad", help="Report and skip unreadable frames.")]
+_AllowMissingOpt = Annotated[
+    bool,
+    typer.Option(
+        "--allow-missing",
+        help="Score the frames that have a prediction when some have none (else an error, exit 3).",
+    ),
+]
+_SkipFirstOpt = Annotated[int, typer.Option("--skip-first", help="Initialisation frames per sequence.")]
+_EvalMaskFormatOpt = Annotated[
+    str,
+    typer.Option(
+        "--mask-format",
+        help="Grey predictions are: auto (what the run logged; kitti-road: probabilities), ids or probability.",
+    ),
+]
+_SplitOpt = Annotated[
+    str | None, typer.Option("--split", help="Dataset split (LaRS val/train, KITTI training).")
+]
+
+
 @app.command("eval")
 @handle_errors
 def eval_cmd(
-    dataset: Annotated[
-        str,
-        typer.Option(
-            "--dataset",
-            help=choices(DATASETS) + ".",
-        ),
-    ],
-    predictions: Annotated[
-        Path, typer.Option("--predictions", help="Folder of prediction PNGs (+ frames.jsonl).")
-    ],
-    root: Annotated[
-        Path | None,
-        typer.Option(
-            "--root",
-            help="Dataset root folder (a fleet run's predictions: default each sequence's input it recorded).",
-        ),
-    ] = None,
-    json_out: Annotated[Path | None, typer.Option("--json", help="Write the metrics as JSON here.")] = None,
-    skip_bad: Annotated[bool, typer.Option("--skip-bad", help="Report and skip unreadable frames.")] = False,
-    allow_missing: Annotated[
-        bool,
-        typer.Option(
-            "--allow-missing",
-            help="Score the frames that have a prediction when some have none (else an error, exit 3).",
-        ),
-    ] = False,
-    skip_first: Annotated[int, typer.Option("--skip-first", help="Initialisation frames per sequence.")] = 0,
-    mask_format: Annotated[
-        str,
-        typer.Option(
-            "--mask-format",
-            help="Grey predictions are: auto (what the run logged; kitti-road: probabilities), ids or probability.",
-        ),
-    ] = "auto",
-    split: Annotated[
-        str | None, typer.Option("--split", help="Dataset split (LaRS val/train, KITTI training).")
-    ] = None,
+    dataset: _EvalDatasetOpt,
+    predictions: _EvalPredictionsOpt,
+    root: _EvalRootOpt = None,
+    json_out: _EvalJsonOpt = None,
+    skip_bad: _SkipBadOpt = False,
+    allow_missing: _AllowMissingOpt = False,
+    skip_first: _SkipFirstOpt = 0,
+    mask_format: _EvalMaskFormatOpt = "auto",
+    split: _SplitOpt = None,
     engine: EngineOpt = "local",
     address: AddressOpt = None,
     workers: WorkersCountOpt = None,
@@ -321,7 +326,14 @@ def eval_cmd(
             progress=lambda _s: bar.advance(task),
             **opts,
         )
-    m = result["metrics"]
+    _print_eval(dataset, result["metrics"])
+    if json_out is not None:
+        atomic_write_text(json_out, dumps_json(result, indent=2))
+        console.print(f"wrote {json_out}")
+
+
+def _print_eval(dataset: str, m: dict[str, Any]) -> None:
+    """``waterseg eval``'s table and its notes (instances, missing and skipped frames)."""
     table = Table(
         title=f"waterseg eval: {dataset}, scored {m['frames_evaluated']} of {m['frames_total']} frames"
     )
@@ -344,9 +356,6 @@ def eval_cmd(
         )
     if m["frames_skipped"]:
         err_console.print(f"[yellow]warning:[/] skipped {len(m['frames_skipped'])} unreadable frames")
-    if json_out is not None:
-        atomic_write_text(json_out, dumps_json(result, indent=2))
-        console.print(f"wrote {json_out}")
 
 
 def _eval_rows(m: dict[str, Any]) -> list[tuple[str, Any]]:

@@ -119,56 +119,64 @@ def _say_stopped(record: dict[str, Any], epochs: int) -> None:
         )
 
 
+_AppDataOpt = Annotated[
+    list[str],
+    typer.Option(
+        "--data",
+        help="Labelled data as LAYOUT:PATH[@WEIGHT][?split=NAME&aspect=W:H&exclude=ID,ID&groups=equal], "
+        "repeatable (layouts: oasis, mastr1325, lars, folder, sim). WEIGHT: the source's share of every "
+        "batch, whatever its size.",
+    ),
+]
+_AppOutOpt = Annotated[Path, typer.Option("--out", help="Output folder (checkpoints, log.jsonl).")]
+_AppPresetOpt = Annotated[
+    str, typer.Option("--preset", help=f"Training preset: {choices(APPEARANCE_PRESETS)}.")
+]
+_AppConfigOpt = Annotated[
+    Path | None,
+    typer.Option("--config", help="A training config YAML (e.g. a train_config written before)."),
+]
+_AppValOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--val",
+        help="Validation data as LAYOUT:PATH (best.pt by its best_by score: water IoU unless --set best_by=q).",
+    ),
+]
+_SimFramesOpt = Annotated[
+    str | None,
+    typer.Option("--sim-frames", help="Simulator frames rendered and mixed in: N, or N@WEIGHT (a share)."),
+]
+_ExportOpt = Annotated[
+    Path | None, typer.Option("--export", help="Also write the final model, weights only, here.")
+]
+_InitOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--init",
+        help="Fine-tune: start from these appearance weights (e.g. the shipped "
+        "appearance-lite0-fpn.pt, or a run's last.pt) instead of ImageNet.",
+    ),
+]
+
+
 @train_app.command("appearance")
 @handle_errors
 def train_appearance_cmd(
-    data: Annotated[
-        list[str],
-        typer.Option(
-            "--data",
-            help="Labelled data as LAYOUT:PATH[@WEIGHT][?split=NAME&aspect=W:H&exclude=ID,ID&groups=equal], "
-            "repeatable (layouts: oasis, mastr1325, lars, folder, sim). WEIGHT: the source's share of every "
-            "batch, whatever its size.",
-        ),
-    ],
-    out: Annotated[Path, typer.Option("--out", help="Output folder (checkpoints, log.jsonl).")],
-    preset: Annotated[
-        str, typer.Option("--preset", help=f"Training preset: {choices(APPEARANCE_PRESETS)}.")
-    ] = "cpu",
-    config: Annotated[
-        Path | None,
-        typer.Option("--config", help="A training config YAML (e.g. a train_config written before)."),
-    ] = None,
-    val: Annotated[
-        list[str] | None,
-        typer.Option(
-            "--val",
-            help="Validation data as LAYOUT:PATH (best.pt by its best_by score: water IoU unless --set best_by=q).",
-        ),
-    ] = None,
+    data: _AppDataOpt,
+    out: _AppOutOpt,
+    preset: _AppPresetOpt = "cpu",
+    config: _AppConfigOpt = None,
+    val: _AppValOpt = None,
     epochs: EpochsOpt = None,
-    sim_frames: Annotated[
-        str | None,
-        typer.Option(
-            "--sim-frames", help="Simulator frames rendered and mixed in: N, or N@WEIGHT (a share)."
-        ),
-    ] = None,
+    sim_frames: _SimFramesOpt = None,
     seed: SeedOpt = None,
     device: TrainDeviceOpt = "auto",
     workers: WorkersOpt = 0,
     resume: TrainResumeOpt = False,
     time_budget: TimeBudgetOpt = None,
-    export: Annotated[
-        Path | None, typer.Option("--export", help="Also write the final model, weights only, here.")
-    ] = None,
-    init: Annotated[
-        Path | None,
-        typer.Option(
-            "--init",
-            help="Fine-tune: start from these appearance weights (e.g. the shipped "
-            "appearance-lite0-fpn.pt, or a run's last.pt) instead of ImageNet.",
-        ),
-    ] = None,
+    export: _ExportOpt = None,
+    init: _InitOpt = None,
     half: HalfOpt = False,
     sets: SetOpt = None,
 ) -> None:
@@ -184,7 +192,7 @@ def train_appearance_cmd(
         resolve_device,
         train_appearance,
     )
-    from waterseg.train.mix import mix_weights, parse_sim_spec, parse_source
+    from waterseg.train.mix import parse_sim_spec, parse_source
 
     over: dict[str, Any] = {**parse_sets(sets), "device": device, "workers": workers}
     if init is not None:
@@ -206,34 +214,12 @@ def train_appearance_cmd(
     if cfg.sim_frames:
         console.print(f"rendering {cfg.sim_frames} simulator frames")
         items = [*items, *render_sim_frames(cfg.sim_frames, (512, 384), cfg.sim_seed)]
-    shares = None
-    if sim_weight is not None or any(src.weight is not None for src in sources):
-        counts = [(src.name, src.weight, sum(it.source == src.name for it in items)) for src in sources]
-        if cfg.sim_frames:
-            counts.append(("sim", sim_weight, cfg.sim_frames))
-        shares = mix_weights(counts)
-        short = {src.name: src.layout + (f" {src.split}" if src.split else "") for src in sources}
-        console.print(
-            "shares of every batch: " + ", ".join(f"{short.get(n, n)} {w:.2f}" for n, w in shares.items())
-        )
+    shares = _shares(sources, items, cfg.sim_frames, sim_weight)
     console.print(
         f"training on {len(items)} frames" + (f", validating on {len(val_items)}" if val_items else "")
     )
     with progress_bar("train appearance", None) as bar:
-        prog = epoch_progress(
-            bar,
-            cfg.epochs,
-            (
-                (
-                    lambda i, n, info: (
-                        f"val water IoU {info['water_iou']:.4f}, obstacle F1 "
-                        f"{info.get('f1', float('nan')):.1f} %, Q {info.get('q', float('nan')):.1f}"
-                    )
-                )
-                if val_items
-                else None
-            ),
-        )
+        prog = epoch_progress(bar, cfg.epochs, _val_note if val_items else None)
         rec = train_appearance(
             cfg,
             items,
@@ -250,6 +236,33 @@ def train_appearance_cmd(
         export_appearance(src, export, half=half, data=data)
         console.print(f"exported {export}")
     console.print(f"checkpoints in {out}")
+
+
+def _val_note(_i: int, _n: int, info: dict[str, Any]) -> str:
+    """An epoch's validation scores on the progress bar."""
+    return (
+        f"val water IoU {info['water_iou']:.4f}, obstacle F1 "
+        f"{info.get('f1', float('nan')):.1f} %, Q {info.get('q', float('nan')):.1f}"
+    )
+
+
+def _shares(
+    sources: list[Any], items: list[Any], sim_frames: int, sim_weight: float | None
+) -> dict[str, float] | None:
+    """Each source's share of every batch where a weight was given (printed), else None (by size)."""
+    from waterseg.train.mix import mix_weights
+
+    if sim_weight is None and not any(src.weight is not None for src in sources):
+        return None
+    counts = [(src.name, src.weight, sum(it.source == src.name for it in items)) for src in sources]
+    if sim_frames:
+        counts.append(("sim", sim_weight, sim_frames))
+    shares = mix_weights(counts)
+    short = {src.name: src.layout + (f" {src.split}" if src.split else "") for src in sources}
+    console.print(
+        "shares of every batch: " + ", ".join(f"{short.get(n, n)} {w:.2f}" for n, w in shares.items())
+    )
+    return shares
 
 
 @app.command()

@@ -182,6 +182,72 @@ def message_stamp_ns(msg: Any, fallback: int) -> int:
     return ns or fallback
 
 
+def _check_topics(path: Path, topics: dict[str, Any], wanted: dict[str, str | None]) -> None:
+    """Every wanted topic is in the bag (a DataError listing them otherwise) and holds the message type its
+    role takes (the role table's; a ConfigError naming the topics that do otherwise)."""
+    for role, topic in wanted.items():
+        if topic is not None and topic not in topics:
+            raise DataError(f"topic {topic!r} ({role}) not in the bag; it has {sorted(topics)}", path)
+    for role, topic in wanted.items():
+        if topic is None:
+            continue
+        msgtype = str(topics[topic].msgtype)
+        row = ROLES[role]
+        if not row.accepts(msgtype):
+            fitting = sorted(t for t, c in topics.items() if row.accepts(str(c.msgtype)))
+            kinds = " or ".join("/" + t.rsplit("/", 1)[-1] for t in row.msgtypes)
+            raise ConfigError(
+                f"{path}: topic {topic!r} ({role}) holds {msgtype} messages, not {kinds}; "
+                f"topics that do: {fitting or 'none'}"
+            )
+
+
+class _Pairing:
+    """The master images waiting for their partners (the right image, the cloud), each partner's messages
+    by stamp, and the last good CameraInfo of each camera: a frame is emitted once every partner has a
+    message past its stamp plus the tolerance (or at the end of the bag)."""
+
+    def __init__(self, partners: list[str], tolerance_ns: int) -> None:
+        self.tolerance_ns = tolerance_ns
+        self.pending: deque[tuple[int, np.ndarray | None, str | None]] = deque()
+        self.buffers: dict[str, deque[tuple[int, Any]]] = {r: deque() for r in partners}
+        self.latest = dict.fromkeys(partners, -1)
+        self.infos: dict[str, RosCameraInfo] = {}
+
+    def add(self, role: str, t: int, value: Any, error: str | None) -> None:
+        """A decoded message of ``role`` at ``t`` (``error``: why it could not be decoded)."""
+        if role == "left":
+            self.pending.append((t, None if error is not None else value, error))
+        else:
+            self.buffers[role].append((t, error if error is not None else value))
+            self.latest[role] = max(self.latest[role], t)
+
+    def emit(self, flush: bool) -> Iterator[BagFrame]:
+        tol = self.tolerance_ns
+        while self.pending:
+            t, img, error = self.pending[0]
+            if not flush and any(last <= t + tol for last in self.latest.values()):
+                return
+            self.pending.popleft()
+            infos = self.infos
+            frame = BagFrame(t, img, left_info=infos.get("left_info"), right_info=infos.get("right_info"))
+            if error is not None:
+                frame.errors["left"] = error
+            for role, buf in self.buffers.items():
+                while buf and buf[0][0] < t - tol:
+                    buf.popleft()
+                if buf:
+                    j = int(np.argmin([abs(s - t) for s, _ in buf]))
+                    s, value = buf[j]
+                    if abs(s - t) <= tol:
+                        if isinstance(value, str):  # that message could not be decoded
+                            frame.errors[role] = value
+                        else:
+                            setattr(frame, role, value)
+                        frame.offsets_ns[role] = s - t
+            yield frame
+
+
 def read_bag(
     path: str | Path,
     left: str,
@@ -210,75 +276,28 @@ def read_bag(
             "left_info": left_info,
             "right_info": right_info,
         }
-        for role, topic in wanted.items():
-            if topic is not None and topic not in topics:
-                raise DataError(f"topic {topic!r} ({role}) not in the bag; it has {sorted(topics)}", path)
-        for role, topic in wanted.items():
-            if topic is None:
-                continue
-            msgtype = str(topics[topic].msgtype)
-            row = ROLES[role]  # the role table says which message types a role takes
-            if not row.accepts(msgtype):
-                fitting = sorted(t for t, c in topics.items() if row.accepts(str(c.msgtype)))
-                kinds = " or ".join("/" + t.rsplit("/", 1)[-1] for t in row.msgtypes)
-                raise ConfigError(
-                    f"{path}: topic {topic!r} ({role}) holds {msgtype} messages, not {kinds}; "
-                    f"topics that do: {fitting or 'none'}"
-                )
+        _check_topics(path, topics, wanted)
         role_of = {t: r for r, t in wanted.items() if t is not None}
-        conns = [topics[t] for t in role_of]
-        pending: deque[tuple[int, np.ndarray | None, str | None]] = deque()
-        buffers: dict[str, deque[tuple[int, Any]]] = {r: deque() for r in ("right", "points")}
-        latest = {r: -1 for r in ("right", "points") if wanted[r] is not None}
-        infos: dict[str, RosCameraInfo] = {}
-
-        def emit(flush: bool) -> Iterator[BagFrame]:
-            while pending:
-                t, img, error = pending[0]
-                if not flush and any(latest[r] <= t + tolerance_ns for r in latest):
-                    return
-                pending.popleft()
-                frame = BagFrame(t, img, left_info=infos.get("left_info"), right_info=infos.get("right_info"))
-                if error is not None:
-                    frame.errors["left"] = error
-                for role in latest:
-                    buf = buffers[role]
-                    while buf and buf[0][0] < t - tolerance_ns:
-                        buf.popleft()
-                    if buf:
-                        j = int(np.argmin([abs(s - t) for s, _ in buf]))
-                        s, value = buf[j]
-                        if abs(s - t) <= tolerance_ns:
-                            if isinstance(value, str):  # that message could not be decoded
-                                frame.errors[role] = value
-                            else:
-                                setattr(frame, role, value)
-                            frame.offsets_ns[role] = s - t
-                yield frame
-
-        for conn, bag_t, raw in reader.messages(connections=conns):
+        pairing = _Pairing([r for r in ("right", "points") if wanted[r] is not None], tolerance_ns)
+        for conn, bag_t, raw in reader.messages(connections=[topics[t] for t in role_of]):
             role = role_of[conn.topic]
+            kind = ROLES[role].message
             t = int(bag_t)
-            value: Any
+            value: Any = None
             error: str | None = None
             try:
                 msg = reader.deserialize(raw, conn.msgtype)
                 t = message_stamp_ns(msg, int(bag_t))
-                if role in ("left_info", "right_info"):
-                    infos[role] = camera_info(msg)
+                if kind == "camera_info":
+                    pairing.infos[role] = camera_info(msg)
                     continue
-                value = decode_pointcloud2(msg) if role == "points" else decode_image(msg, conn.msgtype)
+                value = decode_pointcloud2(msg) if kind == "points" else decode_image(msg, conn.msgtype)
             except Exception as exc:  # a corrupt message: that frame's failure, the bag goes on
-                if role in ("left_info", "right_info"):
+                if kind == "camera_info":
                     continue  # the last good CameraInfo stays in force
                 error = f"the {conn.topic} message at {bag_t} ns could not be decoded ({type(exc).__name__}: {exc})"
-                value = error
-            if role == "left":
-                pending.append((t, None if error is not None else value, error))
-            else:
-                buffers[role].append((t, value))
-                latest[role] = max(latest[role], t)
-            yield from emit(flush=False)
-        yield from emit(flush=True)
+            pairing.add(role, t, value, error)
+            yield from pairing.emit(flush=False)
+        yield from pairing.emit(flush=True)
     finally:
         reader.close()

@@ -150,9 +150,7 @@ def export_cm_onnx(
         import torch
     except ImportError as exc:
         raise DependencyError(exc.name or "onnx", "nn,onnx", "ONNX export") from None
-    import json
 
-    from waterseg.config import to_dict
     from waterseg.lidar.inputs import IMAGENET_MEAN, IMAGENET_STD
     from waterseg.lidar.pipeline import SHIPPED_CHECKPOINT
     from waterseg.models.cm import load_model
@@ -200,8 +198,25 @@ def export_cm_onnx(
         input_names += ["points", "pixels", "valid", *names]
         output_names.append("probabilities_3d")
     proto = _trace(wrapper, args, input_names, output_names, simplify)
+    info = _cm_metadata(model, (w, h), n, output_names, path.name)
+    return _write(proto, info, out)
+
+
+def _cm_metadata(
+    model: Any, size: tuple[int, int], n: int, output_names: list[str], source: str
+) -> dict[str, str]:
+    """The CM export's metadata: what the network is and how to feed it (the index inputs' names and
+    levels, the point sampling), for :mod:`waterseg.lidar.onnx_runtime`."""
+    import json
+
+    from waterseg.config import to_dict
+    from waterseg.lidar.inputs import IMAGENET_MEAN, IMAGENET_STD
+
+    cfg = model.config
+    w, h = size
+    names = model.neighbourhood_names()
     arch = ("cm-" if cfg.point_branch else "") + str(cfg.net2d)
-    info = {
+    return {
         "waterseg_model": "cm",
         "waterseg_version": __version__,
         "architecture": arch,
@@ -222,6 +237,5 @@ def export_cm_onnx(
             else ""
         ),
         "outputs": ", ".join(output_names),
-        "source_weights": path.name,
+        "source_weights": source,
     }
-    return _write(proto, info, out)

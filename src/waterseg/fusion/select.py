@@ -214,24 +214,47 @@ def fuse(
             horizon_guessed,
         )
     if not plane_ok:
-        if have_props and cfg.fallback == "bottom":
-            assert proposals is not None
-            sel = proposals.touching_bottom()
-            if mirrored is not None:
-                n_valid, share = _valid_share(proposals, mirrored, valid_3d, below)
-                sel = sel | ((n_valid >= cfg.min_valid_pixels) & (share >= cfg.coverage_threshold))
-            water = proposals.union(sel) & below
-            return FusionResult(
-                water, proposals.union(~sel), FusionStatus.APPEARANCE_ONLY, np.flatnonzero(sel)
-            )
-        base = plane_mask if plane_mask is not None else none
-        return FusionResult(
-            base.copy(), none, FusionStatus.PLANE_ONLY if plane_mask is not None else FusionStatus.NOTHING
-        )
+        return _without_plane(plane_mask, proposals if have_props else None, below, valid_3d, cfg, mirrored)
     assert plane_mask is not None
     if not have_props:
         return FusionResult(plane_mask.copy(), none, FusionStatus.NO_PROPOSALS)
     assert proposals is not None
+    return _select(plane_mask, proposals, below, valid_3d, cfg)
+
+
+def _without_plane(
+    plane_mask: np.ndarray | None,
+    proposals: Proposals | None,
+    below: np.ndarray,
+    valid_3d: np.ndarray | None,
+    cfg: FusionConfig,
+    mirrored: np.ndarray | None,
+) -> FusionResult:
+    """No usable plane: the bottom-touching segments (and, on a calm mirror, the mirrored ones) are water
+    (``fallback: bottom``), else the plane mask as it is."""
+    none = np.zeros(below.shape, bool)
+    if proposals is not None and cfg.fallback == "bottom":
+        sel = proposals.touching_bottom()
+        if mirrored is not None:
+            n_valid, share = _valid_share(proposals, mirrored, valid_3d, below)
+            sel = sel | ((n_valid >= cfg.min_valid_pixels) & (share >= cfg.coverage_threshold))
+        water = proposals.union(sel) & below
+        return FusionResult(water, proposals.union(~sel), FusionStatus.APPEARANCE_ONLY, np.flatnonzero(sel))
+    base = plane_mask if plane_mask is not None else none
+    return FusionResult(
+        base.copy(), none, FusionStatus.PLANE_ONLY if plane_mask is not None else FusionStatus.NOTHING
+    )
+
+
+def _select(
+    plane_mask: np.ndarray,
+    proposals: Proposals,
+    below: np.ndarray,
+    valid_3d: np.ndarray | None,
+    cfg: FusionConfig,
+) -> FusionResult:
+    """The paper's selection: each segment scored against the plane mask (``iou`` or ``coverage``), the
+    water segments refining the plane mask."""
     area = proposals.areas().astype(np.float64)
     if cfg.rule == "iou":
         inter = proposals.overlaps(plane_mask).astype(np.float64)

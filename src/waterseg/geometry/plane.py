@@ -108,54 +108,115 @@ def fit_plane_ransac(
     origin, i.e. the camera) lies on its positive side, which makes ``d`` the camera height for the water plane.
     """
     P = np.asarray(points, dtype=np.float64)
+    _check_ransac_args(
+        P,
+        threshold,
+        confidence,
+        max_iterations=max_iterations,
+        min_iterations=min_iterations,
+        score_subset=score_subset,
+        batch=batch,
+        local_optimization=local_optimization,
+        refine_subset=refine_subset,
+    )
+    n_all = P.shape[0]
+    gen = rng if rng is not None else np.random.default_rng(seed)
+    S = _scoring_subset(P, score_subset, gen)
+    if S.shape[0] < 3:
+        return _failed(n_all, f"fewer than 3 finite points ({S.shape[0]})")
+    best, drawn = _best_hypothesis(S, threshold, confidence, max_iterations, min_iterations, batch, gen)
+    if best is None:
+        return _failed(n_all, "all points are collinear or coincident", drawn)
+    normal, d0, lo_ms = _locally_optimised(
+        P, S, best, threshold, score_subset, refine_subset, local_optimization, gen
+    )
+    resid_all = P @ normal + d0  # NaN rows stay NaN and are never inliers
+    inliers = np.abs(resid_all) < threshold
+    count = int(np.count_nonzero(inliers))
+    n = int(np.count_nonzero(np.isfinite(resid_all)))
+    rms = float("nan")
+    if final_refit and count >= 3:  # least squares on all the inliers, then reclassify
+        refit, rms = _refit_inliers(P, inliers, count, n == n_all)
+        if refit is not None:
+            normal, d0, _ = refit
+            resid_all = P @ normal + d0
+            inliers = np.abs(resid_all) < threshold
+            count = int(np.count_nonzero(inliers))
+    if count < 3:
+        return _failed(n_all, "no plane with at least 3 inliers", drawn)
+    target = np.zeros(3) if orient_towards is None else np.asarray(orient_towards, dtype=np.float64)
+    sign = 1.0 if normal @ target + d0 >= 0 else -1.0
+    if not math.isfinite(rms):
+        if math.isfinite(lo_ms):  # the local optimisation's inlier residual, measured on its subset
+            rms = math.sqrt(lo_ms)
+        else:
+            resid = resid_all[inliers]
+            rms = float(np.sqrt(np.mean(resid * resid)))
+    nn = float(np.linalg.norm(normal))
+    return PlaneFit(Plane(sign * normal / nn, sign * d0 / nn), inliers, drawn, count / max(n, 1), rms)
+
+
+def _check_ransac_args(P: np.ndarray, threshold: float, confidence: float, **counts: int) -> None:
+    """A ValueError naming the argument of :func:`fit_plane_ransac` that is out of range."""
     if P.ndim != 2 or P.shape[1] != 3:
         raise ValueError(f"points must have shape (N, 3), got {P.shape}")
     if not (np.isfinite(threshold) and threshold > 0):
         raise ValueError(f"threshold must be a positive finite distance, got {threshold}")
     if not (np.isfinite(confidence) and 0 < confidence < 1):
         raise ValueError(f"confidence must lie in (0, 1), got {confidence}")
-    for name, value, low in (
-        ("max_iterations", max_iterations, 1),
-        ("min_iterations", min_iterations, 0),
-        ("score_subset", score_subset, 3),
-        ("batch", batch, 1),
-        ("local_optimization", local_optimization, 0),
-        ("refine_subset", refine_subset, 3),
-    ):
+    lows = {"min_iterations": 0, "score_subset": 3, "local_optimization": 0, "refine_subset": 3}
+    for name, value in counts.items():
+        low = lows.get(name, 1)
         if int(value) != value or value < low:
             raise ValueError(f"{name} must be an integer >= {low}, got {value}")
-    if min_iterations > max_iterations:
+    if counts["min_iterations"] > counts["max_iterations"]:
         raise ValueError(
-            f"min_iterations ({min_iterations}) must not exceed max_iterations ({max_iterations})"
+            f"min_iterations ({counts['min_iterations']}) must not exceed max_iterations "
+            f"({counts['max_iterations']})"
         )
+
+
+def _finite_rows(P: np.ndarray) -> np.ndarray:
+    """The rows of ``P`` without NaN / inf (``P`` itself when all are finite)."""
+    return P if np.isfinite(P).all() else P[np.isfinite(P).all(axis=1)]
+
+
+def _scoring_subset(P: np.ndarray, score_subset: int, gen: np.random.Generator) -> np.ndarray:
+    """The finite points hypotheses are scored on: a random subset drawn from all rows, NaN rows dropped;
+    only a cloud that is mostly NaN needs a full scan (fewer than 3 rows: too few finite points)."""
     n_all = P.shape[0]
-    gen = rng if rng is not None else np.random.default_rng(seed)
-
-    def finite_rows(idx: np.ndarray) -> np.ndarray:
-        sub = P[idx]
-        return sub[np.isfinite(sub).all(axis=1)]
-
-    def all_finite_rows() -> np.ndarray:  # the same rows as finite_rows(arange), P itself when all are
-        return P if np.isfinite(P).all() else P[np.isfinite(P).all(axis=1)]
-
-    # subsets are drawn from all rows and NaN rows dropped; only a cloud that is mostly NaN needs a full scan
-    S = P if n_all <= score_subset else finite_rows(gen.integers(0, n_all, score_subset))
-    if S is P:
-        S = all_finite_rows()
+    if n_all <= score_subset:
+        S = _finite_rows(P)
+    else:
+        sub = P[gen.integers(0, n_all, score_subset)]
+        S = sub[np.isfinite(sub).all(axis=1)]
     if S.shape[0] < max(3, min(score_subset, n_all) // 8):
         finite_idx = np.flatnonzero(np.isfinite(P).all(axis=1))
         if finite_idx.size < 3:
-            return _failed(n_all, f"fewer than 3 finite points ({finite_idx.size})")
+            return P[finite_idx]
         S = (
             P[finite_idx[gen.integers(0, finite_idx.size, min(score_subset, finite_idx.size))]]
             if finite_idx.size > score_subset
             else P[finite_idx]
         )
+    return S
+
+
+def _best_hypothesis(
+    S: np.ndarray,
+    threshold: float,
+    confidence: float,
+    max_iterations: int,
+    min_iterations: int,
+    batch: int,
+    gen: np.random.Generator,
+) -> tuple[tuple[np.ndarray, float] | None, int]:
+    """MSAC on ``S``: hypotheses drawn in batches of ``batch`` until the adaptive count for ``confidence``
+    (or ``max_iterations``); (the best (normal, d), or None when every sample was degenerate; drawn)."""
     m = S.shape[0]
     thr2 = threshold * threshold
     best_cost = math.inf
     best: tuple[np.ndarray, float] | None = None
-    best_ratio = 0.0
     needed = max_iterations
     drawn = 0
     degenerate = 0
@@ -188,13 +249,25 @@ def fit_plane_ransac(
             elif best_ratio > 0:
                 k_needed = log_fail / math.log(1.0 - best_ratio**3)
                 needed = int(min(max_iterations, max(min_iterations, math.ceil(k_needed))))
-    if best is None:
-        return _failed(n_all, "all points are collinear or coincident", drawn)
+    return best, drawn
+
+
+def _locally_optimised(
+    P: np.ndarray,
+    S: np.ndarray,
+    best: tuple[np.ndarray, float],
+    threshold: float,
+    score_subset: int,
+    refine_subset: int,
+    rounds: int,
+    gen: np.random.Generator,
+) -> tuple[np.ndarray, float, float]:
+    """Local optimisation of the best hypothesis on a fixed subset (a least-squares fit on 2^15 inliers is as
+    good as on all): (normal, d, the inliers' mean squared residual or NaN)."""
     normal, d0 = best
-    # local optimisation on a fixed subset (a least-squares fit on 2^15 inliers is as good as on all),
-    # then one classification of every point
+    n_all = P.shape[0]
     if n_all <= max(score_subset, refine_subset):
-        L = all_finite_rows()
+        L = _finite_rows(P)
     else:  # a strided sample with a random start: uniform over the cloud and cache friendly
         step = n_all // refine_subset
         L = np.ascontiguousarray(P[int(gen.integers(0, step)) :: step])
@@ -205,7 +278,7 @@ def fit_plane_ransac(
         L = S
     inl_l = np.abs(L @ normal + d0) < threshold
     lo_ms = float("nan")
-    for _ in range(local_optimization):
+    for _ in range(rounds):
         refit = _weighted_lstsq(L, inl_l)
         if refit is None:
             break
@@ -214,40 +287,26 @@ def fit_plane_ransac(
         if np.array_equal(new, inl_l):
             break
         inl_l = new
-    resid_all = P @ normal + d0  # NaN rows stay NaN and are never inliers
-    inliers = np.abs(resid_all) < threshold
-    count = int(np.count_nonzero(inliers))
-    n = int(np.count_nonzero(np.isfinite(resid_all)))
+    return normal, d0, lo_ms
+
+
+def _refit_inliers(
+    P: np.ndarray, inliers: np.ndarray, count: int, all_finite: bool
+) -> tuple[tuple[np.ndarray, float, float] | None, float]:
+    """A least-squares plane through all the inliers: (refit or None, its rms or NaN). Without NaN rows the
+    inlier moments come from two matrix products, without gathering the inliers."""
     rms = float("nan")
-    if final_refit and count >= 3:  # least squares on all the inliers, then reclassify
-        if n == n_all:  # no NaN rows: inlier moments by two matrix products, without gathering the inliers
-            wgt = inliers.astype(np.float64)
-            c = (wgt @ P) / count
-            second = P.T @ (P * wgt[:, None]) / count
-            cov = second - np.outer(c, c)
-            evals, evecs = np.linalg.eigh(cov)
-            refit = (evecs[:, 0], float(-evecs[:, 0] @ c), 0.0) if evals[1] > 1e-18 else None
-            if refit is not None:
-                rms = math.sqrt(max(float(evals[0]), 0.0))
-        else:
-            sel = np.flatnonzero(inliers)
-            if sel.size > 65536:
-                sel = sel[:: sel.size // 65536]
-            refit = fit_plane_lstsq(P[sel])
+    if all_finite:
+        wgt = inliers.astype(np.float64)
+        c = (wgt @ P) / count
+        second = P.T @ (P * wgt[:, None]) / count
+        cov = second - np.outer(c, c)
+        evals, evecs = np.linalg.eigh(cov)
+        refit = (evecs[:, 0], float(-evecs[:, 0] @ c), 0.0) if evals[1] > 1e-18 else None
         if refit is not None:
-            normal, d0, _ = refit
-            resid_all = P @ normal + d0
-            inliers = np.abs(resid_all) < threshold
-            count = int(np.count_nonzero(inliers))
-    if count < 3:
-        return _failed(n_all, "no plane with at least 3 inliers", drawn)
-    target = np.zeros(3) if orient_towards is None else np.asarray(orient_towards, dtype=np.float64)
-    sign = 1.0 if normal @ target + d0 >= 0 else -1.0
-    if not math.isfinite(rms):
-        if math.isfinite(lo_ms):  # the local optimisation's inlier residual, measured on its subset
-            rms = math.sqrt(lo_ms)
-        else:
-            resid = resid_all[inliers]
-            rms = float(np.sqrt(np.mean(resid * resid)))
-    nn = float(np.linalg.norm(normal))
-    return PlaneFit(Plane(sign * normal / nn, sign * d0 / nn), inliers, drawn, count / max(n, 1), rms)
+            rms = math.sqrt(max(float(evals[0]), 0.0))
+        return refit, rms
+    sel = np.flatnonzero(inliers)
+    if sel.size > 65536:
+        sel = sel[:: sel.size // 65536]
+    return fit_plane_lstsq(P[sel]), rms

@@ -148,38 +148,9 @@ def prepare_frame(
     index[:n] = keep
     rgb = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA) if src != (w, h) else img
     rgb = rgb.astype(np.float32) / 255.0
-    target_2d = None
-    if labels is not None:
-        lab = (
-            cv2.resize(np.asarray(labels, np.uint8), (w, h), interpolation=cv2.INTER_NEAREST)
-            if src != (w, h)
-            else labels
-        )
-        target_2d = np.where(lab == Label.WATER, 1, np.where(lab == Label.IGNORE, IGNORE, 0)).astype(np.int64)
-    target_3d = None
-    if point_labels is not None:
-        pl = np.asarray(point_labels)
-        if pl.shape[0] != pts.shape[0]:
-            raise ValueError(f"{pl.shape[0]} point labels for {pts.shape[0]} points")
-        target_3d = np.full(num_points, IGNORE, np.int64)
-        sel = pl[keep]
-        target_3d[:n] = np.where(sel == Label.WATER, 1, np.where(sel == Label.IGNORE, IGNORE, 0))
+    target_2d, target_3d = _targets(labels, point_labels, pts.shape[0], keep, src, (w, h), num_points)
     if augment is not None and rng is not None:
-        if rng.random() < augment.hflip:
-            rgb = rgb[:, ::-1]
-            if target_2d is not None:
-                target_2d = target_2d[:, ::-1]
-            pixels[:n, 0] = w - 1 - pixels[:n, 0]
-            out_pts[:n, 0] = -out_pts[:n, 0]
-        gain = 1 + rng.uniform(-augment.brightness, augment.brightness)
-        con = 1 + rng.uniform(-augment.contrast, augment.contrast)
-        mean = rgb.mean()
-        rgb = np.clip((rgb - mean) * con + mean * gain, 0, 1)
-        if augment.degrade > 0 and rng.random() < augment.degrade:
-            kind = augment.degrade_kinds[int(rng.integers(len(augment.degrade_kinds)))]
-            rgb = degrade_image(rgb, kind, rng)
-        out_pts[:n, :3] += rng.normal(0, augment.point_jitter, (n, 3)).astype(np.float32)
-        out_pts[:n, 3] += rng.normal(0, augment.intensity_jitter, n).astype(np.float32)
+        rgb, target_2d = _augment(rgb, target_2d, pixels[:n], out_pts[:n], augment, rng)
     norm = (rgb - IMAGENET_MEAN) / IMAGENET_STD if normalise else rgb
     out: dict[str, np.ndarray] = {
         "image": np.ascontiguousarray(norm.transpose(2, 0, 1), dtype=np.float32),
@@ -193,3 +164,64 @@ def prepare_frame(
     if target_3d is not None:
         out["target_3d"] = target_3d
     return out
+
+
+def _targets(
+    labels: np.ndarray | None,
+    point_labels: np.ndarray | None,
+    n_points: int,
+    keep: np.ndarray,
+    src: tuple[int, int],
+    size: tuple[int, int],
+    num_points: int,
+) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The 2D target (H, W) at ``size`` and the 3D target (num_points,) of the kept points: 1 water, 0 not,
+    IGNORE where unlabelled (None where no labels are given)."""
+    target_2d = None
+    if labels is not None:
+        lab = (
+            cv2.resize(np.asarray(labels, np.uint8), size, interpolation=cv2.INTER_NEAREST)
+            if src != size
+            else labels
+        )
+        target_2d = np.where(lab == Label.WATER, 1, np.where(lab == Label.IGNORE, IGNORE, 0)).astype(np.int64)
+    target_3d = None
+    if point_labels is not None:
+        pl = np.asarray(point_labels)
+        if pl.shape[0] != n_points:
+            raise ValueError(f"{pl.shape[0]} point labels for {n_points} points")
+        target_3d = np.full(num_points, IGNORE, np.int64)
+        sel = pl[keep]
+        target_3d[: keep.size] = np.where(sel == Label.WATER, 1, np.where(sel == Label.IGNORE, IGNORE, 0))
+    return target_2d, target_3d
+
+
+def _augment(
+    rgb: np.ndarray,
+    target_2d: np.ndarray | None,
+    pixels: np.ndarray,
+    points: np.ndarray,
+    augment: AugmentConfig,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Training's augmentation of one frame: a horizontal flip of the image, its target, the points' pixels
+    and x (``pixels`` and ``points``, the kept rows, in place), brightness and contrast, a degradation, point
+    and intensity jitter."""
+    w = rgb.shape[1]
+    if rng.random() < augment.hflip:
+        rgb = rgb[:, ::-1]
+        if target_2d is not None:
+            target_2d = target_2d[:, ::-1]
+        pixels[:, 0] = w - 1 - pixels[:, 0]
+        points[:, 0] = -points[:, 0]
+    gain = 1 + rng.uniform(-augment.brightness, augment.brightness)
+    con = 1 + rng.uniform(-augment.contrast, augment.contrast)
+    mean = rgb.mean()
+    rgb = np.clip((rgb - mean) * con + mean * gain, 0, 1)
+    if augment.degrade > 0 and rng.random() < augment.degrade:
+        kind = augment.degrade_kinds[int(rng.integers(len(augment.degrade_kinds)))]
+        rgb = degrade_image(rgb, kind, rng)
+    n = len(points)
+    points[:, :3] += rng.normal(0, augment.point_jitter, (n, 3)).astype(np.float32)
+    points[:, 3] += rng.normal(0, augment.intensity_jitter, n).astype(np.float32)
+    return rgb, target_2d

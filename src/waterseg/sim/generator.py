@@ -15,6 +15,7 @@ from waterseg.classes import Label
 from waterseg.geometry.horizon import attitude_from_plane, horizon_from_plane
 from waterseg.geometry.transforms import invert_transform, make_transform, rotation_from_euler
 from waterseg.sim._linalg import rotate
+from waterseg.sim.builder import _path_xy, build_scene
 from waterseg.sim.config import SimConfig
 from waterseg.sim.lidar import LidarScan, scan_lidar
 from waterseg.sim.noise import make_texture
@@ -27,7 +28,7 @@ from waterseg.sim.render import (
     render_view,
     sun_direction,
 )
-from waterseg.sim.scene import Scene, _path_xy, build_scene
+from waterseg.sim.scene import Primitives, Scene
 from waterseg.types import Attitude, HorizonLine, LidarCameraCalibration, Plane, StereoCalibration
 
 __all__ = ["InstanceInfo", "ObstacleBox", "SimFrame", "Simulator", "generate"]
@@ -240,48 +241,13 @@ class Simulator:
             self.wave_gain(index),
         )
         R_wc, C = T_wc[:3, :3], T_wc[:3, 3]
-        if self._rays_cam is None:
-            Kinv = np.linalg.inv(self.K)
-            u, v = np.meshgrid(
-                np.arange(cam.width, dtype=np.float64), np.arange(cam.height, dtype=np.float64)
-            )
-            self._rays_cam = rotate(np.stack([u, v, np.ones_like(u)], axis=-1), Kinv).astype(np.float32)
-        dirs = rotate(self._rays_cam, R_wc)
+        rays, norms = self._rays()
+        dirs = rotate(rays, R_wc)
         left_view = CameraView(R_wc, C, self.K, cam.size)
         right_view = CameraView(R_wc, C + R_wc @ np.array([cam.baseline, 0.0, 0.0]), self.K, cam.size)
-        if self._norms is None:
-            self._norms = np.sqrt(np.einsum("...i,...i->...", self._rays_cam, self._rays_cam))
-        norms = self._norms
 
-        def camera(view: CameraView, rng: np.random.Generator) -> tuple[np.ndarray, Hits]:
-            rad, cam_hits = render_view(ctx, view, dirs, norms)
-            return apply_camera_effects(rad, cfg.condition, rng), cam_hits
-
-        def lidar() -> LidarScan | None:
-            if not cfg.lidar.enabled:
-                return None
-            return scan_lidar(self.scene, prims, cfg.lidar, cfg.condition, T_wl[:3, :3], T_wl[:3, 3], rngs[2])
-
-        # the three sensors are independent: render them on two threads (numpy and OpenCV release the GIL)
-        pool = _pool(self.config.threads)
-        if pool is None:
-            (left, hits), (right, _), scan = camera(left_view, rngs[0]), camera(right_view, rngs[1]), lidar()
-        else:
-            fut_r = pool.submit(camera, right_view, rngs[1])
-            fut_s = pool.submit(lidar)
-            left, hits = camera(left_view, rngs[0])
-            (right, _), scan = fut_r.result(), fut_s.result()
-        # ground truth
-        prim = hits.prim
-        labels = np.full(prim.shape, int(Label.OBSTACLE), np.uint8)
-        labels[prim == -1] = int(Label.SKY)
-        labels[prim == WATER_ID] = int(Label.WATER)
-        instances = np.zeros(prim.shape, np.int32)
-        objs = prim >= 0
-        if len(prims):
-            instances[objs] = prims.object_id[prim[objs]]
-        if self.scene.hills is not None:
-            instances[prim == HILLS_ID] = self.scene.hills.object_id
+        (left, hits), (right, _), scan = self._sense(ctx, (left_view, right_view), dirs, norms, T_wl, rngs)
+        labels, instances = self._truth_maps(hits, prims)
         depth = hits.t.astype(np.float32)
         fB = np.float32(self.K[0, 0] * cam.baseline)
         with np.errstate(divide="ignore"):
@@ -290,10 +256,7 @@ class Simulator:
         plane = Plane(np.array([0.0, 0.0, 1.0]), 0.0).transformed(T_cw)
         if plane.d < 0:
             plane = Plane(-plane.normal, -plane.d)
-        horizon = horizon_from_plane(plane, self.K)
-        attitude = attitude_from_plane(plane)
         waterlike = (labels == Label.WATER) | np.isin(instances, self._in_water_ids)
-        edge = _water_edge(waterlike)
         obstacles = self._boxes(instances, depth)
         if scan is not None:
             points, plabels, pinst = scan.points, scan.labels, scan.instances
@@ -313,9 +276,9 @@ class Simulator:
             depth=depth,
             disparity=disparity,
             plane=plane,
-            horizon=horizon,
-            attitude=attitude,
-            water_edge=edge,
+            horizon=horizon_from_plane(plane, self.K),
+            attitude=attitude_from_plane(plane),
+            water_edge=_water_edge(waterlike),
             obstacles=obstacles,
             points=points,
             point_labels=plabels,
@@ -326,6 +289,65 @@ class Simulator:
             instance_info=self.instance_info,
             condition=cfg.preset,
         )
+
+    def _sense(
+        self,
+        ctx: RenderContext,
+        views: tuple[CameraView, CameraView],
+        dirs: np.ndarray,
+        norms: np.ndarray,
+        T_wl: np.ndarray,
+        rngs: list[np.random.Generator],
+    ) -> tuple[tuple[np.ndarray, Hits], tuple[np.ndarray, Hits], LidarScan | None]:
+        """The left and right images (with what each pixel's ray hit) and the LiDAR scan of one instant."""
+        cfg = self.config
+
+        def camera(view: CameraView, rng: np.random.Generator) -> tuple[np.ndarray, Hits]:
+            rad, cam_hits = render_view(ctx, view, dirs, norms)
+            return apply_camera_effects(rad, cfg.condition, rng), cam_hits
+
+        def lidar() -> LidarScan | None:
+            if not cfg.lidar.enabled:
+                return None
+            return scan_lidar(
+                self.scene, ctx.prims, cfg.lidar, cfg.condition, T_wl[:3, :3], T_wl[:3, 3], rngs[2]
+            )
+
+        # the three sensors are independent: render them on two threads (numpy and OpenCV release the GIL)
+        pool = _pool(cfg.threads)
+        if pool is None:
+            return camera(views[0], rngs[0]), camera(views[1], rngs[1]), lidar()
+        fut_r = pool.submit(camera, views[1], rngs[1])
+        fut_s = pool.submit(lidar)
+        left = camera(views[0], rngs[0])
+        return left, fut_r.result(), fut_s.result()
+
+    def _rays(self) -> tuple[np.ndarray, np.ndarray]:
+        """Each pixel's ray in the camera frame (H, W, 3) float32 (z = 1) and its length, computed once."""
+        cam = self.config.camera
+        if self._rays_cam is None:
+            Kinv = np.linalg.inv(self.K)
+            u, v = np.meshgrid(
+                np.arange(cam.width, dtype=np.float64), np.arange(cam.height, dtype=np.float64)
+            )
+            self._rays_cam = rotate(np.stack([u, v, np.ones_like(u)], axis=-1), Kinv).astype(np.float32)
+        if self._norms is None:
+            self._norms = np.sqrt(np.einsum("...i,...i->...", self._rays_cam, self._rays_cam))
+        return self._rays_cam, self._norms
+
+    def _truth_maps(self, hits: Hits, prims: Primitives) -> tuple[np.ndarray, np.ndarray]:
+        """The left view's labels (obstacle, water, sky) and object ids from what each ray hit."""
+        prim = hits.prim
+        labels = np.full(prim.shape, int(Label.OBSTACLE), np.uint8)
+        labels[prim == -1] = int(Label.SKY)
+        labels[prim == WATER_ID] = int(Label.WATER)
+        instances = np.zeros(prim.shape, np.int32)
+        objs = prim >= 0
+        if len(prims):
+            instances[objs] = prims.object_id[prim[objs]]
+        if self.scene.hills is not None:
+            instances[prim == HILLS_ID] = self.scene.hills.object_id
+        return labels, instances
 
     def _boxes(self, instances: np.ndarray, depth: np.ndarray) -> list[ObstacleBox]:
         from scipy import ndimage

@@ -161,6 +161,75 @@ def score_predictions(
     return out
 
 
+def _fold_finished(last: Path, epochs: int) -> bool:
+    """Whether a fold's ``last.pt`` has all ``epochs`` trained."""
+    from waterseg.models.checkpoint import load_checkpoint
+
+    return last.is_file() and int(load_checkpoint(last)["epoch"]) + 1 >= epochs
+
+
+def _train_fold(
+    cfg: Any,
+    fold: int,
+    train: list[Any],
+    fdir: Path,
+    init_from: str | Path | None,
+    **kw: Any,
+) -> None:
+    """Train (or resume, or leave as it is when finished) fold ``fold`` on ``train`` in ``fdir``; with
+    ``init_from``, fine-tuning from that earlier cross-validation's fold."""
+    from waterseg.train.appearance import train_appearance
+
+    last = fdir / "last.pt"
+    fold_cfg = cfg
+    if init_from is not None:
+        start = Path(init_from) / f"fold-{fold}" / "last.pt"
+        if not start.is_file():
+            raise FileNotFoundError(f"{start}: the first stage of fold {fold} has not been trained")
+        fold_cfg = dataclasses.replace(cfg, init_weights=str(start))
+    if not _fold_finished(last, cfg.epochs):
+        train_appearance(fold_cfg, train, fdir, resume=last.is_file(), **kw)
+
+
+def _grouped_folds(items: Sequence[Any], k: int, path: Path) -> tuple[list[int], list[int]]:
+    """Each frame's near-duplicate group and fold (groups never split across folds), written to ``path``."""
+    ids = [it.id for it in items]
+    types = [it.group for it in items]
+    groups = near_duplicate_groups([it.image for it in items], ids, types)
+    folds = assign_folds(groups, types, k)
+    atomic_write_text(
+        path,
+        json.dumps(
+            {"groups": dict(zip(ids, groups, strict=True)), "folds": dict(zip(ids, folds, strict=True))},
+            indent=1,
+        ),
+    )
+    return groups, folds
+
+
+def _pooled_scores(
+    preds: list[np.ndarray | None], items: Sequence[Any], types: list[str], scored: list[int]
+) -> dict[str, Any]:
+    """The scores of the held-out predictions of the folds run, pooled."""
+    got = [preds[i] for i in scored]
+    assert all(p is not None for p in got)
+    return score_predictions(got, [items[i].labels for i in scored], [types[i] for i in scored])  # type: ignore[arg-type]
+
+
+def _predict_fold(cfg: Any, last: Path, test: list[Any], use_prior: bool) -> list[np.ndarray]:
+    """A fold's label maps of its held-out frames, from its ``last.pt`` on the CPU."""
+    import torch
+
+    from waterseg.models.appearance import AppearanceNet
+    from waterseg.models.checkpoint import load_checkpoint
+    from waterseg.train.appearance import predict_items
+
+    model = AppearanceNet(cfg.model)
+    model.load_state_dict(load_checkpoint(last)["model"])
+    probs = predict_items(model, test, cfg, use_prior=use_prior, device=torch.device("cpu"))
+    return [p.argmax(-1).astype(np.uint8) for p in probs]
+
+
 def cross_validate(
     cfg: Any,
     items: Sequence[Any],
@@ -183,25 +252,10 @@ def cross_validate(
     fold's training frames drawn in these shares of their sources (:func:`train_appearance`).
     ``init_from``: the folder of an earlier cross-validation on the same frames; each fold fine-tunes from
     that fold's ``last.pt`` (a two-stage recipe, neither stage seeing the fold's held-out photos)."""
-    import torch
-
-    from waterseg.models.appearance import AppearanceNet
-    from waterseg.models.checkpoint import load_checkpoint
-    from waterseg.train.appearance import predict_items, train_appearance
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    ids = [it.id for it in items]
     types = [it.group for it in items]
-    groups = near_duplicate_groups([it.image for it in items], ids, types)
-    folds = assign_folds(groups, types, k)
-    atomic_write_text(
-        out / "folds.json",
-        json.dumps(
-            {"groups": dict(zip(ids, groups, strict=True)), "folds": dict(zip(ids, folds, strict=True))},
-            indent=1,
-        ),
-    )
+    groups, folds = _grouped_folds(items, k, out / "folds.json")
     preds: list[np.ndarray | None] = [None] * len(items)
     fold_scores = []
     run_folds = list(range(k)) if only_folds is None else sorted(set(only_folds))
@@ -215,49 +269,28 @@ def cross_validate(
         # checkpoint with a prior must not overwrite its scores without one)
         done = fdir / ("done-prior.json" if use_prior else "done.json")
         last = fdir / "last.pt"
-        finished = False
-        if last.is_file():
-            ck = load_checkpoint(last)
-            finished = int(ck["epoch"]) + 1 >= cfg.epochs
-        fold_cfg = cfg
-        if init_from is not None:
-            start = Path(init_from) / f"fold-{f}" / "last.pt"
-            if not start.is_file():
-                raise FileNotFoundError(f"{start}: the first stage of fold {f} has not been trained")
-            fold_cfg = dataclasses.replace(cfg, init_weights=str(start))
-        if not finished:
-            if log:
-                log(
-                    f"fold {f + 1}/{k}: training on {len(train)} + {len(extra_train)} frames, {len(test)} held out"
-                )
-            train_appearance(
-                fold_cfg,
-                [*train, *extra_train],
-                fdir,
-                resume=last.is_file(),
-                progress=progress,
-                shares=shares,
-                equal_groups=equal_groups,
+        if log and not _fold_finished(last, cfg.epochs):
+            log(
+                f"fold {f + 1}/{k}: training on {len(train)} + {len(extra_train)} frames, {len(test)} held out"
             )
-        model = AppearanceNet(cfg.model)
-        state = load_checkpoint(last)["model"]
-        model.load_state_dict(state)
-        probs = predict_items(
-            model, [items[i] for i in test], cfg, use_prior=use_prior, device=torch.device("cpu")
+        _train_fold(
+            cfg,
+            f,
+            [*train, *extra_train],
+            fdir,
+            init_from,
+            progress=progress,
+            shares=shares,
+            equal_groups=equal_groups,
         )
-        fp = [p.argmax(-1).astype(np.uint8) for p in probs]
+        fp = _predict_fold(cfg, last, [items[i] for i in test], use_prior)
         for i, p in zip(test, fp, strict=True):
             preds[i] = p
         s = score_predictions(fp, [items[i].labels for i in test], [types[i] for i in test])
         fold_scores.append(s["overall"])
         atomic_write_text(done, dumps_json(s, indent=1))
     scored = [i for i in range(len(items)) if folds[i] in run_folds]
-    assert all(preds[i] is not None for i in scored)
-    total = score_predictions(
-        [preds[i] for i in scored],  # type: ignore[misc]
-        [items[i].labels for i in scored],
-        [types[i] for i in scored],
-    )
+    total = _pooled_scores(preds, items, types, scored)
     result = {
         "k": k,
         "folds_run": run_folds,
