@@ -347,8 +347,6 @@ MAX_FUNCTION_LINES = 80
 #: the files and functions over the limits, each with why it is not split yet (a new one fails the test;
 #: one split below the limit must leave this list, which the test checks too)
 TOO_LONG = {
-    "waterseg/stereo/pipeline.py": "the FusedWSS pipeline, its config and presets, one method per stage of a frame",
-    "waterseg/stereo/rwps.py": "RWPS: the fit, validity check, fallbacks and NHLE of one tracker (mounting: mounting.py)",
     "waterseg/train/appearance.py": "config, data, augmentation and the loop of the appearance training",
     "train/appearance.py:train_appearance": "the appearance training loop with mixing, resume and DDP",
     "train/loop.py:train": "the CM training loop with resume and DDP",

@@ -7,13 +7,14 @@ feeds it; its estimate is the nominal plane once it rests on enough frames.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from waterseg.errors import ConfigError
+from waterseg.errors import ConfigError, DataError
 from waterseg.types import Attitude
 
-__all__ = ["Mounting", "MountingEstimator", "period_mean"]
+__all__ = ["Mounting", "MountingEstimator", "period_mean", "read_mounting", "write_mounting"]
 
 
 @dataclass(frozen=True)
@@ -184,3 +185,25 @@ def period_mean(x: np.ndarray, hysteresis: float = 0.25) -> float:
         return m
     _, best = max(spans, key=lambda t: t[0])
     return float(x[best[0] : best[-1]].mean())
+
+
+def read_mounting(path: Path) -> Mounting:
+    """The camera mounting a stereo run wrote (``mounting_file``, ``--mounting FILE``)."""
+    import json
+
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DataError(f"cannot read the mounting file: {exc}", path) from None
+    if isinstance(data, dict):
+        data = {k: v for k, v in data.items() if k != "waterseg_version"}
+    return Mounting.from_dict(data, str(path))
+
+
+def write_mounting(path: Path, mounting: Mounting) -> None:
+    """``mounting`` to ``path`` as JSON, atomically, with the version that learned it."""
+    from waterseg._version import __version__
+    from waterseg.io import atomic_write_text, dumps_json, user_named
+
+    with user_named():  # the user's own file (--mounting), wherever they keep it: not the run folder's
+        atomic_write_text(path, dumps_json(mounting.as_dict() | {"waterseg_version": __version__}, indent=2))

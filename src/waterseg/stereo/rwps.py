@@ -34,13 +34,9 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from dataclasses import dataclass, field
-from enum import Enum
-from typing import Literal
 
 import numpy as np
 
-from waterseg.errors import ConfigError
 from waterseg.geometry.horizon import (
     attitude_from_plane,
     below_horizon,
@@ -50,7 +46,16 @@ from waterseg.geometry.horizon import (
 )
 from waterseg.geometry.plane import PlaneFit, fit_plane_ransac
 from waterseg.geometry.stereo import disparity_to_points
+from waterseg.stereo.disparity_plane import median_plane, refine_in_disparity
 from waterseg.stereo.mounting import Mounting, MountingEstimator, period_mean
+from waterseg.stereo.rwps_config import (
+    RWPS_PRESETS,
+    RWPSConfig,
+    RWPSResult,
+    RWPSStatus,
+    create_rwps_config,
+    planes_agree,
+)
 from waterseg.types import Attitude, HorizonLine, Plane, StereoCalibration
 
 __all__ = [
@@ -63,159 +68,9 @@ __all__ = [
     "RWPSStatus",
     "create_rwps_config",
     "period_mean",
+    "planes_agree",
+    "refine_in_disparity",
 ]
-
-
-class RWPSStatus(str, Enum):
-    OK = "ok"  # a fitted plane passed the validity check
-    PREVIOUS = "previous_plane_kept"  # the fit failed or was invalid: the previous plane is kept
-    NOMINAL = "nominal_plane_used"  # ... and no recent previous plane: the nominal plane is used
-    NO_POINTS = "no_usable_points"  # too few candidate points to fit (the fallback plane is used)
-    INITIALISING = "initialising"  # within the initialisation phase
-
-
-@dataclass(frozen=True)
-class RWPSConfig:
-    """RWPS parameters; defaults are the FusedWSS paper's where it gives them."""
-
-    inlier_threshold: float = 0.1  # m, RANSAC inlier distance and water-mask distance
-    ransac_n: int = 3  # points per hypothesis (a plane needs 3; kept for parity with the paper)
-    check_height: float = 0.1  # m, validity check on the plane offset
-    check_tilt_deg: float = 5.0  # degrees (a published implementation compared 5 against a cosine; we do not)
-    max_depth: float = 60.0  # m, candidate points farther than this are dropped
-    min_depth: float = 0.5
-    stride: int = 2  # candidate subsampling in rows and columns
-    horizon_margin_px: float = 10.0  # candidates lie at least this far below the (previous) horizon
-    min_points: int = 300  # fewer candidates than this: no fit
-    nominal_height: float = 1.0  # m
-    nominal_roll_deg: float = 0.0
-    nominal_pitch_deg: float = 0.0
-    nominal_source: Literal["config", "init", "imu"] = "init"
-    init_frames: int = 5
-    init_tilt_deg: float = 20.0  # during initialisation a fit must be within this of the config nominal
-    init_height_ratio: float = 0.5  # ... and its height within this fraction of the nominal height
-    fallback: Literal["previous", "nominal"] = "previous"
-    # beyond the paper: after a gap the boat may have rolled past the check; this many consecutive fits
-    # that agree with each other (and are plausible: within init_tilt_deg / init_height_ratio of the config
-    # nominal) re-lock the tracker. 0 disables it.
-    relock_frames: int = 3
-    max_previous_age: int = 15  # frames a previous plane may be kept before the nominal one is used
-    prior_from_mask: bool = True  # later frames take candidates from the previous water mask
-    # beyond the paper: refit the RANSAC inliers as a plane in (u, v, disparity), where stereo noise is
-    # nearly constant, instead of in metres, where it grows with the square of the depth
-    refine: Literal["none", "disparity"] = "disparity"
-    ransac_confidence: float = 0.999
-    ransac_max_iterations: int = 500
-    seed: int = 0
-    #: how the tracker starts: "data" (the first plausible fit, the configured mounting only a loose prior)
-    #: or "init" (the paper: an initialisation phase gated by the configured nominal plane)
-    start: Literal["data", "init"] = "data"
-    plausible_height: tuple[float, float] = (0.3, 10.0)  # m, a fit's height must lie in this range ...
-    plausible_tilt_deg: float = 20.0  # ... and its normal within this of the gravity guess
-    #: the online mounting estimate: frames averaged (Hann-weighted), and frames before it replaces the
-    #: configured nominal plane (0 turns the learning off)
-    mounting_window: int = 300
-    mounting_min_frames: int = 20
-    #: appearance into geometry (0: off): with a learned water probability, RANSAC's candidates are the
-    #: points it calls water (probability >= this), as a water-surface detector masks its points before the
-    #: fit; when fewer than ``appearance_min_share`` of the candidates (or ``min_points``) remain, the gate
-    #: is not applied (a wrong appearance mask must not starve or steer the fit)
-    appearance_gate: float = 0.0
-    appearance_min_share: float = 0.3
-    #: appearance into geometry, where the plane is lost (no IMU): a horizon seen in the image (the learned
-    #: network's water-sky boundary, ``step(horizon_hint=...)``) gives the fallback plane its roll and pitch
-    #: (the height stays the learned / configured one), once the kept plane is ``horizon_hint_after`` frames
-    #: old; a hint more than ``horizon_hint_tilt_deg`` from the nominal plane is ignored (a shore line, a
-    #: wrong segmentation)
-    horizon_hint_after: int = 2
-    horizon_hint_tilt_deg: float = 15.0
-    #: appearance in the validity check (0: off): a fit whose RANSAC inliers the learned network calls
-    #: water (probability >= 0.5) for less than this share is not the water surface (a pier deck, a quay
-    #: top, a flat hull: level planes at another height) and is rejected as a failed check is
-    appearance_validity: float = 0.0
-
-    def __post_init__(self) -> None:
-        if not 0.0 <= self.appearance_gate < 1.0 or not 0.0 <= self.appearance_min_share <= 1.0:
-            raise ConfigError("appearance_gate must be in [0, 1) and appearance_min_share in [0, 1]")
-        if not 0.0 <= self.appearance_validity <= 1.0:
-            raise ConfigError("appearance_validity must be in [0, 1]")
-        if self.ransac_n != 3:
-            raise ConfigError("ransac_n must be 3 (a plane hypothesis needs three points)")
-        if self.inlier_threshold <= 0 or self.check_height <= 0 or self.check_tilt_deg <= 0:
-            raise ConfigError("inlier_threshold, check_height and check_tilt_deg must be positive")
-        if self.stride < 1 or self.init_frames < 0 or self.min_points < 3:
-            raise ConfigError("stride >= 1, init_frames >= 0 and min_points >= 3 are required")
-        if self.nominal_height <= 0:
-            raise ConfigError("nominal_height must be positive")
-        lo, hi = self.plausible_height
-        if not 0 < lo < hi:
-            raise ConfigError("plausible_height must be (low, high) with 0 < low < high")
-        if self.mounting_window < 0 or self.mounting_min_frames < 0:
-            raise ConfigError("mounting_window and mounting_min_frames must be >= 0")
-        if self.horizon_hint_after < 0 or self.horizon_hint_tilt_deg <= 0:
-            raise ConfigError("horizon_hint_after must be >= 0 and horizon_hint_tilt_deg positive")
-
-
-#: Named presets. "fusedwss-paper" follows the paper (an invalid plane is replaced by the nominal plane);
-#: "waterseg" keeps the previous plane for a while first, which rides out short stereo failures.
-RWPS_PRESETS: dict[str, RWPSConfig] = {
-    "fusedwss-paper": RWPSConfig(
-        fallback="nominal",
-        max_previous_age=0,
-        refine="none",
-        relock_frames=0,
-        start="init",
-        mounting_window=0,
-    ),
-    "waterseg": RWPSConfig(),
-}
-
-
-def create_rwps_config(name: str = "waterseg", **overrides: object) -> RWPSConfig:
-    try:
-        base = RWPS_PRESETS[name]
-    except KeyError:
-        raise ConfigError(f"unknown RWPS preset {name!r}; choose one of {sorted(RWPS_PRESETS)}") from None
-    try:
-        return dataclasses.replace(base, **overrides)  # type: ignore[arg-type]
-    except TypeError as exc:
-        raise ConfigError(str(exc)) from None
-
-
-@dataclass
-class RWPSResult:
-    """One frame: accepted plane (camera frame), water mask (H, W) bool, horizon, attitude, status."""
-
-    plane: Plane
-    mask: np.ndarray
-    horizon: HorizonLine
-    attitude: Attitude
-    status: RWPSStatus
-    fit: PlaneFit | None = None
-    candidates: int = 0
-    timings: dict[str, float] = field(default_factory=dict)
-    points: np.ndarray | None = None  # (H, W, 3) the camera-frame points the frame was fitted on
-    #: the learned mounting after this frame (None while learning is off), and where the nominal plane
-    #: comes from: "configured", "learned" (the mounting estimate) or "imu"
-    mounting: Mounting | None = None
-    nominal: str = "configured"
-    #: which plane the frame uses: "fit" (this frame's, accepted), "previous" (the kept one), "hint" (the
-    #: fallback given the seen horizon's attitude) or "nominal" (the configured / learned / IMU plane)
-    source: str = "fit"
-    #: whether this frame's RANSAC candidates were gated by the learned water probability
-    #: (``appearance_gate``), and the learned water share of the fit's inliers (``appearance_validity``;
-    #: None when not checked)
-    gated: bool = False
-    inlier_water: float | None = None
-
-    @property
-    def ok(self) -> bool:
-        return self.status in (RWPSStatus.OK, RWPSStatus.INITIALISING)
-
-
-def planes_agree(a: Plane, b: Plane, height: float, tilt_deg: float) -> bool:
-    """The validity check: offsets within ``height`` m and normals within ``tilt_deg`` degrees (not cosines)."""
-    return abs(a.d - b.d) <= height and math.degrees(a.angle_to(b)) <= tilt_deg
 
 
 class RWPS:
@@ -503,12 +358,12 @@ class RWPS:
             if ok and fitted is not None:
                 self._init_planes.append(fitted)
                 if self._frame + 1 >= cfg.init_frames:
-                    self._nominal = _median_plane(self._init_planes)
+                    self._nominal = median_plane(self._init_planes)
                 self._set_previous(fitted)
                 self._source = "fit"
                 return fitted, RWPSStatus.INITIALISING
             if self._frame + 1 >= cfg.init_frames and self._init_planes:
-                self._nominal = _median_plane(self._init_planes)
+                self._nominal = median_plane(self._init_planes)
             return self._fallback(RWPSStatus.NO_POINTS if fitted is None else RWPSStatus.INITIALISING)
         if fitted is not None and cfg.start == "data" and self._previous is None:
             # the first plausible fit is used at once: the data, not the configured mounting, decides
@@ -580,73 +435,3 @@ class RWPS:
         self._previous_age += 1
         self._source = "nominal"
         return self._nominal, status or RWPSStatus.NOMINAL
-
-
-def refine_in_disparity(
-    uvd: np.ndarray, K: np.ndarray, focal_baseline: float, rounds: int = 3
-) -> Plane | None:
-    """Least-squares plane d = a u + b v + c through (u, v, disparity) samples (M, 3), trimmed at 3 MAD,
-    returned as the 3D plane in the rectified camera frame (normal up, d = height).
-
-    For rectified stereo a 3D plane is exactly a plane in (u, v, d): substituting u = f X / Z + cx,
-    v = f Y / Z + cy, d = f B / Z gives (a f) X + (b f) Y + (a cx + b cy + c) Z - f B = 0.
-    """
-    if uvd.shape[0] < 10:
-        return None
-    if uvd.shape[0] > 20000:  # 2e4 samples pin a 3-parameter plane down far below the stereo noise
-        uvd = uvd[:: uvd.shape[0] // 20000]
-    u, v, y = (np.ascontiguousarray(uvd[:, i]) for i in range(3))
-    keep = np.isfinite(y)
-    coef = None
-    for _ in range(rounds):
-        coef = _fit_uvd(u, v, y, keep)
-        if coef is None:
-            return None
-        r = np.abs(y - (coef[0] * u + coef[1] * v + coef[2]))  # NaN where y is: never kept
-        mad = float(np.median(r[keep])) * 1.4826
-        new = r <= 3.0 * max(mad, 1e-3)
-        if np.array_equal(new, keep):
-            break
-        keep = new
-    if coef is None:
-        return None
-    a, b, c = coef
-    f = float(K[0, 0])
-    cx, cy = float(K[0, 2]), float(K[1, 2])
-    n = np.array([a * f, b * f * (K[0, 0] / K[1, 1]), a * cx + b * cy + c])
-    norm = float(np.linalg.norm(n))
-    if not math.isfinite(norm) or norm == 0:
-        return None
-    # n . X - f B = 0  ->  flip so the camera (origin) is on the positive side
-    return Plane(-n / norm, focal_baseline / norm)
-
-
-def _fit_uvd(
-    u: np.ndarray, v: np.ndarray, y: np.ndarray, keep: np.ndarray
-) -> tuple[float, float, float] | None:
-    """Least squares y = a u + b v + c over the kept samples (at least 10), from their centred moments:
-    the normal equations of a 3-parameter fit, well conditioned once centred (pixel coordinates span
-    hundreds), a few vector passes instead of an SVD of the (M, 3) design matrix."""
-    m = int(np.count_nonzero(keep))
-    if m < 10:
-        return None
-    if m < y.size:
-        u, v, y = u[keep], v[keep], y[keep]
-    mu, mv, my = float(u.mean()), float(v.mean()), float(y.mean())
-    du, dv, dy = u - mu, v - mv, y - my
-    # sums of products, not BLAS dot products: OpenBLAS runs a dot of over 10^4 values on a second thread,
-    # which then spins on the core the network and SGBM share (the step took 1.5x as long)
-    suu, suv, svv = float(np.sum(du * du)), float(np.sum(du * dv)), float(np.sum(dv * dv))
-    suy, svy = float(np.sum(du * dy)), float(np.sum(dv * dy))
-    det = suu * svv - suv * suv
-    if not det > 1e-12 * max(suu * svv, 1e-300):  # the samples on one line: no plane
-        return None
-    a = (svv * suy - suv * svy) / det
-    b = (suu * svy - suv * suy) / det
-    return a, b, my - a * mu - b * mv
-
-
-def _median_plane(planes: list[Plane]) -> Plane:
-    normals = np.array([p.normal for p in planes])
-    n = np.median(normals, axis=0)
-    return Plane(n / np.linalg.norm(n), float(np.median([p.d for p in planes])))
