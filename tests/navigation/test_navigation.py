@@ -191,6 +191,56 @@ def test_a_region_split_in_two_is_one_track():
     assert len(got) == 2
 
 
+def test_a_stereo_fragment_at_an_uncertain_range_starts_no_track_and_a_lidar_one_does():
+    """A buoy whose stereo region splits into two touching parts ranged 19 m and 23 m (a fifth apart: what
+    disparity gives at that range) is one track; measured by LiDAR the same two parts are two objects."""
+
+    def parts(evidence: str, x2: float) -> list[Obstacle]:
+        a = Obstacle(
+            1, (258, 277, 274, 287), 150, (266.0, 282.0), 19.0, water_xy=(19.0, 2.2), evidence=evidence
+        )
+        b = Obstacle(2, (266, 255, 274, 276), 200, (270.0, 265.0), x2, water_xy=(x2, 2.3), evidence=evidence)
+        return [a, b]
+
+    tr = Tracker(TrackConfig(min_hits=2))
+    tr.update(parts("disparity", 19.0)[:1])
+    got = [tr.update(parts("disparity", 23.0)) for _ in range(4)]
+    assert all(len(g) == 1 for g in got) and len({g[0].id for g in got}) == 1
+    lidar = Tracker(TrackConfig(min_hits=2))
+    lidar.update(parts("lidar", 19.0)[:1])
+    got = [lidar.update(parts("lidar", 23.0)) for _ in range(4)]
+    assert len(got[-1]) == 2
+    narrow = Tracker(TrackConfig(min_hits=2, fragment_range_fraction=0.0))  # only within the gate
+    narrow.update(parts("disparity", 19.0)[:1])
+    got = [narrow.update(parts("disparity", 23.0)) for _ in range(4)]
+    assert len(got[-1]) == 2
+
+
+def test_a_lidar_track_is_not_taken_over_by_an_object_passing_in_front_of_it():
+    """A far boat and a near kayak crossing in front of it (its box over the boat's): the boat's track keeps
+    the boat however much the boxes overlap, whether LiDAR or stereo measured them (a region may merge
+    with what lies behind it, test above, not with what passes in front)."""
+
+    def frame(evidence: str, k: int) -> list[Obstacle]:
+        boat = Obstacle(
+            1, (300, 200, 360, 230), 1500, (330.0, 215.0), 36.0, water_xy=(30.0, 20.0), evidence=evidence
+        )
+        if k < 3:
+            return [boat]
+        kayak = Obstacle(
+            2, (305, 205, 355, 235), 1200, (330.0, 220.0), 12.5, water_xy=(10.5, 6.7), evidence=evidence
+        )
+        return [kayak] if k == 3 else [kayak, boat]  # the boat is hidden for a frame, then seen again
+
+    for evidence in ("lidar", "disparity"):  # a stereo range is uncertain, but not by a factor of three
+        tr = Tracker(TrackConfig(min_hits=2))
+        tracks = [tr.update(frame(evidence, k)) for k in range(6)]
+        boat_id = tracks[2][0].id
+        end = {t.id: t for t in tracks[-1]}
+        assert boat_id in end and end[boat_id].obstacle_id == 1 and end[boat_id].range_m > 30, evidence
+        assert len(end) == 2  # the kayak has a track of its own
+
+
 def test_static_obstacles_and_phantoms_make_no_tracks():
     tr = Tracker()
     tr.update([_ob(1, 30.0, 0.0, static=True), _ob(2, 15.0, 3.0)])

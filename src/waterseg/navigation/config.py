@@ -25,10 +25,14 @@ class TrackConfig:
     frames where the frames carry no stamps; accel_sigma: the white-noise acceleration (m/s^2) of the
     motion model; range_sigma_fraction / bearing_sigma_fraction: a measured position's standard deviation along / across
     the line of sight as a share of its range; iou_gate: a detection whose image box overlaps a track's last
-    box by this much joins it even beyond the metric gate (0: never); merge_fragments: a detection inside
-    a track's gate that the track did not take starts no track of its own, nor does one at the range of a
-    tracked (or a larger new) detection whose box it overlaps or touches: a fragment of a region that
-    split."""
+    box by this much joins it even beyond the metric gate (0: never), unless LiDAR measured it (its position
+    is trusted over its box) or it is nearer than ``fragment_range_fraction`` allows (something in front);
+    merge_fragments: a detection inside a track's gate that the track did not
+    take starts no track of its own, nor does one at the range of a tracked (or a larger new) detection
+    whose box it overlaps or touches: a fragment of a region that split; fragment_range_fraction: how far
+    off a range from stereo disparity or the water contact may be, as a share of the nearer range (at 25 m
+    a 0.12 m baseline's disparity is uncertain by a fifth): "at the range" there, and the most an image-
+    overlap join may bring a track nearer (LiDAR's ranges: within the gate)."""
 
     enabled: bool = True
     max_missed: int = 10
@@ -42,12 +46,15 @@ class TrackConfig:
     bearing_sigma_fraction: float = 0.005
     iou_gate: float = 0.3
     merge_fragments: bool = True
+    fragment_range_fraction: float = 0.5
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.iou_gate <= 1.0:
             raise ConfigError("navigation.track.iou_gate must be in [0, 1]")
         if self.max_missed < 0 or self.min_hits < 1:
             raise ConfigError("navigation.track: max_missed >= 0 and min_hits >= 1 are required")
+        if not 0.0 <= self.fragment_range_fraction <= 1.0:  # NaN too
+            raise ConfigError("navigation.track.fragment_range_fraction must be in [0, 1]")
         for name in (
             "gate_m",
             "gate_fraction",

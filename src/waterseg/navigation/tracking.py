@@ -96,6 +96,10 @@ def _box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 #: boxes this far apart (px) or closer, at one range, are parts of one object (merge_fragments)
 FRAGMENT_GAP_PX = 3
+#: the evidence whose position is trusted over the image: LiDAR points. A detection ranged from stereo
+#: disparity or its water contact may join a track by image overlap (``iou_gate``), and a fragment of it is
+#: looked for within ``fragment_range_fraction`` of its range; a LiDAR one by its position alone
+METRIC_EVIDENCE = ("lidar",)
 
 
 class Tracker:
@@ -162,12 +166,21 @@ class Tracker:
         )
 
     def _associate(
-        self, z: np.ndarray, rng: np.ndarray, radial: np.ndarray, tangent: np.ndarray, boxes: np.ndarray
+        self,
+        z: np.ndarray,
+        rng: np.ndarray,
+        radial: np.ndarray,
+        tangent: np.ndarray,
+        boxes: np.ndarray,
+        by_image: np.ndarray,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(detection of each track, track of each detection; -1: none; the cost): scipy's optimal assignment on the
         distance to the predicted positions, each axis over its gate (along and across the line of sight);
         a detection whose image box overlaps a track's last one by ``iou_gate`` or more may join it however
-        far its position jumped (its region merged with a neighbour's for a frame), at cost 1 - IoU."""
+        far across the line of sight its position jumped (its region merged with a neighbour's for a frame),
+        at cost 1 - IoU, where its range is not LiDAR's (``by_image``: a LiDAR position jumps only when it is
+        another object) and is not nearer than such a range's error allows (``fragment_range_fraction``: a
+        region merges with what lies behind it, not with what passes in front)."""
         from scipy.optimize import linear_sum_assignment
 
         cfg = self.config
@@ -179,7 +192,15 @@ class Tracker:
                 -1, 4
             )
             iou = _box_iou(last, boxes)
-            cost = np.where(iou >= cfg.iou_gate, np.minimum(cost, 1.0 - iou), cost)
+            # a region may merge with what lies behind it (its range grows however far), but a detection
+            # nearer than its range error allows is something in front (a kayak passing a far boat's box)
+            r_trk = np.hypot(self._x[:, 0], self._x[:, 1])[:, None]
+            tol = np.maximum(
+                np.maximum(cfg.gate_m, cfg.gate_fraction * rng), cfg.fragment_range_fraction * rng
+            )
+            plausible = r_trk - rng[None, :] <= tol[None, :]
+            joins = (iou >= cfg.iou_gate) & by_image[None, :] & plausible
+            cost = np.where(joins, np.minimum(cost, 1.0 - iou), cost)
         rows, cols = linear_sum_assignment(np.where(cost <= 1.0, cost, 1e6))
         for r, c in zip(rows, cols, strict=True):
             if cost[r, c] <= 1.0:
@@ -201,7 +222,8 @@ class Tracker:
         region split and the track took the other part): inside a track's gate, or at the range of a
         detection with a track (within the gate along the line of sight) with boxes that overlap or touch.
         Of new detections that are fragments of one another in this frame (or inside one another's gate), only
-        the largest."""
+        the largest. "At the range" is within ``fragment_range_fraction`` of the nearer range where neither
+        range is LiDAR's (a stereo range at 25 m is uncertain by a fifth), else within the gate."""
         if not self.config.merge_fragments or unmatched.size == 0:
             return unmatched
         if cost.size:
@@ -209,6 +231,7 @@ class Tracker:
         boxes = np.array([d.box for d in dets], np.float64).reshape(-1, 4)
         areas = (boxes[:, 2] - boxes[:, 0] + 1) * (boxes[:, 3] - boxes[:, 1] + 1)
         gate_r = np.maximum(self.config.gate_m, self.config.gate_fraction * rng)
+        uncertain = np.array([d.evidence not in METRIC_EVIDENCE for d in dets], bool)
         owners = [int(i) for i in matched]
         keep: list[int] = []
         for c in unmatched[np.argsort(-areas[unmatched], kind="stable")]:
@@ -227,7 +250,12 @@ class Tracker:
                     & (b[:, 1] <= boxes[c, 3] + FRAGMENT_GAP_PX)
                     & (boxes[c, 1] <= b[:, 3] + FRAGMENT_GAP_PX)
                 )
-                if (touch & (np.abs(rng[others] - rng[c]) <= gate_r[c])).any():
+                near = np.minimum(rng[others], rng[c])
+                wide = uncertain[others] & uncertain[c]
+                tol = np.where(
+                    wide, np.maximum(gate_r[c], self.config.fragment_range_fraction * near), gate_r[c]
+                )
+                if (touch & (np.abs(rng[others] - rng[c]) <= tol)).any():
                     continue
             keep.append(int(c))
         return np.array(sorted(keep), np.int64)
@@ -283,7 +311,8 @@ class Tracker:
         tangent = np.stack([-radial[:, 1], radial[:, 0]], -1)
         if dets and self._ids.size:
             boxes = np.array([o.box for o in dets], np.float64).reshape(-1, 4)
-            matched_trk, matched_det, cost = self._associate(z, rng, radial, tangent, boxes)
+            by_image = np.array([o.evidence not in METRIC_EVIDENCE for o in dets], bool)
+            matched_trk, matched_det, cost = self._associate(z, rng, radial, tangent, boxes, by_image)
         H = np.zeros((2, 4))
         H[0, 0] = H[1, 1] = 1.0
         for t in np.flatnonzero(matched_trk >= 0):
