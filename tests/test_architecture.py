@@ -345,12 +345,8 @@ def test_a_toy_source_and_a_toy_sink_plug_into_run_mono(tmp_path, request):
 MAX_FILE_LINES = 500
 MAX_FUNCTION_LINES = 80
 #: the files and functions over the limits, each with why it is not split yet (a new one fails the test;
-#: one split below the limit must leave this list, which the test checks too)
-TOO_LONG = {
-    "waterseg/train/appearance.py": "config, data, augmentation and the loop of the appearance training",
-    "train/appearance.py:train_appearance": "the appearance training loop with mixing, resume and DDP",
-    "train/loop.py:train": "the CM training loop with resume and DDP",
-}
+#: one split below the limit must leave this list, which the test checks too). Empty: keep it so.
+TOO_LONG: dict[str, str] = {}
 
 
 def _sizes() -> tuple[dict[str, int], dict[str, int]]:

@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
-import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,15 +27,15 @@ from torch import nn
 from waterseg._version import __version__
 from waterseg.config import to_dict
 from waterseg.errors import ConfigError
-from waterseg.io import atomic_write_text, dumps_json, truncate_log
 from waterseg.metrics import RoadCounts, road_metrics
 from waterseg.models.checkpoint import load_checkpoint, save_checkpoint
 from waterseg.models.cm import CMModelConfig, CMNet, load_model
-from waterseg.train._epoch import TimeBudget, train_epoch
 from waterseg.train.data import AugmentConfig, CMFrames
+from waterseg.train.engine import fit
 
 __all__ = [
     "TRAIN_PRESETS",
+    "CMTask",
     "TrainConfig",
     "class_weights",
     "cm_loss",
@@ -250,12 +248,6 @@ def _collate(items: list[dict[str, np.ndarray]]) -> dict[str, torch.Tensor]:
     return {k: torch.from_numpy(np.stack([it[k] for it in items])) for k in items[0]}
 
 
-def _device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(name)
-
-
 def _optimizer(model: nn.Module, cfg: TrainConfig) -> torch.optim.Optimizer:
     params = [p for p in model.parameters() if p.requires_grad]
     if cfg.optimizer in ("radam-lookahead", "radam"):
@@ -323,10 +315,75 @@ def model_counts(
     return counts
 
 
-def _dist() -> tuple[int, int]:
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    rank = int(os.environ.get("RANK", "0"))
-    return rank, world
+class CMTask:
+    """The CM network as a :class:`~waterseg.train.engine.TrainTask`: CMFrames of ``data/train`` (or ``data``)
+    with their class weights, RAdam + Lookahead (or the config's optimiser) with a step decay, the four
+    cross-entropies and CEN's L1 penalty, KITTI-road validation on ``val`` scored by the refined 2D MaxF,
+    and every epoch's checkpoint kept."""
+
+    keep_every_epoch = True
+
+    def __init__(self, config: TrainConfig, data: Path, val: Path | None) -> None:
+        self.config = config
+        self.train_root = data / "train" if (data / "train").is_dir() else data
+        self.val_root = val if val is not None else (data / "val" if (data / "val").is_dir() else None)
+        self.w2d: tuple[float, float] = (1.0, 1.0)
+        self.w3d: tuple[float, float] = (1.0, 1.0)
+
+    def build(self, device: torch.device) -> tuple[nn.Module, Any]:
+        cfg = self.config
+        frames = CMFrames(self.train_root, cfg.dataset, cfg.size, cfg.num_points, cfg.augment, cfg.seed)
+        self.val_frames = (
+            CMFrames(self.val_root, cfg.dataset, cfg.size, cfg.num_points, None, cfg.seed)
+            if self.val_root
+            else None
+        )
+        self.w2d = cfg.class_weights_2d or class_weights(frames, "target_2d")
+        self.w3d = cfg.class_weights_3d or class_weights(frames, "target_3d")
+        self.wt2 = torch.tensor(self.w2d, dtype=torch.float32, device=device)
+        self.wt3 = torch.tensor(self.w3d, dtype=torch.float32, device=device)
+        return CMNet(cfg.model).to(device), frames
+
+    def optimizer(self, model: nn.Module) -> torch.optim.Optimizer:
+        return _optimizer(model, self.config)
+
+    def scheduled(self, opt: torch.optim.Optimizer) -> torch.optim.Optimizer:
+        return opt.base_optimizer if hasattr(opt, "base_optimizer") else opt
+
+    def lr_lambda(self, iters_per_epoch: int) -> Callable[[int], float]:
+        return _lr_lambda(self.config, iters_per_epoch)
+
+    def frames_per_epoch(self, frames: Any, rank: int, world: int) -> int:
+        return len(frames)
+
+    def sampler(self, frames: Any, epoch: int) -> Any | None:
+        return None
+
+    def collate(self, items: list[Any]) -> dict[str, torch.Tensor]:
+        return _collate(items)
+
+    def loss(self, model: nn.Module, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
+        return cm_loss(model(batch), batch, self.config, model, self.wt2, self.wt3)
+
+    def validate(self, model: nn.Module, device: torch.device, epoch: int) -> tuple[dict[str, Any], float]:
+        if self.val_frames is None:
+            return {}, -1.0
+        metrics = evaluate_model(model, self.val_frames, self.config.batch_size, device)
+        return metrics, metrics.get("2d_refined", {}).get("MaxF", -1.0)
+
+    def checkpoint_fields(self, epoch: int, val: dict[str, Any]) -> dict[str, Any]:
+        meta = {"epoch": epoch, "val": val, "class_weights_2d": self.w2d, "class_weights_3d": self.w3d}
+        return {
+            "model_config": json.dumps(to_dict(self.config.model)),
+            "train_config": json.dumps(to_dict(self.config)),
+            "meta": json.dumps(meta),
+        }
+
+    def write_files(self, out: Path) -> None:
+        pass
+
+    def epoch_info(self, val: dict[str, Any], score: float) -> dict[str, float]:
+        return {"MaxF": score}
 
 
 def train(
@@ -339,128 +396,5 @@ def train(
 ) -> dict[str, Any]:
     """Train on ``data/train`` (or ``data`` itself), validate on ``data/val`` (or ``val``); returns the
     last epoch's record. Under torchrun (WORLD_SIZE > 1) runs distributed: gloo on CPU, nccl on GPU."""
-    import torch.distributed as dist
-    from torch.utils.data import DataLoader, DistributedSampler, RandomSampler
-
-    data, out = Path(data), Path(out)
-    train_root = data / "train" if (data / "train").is_dir() else data
-    val_root = Path(val) if val is not None else (data / "val" if (data / "val").is_dir() else None)
-    rank, world = _dist()
-    device = _device(cfg.device)
-    if world > 1 and not dist.is_initialized():
-        if device.type == "cuda":
-            torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
-            device = torch.device("cuda", torch.cuda.current_device())
-        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
-    torch.manual_seed(cfg.seed)
-    train_frames: Any = CMFrames(train_root, cfg.dataset, cfg.size, cfg.num_points, cfg.augment, cfg.seed)
-    val_frames = (
-        CMFrames(val_root, cfg.dataset, cfg.size, cfg.num_points, None, cfg.seed) if val_root else None
-    )
-    w2d = cfg.class_weights_2d or class_weights(train_frames, "target_2d")
-    w3d = cfg.class_weights_3d or class_weights(train_frames, "target_3d")
-    model: nn.Module = CMNet(cfg.model).to(device)
-    if world > 1:
-        model = nn.parallel.DistributedDataParallel(
-            model, device_ids=[device.index] if device.type == "cuda" else None
-        )
-    opt = _optimizer(model, cfg)
-    per_rank = math.ceil(len(train_frames) / world)
-    iters = max(math.ceil(per_rank / cfg.batch_size), 1)
-    sched = torch.optim.lr_scheduler.LambdaLR(
-        opt.base_optimizer if hasattr(opt, "base_optimizer") else opt, _lr_lambda(cfg, iters)
-    )
-    out.mkdir(parents=True, exist_ok=True)
-    start_epoch = 0
-    best = -1.0
-    if resume and (out / "last.pt").is_file():
-        ck = load_checkpoint(out / "last.pt")
-        _unwrap(model).load_state_dict(ck["model"])
-        opt.load_state_dict(ck["optimizer"])
-        sched.load_state_dict(ck["scheduler"])
-        torch.set_rng_state(ck["rng"])
-        start_epoch = int(ck["epoch"]) + 1
-        best = float(ck.get("best", -1.0))
-        if rank == 0:  # a kill between an epoch's log line and its checkpoint must not repeat that epoch
-            truncate_log(out / "log.jsonl", int(ck["epoch"]))
-    if rank == 0:
-        atomic_write_text(out / "train_config.json", json.dumps(to_dict(cfg), indent=2))
-    wt2 = torch.tensor(w2d, dtype=torch.float32, device=device)
-    wt3 = torch.tensor(w3d, dtype=torch.float32, device=device)
-    record: dict[str, Any] = {}
-    log_path = out / "log.jsonl"
-    if rank == 0 and not resume:
-        atomic_write_text(log_path, "")
-    budget = TimeBudget(cfg.time_budget_s)
-    for epoch in range(start_epoch, cfg.epochs):
-        if budget.stop_before(device):
-            record = {**record, "stopped": "time_budget", **budget.summary()}
-            break
-        train_frames.epoch = epoch
-        gen = torch.Generator().manual_seed(cfg.seed * 1000 + epoch)
-        sampler: Any
-        if world > 1:
-            sampler = DistributedSampler(
-                train_frames, num_replicas=world, rank=rank, shuffle=True, seed=cfg.seed
-            )
-            sampler.set_epoch(epoch)
-        else:
-            sampler = RandomSampler(train_frames, generator=gen)
-        loader: Any = DataLoader(
-            train_frames,
-            batch_size=cfg.batch_size,
-            sampler=sampler,
-            collate_fn=_collate,
-            num_workers=cfg.workers,
-            drop_last=False,
-        )
-        model.train()
-
-        def loss_fn(b: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
-            return cm_loss(model(b), b, cfg, model, wt2, wt3)
-
-        means, seen, train_s = train_epoch(
-            loader, loss_fn, opt, sched, device, epoch=epoch, progress=progress, rank=rank
-        )
-        if world > 1:
-            dist.barrier()
-        if rank != 0:
-            continue
-        inner = _unwrap(model)
-        metrics = evaluate_model(inner, val_frames, cfg.batch_size, device) if val_frames is not None else {}
-        score = metrics.get("2d_refined", {}).get("MaxF", -1.0)
-        record = {
-            "epoch": epoch,
-            "lr": float(sched.get_last_lr()[0]),
-            "train": means,
-            "train_frames_per_s": seen * world / max(train_s, 1e-9),
-            "val": metrics,
-        }
-        with log_path.open("a", encoding="utf-8") as fh:
-            fh.write(dumps_json(record) + "\n")
-        is_best = score > best
-        best = max(best, score)
-        ck = {
-            "model": inner.state_dict(),
-            "optimizer": opt.state_dict(),
-            "scheduler": sched.state_dict(),
-            "rng": torch.get_rng_state(),
-            "epoch": epoch,
-            "best": best,
-            "model_config": json.dumps(to_dict(cfg.model)),
-            "train_config": json.dumps(to_dict(cfg)),
-            "meta": json.dumps(
-                {"epoch": epoch, "val": metrics, "class_weights_2d": w2d, "class_weights_3d": w3d}
-            ),
-            "waterseg_version": __version__,
-        }
-        _save(ck, out / f"epoch_{epoch:03d}.pt")
-        _save(ck, out / "last.pt")
-        if is_best:
-            _save(ck, out / "best.pt")
-        if progress is not None:
-            progress("epoch", epoch + 1, cfg.epochs, {"MaxF": score})
-    if world > 1:
-        dist.barrier()
-        dist.destroy_process_group()
-    return record
+    task = CMTask(cfg, Path(data), Path(val) if val is not None else None)
+    return fit(task, out, resume=resume, progress=progress)
