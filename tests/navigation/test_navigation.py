@@ -3,6 +3,7 @@ measured from their points or their water contact, static regions, tracks across
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -239,6 +240,32 @@ def test_a_lidar_track_is_not_taken_over_by_an_object_passing_in_front_of_it():
         end = {t.id: t for t in tracks[-1]}
         assert boat_id in end and end[boat_id].obstacle_id == 1 and end[boat_id].range_m > 30, evidence
         assert len(end) == 2  # the kayak has a track of its own
+
+
+def test_two_tracks_on_one_object_become_one_and_two_objects_side_by_side_stay_two():
+    """Two tracks at 56 m; the first is no longer seen while the second's detections move onto where it
+    coasts (a fragment's track and its object's, one of them drifting): once inside one another's gate they
+    are one track, the one seen more often. Two boats that come alongside, both seen in every frame, stay
+    two."""
+    tr = Tracker(TrackConfig(min_hits=2))
+    a = Obstacle(1, (400, 200, 430, 215), 300, (415.0, 207.0), 56.0, water_xy=(50.3, 24.2), evidence="lidar")
+    b = Obstacle(2, (440, 200, 470, 215), 300, (455.0, 207.0), 56.0, water_xy=(50.3, 30.0), evidence="lidar")
+    for _ in range(3):
+        got = tr.update([a, b])
+    first, second = sorted(t.id for t in got)
+    counts = []
+    for y in (29.0, 28.0, 27.2, 26.6, 26.2, 26.2):
+        got = tr.update([dataclasses.replace(b, water_xy=(50.3, y))])
+        counts.append(len(got))
+    assert counts[0] == 2 and counts[-1] == 1  # the coasting duplicate is gone once they meet
+    assert got[0].id == second and got[0].obstacle_id == 2 and got[0].missed == 0
+    assert first not in {t.id for t in got}
+    both = Tracker(TrackConfig(min_hits=2))
+    for _ in range(3):
+        both.update([a, b])
+    for y in (29.0, 28.0, 27.2, 26.6, 26.2, 26.2):  # the second boat comes alongside, both seen all along
+        got = both.update([a, dataclasses.replace(b, water_xy=(50.3, y))])
+    assert sorted(t.id for t in got) == [first, second]
 
 
 def test_static_obstacles_and_phantoms_make_no_tracks():

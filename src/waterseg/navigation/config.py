@@ -29,7 +29,8 @@ class TrackConfig:
     is trusted over its box) or it is nearer than ``fragment_range_fraction`` allows (something in front);
     merge_fragments: a detection inside a track's gate that the track did not
     take starts no track of its own, nor does one at the range of a tracked (or a larger new) detection
-    whose box it overlaps or touches: a fragment of a region that split; fragment_range_fraction: how far
+    whose box it overlaps or touches: a fragment of a region that split; and two tracks inside one another's
+    gate, one of them coasting, become one (the one seen more often); fragment_range_fraction: how far
     off a range from stereo disparity or the water contact may be, as a share of the nearer range (at 25 m
     a 0.12 m baseline's disparity is uncertain by a fifth): "at the range" there, and the most an image-
     overlap join may bring a track nearer (LiDAR's ranges: within the gate)."""

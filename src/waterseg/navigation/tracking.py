@@ -288,6 +288,40 @@ class Tracker:
                 self._size[int(i)] = dets[c].size_m
                 self._box[int(i)] = dets[c].box
 
+    def _coalesce(self, obstacle_of: dict[int, int]) -> None:
+        """Two tracks inside one another's gate, one of them coasting, are one object tracked twice (a
+        fragment that started a track of its own drifted onto it): the one seen more often stays, and takes
+        the other's measurement where only the other was seen this frame."""
+        n = self._ids.size
+        if n < 2 or not self.config.merge_fragments:
+            return
+        pos = self._x[:, :2]
+        rng = np.hypot(pos[:, 0], pos[:, 1])
+        radial = pos / np.maximum(rng, 1e-9)[:, None]
+        tangent = np.stack([-radial[:, 1], radial[:, 0]], -1)
+        cost = self._gate_cost(self._x, pos, rng, radial, tangent)  # [i, j]: track i to track j over j's gate
+        near = (cost <= 1.0) & (cost.T <= 1.0)
+        order = sorted(range(n), key=lambda t: (-int(self._hits[t]), int(self._ids[t])))
+        drop = np.zeros(n, bool)
+        for k in order:
+            if drop[k]:
+                continue
+            for j in order:
+                if j == k or drop[j] or not near[k, j] or (self._missed[k] == 0 and self._missed[j] == 0):
+                    continue
+                drop[j] = True
+                if self._missed[j] == 0:  # only the other was seen: the kept track takes its measurement
+                    self._x[k], self._P[k], self._missed[k] = self._x[j], self._P[j], 0
+                    kid, jid = int(self._ids[k]), int(self._ids[j])
+                    if jid in obstacle_of:
+                        obstacle_of[kid] = obstacle_of.pop(jid)
+                    self._box[kid] = self._box.get(jid, self._box.get(kid, (0, 0, -1, -1)))
+                    self._size[kid] = self._size.get(jid)
+        if drop.any():
+            keep = ~drop
+            self._ids, self._x, self._P = self._ids[keep], self._x[keep], self._P[keep]
+            self._hits, self._missed, self._age = self._hits[keep], self._missed[keep], self._age[keep]
+
     def update(self, obstacles: list[Obstacle], dt: float | None = None) -> list[Track]:
         """Advance by ``dt`` seconds (None: ``frame_interval_s``) and take this frame's obstacles (those on
         the water with a position; static ones are not tracked)."""
@@ -346,6 +380,7 @@ class Tracker:
         self._ids, self._x, self._P = self._ids[keep], self._x[keep], self._P[keep]
         self._hits, self._missed, self._age = self._hits[keep], self._missed[keep], self._age[keep]
         self._spawn(new, z, sigma, dets, obstacle_of)
+        self._coalesce(obstacle_of)
         live = set(int(i) for i in self._ids)
         self._size = {k: v for k, v in self._size.items() if k in live}
         self._box = {k: v for k, v in self._box.items() if k in live}
