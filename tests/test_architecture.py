@@ -129,6 +129,7 @@ LAYERS: tuple[tuple[str, frozenset[str]], ...] = (
                 "errors",
                 "io",
                 "onnxrt",
+                "registry",
                 "roles",
                 "timing",
                 "types",

@@ -176,7 +176,23 @@ def info_dict() -> dict[str, Any]:
         "defaults": defaults(),
         "appearance_backend": appearance_backend(),
         "point_indices": point_indices(),
+        "broken_plugins": broken_plugins(),
     }
+
+
+def broken_plugins() -> dict[str, str]:
+    """The plugins' entry points that could not be loaded ("pipeline thermal": why), from every registry
+    that reads entry points (pipelines, sensor roles, outputs, calibration formats)."""
+    from waterseg.calibration import FORMATS
+    from waterseg.pipelines import PIPELINES
+    from waterseg.roles import ROLES
+    from waterseg.sinks import SINKS
+
+    out: dict[str, str] = {}
+    for reg in (PIPELINES, ROLES, SINKS, FORMATS):
+        reg.names()  # loads its entry points
+        out |= {f"{reg.what} {name}": why for name, why in reg.broken.items()}
+    return out
 
 
 def appearance_backend() -> dict[str, str]:

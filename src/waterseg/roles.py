@@ -13,14 +13,15 @@ CameraInfo, a LiDAR cloud. Its row in :data:`ROLES` says everything the rest of 
 
 A pipeline lists its roles in :attr:`waterseg.pipelines.PipelineSpec.inputs`; everything else (the bag
 topic flags of ``waterseg run <name>``, the node's subscriptions and their message types, where a paired
-message goes in the frame) is read from this table. A new sensor is one :func:`register_role` call.
+message goes in the frame) is read from this table. A new sensor is one :func:`register_role` call, or an
+entry point of a plugin package in the ``waterseg.roles`` group (its object a :class:`Role`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-from waterseg.errors import ConfigError
+from waterseg.registry import Registry
 
 __all__ = [
     "MESSAGE_TYPES",
@@ -89,31 +90,29 @@ class Role:
         return f"topic_{self.name}"
 
 
-#: every role by name (built in, then registered)
-ROLES: dict[str, Role] = {}
+def _same_name(name: str, role: Role) -> None:
+    if not isinstance(role, Role) or role.name != name:
+        raise ValueError(f"a sensor role registered as {name!r} must be a Role named so, got {role!r}")
+
+
+#: every role by name (built in, then registered, then plugins' entry points)
+ROLES: Registry[Role] = Registry("sensor role", entry_points="waterseg.roles", check=_same_name)
 
 
 def register_role(role: Role, replace: bool = False) -> Role:
     """Add a sensor role (a thermal camera, a radar image); a second role of the same name is refused unless
     ``replace``."""
-    old = ROLES.get(role.name)
-    if old is not None and old != role and not replace:
-        raise ValueError(f"a role named {role.name!r} is registered already")
-    ROLES[role.name] = role
-    return role
+    return ROLES.register(role.name, role, replace=replace)
 
 
 def unregister_role(name: str) -> None:
     """Remove a registered role (a test's sensor)."""
-    ROLES.pop(name, None)
+    ROLES.unregister(name)
 
 
 def get_role(name: str) -> Role:
     """The role named ``name``; a ConfigError listing the roles otherwise."""
-    try:
-        return ROLES[name]
-    except KeyError:
-        raise ConfigError(f"unknown sensor role {name!r}; the roles are {', '.join(ROLES)}") from None
+    return ROLES.lookup(name)
 
 
 for _role in (

@@ -189,3 +189,53 @@ def test_the_node_subscribes_to_the_thermal_topic_and_info_lists_it(thermal, cap
 def test_without_its_registration_there_is_no_thermal_anything(tmp_path):
     assert "thermal" not in PIPELINES and "thermal" not in ROLES
     assert main(["run", "thermal", "--input", str(tmp_path), "--out", str(tmp_path / "o")]) != 0
+
+
+def test_a_plugin_package_adds_the_pipeline_and_its_role_by_entry_points(tmp_path):
+    """Installed as a package of its own (here: its dist-info with two entry points on the path), the
+    thermal pipeline and its sensor role appear with no line of waterseg's or of the user's code."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    dist = tmp_path / "waterseg_thermal_plugin-0.1.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: waterseg-thermal-plugin\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text(
+        "[waterseg.pipelines]\nthermal = tests.pipelines.thermal_pipeline:SPEC\n\n"
+        "[waterseg.roles]\nthermal = tests.pipelines.thermal_pipeline:THERMAL\n\n"
+        "[waterseg.sinks]\nbroken = tests.pipelines.no_such_module:Sink\n"
+    )
+    root = Path(__file__).resolve().parents[2]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), str(root)])}
+    code = (
+        "from waterseg.pipelines import PIPELINES; from waterseg.roles import ROLES; "
+        "from waterseg.sinks import SINKS; "
+        "print('thermal' in PIPELINES, ROLES['thermal'].flags[0], 'broken' in SINKS, sorted(SINKS.broken))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == [
+        "True",
+        "--thermal-topic",
+        "False",
+        "['broken']",
+    ]  # a broken plugin: reported
+    cli = subprocess.run(
+        [sys.executable, "-m", "waterseg.cli.main", "run", "thermal", "--help"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert cli.returncode == 0 and "--thermal-topic" in cli.stdout, cli.stderr
+    info = subprocess.run(
+        [sys.executable, "-m", "waterseg.cli.main", "info"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert info.returncode == 0 and "thermal" in info.stdout
+    assert "output broken could not be loaded" in " ".join(info.stderr.split())

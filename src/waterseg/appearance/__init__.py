@@ -24,6 +24,7 @@ from waterseg.appearance.fastsam import FastSAMConfig, FastSAMProposer
 from waterseg.appearance.graph import GraphProposer, GraphProposerConfig, merge_regions
 from waterseg.appearance.learned import LearnedProposer, LearnedProposerConfig, LearnedSegmenter
 from waterseg.errors import ConfigError
+from waterseg.registry import Registry
 
 __all__ = [
     "PROPOSERS",
@@ -42,19 +43,19 @@ __all__ = [
 ]
 
 #: name -> (config class, proposer class)
-PROPOSERS: dict[str, tuple[type, Callable[[Any], MaskProposer]]] = {
-    "graph": (GraphProposerConfig, GraphProposer),
-    "fastsam": (FastSAMConfig, FastSAMProposer),
-    "learned": (LearnedProposerConfig, LearnedProposer),
-}
+PROPOSERS: Registry[tuple[type, Callable[[Any], MaskProposer]]] = Registry(
+    "proposer",
+    {
+        "graph": (GraphProposerConfig, GraphProposer),
+        "fastsam": (FastSAMConfig, FastSAMProposer),
+        "learned": (LearnedProposerConfig, LearnedProposer),
+    },
+)
 
 
 def create_proposer(name: str, config: Any = None, **overrides: Any) -> MaskProposer:
     """Build the proposer ``name`` from its config (or its defaults) with keyword overrides."""
-    try:
-        config_cls, proposer_cls = PROPOSERS[name]
-    except KeyError:
-        raise ConfigError(f"unknown proposer {name!r}; choose one of {', '.join(PROPOSERS)}") from None
+    config_cls, proposer_cls = PROPOSERS.lookup(name)
     cfg = config if config is not None else config_cls()
     if not isinstance(cfg, config_cls):
         raise ConfigError(f"proposer {name!r} takes a {config_cls.__name__}, got {type(cfg).__name__}")

@@ -57,7 +57,8 @@ from waterseg.calibration.ros import (
     stereo_from_ros,
     write_ros_camera_info,
 )
-from waterseg.errors import CalibrationError
+from waterseg.errors import CalibrationError, ConfigError
+from waterseg.registry import Registry
 from waterseg.types import LidarCameraCalibration, StereoCalibration
 
 __all__ = [
@@ -92,15 +93,19 @@ __all__ = [
 ]
 
 #: Format name -> reader.
-FORMATS: dict[str, Callable[[Path], Any]] = {
-    "opencv-yaml": read_opencv_stereo,
-    "kitti-object": read_kitti_object,
-    "kitti-road": read_kitti_road,
-    "kitti-raw-cam": read_kitti_raw_cam_to_cam,
-    "kitti-raw-rigid": read_kitti_raw_rigid,
-    "ros-camera-info": read_ros_camera_info,
-    "plain": read_plain,
-}
+FORMATS: Registry[Callable[[Path], Any]] = Registry(
+    "format",
+    {
+        "opencv-yaml": read_opencv_stereo,
+        "kitti-object": read_kitti_object,
+        "kitti-road": read_kitti_road,
+        "kitti-raw-cam": read_kitti_raw_cam_to_cam,
+        "kitti-raw-rigid": read_kitti_raw_rigid,
+        "ros-camera-info": read_ros_camera_info,
+        "plain": read_plain,
+    },
+    entry_points="waterseg.calibration_formats",
+)
 
 _KEY = re.compile(r"^\s*([A-Za-z_][A-Za-z0-9_]*)\s*:", re.MULTILINE)
 
@@ -155,9 +160,9 @@ def load(path: str | Path, format: str | None = None) -> Any:
     p = Path(path)
     name = format or detect_format(p)
     try:
-        reader = FORMATS[name]
-    except KeyError:
-        raise CalibrationError(f"unknown format {name!r}; choose one of {sorted(FORMATS)}", p) from None
+        reader = FORMATS.lookup(name)
+    except ConfigError as exc:
+        raise CalibrationError(str(exc), p) from None
     try:
         return reader(p)
     except CalibrationError:

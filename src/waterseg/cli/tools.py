@@ -83,6 +83,8 @@ def info(
         console.print(f"  in a run of frames (run mono): {ab['frames_at_once_in_a_run']} frames at once")
     pi = data["point_indices"]
     console.print(f"CM point indices (onnxruntime): FPS by {pi['fps']}, neighbours by {pi['knn']}")
+    for what, why in data["broken_plugins"].items():
+        err_console.print(f"[yellow]warning:[/] the plugin {escape(what)} could not be loaded: {escape(why)}")
     have = {name for name, e in data["extras"].items() if e["installed"]}
     missing = sorted(
         {n.split("|")[0] for p in data["pipelines"].values() for n in p["needs"] if not has_extra(n, have)}

@@ -18,7 +18,7 @@ from typing import Any
 
 from waterseg.data.core import LABEL_DECODERS, Dataset, FrameRecord, Sample, decode_labels, decode_rgb
 from waterseg.data.layouts import PARSERS
-from waterseg.errors import ConfigError, DataError
+from waterseg.errors import DataError
 
 __all__ = [
     "DATASETS",
@@ -36,10 +36,7 @@ DATASETS = tuple(PARSERS)
 
 def open_dataset(name: str, root: str | Path, **options: Any) -> Dataset:
     """Index the dataset ``name`` at ``root`` (options go to its parser, e.g. split="val")."""
-    try:
-        parser = PARSERS[name]
-    except KeyError:
-        raise ConfigError(f"unknown dataset {name!r}; choose one of {', '.join(PARSERS)}") from None
+    parser = PARSERS.lookup(name)
     root = Path(root)
     if not root.exists():
         raise DataError("dataset root not found", root)

@@ -18,6 +18,7 @@ import waterseg.calibration as cal
 from waterseg.data.core import FrameRecord, read_json
 from waterseg.data.instances import lars_dynamic_segments, sim_in_water
 from waterseg.errors import DataError
+from waterseg.registry import Registry
 from waterseg.types import Attitude, HorizonLine, LidarCameraCalibration, Plane, StereoCalibration
 
 __all__ = ["PARSERS"]
@@ -461,15 +462,18 @@ def parse_folder(root: Path) -> list[FrameRecord]:
 
 
 #: dataset name -> parser(root, **options)
-PARSERS: dict[str, Callable[..., list[FrameRecord]]] = {
-    "mastr1325": parse_mastr,
-    "oasis": parse_oasis,
-    "lars": parse_lars,
-    "mods": parse_mods,
-    "modd2": parse_modd2,
-    "kitti-road": parse_kitti_road,
-    "kitti-object": parse_kitti_object,
-    "kitti-raw": parse_kitti_raw,
-    "sim": parse_sim,
-    "folder": parse_folder,
-}
+PARSERS: Registry[Callable[..., list[FrameRecord]]] = Registry(
+    "dataset",
+    {
+        "mastr1325": parse_mastr,
+        "oasis": parse_oasis,
+        "lars": parse_lars,
+        "mods": parse_mods,
+        "modd2": parse_modd2,
+        "kitti-road": parse_kitti_road,
+        "kitti-object": parse_kitti_object,
+        "kitti-raw": parse_kitti_raw,
+        "sim": parse_sim,
+        "folder": parse_folder,
+    },
+)

@@ -26,13 +26,14 @@ and results, algorithms); never from above (tests/test_architecture.py's LAYERS)
 from __future__ import annotations
 
 import importlib
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Mapping
 from concurrent.futures import Future
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 from waterseg.errors import ConfigError
+from waterseg.registry import Registry
 from waterseg.results import FrameResult
 from waterseg.roles import ROLES, Role
 from waterseg.run_config import RunFile, RunOptions
@@ -222,10 +223,10 @@ class PipelineSpec:
         """Its input roles' rows of :data:`waterseg.roles.ROLES`."""
         return tuple(ROLES[r] for r in self.inputs)
 
-    def topics_of(self, topics: Mapping[str, str | None]) -> dict[str, str]:
+    def topics_of(self, topics: Mapping[str, str | None]) -> dict[str, str | None]:
         """Bag topics by role for this pipeline: a ConfigError for a role it does not take. ``left`` names
         the camera of a pipeline without a ``left`` role (as runs before the role table wrote it)."""
-        out: dict[str, str] = {}
+        out: dict[str, str | None] = {}
         for role, topic in topics.items():
             if topic is None:
                 continue
@@ -280,83 +281,78 @@ class PipelineSpec:
         return apply_overrides(run_file.config_as(self.config), overrides, self.config.__name__)
 
 
-class _Registry(Mapping[str, PipelineSpec]):
+class _Registry(Registry[PipelineSpec]):
     """The pipelines by name: the built-in ones are imported on first use (their modules import the
-    algorithms, which import this package), then every :func:`register_pipeline` call."""
+    algorithms, which import this package), then plugins' entry points in the ``waterseg.pipelines`` group
+    (each a PipelineSpec, or a module with a ``SPEC``), then every :func:`register_pipeline` call. Each
+    spec's input roles are checked as it is registered."""
 
     _BUILTIN = ("waterseg.pipelines.stereo", "waterseg.pipelines.lidar", "waterseg.pipelines.mono")
 
     def __init__(self) -> None:
-        self._specs: dict[str, PipelineSpec] = {}
-        self._loaded = False
+        super().__init__("pipeline", entry_points="waterseg.pipelines")
         #: called with (spec, added) when a pipeline is registered (True) or removed (False): the CLI
         #: adds and removes its ``run`` command
         self.listeners: list[Callable[[PipelineSpec, bool], None]] = []
 
     def _load(self) -> None:
-        if not self._loaded:
-            self._loaded = True
-            for module in self._BUILTIN:
-                spec = importlib.import_module(module).SPEC
-                spec.check_roles()
-                self._specs.setdefault(spec.name, spec)
+        if self._loaded:
+            return
+        self._loaded = True
+        for module in self._BUILTIN:
+            spec = importlib.import_module(module).SPEC
+            spec.check_roles()
+            self._items.setdefault(spec.name, spec)
+        if self._group is not None:
+            self._load_entry_points(self._group)
 
-    def add(self, spec: PipelineSpec, replace: bool = False) -> None:
-        self._load()
-        spec.check_roles()
-        if spec.name in self._specs and not replace and self._specs[spec.name] is not spec:
-            raise ValueError(f"a pipeline named {spec.name!r} is registered already")
-        old = self._specs.get(spec.name)
-        if old is not None and old is not spec:
+    def register(self, name: str, item: PipelineSpec, *, replace: bool = False) -> PipelineSpec:
+        if not isinstance(item, PipelineSpec):  # an entry point may name the spec's module
+            item = getattr(item, "SPEC", item)
+        if not isinstance(item, PipelineSpec) or item.name != name:
+            raise ValueError(
+                f"a pipeline registered as {name!r} must be a PipelineSpec named so, got {item!r}"
+            )
+        item.check_roles()
+        old = self._items.get(name)
+        if old is not None and not replace and old is not item:
+            raise ValueError(f"a pipeline named {name!r} is registered already")
+        if old is not None and old is not item:
             for listener in self.listeners:
                 listener(old, False)
-        self._specs[spec.name] = spec
-        if old is not spec:
+        self._items[name] = item
+        if old is not item:
             for listener in self.listeners:
-                listener(spec, True)
+                listener(item, True)
+        return item
 
-    def remove(self, name: str) -> None:
-        spec = self._specs.pop(name, None)
+    def unregister(self, name: str) -> None:
+        spec = self._items.pop(name, None)
         if spec is not None:
             for listener in self.listeners:
                 listener(spec, False)
 
-    def __getitem__(self, name: str) -> PipelineSpec:
-        self._load()
-        return self._specs[name]
 
-    def __iter__(self) -> Iterator[str]:
-        self._load()
-        return iter(self._specs)
-
-    def __len__(self) -> int:
-        self._load()
-        return len(self._specs)
-
-
-#: every pipeline by name (built in, then registered)
+#: every pipeline by name (built in, plugins, then registered)
 PIPELINES = _Registry()
 
 
 def register_pipeline(spec: PipelineSpec, replace: bool = False) -> PipelineSpec:
     """Add ``spec`` to :data:`PIPELINES` (``waterseg run <name>``, the runner, the ROS 2 node and
     ``waterseg info`` pick it up); a second pipeline of the same name is refused unless ``replace``."""
-    PIPELINES.add(spec, replace)
-    return spec
+    PIPELINES._load()
+    return PIPELINES.register(spec.name, spec, replace=replace)
 
 
 def unregister_pipeline(name: str) -> None:
     """Remove a registered pipeline (a test's toy, a plugin unloaded)."""
-    PIPELINES.remove(name)
+    PIPELINES.unregister(name)
 
 
 def get_pipeline(name: str) -> PipelineSpec:
     """The spec named ``name``; a ConfigError listing the choices otherwise."""
-    try:
-        return PIPELINES[name]
-    except KeyError:
-        raise ConfigError(f"unknown pipeline {name!r}; choose from {', '.join(PIPELINES)}") from None
+    return PIPELINES.lookup(name)
 
 
 def pipeline_names() -> tuple[str, ...]:
-    return tuple(PIPELINES)
+    return PIPELINES.names()

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
-from waterseg.errors import ConfigError
+from waterseg.registry import Registry
 from waterseg.results import FrameResult
 from waterseg.sources.base import Frame, FrameRef
 
@@ -70,7 +70,7 @@ class Sink:
 S = TypeVar("S", bound=type[Sink])
 
 #: name -> Sink class, in registration order
-SINKS: dict[str, type[Sink]] = {}
+SINKS: Registry[type[Sink]] = Registry("output", entry_points="waterseg.sinks")
 
 
 def register_sink(cls: S) -> S:
@@ -87,8 +87,5 @@ def sink_names() -> tuple[str, ...]:
 
 def create_sink(name: str, **options: Any) -> Sink:
     """The registered sink ``name`` built with ``options``."""
-    try:
-        cls: Callable[..., Sink] = SINKS[name]
-    except KeyError:
-        raise ConfigError(f"unknown output {name!r}; choose from {', '.join(SINKS)}") from None
+    cls: Callable[..., Sink] = SINKS.lookup(name)
     return cls(**options)
