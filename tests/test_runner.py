@@ -321,10 +321,26 @@ def test_config_file_reruns_the_same_pipeline(sim_seq, tmp_path):
     assert _run(src, out1, "--preset", "fast", "--camera-height", h, *common) == 0
     assert _run(src, out2, "--config", str(out1 / "config.yaml"), *common) == 0
     a, b = (json.loads((o / "summary.json").read_text())["config"] for o in (out1, out2))
-    assert a == b and a["sgbm"] == "fast" and a["rwps"]["nominal_height"] == cfg.camera.height_above_water
+    assert (
+        a == b
+        and a["sgbm"]["preset"] == "fast"
+        and a["rwps"]["nominal_height"] == cfg.camera.height_above_water
+    )
     for r in _log(out1):
         np.testing.assert_array_equal(
             read_image(out1 / "harbour" / f"{r['id']}.png"), read_image(out2 / "harbour" / f"{r['id']}.png")
+        )
+    # a run file written before the SGBM settings were structured (``sgbm: fast``) replays the same
+    import yaml
+
+    old = yaml.safe_load((out1 / "config.yaml").read_text())
+    old["config"]["sgbm"] = "fast"
+    (tmp_path / "old.yaml").write_text(yaml.safe_dump(old))
+    assert main(["run", "--config", str(tmp_path / "old.yaml"), "--out", str(tmp_path / "o3")]) == 0
+    for r in _log(out1):
+        np.testing.assert_array_equal(
+            read_image(out1 / "harbour" / f"{r['id']}.png"),
+            read_image(tmp_path / "o3" / "harbour" / f"{r['id']}.png"),
         )
     bad = tmp_path / "bad.yaml"
     bad.write_text("fusion:\n  rule: majority\n")
@@ -340,7 +356,9 @@ def test_run_stereo_config_from_preset_file_and_set(sim_seq, tmp_path, capsys):
     args = ["--preset", "fast", "--set", f"rwps.nominal_height={cfg.camera.height_above_water}"]
     assert _run(src, out, *args, "--set", "fusion.rule=iou", "--rule", "point", *common) == 0
     used = json.loads((out / "summary.json").read_text())["config"]
-    assert used["sgbm"] == "fast" and used["rwps"]["nominal_height"] == cfg.camera.height_above_water
+    assert (
+        used["sgbm"]["preset"] == "fast" and used["rwps"]["nominal_height"] == cfg.camera.height_above_water
+    )
     assert used["fusion"]["rule"] == "iou"  # --set comes after the convenience flags
     assert not (out / "variants").exists() and all("variants" not in r for r in _log(out))
     capsys.readouterr()

@@ -69,6 +69,9 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
         raise ConfigError(f"{where}: {value!r} does not fit {tp}")
     if dataclasses.is_dataclass(tp) and isinstance(tp, type):
         if not isinstance(value, dict):
+            # a config that also reads a short form (an SGBM preset's name) says so with ``from_value``
+            if hasattr(tp, "from_value"):
+                return tp.from_value(value, where)
             raise ConfigError(f"{where}: expected a mapping for {tp.__name__}, got {type(value).__name__}")
         return from_dict(tp, value, where)
     if origin is tuple:

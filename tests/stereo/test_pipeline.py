@@ -234,3 +234,34 @@ def test_stereo_pipeline_never_imports_torch():
         "assert 'torch' not in sys.modules, 'torch was imported'\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_sgbm_is_a_structured_config_and_a_preset_name_still_reads(tmp_path):
+    """The matcher's parameters are settable and recorded (``sgbm.block_size``, ...) on top of a preset
+    sized to the width; ``sgbm: fast``, as configs and run files before wrote it, still reads; the matcher a
+    pipeline builds is the one the settings say."""
+    from waterseg.config import apply_overrides, from_dict, to_dict
+    from waterseg.geometry import SGBMSettings, create_sgbm_config
+
+    assert from_dict(StereoPipelineConfig, {"sgbm": "fast"}).sgbm == SGBMSettings("fast")
+    assert load_yaml(StereoPipelineConfig, "sgbm: fast\n").sgbm.preset == "fast"
+    cfg = apply_overrides(StereoPipelineConfig(), {"sgbm": {"block_size": 7, "uniqueness_ratio": 3}})
+    got, base = cfg.sgbm.for_width(640), create_sgbm_config("fusedwss-modd2", 640)
+    assert (got.block_size, got.uniqueness_ratio) == (7, 3)
+    assert (
+        dataclasses.replace(got, block_size=base.block_size, uniqueness_ratio=base.uniqueness_ratio) == base
+    )
+    saved = to_dict(cfg)["sgbm"]
+    assert saved["preset"] == "fusedwss-modd2" and saved["block_size"] == 7 and saved["p1"] is None
+    assert load_yaml(StereoPipelineConfig, dump_yaml(cfg)) == cfg  # the YAML round trip
+    assert apply_overrides(cfg, {"sgbm": "fast"}).sgbm == SGBMSettings("fast")
+    with pytest.raises(ConfigError, match="unknown SGBM preset 'magic'"):
+        apply_overrides(StereoPipelineConfig(), {"sgbm": "magic"})
+    with pytest.raises(ConfigError, match="p1 < p2"):
+        SGBMSettings(p1=200, p2=100)
+    sim = Simulator(create_config("harbour-day", frames=1, seed=3))
+    seg = StereoWaterSegmenter(sim.calibration, cfg)
+    f = sim.frame(0)
+    seg.segment(f.left, f.right)
+    assert seg._matcher.getBlockSize() == 7 and seg._matcher.getUniquenessRatio() == 3
+    seg.close()

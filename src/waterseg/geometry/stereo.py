@@ -7,7 +7,7 @@ Disparities are float32 pixels with NaN where invalid; images are H x W x 3 uint
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 from typing import TYPE_CHECKING, NamedTuple
 
 import cv2
@@ -24,6 +24,7 @@ __all__ = [
     "SGBM_PRESETS",
     "RectificationMaps",
     "SGBMConfig",
+    "SGBMSettings",
     "StereoRectification",
     "compute_disparity",
     "create_sgbm",
@@ -157,12 +158,56 @@ SGBM_PRESETS: dict[str, Callable[[int], SGBMConfig]] = {
 }
 
 
-def create_sgbm_config(name: str, width: int) -> SGBMConfig:
-    """The SGBM preset ``name`` for images ``width`` pixels wide."""
+@dataclass(frozen=True)
+class SGBMSettings:
+    """The stereo matcher as a pipeline configures it: a preset (:data:`SGBM_PRESETS`) sized to the image
+    width, and any of OpenCV's parameters set on top of it (None: the preset's for that width). In YAML
+    ``sgbm: fast`` is the preset alone; ``sgbm: {preset: fusedwss-modd2, block_size: 7}`` sets one
+    parameter; ``--set sgbm.uniqueness_ratio=5`` likewise."""
+
+    preset: str = "fusedwss-modd2"
+    min_disparity: int | None = None
+    num_disparities: int | None = None
+    block_size: int | None = None
+    p1: int | None = None
+    p2: int | None = None
+    disp12_max_diff: int | None = None
+    pre_filter_cap: int | None = None
+    uniqueness_ratio: int | None = None
+    speckle_window_size: int | None = None
+    speckle_range: int | None = None
+    mode: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.preset not in SGBM_PRESETS:
+            raise ConfigError(f"unknown SGBM preset {self.preset!r}; choose one of {', '.join(SGBM_PRESETS)}")
+        self.for_width(640)  # the parameters set are checked now, not at the first frame
+
+    @classmethod
+    def from_value(cls, value: object, where: str = "sgbm") -> SGBMSettings:
+        """A preset's name (``sgbm: fast``, as configs before the structured settings wrote it) or the
+        settings themselves."""
+        if isinstance(value, SGBMSettings):
+            return value
+        if isinstance(value, str):
+            return cls(value)
+        raise ConfigError(f"{where}: a preset name or a mapping of SGBM settings, got {value!r}")
+
+    def for_width(self, width: int) -> SGBMConfig:
+        """The matcher's parameters for images ``width`` pixels wide."""
+        base = SGBM_PRESETS[self.preset](int(width))
+        changes = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "preset"}
+        return replace(base, **{k: v for k, v in changes.items() if v is not None})
+
+
+def create_sgbm_config(name: str | SGBMSettings, width: int) -> SGBMConfig:
+    """The SGBM preset ``name`` (or the settings) for images ``width`` pixels wide."""
+    if isinstance(name, SGBMSettings):
+        return name.for_width(width)
     try:
         factory = SGBM_PRESETS[name]
     except KeyError:
-        raise ConfigError(f"unknown SGBM preset {name!r}; choose one of {sorted(SGBM_PRESETS)}") from None
+        raise ConfigError(f"unknown SGBM preset {name!r}; choose one of {', '.join(SGBM_PRESETS)}") from None
     return factory(int(width))
 
 

@@ -11,7 +11,7 @@ from waterseg.appearance import PROPOSERS, FastSAMConfig, GraphProposerConfig, L
 from waterseg.errors import ConfigError
 from waterseg.fusion import FusionConfig
 from waterseg.geometry.bev import BEVConfig
-from waterseg.geometry.stereo import SGBM_PRESETS
+from waterseg.geometry.stereo import SGBMSettings
 from waterseg.navigation import NavigationConfig
 from waterseg.stereo.rwps import RWPSConfig, create_rwps_config
 
@@ -28,7 +28,9 @@ __all__ = [
 class StereoPipelineConfig:
     """Every parameter of the stereo pipeline (recorded with results; YAML round trip)."""
 
-    sgbm: str = "fusedwss-modd2"  # SGBM preset (geometry.SGBM_PRESETS), sized to the image width
+    #: the stereo matcher: an SGBM preset (geometry.SGBM_PRESETS) sized to the image width, any of its
+    #: parameters set on top (``sgbm: fast`` in YAML is the preset alone)
+    sgbm: SGBMSettings = field(default_factory=SGBMSettings)
     rwps: RWPSConfig = field(default_factory=RWPSConfig)
     #: a registered proposer (waterseg.appearance.PROPOSERS) or "none"; its config is the field of the
     #: same name below
@@ -63,8 +65,8 @@ class StereoPipelineConfig:
     navigation: NavigationConfig = field(default_factory=NavigationConfig)
 
     def __post_init__(self) -> None:
-        if self.sgbm not in SGBM_PRESETS:
-            raise ConfigError(f"unknown SGBM preset {self.sgbm!r}; choose one of {', '.join(SGBM_PRESETS)}")
+        if not isinstance(self.sgbm, SGBMSettings):  # a preset's name, as configs before wrote it
+            object.__setattr__(self, "sgbm", SGBMSettings.from_value(self.sgbm))
         if self.proposer != "none" and (self.proposer not in PROPOSERS or not hasattr(self, self.proposer)):
             raise ConfigError(f"unknown proposer {self.proposer!r} ({', '.join((*PROPOSERS, 'none'))})")
 
@@ -90,7 +92,7 @@ PIPELINE_PRESETS: dict[str, StereoPipelineConfig] = {
         fusion=FusionConfig(rule="agree", appearance_pixels=True), appearance_horizon=True
     ),
     "fast": StereoPipelineConfig(
-        sgbm="fast",
+        sgbm=SGBMSettings("fast"),
         rwps=dataclasses.replace(RWPSConfig(), stride=3),
         graph=GraphProposerConfig(max_width=192),
     ),
