@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import cv2
 import numpy as np
@@ -199,6 +199,40 @@ class FlipAveraged:
         return ((p + q) * np.float32(0.5)).astype(np.float32)
 
 
+class NetworkSettings(Protocol):
+    """What a config that runs the appearance network names of it (the mono pipeline's config, the learned
+    proposer's): its weights, runtime, device, size and graph options. ``threads`` is optional."""
+
+    @property
+    def weights(self) -> str | None: ...
+    @property
+    def backend(self) -> str: ...
+    @property
+    def device(self) -> str: ...
+    @property
+    def size(self) -> tuple[int, int] | None: ...
+    @property
+    def optimize(self) -> bool: ...
+    @property
+    def tta(self) -> bool: ...
+
+
+def segmenter_for(settings: NetworkSettings, *, beside: bool = False, streams: int = 1) -> Segmenter:
+    """The appearance network a config names (:func:`create_segmenter` with its fields): the one place the
+    mono pipeline, the stereo pipeline and the learned proposer build it."""
+    return create_segmenter(
+        settings.weights,
+        backend=settings.backend,
+        device=settings.device,
+        size=settings.size,
+        threads=getattr(settings, "threads", None),
+        optimize=settings.optimize,
+        tta=settings.tta,
+        beside=beside,
+        streams=streams,
+    )
+
+
 def create_segmenter(
     weights: str | Path | None = None,
     *,
@@ -336,15 +370,7 @@ class LearnedProposer:
 
     def __init__(self, config: LearnedProposerConfig | None = None) -> None:
         self.config = config or LearnedProposerConfig()
-        self.segmenter: Segmenter = create_segmenter(
-            self.config.weights,
-            backend=self.config.backend,
-            device=self.config.device,
-            threads=self.config.threads,
-            size=self.config.size,
-            optimize=self.config.optimize,
-            tta=self.config.tta,
-        )
+        self.segmenter: Segmenter = segmenter_for(self.config)
         self.last_prob: np.ndarray | None = None
 
     def propose(

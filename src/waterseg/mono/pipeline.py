@@ -231,18 +231,9 @@ class MonoWaterSegmenter:
 
     def _network(self, streams: int = 1) -> Segmenter:
         """The config's appearance network, built to run ``streams`` frames at once."""
-        from waterseg.appearance.learned import create_segmenter
+        from waterseg.appearance.learned import segmenter_for
 
-        cfg = self.config
-        return create_segmenter(
-            cfg.weights,
-            backend=cfg.backend,
-            device=cfg.device,
-            size=cfg.size,
-            optimize=cfg.optimize,
-            tta=cfg.tta,
-            streams=streams,
-        )
+        return segmenter_for(self.config, streams=streams)
 
     def _widen(self, ahead: _Ahead, wide: Segmenter) -> None:
         use_prior = self.config.use_prior

@@ -103,19 +103,11 @@ class StereoWaterSegmenter:
             # probabilities give the segments too (one pass)
             self._appearance = self.proposer.segmenter  # type: ignore[union-attr]
         elif cfg.fusion.rule == "agree" and not hasattr(self.proposer, "last_prob"):
-            from waterseg.appearance.learned import create_segmenter
+            from waterseg.appearance.learned import segmenter_for
 
-            # learned.weights may be an .onnx export: onnxruntime then runs it (about twice torch's speed)
-            self._appearance = create_segmenter(
-                cfg.learned.weights,
-                backend=cfg.learned.backend,
-                threads=cfg.learned.threads,
-                device=cfg.learned.device,
-                size=cfg.learned.size,
-                optimize=cfg.learned.optimize,
-                tta=cfg.learned.tta,
-                beside=True,  # beside SGBM: onnxruntime's spinning threads took its core (3.46x -> 2.66x)
-            )
+            # learned.weights may be an .onnx export: onnxruntime then runs it (about twice torch's speed);
+            # beside SGBM: onnxruntime's spinning threads took its core (3.46x -> 2.66x)
+            self._appearance = segmenter_for(cfg.learned, beside=True)
         self._rectify = not calibration.is_rectified
         self._maps = rectification_maps(calibration) if self._rectify else None
         self.navigator = Navigator(self.config.navigation)
