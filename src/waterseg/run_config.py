@@ -22,10 +22,62 @@ from typing import Any, TypeVar
 from waterseg.config import dump_yaml, from_dict, to_dict
 from waterseg.errors import ConfigError
 
-__all__ = ["RUN_FILE_FORMAT", "RUN_TIME_OPTIONS", "RunFile", "RunOptions", "read_run_file", "run_file_text"]
+__all__ = [
+    "RUN_FILE_FORMAT",
+    "RUN_TIME_OPTIONS",
+    "RunFile",
+    "RunFlag",
+    "RunOptions",
+    "read_run_file",
+    "run_file_text",
+    "run_flags",
+]
 
 RUN_FILE_FORMAT = 1
 T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class RunFlag:
+    """How a :class:`RunOptions` field is set from ``waterseg run <pipeline>``'s command line (the flags are
+    generated from these): ``kind`` str, int, float, path (a file; stored as its string) or switch (a flag
+    without a value that sets ``value``, and the fields of ``also``); ``choices``: the name of the list of
+    allowed values (``mask_formats``, ``video_formats``), named in the help; ``shown_by``: the
+    :attr:`~waterseg.pipelines.PipelineSpec.run_flags` entry a command must have to show it; ``minimum``:
+    the smallest value."""
+
+    flag: str
+    help: str
+    kind: str = "str"
+    value: object = True
+    also: tuple[tuple[str, object], ...] = ()
+    choices: str | None = None
+    shown_by: str | None = None
+    minimum: float | None = None
+
+    @property
+    def dest(self) -> str:
+        """The Python name of the flag (``--no-overlays`` -> ``no_overlays``)."""
+        return self.flag[2:].replace("-", "_")
+
+    def choice_values(self) -> tuple[str, ...]:
+        """The allowed values (empty: any)."""
+        if self.choices == "mask_formats":
+            from waterseg.data.predictions import MASK_FORMATS
+
+            return tuple(MASK_FORMATS)
+        if self.choices == "video_formats":
+            from waterseg.viz.video import VIDEO_FORMATS
+
+            return tuple(VIDEO_FORMATS)
+        return ()
+
+
+def _flag(flag: str, help: str, **kw: Any) -> dict[str, RunFlag]:
+    """A field's metadata naming its command-line flag."""
+    if "also" in kw:
+        kw["also"] = tuple(kw["also"].items())
+    return {"flag": RunFlag(flag, help, **kw)}
 
 
 @dataclass(frozen=True)
@@ -58,22 +110,93 @@ class RunOptions:
     calib: str | None = None
     topics: dict[str, str] = field(default_factory=dict)
     imu: str | None = None
-    mask_format: str = "ids"
+    mask_format: str = field(
+        default="ids",
+        metadata=_flag(
+            "--mask-format",
+            "ids: what waterseg eval reads; kitti: road probabilities",
+            choices="mask_formats",
+        ),
+    )
     method: str = "waterseg"
     mask_dir: str = ""
-    overlays: bool = True
-    bev: bool = True
+    overlays: bool = field(
+        default=True,
+        metadata=_flag(
+            "--no-overlays",
+            "Skip overlay pictures (and the video)",
+            kind="switch",
+            value=False,
+            also={"video": "none"},
+        ),
+    )
+    bev: bool = field(
+        default=True,
+        metadata=_flag("--no-bev", "Skip bird's-eye views", kind="switch", value=False, shown_by="bev"),
+    )
     water_prob: bool = False
-    variants: bool = False
-    video: str = "mp4"
-    out_bag: str | None = None
-    rerun: str | None = None
+    variants: bool = field(
+        default=False,
+        metadata=_flag(
+            "--variants",
+            "Also write the RWPS-alone and point-prompt masks",
+            kind="switch",
+            shown_by="variants",
+        ),
+    )
+    video: str = field(
+        default="mp4", metadata=_flag("--video", "The overlays as a video", choices="video_formats")
+    )
+    out_bag: str | None = field(
+        default=None,
+        metadata=_flag(
+            "--out-bag",
+            "Also write the results as a ROS 2 bag: FILE.mcap (one MCAP file) or a folder name (a ROS 2 bag "
+            "folder); topics under /waterseg (ros extra)",
+            kind="path",
+        ),
+    )
+    rerun: str | None = field(
+        default=None,
+        metadata=_flag(
+            "--rerun",
+            "Also write a rerun recording FILE.rrd (rerun extra; open with `rerun FILE.rrd`)",
+            kind="path",
+        ),
+    )
     warmup: int | None = None
     state_every: int = 100
-    max_frames: int | None = None
-    resume: bool = field(default=False, metadata={"saved": False})
-    overwrite: bool = field(default=False, metadata={"saved": False})
-    lock_wait: float = field(default=0.0, metadata={"saved": False})
+    max_frames: int | None = field(
+        default=None, metadata=_flag("--max-frames", "Stop after this many frames", kind="int", minimum=1)
+    )
+    resume: bool = field(
+        default=False,
+        metadata={
+            "saved": False,
+            **_flag("--resume", "Continue an interrupted run in the same --out", kind="switch"),
+        },
+    )
+    overwrite: bool = field(
+        default=False,
+        metadata={
+            "saved": False,
+            **_flag(
+                "--overwrite", "Replace an earlier run in --out (removes only its own files)", kind="switch"
+            ),
+        },
+    )
+    lock_wait: float = field(
+        default=0.0,
+        metadata={
+            "saved": False,
+            **_flag(
+                "--lock-wait",
+                "Seconds to wait for another run still writing --out (default: an error at once)",
+                kind="float",
+                minimum=0.0,
+            ),
+        },
+    )
 
     def __post_init__(self) -> None:
         from waterseg.data.predictions import MASK_FORMATS
@@ -113,6 +236,12 @@ class RunOptions:
 
 #: the RunOptions of one invocation, never saved in (nor read from) a run's config.yaml
 RUN_TIME_OPTIONS = frozenset(f.name for f in fields(RunOptions) if not f.metadata.get("saved", True))
+
+
+def run_flags() -> list[tuple[str, RunFlag]]:
+    """(field, flag) of every :class:`RunOptions` field that ``waterseg run`` sets from a flag, in field
+    order: the command's output and run flags are generated from these."""
+    return [(f.name, f.metadata["flag"]) for f in fields(RunOptions) if "flag" in f.metadata]
 
 
 def _plain_relative(name: str, value: str, allow_empty: bool) -> None:

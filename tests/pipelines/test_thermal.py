@@ -77,6 +77,11 @@ def test_run_thermal_on_a_folder_with_its_own_flag(thermal, tmp_path):
     out = tmp_path / "out"
     res = CliRunner().invoke(app, ["run", "thermal", "--help"])
     assert res.exit_code == 0 and "--thermal-topic" in res.output and "--warm" in res.output
+    # the run flags are RunOptions' fields' own: every one the spec shows, and none it does not
+    from waterseg.run_config import run_flags
+
+    for _name, rf in run_flags():
+        assert (rf.flag in res.output) == (rf.shown_by is None), rf.flag
     assert (
         main(["run", "thermal", "--input", str(src), "--out", str(out), "--warm", "60", "--video", "none"])
         == 0

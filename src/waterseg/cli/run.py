@@ -9,21 +9,15 @@ from __future__ import annotations
 import inspect
 from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Any, get_args
+from typing import Annotated, Any
 
 import typer
 
 from waterseg.cli._common import (
     ConfigOpt,
-    MaskFormatOpt,
-    MaxFramesOpt,
-    NoOverlaysOpt,
-    OutBagOpt,
     OverwriteOpt,
-    RerunOpt,
     ResumeOpt,
     SetOpt,
-    VideoOpt,
     choices,
     handle_errors,
     parse_size,
@@ -42,6 +36,7 @@ from waterseg.cli.fleet import (
 from waterseg.errors import ConfigError
 from waterseg.fleet.discover import is_fleet
 from waterseg.pipelines import PIPELINES, ConfigFlag, PipelineSpec, get_pipeline
+from waterseg.run_config import run_flags
 from waterseg.sources import source_names
 
 __all__ = ["add_run_command", "remove_run_command", "run_command", "run_from_file"]
@@ -162,35 +157,48 @@ def _input_parameters(spec: PipelineSpec) -> list[inspect.Parameter]:
     return params
 
 
+_RUN_FLAG_TYPES: dict[str, Any] = {
+    "str": str | None,
+    "int": int | None,
+    "float": float | None,
+    "path": Path | None,
+}
+
+
 def _output_parameters(spec: PipelineSpec) -> list[inspect.Parameter]:
-    """What the run writes, and how it treats the output folder."""
-    params = [
-        _option("mask_format", Annotated[str | None, get_args(MaskFormatOpt)[1]], None),
-        _option("video", Annotated[str | None, get_args(VideoOpt)[1]], None),
-        _option("no_overlays", NoOverlaysOpt, False),
-    ]
-    if "bev" in spec.run_flags:
-        params.append(
-            _option("no_bev", Annotated[bool, typer.Option("--no-bev", help="Skip bird's-eye views.")], False)
-        )
-    if "variants" in spec.run_flags:
-        params.append(
-            _option(
-                "variants",
-                Annotated[
-                    bool, typer.Option("--variants", help="Also write the RWPS-alone and point-prompt masks.")
-                ],
-                False,
-            )
-        )
-    params += [
-        _option("resume", ResumeOpt, False),
-        _option("overwrite", OverwriteOpt, False),
-        _option("max_frames", MaxFramesOpt, None),
-        _option("out_bag", OutBagOpt, None),
-        _option("rerun", RerunOpt, None),
-    ]
+    """What the run writes and how it treats the output folder: one flag per :class:`RunOptions` field that
+    names one (:func:`waterseg.run_config.run_flags`; a field ``shown_by`` a run flag only where the spec
+    lists it), then the fleet's."""
+    params = []
+    for _name, rf in run_flags():
+        if rf.shown_by is not None and rf.shown_by not in spec.run_flags:
+            continue
+        values = rf.choice_values()
+        text = rf.help + (f"; {choices(values)}" if values else "") + "."
+        if rf.kind == "switch":
+            params.append(_option(rf.dest, Annotated[bool, typer.Option(rf.flag, help=text)], False))
+            continue
+        extra: dict[str, Any] = {} if rf.minimum is None else {"min": rf.minimum}
+        tp = _RUN_FLAG_TYPES[rf.kind]
+        params.append(_option(rf.dest, Annotated[tp, typer.Option(rf.flag, help=text, **extra)], None))
     return params + _fleet_parameters()
+
+
+def _run_flag_changes(kw: dict[str, Any]) -> dict[str, Any]:
+    """The RunOptions fields the given run flags set (a switch's ``also`` after every flag's own field:
+    ``--no-overlays`` means no video whatever ``--video`` says)."""
+    changes: dict[str, Any] = {}
+    also: dict[str, Any] = {}
+    for name, rf in run_flags():
+        value = kw.get(rf.dest)
+        if value is None or value is False:
+            continue
+        if rf.kind == "switch":
+            changes[name] = rf.value
+            also.update(rf.also)
+        else:
+            changes[name] = str(value) if rf.kind == "path" else value
+    return changes | also
 
 
 def _fleet_parameters() -> list[inspect.Parameter]:
@@ -253,20 +261,7 @@ def run_command(spec: PipelineSpec, **kw: Any) -> dict[str, Any]:
         "layout": kw.get("layout"),
         "topics": topics,
         "imu": str(kw["imu"]) if kw.get("imu") is not None else None,
-        "mask_format": kw.get("mask_format"),
-        "video": kw.get("video"),
-        "max_frames": kw.get("max_frames"),
-        "out_bag": str(kw["out_bag"]) if kw.get("out_bag") is not None else None,
-        "rerun": str(kw["rerun"]) if kw.get("rerun") is not None else None,
-        "resume": kw.get("resume") or None,
-        "overwrite": kw.get("overwrite") or None,
-    }
-    if kw.get("no_overlays"):
-        changes |= {"overlays": False, "video": "none"}
-    if kw.get("no_bev"):
-        changes["bev"] = False
-    if kw.get("variants"):
-        changes["variants"] = True
+    } | _run_flag_changes(kw)
     options = base.with_(**changes)
     if not options.input:
         raise ConfigError("--input is required (or --config with a run's config.yaml)")
