@@ -16,6 +16,7 @@ from typing import Any
 
 from waterseg._cm_archs import CM_ARCHITECTURES
 from waterseg.errors import ConfigError, DependencyError
+from waterseg.registry import Registry
 
 try:
     import torch  # noqa: F401
@@ -44,15 +45,12 @@ __all__ = [
 ]
 
 #: architecture name -> model config fields (CM networks and their image-only twins)
-MODELS: dict[str, dict[str, Any]] = CM_ARCHITECTURES
+MODELS: Registry[dict[str, Any]] = CM_ARCHITECTURES
 
 
 def create_model(arch: str, config: CMModelConfig | None = None, **overrides: Any) -> CMNet:
     """Build ``arch`` (see :data:`MODELS`) from ``config`` (defaults) with keyword overrides."""
-    try:
-        fields = MODELS[arch]
-    except KeyError:
-        raise ConfigError(f"unknown architecture {arch!r}; choose one of {', '.join(MODELS)}") from None
+    fields = MODELS.lookup(arch)
     try:
         cfg = dataclasses.replace(config or CMModelConfig(), **{**fields, **overrides})
     except TypeError as exc:

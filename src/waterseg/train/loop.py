@@ -148,9 +148,7 @@ def create_train_config(
     if arch is not None:
         from waterseg.models import MODELS
 
-        if arch not in MODELS:
-            raise ConfigError(f"unknown architecture {arch!r}; choose one of {', '.join(MODELS)}")
-        model_over = {**MODELS[arch], **model_over}
+        model_over = {**MODELS.lookup(arch), **model_over}
     aug_over = overrides.pop("augment", None)
     try:
         model = dataclasses.replace(cfg.model, **model_over)
