@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import os
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -40,9 +41,9 @@ class FleetEntry:
 def readable(path: Path, kind: str, layout: str = "auto") -> bool:
     """Whether ``path`` is an input that a ``kind`` run reads on its own (with ``layout``, or detected). A
     folder for the single-camera pipeline counts only when it holds images (any folder would be one)."""
-    from waterseg.sources import SOURCES
+    from waterseg.sources import SOURCES, Source
 
-    registry = SOURCES.get(kind, {})
+    registry: Mapping[str, Source] = SOURCES.get(kind, {})
     if not path.exists():
         return False
     candidates = [registry[layout]] if layout != "auto" and layout in registry else list(registry.values())

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from waterseg.errors import ConfigError, DataError
+from waterseg.registry import Registry
 from waterseg.types import Frame, HorizonLine
 
 __all__ = [
@@ -87,8 +88,9 @@ class Source:
     count: Callable[[Path], int | None] | None = None
 
 
-#: source kind -> name -> Source, in registration order (a kind exists once a source registers under it)
-SOURCES: dict[str, dict[str, Source]] = {}
+#: source kind -> its layouts (a Registry: name -> Source, in registration order); a kind exists once a
+#: source registers under it
+SOURCES: dict[str, Registry[Source]] = {}
 
 
 def register_source(
@@ -109,7 +111,8 @@ def register_source(
     def deco(
         fn: Callable[[Path, SourceOptions], Iterator[FrameRef]],
     ) -> Callable[[Path, SourceOptions], Iterator[FrameRef]]:
-        SOURCES.setdefault(kind, {})[name] = Source(kind, name, fn, detect, describe, count)
+        layouts = SOURCES.setdefault(kind, Registry(f"{kind} layout"))
+        layouts.register(name, Source(kind, name, fn, detect, describe, count), replace=True)
         return fn
 
     return deco
