@@ -6,7 +6,8 @@ outputs cost (each pipeline's step with them on and off, interleaved on the same
     python benchmarks/bench_planner.py [--presets a,b] [--seeds 901,902] [--frames 30] [--size 640x480]
 
 Mono runs with an IMU horizon (the simulator's true one), the camera's height and its field of view: its
-ranges come from the water contact. Stereo runs the default preset, LiDAR the shipped CM network.
+ranges come from the water contact. Stereo runs the core install's `waterseg` preset (`--stereo-preset fused`: the
+default with the nn extra, the appearance network judging the segments), LiDAR the shipped CM network.
 Prints a table and writes benchmarks/results/planner.json.
 """
 
@@ -39,13 +40,17 @@ PIPELINES = ("stereo", "lidar", "mono")
 MIN_AREA = 30
 
 
+#: the stereo preset the benchmark runs (--stereo-preset; default: the one `waterseg run stereo` runs here)
+STEREO_PRESET = ["waterseg"]
+
+
 def _pipeline(kind: str, first, cam, navigation: bool):
     nav = {"enabled": navigation}
     if kind == "stereo":
         from waterseg.stereo.pipeline import StereoWaterSegmenter, create_pipeline_config
 
         cfg = create_pipeline_config(
-            "waterseg", rwps={"nominal_height": cam.height_above_water}, navigation=nav
+            STEREO_PRESET[0], rwps={"nominal_height": cam.height_above_water}, navigation=nav
         )
         return StereoWaterSegmenter(first.calibration, cfg)
     if kind == "lidar":
@@ -177,8 +182,14 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--size", default="640x480")
     ap.add_argument("--pipelines", default=",".join(PIPELINES))
+    ap.add_argument(
+        "--stereo-preset",
+        default="waterseg",
+        help="the stereo preset (waterseg: the core install's; fused: the default with the nn extra)",
+    )
     ap.add_argument("--name", default="planner")
     args = ap.parse_args()
+    STEREO_PRESET[0] = args.stereo_preset
     size = tuple(int(v) for v in args.size.split("x"))
     kinds = args.pipelines.split(",")
     scores: dict = {}
