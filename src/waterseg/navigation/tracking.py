@@ -172,13 +172,13 @@ class Tracker:
         radial: np.ndarray,
         tangent: np.ndarray,
         boxes: np.ndarray,
-        by_image: np.ndarray,
+        uncertain: np.ndarray,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(detection of each track, track of each detection; -1: none; the cost): scipy's optimal assignment on the
         distance to the predicted positions, each axis over its gate (along and across the line of sight);
         a detection whose image box overlaps a track's last one by ``iou_gate`` or more may join it however
         far across the line of sight its position jumped (its region merged with a neighbour's for a frame),
-        at cost 1 - IoU, where its range is not LiDAR's (``by_image``: a LiDAR position jumps only when it is
+        at cost 1 - IoU, where its range is not LiDAR's (``uncertain``; a LiDAR position jumps only when it is
         another object) and is not nearer than such a range's error allows (``fragment_range_fraction``: a
         region merges with what lies behind it, not with what passes in front)."""
         from scipy.optimize import linear_sum_assignment
@@ -199,7 +199,7 @@ class Tracker:
                 np.maximum(cfg.gate_m, cfg.gate_fraction * rng), cfg.fragment_range_fraction * rng
             )
             plausible = r_trk - rng[None, :] <= tol[None, :]
-            joins = (iou >= cfg.iou_gate) & by_image[None, :] & plausible
+            joins = (iou >= cfg.iou_gate) & uncertain[None, :] & plausible
             cost = np.where(joins, np.minimum(cost, 1.0 - iou), cost)
         rows, cols = linear_sum_assignment(np.where(cost <= 1.0, cost, 1e6))
         for r, c in zip(rows, cols, strict=True):
@@ -217,6 +217,7 @@ class Tracker:
         radial: np.ndarray,
         tangent: np.ndarray,
         dets: list[Obstacle],
+        uncertain: np.ndarray,
     ) -> np.ndarray:
         """The unmatched detections that start a track. Not a fragment of an object tracked already (its
         region split and the track took the other part): inside a track's gate, or at the range of a
@@ -231,7 +232,6 @@ class Tracker:
         boxes = np.array([d.box for d in dets], np.float64).reshape(-1, 4)
         areas = (boxes[:, 2] - boxes[:, 0] + 1) * (boxes[:, 3] - boxes[:, 1] + 1)
         gate_r = np.maximum(self.config.gate_m, self.config.gate_fraction * rng)
-        uncertain = np.array([d.evidence not in METRIC_EVIDENCE for d in dets], bool)
         owners = [int(i) for i in matched]
         keep: list[int] = []
         for c in unmatched[np.argsort(-areas[unmatched], kind="stable")]:
@@ -343,10 +343,11 @@ class Tracker:
         # polar frames of the detections: a camera's bearing is far better than its range
         radial = z / np.maximum(rng, 1e-9)[:, None]
         tangent = np.stack([-radial[:, 1], radial[:, 0]], -1)
+        # ranges from disparity or the water contact are uncertain; LiDAR positions are trusted over boxes
+        uncertain = np.array([o.evidence not in METRIC_EVIDENCE for o in dets], bool)
         if dets and self._ids.size:
             boxes = np.array([o.box for o in dets], np.float64).reshape(-1, 4)
-            by_image = np.array([o.evidence not in METRIC_EVIDENCE for o in dets], bool)
-            matched_trk, matched_det, cost = self._associate(z, rng, radial, tangent, boxes, by_image)
+            matched_trk, matched_det, cost = self._associate(z, rng, radial, tangent, boxes, uncertain)
         H = np.zeros((2, 4))
         H[0, 0] = H[1, 1] = 1.0
         for t in np.flatnonzero(matched_trk >= 0):
@@ -376,6 +377,7 @@ class Tracker:
             radial,
             tangent,
             dets,
+            uncertain,
         )
         self._ids, self._x, self._P = self._ids[keep], self._x[keep], self._P[keep]
         self._hits, self._missed, self._age = self._hits[keep], self._missed[keep], self._age[keep]
