@@ -113,6 +113,33 @@ def test_points_measure_a_region_and_a_range_jump_splits_it():
     assert out.points is not None and out.points.shape[1] == 3 and out.points.shape[0] > 0
 
 
+def test_a_region_holding_its_reflection_is_ranged_by_its_points_not_its_lowest_pixel():
+    """Calm water mirrors a hull: the region runs on below the waterline, and its lowest pixel, taken for
+    the water contact, is half the range away. Where a fifth of the points lie under the water the points
+    are the evidence; without them (no disparity on the reflection) the nearer contact is kept, as for a
+    boat whose own points are missing in front of a quay."""
+    labels = _scene(None)
+    v_wl = int(round(_row_of_range(30.0)))
+    labels[v_wl - 15 : v_wl + 16, 150:175] = Label.OBSTACLE  # the hull and its reflection below it
+    vs, us = np.mgrid[0:H, 0:W]
+    rays = np.stack([us, vs, np.ones_like(us)], -1) @ np.linalg.inv(K).T
+    points = rays * np.where(labels == Label.OBSTACLE, 30.0, np.nan)[..., None]  # the mirror: at 30 m too
+    got = {}
+    for name, pts in (("reflection", points), ("hull only", np.where(vs[..., None] > v_wl, np.nan, points))):
+        out = Navigator().update(
+            labels,
+            labels == Label.OBSTACLE,
+            plane=PLANE,
+            K=K,
+            min_area=10,
+            evidence=Evidence("disparity", points=pts),
+        )
+        (o,) = out.obstacles
+        got[name] = (o.evidence, o.distance_m)
+    assert got["reflection"][0] == "disparity" and got["reflection"][1] == pytest.approx(30.0, rel=0.02)
+    assert got["hull only"][0] == "contact" and got["hull only"][1] < 20.0
+
+
 def test_a_wide_region_is_static_and_not_tracked():
     labels = _scene(None)
     v = int(round(_row_of_range(30.0)))

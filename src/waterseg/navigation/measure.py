@@ -4,7 +4,9 @@ pipeline has, its confidence, whether it is in the danger zone, and whether it i
 Evidence, best first: the region's own 3D points (stereo: its disparity; camera + LiDAR: the LiDAR points
 that project into it), a robust statistic of them (the median of their positions in the water frame);
 else the point where the region meets the water, on the water plane (mono: the plane from the horizon and
-the camera's height). Ranges are horizontal, from the camera's foot point on the water.
+the camera's height). Ranges are horizontal, from the camera's foot point on the water. Dense points may
+come with a refiner (``Evidence.refine``: stereo matches each region's disparity as a whole), which also
+gives points to a region that has too few of its own.
 
 With 3D points, one connected region is split where the range jumps between neighbouring pixels (a boat
 moored in front of a quay), so that what floats is kept apart from the shore behind it. A region is static
@@ -17,7 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import cv2
 import numpy as np
@@ -27,7 +29,7 @@ from waterseg.navigation.config import NavigationConfig
 from waterseg.navigation.frames import water_frame_transform
 from waterseg.types import Plane
 
-__all__ = ["Evidence", "measure_obstacles", "split_by_depth"]
+__all__ = ["Evidence", "RegionRefiner", "measure_obstacles", "split_by_depth"]
 
 EVIDENCE_POINTS_STEREO = "disparity"
 EVIDENCE_POINTS_LIDAR = "lidar"
@@ -43,17 +45,50 @@ MAX_BEHIND = 1.25
 #: out; a region with fewer than MIN_ABOVE points above it is measured from its contact
 BELOW_WATER_M = 0.3
 MIN_ABOVE = 8
+#: where at least this share of a region's points lie under the water, the region holds the reflection of
+#: what floats (a calm mirror): its lowest pixel is the reflection's, not the water contact, and its points
+#: are the evidence even when they lie further than MAX_BEHIND times that "contact"
+MIRRORED_SHARE = 0.2
+
+
+class RegionRefiner(Protocol):
+    """Refines one region's 3D points against the images they came from (stereo: its disparity matched to
+    a fraction of a pixel, :class:`waterseg.stereo.region_disparity.RegionDisparity`)."""
+
+    def __call__(self, region: np.ndarray, origin: tuple[int, int], points: np.ndarray) -> np.ndarray | None:
+        """``region`` (h, w) bool: the region's pixels in a crop whose top-left pixel is ``origin`` (x, y)
+        in the labels' frame; ``points`` (N, 3): its points (camera frame). The refined points (the same
+        rays), or None: keep them."""
+        ...
+
+    def points_of(self, region: np.ndarray, origin: tuple[int, int], depth: float) -> np.ndarray | None:
+        """Points (N, 3) of a region that has too few of its own (SGBM's blind band at the image's left
+        edge, a hull too plain to match pixel by pixel), matched as a whole about ``depth`` (m, camera
+        frame: its water contact's), or None."""
+        ...
 
 
 @dataclass(frozen=True)
 class Evidence:
     """The 3D evidence of a frame, camera frame (the frame of K): ``points`` (H, W, 3) one point a pixel
-    (NaN: none; stereo), or ``uv`` (N, 2) pixels of ``xyz`` (N, 3) points (LiDAR). ``kind`` names it."""
+    (NaN: none; stereo), or ``uv`` (N, 2) pixels of ``xyz`` (N, 3) points (LiDAR). ``kind`` names it.
+    ``refine``: refines a region's points (dense points only); ``row0``: the labels' row these points'
+    first row is (a band of the frame, :meth:`band`)."""
 
     kind: str
     points: np.ndarray | None = None
     uv: np.ndarray | None = None
     xyz: np.ndarray | None = None
+    refine: RegionRefiner | None = None
+    row0: int = 0
+
+    def band(self, r0: int, r1: int) -> Evidence:
+        """The evidence of rows ``r0:r1`` only, its pixels counted from row ``r0``."""
+        if self.points is not None:
+            return dataclasses.replace(self, points=self.points[r0:r1], row0=self.row0 + r0)
+        if self.uv is not None:
+            return dataclasses.replace(self, uv=self.uv - np.array([0.0, r0]), row0=self.row0 + r0)
+        return self
 
 
 def _horizontal_range(points: np.ndarray, plane: Plane) -> np.ndarray:
@@ -139,7 +174,10 @@ def measure_obstacles(
     out = []
     for o in obstacles:
         x0, _y0, x1, y1 = o.box
-        m = _measured(o, pts_of.get(o.id), plane, K, T, evidence, pixel_map)
+        pts = pts_of.get(o.id)
+        if evidence is not None and evidence.refine is not None and plane is not None:
+            pts = _refined(o, pts, components, evidence, plane, K, T, pixel_map)
+        m = _measured(o, pts, plane, K, T, evidence, pixel_map)
         side = x0 == 0 or x1 == w - 1
         static = (bottom and y1 == h - 1) or (side and sky_touch is not None and bool(sky_touch[o.id]))
         width = m["size_m"][0] if m.get("size_m") is not None else 0.0
@@ -158,6 +196,35 @@ def measure_obstacles(
             )
         )
     return out
+
+
+def _refined(
+    o: Obstacle,
+    pts: np.ndarray | None,
+    components: np.ndarray,
+    evidence: Evidence,
+    plane: Plane,
+    K: np.ndarray | None,
+    T: np.ndarray | None,
+    pixel_map: tuple[np.ndarray, np.ndarray] | None,
+) -> np.ndarray | None:
+    """``pts`` refined by the evidence's refiner (the region's crop, one pixel wider each side); a region
+    without points of its own gets them from the refiner, matched about its water contact's depth."""
+    assert evidence.refine is not None
+    h, w = components.shape
+    x0, y0, x1, y1 = o.box
+    x0, y0, x1, y1 = max(0, x0 - 1), max(0, y0 - 1), min(w - 1, x1 + 1), min(h - 1, y1 + 1)
+    region = components[y0 : y1 + 1, x0 : x1 + 1] == o.id
+    origin = (x0, y0 + evidence.row0)
+    if pts is not None:
+        out = evidence.refine(region, origin, pts)
+        return pts if out is None else out
+    if o.contact is None or K is None or T is None:
+        return None
+    contact = _on_contact(o, plane, K, T, pixel_map)
+    if contact is None:
+        return None
+    return evidence.refine.points_of(region, origin, float(contact["position"][2]))
 
 
 def _points_by_region(
@@ -213,13 +280,16 @@ def _measured(
     if pts is not None and evidence is not None:
         wp = pts @ T[:3, :3].T + T[:3, 3]
         above = wp[:, 2] > -BELOW_WATER_M  # a point under the water is a reflection's, not the hull's
-        if np.count_nonzero(above) < min(MIN_ABOVE, len(wp)):
+        n_above = np.count_nonzero(above)
+        if n_above < min(MIN_ABOVE, len(wp)):
             return contact or {"distance_m": None, "position": None, "evidence": None}
+        mirrored = n_above <= (1.0 - MIRRORED_SHARE) * len(wp)
         wp, pts = wp[above], pts[above]
         r = _quantile(np.hypot(wp[:, 0], wp[:, 1]), 0.5)
         dense = evidence.points is not None
         if (
             dense
+            and not mirrored
             and o.contact is not None
             and contact is not None
             and r > MAX_BEHIND * float(contact["distance_m"])

@@ -162,11 +162,7 @@ class Navigator:
         r0, r1 = max(0, int(rows[0]) - 1), min(h, int(rows[-1]) + 2)
         lab, mask = labels[r0:r1], obstacle_mask[r0:r1]
         Kc = None if K is None else np.asarray(K, np.float64) - np.array([[0, 0, 0], [0, 0, r0], [0, 0, 0]])
-        ev = evidence
-        if evidence is not None and evidence.points is not None:
-            ev = Evidence(evidence.kind, points=evidence.points[r0:r1])
-        elif evidence is not None and evidence.uv is not None:
-            ev = Evidence(evidence.kind, uv=evidence.uv - np.array([0.0, r0]), xyz=evidence.xyz)
+        ev = evidence.band(r0, r1) if evidence is not None else None
         split = mask
         if ev is not None and ev.points is not None and plane is not None:
             split = split_by_depth(mask, ev.points, plane, cfg.depth_edge)

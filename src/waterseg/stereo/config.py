@@ -13,6 +13,7 @@ from waterseg.fusion import FusionConfig
 from waterseg.geometry.bev import BEVConfig
 from waterseg.geometry.stereo import SGBMSettings
 from waterseg.navigation import NavigationConfig
+from waterseg.stereo.region_disparity import RegionDisparityConfig
 from waterseg.stereo.rwps import RWPSConfig, create_rwps_config
 
 __all__ = [
@@ -63,6 +64,9 @@ class StereoPipelineConfig:
     early_proposals: bool = True
     #: the planner outputs: obstacles measured from their disparity, free space by bearing, tracks
     navigation: NavigationConfig = field(default_factory=NavigationConfig)
+    #: the planner outputs' ranges: each obstacle's disparity refined as a whole against the right image
+    #: (SGBM's locks to whole pixels on a hull); stereo.region_disparity
+    refine_ranges: RegionDisparityConfig = field(default_factory=RegionDisparityConfig)
 
     def __post_init__(self) -> None:
         if not isinstance(self.sgbm, SGBMSettings):  # a preset's name, as configs before wrote it

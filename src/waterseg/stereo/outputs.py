@@ -26,6 +26,7 @@ from waterseg.navigation import NavigationOutputs, Navigator
 from waterseg.navigation.measure import EVIDENCE_POINTS_STEREO, Evidence
 from waterseg.navigation.navigator import free_space_points
 from waterseg.stereo.config import StereoPipelineConfig
+from waterseg.stereo.region_disparity import RegionDisparity
 from waterseg.stereo.rwps import RWPSResult, RWPSStatus
 from waterseg.types import Plane, StereoCalibration
 
@@ -59,10 +60,13 @@ class StereoOutputs:
         rw: RWPSResult,
         input_shape: tuple[int, int] | None,
         worker: ThreadPoolExecutor | None,
+        pair: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> dict[str, Any]:
-        """The frame's outputs (``worker``: the pipeline's idle thread, or None): the point cloud sample and the bird's-eye grid (rectified frame) on the worker
-        thread; labels, probability, variants and disagreement mapped back to the input frame when asked,
-        obstacles (with their range on the plane), and the water edge of the labels returned."""
+        """The frame's outputs (``worker``: the pipeline's idle thread, or None): the point cloud sample and
+        the bird's-eye grid (rectified frame) on the worker thread; labels, probability, variants and
+        disagreement mapped back to the input frame when asked, obstacles (with their range on the plane,
+        or measured: ``pair``, the rectified pair, refines their disparity), and the water edge of the
+        labels returned."""
         cfg = self.config
         K = self.calibration.rectified.K
         remap = input_shape is not None and self.rectify and cfg.output_frame == "input"
@@ -86,7 +90,7 @@ class StereoOutputs:
         # worker thread, idle by now, while this one finds the obstacles
         pending = worker.submit(side) if worker is not None else None
         try:
-            out = self._frame_outputs(labels, prob, variants, disagreement, rw, remap)
+            out = self._frame_outputs(labels, prob, variants, disagreement, rw, remap, pair)
         except BaseException:
             if pending is not None:
                 pending.exception()  # never leave the worker running past this step
@@ -106,6 +110,7 @@ class StereoOutputs:
         disagreement: np.ndarray | None,
         rw: RWPSResult,
         remap: bool,
+        pair: tuple[np.ndarray, np.ndarray] | None,
     ) -> dict[str, Any]:
         """Labels, probability, variants and disagreement in the frame the caller asked for (``remap``: the
         input frame) and the obstacles (the free space comes from the worker's side outputs)."""
@@ -121,7 +126,7 @@ class StereoOutputs:
             assert self.unmaps is not None
         nav = None
         if cfg.navigation.enabled:
-            nav = self._navigate(labels, obstacle_mask, prob, rw, rectified if remap else None)
+            nav = self._navigate(labels, obstacle_mask, prob, rw, rectified if remap else None, pair)
             obstacles = nav.obstacles
         elif remap:
             assert self.unmaps is not None
@@ -146,10 +151,11 @@ class StereoOutputs:
         prob: np.ndarray,
         rw: RWPSResult,
         rectified: np.ndarray | None,
+        pair: tuple[np.ndarray, np.ndarray] | None,
     ) -> NavigationOutputs:
         """The planner outputs: obstacles measured from their own stereo points (mapped into the input
-        frame with the labels when ``rectified``, the rectified labels, is given), free space on the
-        rectified labels."""
+        frame with the labels when ``rectified``, the rectified labels, is given; their disparity refined
+        against ``pair``, the rectified pair, where given), free space on the rectified labels."""
         points = rw.points
         shape = labels.shape
         if points is not None and rectified is not None:
@@ -165,7 +171,16 @@ class StereoOutputs:
             )
         evidence = None
         if points is not None and points.shape[:2] == shape:
-            evidence = Evidence(EVIDENCE_POINTS_STEREO, points=points)
+            refine = None
+            if pair is not None and self.config.refine_ranges.enabled:
+                refine = RegionDisparity(
+                    *pair,
+                    self.calibration.rectified.K[0, 0] * self.calibration.baseline,
+                    self.config.refine_ranges,
+                    self.unmaps if rectified is not None else None,
+                    self.calibration.rectified.K,
+                )
+            evidence = Evidence(EVIDENCE_POINTS_STEREO, points=points, refine=refine)
         return self.navigator.update(
             labels,
             obstacle_mask,

@@ -230,6 +230,7 @@ class StereoWaterSegmenter:
                 input_shape=left.shape[:2],
                 pending=pending,
                 early=early,
+                right=right_r,
             )
         finally:
             if early is not None:
@@ -313,10 +314,11 @@ class StereoWaterSegmenter:
         input_shape: tuple[int, int] | None,
         pending: Future[tuple[np.ndarray, float]] | None = None,
         early: Future[tuple[Proposals | None, str | None, float]] | None = None,
+        right: np.ndarray | None = None,
     ) -> FrameResult:
         """One frame after its disparity: the plane (RWPS, with the network first where it informs it),
         the proposals (``early``: made beside SGBM), their fusion, and the outputs in the frame the caller
-        asked for."""
+        asked for. ``right``: the rectified right image (the obstacles' disparity is refined against it)."""
         sw = Stopwatch(timings)
         rw, app_prob, guessed, stages = self._geometry(left, disparity, imu, timings, sw, pending)
         proposals: Proposals | None = None
@@ -343,7 +345,16 @@ class StereoWaterSegmenter:
                 left, disparity, rw, proposals, app_prob, guessed, stages
             )
         with sw("outputs"):
-            out = self._out.build(labels, prob, variants, fused.disagreement, rw, input_shape, self._worker)
+            out = self._out.build(
+                labels,
+                prob,
+                variants,
+                fused.disagreement,
+                rw,
+                input_shape,
+                self._worker,
+                pair=(left, right) if right is not None else None,
+            )
         result = FrameResult(
             labels=out["labels"],
             water_prob=out["prob"],

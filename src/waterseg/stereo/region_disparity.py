@@ -1,0 +1,156 @@
+"""An obstacle's disparity refined as a whole: its pixels matched against the right image at shifts a
+twentieth of a pixel apart, the best by the mean absolute difference.
+
+SGBM's sub-pixel disparity locks to whole pixels on weakly textured surfaces (a hull, a buoy): at 41 m a
+0.12 m baseline with f = 457 px gives 1.35 px, and SGBM says 1.00 (the range 37 % long). One shift for the
+region's pixels (and the ring just outside, where its silhouette's edge is) averages that out: on the
+simulator's unseen seeds the median range error within 50 m falls from 6.9-8.9 % to 4.4-5.2 %
+(docs/benchmarks.md). The region's points are moved along their rays by the ratio of the two disparities,
+so the spread SGBM measured inside the region is kept. A region without points of its own is matched about
+its water contact's depth (:meth:`RegionDisparity.points_of`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from waterseg.errors import ConfigError
+
+__all__ = ["RegionDisparity", "RegionDisparityConfig"]
+
+
+@dataclass(frozen=True)
+class RegionDisparityConfig:
+    """enabled: refine each obstacle's disparity (the planner outputs' ranges); span_px: shifts this far
+    either side of SGBM's median disparity of the region are tried (a lock is at most half a pixel off; a
+    whole pixel let a few far regions jump to twice their range); step_px: apart by this much; ring_px:
+    the region grown by this many pixels (its silhouette's edge carries most of its texture); max_pixels:
+    at most this many of its pixels are matched (an even sample)."""
+
+    enabled: bool = True
+    span_px: float = 0.6
+    step_px: float = 0.05
+    ring_px: int = 1
+    max_pixels: int = 1000
+
+    def __post_init__(self) -> None:
+        if not (0 < self.step_px < self.span_px <= 8):  # NaN fails too
+            raise ConfigError("refine_ranges: 0 < step_px < span_px <= 8 is required")
+        if self.ring_px < 0 or self.max_pixels < 16:
+            raise ConfigError("refine_ranges: ring_px >= 0 and max_pixels >= 16 are required")
+
+
+class RegionDisparity:
+    """A :class:`waterseg.navigation.measure.RegionRefiner` for one rectified pair. ``focal_baseline``:
+    f x baseline (px m: disparity = focal_baseline / depth); ``pixel_map``: for each pixel of the labels' frame
+    its place in the rectified one (labels mapped back to the raw image), None: the same frame; ``K``: the
+    rectified camera's (the rays of a region measured without points of its own, :meth:`points_of`)."""
+
+    def __init__(
+        self,
+        left: np.ndarray,
+        right: np.ndarray,
+        focal_baseline: float,
+        config: RegionDisparityConfig,
+        pixel_map: tuple[np.ndarray, np.ndarray] | None = None,
+        K: np.ndarray | None = None,
+    ) -> None:
+        self._images = (left, right)
+        self.K = None if K is None else np.asarray(K, np.float64)
+        self._gray: tuple[np.ndarray, np.ndarray] | None = None
+        self.focal_baseline = float(focal_baseline)
+        self.config = config
+        self.pixel_map = pixel_map
+
+    def _pair(self) -> tuple[np.ndarray, np.ndarray]:
+        """The pair as float32 grey (converted at the first region)."""
+        if self._gray is None:
+            gray = []
+            for img in self._images:
+                g = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY) if img.ndim == 3 else img
+                gray.append(np.asarray(g, np.float32))
+            self._gray = (gray[0], gray[1])
+        return self._gray
+
+    def __call__(self, region: np.ndarray, origin: tuple[int, int], points: np.ndarray) -> np.ndarray | None:
+        z = points[:, 2]
+        good = np.isfinite(z) & (z > 0)
+        if not good.any():
+            return None
+        disparity = self.focal_baseline / z[good]
+        d0 = float(np.median(disparity))
+        vs, us = self._pixels(region, origin)
+        if vs.size < 16:
+            return None
+        best = self.match(vs, us, d0)
+        if best is None:
+            return None
+        out = points.copy()
+        out[good] *= d0 / best
+        return out
+
+    def points_of(self, region: np.ndarray, origin: tuple[int, int], depth: float) -> np.ndarray | None:
+        if not (np.isfinite(depth) and depth > 0) or self.K is None:
+            return None
+        vs, us = self._pixels(region, origin)
+        if vs.size < 16:
+            return None
+        best = self.match(vs, us, self.focal_baseline / depth)
+        if best is None:
+            return None
+        vs, us = self._pixels(region, origin, grow=False)
+        rays = np.stack([us, vs, np.ones(us.size)], axis=-1) @ np.linalg.inv(self.K).T
+        return rays * (self.focal_baseline / best)
+
+    def _pixels(
+        self, region: np.ndarray, origin: tuple[int, int], grow: bool = True
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The region's pixels (``grow``: grown by ``ring_px``) in the rectified frame, at most
+        ``max_pixels`` of them."""
+        cfg = self.config
+        r = cfg.ring_px if grow else 0
+        if r:
+            region = cv2.dilate(region.astype(np.uint8), np.ones((2 * r + 1, 2 * r + 1), np.uint8)) > 0
+        vs, us = np.nonzero(region)
+        if vs.size > cfg.max_pixels:
+            pick = np.linspace(0, vs.size - 1, cfg.max_pixels).astype(np.intp)
+            vs, us = vs[pick], us[pick]
+        vs, us = vs + origin[1], us + origin[0]
+        if self.pixel_map is not None:  # the labels' pixels in the rectified frame (nearest)
+            mx, my = self.pixel_map
+            us, vs = np.rint(mx[vs, us]).astype(np.intp), np.rint(my[vs, us]).astype(np.intp)
+        h, w = self._images[0].shape[:2]
+        ok = (vs >= 0) & (vs < h) & (us >= 0) & (us < w)
+        return vs[ok], us[ok]
+
+    def match(self, vs: np.ndarray, us: np.ndarray, d0: float) -> float | None:
+        """The disparity in ``d0 +- span_px`` at which the left pixels (vs, us) best match the right image
+        (the mean absolute difference, the right image interpolated linearly along the row; a parabola
+        through the best shift and its neighbours), or None: the best at the span's end or not positive."""
+        cfg = self.config
+        left, right = self._pair()
+        w = right.shape[1]
+        shifts = d0 + np.arange(-cfg.span_px, cfg.span_px + cfg.step_px / 2, cfg.step_px)
+        lo, hi = int(np.floor(shifts[0])), int(np.floor(shifts[-1])) + 1
+        # right[v, u - m] for every whole shift m the fractional ones lie between (NaN: off the image)
+        cols = us[None, :] - np.arange(lo, hi + 1)[:, None]
+        inside = (cols >= 0) & (cols < w)
+        stack = np.where(inside, right[vs[None, :], np.clip(cols, 0, w - 1)], np.nan)
+        lv = left[vs, us]
+        m = np.floor(shifts).astype(np.intp) - lo
+        frac = (shifts - np.floor(shifts))[:, None]
+        rv = stack[m] * (1.0 - frac) + stack[m + 1] * frac  # right[v, u - s], linear in s
+        valid = np.isfinite(rv).all(axis=0)
+        if np.count_nonzero(valid) < 16:
+            return None
+        cost = np.abs(rv[:, valid] - lv[valid]).mean(axis=1)
+        k = int(np.argmin(cost))
+        if k == 0 or k == len(cost) - 1:
+            return None
+        curve = cost[k - 1] - 2 * cost[k] + cost[k + 1]
+        offset = 0.5 * (cost[k - 1] - cost[k + 1]) / curve if curve > 0 else 0.0
+        best = float(shifts[k] + offset * cfg.step_px)
+        return best if best > cfg.step_px else None
