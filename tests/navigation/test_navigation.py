@@ -21,7 +21,7 @@ from waterseg.navigation import (
     free_space,
     water_frame_transform,
 )
-from waterseg.navigation.free_space import END_EDGE, END_MAX, END_NONE, END_OBSTACLE
+from waterseg.navigation.free_space import END_EDGE, END_MAX, END_NONE, END_OBSTACLE, measured_free_space
 from waterseg.navigation.measure import Evidence
 from waterseg.navigation.navigator import intrinsics_from_fov
 from waterseg.navigation.truth import IdentityCounter, RangeBands, free_space_errors
@@ -70,6 +70,63 @@ def test_free_space_ends_at_the_edge_of_the_water_and_round_trips_through_json()
     np.testing.assert_allclose(back.ranges_m, fs.ranges_m, rtol=1e-4)
     np.testing.assert_array_equal(back.ends, fs.ends)
     assert back.step_deg == 2.0
+
+
+def _lidar_hull(range_m: float, cols: tuple[int, int], step: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """(uv, xyz) of LiDAR-like returns on a flat hull face range_m m ahead (its lower 8 rows, every
+    ``step`` columns), in the level camera's frame."""
+    v0 = _row_of_range(range_m)
+    us, vs = np.meshgrid(np.arange(cols[0], cols[1], step, dtype=np.float64), v0 - np.arange(1.0, 9.0, 2.0))
+    uv = np.stack([us.ravel(), vs.ravel()], -1)
+    rays = np.stack([uv[:, 0], uv[:, 1], np.ones(len(uv))], -1) @ np.linalg.inv(K).T
+    return uv, rays * range_m
+
+
+def test_free_space_that_ends_at_an_obstacle_is_ranged_by_its_lidar_points():
+    """A calm mirror's reflection labelled with the boat: the region reaches 14 rows below the hull's true
+    waterline at 20 m, so the labels end the free space metres nearer; the LiDAR returns on the hull put it
+    back at 20 m. Bearings with fewer than two returns, a region LiDAR did not hit, and ``free_space_points``
+    off keep the labels' range."""
+    labels = _scene(None)
+    v = int(round(_row_of_range(20.0)))
+    labels[v - 12 : v + 15, 120:200] = Label.OBSTACLE  # the hull and its reflection under it
+    labels[v - 12 : v + 15, 40:60] = Label.OBSTACLE  # a second region LiDAR misses
+    uv, xyz = _lidar_hull(20.0, (120, 160))  # only the hull's left half is hit
+    mask = labels == Label.OBSTACLE
+    ev = Evidence("lidar", uv=uv, xyz=xyz)
+    plain = Navigator(NavigationConfig(free_space_points=False))
+    base = plain.update(labels, mask, plane=PLANE, K=K, min_area=10, evidence=ev).free_space
+    out = Navigator().update(labels, mask, plane=PLANE, K=K, min_area=10, evidence=ev).free_space
+    assert base is not None and out is not None
+    hit = out.ends == END_OBSTACLE
+    bearing_u = K[0, 2] - K[0, 0] * np.tan(np.radians(out.bearings_deg))  # each bearing's column
+    on_hit = hit & (bearing_u > 122) & (bearing_u < 158)
+    assert on_hit.sum() >= 3
+    assert np.all(base.ranges_m[on_hit] < 17.0)  # the labels': the reflection's bottom
+    # a flat face 20 m ahead: 20 / cos(bearing) m along each bearing
+    np.testing.assert_allclose(
+        out.ranges_m[on_hit], 20.0 / np.cos(np.radians(out.bearings_deg[on_hit])), rtol=0.005
+    )
+    unhit = hit & ~((bearing_u > 118) & (bearing_u < 162))
+    assert unhit.sum() >= 3
+    np.testing.assert_array_equal(out.ranges_m[unhit], base.ranges_m[unhit])
+
+
+def test_measured_free_space_keeps_the_labels_range_beyond_its_bounds():
+    labels = _scene(None)
+    v = int(round(_row_of_range(20.0)))
+    labels[v - 12 : v + 1, 120:200] = Label.OBSTACLE
+    fs = free_space(labels, PLANE, K)
+    comps = (labels == Label.OBSTACLE).astype(np.int32)
+    ahead = int(np.argmin(np.abs(fs.bearings_deg)))
+    th = np.radians(fs.bearings_deg[ahead])
+    far = np.array([[60.0 * np.cos(th), 60.0 * np.sin(th), 1.0]] * 3)  # 3x the labels' range: not this region
+    near = np.array([[19.0 * np.cos(th), 19.0 * np.sin(th), 0.5]] * 3)
+    one = np.ones(3, np.int64)
+    assert measured_free_space(fs, comps, one, far).ranges_m[ahead] == fs.ranges_m[ahead]
+    assert measured_free_space(fs, comps, one, near).ranges_m[ahead] == pytest.approx(19.0)
+    assert measured_free_space(fs, comps, one * 0, near).ranges_m[ahead] == fs.ranges_m[ahead]
+    assert measured_free_space(fs, comps, one[:1], near[:1]).ranges_m[ahead] == fs.ranges_m[ahead]
 
 
 def test_a_bearing_the_camera_does_not_see_is_nan():
@@ -300,6 +357,29 @@ def test_static_obstacles_and_phantoms_make_no_tracks():
     tr.update([_ob(1, 30.0, 0.0, static=True), _ob(2, 15.0, 3.0)])
     got = tr.update([_ob(1, 30.0, 0.0, static=True)])  # the phantom is gone after one frame
     assert got == []
+
+
+def test_a_coasting_track_takes_back_its_object_a_little_beyond_the_first_gate():
+    """A boat missed for seven frames reappears 3.5 m farther at 28 m (its stereo range drifted): just
+    outside the gate of a track seen last frame, inside the gate of one that has coasted (it grows by
+    coast_gate_growth a frame), so it keeps its id; with the growth off it gets a new one."""
+
+    def run(growth: float) -> tuple[int, int]:
+        tr = Tracker(TrackConfig(coast_gate_growth=growth, iou_gate=0.0))
+        for _ in range(4):
+            first = tr.update([_ob(1, 28.0, -12.0)])
+        for _ in range(7):
+            tr.update([])
+        tr.update([_ob(1, 31.5, -12.0)])
+        (back,) = [t for t in tr.update([_ob(1, 31.5, -12.0)]) if t.missed == 0]
+        return first[0].id, back.id
+
+    kept, again = run(0.05)
+    assert kept == again
+    lost, other = run(0.0)
+    assert lost != other
+    with pytest.raises(ConfigError):
+        TrackConfig(coast_gate_growth=-0.1)
 
 
 def test_tracker_state_round_trips():

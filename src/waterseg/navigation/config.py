@@ -33,7 +33,10 @@ class TrackConfig:
     gate, one of them coasting, become one (the one seen more often); fragment_range_fraction: how far
     off a range from stereo disparity or the water contact may be, as a share of the nearer range (at 25 m
     a 0.12 m baseline's disparity is uncertain by a fifth): "at the range" there, and the most an image-
-    overlap join may bring a track nearer (LiDAR's ranges: within the gate)."""
+    overlap join may bring a track nearer (LiDAR's ranges: within the gate); coast_gate_growth: a coasting
+    track's gate grows by this share of itself for each frame it has been missed (its prediction drifts:
+    a boat lost for a few frames behind another's region is taken back where it reappears, not given a
+    second id)."""
 
     enabled: bool = True
     max_missed: int = 10
@@ -48,6 +51,7 @@ class TrackConfig:
     iou_gate: float = 0.3
     merge_fragments: bool = True
     fragment_range_fraction: float = 0.5
+    coast_gate_growth: float = 0.05
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.iou_gate <= 1.0:
@@ -56,6 +60,8 @@ class TrackConfig:
             raise ConfigError("navigation.track: max_missed >= 0 and min_hits >= 1 are required")
         if not 0.0 <= self.fragment_range_fraction <= 1.0:  # NaN too
             raise ConfigError("navigation.track.fragment_range_fraction must be in [0, 1]")
+        if not 0.0 <= self.coast_gate_growth <= 1.0:  # NaN too
+            raise ConfigError("navigation.track.coast_gate_growth must be in [0, 1]")
         for name in (
             "gate_m",
             "gate_fraction",
@@ -78,7 +84,10 @@ class NavigationConfig:
     horizon (the land behind a quay), one that touches the image's bottom row, and one that runs out of the
     image's side against the sky; depth_edge: a jump of this share of the range between neighbouring measured pixels
     splits one region into two obstacles (a boat moored in front of a quay); min_points: the measured
-    points an obstacle needs for its range to come from them (else from its water contact)."""
+    points an obstacle needs for its range to come from them (else from its water contact);
+    free_space_points: a bearing whose free space ends at an obstacle takes its range from that obstacle's
+    LiDAR points on the bearing, where it has them (not the labels' boundary on the water plane; stereo's
+    free space stays the labels': its points were measured worse, bearing by bearing)."""
 
     enabled: bool = True
     danger_range_m: float = 15.0
@@ -89,6 +98,7 @@ class NavigationConfig:
     tall_static_width_m: float = 10.0
     depth_edge: float = 0.12
     min_points: int = 8
+    free_space_points: bool = True
     track: TrackConfig = field(default_factory=TrackConfig)
     #: the bird's-eye grid (the OccupancyGrid topic) of a pipeline without one of its own (mono, LiDAR: on
     #: their water plane); stereo's is its ``bev``. None: no grid

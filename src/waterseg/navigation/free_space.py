@@ -5,7 +5,8 @@ For each bearing of the camera's field of view (in the water frame, counter-cloc
 as a LaserScan's angles run), points along the water at geometrically spaced ranges are projected into the
 labels; the free range is where the first of them is not water, refined by bisection to a small fraction
 of the step. The ray starts at the first range the camera sees (its bottom row): what lies nearer is
-outside the view.
+outside the view. Where a bearing ends at an obstacle that LiDAR points measured, the range is theirs
+(:func:`measured_free_space`): the labels' boundary is only as right as its pixels.
 """
 
 from __future__ import annotations
@@ -20,7 +21,16 @@ from waterseg.classes import Label
 from waterseg.navigation.frames import water_frame
 from waterseg.types import Plane
 
-__all__ = ["END_EDGE", "END_MAX", "END_NONE", "END_OBSTACLE", "FreeSpace", "field_of_view", "free_space"]
+__all__ = [
+    "END_EDGE",
+    "END_MAX",
+    "END_NONE",
+    "END_OBSTACLE",
+    "FreeSpace",
+    "field_of_view",
+    "free_space",
+    "measured_free_space",
+]
 
 #: what ends the free space of a bearing: not seen, an obstacle, the end of the visible water (the sky,
 #: the image's side or top), nothing up to ``max_range_m`` (the range is then +inf)
@@ -178,4 +188,67 @@ def free_space(
         float(min_range_m),
         float(max_range_m),
         pixels,
+    )
+
+
+def measured_free_space(
+    fs: FreeSpace,
+    components: np.ndarray,
+    comp_of_points: np.ndarray,
+    points_water: np.ndarray,
+    *,
+    min_points: int = 2,
+    bounds: tuple[float, float] = (0.5, 2.0),
+) -> FreeSpace:
+    """``fs`` with each bearing that ends at an obstacle ranged by that obstacle's own 3D points on the
+    bearing, where it has them. The labels' end (their first obstacle pixel on the water plane) is off by
+    as many pixels as the labels' boundary is (a calm mirror's reflection labelled with the boat puts it
+    rows lower, metres nearer); LiDAR's points are not.
+
+    components: (H, W) int the obstacle regions of the labels ``fs`` was read from (0: none);
+    comp_of_points (N,) int: the region each point falls in (0: none); points_water (N, 3): those points
+    in the water frame. A bearing takes the nearest horizontal range of its end region's points that lie
+    within half a bearing step of it (at least ``min_points`` of them), kept only within ``bounds`` times
+    the labels' range (beyond it the region is not what the points hit)."""
+    if fs.pixels is None or not len(points_water):
+        return fs
+    hit = np.flatnonzero((fs.ends == END_OBSTACLE) & np.isfinite(fs.ranges_m))
+    if not hit.size or not fs.bearings_deg.size:
+        return fs
+    h, w = components.shape
+    u = np.clip(np.rint(fs.pixels[hit, 0]).astype(np.intp), 0, w - 1)
+    v = np.clip(np.rint(fs.pixels[hit, 1]).astype(np.intp), 0, h - 1)
+    comp = np.asarray(components)[v, u].astype(np.int64)
+    pts = np.asarray(points_water, np.float64)
+    pc = np.asarray(comp_of_points, np.int64)
+    n = fs.bearings_deg.size
+    j = np.rint(
+        (np.degrees(np.arctan2(pts[:, 1], pts[:, 0])) - float(fs.bearings_deg[0])) / fs.step_deg
+    ).astype(np.int64)
+    ok = (pc > 0) & (j >= 0) & (j < n)
+    if not ok.any():
+        return fs
+    # the nearest range and the count of each (region, bearing)'s points
+    keys, inv = np.unique(pc[ok] * n + j[ok], return_inverse=True)
+    nearest = np.full(keys.size, np.inf)
+    np.minimum.at(nearest, inv, np.hypot(pts[ok, 0], pts[ok, 1]))
+    count = np.bincount(inv, minlength=keys.size)
+    want = comp * n + hit
+    at = np.clip(np.searchsorted(keys, want), 0, keys.size - 1)
+    found = (comp > 0) & (keys[at] == want) & (count[at] >= min_points)
+    label = fs.ranges_m[hit].astype(np.float64)
+    r = nearest[at]
+    use = found & (r >= bounds[0] * label) & (r <= bounds[1] * label)
+    if not use.any():
+        return fs
+    ranges = fs.ranges_m.copy()
+    ranges[hit[use]] = r[use]
+    return FreeSpace(
+        fs.bearings_deg,
+        ranges.astype(np.float32),
+        fs.ends,
+        fs.step_deg,
+        fs.min_range_m,
+        fs.max_range_m,
+        fs.pixels,
     )

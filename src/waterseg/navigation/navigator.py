@@ -132,6 +132,8 @@ class Navigator:
         tracks = None
         if cfg.track.enabled and track:
             tracks = self.tracker.update(obstacles, dt)
+        if fs is not None and plane is not None and evidence is not None and cfg.free_space_points:
+            fs = _measured_by_points(fs, comps, evidence, plane)
         points = _obstacle_points(comps, plane, evidence, fs) if plane is not None else None
         bev = None
         if grid and cfg.grid is not None and plane is not None and K is not None:
@@ -242,6 +244,26 @@ def _obstacle_points(
     if pts.shape[0]:
         return np.ascontiguousarray(to_water(pts, plane), np.float32)
     return np.zeros((0, 3), np.float32) if fs is None else free_space_points(fs)
+
+
+def _measured_by_points(fs: FreeSpace, comps: np.ndarray, evidence: Evidence, plane: Plane) -> FreeSpace:
+    """``fs`` with its obstacle ends ranged by the obstacles' LiDAR points (:func:`measured_free_space`);
+    a stereo frame's is left as it is (its points, one a pixel, are too noisy bearing by bearing: on the
+    simulator's presets they made its free space worse at night, 6.6 -> 9.0 %)."""
+    if evidence.uv is None or evidence.xyz is None:
+        return fs
+    from waterseg.navigation.frames import to_water
+    from waterseg.navigation.free_space import measured_free_space
+
+    h, w = comps.shape
+    u = np.rint(evidence.uv[:, 0]).astype(np.intp)
+    v = np.rint(evidence.uv[:, 1]).astype(np.intp)
+    ok = (u >= 0) & (u < w) & (v >= 0) & (v < h) & np.all(np.isfinite(evidence.xyz), axis=1)
+    if not ok.any():
+        return fs
+    pc = comps[v[ok], u[ok]]
+    inside = pc > 0
+    return measured_free_space(fs, comps, pc[inside], to_water(evidence.xyz[ok][inside], plane))
 
 
 def with_ids(obstacles: list[Obstacle]) -> list[Obstacle]:

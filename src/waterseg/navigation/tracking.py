@@ -5,7 +5,8 @@ One constant-velocity Kalman filter a track (state x, y, vx, vy; white-noise acc
 assigned to the predicted tracks by scipy's ``linear_sum_assignment`` on their distance, within a gate that
 grows with the range, narrower across the line of sight than along it (a camera's bearing is better than
 its range: ``gate_fraction`` of the range radially, ``bearing_gate_fraction`` across). A new track is reported once seen in ``min_hits`` frames; a track coasts on its
-prediction while missed and is dropped after ``max_missed`` frames in a row without a detection.
+prediction while missed (its gate growing by ``coast_gate_growth`` a frame) and is dropped after
+``max_missed`` frames in a row without a detection.
 
 Why not a tracking library: norfair pins numpy below 2 (waterseg runs numpy 2), supervision's ByteTrack
 matches image boxes by their overlap (not metric positions, and it brings video and plotting
@@ -153,17 +154,27 @@ class Tracker:
         self._P = F @ self._P @ F.T + Q
 
     def _gate_cost(
-        self, positions: np.ndarray, z: np.ndarray, rng: np.ndarray, radial: np.ndarray, tangent: np.ndarray
+        self,
+        positions: np.ndarray,
+        z: np.ndarray,
+        rng: np.ndarray,
+        radial: np.ndarray,
+        tangent: np.ndarray,
+        missed: np.ndarray | None = None,
     ) -> np.ndarray:
         """(len(positions), len(z)) distance of each position to each detection, each axis over its gate
-        (along and across the detection's line of sight): 1 is the gate's edge."""
+        (along and across the detection's line of sight): 1 is the gate's edge. ``missed``: the frames each
+        position's track has coasted (its gate grows by ``coast_gate_growth`` of itself a frame)."""
         cfg = self.config
         diff = positions[:, None, :2] - z[None, :, :]
         gate_r = np.maximum(cfg.gate_m, cfg.gate_fraction * rng)[None, :]
         gate_t = np.maximum(cfg.gate_m * BEARING_GATE_SHARE, cfg.bearing_gate_fraction * rng)[None, :]
-        return np.hypot(
+        d = np.hypot(
             np.einsum("tdk,dk->td", diff, radial) / gate_r, np.einsum("tdk,dk->td", diff, tangent) / gate_t
         )
+        if missed is not None and cfg.coast_gate_growth > 0:
+            d = d / (1.0 + cfg.coast_gate_growth * np.maximum(missed, 0))[:, None]
+        return d
 
     def _associate(
         self,
@@ -186,7 +197,7 @@ class Tracker:
         cfg = self.config
         matched_det = np.full(len(z), -1)
         matched_trk = np.full(self._ids.size, -1)
-        cost = self._gate_cost(self._x, z, rng, radial, tangent)
+        cost = self._gate_cost(self._x, z, rng, radial, tangent, self._missed)
         if cfg.iou_gate > 0:
             last = np.array([self._box.get(int(i), (0, 0, -1, -1)) for i in self._ids], np.float64).reshape(
                 -1, 4
