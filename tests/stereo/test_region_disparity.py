@@ -68,6 +68,21 @@ def test_a_region_locked_to_a_whole_pixel_is_refined_to_its_true_disparity():
     np.testing.assert_allclose(np.cross(out, pts), 0.0, atol=1e-9)  # the same rays
 
 
+def test_a_refined_disparity_below_the_matchers_floor_is_refused():
+    """The background lies at 0.6 px; SGBM (minDisparity 1) put it at its floor, 1.0. Matched as a region
+    it is 0.6, but the refiner of a matcher that searched no lower keeps SGBM's points: such a region may
+    be a boat merged with the shore behind it."""
+    left, right, obj = _pair()
+    band = np.zeros_like(obj)
+    band[5:30, 20:220] = True  # background only, above the object
+    vs, us = np.nonzero(band)
+    free = RegionDisparity(left, right, FB, RegionDisparityConfig())
+    assert free.match(vs, us, 1.0) == pytest.approx(0.6, abs=0.03)
+    floored = RegionDisparity(left, right, FB, RegionDisparityConfig(), min_disparity=1)
+    assert floored.match(vs, us, 1.0) is None
+    assert floored.match(*np.nonzero(obj), 2.0) == pytest.approx(TRUE_D, abs=0.03)  # above it: refined
+
+
 def test_a_best_match_beyond_the_span_keeps_sgbm_points():
     left, right, obj = _pair()
     ref = RegionDisparity(left, right, FB, RegionDisparityConfig(span_px=0.5))

@@ -22,6 +22,7 @@ from waterseg.fusion import (
     water_edge,
 )
 from waterseg.geometry.bev import bev_grid
+from waterseg.geometry.stereo import create_sgbm_config
 from waterseg.navigation import NavigationOutputs, Navigator
 from waterseg.navigation.measure import EVIDENCE_POINTS_STEREO, Evidence
 from waterseg.navigation.navigator import free_space_points
@@ -179,6 +180,7 @@ class StereoOutputs:
                     self.config.refine_ranges,
                     self.unmaps if rectified is not None else None,
                     self.calibration.rectified.K,
+                    create_sgbm_config(self.config.sgbm, pair[0].shape[1]).min_disparity,
                 )
             evidence = Evidence(EVIDENCE_POINTS_STEREO, points=points, refine=refine)
         return self.navigator.update(

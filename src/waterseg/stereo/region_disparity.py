@@ -47,7 +47,10 @@ class RegionDisparity:
     """A :class:`waterseg.navigation.measure.RegionRefiner` for one rectified pair. ``focal_baseline``:
     f x baseline (px m: disparity = focal_baseline / depth); ``pixel_map``: for each pixel of the labels' frame
     its place in the rectified one (labels mapped back to the raw image), None: the same frame; ``K``: the
-    rectified camera's (the rays of a region measured without points of its own, :meth:`points_of`)."""
+    rectified camera's (the rays of a region measured without points of its own, :meth:`points_of`);
+    ``min_disparity``: the matcher's smallest disparity. A refined disparity below it is refused (SGBM's
+    points are kept): SGBM searched no further, so a region at its floor may hold what lies beyond it (a
+    boat merged with the shore behind it matched at the shore's half pixel, its range doubled)."""
 
     def __init__(
         self,
@@ -57,23 +60,20 @@ class RegionDisparity:
         config: RegionDisparityConfig,
         pixel_map: tuple[np.ndarray, np.ndarray] | None = None,
         K: np.ndarray | None = None,
+        min_disparity: float = 0.0,
     ) -> None:
         self._images = (left, right)
+        self.min_disparity = float(min_disparity)
         self.K = None if K is None else np.asarray(K, np.float64)
-        self._gray: tuple[np.ndarray, np.ndarray] | None = None
         self.focal_baseline = float(focal_baseline)
         self.config = config
         self.pixel_map = pixel_map
 
-    def _pair(self) -> tuple[np.ndarray, np.ndarray]:
-        """The pair as float32 grey (converted at the first region)."""
-        if self._gray is None:
-            gray = []
-            for img in self._images:
-                g = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY) if img.ndim == 3 else img
-                gray.append(np.asarray(g, np.float32))
-            self._gray = (gray[0], gray[1])
-        return self._gray
+    def _grey_rows(self, which: int, v0: int, v1: int) -> np.ndarray:
+        """Rows v0..v1-1 of image ``which`` (0 left, 1 right) in uint8 grey (what cv2.COLOR_RGB2GRAY gives
+        the whole image; a region's few rows are all it needs)."""
+        img = self._images[which][v0:v1]
+        return cv2.cvtColor(img, cv2.COLOR_RGB2GRAY) if img.ndim == 3 else img
 
     def __call__(self, region: np.ndarray, origin: tuple[int, int], points: np.ndarray) -> np.ndarray | None:
         z = points[:, 2]
@@ -131,15 +131,17 @@ class RegionDisparity:
         (the mean absolute difference, the right image interpolated linearly along the row; a parabola
         through the best shift and its neighbours), or None: the best at the span's end or not positive."""
         cfg = self.config
-        left, right = self._pair()
-        w = right.shape[1]
+        w = self._images[1].shape[1]
         shifts = d0 + np.arange(-cfg.span_px, cfg.span_px + cfg.step_px / 2, cfg.step_px)
         lo, hi = int(np.floor(shifts[0])), int(np.floor(shifts[-1])) + 1
         # right[v, u - m] for every whole shift m the fractional ones lie between (NaN: off the image)
         cols = us[None, :] - np.arange(lo, hi + 1)[:, None]
         inside = (cols >= 0) & (cols < w)
-        stack = np.where(inside, right[vs[None, :], np.clip(cols, 0, w - 1)], np.nan)
-        lv = left[vs, us]
+        v0 = int(vs.min())
+        rows = vs - v0
+        right = self._grey_rows(1, v0, int(vs.max()) + 1)
+        stack = np.where(inside, right[rows[None, :], np.clip(cols, 0, w - 1)].astype(np.float32), np.nan)
+        lv = self._grey_rows(0, v0, int(vs.max()) + 1)[rows, us].astype(np.float32)
         m = np.floor(shifts).astype(np.intp) - lo
         frac = (shifts - np.floor(shifts))[:, None]
         rv = stack[m] * (1.0 - frac) + stack[m + 1] * frac  # right[v, u - s], linear in s
@@ -153,4 +155,4 @@ class RegionDisparity:
         curve = cost[k - 1] - 2 * cost[k] + cost[k + 1]
         offset = 0.5 * (cost[k - 1] - cost[k + 1]) / curve if curve > 0 else 0.0
         best = float(shifts[k] + offset * cfg.step_px)
-        return best if best > cfg.step_px else None
+        return best if best > max(cfg.step_px, self.min_disparity) else None
