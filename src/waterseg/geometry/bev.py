@@ -34,10 +34,9 @@ class BEVGrid:
     lateral_m: float
 
 
-def plane_grid_pixels(plane: Plane, K: np.ndarray, config: BEVConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Pixel coordinates (rows, cols, 2) of every grid cell centre on ``plane`` and a validity mask (in
-    front of the camera). Axes: forward = the camera's optical axis projected onto the plane, right =
-    forward x up."""
+def _grid_axes(plane: Plane, config: BEVConfig) -> tuple[np.ndarray, ...]:
+    """(foot, fwd, right, f (rows,), lat (cols,)) of the grid on ``plane``: its cell centres are
+    ``foot + f[r] * fwd + lat[c] * right``."""
     n = np.asarray(plane.normal, float)
     foot = -plane.d * n
     z = np.array([0.0, 0.0, 1.0])
@@ -49,6 +48,14 @@ def plane_grid_pixels(plane: Plane, K: np.ndarray, config: BEVConfig) -> tuple[n
     cols = 2 * round(config.lateral_m / res)
     f = (rows - 0.5 - np.arange(rows)) * res  # row 0 = far
     lat = (np.arange(cols) + 0.5) * res - config.lateral_m
+    return foot, fwd, right, f, lat
+
+
+def plane_grid_pixels(plane: Plane, K: np.ndarray, config: BEVConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel coordinates (rows, cols, 2) of every grid cell centre on ``plane`` and a validity mask (in
+    front of the camera). Axes: forward = the camera's optical axis projected onto the plane, right =
+    forward x up."""
+    foot, fwd, right, f, lat = _grid_axes(plane, config)
     X = (
         foot[None, None, :]
         + f[:, None, None] * fwd[None, None, :]
@@ -69,10 +76,20 @@ def bev_grid(labels: np.ndarray, plane: Plane, K: np.ndarray, config: BEVConfig 
     casts its label over the water behind it (what a single camera can know)."""
     cfg = config or BEVConfig()
     h, w = labels.shape
-    uv, ok = plane_grid_pixels(plane, K, cfg)
-    ui = np.floor(uv[..., 0]).astype(np.int64, copy=False)
-    vi = np.floor(uv[..., 1]).astype(np.int64, copy=False)
-    inside = ok & (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
-    cells = np.full(ok.shape, 255, np.uint8)
-    cells[inside] = labels[vi[inside], ui[inside]]
+    # plane_grid_pixels' projection, one image coordinate at a time from the grid's two axes (a quarter
+    # of the time of the (rows, cols, 3) points and their product with K; the same cells)
+    foot, fwd, right, f, lat = _grid_axes(plane, cfg)
+    Kf = np.asarray(K, float)
+    a, b, c = Kf @ foot, Kf @ fwd, Kf @ right
+    col, row = f[:, None], lat[None, :]
+    zc = (a[2] + col * b[2]) + row * c[2]
+    ok = zc > 1e-6
+    zc[~ok] = 1.0
+    inv = 1.0 / zc
+    u = np.floor(((a[0] + col * b[0]) + row * c[0]) * inv)
+    v = np.floor(((a[1] + col * b[1]) + row * c[1]) * inv)
+    inside = ok & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    cells = np.ascontiguousarray(labels).reshape(-1).take(np.where(inside, v * w + u, 0).astype(np.intp))
+    cells = cells.astype(np.uint8, copy=False)
+    cells[~inside] = 255
     return BEVGrid(cells, cfg.resolution_m, cfg.forward_m, cfg.lateral_m)

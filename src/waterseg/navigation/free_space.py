@@ -113,18 +113,19 @@ def _look(
     """(inside the image, its label) of the water points ``origin + r * dirs`` (image coordinates before the
     division) at ranges r (B, N) or (B,) along bearings dirs (B, 3); ``uv``: gets their pixels appended."""
     h, w = labels.shape
-    X = origin + r[..., None] * (dirs if r.ndim == 1 else dirs[:, None, :])
-    z = X[..., 2]
+    # each image coordinate on its own (the same sums as the (..., 3) points, without them)
+    d = [dirs[:, k] if r.ndim == 1 else dirs[:, k, None] for k in range(3)]
+    z = origin[2] + r * d[2]
     ok = z > 1e-9
+    z[~ok] = 1.0
     with np.errstate(divide="ignore", invalid="ignore"):
-        u = np.rint(X[..., 0] / np.where(ok, z, 1.0))
-        v = np.rint(X[..., 1] / np.where(ok, z, 1.0))
+        u = np.rint((origin[0] + r * d[0]) / z)
+        v = np.rint((origin[1] + r * d[1]) / z)
     inside = ok & (u >= 0) & (u < w) & (v >= 0) & (v < h)
     if uv is not None:
         uv.append(np.stack([np.where(inside, u, np.nan), np.where(inside, v, np.nan)], -1))
-    ui = np.where(inside, u, 0).astype(np.intp)
-    vi = np.where(inside, v, 0).astype(np.intp)
-    return inside, np.asarray(labels)[vi, ui]
+    flat = np.where(inside, v * w + u, 0).astype(np.intp)
+    return inside, np.ascontiguousarray(labels).reshape(-1).take(flat)
 
 
 def free_space(
