@@ -107,9 +107,15 @@ def test_free_space_that_ends_at_an_obstacle_is_ranged_by_its_lidar_points():
     np.testing.assert_allclose(
         out.ranges_m[on_hit], 20.0 / np.cos(np.radians(out.bearings_deg[on_hit])), rtol=0.005
     )
+    # what the overlay draws moves with it: to the hull's waterline (the row of 20 m), in each bearing's column
+    assert out.pixels is not None and base.pixels is not None
+    np.testing.assert_allclose(out.pixels[on_hit, 1], _row_of_range(20.0), atol=0.05)
+    np.testing.assert_allclose(out.pixels[on_hit, 0], bearing_u[on_hit], atol=0.05)
+    assert np.all(base.pixels[on_hit, 1] > _row_of_range(20.0) + 10)  # the labels': the reflection's bottom
     unhit = hit & ~((bearing_u > 118) & (bearing_u < 162))
     assert unhit.sum() >= 3
     np.testing.assert_array_equal(out.ranges_m[unhit], base.ranges_m[unhit])
+    np.testing.assert_array_equal(out.pixels[unhit], base.pixels[unhit])
 
 
 def test_measured_free_space_keeps_the_labels_range_beyond_its_bounds():

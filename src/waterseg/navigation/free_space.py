@@ -200,6 +200,8 @@ def measured_free_space(
     *,
     min_points: int = 2,
     bounds: tuple[float, float] = (0.5, 2.0),
+    plane: Plane | None = None,
+    K: np.ndarray | None = None,
 ) -> FreeSpace:
     """``fs`` with each bearing that ends at an obstacle ranged by that obstacle's own 3D points on the
     bearing, where it has them. The labels' end (their first obstacle pixel on the water plane) is off by
@@ -210,7 +212,9 @@ def measured_free_space(
     comp_of_points (N,) int: the region each point falls in (0: none); points_water (N, 3): those points
     in the water frame. A bearing takes the nearest horizontal range of its end region's points that lie
     within half a bearing step of it (at least ``min_points`` of them), kept only within ``bounds`` times
-    the labels' range (beyond it the region is not what the points hit)."""
+    the labels' range (beyond it the region is not what the points hit). With the labels' ``plane`` and
+    ``K``, a re-ranged bearing's pixel (what the overlay draws) moves to where its new range lies on the
+    water."""
     if fs.pixels is None or not len(points_water):
         return fs
     hit = np.flatnonzero((fs.ends == END_OBSTACLE) & np.isfinite(fs.ranges_m))
@@ -244,6 +248,19 @@ def measured_free_space(
         return fs
     ranges = fs.ranges_m.copy()
     ranges[hit[use]] = r[use]
+    pixels = fs.pixels
+    if plane is not None and K is not None:
+        pixels = fs.pixels.copy()
+        j = hit[use]
+        th = np.radians(fs.bearings_deg[j])
+        on_water = np.stack([r[use] * np.cos(th), r[use] * np.sin(th), np.zeros(j.size)], -1)
+        # X_water = R (X_cam - foot): X_cam = R^T X_water + foot
+        cam = on_water @ water_frame(plane) - plane.d * np.asarray(plane.normal, np.float64)
+        proj = cam @ np.asarray(K, np.float64).T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = proj[:, :2] / proj[:, 2:3]
+        uv[proj[:, 2] <= 1e-9] = np.nan
+        pixels[j] = uv.astype(np.float32)
     return FreeSpace(
         fs.bearings_deg,
         ranges.astype(np.float32),
@@ -251,5 +268,5 @@ def measured_free_space(
         fs.step_deg,
         fs.min_range_m,
         fs.max_range_m,
-        fs.pixels,
+        pixels,
     )

@@ -133,7 +133,7 @@ class Navigator:
         if cfg.track.enabled and track:
             tracks = self.tracker.update(obstacles, dt)
         if fs is not None and plane is not None and evidence is not None and cfg.free_space_points:
-            fs = _measured_by_points(fs, comps, evidence, plane)
+            fs = _measured_by_points(fs, comps, evidence, plane, K)
         points = _obstacle_points(comps, plane, evidence, fs) if plane is not None else None
         bev = None
         if grid and cfg.grid is not None and plane is not None and K is not None:
@@ -246,7 +246,9 @@ def _obstacle_points(
     return np.zeros((0, 3), np.float32) if fs is None else free_space_points(fs)
 
 
-def _measured_by_points(fs: FreeSpace, comps: np.ndarray, evidence: Evidence, plane: Plane) -> FreeSpace:
+def _measured_by_points(
+    fs: FreeSpace, comps: np.ndarray, evidence: Evidence, plane: Plane, K: np.ndarray | None
+) -> FreeSpace:
     """``fs`` with its obstacle ends ranged by the obstacles' LiDAR points (:func:`measured_free_space`);
     a stereo frame's is left as it is (its points, one a pixel, are too noisy bearing by bearing: on the
     simulator's presets they made its free space worse at night, 6.6 -> 9.0 %)."""
@@ -263,7 +265,9 @@ def _measured_by_points(fs: FreeSpace, comps: np.ndarray, evidence: Evidence, pl
         return fs
     pc = comps[v[ok], u[ok]]
     inside = pc > 0
-    return measured_free_space(fs, comps, pc[inside], to_water(evidence.xyz[ok][inside], plane))
+    return measured_free_space(
+        fs, comps, pc[inside], to_water(evidence.xyz[ok][inside], plane), plane=plane, K=K
+    )
 
 
 def with_ids(obstacles: list[Obstacle]) -> list[Obstacle]:
