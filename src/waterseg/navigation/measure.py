@@ -82,6 +82,18 @@ class Evidence:
     refine: RegionRefiner | None = None
     row0: int = 0
 
+    def in_regions(self, components: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(region id (N,), point (N, 3)) of the ``uv`` / ``xyz`` points (finite) whose pixel lies in a region
+        of ``components`` (H, W) int (0: none), in their order."""
+        if self.uv is None or self.xyz is None:
+            return np.zeros(0, np.int32), np.zeros((0, 3))
+        h, w = components.shape
+        u = np.rint(self.uv[:, 0]).astype(np.intp)
+        v = np.rint(self.uv[:, 1]).astype(np.intp)
+        ok = (u >= 0) & (u < w) & (v >= 0) & (v < h) & np.all(np.isfinite(self.xyz), axis=1)
+        ids = components[v[ok], u[ok]]
+        return ids[ids > 0], self.xyz[ok][ids > 0]
+
     def band(self, r0: int, r1: int) -> Evidence:
         """The evidence of rows ``r0:r1`` only, its pixels counted from row ``r0``."""
         if self.points is not None:
@@ -232,7 +244,6 @@ def _points_by_region(
 ) -> dict[int, np.ndarray]:
     """Region id -> its evidence points (camera frame; at most MAX_POINTS, an even sample), for the regions
     with enough of them (stereo: covering MIN_COVERAGE of the region)."""
-    h, w = components.shape
     pts_of: dict[int, np.ndarray] = {}
     if evidence is None:
         return pts_of
@@ -242,15 +253,8 @@ def _points_by_region(
         pts = evidence.points.reshape(-1, 3)[nz]
         sel = np.all(np.isfinite(pts), axis=1)
         ids, pts = ids[sel], pts[sel]
-    elif evidence.uv is not None and evidence.xyz is not None:
-        u = np.rint(evidence.uv[:, 0]).astype(np.intp)
-        v = np.rint(evidence.uv[:, 1]).astype(np.intp)
-        ok = (u >= 0) & (u < w) & (v >= 0) & (v < h) & np.all(np.isfinite(evidence.xyz), axis=1)
-        ids = components[v[ok], u[ok]]
-        pts = evidence.xyz[ok][ids > 0]
-        ids = ids[ids > 0]
     else:
-        ids, pts = np.zeros(0, np.int32), np.zeros((0, 3))
+        ids, pts = evidence.in_regions(components)
     order = np.argsort(ids, kind="stable")
     ids, pts = ids[order], pts[order]
     bounds = np.searchsorted(ids, np.arange(n + 1))

@@ -232,14 +232,8 @@ def _obstacle_points(
     if evidence is not None and evidence.points is not None:
         sub = evidence.points[::POINT_STRIDE, ::POINT_STRIDE]
         pts = sub[comps[::POINT_STRIDE, ::POINT_STRIDE] > 0]
-    elif evidence is not None and evidence.uv is not None and evidence.xyz is not None:
-        h, w = comps.shape
-        u = np.rint(evidence.uv[:, 0]).astype(np.intp)
-        v = np.rint(evidence.uv[:, 1]).astype(np.intp)
-        ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-        hit = np.zeros(u.shape, bool)
-        hit[ok] = comps[v[ok], u[ok]] > 0
-        pts = evidence.xyz[hit]
+    elif evidence is not None:
+        pts = evidence.in_regions(comps)[1]
     pts = pts[np.all(np.isfinite(pts), axis=1)]
     if pts.shape[0]:
         return np.ascontiguousarray(to_water(pts, plane), np.float32)
@@ -257,17 +251,10 @@ def _measured_by_points(
     from waterseg.navigation.frames import to_water
     from waterseg.navigation.free_space import measured_free_space
 
-    h, w = comps.shape
-    u = np.rint(evidence.uv[:, 0]).astype(np.intp)
-    v = np.rint(evidence.uv[:, 1]).astype(np.intp)
-    ok = (u >= 0) & (u < w) & (v >= 0) & (v < h) & np.all(np.isfinite(evidence.xyz), axis=1)
-    if not ok.any():
+    pc, xyz = evidence.in_regions(comps)
+    if not pc.size:
         return fs
-    pc = comps[v[ok], u[ok]]
-    inside = pc > 0
-    return measured_free_space(
-        fs, comps, pc[inside], to_water(evidence.xyz[ok][inside], plane), plane=plane, K=K
-    )
+    return measured_free_space(fs, comps, pc, to_water(xyz, plane), plane=plane, K=K)
 
 
 def with_ids(obstacles: list[Obstacle]) -> list[Obstacle]:
