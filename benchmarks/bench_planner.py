@@ -4,6 +4,8 @@ per bearing, track identity switches per 100 frames, detection F1 inside the dan
 outputs cost (each pipeline's step with them on and off, interleaved on the same frames).
 
     python benchmarks/bench_planner.py [--presets a,b] [--seeds 901,902] [--frames 30] [--size 640x480]
+                                       [--nav-set free_space_points=false]
+                                       [--stereo-set refine_ranges.enabled=false] [--name planner]
 
 Mono runs with an IMU horizon (the simulator's true one), the camera's height and its field of view: its
 ranges come from the water contact. Stereo runs the core install's `waterseg` preset (`--stereo-preset fused`: the
@@ -42,22 +44,34 @@ MIN_AREA = 30
 
 #: the stereo preset the benchmark runs (--stereo-preset; default: the one `waterseg run stereo` runs here)
 STEREO_PRESET = ["waterseg"]
+#: navigation settings (--nav-set KEY=VALUE) given to every pipeline with navigation on
+NAV_SET: dict[str, object] = {}
+#: stereo pipeline settings (--stereo-set a.b=VALUE), nested as create_pipeline_config takes them
+STEREO_SET: dict[str, object] = {}
+
+
+def _value(text: str) -> object:
+    """A --*-set value: true / false, an int or a float."""
+    low = text.strip().lower()
+    if low in ("true", "false"):
+        return low == "true"
+    return int(low) if low.lstrip("-").isdigit() else float(low)
 
 
 def _pipeline(kind: str, first, cam, navigation: bool):
-    nav = {"enabled": navigation}
+    nav = {"enabled": navigation, **(NAV_SET if navigation else {})}
     if kind == "stereo":
         from waterseg.stereo.pipeline import StereoWaterSegmenter, create_pipeline_config
 
         cfg = create_pipeline_config(
-            STEREO_PRESET[0], rwps={"nominal_height": cam.height_above_water}, navigation=nav
+            STEREO_PRESET[0], rwps={"nominal_height": cam.height_above_water}, navigation=nav, **STEREO_SET
         )
         return StereoWaterSegmenter(first.calibration, cfg)
     if kind == "lidar":
         from waterseg.lidar.pipeline import LidarCameraWaterSegmenter, LidarPipelineConfig
         from waterseg.navigation import NavigationConfig
 
-        cfg = LidarPipelineConfig(navigation=NavigationConfig(enabled=navigation))
+        cfg = LidarPipelineConfig(navigation=NavigationConfig(**nav))
         return LidarCameraWaterSegmenter.from_config(cfg, first.lidar_calibration)
     from waterseg.mono import MonoPipelineConfig, MonoWaterSegmenter
     from waterseg.navigation import NavigationConfig
@@ -66,7 +80,7 @@ def _pipeline(kind: str, first, cam, navigation: bool):
         MonoPipelineConfig(
             camera_height_m=cam.height_above_water,
             hfov_deg=cam.hfov_deg,
-            navigation=NavigationConfig(enabled=navigation),
+            navigation=NavigationConfig(**nav),
         )
     )
 
@@ -187,9 +201,35 @@ def main() -> None:
         default="waterseg",
         help="the stereo preset (waterseg: the core install's; fused: the default with the nn extra)",
     )
+    ap.add_argument(
+        "--nav-set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a top-level navigation setting (bool, int or float) for every pipeline, e.g. free_space_points=false",
+    )
+    ap.add_argument(
+        "--stereo-set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a stereo pipeline setting, dotted (bool, int or float), e.g. refine_ranges.enabled=false",
+    )
     ap.add_argument("--name", default="planner")
     args = ap.parse_args()
     STEREO_PRESET[0] = args.stereo_preset
+    for item in args.nav_set:
+        key, _, value = item.partition("=")
+        NAV_SET[key.strip()] = _value(value)
+    for item in args.stereo_set:
+        key, _, value = item.partition("=")
+        *parents, leaf = key.strip().split(".")
+        node: dict[str, object] = STEREO_SET
+        for name in parents:
+            child = node.setdefault(name, {})
+            assert isinstance(child, dict)
+            node = child
+        node[leaf] = _value(value)
     size = tuple(int(v) for v in args.size.split("x"))
     kinds = args.pipelines.split(",")
     scores: dict = {}
