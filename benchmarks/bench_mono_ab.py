@@ -10,7 +10,9 @@ Each round runs, for each commit in turn, the default outputs and ``--no-overlay
 probabilities) on all the photos and on one photo; end to end is what the photos beyond the first add to
 the one-photo run's wall in the same round (decode, network, every output written; process start and
 network load cancel out). Every mask, water probability and overlay of the two commits is compared byte for
-byte. ``--now-set KEY=VALUE`` (repeatable) goes to this checkout's runs only. Prints a table; writes
+byte. ``--now-set KEY=VALUE`` (repeatable) goes to this checkout's runs only, ``--before-set`` to the
+earlier commit's (``--against HEAD --before-set navigation.enabled=false``: a switch off against on, on the
+same code). Prints a table; writes
 benchmarks/results/NAME.json.
 """
 
@@ -60,7 +62,14 @@ def main() -> None:
         default=[],
         help="KEY=VALUE for this checkout's runs only (--set; e.g. settings the earlier commit lacks)",
     )
+    ap.add_argument(
+        "--before-set",
+        action="append",
+        default=[],
+        help="KEY=VALUE for the earlier commit's runs only",
+    )
     args = ap.parse_args()
+    before_extra = [a for kv in args.before_set for a in ("--set", kv)]
     now_extra = [a for kv in args.now_set for a in ("--set", kv)]
     rev = short_revision(args.against)
     from bench_speed import _photos
@@ -80,7 +89,7 @@ def main() -> None:
             for r in range(args.rounds):
                 for case, extra in cases.items():
                     for label, src in (("before", before), ("now", ROOT / "src")):
-                        ex = extra + (now_extra if label == "now" else [])
+                        ex = extra + (now_extra if label == "now" else before_extra)
                         many = _wall(src, folder, work / f"{label}-{r}-{len(extra)}", ex)
                         one = _wall(src, folder / "0000.jpg", work / f"{label}-{r}-{len(extra)}-one", ex)
                         fps[case][label].append((args.photos - 1) / (many - one))

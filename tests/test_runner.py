@@ -523,6 +523,47 @@ def test_a_pipeline_is_handed_as_many_frames_ahead_as_its_lookahead(tmp_path):
     assert resumed[-2:] == [["3", "4"], ["4"]] and not any(resumed[:-2])
 
 
+def test_a_selective_pipeline_is_told_the_optional_results_its_sinks_read(tmp_path):
+    """The run loop tells a Selective pipeline, once built, the optional results its outputs read: the
+    bird's-eye grid only with --bev (or a bag, or rerun); a pipeline without ``select_outputs`` is left
+    alone."""
+    from waterseg.results import OPTIONAL_OUTPUTS, FrameResult
+    from waterseg.run import run_sequence
+    from waterseg.run_config import RunOptions
+    from waterseg.sinks import SINKS
+    from waterseg.sources import Frame, FrameRef
+
+    img = np.full((16, 16, 3), 90, np.uint8)
+
+    class Toy:
+        def __init__(self) -> None:
+            self.selected: list[frozenset[str]] = []
+
+        def reset(self) -> None:
+            pass
+
+        def close(self) -> None:
+            pass
+
+        def step(self, frame):
+            return FrameResult(np.ones((16, 16), np.uint8), np.ones((16, 16), np.float32), id=frame.id)
+
+    class Selecting(Toy):
+        def select_outputs(self, names: frozenset[str]) -> None:
+            self.selected.append(names)
+
+    def run(out, toy, **opts):
+        options = RunOptions(input=str(tmp_path / "in"), video="none", overlays=False, **opts)
+        frames = (FrameRef(f"{i}", "", f"{i}", i, lambda i=i: Frame(img, id=str(i))) for i in range(3))
+        run_sequence(frames, lambda c: toy, out, None, "toy", tmp_path / "in", options)
+        return toy.selected
+
+    assert run(tmp_path / "plain", Selecting(), bev=False) == [frozenset()]  # built once, for the first frame
+    assert run(tmp_path / "bev", Selecting(), bev=True) == [frozenset({"bev"})]
+    assert run(tmp_path / "old", Toy()) == []
+    assert SINKS["bev"].reads == SINKS["rerun"].reads == SINKS["ros-bag"].reads == OPTIONAL_OUTPUTS
+
+
 def test_a_frame_is_written_while_the_next_one_steps_and_logged_once_written(tmp_path):
     """The sinks of frame n run on a thread while frame n + 1 steps; frames.jsonl gets frame n's line, in
     the source's order, only once all its outputs are written. A write that fails ends the run with the

@@ -14,13 +14,16 @@ from waterseg.navigation.free_space import FreeSpace
 from waterseg.navigation.tracking import Track
 from waterseg.types import Attitude, HorizonLine, Plane
 
-__all__ = ["FAILED_STATUSES", "OK_STATUSES", "FrameResult"]
+__all__ = ["FAILED_STATUSES", "OK_STATUSES", "OPTIONAL_OUTPUTS", "FrameResult"]
 
 #: overall statuses that count as a good frame (``waterseg eval``'s "without failed frames")
 OK_STATUSES = ("ok", "initialising")
 #: statuses of a frame that has no answer (all obstacle): it could not be read, its size does not fit the
 #: calibration, or its step raised. A run with any of them exits with the "some frames failed" code.
 FAILED_STATUSES = ("unreadable", "bad_size", "failed")
+#: the results a pipeline computes only where something reads them (:class:`waterseg.pipelines.Selective`):
+#: "bev", the bird's-eye grid (its own cost on every frame, read by the ``--bev``, rerun and bag outputs)
+OPTIONAL_OUTPUTS = frozenset({"bev"})
 
 
 @dataclass

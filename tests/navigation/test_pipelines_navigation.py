@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import pytest
 
 from waterseg.types import Frame
@@ -58,3 +59,32 @@ def test_lidar_fits_its_water_plane_and_measures_from_its_points(frames):
         assert r.obstacle_points is not None and r.obstacle_points.shape[1] == 3
     evidence = {o.evidence for r in results for o in r.obstacles}
     assert "lidar" in evidence
+
+
+def test_a_pipeline_told_no_one_reads_the_grid_leaves_it_out_and_the_rest_alike(frames):
+    """``select_outputs(frozenset())`` (a run with no --bev, bag or rerun output) leaves the bird's-eye grid
+    None in mono's and LiDAR's results; the labels, obstacles and free space are the same."""
+    from waterseg.lidar.pipeline import LidarCameraWaterSegmenter, LidarPipelineConfig
+    from waterseg.mono import MonoPipelineConfig, MonoWaterSegmenter
+
+    cfg, fr = frames
+    mono = MonoPipelineConfig(camera_height_m=cfg.camera.height_above_water, hfov_deg=cfg.camera.hfov_deg)
+    makers = {
+        "mono": (lambda: MonoWaterSegmenter(mono), lambda f: Frame(f.left, horizon=f.horizon)),
+        "lidar": (
+            lambda: LidarCameraWaterSegmenter.from_config(LidarPipelineConfig(), fr[0].lidar_calibration),
+            lambda f: Frame(f.left, points=f.points),
+        ),
+    }
+    for name, (make, frame) in makers.items():
+        full, lean = make(), make()
+        lean.select_outputs(frozenset())
+        for f in fr[:2]:
+            a, b = full.step(frame(f)), lean.step(frame(f))
+            assert a.bev is not None and b.bev is None, name
+            assert np.array_equal(a.labels, b.labels) and [o.box for o in a.obstacles] == [
+                o.box for o in b.obstacles
+            ], name
+            assert np.array_equal(a.free_space.ranges_m, b.free_space.ranges_m, equal_nan=True), name
+        lean.select_outputs(frozenset({"bev"}))
+        assert lean.step(frame(fr[2])).bev is not None, name

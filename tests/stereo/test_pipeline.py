@@ -68,6 +68,9 @@ def test_fused_beats_rwps_and_clears_a_floor(harbour):
     assert r.bev is not None and (r.bev.cells == Label.WATER).any()
     rec = r.log_record()
     assert rec["status"] == "ok" and set(rec["horizon"]) == {"a", "b", "c"} and "roll_deg" in rec["attitude"]
+    seg.select_outputs(frozenset())  # a run that writes no grid (no --bev, bag or rerun) does not compute it
+    lean = seg.segment(frames[-1].left, frames[-1].right)
+    assert lean.bev is None and lean.free_space is not None and lean.obstacles
 
 
 def test_reset_reruns_identically(harbour):

@@ -39,3 +39,21 @@ def test_overlay_and_colour_maps_equal_their_definitions(alpha):
     np.testing.assert_array_equal(overlay_labels(image, water, alpha), _overlay(image, water, alpha))
     np.testing.assert_array_equal(overlay_labels(image, np.full((57, 83), 255, np.uint8), alpha), image)
     assert overlay_labels(image[:0], labels[:0], alpha).shape == (0, 83, 3)
+
+
+def test_the_free_space_boundary_joins_its_bearings_and_breaks_where_one_is_not_seen():
+    """The overlay's free-space line runs through each bearing's end pixel, one segment between
+    neighbours, and a bearing with no end in view (NaN) leaves a gap."""
+    from waterseg.navigation.free_space import FreeSpace
+    from waterseg.results import FrameResult
+    from waterseg.viz.results import FREE_SPACE_RGB, render_result
+
+    labels = np.full((60, 80), 1, np.uint8)
+    pixels = np.array([[10, 40], [20, 40], [30, 40], [np.nan, np.nan], [50, 40], [60, 40]], np.float32)
+    fs = FreeSpace(np.arange(6.0), np.full(6, 10, np.float32), np.ones(6, np.uint8), 1.0, 0.5, 200.0, pixels)
+    res = FrameResult(labels, np.ones((60, 80), np.float32), free_space=fs)
+    row = render_result(np.zeros((60, 80, 3), np.uint8), res)[40]
+    yellow = (row[:, 0] > 120) & (row[:, 2] < 60)  # FREE_SPACE_RGB over the water's tint, anti-aliased
+    assert FREE_SPACE_RGB[0] > 200 and FREE_SPACE_RGB[2] < 60
+    assert yellow[10:31].all() and yellow[50:61].all()  # the two runs, drawn through
+    assert not yellow[33:48].any() and not yellow[:8].any() and not yellow[63:].any()  # the gap, the ends

@@ -32,7 +32,7 @@ from waterseg.lidar.inputs import prepare_frame
 from waterseg.navigation import NavigationConfig, NavigationOutputs, Navigator
 from waterseg.navigation.measure import EVIDENCE_POINTS_LIDAR, Evidence
 from waterseg.onnxrt import BACKENDS, choose_backend
-from waterseg.results import FrameResult
+from waterseg.results import OPTIONAL_OUTPUTS, FrameResult
 from waterseg.stream.health import FrozenDetector, camera_health
 from waterseg.types import Frame, LidarCameraCalibration, Plane
 
@@ -196,6 +196,12 @@ class LidarCameraWaterSegmenter:
         self._frozen = FrozenDetector()
         self._plane: Plane | None = None
         self.navigator = Navigator(self.config.navigation)
+        self._outputs = OPTIONAL_OUTPUTS
+
+    def select_outputs(self, names: frozenset[str]) -> None:
+        """Of the optional results (the bird's-eye grid: "bev"), compute only ``names``
+        (:class:`~waterseg.pipelines.Selective`; all of them until called)."""
+        self._outputs = frozenset(names) & OPTIONAL_OUTPUTS
 
     @property
     def model(self) -> Any:
@@ -258,7 +264,7 @@ class LidarCameraWaterSegmenter:
             evidence=Evidence(EVIDENCE_POINTS_LIDAR, uv=uv[~wet], xyz=xyz[~wet]),
             water_prob=prob,
             require_contact=True,
-            grid=True,
+            grid="bev" in self._outputs,
         )
 
     def step(self, frame: Frame) -> FrameResult:

@@ -28,7 +28,7 @@ from waterseg.geometry.horizon import below_horizon
 from waterseg.geometry.labels import horizon_from_labels, shore_line_from_labels
 from waterseg.navigation import NavigationConfig, NavigationOutputs, Navigator
 from waterseg.navigation.navigator import camera_plane
-from waterseg.results import FrameResult
+from waterseg.results import OPTIONAL_OUTPUTS, FrameResult
 from waterseg.stream.ahead import NetworkAhead as _Ahead
 from waterseg.stream.health import camera_health
 from waterseg.types import Frame, HorizonLine
@@ -147,7 +147,13 @@ class MonoWaterSegmenter:
         self._ahead: _Ahead | None = None
         self._wide: Segmenter | None = None  # the network that runs ``streams`` frames at once, once built
         self.navigator = Navigator(self.config.navigation)
+        self._outputs = OPTIONAL_OUTPUTS
         self.reset()
+
+    def select_outputs(self, names: frozenset[str]) -> None:
+        """Of the optional results (the bird's-eye grid: "bev"), compute only ``names``
+        (:class:`~waterseg.pipelines.Selective`; all of them until called)."""
+        self._outputs = frozenset(names) & OPTIONAL_OUTPUTS
 
     @property
     def streams(self) -> int:
@@ -314,7 +320,8 @@ class MonoWaterSegmenter:
             return connected_obstacles(mask, cfg.min_obstacle_area, water=labels == Label.WATER), None
         plane, K = camera_plane(horizon, labels.shape[:2], cfg.camera_height_m, cfg.hfov_deg)
         wp, area = prob[..., Label.WATER], cfg.min_obstacle_area
-        nav = self.navigator.update(labels, mask, plane=plane, K=K, min_area=area, water_prob=wp, grid=True)
+        grid = "bev" in self._outputs
+        nav = self.navigator.update(labels, mask, plane=plane, K=K, min_area=area, water_prob=wp, grid=grid)
         return nav.obstacles, nav
 
     def _step(

@@ -46,6 +46,7 @@ __all__ = [
     "Pipeline",
     "PipelineSpec",
     "Prefetching",
+    "Selective",
     "get_pipeline",
     "pipeline_names",
     "register_pipeline",
@@ -57,8 +58,9 @@ __all__ = [
 class Pipeline(Protocol):
     """What every pipeline offers the runner, the ROS 2 node and a user's own loop.
 
-    A pipeline may also be :class:`Prefetching` (its frames handed to it ahead of their step) and
-    :class:`Checkpointable` (its temporal state saved for ``--resume``)."""
+    A pipeline may also be :class:`Prefetching` (its frames handed to it ahead of their step),
+    :class:`Checkpointable` (its temporal state saved for ``--resume``) and :class:`Selective` (it
+    leaves out the optional results nothing reads)."""
 
     def reset(self) -> None:
         """Forget all temporal state (a new sequence starts)."""
@@ -88,6 +90,18 @@ class Prefetching(Protocol):
 
     def prefetch(self, frame: Frame | Future[Frame]) -> None:
         """A frame a later step gets, or the future of one still being read."""
+        ...
+
+
+@runtime_checkable
+class Selective(Protocol):
+    """A pipeline that computes the optional results (:data:`waterseg.results.OPTIONAL_OUTPUTS`: the
+    bird's-eye grid) only where they are read (optional, beside :class:`Pipeline`): the run loop tells it,
+    once it is built, the ones its sinks read (:attr:`waterseg.sinks.Sink.reads`); the others are None in
+    its results. Built on its own, a pipeline computes them all."""
+
+    def select_outputs(self, names: frozenset[str]) -> None:
+        """Compute, of the optional results, only ``names`` from the next step on."""
         ...
 
 

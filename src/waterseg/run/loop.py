@@ -22,7 +22,7 @@ from waterseg._version import __version__
 from waterseg.config import to_dict
 from waterseg.errors import ConfigError, DataError, FrameError, WatersegError, WriteError, os_error
 from waterseg.io import atomic_write_text, dumps_json, record_writes
-from waterseg.pipelines import PIPELINES, Checkpointable, Pipeline, Prefetching
+from waterseg.pipelines import PIPELINES, Checkpointable, Pipeline, Prefetching, Selective
 from waterseg.results import FAILED_STATUSES, FrameResult
 from waterseg.run.folder import RunFolder, check_records, read_frame_log
 from waterseg.run.state import load_frame, restore_state, save_state
@@ -312,6 +312,8 @@ class _Loop:
             self.seg = None
         self.seg = self.make(frame.calibration)
         self.seg_calib = frame.calibration
+        if isinstance(self.seg, Selective):  # the optional results no sink reads are left out
+            self.seg.select_outputs(frozenset().union(*(sink.reads for sink in self.sinks)))
         if self.resume and history:  # rebuild the temporal state from the frames before this one
             self._restore(self.seg, history)
         return True

@@ -48,6 +48,10 @@ class Sink:
 
     name: ClassVar[str] = ""
     keys: ClassVar[tuple[str, ...]] = ()
+    #: the optional results (:data:`waterseg.results.OPTIONAL_OUTPUTS`) it reads: a run computes one only
+    #: where one of its sinks names it, and leaves it None otherwise (a sink reading ``result.bev`` names
+    #: "bev")
+    reads: ClassVar[frozenset[str]] = frozenset()
     #: a failure of it ends the run (the masks, which --resume and eval read); another sink's failure is
     #: noted in the frame's ``output_errors`` and the run goes on
     essential: ClassVar[bool] = False

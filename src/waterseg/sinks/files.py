@@ -105,6 +105,7 @@ class BevSink(Sink):
 
     name = "bev"
     keys = ("bev",)
+    reads = frozenset({"bev"})
 
     def write(
         self, ctx: RunContext, ref: FrameRef, frame: Frame, result: FrameResult, rec: dict[str, Any]

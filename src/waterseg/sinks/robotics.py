@@ -106,6 +106,7 @@ class RosBagSink(_TargetSink):
 
     name = "ros-bag"
     keys = ()
+    reads = frozenset({"bev"})  # the OccupancyGrid
     option = "--out-bag"
     module = ("rosbags", "rosbags", "ros", "Writing ROS 2 bags (--out-bag)")
     summary_key = "ros_bag"
@@ -200,6 +201,7 @@ class RerunSink(_TargetSink):
 
     name = "rerun"
     keys = ()
+    reads = frozenset({"bev"})
     option = "--rerun"
     module = ("rerun", "rerun-sdk", "rerun", "Writing rerun recordings (--rerun)")
     summary_key = "rerun"

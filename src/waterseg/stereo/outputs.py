@@ -51,6 +51,8 @@ class StereoOutputs:
         self.rectify = rectify
         #: for every raw left pixel its place in the rectified image (computed at the first need)
         self.unmaps: tuple[np.ndarray, np.ndarray] | None = None
+        #: the bird's-eye grid is computed (the config's ``bev``; off where nothing reads it)
+        self.grid = True
 
     def build(
         self,
@@ -77,7 +79,7 @@ class StereoOutputs:
             out = {
                 "cloud": cloud,
                 "cloud_labels": cloud_labels,
-                "bev": bev_grid(labels, rw.plane, K, cfg.bev) if cfg.bev is not None else None,
+                "bev": bev_grid(labels, rw.plane, K, cfg.bev) if cfg.bev is not None and self.grid else None,
                 # free space needs only the rectified labels and the plane: here, beside the obstacles
                 "free_space": self.navigator.free_space(labels, rw.plane, K)
                 if cfg.navigation.enabled

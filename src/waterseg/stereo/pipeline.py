@@ -143,6 +143,11 @@ class StereoWaterSegmenter:
         if self.config.mounting_file and m is not None:
             write_mounting(Path(self.config.mounting_file), m)
 
+    def select_outputs(self, names: frozenset[str]) -> None:
+        """Of the optional results (the bird's-eye grid: "bev"), compute only ``names``
+        (:class:`~waterseg.pipelines.Selective`; all of them until called)."""
+        self._out.grid = "bev" in names
+
     def reset(self) -> None:
         """Forget all temporal state (call at every new sequence)."""
         self.rwps.reset()

@@ -22,11 +22,13 @@ TRACK_RGB = (0, 255, 255)
 def _free_space_polyline(out: np.ndarray, pts: np.ndarray) -> None:
     """Join consecutive finite points (P, 2) of a boundary, in place; a gap breaks the line."""
     ok = np.all(np.isfinite(pts), axis=1)
-    for a, b in zip(range(len(pts) - 1), range(1, len(pts)), strict=True):
-        if ok[a] and ok[b]:
-            p0 = (int(round(pts[a, 0])), int(round(pts[a, 1])))
-            p1 = (int(round(pts[b, 0])), int(round(pts[b, 1])))
-            cv2.line(out, p0, p1, FREE_SPACE_RGB, 1, cv2.LINE_AA)
+    # the runs of finite points, each one polyline (one call, not one a segment)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], ok.astype(np.int8), [0]])))
+    runs = [
+        np.rint(pts[a:b]).astype(np.int32) for a, b in zip(edges[::2], edges[1::2], strict=True) if b - a > 1
+    ]
+    if runs:
+        cv2.polylines(out, runs, False, FREE_SPACE_RGB, 1, cv2.LINE_AA)
 
 
 def render_result(image: np.ndarray, result: object, text: str | None = None) -> np.ndarray:
