@@ -470,3 +470,82 @@ def test_a_region_that_jumps_in_range_but_keeps_its_box_keeps_its_track():
     off.update([at(20.0)])
     (t,) = off.update([at(20.0)])
     assert [x.id for x in off.update([at(35.0)]) if x.missed == 0] != [t.id]  # without it: a new track
+
+
+def _rays() -> np.ndarray:
+    vs, us = np.mgrid[0:H, 0:W]
+    return np.stack([us, vs, np.ones_like(us)], -1) @ np.linalg.inv(K).T
+
+
+def test_each_range_carries_its_uncertainty_from_its_evidence():
+    """A disparity's range error grows with the square of the range (z^2 sigma_d / fB), a water contact's
+    with the range over the height (r^2 sigma_v / (f h) to first order), a LiDAR range's is the config's."""
+    fb = 50.0
+    cfg = NavigationConfig(disparity_sigma_px=0.2, contact_sigma_px=1.5, lidar_sigma_m=0.07)
+    got = {}
+    for r in (10.0, 30.0):
+        labels = _scene(r)
+        mask = labels == Label.OBSTACLE
+        pts = _rays() * np.where(mask, r, np.nan)[..., None]  # a wall at depth r ahead
+        for kind, ev in (
+            ("disparity", Evidence("disparity", points=pts, focal_baseline=fb)),
+            ("contact", None),
+            ("lidar", Evidence("lidar", uv=np.argwhere(mask)[:, ::-1] + 0.0, xyz=pts[mask])),
+        ):
+            (o,) = Navigator(cfg).update(labels, mask, plane=PLANE, K=K, min_area=10, evidence=ev).obstacles
+            assert o.evidence == kind
+            got[kind, r] = (o.distance_m, o.range_sigma_m)
+            assert o.as_dict()["range_sigma_m"] == pytest.approx(o.range_sigma_m, abs=1e-3)
+    for r in (10.0, 30.0):
+        d, s = got["disparity", r]
+        assert s == pytest.approx(d * r * 0.2 / fb, rel=0.02)
+        d, s = got["contact", r]
+        assert s == pytest.approx(d * d * 1.5 / (K[1, 1] * 2.0), rel=0.15)
+        assert got["lidar", r][1] == pytest.approx(0.07)
+    # the square law: three times the range, nine times the uncertainty
+    assert got["disparity", 30.0][1] / got["disparity", 10.0][1] == pytest.approx(9.0, rel=0.05)
+    with pytest.raises(ConfigError):
+        NavigationConfig(disparity_sigma_px=0.0)
+
+
+def test_a_far_hull_is_not_cut_by_disparity_noise_and_a_boat_before_a_quay_still_is():
+    """Beyond about 25 m a share of the range is less than the disparity's noise: two halves of one hull at
+    36 and 41 m (0.15 px apart on fB = 55 px m) are one obstacle where the points say they are disparity's,
+    and two without that (a share of the range alone); a boat at 12 m before a quay at 30 m (2.7 px apart)
+    is split either way."""
+    fb = 55.0
+
+    def count(near: float, far: float, focal_baseline: float | None) -> int:
+        labels = _scene(None)
+        v = int(round(_row_of_range(near)))
+        labels[v - 20 : v + 1, 120:200] = Label.OBSTACLE
+        depth = np.where(labels == Label.OBSTACLE, near, np.nan)
+        depth[:, 160:200] = np.where(labels[:, 160:200] == Label.OBSTACLE, far, np.nan)
+        ev = Evidence("disparity", points=_rays() * depth[..., None], focal_baseline=focal_baseline)
+        out = Navigator().update(labels, labels == Label.OBSTACLE, plane=PLANE, K=K, min_area=10, evidence=ev)
+        return len(out.obstacles)
+
+    assert count(36.0, 41.0, fb) == 1 and count(36.0, 41.0, None) == 2
+    assert count(12.0, 30.0, fb) == 2 and count(12.0, 30.0, None) == 2
+    with pytest.raises(ConfigError):
+        NavigationConfig(depth_edge_px=-1.0)
+
+
+def test_a_far_stereo_range_that_jumps_within_its_uncertainty_keeps_its_track():
+    """A boat at 36 m whose stereo range reads 36, 44, 30, 42 m (a disparity off by 0.2-0.3 px, inside three
+    of its range uncertainties, 4 m each) is taken by its track on every frame: each detection's gate along
+    the line of sight is at least gate_sigmas of its own uncertainty. With the gate a fixed share of the
+    range (gate_sigmas tiny) the track misses it on each jump and coasts."""
+
+    def matched(gate_sigmas: float) -> list[tuple[int, int]]:
+        tr = Tracker(TrackConfig(gate_sigmas=gate_sigmas, iou_gate=0.0))
+        out = []
+        for x in [36.0, 36.0, 36.0, 44.0, 30.0, 42.0, 36.0]:
+            o = _ob(1, x, -x / 4)  # along one bearing: a disparity error moves it along its line of sight
+            tracks = tr.update([dataclasses.replace(o, range_sigma_m=4.0)])
+            out += [(t.id, t.missed) for t in tracks]
+        return out
+
+    assert matched(3.0) == [(1, 0)] * 6  # reported from the second frame on, never missed
+    old = matched(0.01)
+    assert {i for i, _ in old} == {1} and any(missed for _, missed in old[2:5])

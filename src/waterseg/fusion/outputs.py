@@ -46,6 +46,9 @@ class Obstacle:
     danger: bool = False  # distance_m within the danger range (MODS: 15 m)
     #: a shore, quay or pier (bounds the free space, not tracked) rather than an obstacle on the water
     static: bool = False
+    #: one standard deviation (m) of distance_m, from its evidence: a disparity's error grows with the
+    #: square of the range, a water contact's with the range over the height above the water
+    range_sigma_m: float | None = None
 
     def as_dict(self) -> dict[str, object]:
         return {
@@ -54,6 +57,7 @@ class Obstacle:
             "area": self.area,
             "centroid": [round(self.centroid[0], 2), round(self.centroid[1], 2)],
             "distance_m": None if self.distance_m is None else round(self.distance_m, 3),
+            "range_sigma_m": None if self.range_sigma_m is None else round(self.range_sigma_m, 3),
             "contact": None
             if self.contact is None
             else [round(self.contact[0], 2), round(self.contact[1], 2)],
@@ -155,8 +159,8 @@ def obstacle_components(
                 a,
                 (float(cents[k][0]), float(cents[k][1])),
                 dist,
-                contact.get(k),
-                pos,
+                contact=contact.get(k),
+                position=pos,
             )
         )
     return out, lut[np.asarray(_lab, np.intp)]

@@ -36,7 +36,10 @@ class TrackConfig:
     overlap join may bring a track nearer (LiDAR's ranges: within the gate); coast_gate_growth: a coasting
     track's gate grows by this share of itself for each frame it has been missed (its prediction drifts:
     a boat lost for a few frames behind another's region is taken back where it reappears, not given a
-    second id)."""
+    second id); gate_sigmas: the gate along the line of sight is also at least this many of the
+    detection's own range uncertainty (``Obstacle.range_sigma_m``: a stereo range at 35 m is uncertain by a
+    tenth), which also weighs it in the filter (range_sigma_fraction, twice it for a water contact, is the
+    least uncertainty a detection's position is given: where on the object it was measured moves it too)."""
 
     enabled: bool = True
     max_missed: int = 10
@@ -52,6 +55,7 @@ class TrackConfig:
     merge_fragments: bool = True
     fragment_range_fraction: float = 0.5
     coast_gate_growth: float = 0.05
+    gate_sigmas: float = 3.0
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.iou_gate <= 1.0:
@@ -70,6 +74,7 @@ class TrackConfig:
             "accel_sigma",
             "range_sigma_fraction",
             "bearing_sigma_fraction",
+            "gate_sigmas",
         ):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"navigation.track.{name} must be positive")
@@ -83,11 +88,17 @@ class NavigationConfig:
     than this (m) is static (a shore, a quay), as is one wider than tall_static_width_m that goes on above the
     horizon (the land behind a quay), one that touches the image's bottom row, and one that runs out of the
     image's side against the sky; depth_edge: a jump of this share of the range between neighbouring measured pixels
-    splits one region into two obstacles (a boat moored in front of a quay); min_points: the measured
+    splits one region into two obstacles (a boat moored in front of a quay), where the points come from
+    disparity only if their disparities also differ by depth_edge_px (beyond about 25 m a share of the
+    range is less than the disparity's noise); min_points: the measured
     points an obstacle needs for its range to come from them (else from its water contact);
     free_space_points: a bearing whose free space ends at an obstacle takes its range from that obstacle's
     LiDAR points on the bearing, where it has them (not the labels' boundary on the water plane; stereo's
-    free space stays the labels': its points were measured worse, bearing by bearing)."""
+    free space stays the labels': its points were measured worse, bearing by bearing);
+    disparity_sigma_px / contact_sigma_px / lidar_sigma_m: how far off, one standard deviation, a region's
+    disparity (stereo), its water contact's row (the labels' boundary and the horizon) and its LiDAR range
+    may be: each obstacle's ``range_sigma_m`` comes from them through its evidence's geometry (a disparity's
+    range error grows with the square of the range), and the tracker weighs and gates its position by it."""
 
     enabled: bool = True
     danger_range_m: float = 15.0
@@ -97,8 +108,12 @@ class NavigationConfig:
     static_width_m: float = 40.0
     tall_static_width_m: float = 10.0
     depth_edge: float = 0.12
+    depth_edge_px: float = 0.8
     min_points: int = 8
     free_space_points: bool = True
+    disparity_sigma_px: float = 0.2
+    contact_sigma_px: float = 1.5
+    lidar_sigma_m: float = 0.1
     track: TrackConfig = field(default_factory=TrackConfig)
     #: the bird's-eye grid (the OccupancyGrid topic) of a pipeline without one of its own (mono, LiDAR: on
     #: their water plane); stereo's is its ``bev``. None: no grid
@@ -113,5 +128,10 @@ class NavigationConfig:
             raise ConfigError(
                 "navigation: danger_range_m, static_width_m, tall_static_width_m and depth_edge must be positive"
             )
+        if not 0 <= self.depth_edge_px < math.inf:
+            raise ConfigError("navigation.depth_edge_px must be zero or positive, and finite")
         if self.min_points < 1:
             raise ConfigError("navigation.min_points must be at least 1")
+        for name in ("disparity_sigma_px", "contact_sigma_px", "lidar_sigma_m"):
+            if not 0 < getattr(self, name) < math.inf:  # NaN too
+                raise ConfigError(f"navigation.{name} must be positive and finite")

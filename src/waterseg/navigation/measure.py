@@ -73,7 +73,8 @@ class Evidence:
     """The 3D evidence of a frame, camera frame (the frame of K): ``points`` (H, W, 3) one point a pixel
     (NaN: none; stereo), or ``uv`` (N, 2) pixels of ``xyz`` (N, 3) points (LiDAR). ``kind`` names it.
     ``refine``: refines a region's points (dense points only); ``row0``: the labels' row these points'
-    first row is (a band of the frame, :meth:`band`)."""
+    first row is (a band of the frame, :meth:`band`); ``focal_baseline``: f x B (px m) of the stereo pair
+    the points were triangulated from (their range's uncertainty; None: not from disparity)."""
 
     kind: str
     points: np.ndarray | None = None
@@ -81,6 +82,7 @@ class Evidence:
     xyz: np.ndarray | None = None
     refine: RegionRefiner | None = None
     row0: int = 0
+    focal_baseline: float | None = None
 
     def in_regions(self, components: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(region id (N,), point (N, 3)) of the ``uv`` / ``xyz`` points (finite) whose pixel lies in a region
@@ -113,11 +115,21 @@ def _horizontal_range(points: np.ndarray, plane: Plane) -> np.ndarray:
 EDGE_SPAN = 3
 
 
-def split_by_depth(mask: np.ndarray, points: np.ndarray, plane: Plane, edge: float) -> np.ndarray:
+def split_by_depth(
+    mask: np.ndarray,
+    points: np.ndarray,
+    plane: Plane,
+    edge: float,
+    focal_baseline: float | None = None,
+    edge_px: float = 0.0,
+) -> np.ndarray:
     """``mask`` (H, W) bool less the pixels on the far side of a range jump of more than ``edge`` (a share
     of the nearer range) to a pixel ``EDGE_SPAN`` away: what separates a boat from the quay behind it. The
-    ranges are median-filtered (5 x 5) first, so that stereo noise does not cut a hull. Only the rows the
-    mask spans are looked at."""
+    ranges are median-filtered (5 x 5) first, so that stereo noise does not cut a hull. Points from
+    disparity (``focal_baseline``: f x B, px m) jump only where their disparities differ by more than
+    ``edge_px`` too: far out a share of the range is less than the disparity's noise (at 36 m 12 % is 0.16 px
+    on a 0.12 m baseline), and a far hull would be cut into fragments. Only the rows the mask spans are
+    looked at."""
     rows = np.flatnonzero(mask.any(axis=1))
     if not rows.size:
         return mask
@@ -134,6 +146,8 @@ def split_by_depth(mask: np.ndarray, points: np.ndarray, plane: Plane, edge: flo
         a = rng[:, :-d] if axis else rng[:-d, :]
         b = rng[:, d:] if axis else rng[d:, :]
         jump = (a > 0) & (b > 0) & (np.abs(a - b) > edge * np.minimum(a, b))
+        if focal_baseline is not None and edge_px > 0:  # |fB / a - fB / b| = fB |a - b| / (a b)
+            jump &= focal_baseline * np.abs(a - b) > edge_px * a * b
         if axis:
             cut[:, :-d] |= jump & (a > b)
             cut[:, d:] |= jump & (b >= a)
@@ -189,7 +203,7 @@ def measure_obstacles(
         pts = pts_of.get(o.id)
         if evidence is not None and evidence.refine is not None and plane is not None:
             pts = _refined(o, pts, components, evidence, plane, K, T, pixel_map)
-        m = _measured(o, pts, plane, K, T, evidence, pixel_map)
+        m = _measured(o, pts, plane, K, T, evidence, pixel_map, config)
         side = x0 == 0 or x1 == w - 1
         static = (bottom and y1 == h - 1) or (side and sky_touch is not None and bool(sky_touch[o.id]))
         width = m["size_m"][0] if m.get("size_m") is not None else 0.0
@@ -276,11 +290,13 @@ def _measured(
     T: np.ndarray | None,
     evidence: Evidence | None,
     pixel_map: tuple[np.ndarray, np.ndarray] | None = None,
+    config: NavigationConfig | None = None,
 ) -> dict[str, Any]:
-    """distance_m, position (camera frame), water_xy, size_m and evidence of one obstacle."""
+    """distance_m, range_sigma_m, position (camera frame), water_xy, size_m and evidence of one obstacle."""
     if plane is None or K is None or T is None:
         return {"evidence": None}
-    contact = _on_contact(o, plane, K, T, pixel_map)
+    cfg = config or NavigationConfig()
+    contact = _on_contact(o, plane, K, T, pixel_map, cfg.contact_sigma_px)
     if pts is not None and evidence is not None:
         wp = pts @ T[:3, :3].T + T[:3, 3]
         above = wp[:, 2] > -BELOW_WATER_M  # a point under the water is a reflection's, not the hull's
@@ -305,8 +321,15 @@ def _measured(
         lo, hi = _quantile(lateral, 0.05, True), _quantile(lateral, 0.95, True)
         height = max(0.0, _quantile(wp[:, 2], 0.95))
         cam = [_quantile(pts[:, k], 0.5) for k in range(3)]
+        if evidence.focal_baseline is not None:  # depth z = fB / d: dz = z^2 dd / fB, the range alike
+            sigma = r * max(cam[2], 1e-6) * cfg.disparity_sigma_px / evidence.focal_baseline
+        elif evidence.kind == EVIDENCE_POINTS_LIDAR:
+            sigma = cfg.lidar_sigma_m
+        else:
+            sigma = None
         return {
             "distance_m": r,
+            "range_sigma_m": sigma,
             "position": (float(cam[0]), float(cam[1]), float(cam[2])),
             "water_xy": (x, y),
             "size_m": (float(hi - lo), height),
@@ -327,8 +350,12 @@ def _on_contact(
     K: np.ndarray,
     T: np.ndarray,
     pixel_map: tuple[np.ndarray, np.ndarray] | None,
+    sigma_px: float = 1.5,
 ) -> dict[str, Any] | None:
-    """The measurement from the region's water contact (its box's bottom centre without one) on the plane."""
+    """The measurement from the region's water contact (its box's bottom centre without one) on the plane;
+    its range's uncertainty is what ``sigma_px`` rows nearer would change it by (the row's range grows
+    as 1 / the rows below the horizon: the far side is the steeper, the near side's change is the
+    first-order one)."""
     from waterseg.fusion.outputs import obstacle_position
 
     x0, y0, x1, y1 = o.box
@@ -339,11 +366,14 @@ def _on_contact(
     pos, r = obstacle_position(u, v, plane, K)
     if pos is None or r is None:
         return None
+    _, near = obstacle_position(u, v + sigma_px, plane, K)
+    sigma = (r - near) * r / max(near, 1e-6) if near is not None else None  # d(1/r) -> dr: r^2 d(1/r)
     wp = T[:3, :3] @ np.asarray(pos) + T[:3, 3]
     f = float(K[0, 0])
     depth = max(float(pos[2]), 1e-6)
     return {
         "distance_m": r,
+        "range_sigma_m": None if sigma is None else float(abs(sigma)),
         "position": pos,
         "water_xy": (float(wp[0]), float(wp[1])),
         "size_m": ((x1 - x0 + 1) * depth / f, (y1 - y0 + 1) * depth / float(K[1, 1])),

@@ -167,7 +167,9 @@ class Navigator:
         ev = evidence.band(r0, r1) if evidence is not None else None
         split = mask
         if ev is not None and ev.points is not None and plane is not None:
-            split = split_by_depth(mask, ev.points, plane, cfg.depth_edge)
+            split = split_by_depth(
+                mask, ev.points, plane, cfg.depth_edge, ev.focal_baseline, cfg.depth_edge_px
+            )
         found, comps = obstacle_components(
             split, min_area, water=lab == Label.WATER, connectivity=4 if split is not mask else 8
         )

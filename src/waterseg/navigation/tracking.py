@@ -161,13 +161,16 @@ class Tracker:
         radial: np.ndarray,
         tangent: np.ndarray,
         missed: np.ndarray | None = None,
+        sigma: np.ndarray | None = None,
     ) -> np.ndarray:
         """(len(positions), len(z)) distance of each position to each detection, each axis over its gate
         (along and across the detection's line of sight): 1 is the gate's edge. ``missed``: the frames each
-        position's track has coasted (its gate grows by ``coast_gate_growth`` of itself a frame)."""
+        position's track has coasted (its gate grows by ``coast_gate_growth`` of itself a frame);
+        ``sigma``: each detection's range uncertainty (its gate along the line of sight is at least
+        ``gate_sigmas`` of it)."""
         cfg = self.config
         diff = positions[:, None, :2] - z[None, :, :]
-        gate_r = np.maximum(cfg.gate_m, cfg.gate_fraction * rng)[None, :]
+        gate_r = self._radial_gate(rng, sigma)[None, :]
         gate_t = np.maximum(cfg.gate_m * BEARING_GATE_SHARE, cfg.bearing_gate_fraction * rng)[None, :]
         d = np.hypot(
             np.einsum("tdk,dk->td", diff, radial) / gate_r, np.einsum("tdk,dk->td", diff, tangent) / gate_t
@@ -175,6 +178,12 @@ class Tracker:
         if missed is not None and cfg.coast_gate_growth > 0:
             d = d / (1.0 + cfg.coast_gate_growth * np.maximum(missed, 0))[:, None]
         return d
+
+    def _radial_gate(self, rng: np.ndarray, sigma: np.ndarray | None) -> np.ndarray:
+        """The gate along the line of sight of detections at ``rng`` with range uncertainty ``sigma``."""
+        cfg = self.config
+        gate = np.maximum(cfg.gate_m, cfg.gate_fraction * rng)
+        return gate if sigma is None else np.maximum(gate, cfg.gate_sigmas * sigma)
 
     def _associate(
         self,
@@ -184,6 +193,7 @@ class Tracker:
         tangent: np.ndarray,
         boxes: np.ndarray,
         uncertain: np.ndarray,
+        sigma: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(detection of each track, track of each detection; -1: none; the cost): scipy's optimal assignment on the
         distance to the predicted positions, each axis over its gate (along and across the line of sight);
@@ -197,7 +207,7 @@ class Tracker:
         cfg = self.config
         matched_det = np.full(len(z), -1)
         matched_trk = np.full(self._ids.size, -1)
-        cost = self._gate_cost(self._x, z, rng, radial, tangent, self._missed)
+        cost = self._gate_cost(self._x, z, rng, radial, tangent, self._missed, sigma)
         if cfg.iou_gate > 0:
             last = np.array([self._box.get(int(i), (0, 0, -1, -1)) for i in self._ids], np.float64).reshape(
                 -1, 4
@@ -206,9 +216,7 @@ class Tracker:
             # a region may merge with what lies behind it (its range grows however far), but a detection
             # nearer than its range error allows is something in front (a kayak passing a far boat's box)
             r_trk = np.hypot(self._x[:, 0], self._x[:, 1])[:, None]
-            tol = np.maximum(
-                np.maximum(cfg.gate_m, cfg.gate_fraction * rng), cfg.fragment_range_fraction * rng
-            )
+            tol = np.maximum(self._radial_gate(rng, sigma), cfg.fragment_range_fraction * rng)
             plausible = r_trk - rng[None, :] <= tol[None, :]
             joins = (iou >= cfg.iou_gate) & uncertain[None, :] & plausible
             cost = np.where(joins, np.minimum(cost, 1.0 - iou), cost)
@@ -229,6 +237,7 @@ class Tracker:
         tangent: np.ndarray,
         dets: list[Obstacle],
         uncertain: np.ndarray,
+        sigma: np.ndarray | None = None,
     ) -> np.ndarray:
         """The unmatched detections that start a track. Not a fragment of an object tracked already (its
         region split and the track took the other part): inside a track's gate, or at the range of a
@@ -242,13 +251,18 @@ class Tracker:
             unmatched = unmatched[~(cost[:, unmatched] <= 1.0).any(axis=0)]
         boxes = np.array([d.box for d in dets], np.float64).reshape(-1, 4)
         areas = (boxes[:, 2] - boxes[:, 0] + 1) * (boxes[:, 3] - boxes[:, 1] + 1)
-        gate_r = np.maximum(self.config.gate_m, self.config.gate_fraction * rng)
+        gate_r = self._radial_gate(rng, sigma)
         owners = [int(i) for i in matched]
         keep: list[int] = []
         for c in unmatched[np.argsort(-areas[unmatched], kind="stable")]:
             if keep:  # inside the gate of a larger new detection
                 near = self._gate_cost(
-                    z[keep], z[c : c + 1], rng[c : c + 1], radial[c : c + 1], tangent[c : c + 1]
+                    z[keep],
+                    z[c : c + 1],
+                    rng[c : c + 1],
+                    radial[c : c + 1],
+                    tangent[c : c + 1],
+                    sigma=None if sigma is None else sigma[c : c + 1],
                 )
                 if (near <= 1.0).any():
                     continue
@@ -341,10 +355,14 @@ class Tracker:
         dets = [o for o in obstacles if not o.static and o.water_xy is not None]
         z = np.array([o.water_xy for o in dets], np.float64).reshape(-1, 2)
         rng = np.hypot(z[:, 0], z[:, 1])
-        sigma = np.maximum(MIN_SIGMA_M, cfg.range_sigma_fraction * rng)
-        sigma *= np.array(
+        # each detection's range uncertainty from its evidence (Obstacle.range_sigma_m), at least a share of
+        # its range: where on the object it was measured moves its position too (LiDAR's returns sample a
+        # hull differently each frame, a region's centroid moves as its pixels do)
+        floor = np.maximum(MIN_SIGMA_M, cfg.range_sigma_fraction * rng) * np.array(
             [1.0 if o.evidence in ("disparity", "lidar") else CONTACT_SIGMA_FACTOR for o in dets]
         )
+        own = np.array([np.nan if o.range_sigma_m is None else o.range_sigma_m for o in dets], np.float64)
+        sigma = np.maximum(floor, np.where(np.isfinite(own), own, 0.0))
         sigma_t = np.maximum(MIN_SIGMA_M, cfg.bearing_sigma_fraction * rng)
         self._predict(dt)
         self._age += 1
@@ -358,7 +376,7 @@ class Tracker:
         uncertain = np.array([o.evidence not in METRIC_EVIDENCE for o in dets], bool)
         if dets and self._ids.size:
             boxes = np.array([o.box for o in dets], np.float64).reshape(-1, 4)
-            matched_trk, matched_det, cost = self._associate(z, rng, radial, tangent, boxes, uncertain)
+            matched_trk, matched_det, cost = self._associate(z, rng, radial, tangent, boxes, uncertain, sigma)
         H = np.zeros((2, 4))
         H[0, 0] = H[1, 1] = 1.0
         for t in np.flatnonzero(matched_trk >= 0):
@@ -389,6 +407,7 @@ class Tracker:
             tangent,
             dets,
             uncertain,
+            sigma,
         )
         self._ids, self._x, self._P = self._ids[keep], self._x[keep], self._P[keep]
         self._hits, self._missed, self._age = self._hits[keep], self._missed[keep], self._age[keep]

@@ -173,18 +173,19 @@ class StereoOutputs:
                 borderValue=(np.nan, np.nan, np.nan, np.nan),
             )
         evidence = None
+        fb = float(self.calibration.rectified.K[0, 0] * self.calibration.baseline)
         if points is not None and points.shape[:2] == shape:
             refine = None
             if pair is not None and self.config.refine_ranges.enabled:
                 refine = RegionDisparity(
                     *pair,
-                    self.calibration.rectified.K[0, 0] * self.calibration.baseline,
+                    fb,
                     self.config.refine_ranges,
                     self.unmaps if rectified is not None else None,
                     self.calibration.rectified.K,
                     create_sgbm_config(self.config.sgbm, pair[0].shape[1]).min_disparity,
                 )
-            evidence = Evidence(EVIDENCE_POINTS_STEREO, points=points, refine=refine)
+            evidence = Evidence(EVIDENCE_POINTS_STEREO, points=points, refine=refine, focal_baseline=fb)
         return self.navigator.update(
             labels,
             obstacle_mask,
