@@ -510,9 +510,9 @@ def test_each_range_carries_its_uncertainty_from_its_evidence():
 
 def test_a_far_hull_is_not_cut_by_disparity_noise_and_a_boat_before_a_quay_still_is():
     """Beyond about 25 m a share of the range is less than the disparity's noise: two halves of one hull at
-    36 and 41 m (0.15 px apart on fB = 55 px m) are one obstacle where the points say they are disparity's,
-    and two without that (a share of the range alone); a boat at 12 m before a quay at 30 m (2.7 px apart)
-    is split either way."""
+    36 and 41 m (0.19 px apart on fB = 55 px m), cut apart by the range jump, are one obstacle again where
+    the points say they are disparity's (rejoin_fragments), and two without that (a share of the range
+    alone); a boat at 12 m before a quay at 30 m (2.7 px apart) stays split either way."""
     fb = 55.0
 
     def count(near: float, far: float, focal_baseline: float | None) -> int:

@@ -88,9 +88,11 @@ class NavigationConfig:
     than this (m) is static (a shore, a quay), as is one wider than tall_static_width_m that goes on above the
     horizon (the land behind a quay), one that touches the image's bottom row, and one that runs out of the
     image's side against the sky; depth_edge: a jump of this share of the range between neighbouring measured pixels
-    splits one region into two obstacles (a boat moored in front of a quay), where the points come from
-    disparity only if their disparities also differ by depth_edge_px (beyond about 25 m a share of the
-    range is less than the disparity's noise); min_points: the measured
+    splits one region into two obstacles (a boat moored in front of a quay); depth_edge_px: where the
+    points come from disparity, neighbouring pieces of one region cut apart so whose disparities (each
+    piece's median) differ by no more than this are one obstacle again (beyond about 25 m a share of the
+    range is less than a pixel's disparity noise, and a far hull was cut into fragments that each got a
+    track; 0: never); min_points: the measured
     points an obstacle needs for its range to come from them (else from its water contact);
     free_space_points: a bearing whose free space ends at an obstacle takes its range from that obstacle's
     LiDAR points on the bearing, where it has them (not the labels' boundary on the water plane; stereo's

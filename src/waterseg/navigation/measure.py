@@ -115,21 +115,11 @@ def _horizontal_range(points: np.ndarray, plane: Plane) -> np.ndarray:
 EDGE_SPAN = 3
 
 
-def split_by_depth(
-    mask: np.ndarray,
-    points: np.ndarray,
-    plane: Plane,
-    edge: float,
-    focal_baseline: float | None = None,
-    edge_px: float = 0.0,
-) -> np.ndarray:
+def split_by_depth(mask: np.ndarray, points: np.ndarray, plane: Plane, edge: float) -> np.ndarray:
     """``mask`` (H, W) bool less the pixels on the far side of a range jump of more than ``edge`` (a share
     of the nearer range) to a pixel ``EDGE_SPAN`` away: what separates a boat from the quay behind it. The
-    ranges are median-filtered (5 x 5) first, so that stereo noise does not cut a hull. Points from
-    disparity (``focal_baseline``: f x B, px m) jump only where their disparities differ by more than
-    ``edge_px`` too: far out a share of the range is less than the disparity's noise (at 36 m 12 % is 0.16 px
-    on a 0.12 m baseline), and a far hull would be cut into fragments. Only the rows the mask spans are
-    looked at."""
+    ranges are median-filtered (5 x 5) first, so that stereo noise does not cut a hull. Only the rows the
+    mask spans are looked at."""
     rows = np.flatnonzero(mask.any(axis=1))
     if not rows.size:
         return mask
@@ -146,8 +136,6 @@ def split_by_depth(
         a = rng[:, :-d] if axis else rng[:-d, :]
         b = rng[:, d:] if axis else rng[d:, :]
         jump = (a > 0) & (b > 0) & (np.abs(a - b) > edge * np.minimum(a, b))
-        if focal_baseline is not None and edge_px > 0:  # |fB / a - fB / b| = fB |a - b| / (a b)
-            jump &= focal_baseline * np.abs(a - b) > edge_px * a * b
         if axis:
             cut[:, :-d] |= jump & (a > b)
             cut[:, d:] |= jump & (b >= a)
@@ -157,6 +145,64 @@ def split_by_depth(
     out = mask.copy()
     out[r0:r1] &= ~cut
     return out
+
+
+def rejoin_fragments(
+    mask: np.ndarray,
+    split: np.ndarray,
+    points: np.ndarray,
+    plane: Plane,
+    focal_baseline: float,
+    edge_px: float,
+) -> np.ndarray:
+    """``split`` (:func:`split_by_depth` of ``mask``) with the cut pixels put back between neighbouring
+    fragments of one region whose disparities (fB over each one's median range) differ by ``edge_px`` or
+    less: pixel by pixel a far hull's disparity noise (0.3 px) makes range jumps of a fifth at 36 m and cuts
+    it into fragments at one range, where a boat and the quay behind it stay apart (at 20 m before 30 m
+    they differ by 0.9 px on a 0.12 m baseline)."""
+    cut = mask & ~split
+    if not cut.any():
+        return split
+    n, lab = cv2.connectedComponents(split.astype(np.uint8), connectivity=4)
+    if n < 3:
+        return split
+    lab = np.asarray(lab, np.int32)
+    sel = (lab > 0) & np.isfinite(points[..., 2])
+    ids = lab[sel]
+    rng = _horizontal_range(points[sel].astype(np.float64), plane)
+    order = np.argsort(ids, kind="stable")
+    ids, rng = ids[order], rng[order]
+    bounds = np.searchsorted(ids, np.arange(n + 1))
+    disp = np.full(n, np.nan)
+    for k in range(1, n):
+        if bounds[k + 1] > bounds[k]:
+            disp[k] = focal_baseline / max(_quantile(rng[bounds[k] : bounds[k + 1]], 0.5), 1e-6)
+    # neighbours: fragments within EDGE_SPAN pixels of one another (the cut between them), of one region
+    kernel = np.ones((2 * EDGE_SPAN + 1, 2 * EDGE_SPAN + 1), np.uint8)
+    f = lab.astype(np.float32)
+    hi = cv2.dilate(f, kernel)
+    lo = -cv2.dilate(np.where(lab > 0, -f, -np.float32(n)), kernel)
+    _, region = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+    region = np.asarray(region, np.int32)
+    pair = (lo > 0) & (hi > lo)
+    root = np.arange(n)
+
+    def find(i: int) -> int:
+        while root[i] != i:
+            root[i] = root[root[i]]
+            i = int(root[i])
+        return i
+
+    for a, b in set(zip(lo[pair].astype(int).tolist(), hi[pair].astype(int).tolist(), strict=True)):
+        if abs(disp[a] - disp[b]) <= edge_px and region[lab == a][0] == region[lab == b][0]:
+            root[find(a)] = find(b)
+    group = np.array([find(i) for i in range(n)], np.float32)[lab]
+    group[lab == 0] = 0
+    g = group.astype(np.float32)
+    ghi = cv2.dilate(g, kernel)
+    glo = -cv2.dilate(np.where(group > 0, -g, -np.float32(n)), kernel)
+    back = cut & (glo > 0) & (ghi == glo)  # a cut pixel that only one group of fragments lies about
+    return split | back
 
 
 def measure_obstacles(

@@ -145,6 +145,16 @@ class Tracker:
         self._size = {}
         self._box = {}
 
+    def _range_sigmas(self, dets: list[Obstacle], rng: np.ndarray) -> np.ndarray:
+        """Each detection's range uncertainty from its evidence (Obstacle.range_sigma_m), at least a share
+        of its range: where on the object it was measured moves its position too (LiDAR's returns sample
+        a hull differently each frame, a region's centroid moves as its pixels do)."""
+        floor = np.maximum(MIN_SIGMA_M, self.config.range_sigma_fraction * rng) * np.array(
+            [1.0 if o.evidence in ("disparity", "lidar") else CONTACT_SIGMA_FACTOR for o in dets]
+        )
+        own = np.array([np.nan if o.range_sigma_m is None else o.range_sigma_m for o in dets], np.float64)
+        return np.maximum(floor, np.where(np.isfinite(own), own, 0.0))
+
     def _predict(self, dt: float) -> None:
         F = np.eye(4)
         F[0, 2] = F[1, 3] = dt
@@ -355,14 +365,7 @@ class Tracker:
         dets = [o for o in obstacles if not o.static and o.water_xy is not None]
         z = np.array([o.water_xy for o in dets], np.float64).reshape(-1, 2)
         rng = np.hypot(z[:, 0], z[:, 1])
-        # each detection's range uncertainty from its evidence (Obstacle.range_sigma_m), at least a share of
-        # its range: where on the object it was measured moves its position too (LiDAR's returns sample a
-        # hull differently each frame, a region's centroid moves as its pixels do)
-        floor = np.maximum(MIN_SIGMA_M, cfg.range_sigma_fraction * rng) * np.array(
-            [1.0 if o.evidence in ("disparity", "lidar") else CONTACT_SIGMA_FACTOR for o in dets]
-        )
-        own = np.array([np.nan if o.range_sigma_m is None else o.range_sigma_m for o in dets], np.float64)
-        sigma = np.maximum(floor, np.where(np.isfinite(own), own, 0.0))
+        sigma = self._range_sigmas(dets, rng)
         sigma_t = np.maximum(MIN_SIGMA_M, cfg.bearing_sigma_fraction * rng)
         self._predict(dt)
         self._age += 1

@@ -67,9 +67,8 @@ __all__ = [
 
 class StereoWaterSegmenter:
     """The FusedWSS pipeline with its temporal state. ``step(Frame(left, right))`` (or ``segment(left,
-    right)``) per frame, ``reset()`` per
-    sequence. Images are (H, W, 3) uint8 RGB as the cameras give them: rectified here when the
-    calibration says they are not."""
+    right)``) per frame, ``reset()`` per sequence. Images are (H, W, 3) uint8 RGB as the cameras give
+    them: rectified here when the calibration says they are not."""
 
     def __init__(
         self,
@@ -86,12 +85,9 @@ class StereoWaterSegmenter:
         if mounting is None and cfg.mounting_file and Path(cfg.mounting_file).is_file():
             mounting = read_mounting(Path(cfg.mounting_file))
         self.rwps = RWPS(cfg.rwps, mounting)
-        if proposer is not None:
-            self.proposer: MaskProposer | None = proposer
-        elif cfg.proposer != "none":  # looked up by its registered name, its config by the same name
+        self.proposer: MaskProposer | None = proposer
+        if proposer is None and cfg.proposer != "none":  # by registered name, with its config
             self.proposer = create_proposer(cfg.proposer, getattr(cfg, cfg.proposer))
-        else:
-            self.proposer = None
         #: the learned network as the agree rule's appearance cue, when the proposer is not it already
         self._appearance: Any = None
         self._last_horizon: HorizonLine | None = None
@@ -144,8 +140,7 @@ class StereoWaterSegmenter:
             write_mounting(Path(self.config.mounting_file), m)
 
     def select_outputs(self, names: frozenset[str]) -> None:
-        """Of the optional results (the bird's-eye grid: "bev"), compute only ``names``
-        (:class:`~waterseg.pipelines.Selective`; all of them until called)."""
+        """:class:`~waterseg.pipelines.Selective`: the bird's-eye grid only where ``names`` has "bev"."""
         self._out.grid = "bev" in names
 
     def reset(self) -> None:
