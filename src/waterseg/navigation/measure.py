@@ -183,7 +183,8 @@ def rejoin_fragments(
     hi = cv2.dilate(f, kernel)
     lo = -cv2.dilate(np.where(lab > 0, -f, -np.float32(n)), kernel)
     _, region = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
-    region = np.asarray(region, np.int32)
+    parent = np.zeros(n, np.int32)
+    parent[lab] = np.asarray(region, np.int32)  # the region of the mask each fragment is a piece of
     pair = (lo > 0) & (hi > lo)
     root = np.arange(n)
 
@@ -194,13 +195,11 @@ def rejoin_fragments(
         return i
 
     for a, b in set(zip(lo[pair].astype(int).tolist(), hi[pair].astype(int).tolist(), strict=True)):
-        if abs(disp[a] - disp[b]) <= edge_px and region[lab == a][0] == region[lab == b][0]:
+        if abs(disp[a] - disp[b]) <= edge_px and parent[a] == parent[b]:
             root[find(a)] = find(b)
-    group = np.array([find(i) for i in range(n)], np.float32)[lab]
-    group[lab == 0] = 0
-    g = group.astype(np.float32)
+    g = np.array([find(i) for i in range(n)], np.float32)[lab]  # 0 (no fragment) stays 0
     ghi = cv2.dilate(g, kernel)
-    glo = -cv2.dilate(np.where(group > 0, -g, -np.float32(n)), kernel)
+    glo = -cv2.dilate(np.where(g > 0, -g, -np.float32(n)), kernel)
     back = cut & (glo > 0) & (ghi == glo)  # a cut pixel that only one group of fragments lies about
     return split | back
 
