@@ -250,6 +250,24 @@ def test_tracks_keep_their_ids_coast_and_are_dropped():
     assert {t.id for t in got} == {ids[4]}
 
 
+def test_a_track_says_how_sure_its_position_and_velocity_are():
+    tr = Tracker(TrackConfig(min_hits=2, frame_interval_s=0.1))
+    tr.update([_ob(1, 30.0, 0.0)])
+    first = tr.update([_ob(1, 30.0, 0.0)])[0]
+    for _ in range(8):
+        seen = tr.update([_ob(1, 30.0, 0.0)])[0]
+    for cov in (first.position_cov, seen.position_cov, first.velocity_cov, seen.velocity_cov):
+        xx, xy, yy = cov
+        assert xx > 0 and yy > 0 and xy * xy < xx * yy
+    # along the line of sight (x here) a camera's range is less sure than its bearing across it
+    assert seen.position_cov[0] > 4 * seen.position_cov[2]
+    assert seen.position_cov[0] < first.position_cov[0]  # more frames, surer
+    assert seen.velocity_cov[0] < first.velocity_cov[0]
+    coasting = tr.update([])[0]
+    assert coasting.missed == 1 and coasting.position_cov[0] > seen.position_cov[0]  # unseen: less sure
+    assert seen.as_dict()["position_cov"] == pytest.approx(list(seen.position_cov), abs=1e-5)
+
+
 def test_a_region_split_in_two_is_one_track():
     """A boat whose region splits (half of it in one box, half in the one beside it, at one range) is one
     track, from its first frame on and when it splits later; without merge_fragments it is two."""

@@ -111,6 +111,14 @@ def test_every_planner_topic_reads_back_as_the_result(tmp_path, stereo_results):
             assert s.range == pytest.approx(t.range_m, rel=1e-6)
             assert s.hits == t.hits and s.missed == t.missed
             assert d.results[0].hypothesis.class_id == "obstacle"
+            cov = np.asarray(d.results[0].pose.covariance).reshape(6, 6)
+            xx, xy, yy = t.position_cov
+            np.testing.assert_allclose(cov[:2, :2], [[xx, xy], [xy, yy]])
+            assert xx > 0 and yy > 0 and xy * xy < xx * yy  # a proper covariance
+            assert cov[2, 2] == 0 and np.all(np.diag(cov)[3:] == 1e6)
+            np.testing.assert_allclose(np.asarray(s.position_covariance), [xx, xy, xy, yy])
+            vx, vxy, vy = t.velocity_cov
+            np.testing.assert_allclose(np.asarray(s.velocity_covariance), [vx, vxy, vxy, vy])
 
         (tf,) = got["/tf"][i][1].transforms
         assert (tf.header.frame_id, tf.child_frame_id) == ("water", "cam")

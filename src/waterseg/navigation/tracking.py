@@ -49,6 +49,8 @@ class Track:
     age: int
     obstacle_id: int | None
     size_m: tuple[float, float] | None = None
+    position_cov: tuple[float, float, float] | None = None
+    velocity_cov: tuple[float, float, float] | None = None
 
     @property
     def range_m(self) -> float:
@@ -79,6 +81,12 @@ class Track:
             "age": self.age,
             "obstacle_id": self.obstacle_id,
             "size_m": None if self.size_m is None else [round(float(c), 3) for c in self.size_m],
+            "position_cov": None
+            if self.position_cov is None
+            else [round(float(c), 5) for c in self.position_cov],
+            "velocity_cov": None
+            if self.velocity_cov is None
+            else [round(float(c), 5) for c in self.velocity_cov],
         }
 
 
@@ -93,6 +101,11 @@ def _box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     area_b = np.clip(b[:, 2] - b[:, 0] + 1, 0, None) * np.clip(b[:, 3] - b[:, 1] + 1, 0, None)
     union = area_a[:, None] + area_b[None, :] - inter
     return np.where(union > 0, inter / np.maximum(union, 1e-9), 0.0)
+
+
+def _cov2(P: np.ndarray, k: int) -> tuple[float, float, float]:
+    """(xx, xy, yy) of the 2 x 2 block of covariance P at state index k."""
+    return float(P[k, k]), float(P[k, k + 1]), float(P[k + 1, k + 1])
 
 
 #: boxes this far apart (px) or closer, at one range, are parts of one object (merge_fragments)
@@ -429,6 +442,8 @@ class Tracker:
                 int(self._age[t]),
                 obstacle_of.get(int(self._ids[t])),
                 self._size.get(int(self._ids[t])),
+                _cov2(self._P[t], 0),
+                _cov2(self._P[t], 2),
             )
             for t in range(self._ids.size)
             if self._hits[t] >= cfg.min_hits

@@ -21,10 +21,15 @@ topic                          type                                          con
                                                                              id = track id, bbox centre on the
                                                                              water, size (depth, width, height),
                                                                              results[0]: class "obstacle", score
-                                                                             = hits / (hits + missed)
+                                                                             = hits / (hits + missed); the
+                                                                             pose's covariance: x and y the
+                                                                             track's, z 0 (on the water),
+                                                                             rotation unknown (1e6)
 ``tracks/state``               waterseg_msgs/msg/ObstacleTrackArray          the tracks with their velocity (m/s,
                                                                              relative to the own ship), range,
-                                                                             bearing and closing speed
+                                                                             bearing, closing speed and the
+                                                                             covariances of position and
+                                                                             velocity
 ``/tf``                        tf2_msgs/msg/TFMessage                        water frame -> camera frame
 =============================  ============================================  =====================================
 
@@ -83,12 +88,16 @@ WATERSEG_MSGS: dict[str, str] = {
         "float32 closing_speed  # m/s towards the own ship\n"
         "uint32 hits  # frames it was seen in\n"
         "uint32 missed  # frames in a row it was not seen in (> 0: coasting on its prediction)\n"
+        "float64[4] position_covariance  # m^2, row-major over (x, y): the tracker's uncertainty\n"
+        "float64[4] velocity_covariance  # (m/s)^2, row-major over (x, y)\n"
     ),
     "waterseg_msgs/msg/ObstacleTrackArray": (
         "std_msgs/Header header\nwaterseg_msgs/ObstacleTrack[] tracks\n"
     ),
 }
 OCCUPIED, FREE, UNKNOWN = 100, 0, -1
+#: a track pose's variance of what is not estimated (its orientation: rad^2), as large as "unknown" reads
+UNKNOWN_VARIANCE = 1e6
 
 
 class MissingMessageType(LookupError):
@@ -202,6 +211,22 @@ def _track_box(make: Any, t: Any) -> Any:
     return make("vision_msgs/msg/BoundingBox3D", center=centre, size=_vec(make, 0.0, width, height))
 
 
+def _cov4(cov: tuple[float, float, float] | None) -> np.ndarray:
+    """Row-major 2 x 2 of (xx, xy, yy) (zeros where None)."""
+    xx, xy, yy = cov if cov is not None else (0.0, 0.0, 0.0)
+    return np.array([xx, xy, xy, yy], np.float64)
+
+
+def pose_covariance(t: Any) -> np.ndarray:
+    """(36,) row-major covariance of a track's pose over (x, y, z, rot x, rot y, rot z): x and y the
+    tracker's, z 0 (the position lies on the water plane), the orientation not estimated
+    (:data:`UNKNOWN_VARIANCE`)."""
+    c = np.zeros((6, 6))
+    c[:2, :2] = _cov4(t.position_cov).reshape(2, 2)
+    c[3, 3] = c[4, 4] = c[5, 5] = UNKNOWN_VARIANCE
+    return c.reshape(-1)
+
+
 def detections(make: Any, result: FrameResult, header: Any) -> Any | None:
     if result.tracks is None or result.plane is None:
         return None
@@ -217,6 +242,7 @@ def detections(make: Any, result: FrameResult, header: Any) -> Any | None:
                 position=_point(make, t.position[0], t.position[1], 0.0),
                 orientation=_quat(make, (0.0, 0.0, 0.0, 1.0)),
             ),
+            covariance=pose_covariance(t),
         )
         res = make("vision_msgs/msg/ObjectHypothesisWithPose", hypothesis=hyp, pose=pose)
         out.append(
@@ -249,6 +275,8 @@ def track_states(make: Any, result: FrameResult, header: Any) -> Any | None:
                 closing_speed=t.closing_speed,
                 hits=t.hits,
                 missed=t.missed,
+                position_covariance=_cov4(t.position_cov),
+                velocity_covariance=_cov4(t.velocity_cov),
             )
         )
     return make("waterseg_msgs/msg/ObstacleTrackArray", header=header, tracks=out)
