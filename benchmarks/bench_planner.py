@@ -5,7 +5,8 @@ outputs cost (each pipeline's step with them on and off, interleaved on the same
 
     python benchmarks/bench_planner.py [--presets a,b] [--seeds 901,902] [--frames 30] [--size 640x480]
                                        [--nav-set free_space_points=false]
-                                       [--stereo-set refine_ranges.enabled=false] [--name planner]
+                                       [--stereo-set refine_ranges.enabled=false] [--no-timing]
+                                       [--name planner]
 
 Mono runs with an IMU horizon (the simulator's true one), the camera's height and its field of view: its
 ranges come from the water contact. Stereo runs the core install's `waterseg` preset (`--stereo-preset fused`: the
@@ -48,14 +49,21 @@ STEREO_PRESET = ["waterseg"]
 NAV_SET: dict[str, object] = {}
 #: stereo pipeline settings (--stereo-set a.b=VALUE), nested as create_pipeline_config takes them
 STEREO_SET: dict[str, object] = {}
+#: whether each pipeline's step is also timed with the outputs off (--no-timing: the scores alone)
+TIMED = [True]
 
 
 def _value(text: str) -> object:
-    """A --*-set value: true / false, an int or a float."""
+    """A --*-set value: true / false, an int, a float or else the text."""
     low = text.strip().lower()
     if low in ("true", "false"):
         return low == "true"
-    return int(low) if low.lstrip("-").isdigit() else float(low)
+    if low.lstrip("-").isdigit():
+        return int(low)
+    try:
+        return float(low)
+    except ValueError:
+        return text.strip()  # a name, e.g. rejoin=obstacles
 
 
 def _pipeline(kind: str, first, cam, navigation: bool):
@@ -101,6 +109,7 @@ class Score:
         self.free30: list[float] = []
         self.free50: list[float] = []
         self.switches = 0
+        self.track_matches = 0
         self.frames = 0
         self.tp = self.fp = self.fn = 0
         self.evidence: dict[str, int] = {}
@@ -150,6 +159,7 @@ class Score:
                 "p90": pct(self.free50, 90),
             },
             "id_switches": self.switches,
+            "track_matches": self.track_matches,
             "frames": self.frames,
             "id_switches_per_100": 100 * self.switches / max(1, self.frames),
             "danger": {"tp": self.tp, "fp": self.fp, "fn": self.fn, "f1": f1},
@@ -165,13 +175,14 @@ def run(preset: str, seed: int, frames: int, size, kinds, scores, timing) -> Non
     K = sim.K
     for kind in kinds:
         on = _pipeline(kind, frames_[0], cfg.camera, True)
-        off = _pipeline(kind, frames_[0], cfg.camera, False)
+        off = _pipeline(kind, frames_[0], cfg.camera, False) if TIMED[0] else None
         ids = IdentityCounter()
         sc = scores.setdefault((kind, preset), Score())
         t_on = t_off = 0.0
         for i, f in enumerate(frames_):
             fr = _frame(kind, f)
-            for pipe, is_on in ((on, True), (off, False)) if i % 2 else ((off, False), (on, True)):
+            pairs = ((on, True), (off, False)) if i % 2 else ((off, False), (on, True))
+            for pipe, is_on in pairs if off is not None else ((on, True),):
                 t0 = time.perf_counter()
                 res = pipe.step(fr)
                 dt = time.perf_counter() - t0
@@ -182,7 +193,8 @@ def run(preset: str, seed: int, frames: int, size, kinds, scores, timing) -> Non
                 else:
                     t_off += dt
         sc.switches += ids.switches
-        for p in (on, off):
+        sc.track_matches += ids.matches
+        for p in (on, off) if off is not None else (on,):
             p.close()
         tm = timing.setdefault(kind, [0.0, 0.0])
         tm[0] += t_on
@@ -215,8 +227,14 @@ def main() -> None:
         metavar="KEY=VALUE",
         help="a stereo pipeline setting, dotted (bool, int or float), e.g. refine_ranges.enabled=false",
     )
+    ap.add_argument(
+        "--no-timing",
+        action="store_true",
+        help="the scores alone: no run with the outputs off to time against",
+    )
     ap.add_argument("--name", default="planner")
     args = ap.parse_args()
+    TIMED[0] = not args.no_timing
     STEREO_PRESET[0] = args.stereo_preset
     for item in args.nav_set:
         key, _, value = item.partition("=")
@@ -251,6 +269,7 @@ def main() -> None:
             tot.free30 += s.free30
             tot.free50 += s.free50
             tot.switches += s.switches
+            tot.track_matches += s.track_matches
             tot.frames += s.frames
             tot.tp, tot.fp, tot.fn = tot.tp + s.tp, tot.fp + s.fp, tot.fn + s.fn
             for e, n in s.evidence.items():
@@ -258,7 +277,7 @@ def main() -> None:
         pooled[kind] = tot.summary()
         on, off = timing[kind]
         pooled[kind]["step_ms_on"] = 1000 * on / max(1, tot.frames)
-        pooled[kind]["step_ms_off"] = 1000 * off / max(1, tot.frames)
+        pooled[kind]["step_ms_off"] = 1000 * off / max(1, tot.frames) if TIMED[0] else float("nan")
     hdr = f"{'pipeline':<8} {'range 0-15':>11} {'15-50':>11} {'0-50':>11} {'50+':>11} {'free<=30':>11} {'free<=50':>11} {'IDSW/100':>8} {'danger F1':>10} {'ms on/off':>11}"
     print(hdr)
     for kind, s in pooled.items():
