@@ -259,9 +259,13 @@ class StereoCalibration(ArrayValue):
 
     @property
     def rectified(self) -> CameraIntrinsics:
-        """Intrinsics of the rectified left camera (no distortion)."""
-        assert self.P1 is not None
-        return CameraIntrinsics(K=self.P1[:, :3], image_size=self.left.image_size)
+        """Intrinsics of the rectified left camera (no distortion); made once (the calibration is frozen)."""
+        cached = self.__dict__.get("_rectified")
+        if cached is None:
+            assert self.P1 is not None
+            cached = CameraIntrinsics(K=self.P1[:, :3], image_size=self.left.image_size)
+            _set(self, "_rectified", cached)
+        return cached
 
     @property
     def is_rectified(self) -> bool:

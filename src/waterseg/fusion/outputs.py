@@ -95,10 +95,20 @@ def obstacle_position(
     u: float, v: float, plane: Plane, K: np.ndarray
 ) -> tuple[tuple[float, float, float] | None, float | None]:
     """(water point, its ground range) of pixel (u, v), both None at or above the horizon."""
-    p = ground_point(np.array(u), np.array(v), plane, K)
+    Km = np.asarray(K, np.float64)
+    if Km[1, 0] == 0 and Km[2, 0] == 0 and Km[2, 1] == 0 and Km[2, 2] == 1:  # a pinhole's K: no inverse
+        y = (float(v) - Km[1, 2]) / Km[1, 1]
+        ray = np.array([(float(u) - Km[0, 2] - Km[0, 1] * y) / Km[0, 0], y, 1.0])
+    else:
+        ray = np.linalg.solve(Km, np.array([float(u), float(v), 1.0]))
+    n = np.asarray(plane.normal, np.float64)
+    denom = float(ray @ n)
+    if not denom < -1e-9:
+        return None, None
+    p = ray * (-plane.d / denom)
     if not np.all(np.isfinite(p)):
         return None, None
-    r = float(np.linalg.norm(p + plane.d * np.asarray(plane.normal)))
+    r = float(np.linalg.norm(p + plane.d * n))
     return (float(p[0]), float(p[1]), float(p[2])), r
 
 

@@ -8,6 +8,7 @@ boat: velocities in it are relative to the own ship.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -16,9 +17,19 @@ from waterseg.types import Plane
 __all__ = ["quaternion_from_matrix", "to_water", "water_frame", "water_frame_transform"]
 
 
-def water_frame(plane: Plane) -> np.ndarray:
-    """(3, 3) rotation from the camera's optical frame (x right, y down, z forward) to the water frame
-    (x forward along the water, y left, z up = the plane normal): ``X_water = R @ (X_cam - foot)``."""
+def _cached(plane: Plane, key: str, make: Callable[[Plane], np.ndarray]) -> np.ndarray:
+    """``make(plane)``, read-only, made once per plane (a Plane is frozen) and kept on it."""
+    store = getattr(plane, "__dict__", None)
+    value = store.get(key) if store is not None else None
+    if value is None:
+        value = make(plane)
+        value.setflags(write=False)
+        if store is not None:
+            object.__setattr__(plane, key, value)
+    return value
+
+
+def _water_frame(plane: Plane) -> np.ndarray:
     up = np.asarray(plane.normal, np.float64)
     fwd = np.array([0.0, 0.0, 1.0]) - up[2] * up
     if np.linalg.norm(fwd) < 1e-6:  # looking straight down: any forward will do
@@ -28,14 +39,26 @@ def water_frame(plane: Plane) -> np.ndarray:
     return np.stack([fwd, left, up])
 
 
-def water_frame_transform(plane: Plane) -> np.ndarray:
-    """(4, 4) ``T_water_cam``: camera-frame points to the water frame (the foot point is the origin)."""
+def water_frame(plane: Plane) -> np.ndarray:
+    """(3, 3) rotation from the camera's optical frame (x right, y down, z forward) to the water frame
+    (x forward along the water, y left, z up = the plane normal): ``X_water = R @ (X_cam - foot)``.
+    Read-only (made once per plane)."""
+    return _cached(plane, "_water_frame", _water_frame)
+
+
+def _water_frame_transform(plane: Plane) -> np.ndarray:
     R = water_frame(plane)
     foot = -plane.d * np.asarray(plane.normal, np.float64)
     T = np.eye(4)
     T[:3, :3] = R
     T[:3, 3] = -R @ foot
     return T
+
+
+def water_frame_transform(plane: Plane) -> np.ndarray:
+    """(4, 4) ``T_water_cam``: camera-frame points to the water frame (the foot point is the origin).
+    Read-only (made once per plane)."""
+    return _cached(plane, "_water_frame_transform", _water_frame_transform)
 
 
 def to_water(points: np.ndarray, plane: Plane) -> np.ndarray:

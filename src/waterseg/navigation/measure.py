@@ -105,43 +105,49 @@ class Evidence:
         return self
 
 
-def _horizontal_range(points: np.ndarray, plane: Plane) -> np.ndarray:
-    T = water_frame_transform(plane)
-    w = points @ T[:3, :3].T + T[:3, 3]
-    return np.asarray(np.hypot(w[..., 0], w[..., 1]))
-
-
 #: pixels apart that a range jump is looked for over (SGBM spreads a depth edge over a few pixels)
 EDGE_SPAN = 3
 
 
-def split_by_depth(mask: np.ndarray, points: np.ndarray, plane: Plane, edge: float) -> np.ndarray:
+def depth_ranges(mask: np.ndarray, points: np.ndarray, plane: Plane) -> np.ndarray:
+    """(H, W) float32: the horizontal range of each pixel of ``mask`` that has a point (0 elsewhere), what
+    :func:`split_by_depth` and :func:`rejoin_fragments` both read."""
+    sel = mask & np.isfinite(points[..., 2])
+    out = np.zeros(mask.shape, np.float32)
+    T = water_frame_transform(plane)
+    xy = points[sel].astype(np.float64) @ T[:2, :3].T + T[:2, 3]
+    out[sel] = np.hypot(xy[:, 0], xy[:, 1])
+    return out
+
+
+def split_by_depth(
+    mask: np.ndarray, points: np.ndarray, plane: Plane, edge: float, ranges: np.ndarray | None = None
+) -> np.ndarray:
     """``mask`` (H, W) bool less the pixels on the far side of a range jump of more than ``edge`` (a share
     of the nearer range) to a pixel ``EDGE_SPAN`` away: what separates a boat from the quay behind it. The
     ranges are median-filtered (5 x 5) first, so that stereo noise does not cut a hull. Only the rows the
-    mask spans are looked at."""
+    mask spans are looked at. ``ranges``: :func:`depth_ranges` of these, where made already."""
     rows = np.flatnonzero(mask.any(axis=1))
     if not rows.size:
         return mask
     r0, r1 = max(0, int(rows[0]) - 2), min(mask.shape[0], int(rows[-1]) + 3)
-    sub = mask[r0:r1]
-    pts = points[r0:r1]
-    sel = sub & np.isfinite(pts[..., 2])
-    raw = np.zeros(sub.shape, np.float32)
-    raw[sel] = _horizontal_range(pts[sel].astype(np.float64), plane)
-    rng = np.asarray(cv2.medianBlur(raw, 5))
-    cut = np.zeros(sub.shape, bool)
+    if ranges is None:
+        ranges = depth_ranges(mask, points, plane)
+    rng = np.asarray(cv2.medianBlur(np.ascontiguousarray(ranges[r0:r1]), 5))
+    cut = np.zeros(rng.shape, bool)
     d = EDGE_SPAN
+    # a jump between two measured pixels (0: none) beyond edge x the nearer range: the far one is cut
     for axis in (1, 0):
         a = rng[:, :-d] if axis else rng[:-d, :]
         b = rng[:, d:] if axis else rng[d:, :]
-        jump = (a > 0) & (b > 0) & (np.abs(a - b) > edge * np.minimum(a, b))
+        far_a = (a - b > edge * b) & (b > 0)
+        far_b = (b - a > edge * a) & (a > 0)
         if axis:
-            cut[:, :-d] |= jump & (a > b)
-            cut[:, d:] |= jump & (b >= a)
+            cut[:, :-d] |= far_a
+            cut[:, d:] |= far_b
         else:
-            cut[:-d, :] |= jump & (a > b)
-            cut[d:, :] |= jump & (b >= a)
+            cut[:-d, :] |= far_a
+            cut[d:, :] |= far_b
     out = mask.copy()
     out[r0:r1] &= ~cut
     return out
@@ -154,12 +160,14 @@ def rejoin_fragments(
     plane: Plane,
     focal_baseline: float,
     edge_px: float,
+    ranges: np.ndarray | None = None,
 ) -> np.ndarray:
     """``split`` (:func:`split_by_depth` of ``mask``) with the cut pixels put back between neighbouring
     fragments of one region whose disparities (fB over each one's median range) differ by ``edge_px`` or
     less: pixel by pixel a far hull's disparity noise (0.3 px) makes range jumps of a fifth at 36 m and cuts
     it into fragments at one range, where a boat and the quay behind it stay apart (at 20 m before 30 m
-    they differ by 0.9 px on a 0.12 m baseline)."""
+    they differ by 0.9 px on a 0.12 m baseline). ``ranges``: :func:`depth_ranges` of ``mask``, where made
+    already."""
     cut = mask & ~split
     if not cut.any():
         return split
@@ -167,9 +175,11 @@ def rejoin_fragments(
     if n < 3:
         return split
     lab = np.asarray(lab, np.int32)
-    sel = (lab > 0) & np.isfinite(points[..., 2])
+    if ranges is None:
+        ranges = depth_ranges(mask, points, plane)
+    sel = (lab > 0) & (ranges > 0)
     ids = lab[sel]
-    rng = _horizontal_range(points[sel].astype(np.float64), plane)
+    rng = ranges[sel]
     order = np.argsort(ids, kind="stable")
     ids, rng = ids[order], rng[order]
     bounds = np.searchsorted(ids, np.arange(n + 1))
@@ -177,15 +187,14 @@ def rejoin_fragments(
     for k in range(1, n):
         if bounds[k + 1] > bounds[k]:
             disp[k] = focal_baseline / max(_quantile(rng[bounds[k] : bounds[k + 1]], 0.5), 1e-6)
-    # neighbours: fragments within EDGE_SPAN pixels of one another (the cut between them), of one region
+    # neighbours: fragments within EDGE_SPAN pixels of one another (the cut between them), of one region:
+    # the largest and the smallest label about each pixel (labels as uint16 where they fit: faster filters)
     kernel = np.ones((2 * EDGE_SPAN + 1, 2 * EDGE_SPAN + 1), np.uint8)
-    f = lab.astype(np.float32)
-    hi = cv2.dilate(f, kernel)
-    lo = -cv2.dilate(np.where(lab > 0, -f, -np.float32(n)), kernel)
+    lo, hi = _label_range(lab, kernel, n)
     _, region = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
     parent = np.zeros(n, np.int32)
     parent[lab] = np.asarray(region, np.int32)  # the region of the mask each fragment is a piece of
-    pair = (lo > 0) & (hi > lo)
+    pair = (lo < n) & (hi > lo)
     root = np.arange(n)
 
     def find(i: int) -> int:
@@ -194,14 +203,29 @@ def rejoin_fragments(
             i = int(root[i])
         return i
 
-    for a, b in set(zip(lo[pair].astype(int).tolist(), hi[pair].astype(int).tolist(), strict=True)):
+    for key in np.unique(lo[pair].astype(np.int64) * n + hi[pair]).tolist():
+        a, b = divmod(key, n)
         if abs(disp[a] - disp[b]) <= edge_px and parent[a] == parent[b]:
             root[find(a)] = find(b)
-    g = np.array([find(i) for i in range(n)], np.float32)[lab]  # 0 (no fragment) stays 0
-    ghi = cv2.dilate(g, kernel)
-    glo = -cv2.dilate(np.where(g > 0, -g, -np.float32(n)), kernel)
-    back = cut & (glo > 0) & (ghi == glo)  # a cut pixel that only one group of fragments lies about
-    return split | back
+    # a cut pixel goes back where only one group of fragments lies about it: looked at only about the cuts
+    vs, us = np.nonzero(cut)
+    h, w = lab.shape
+    y0, y1 = max(0, int(vs.min()) - EDGE_SPAN), min(h, int(vs.max()) + EDGE_SPAN + 1)
+    x0, x1 = max(0, int(us.min()) - EDGE_SPAN), min(w, int(us.max()) + EDGE_SPAN + 1)
+    g = np.array([find(i) for i in range(n)], np.int32)[lab[y0:y1, x0:x1]]  # 0 (no fragment) stays 0
+    glo, ghi = _label_range(g, kernel, n)
+    out = split.copy()
+    out[y0:y1, x0:x1] |= cut[y0:y1, x0:x1] & (glo < n) & (ghi == glo)
+    return out
+
+
+def _label_range(lab: np.ndarray, kernel: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(smallest, largest) label > 0 of ``lab`` (int, labels below ``n``) within ``kernel`` about each
+    pixel; the smallest is ``n`` where none lies there (the largest is then 0)."""
+    dtype = np.uint16 if n < np.iinfo(np.uint16).max else np.float32
+    hi = cv2.dilate(lab.astype(dtype), kernel)
+    lo = cv2.erode(np.where(lab > 0, lab, n).astype(dtype), kernel)
+    return lo.astype(np.int64), hi.astype(np.int64)
 
 
 def measure_obstacles(

@@ -13,7 +13,13 @@ from waterseg.fusion.outputs import Obstacle, obstacle_components
 from waterseg.geometry.bev import BEVGrid, bev_grid
 from waterseg.navigation.config import NavigationConfig
 from waterseg.navigation.free_space import FreeSpace, free_space
-from waterseg.navigation.measure import Evidence, measure_obstacles, rejoin_fragments, split_by_depth
+from waterseg.navigation.measure import (
+    Evidence,
+    depth_ranges,
+    measure_obstacles,
+    rejoin_fragments,
+    split_by_depth,
+)
 from waterseg.navigation.tracking import Track, Tracker
 from waterseg.types import HorizonLine, Plane
 
@@ -167,9 +173,12 @@ class Navigator:
         ev = evidence.band(r0, r1) if evidence is not None else None
         split = mask
         if ev is not None and ev.points is not None and plane is not None:
-            split = split_by_depth(mask, ev.points, plane, cfg.depth_edge)
+            ranges = depth_ranges(mask, ev.points, plane)
+            split = split_by_depth(mask, ev.points, plane, cfg.depth_edge, ranges)
             if ev.focal_baseline is not None and cfg.depth_edge_px > 0:
-                split = rejoin_fragments(mask, split, ev.points, plane, ev.focal_baseline, cfg.depth_edge_px)
+                split = rejoin_fragments(
+                    mask, split, ev.points, plane, ev.focal_baseline, cfg.depth_edge_px, ranges
+                )
         found, comps = obstacle_components(
             split, min_area, water=lab == Label.WATER, connectivity=4 if split is not mask else 8
         )
