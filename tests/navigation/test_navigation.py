@@ -268,6 +268,35 @@ def test_a_track_says_how_sure_its_position_and_velocity_are():
     assert seen.as_dict()["position_cov"] == pytest.approx(list(seen.position_cov), abs=1e-5)
 
 
+def test_a_far_track_keeps_its_identity_when_its_range_falls_back_to_a_near_reading_contact():
+    """A boat at 36 m, ranged by its disparity, on some frames ranged by its water contact instead, which
+    reads 22 m (its labels reach below the waterline): the contact detection, its box the same, joins the
+    track (contact_iou_gate) and moves its bearing, not its range. Without the gate it is too near for the
+    track and becomes a second one: the boat's identity switches between the two."""
+
+    def det(evidence: str, rng: float) -> Obstacle:
+        return Obstacle(
+            1, (300, 200, 340, 215), 500, (320.0, 208.0), rng, water_xy=(rng, 2.0), evidence=evidence
+        )
+
+    def ids(gate: float) -> tuple[list[int], float]:
+        tr = Tracker(TrackConfig(min_hits=2, contact_iou_gate=gate))
+        seen = []
+        for k in range(10):
+            got = tr.update([det("contact", 22.0) if k in (3, 4, 7, 8) else det("disparity", 36.0)])
+            seen += [t.id for t in got if t.obstacle_id == 1]
+        far = max(got, key=lambda t: t.hits)
+        return seen, far.range_m
+
+    seen, r = ids(0.5)
+    assert len(set(seen)) == 1 and len(seen) == 9  # one track, matched on every frame after the first
+    assert r == pytest.approx(36.0, abs=1.5)  # the near contacts barely moved its range
+    seen, _ = ids(0.0)
+    assert len(set(seen)) == 2  # a second track for the contact readings
+    with pytest.raises(ConfigError):
+        TrackConfig(contact_iou_gate=1.5)
+
+
 def test_a_region_split_in_two_is_one_track():
     """A boat whose region splits (half of it in one box, half in the one beside it, at one range) is one
     track, from its first frame on and when it splits later; without merge_fragments it is two."""

@@ -39,7 +39,12 @@ class TrackConfig:
     second id); gate_sigmas: the gate along the line of sight is also at least this many of the
     detection's own range uncertainty (``Obstacle.range_sigma_m``: a stereo range at 35 m is uncertain by a
     tenth), which also weighs it in the filter (range_sigma_fraction, twice it for a water contact, is the
-    least uncertainty a detection's position is given: where on the object it was measured moves it too)."""
+    least uncertainty a detection's position is given: where on the object it was measured moves it too);
+    contact_iou_gate: a detection ranged only by its water contact whose box overlaps by this much the last
+    box of a track that stereo disparity has measured joins it however much nearer it reads (0: never). A far boat's stereo range falls back to its
+    contact on the frames its points lie too far behind it, and that contact reads a quarter near: the
+    track keeps its identity, and takes the detection's bearing while its range barely moves (the
+    detection's range uncertainty is taken as at least the gap)."""
 
     enabled: bool = True
     max_missed: int = 10
@@ -56,10 +61,13 @@ class TrackConfig:
     fragment_range_fraction: float = 0.5
     coast_gate_growth: float = 0.05
     gate_sigmas: float = 3.0
+    contact_iou_gate: float = 0.3
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.iou_gate <= 1.0:
             raise ConfigError("navigation.track.iou_gate must be in [0, 1]")
+        if not 0.0 <= self.contact_iou_gate <= 1.0:
+            raise ConfigError("navigation.track.contact_iou_gate must be in [0, 1]")
         if self.max_missed < 0 or self.min_hits < 1:
             raise ConfigError("navigation.track: max_missed >= 0 and min_hits >= 1 are required")
         if not 0.0 <= self.fragment_range_fraction <= 1.0:  # NaN too

@@ -134,6 +134,7 @@ class Tracker:
         self._age = np.zeros(0, np.int64)
         self._size: dict[int, tuple[float, float] | None] = {}
         self._box: dict[int, tuple[int, int, int, int]] = {}  # each track's last image box
+        self._by_disparity: set[int] = set()  # the tracks a stereo disparity has measured
 
     def state_dict(self) -> dict[str, np.ndarray]:
         return {
@@ -157,6 +158,7 @@ class Tracker:
         self._age = np.array(state["age"], np.int64).reshape(n)
         self._size = {}
         self._box = {}
+        self._by_disparity = set()
 
     def _range_sigmas(self, dets: list[Obstacle], rng: np.ndarray) -> np.ndarray:
         """Each detection's range uncertainty from its evidence (Obstacle.range_sigma_m), at least a share
@@ -217,6 +219,7 @@ class Tracker:
         boxes: np.ndarray,
         uncertain: np.ndarray,
         sigma: np.ndarray | None = None,
+        contact: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(detection of each track, track of each detection; -1: none; the cost): scipy's optimal assignment on the
         distance to the predicted positions, each axis over its gate (along and across the line of sight);
@@ -241,6 +244,9 @@ class Tracker:
             r_trk = np.hypot(self._x[:, 0], self._x[:, 1])[:, None]
             tol = np.maximum(self._radial_gate(rng, sigma), cfg.fragment_range_fraction * rng)
             plausible = r_trk - rng[None, :] <= tol[None, :]
+            if contact is not None and cfg.contact_iou_gate > 0:  # a contact's range may read far too near
+                by_disparity = np.array([int(i) in self._by_disparity for i in self._ids], bool)
+                plausible |= by_disparity[:, None] & contact[None, :] & (iou >= cfg.contact_iou_gate)
             joins = (iou >= cfg.iou_gate) & uncertain[None, :] & plausible
             cost = np.where(joins, np.minimum(cost, 1.0 - iou), cost)
         rows, cols = linear_sum_assignment(np.where(cost <= 1.0, cost, 1e6))
@@ -335,6 +341,8 @@ class Tracker:
                 obstacle_of[int(i)] = dets[c].id
                 self._size[int(i)] = dets[c].size_m
                 self._box[int(i)] = dets[c].box
+                if dets[c].evidence == "disparity":
+                    self._by_disparity.add(int(i))
 
     def _coalesce(self, obstacle_of: dict[int, int]) -> None:
         """Two tracks inside one another's gate, one of them coasting, are one object tracked twice (a
@@ -365,6 +373,8 @@ class Tracker:
                         obstacle_of[kid] = obstacle_of.pop(jid)
                     self._box[kid] = self._box.get(jid, self._box.get(kid, (0, 0, -1, -1)))
                     self._size[kid] = self._size.get(jid)
+                    if jid in self._by_disparity:
+                        self._by_disparity.add(kid)
         if drop.any():
             keep = ~drop
             self._ids, self._x, self._P = self._ids[keep], self._x[keep], self._P[keep]
@@ -390,15 +400,22 @@ class Tracker:
         tangent = np.stack([-radial[:, 1], radial[:, 0]], -1)
         # ranges from disparity or the water contact are uncertain; LiDAR positions are trusted over boxes
         uncertain = np.array([o.evidence not in METRIC_EVIDENCE for o in dets], bool)
+        contact = np.array([o.evidence not in ("disparity", "lidar") for o in dets], bool)
         if dets and self._ids.size:
             boxes = np.array([o.box for o in dets], np.float64).reshape(-1, 4)
-            matched_trk, matched_det, cost = self._associate(z, rng, radial, tangent, boxes, uncertain, sigma)
+            matched_trk, matched_det, cost = self._associate(
+                z, rng, radial, tangent, boxes, uncertain, sigma, contact
+            )
         H = np.zeros((2, 4))
         H[0, 0] = H[1, 1] = 1.0
         for t in np.flatnonzero(matched_trk >= 0):
             c = matched_trk[t]
             U = np.stack([radial[c], tangent[c]], -1)
-            Rm = U @ np.diag([sigma[c] ** 2, (sigma_t[c]) ** 2]) @ U.T
+            s_r = sigma[c]
+            gap = abs(float(np.hypot(*self._x[t, :2])) - float(rng[c]))
+            if contact[c] and gap > float(self._radial_gate(rng[c : c + 1], sigma[c : c + 1])[0]):
+                s_r = max(s_r, gap)  # a contact joined by its box beyond the gate: it moves the bearing
+            Rm = U @ np.diag([s_r**2, (sigma_t[c]) ** 2]) @ U.T
             P = self._P[t]
             S = H @ P @ H.T + Rm
             Kg = P @ H.T @ np.linalg.inv(S)
@@ -408,6 +425,8 @@ class Tracker:
             self._missed[t] = 0
             self._size[int(self._ids[t])] = dets[c].size_m
             self._box[int(self._ids[t])] = dets[c].box
+            if dets[c].evidence == "disparity":
+                self._by_disparity.add(int(self._ids[t]))
         self._missed[matched_trk < 0] += 1
         keep = self._missed <= cfg.max_missed
         # a track that was never confirmed is dropped at its first miss: a phantom does not coast
@@ -432,6 +451,7 @@ class Tracker:
         live = set(int(i) for i in self._ids)
         self._size = {k: v for k, v in self._size.items() if k in live}
         self._box = {k: v for k, v in self._box.items() if k in live}
+        self._by_disparity &= live
         return [
             Track(
                 int(self._ids[t]),
