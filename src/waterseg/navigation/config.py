@@ -42,7 +42,7 @@ class TrackConfig:
     least uncertainty a detection's position is given: where on the object it was measured moves it too);
     contact_iou_gate: a detection ranged only by its water contact whose box overlaps by this much the last
     box of a track that stereo disparity has measured joins it however much nearer it reads (0: never). A far boat's stereo range falls back to its
-    contact on the frames its points lie too far behind it, and that contact reads a quarter near: the
+    contact on the frames its points lie too far behind it, and that contact reads a quarter or more near: the
     track keeps its identity, and takes the detection's bearing while its range barely moves (the
     detection's range uncertainty is taken as at least the gap)."""
 
