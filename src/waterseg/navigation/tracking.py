@@ -380,6 +380,42 @@ class Tracker:
             self._ids, self._x, self._P = self._ids[keep], self._x[keep], self._P[keep]
             self._hits, self._missed, self._age = self._hits[keep], self._missed[keep], self._age[keep]
 
+    def _correct(
+        self,
+        matched_trk: np.ndarray,
+        dets: list[Obstacle],
+        z: np.ndarray,
+        rng: np.ndarray,
+        sigma: np.ndarray,
+        sigma_t: np.ndarray,
+        radial: np.ndarray,
+        tangent: np.ndarray,
+        contact: np.ndarray,
+    ) -> None:
+        """The Kalman correction of each track by the detection it was matched to (its uncertainty along
+        and across its line of sight), and the track's hits, box and size from it."""
+        H = np.zeros((2, 4))
+        H[0, 0] = H[1, 1] = 1.0
+        for t in np.flatnonzero(matched_trk >= 0):
+            c = matched_trk[t]
+            U = np.stack([radial[c], tangent[c]], -1)
+            s_r = sigma[c]
+            gap = abs(float(np.hypot(*self._x[t, :2])) - float(rng[c]))
+            if contact[c] and gap > float(self._radial_gate(rng[c : c + 1], sigma[c : c + 1])[0]):
+                s_r = max(s_r, gap)  # a contact joined by its box beyond the gate: it moves the bearing
+            Rm = U @ np.diag([s_r**2, (sigma_t[c]) ** 2]) @ U.T
+            P = self._P[t]
+            S = H @ P @ H.T + Rm
+            Kg = P @ H.T @ np.linalg.inv(S)
+            self._x[t] = self._x[t] + Kg @ (z[c] - H @ self._x[t])
+            self._P[t] = (np.eye(4) - Kg @ H) @ P
+            self._hits[t] += 1
+            self._missed[t] = 0
+            self._size[int(self._ids[t])] = dets[c].size_m
+            self._box[int(self._ids[t])] = dets[c].box
+            if dets[c].evidence == "disparity":
+                self._by_disparity.add(int(self._ids[t]))
+
     def update(self, obstacles: list[Obstacle], dt: float | None = None) -> list[Track]:
         """Advance by ``dt`` seconds (None: ``frame_interval_s``) and take this frame's obstacles (those on
         the water with a position; static ones are not tracked)."""
@@ -406,27 +442,7 @@ class Tracker:
             matched_trk, matched_det, cost = self._associate(
                 z, rng, radial, tangent, boxes, uncertain, sigma, contact
             )
-        H = np.zeros((2, 4))
-        H[0, 0] = H[1, 1] = 1.0
-        for t in np.flatnonzero(matched_trk >= 0):
-            c = matched_trk[t]
-            U = np.stack([radial[c], tangent[c]], -1)
-            s_r = sigma[c]
-            gap = abs(float(np.hypot(*self._x[t, :2])) - float(rng[c]))
-            if contact[c] and gap > float(self._radial_gate(rng[c : c + 1], sigma[c : c + 1])[0]):
-                s_r = max(s_r, gap)  # a contact joined by its box beyond the gate: it moves the bearing
-            Rm = U @ np.diag([s_r**2, (sigma_t[c]) ** 2]) @ U.T
-            P = self._P[t]
-            S = H @ P @ H.T + Rm
-            Kg = P @ H.T @ np.linalg.inv(S)
-            self._x[t] = self._x[t] + Kg @ (z[c] - H @ self._x[t])
-            self._P[t] = (np.eye(4) - Kg @ H) @ P
-            self._hits[t] += 1
-            self._missed[t] = 0
-            self._size[int(self._ids[t])] = dets[c].size_m
-            self._box[int(self._ids[t])] = dets[c].box
-            if dets[c].evidence == "disparity":
-                self._by_disparity.add(int(self._ids[t]))
+        self._correct(matched_trk, dets, z, rng, sigma, sigma_t, radial, tangent, contact)
         self._missed[matched_trk < 0] += 1
         keep = self._missed <= cfg.max_missed
         # a track that was never confirmed is dropped at its first miss: a phantom does not coast
