@@ -24,6 +24,7 @@ import numpy as np
 
 from waterseg.fusion.outputs import Obstacle
 from waterseg.navigation.config import TrackConfig
+from waterseg.navigation.measure import EVIDENCE_POINTS_LIDAR, EVIDENCE_POINTS_STEREO
 
 __all__ = ["Track", "Tracker"]
 
@@ -113,7 +114,9 @@ FRAGMENT_GAP_PX = 3
 #: the evidence whose position is trusted over the image: LiDAR points. A detection ranged from stereo
 #: disparity or its water contact may join a track by image overlap (``iou_gate``), and a fragment of it is
 #: looked for within ``fragment_range_fraction`` of its range; a LiDAR one by its position alone
-METRIC_EVIDENCE = ("lidar",)
+METRIC_EVIDENCE = (EVIDENCE_POINTS_LIDAR,)
+#: the evidence that measured a position from 3D points (else the water contact, or nothing)
+POINT_EVIDENCE = (EVIDENCE_POINTS_STEREO, EVIDENCE_POINTS_LIDAR)
 
 
 class Tracker:
@@ -160,12 +163,13 @@ class Tracker:
         self._box = {}
         self._by_disparity = set()
 
-    def _range_sigmas(self, dets: list[Obstacle], rng: np.ndarray) -> np.ndarray:
+    def _range_sigmas(self, dets: list[Obstacle], rng: np.ndarray, contact: np.ndarray) -> np.ndarray:
         """Each detection's range uncertainty from its evidence (Obstacle.range_sigma_m), at least a share
-        of its range: where on the object it was measured moves its position too (LiDAR's returns sample
-        a hull differently each frame, a region's centroid moves as its pixels do)."""
-        floor = np.maximum(MIN_SIGMA_M, self.config.range_sigma_fraction * rng) * np.array(
-            [1.0 if o.evidence in ("disparity", "lidar") else CONTACT_SIGMA_FACTOR for o in dets]
+        of its range (``contact``: the detections without points, CONTACT_SIGMA_FACTOR times it): where
+        on the object it was measured moves its position too (LiDAR's returns sample a hull differently
+        each frame, a region's centroid moves as its pixels do)."""
+        floor = np.maximum(MIN_SIGMA_M, self.config.range_sigma_fraction * rng) * np.where(
+            contact, CONTACT_SIGMA_FACTOR, 1.0
         )
         own = np.array([np.nan if o.range_sigma_m is None else o.range_sigma_m for o in dets], np.float64)
         return np.maximum(floor, np.where(np.isfinite(own), own, 0.0))
@@ -341,7 +345,7 @@ class Tracker:
                 obstacle_of[int(i)] = dets[c].id
                 self._size[int(i)] = dets[c].size_m
                 self._box[int(i)] = dets[c].box
-                if dets[c].evidence == "disparity":
+                if dets[c].evidence == EVIDENCE_POINTS_STEREO:
                     self._by_disparity.add(int(i))
 
     def _coalesce(self, obstacle_of: dict[int, int]) -> None:
@@ -413,7 +417,7 @@ class Tracker:
             self._missed[t] = 0
             self._size[int(self._ids[t])] = dets[c].size_m
             self._box[int(self._ids[t])] = dets[c].box
-            if dets[c].evidence == "disparity":
+            if dets[c].evidence == EVIDENCE_POINTS_STEREO:
                 self._by_disparity.add(int(self._ids[t]))
 
     def update(self, obstacles: list[Obstacle], dt: float | None = None) -> list[Track]:
@@ -424,7 +428,8 @@ class Tracker:
         dets = [o for o in obstacles if not o.static and o.water_xy is not None]
         z = np.array([o.water_xy for o in dets], np.float64).reshape(-1, 2)
         rng = np.hypot(z[:, 0], z[:, 1])
-        sigma = self._range_sigmas(dets, rng)
+        contact = np.array([o.evidence not in POINT_EVIDENCE for o in dets], bool)
+        sigma = self._range_sigmas(dets, rng, contact)
         sigma_t = np.maximum(MIN_SIGMA_M, cfg.bearing_sigma_fraction * rng)
         self._predict(dt)
         self._age += 1
@@ -436,7 +441,6 @@ class Tracker:
         tangent = np.stack([-radial[:, 1], radial[:, 0]], -1)
         # ranges from disparity or the water contact are uncertain; LiDAR positions are trusted over boxes
         uncertain = np.array([o.evidence not in METRIC_EVIDENCE for o in dets], bool)
-        contact = np.array([o.evidence not in ("disparity", "lidar") for o in dets], bool)
         if dets and self._ids.size:
             boxes = np.array([o.box for o in dets], np.float64).reshape(-1, 4)
             matched_trk, matched_det, cost = self._associate(
