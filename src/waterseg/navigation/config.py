@@ -105,6 +105,9 @@ class NavigationConfig:
     free_space_points: a bearing whose free space ends at an obstacle takes its range from that obstacle's
     LiDAR points on the bearing, where it has them (not the labels' boundary on the water plane; stereo's
     free space stays the labels': its points were measured worse, bearing by bearing);
+    waterline_correction: a stereo plane fitted to the disparity is corrected where obstacles meet the
+    water before the free space and the bird's-eye grid are ranged on it (SGBM reads the water's disparity
+    low: its reflections lie behind the surface; :mod:`waterseg.navigation.waterline`);
     disparity_sigma_px / contact_sigma_px / lidar_sigma_m: how far off, one standard deviation, a region's
     disparity (stereo), its water contact's row (the labels' boundary and the horizon) and its LiDAR range
     may be: each obstacle's ``range_sigma_m`` comes from them through its evidence's geometry (a disparity's
@@ -121,6 +124,7 @@ class NavigationConfig:
     depth_edge_px: float = 0.8
     min_points: int = 8
     free_space_points: bool = True
+    waterline_correction: bool = True
     disparity_sigma_px: float = 0.2
     contact_sigma_px: float = 1.5
     lidar_sigma_m: float = 0.1

@@ -21,6 +21,7 @@ from waterseg.navigation.measure import (
     split_by_depth,
 )
 from waterseg.navigation.tracking import Track, Tracker
+from waterseg.navigation.waterline import WaterlineCorrection
 from waterseg.types import HorizonLine, Plane
 
 __all__ = ["NavigationOutputs", "Navigator", "camera_plane", "intrinsics_from_fov"]
@@ -69,6 +70,9 @@ class Navigator:
     def __init__(self, config: NavigationConfig | None = None) -> None:
         self.config = config or NavigationConfig()
         self.tracker = Tracker(self.config.track)
+        #: a stereo sequence's water plane, corrected at the obstacles' waterlines (the stereo outputs
+        #: update it a frame; :mod:`waterseg.navigation.waterline`)
+        self.waterline = WaterlineCorrection()
         if self.config.enabled and self.config.track.enabled:
             # scipy.optimize (the assignment; 0.2 s) now, not on the first frame with two tracks; on this
             # thread: an import on a thread of its own raced the pipeline's own scipy imports
@@ -76,6 +80,7 @@ class Navigator:
 
     def reset(self) -> None:
         self.tracker.reset()
+        self.waterline.reset()
 
     def free_space(self, labels: np.ndarray, plane: Plane, K: np.ndarray) -> FreeSpace:
         """Free space by bearing with this config's bearings and ranges."""

@@ -53,6 +53,7 @@ class StereoOutputs:
         self.unmaps: tuple[np.ndarray, np.ndarray] | None = None
         #: the bird's-eye grid is computed (the config's ``bev``; off where nothing reads it)
         self.grid = True
+        self._min_disparity: float | None = None
 
     def build(
         self,
@@ -73,17 +74,17 @@ class StereoOutputs:
         cfg = self.config
         K = self.calibration.rectified.K
         remap = input_shape is not None and self.rectify and cfg.output_frame == "input"
+        obstacle_mask = (labels == Label.OBSTACLE) & below_horizon(rw.horizon, labels.shape)
 
         def side() -> dict[str, Any]:
+            plane = self._ranging_plane(labels, obstacle_mask, rw)  # the worker alone keeps its state
             cloud, cloud_labels = _cloud_sample(rw.points, labels, CLOUD_STRIDE)
             out = {
                 "cloud": cloud,
                 "cloud_labels": cloud_labels,
-                "bev": bev_grid(labels, rw.plane, K, cfg.bev) if cfg.bev is not None and self.grid else None,
+                "bev": bev_grid(labels, plane, K, cfg.bev) if cfg.bev is not None and self.grid else None,
                 # free space needs only the rectified labels and the plane: here, beside the obstacles
-                "free_space": self.navigator.free_space(labels, rw.plane, K)
-                if cfg.navigation.enabled
-                else None,
+                "free_space": self.navigator.free_space(labels, plane, K) if cfg.navigation.enabled else None,
             }
             if not remap:  # the labels are returned as they are: their water's edge here too
                 out["edge"] = water_edge(labels == Label.WATER)
@@ -93,7 +94,7 @@ class StereoOutputs:
         # worker thread, idle by now, while this one finds the obstacles
         pending = worker.submit(side) if worker is not None else None
         try:
-            out = self._frame_outputs(labels, prob, variants, disagreement, rw, remap, pair)
+            out = self._frame_outputs(labels, prob, variants, disagreement, rw, remap, pair, obstacle_mask)
         except BaseException:
             if pending is not None:
                 pending.exception()  # never leave the worker running past this step
@@ -114,12 +115,12 @@ class StereoOutputs:
         rw: RWPSResult,
         remap: bool,
         pair: tuple[np.ndarray, np.ndarray] | None,
+        obstacle_mask: np.ndarray,
     ) -> dict[str, Any]:
         """Labels, probability, variants and disagreement in the frame the caller asked for (``remap``: the
         input frame) and the obstacles (the free space comes from the worker's side outputs)."""
         cfg = self.config
         K = self.calibration.rectified.K
-        obstacle_mask = (labels == Label.OBSTACLE) & below_horizon(rw.horizon, labels.shape)
         rectified = labels
         if remap:
             extra = {"_disagreement": disagreement} if disagreement is not None else {}
@@ -196,6 +197,31 @@ class StereoOutputs:
             water_prob=prob,
             pixel_map=self.unmaps if rectified is not None else None,
             free=False,  # on the worker, beside this (side())
+        )
+
+    def _ranging_plane(self, labels: np.ndarray, obstacle_mask: np.ndarray, rw: RWPSResult) -> Plane:
+        """The plane the free space and the bird's-eye grid are ranged on (rectified frame): RWPS's,
+        corrected at the obstacles' waterlines (:meth:`WaterlineCorrection.plane_for`: a fit updates the
+        sequence's correction, a kept fit takes it, a nominal or assumed plane this frame's own). The
+        obstacles are measured on RWPS's own plane: their ranges are their disparity's, and their water
+        contacts (the fallback) read near by the labels' low bottoms, which its long ranges offset (on the
+        corrected plane the simulator's ranges within 50 m got worse, 4.8 -> 5.1 %, and the fused preset's
+        identity switches doubled)."""
+        nav = self.config.navigation
+        if not (nav.enabled and nav.waterline_correction):
+            return rw.plane
+        if self._min_disparity is None:
+            self._min_disparity = float(create_sgbm_config(self.config.sgbm, labels.shape[1]).min_disparity)
+        K = self.calibration.rectified.K
+        return self.navigator.waterline.plane_for(
+            rw.source,
+            obstacle_mask,
+            labels == Label.WATER,
+            rw.points,
+            rw.plane,
+            K,
+            float(K[0, 0] * self.calibration.baseline),
+            self._min_disparity,
         )
 
     def _to_input_frame(
