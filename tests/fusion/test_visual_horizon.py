@@ -149,11 +149,14 @@ def test_lines_from_a_given_water_top_equal_those_computed_afresh():
 
 
 def test_column_median_is_numpys_nanmedian_to_the_bit():
-    from waterseg.fusion.visual_horizon import _column_nanmedian
+    from waterseg.geometry.stereo import column_nanmedian
 
     rng = np.random.default_rng(5)
     for _ in range(50):
         d = rng.random((9, 200)) * rng.uniform(1, 100)
         d[rng.random(d.shape) < rng.uniform(0, 0.8)] = np.nan
         d[rng.integers(0, 9, 200), np.arange(200)] = rng.random(200)  # a finite value in every column
-        np.testing.assert_array_equal(_column_nanmedian(d), np.nanmedian(d, axis=0))
+        np.testing.assert_array_equal(column_nanmedian(d), np.nanmedian(d, axis=0))
+    # a column with no finite value: NaN, as numpy's (which also warns)
+    d = np.array([[1.0, np.nan], [3.0, np.nan]])
+    np.testing.assert_array_equal(column_nanmedian(d), [2.0, np.nan])

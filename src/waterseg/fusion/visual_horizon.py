@@ -36,6 +36,7 @@ import numpy as np
 
 from waterseg.classes import Label
 from waterseg.geometry.labels import fit_horizon_line, horizon_from_labels, water_edge_points, water_top
+from waterseg.geometry.stereo import column_nanmedian
 from waterseg.types import HorizonLine
 
 __all__ = ["VisualHorizon", "shift_line"]
@@ -168,7 +169,7 @@ class VisualHorizon:
         enough = np.count_nonzero(np.isfinite(d), axis=0) >= min_disparities
         med = np.full(u.shape, np.nan)
         if enough.any():
-            med[enough] = _column_nanmedian(d[:, enough])
+            med[enough] = column_nanmedian(d[:, enough])
         sky = labels[np.clip(vi - 1, 0, h - 1), ui] == Label.SKY
         off = np.where(sky, 0.0, height * med / baseline)
         use = np.isfinite(off) & (off <= self.max_offset_px)
@@ -205,13 +206,3 @@ class VisualHorizon:
         w = max(self.rate, 1.0 / (o.frames + 1))
         o.value += w * (dv - o.value)
         o.frames += 1
-
-
-def _column_nanmedian(d: np.ndarray) -> np.ndarray:
-    """``np.nanmedian(d, axis=0)`` of a (K, N) array with a finite value in every column, the same values
-    (the middle one, or the mean of the middle two), by one sort (NaN sorts last): numpy's goes through
-    masked arrays for a short axis, five times slower."""
-    x = np.sort(d, axis=0)
-    k = np.count_nonzero(np.isfinite(x), axis=0)
-    j = np.arange(x.shape[1])
-    return (x[(k - 1) // 2, j] + x[k // 2, j]) / 2

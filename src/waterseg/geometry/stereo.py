@@ -26,6 +26,7 @@ __all__ = [
     "SGBMConfig",
     "SGBMSettings",
     "StereoRectification",
+    "column_nanmedian",
     "compute_disparity",
     "create_sgbm",
     "create_sgbm_config",
@@ -310,3 +311,14 @@ def disparity_to_points(disparity: np.ndarray, Q: np.ndarray) -> np.ndarray:
     if q[3, 2] == 0:  # W does not carry the disparity's NaN: mark the invalid pixels
         pts[~valid] = np.nan
     return pts
+
+
+def column_nanmedian(d: np.ndarray) -> np.ndarray:
+    """``np.nanmedian(d, axis=0)`` of a (K, N) array (disparities down each column; NaN: none), the same
+    values (the middle one, or the mean of the middle two; NaN for a column with none) by one sort (NaN
+    sorts last): numpy's goes through masked arrays for a short axis, five times slower."""
+    x = np.sort(d, axis=0)
+    k = np.count_nonzero(np.isfinite(x), axis=0)
+    j = np.arange(x.shape[1])
+    med = (x[np.maximum(k - 1, 0) // 2, j] + x[k // 2 - (k == 0), j]) / 2
+    return np.where(k > 0, med, np.nan)

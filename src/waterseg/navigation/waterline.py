@@ -3,7 +3,7 @@
 SGBM reads the water's disparity low: what the water reflects lies at the mirrored scene's depth, behind
 the surface, and its texture pulls the matches there (on the simulator's daylight presets by 0.2-0.3 px
 within 30 m). A plane fitted to those points is tilted: its horizon lies low, and a range on it reads long
-(4 % at 10 m, 10 % at 30 m on the simulator's harbour). A uniform bias of the water's disparity leaves the
+(the exact labels on it were 8.9 % off within 30 m on the simulator's harbour). A uniform bias of the water's disparity leaves the
 plane's slopes in disparity space as they are and moves only its offset; the obstacles' own disparity is
 not biased so, and where an obstacle meets the water its bottom lies on the true plane. So the offset is
 measured each frame: per image column where an obstacle meets the water, the median disparity of the
@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from waterseg.geometry.stereo import column_nanmedian
 from waterseg.types import Plane
 
 __all__ = ["WaterlineCorrection", "offset_plane", "waterline_offset"]
@@ -53,17 +54,6 @@ def offset_plane(plane: Plane, offset_px: float, focal_baseline: float) -> Plane
         return plane
     n = np.asarray(plane.normal, np.float64) - np.array([0.0, 0.0, offset_px * plane.d / focal_baseline])
     return Plane.from_coefficients(float(n[0]), float(n[1]), float(n[2]), plane.d)
-
-
-def _column_medians(values: np.ndarray) -> np.ndarray:
-    """The median of each column of ``values`` (R, N) over its finite entries (NaN where none)."""
-    s = np.sort(values, axis=0)  # NaN last
-    n = np.isfinite(s).sum(axis=0)
-    cols = np.arange(s.shape[1])
-    lo = s[np.maximum((n - 1) // 2, 0), cols]
-    hi = s[np.maximum(n // 2, 0), cols]
-    out = np.where(n % 2 == 1, lo, 0.5 * (lo + hi))
-    return np.where(n > 0, out, np.nan)
 
 
 def waterline_offset(
@@ -108,7 +98,7 @@ def waterline_offset(
         with np.errstate(invalid="ignore"):
             own = inside & obstacles[v, us] & (z > 0) & (P @ n + plane.d >= -BELOW_WATER_M)
         disp[k, own] = focal_baseline / z[own]
-    col = _column_medians(disp)
+    col = column_nanmedian(disp)
     with np.errstate(invalid="ignore"):
         ok = np.isfinite(col) & (col >= min_disparity) & (np.abs(col - on_plane) <= MAX_OFFSET_PX)
     if int(ok.sum()) < MIN_CONTACTS:
@@ -162,13 +152,15 @@ class WaterlineCorrection:
         """The corrected plane of a frame whose ``plane`` came from ``source`` (RWPS's: "fit", "previous",
         "hint" or "nominal"; ``points``: the frame's, None: none): a fit updates the offset, a kept fit takes
         it, any other plane this frame's own measurement (none: as it is)."""
-        if source == "previous" or points is None:
-            out = self.corrected(plane, focal_baseline) if source in ("fit", "previous") else plane
-        elif source == "fit":
+        if source == "fit" and points is not None:
             out = self.update(obstacles, water, points, plane, K, focal_baseline, min_disparity)
-        else:
+        elif source in ("fit", "previous"):
+            out = self.corrected(plane, focal_baseline)
+        elif points is not None:
             got = waterline_offset(obstacles, water, points, plane, K, focal_baseline, min_disparity)
             out = plane if got is None else offset_plane(plane, got[0], focal_baseline)
+        else:
+            out = plane
         self.last_plane = out
         return out
 
