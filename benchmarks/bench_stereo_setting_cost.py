@@ -3,9 +3,15 @@ given and one with it changed, step the same frames alternately (the order swapp
 whose speed drifts slows both alike. Each frame's step time and its ``outputs`` stage are paired, and the
 median of the differences is the cost. Whether the two give the same labels is reported too.
 
+``--run-loop``: each pipeline steps a whole round as ``waterseg run`` does (a Frame, the next one handed
+ahead with ``prefetch``, so the next frame's network and proposals run beside this one's fusion and
+outputs), the rounds ordered given, changed, changed, given, ...; the cost is the median of the rounds'
+paired ratios of frames/s (round by round, the same place in the order). This is what a run's frames/s
+sees; the alternating mode above is a step's own cost on the critical path.
+
     python benchmarks/bench_stereo_setting_cost.py [--set navigation.waterline_correction=false]
                                                    [--preset waterseg] [--frames 40] [--rounds 3]
-                                                   [--name stereo_setting_cost]
+                                                   [--run-loop] [--name stereo_setting_cost]
 
 640x480 harbour-day simulator frames (seed 1), the first 5 of each round left out. Prints a table and
 writes benchmarks/results/NAME.json.
@@ -27,6 +33,7 @@ from _common import machine, write_json
 
 from waterseg.sim import Simulator, create_config
 from waterseg.stereo import StereoWaterSegmenter, create_pipeline_config
+from waterseg.types import Frame
 
 WARMUP = 5
 
@@ -56,6 +63,7 @@ def main() -> None:
     ap.add_argument("--preset", default="waterseg")
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--run-loop", action="store_true", help="whole rounds stepped as a run does (prefetch)")
     ap.add_argument("--name", default="stereo_setting_cost")
     args = ap.parse_args()
     key, _, text = args.set.partition("=")
@@ -72,6 +80,11 @@ def main() -> None:
         "given": StereoWaterSegmenter(frames[0].calibration, given),
         "changed": StereoWaterSegmenter(frames[0].calibration, _changed(given, key, _value(text))),
     }
+    if args.run_loop:
+        row = _run_loop(pipes, frames, args.rounds)
+        path = write_json(args.name, {"machine": machine(), "args": vars(args), "result": row})
+        print(f"wrote {path}")
+        return
     step: dict[str, list[float]] = {k: [] for k in pipes}
     outputs: dict[str, list[float]] = {k: [] for k in pipes}
     same = True
@@ -114,6 +127,48 @@ def main() -> None:
     )
     path = write_json(args.name, {"machine": machine(), "args": vars(args), "result": row})
     print(f"wrote {path}")
+
+
+def _run_loop(pipes: dict, sim_frames: list, rounds: int) -> dict:
+    """Whole rounds, each pipeline stepping every frame as a run does, ordered given/changed/changed/given..."""
+    frames = [Frame(f.left, f.right) for f in sim_frames]
+    fps: dict[str, list[float]] = {k: [] for k in pipes}
+    labels: dict[str, list[np.ndarray]] = {k: [] for k in pipes}
+    for p in pipes.values():  # warm: the first frames' imports and allocations
+        for f in frames[:WARMUP]:
+            p.step(f)
+    for r in range(2 * rounds):
+        k = ("given", "changed")[(r + r // 2) % 2]  # given, changed, changed, given, given, ...
+        p = pipes[k]
+        p.reset()
+        t0 = time.perf_counter()
+        out = []
+        for i, f in enumerate(frames):
+            if i + 1 < len(frames):
+                p.prefetch(frames[i + 1])
+            out.append(p.step(f).labels)
+        fps[k].append(len(frames) / (time.perf_counter() - t0))
+        labels[k] = out
+    for p in pipes.values():
+        p.close()
+    same = all(np.array_equal(a, b) for a, b in zip(labels["given"], labels["changed"], strict=True))
+    ratios = np.divide(fps["given"], fps["changed"])
+    row = {
+        "fps": {k: float(np.median(v)) for k, v in fps.items()},
+        "fps_rounds": fps,
+        "given_over_changed": float(np.median(ratios)),
+        "ratio_rounds": ratios.tolist(),
+        "same_labels": same,
+    }
+    print("| pipeline | frames/s (median of rounds) | rounds |")
+    print("|---|---:|---|")
+    for k in pipes:
+        print(f"| {k} | {row['fps'][k]:.2f} | {', '.join(f'{v:.1f}' for v in fps[k])} |")
+    print(
+        f"as given / changed: {row['given_over_changed']:.3f}x frames/s (paired rounds "
+        f"{', '.join(f'{v:.3f}' for v in ratios)}); the same labels: {'yes' if same else 'no'}"
+    )
+    return row
 
 
 if __name__ == "__main__":

@@ -82,3 +82,24 @@ def test_bev_tilted_plane_is_still_metric():
     assert ok.all()
     u_far, v_far = uv[0, 0]
     assert abs(u_far - 320) < 10 and v_far > 240
+
+
+def test_contact_is_the_median_column_of_each_region_s_lowest_row_on_water():
+    """Each region's contact (its lowest pixel row with water right below it, the median column of that
+    row, the mean of the two middle ones where even) against a plain per-region reference."""
+    from waterseg.fusion.outputs import obstacle_components
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        obstacle = rng.random((40, 60)) < 0.35
+        water = ~obstacle & (rng.random((40, 60)) < 0.7)
+        found, comps = obstacle_components(obstacle, min_area=1, water=water, connectivity=4)
+        below = np.zeros_like(water)
+        below[:-1] = water[1:]
+        for o in found:
+            vs, us = np.nonzero((comps == o.id) & below)
+            if not vs.size:
+                assert o.contact is None
+                continue
+            row = vs.max()
+            assert o.contact == (float(np.median(us[vs == row])), float(row))

@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -40,3 +41,20 @@ def test_euler_order_matches_axes():
     assert np.allclose(Rz @ [1, 0, 0], [0, 1, 0])
     Rx = rotation_from_euler(np.pi / 2, 0, 0)
     assert np.allclose(Rx @ [0, 1, 0], [0, 0, 1])
+
+
+def test_finite_rows_is_every_value_of_the_row_finite(rng):
+    from waterseg.geometry import finite_rows
+
+    for cols in (1, 2, 3, 4):
+        a = rng.normal(size=(500, cols)).astype(np.float32)
+        a[rng.random(a.shape) < 0.05] = np.nan
+        a[rng.random(a.shape) < 0.02] = np.inf
+        a[rng.random(a.shape) < 0.02] = -np.inf
+        np.testing.assert_array_equal(finite_rows(a), np.isfinite(a).all(axis=1))
+    assert finite_rows(np.zeros((0, 3))).shape == (0,)
+    assert finite_rows(np.zeros((4, 0))).all()
+    strided = rng.normal(size=(10, 10, 3))[::2, ::3].reshape(-1, 3)
+    np.testing.assert_array_equal(finite_rows(strided), np.ones(len(strided), bool))
+    with pytest.raises(ValueError, match="N, C"):
+        finite_rows(np.zeros(3))

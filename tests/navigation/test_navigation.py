@@ -596,3 +596,20 @@ def test_a_far_stereo_range_that_jumps_within_its_uncertainty_keeps_its_track():
     assert matched(3.0) == [(1, 0)] * 6  # reported from the second frame on, never missed
     old = matched(0.01)
     assert {i for i, _ in old} == {1} and any(missed for _, missed in old[2:5])
+
+
+def test_stable_order_and_the_region_median_match_numpy():
+    """The navigator's fast paths give numpy's own answers: the stable order of region labels (radix sort
+    on uint16) and a region's median disparity (one partial sort)."""
+    from waterseg.navigation.measure import stable_order
+    from waterseg.stereo.region_disparity import _median
+
+    rng = np.random.default_rng(5)
+    for n in (3, 300, 70000):
+        ids = rng.integers(0, n, 5000).astype(np.int32)
+        np.testing.assert_array_equal(stable_order(ids, n), np.argsort(ids, kind="stable"))
+    for size in (1, 2, 7, 1000, 1001):
+        for dtype in (np.float32, np.float64):
+            a = (55.0 / rng.uniform(2, 80, size)).astype(dtype)
+            assert _median(a) == np.median(a)
+            assert _median(a).dtype == np.median(a).dtype

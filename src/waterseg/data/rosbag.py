@@ -19,6 +19,7 @@ import numpy as np
 
 from waterseg.calibration.ros import RosCameraInfo, stereo_from_ros
 from waterseg.errors import ConfigError, DataError, DependencyError
+from waterseg.geometry.transforms import finite_rows
 from waterseg.roles import ROLES
 from waterseg.types import StereoCalibration
 
@@ -151,7 +152,7 @@ def decode_pointcloud2(msg: Any) -> np.ndarray:
     for i, name in enumerate(("x", "y", "z", "intensity")):
         if name in names:
             out[:, i] = rec[name]
-    return out[np.all(np.isfinite(out[:, :3]), axis=1)]
+    return out[finite_rows(out[:, :3])]
 
 
 def camera_info(msg: Any) -> RosCameraInfo:

@@ -145,13 +145,17 @@ def obstacle_components(
         vs, us = np.nonzero(on_water & (_lab > 0))
         ks = _lab[vs, us]
         if ks.size:
-            order = np.lexsort((us, -vs, ks))  # per region: lowest row first
+            order = np.lexsort((us, -vs, ks))  # per region: lowest row first, then left to right
             ks, vs, us = ks[order], vs[order], us[order]
             starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
-            for s0, s1 in zip(starts, np.r_[starts[1:], ks.size], strict=True):
-                row = vs[s0]
-                same = us[s0:s1][vs[s0:s1] == row]
-                contact[int(ks[s0])] = (float(np.median(same)), float(row))
+            # each region's lowest row is the run of (region, row) its first pixel starts: the median
+            # column of that run (the mean of its two middle ones where it is even, as np.median)
+            runs = np.flatnonzero(np.r_[True, (ks[1:] != ks[:-1]) | (vs[1:] != vs[:-1])])
+            ends = np.r_[runs, ks.size][np.searchsorted(runs, starts, side="right")]
+            length = ends - starts
+            median = (us[starts + (length - 1) // 2] + us[starts + length // 2]) / 2.0
+            for k, c, row in zip(ks[starts].tolist(), median.tolist(), vs[starts].tolist(), strict=True):
+                contact[k] = (c, float(row))
     out = []
     keep = [k for k in range(1, n) if stats[k, cv2.CC_STAT_AREA] >= min_area]
     keep.sort(key=lambda k: -int(stats[k, cv2.CC_STAT_AREA]))
@@ -173,7 +177,7 @@ def obstacle_components(
                 position=pos,
             )
         )
-    return out, lut[np.asarray(_lab, np.intp)]
+    return out, np.take(lut, np.asarray(_lab, np.int32))
 
 
 def water_edge(water: np.ndarray) -> np.ndarray:

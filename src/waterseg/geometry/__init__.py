@@ -30,6 +30,7 @@ from waterseg.geometry.stereo import (
 )
 from waterseg.geometry.transforms import (
     apply_transform,
+    finite_rows,
     invert_transform,
     is_rotation,
     make_transform,
@@ -53,6 +54,7 @@ __all__ = [
     "disparity_to_depth",
     "disparity_to_points",
     "distort",
+    "finite_rows",
     "fit_plane_lstsq",
     "fit_plane_ransac",
     "gather",

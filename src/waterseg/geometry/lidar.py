@@ -13,7 +13,7 @@ import numpy as np
 
 from waterseg._checks import as_image_size, check_array
 from waterseg.geometry.camera import project
-from waterseg.geometry.transforms import apply_transform
+from waterseg.geometry.transforms import apply_transform, finite_rows
 from waterseg.types import LidarCameraCalibration
 
 __all__ = ["LidarProjection", "gather", "project_lidar", "scatter", "scatter_index"]
@@ -56,7 +56,7 @@ def project_lidar(
         depth = hom[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
             uv = hom[:, :2] / np.where(depth > 0, depth, np.nan)[:, None]
-    finite = np.all(np.isfinite(uv), axis=1) & (depth > 0)
+    finite = finite_rows(uv) & (depth > 0)
     uv_safe = np.where(finite[:, None], uv, -1.0)
     pix = np.floor(uv_safe).astype(np.int64)
     valid = finite & (pix[:, 0] >= 0) & (pix[:, 0] < w) & (pix[:, 1] >= 0) & (pix[:, 1] < h)

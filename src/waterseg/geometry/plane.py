@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from waterseg.geometry.transforms import finite_rows
 from waterseg.types import Plane
 
 __all__ = ["PlaneFit", "fit_plane_lstsq", "fit_plane_ransac", "point_plane_distance"]
@@ -178,7 +179,7 @@ def _check_ransac_args(P: np.ndarray, threshold: float, confidence: float, **cou
 
 def _finite_rows(P: np.ndarray) -> np.ndarray:
     """The rows of ``P`` without NaN / inf (``P`` itself when all are finite)."""
-    return P if np.isfinite(P).all() else P[np.isfinite(P).all(axis=1)]
+    return P if np.isfinite(P).all() else P[finite_rows(P)]
 
 
 def _scoring_subset(P: np.ndarray, score_subset: int, gen: np.random.Generator) -> np.ndarray:
@@ -189,9 +190,9 @@ def _scoring_subset(P: np.ndarray, score_subset: int, gen: np.random.Generator) 
         S = _finite_rows(P)
     else:
         sub = P[gen.integers(0, n_all, score_subset)]
-        S = sub[np.isfinite(sub).all(axis=1)]
+        S = sub[finite_rows(sub)]
     if S.shape[0] < max(3, min(score_subset, n_all) // 8):
-        finite_idx = np.flatnonzero(np.isfinite(P).all(axis=1))
+        finite_idx = np.flatnonzero(finite_rows(P))
         if finite_idx.size < 3:
             return P[finite_idx]
         S = (

@@ -25,6 +25,7 @@ import cv2
 import numpy as np
 
 from waterseg.fusion.outputs import Obstacle
+from waterseg.geometry.transforms import finite_rows
 from waterseg.navigation.config import NavigationConfig
 from waterseg.navigation.frames import water_frame_transform
 from waterseg.types import Plane
@@ -92,7 +93,7 @@ class Evidence:
         h, w = components.shape
         u = np.rint(self.uv[:, 0]).astype(np.intp)
         v = np.rint(self.uv[:, 1]).astype(np.intp)
-        ok = (u >= 0) & (u < w) & (v >= 0) & (v < h) & np.all(np.isfinite(self.xyz), axis=1)
+        ok = (u >= 0) & (u < w) & (v >= 0) & (v < h) & finite_rows(self.xyz)
         ids = components[v[ok], u[ok]]
         return ids[ids > 0], self.xyz[ok][ids > 0]
 
@@ -180,7 +181,7 @@ def rejoin_fragments(
     sel = (lab > 0) & (ranges > 0)
     ids = lab[sel]
     rng = ranges[sel]
-    order = np.argsort(ids, kind="stable")
+    order = stable_order(ids, n)
     ids, rng = ids[order], rng[order]
     bounds = np.searchsorted(ids, np.arange(n + 1))
     disp = np.full(n, np.nan)
@@ -192,8 +193,10 @@ def rejoin_fragments(
     kernel = np.ones((2 * EDGE_SPAN + 1, 2 * EDGE_SPAN + 1), np.uint8)
     lo, hi = _label_range(lab, kernel, n)
     _, region = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+    # the region of the mask each fragment is a piece of (a fragment without ranges has no disparity and
+    # joins nothing: its pixels with ranges are enough)
     parent = np.zeros(n, np.int32)
-    parent[lab] = np.asarray(region, np.int32)  # the region of the mask each fragment is a piece of
+    parent[ids] = np.asarray(region, np.int32)[sel][order]
     pair = (lo < n) & (hi > lo)
     root = np.arange(n)
 
@@ -203,15 +206,15 @@ def rejoin_fragments(
             i = int(root[i])
         return i
 
-    for key in np.unique(lo[pair].astype(np.int64) * n + hi[pair]).tolist():
+    for key in np.unique(lo[pair].astype(np.int64) * n + hi[pair].astype(np.int64)).tolist():
         a, b = divmod(key, n)
         if abs(disp[a] - disp[b]) <= edge_px and parent[a] == parent[b]:
             root[find(a)] = find(b)
     # a cut pixel goes back where only one group of fragments lies about it: looked at only about the cuts
-    vs, us = np.nonzero(cut)
+    vs, us = np.flatnonzero(cut.any(axis=1)), np.flatnonzero(cut.any(axis=0))
     h, w = lab.shape
-    y0, y1 = max(0, int(vs.min()) - EDGE_SPAN), min(h, int(vs.max()) + EDGE_SPAN + 1)
-    x0, x1 = max(0, int(us.min()) - EDGE_SPAN), min(w, int(us.max()) + EDGE_SPAN + 1)
+    y0, y1 = max(0, int(vs[0]) - EDGE_SPAN), min(h, int(vs[-1]) + EDGE_SPAN + 1)
+    x0, x1 = max(0, int(us[0]) - EDGE_SPAN), min(w, int(us[-1]) + EDGE_SPAN + 1)
     g = np.array([find(i) for i in range(n)], np.int32)[lab[y0:y1, x0:x1]]  # 0 (no fragment) stays 0
     glo, ghi = _label_range(g, kernel, n)
     out = split.copy()
@@ -221,11 +224,19 @@ def rejoin_fragments(
 
 def _label_range(lab: np.ndarray, kernel: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     """(smallest, largest) label > 0 of ``lab`` (int, labels below ``n``) within ``kernel`` about each
-    pixel; the smallest is ``n`` where none lies there (the largest is then 0)."""
+    pixel; the smallest is ``n`` where none lies there (the largest is then 0). uint16 where the labels
+    fit (faster filters), else float32 (exact below 2**24)."""
     dtype = np.uint16 if n < np.iinfo(np.uint16).max else np.float32
-    hi = cv2.dilate(lab.astype(dtype), kernel)
-    lo = cv2.erode(np.where(lab > 0, lab, n).astype(dtype), kernel)
-    return lo.astype(np.int64), hi.astype(np.int64)
+    lab = lab.astype(dtype)
+    hi = cv2.dilate(lab, kernel)
+    lo = cv2.erode(np.where(lab > 0, lab, dtype(n)), kernel)
+    return lo, hi
+
+
+def stable_order(ids: np.ndarray, n: int) -> np.ndarray:
+    """np.argsort(ids, kind="stable") of labels below ``n``: as uint16 where they fit (numpy's radix sort,
+    a tenth of the time; the same order)."""
+    return np.argsort(ids.astype(np.uint16) if n <= np.iinfo(np.uint16).max + 1 else ids, kind="stable")
 
 
 def measure_obstacles(
@@ -249,10 +260,10 @@ def measure_obstacles(
         return []
     h, w = components.shape
     n = int(components.max()) + 1
-    pts_of = _points_by_region(components, n, evidence, config.min_points) if plane is not None else {}
+    nz = np.flatnonzero(components)  # the regions' pixels (flat), what the statistics below read
+    pts_of = _points_by_region(components, n, evidence, config.min_points, nz) if plane is not None else {}
     conf = None
     if water_prob is not None:
-        nz = np.flatnonzero(components)
         lab = components.reshape(-1)[nz]
         sums = np.bincount(lab, weights=1.0 - water_prob.reshape(-1)[nz], minlength=n)
         conf = sums / np.maximum(np.bincount(lab, minlength=n), 1)
@@ -323,31 +334,36 @@ def _refined(
 
 
 def _points_by_region(
-    components: np.ndarray, n: int, evidence: Evidence | None, min_points: int
+    components: np.ndarray,
+    n: int,
+    evidence: Evidence | None,
+    min_points: int,
+    nz: np.ndarray | None = None,
 ) -> dict[int, np.ndarray]:
     """Region id -> its evidence points (camera frame; at most MAX_POINTS, an even sample), for the regions
-    with enough of them (stereo: covering MIN_COVERAGE of the region)."""
+    with enough of them (stereo: covering MIN_COVERAGE of the region). ``nz``: the flat indices of the
+    regions' pixels, where found already."""
     pts_of: dict[int, np.ndarray] = {}
     if evidence is None:
         return pts_of
+    area = None
     if evidence.points is not None:
-        nz = np.flatnonzero(components)
+        if nz is None:
+            nz = np.flatnonzero(components)
         ids = components.reshape(-1)[nz]
+        area = np.bincount(ids, minlength=n)
         pts = evidence.points.reshape(-1, 3)[nz]
-        sel = np.all(np.isfinite(pts), axis=1)
+        sel = finite_rows(pts)
         ids, pts = ids[sel], pts[sel]
     else:
         ids, pts = evidence.in_regions(components)
-    order = np.argsort(ids, kind="stable")
-    ids, pts = ids[order], pts[order]
-    bounds = np.searchsorted(ids, np.arange(n + 1))
-    area = np.bincount(components.reshape(-1), minlength=n) if evidence.points is not None else None
+    counts = np.bincount(ids, minlength=n)
     for k in range(1, n):
-        count = int(bounds[k + 1] - bounds[k])
+        count = int(counts[k])
         if count < min_points or (area is not None and count < MIN_COVERAGE * area[k]):
             continue
         step = max(1, count // MAX_POINTS)
-        pts_of[k] = pts[bounds[k] : bounds[k + 1] : step]
+        pts_of[k] = pts[ids == k][::step]  # in the pixels' (points') order
     return pts_of
 
 
@@ -384,12 +400,12 @@ def _measured(
             and r > MAX_BEHIND * float(contact["distance_m"])
         ):
             return contact
-        x, y = _quantile(wp[:, 0], 0.5), _quantile(wp[:, 1], 0.5)
+        x, y = _quantiles(wp[:, :2], 0.5)
         bearing = np.arctan2(y, x)
         lateral = np.sort(-wp[:, 0] * np.sin(bearing) + wp[:, 1] * np.cos(bearing))
         lo, hi = _quantile(lateral, 0.05, True), _quantile(lateral, 0.95, True)
         height = max(0.0, _quantile(wp[:, 2], 0.95))
-        cam = [_quantile(pts[:, k], 0.5) for k in range(3)]
+        cam = _quantiles(pts, 0.5)
         if evidence.focal_baseline is not None:  # depth z = fB / d: dz = z^2 dd / fB, the range alike
             sigma = r * max(cam[2], 1e-6) * cfg.disparity_sigma_px / evidence.focal_baseline
         elif evidence.kind == EVIDENCE_POINTS_LIDAR:
@@ -405,6 +421,12 @@ def _measured(
             "evidence": evidence.kind,
         }
     return contact or {"distance_m": None, "position": None, "evidence": None}
+
+
+def _quantiles(a: np.ndarray, q: float) -> list[float]:
+    """:func:`_quantile` of each column of ``a`` (N, C), in one partial sort."""
+    k = int(round(q * (a.shape[0] - 1)))
+    return [float(v) for v in np.partition(a, k, axis=0)[k]]
 
 
 def _quantile(a: np.ndarray, q: float, is_sorted: bool = False) -> float:

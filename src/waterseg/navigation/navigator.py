@@ -11,6 +11,7 @@ import numpy as np
 from waterseg.classes import Label
 from waterseg.fusion.outputs import Obstacle, obstacle_components
 from waterseg.geometry.bev import BEVGrid, bev_grid
+from waterseg.geometry.transforms import finite_rows
 from waterseg.navigation.config import NavigationConfig
 from waterseg.navigation.free_space import FreeSpace, free_space
 from waterseg.navigation.measure import (
@@ -246,11 +247,15 @@ def _obstacle_points(
 
     pts = np.zeros((0, 3))
     if evidence is not None and evidence.points is not None:
-        sub = evidence.points[::POINT_STRIDE, ::POINT_STRIDE]
-        pts = sub[comps[::POINT_STRIDE, ::POINT_STRIDE] > 0]
+        # every POINT_STRIDE-th row and column of the frame, in the rows the regions span
+        rows = np.flatnonzero(comps.any(axis=1))
+        r0 = int(rows[0]) + (-int(rows[0])) % POINT_STRIDE if rows.size else 0
+        r1 = int(rows[-1]) + 1 if rows.size else 0
+        sub = evidence.points[r0:r1:POINT_STRIDE, ::POINT_STRIDE]
+        pts = sub[comps[r0:r1:POINT_STRIDE, ::POINT_STRIDE] > 0]
     elif evidence is not None:
         pts = evidence.in_regions(comps)[1]
-    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    pts = pts[finite_rows(pts)]
     if pts.shape[0]:
         return np.ascontiguousarray(to_water(pts, plane), np.float32)
     return np.zeros((0, 3), np.float32) if fs is None else free_space_points(fs)

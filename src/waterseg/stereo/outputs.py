@@ -23,6 +23,7 @@ from waterseg.fusion import (
 )
 from waterseg.geometry.bev import bev_grid
 from waterseg.geometry.stereo import create_sgbm_config
+from waterseg.geometry.transforms import finite_rows
 from waterseg.navigation import NavigationOutputs, Navigator
 from waterseg.navigation.measure import EVIDENCE_POINTS_STEREO, Evidence
 from waterseg.navigation.navigator import free_space_points
@@ -280,7 +281,7 @@ def _cloud_sample(
         return None, None
     pts = points[::stride, ::stride].reshape(-1, 3)
     lab = labels[::stride, ::stride].reshape(-1)
-    keep = np.all(np.isfinite(pts), axis=1)
+    keep = finite_rows(pts)
     return np.ascontiguousarray(pts[keep], np.float32), np.ascontiguousarray(lab[keep], np.uint8)
 
 

@@ -81,7 +81,7 @@ class RegionDisparity:
         if not good.any():
             return None
         disparity = self.focal_baseline / z[good]
-        d0 = float(np.median(disparity))
+        d0 = float(_median(disparity))
         vs, us = self._pixels(region, origin)
         if vs.size < 16:
             return None
@@ -146,9 +146,12 @@ class RegionDisparity:
         frac = (shifts - np.floor(shifts))[:, None]
         rv = stack[m] * (1.0 - frac) + stack[m + 1] * frac  # right[v, u - s], linear in s
         valid = np.isfinite(rv).all(axis=0)
-        if np.count_nonzero(valid) < 16:
+        count = np.count_nonzero(valid)
+        if count < 16:
             return None
-        cost = np.abs(rv[:, valid] - lv[valid]).mean(axis=1)
+        if count < valid.size:  # pixels whose shifts leave the image
+            rv, lv = rv[:, valid], lv[valid]
+        cost = np.abs(rv - lv).mean(axis=1)
         k = int(np.argmin(cost))
         if k == 0 or k == len(cost) - 1:
             return None
@@ -156,3 +159,13 @@ class RegionDisparity:
         offset = 0.5 * (cost[k - 1] - cost[k + 1]) / curve if curve > 0 else 0.0
         best = float(shifts[k] + offset * cfg.step_px)
         return best if best > max(cfg.step_px, self.min_disparity) else None
+
+
+def _median(a: np.ndarray) -> np.floating:
+    """np.median of a 1-D array without NaN, the same value (the mean of the two middle ones, in its
+    dtype, where the size is even) at a partial sort's cost."""
+    k = a.size // 2
+    if a.size % 2:
+        return np.partition(a, k)[k]
+    part = np.partition(a, (k - 1, k))
+    return (part[k - 1] + part[k]) / 2

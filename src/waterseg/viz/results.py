@@ -7,6 +7,7 @@ import numpy as np
 
 from waterseg.classes import ALERT_COLOR, DISPLAY_COLORS, Label
 from waterseg.geometry.bev import BEVGrid
+from waterseg.geometry.transforms import finite_rows
 from waterseg.viz.video import write_video
 
 __all__ = ["draw_legend", "render_bev", "render_result", "write_video"]  # write_video: from viz.video
@@ -21,7 +22,7 @@ TRACK_RGB = (0, 255, 255)
 
 def _free_space_polyline(out: np.ndarray, pts: np.ndarray) -> None:
     """Join consecutive finite points (P, 2) of a boundary, in place; a gap breaks the line."""
-    ok = np.all(np.isfinite(pts), axis=1)
+    ok = finite_rows(pts)
     # the runs of finite points, each one polyline (one call, not one a segment)
     edges = np.flatnonzero(np.diff(np.concatenate([[0], ok.astype(np.int8), [0]])))
     runs = [
