@@ -195,8 +195,9 @@ def test_the_stereo_network_on_onnxruntime_sleeps_between_runs(tmp_path):
 
 
 def test_the_next_frames_network_and_proposals_started_ahead_give_the_same_results(monkeypatch):
-    """Handed the next frame (``prefetch``, as the run loop does), the step starts that frame's network and
-    graph proposals once its own RWPS has fitted; every label and probability is the one of a pipeline
+    """Handed the next frame (``prefetch``, as the run loop does), the step matches that frame's pair once
+    its own disparity is there, and starts its network and graph proposals once its own RWPS has fitted;
+    every label and probability is the one of a pipeline
     that is not handed anything: across a reset, a dead-camera frame, a frame handed as a future of its
     read, a read that failed and a frame handed but never stepped. close() stops the thread."""
     import threading
@@ -214,6 +215,16 @@ def test_the_next_frames_network_and_proposals_started_ahead_give_the_same_resul
         return jobs
 
     monkeypatch.setattr(NextFrame, "take", counted)
+    matched: list[bool] = []
+    take_pair = NextFrame.take_pair
+
+    def counted_pair(self, left, right):
+        pair = take_pair(self, left, right)
+        if left is not None:  # a step's (not one dropping the match started before)
+            matched.append(pair is not None)
+        return pair
+
+    monkeypatch.setattr(NextFrame, "take_pair", counted_pair)
     sim = _sim("harbour-day", frames=9, seed=5)
     pipe = create_pipeline_config("fused", rwps={"nominal_height": sim.config.camera.height_above_water})
     images = [sim.frame(i) for i in range(9)]
@@ -237,6 +248,7 @@ def test_the_next_frames_network_and_proposals_started_ahead_give_the_same_resul
     failed: Future = Future()
     failed.set_exception(OSError("a broken file"))
     taken.clear()
+    matched.clear()
     for i, fr in enumerate(fs):
         if i == 4:
             seg.reset()
@@ -255,7 +267,36 @@ def test_the_next_frames_network_and_proposals_started_ahead_give_the_same_resul
         assert r.status == expected[i].status and r.horizon == expected[i].horizon
         if i == 0:
             assert any(t.name.startswith("waterseg-ahead") for t in threading.enumerate())
+            assert any(t.name.startswith("waterseg-match") for t in threading.enumerate())
     # taken at frames 1, 2 and 5; not at 0, 3 (the read failed), 4 (reset), 7 (after the dead camera), 8
     assert taken == [False, True, True, False, False, True, False, False]
+    # the pair matched ahead: at 1, 2, 4 (a match is kept across a reset) and 5; not at 0, 3, 7 (the one
+    # started was the dead camera's, which never matched) and 8 (the frame handed was never stepped); the
+    # dead camera's own step (6) matches nothing
+    assert matched == [False, True, True, False, True, True, False, False]
     seg.close()
-    assert not any(t.name.startswith("waterseg-ahead") for t in threading.enumerate())
+    assert not any(t.name.startswith(("waterseg-ahead", "waterseg-match")) for t in threading.enumerate())
+
+
+def test_a_pair_that_failed_to_match_ahead_is_matched_by_the_step_itself():
+    """A match started ahead that failed (or was started for other arrays) is dropped: take_pair gives
+    None, and the step matches the pair itself (raising its own error where there is one)."""
+    from waterseg.stereo.ahead import NextFrame
+    from waterseg.types import Frame
+
+    def broken(left, right):
+        raise ValueError("no match")
+
+    img = np.zeros((4, 6, 3), np.uint8)
+    nxt = NextFrame()
+    nxt.upcoming = Frame(img, right=img.copy())
+    nxt.start_pair(lambda f: True, broken)
+    assert nxt.take_pair(nxt.upcoming.image, nxt.upcoming.right) is None
+    nxt.start_pair(lambda f: True, lambda a, b: (a, b, a[..., 0], 0.0))
+    assert nxt.take_pair(img.copy(), nxt.upcoming.right) is None  # other arrays
+    nxt.start_pair(lambda f: False, lambda a, b: (a, b, a[..., 0], 0.0))  # does not fit: nothing starts
+    assert nxt.take_pair(nxt.upcoming.image, nxt.upcoming.right) is None
+    nxt.start_pair(lambda f: True, lambda a, b: (a, b, a[..., 0], 0.0))
+    left, right, disparity, seconds = nxt.take_pair(nxt.upcoming.image, nxt.upcoming.right)
+    assert left is img and disparity.shape == (4, 6)
+    nxt.close()

@@ -1,13 +1,18 @@
-"""The next stereo frame's network and graph proposals, started as soon as this frame's RWPS has fitted.
+"""The next stereo frame's work, started while this frame's is under way.
 
-They need only the next left image and this frame's horizon (the network's prior, the proposals' crop),
-so they run on a thread of their own (``waterseg-ahead``) while this frame's fusion and outputs go on,
-and the next step finds them under way. The results are the same as a step that starts them itself.
-The run loop hands the pipeline the next frame (``prefetch``); a user's own loop that does not gets the
+- Its pair, rectified and matched by SGBM (:class:`PairMatcher`), as soon as this frame's own disparity is
+  there: the match needs nothing of this frame, so it runs on a thread of its own (``waterseg-match``)
+  beside this frame's plane, fusion and outputs.
+- Its network and graph proposals, as soon as this frame's RWPS has fitted: they need only the next left
+  image and this frame's horizon (the network's prior, the proposals' crop), on ``waterseg-ahead``.
+
+The next step finds them under way. The results are the same as a step that does the work itself. The
+run loop hands the pipeline the next frame (``prefetch``); a user's own loop that does not gets the
 pipeline as before."""
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
@@ -15,10 +20,53 @@ from typing import Any
 
 import numpy as np
 
+from waterseg.geometry.stereo import (
+    RectificationMaps,
+    SGBMSettings,
+    compute_disparity,
+    create_sgbm,
+    create_sgbm_config,
+    rectify_pair,
+)
+from waterseg.stereo.outputs import checked_image
 from waterseg.stream.ahead import frame_of
 from waterseg.types import Frame, HorizonLine
 
-__all__ = ["NextFrame"]
+__all__ = ["NextFrame", "PairMatcher"]
+
+
+class PairMatcher:
+    """A stereo pair rectified (``maps``: None where the calibration says it is rectified already) and
+    matched by SGBM with ``settings``, its matcher made again where the images' width changes. One per
+    thread: an OpenCV matcher is not shared."""
+
+    def __init__(self, settings: str | SGBMSettings, maps: RectificationMaps | None) -> None:
+        self.settings = settings
+        self.maps = maps
+        self._matcher: Any = None
+        self._width = -1
+
+    def rectify(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return rectify_pair(left, right, self.maps) if self.maps is not None else (left, right)
+
+    def disparity(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
+        """(H, W) float32 of the rectified pair, NaN = invalid."""
+        if self._matcher is None or self._width != left.shape[1]:
+            self._matcher = create_sgbm(create_sgbm_config(self.settings, left.shape[1]))
+            self._width = left.shape[1]
+        return compute_disparity(left, right, matcher=self._matcher)
+
+    def __call__(
+        self, left: np.ndarray, right: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """(rectified left, rectified right, disparity, the seconds it took) of a pair as the step checks
+        it (its images as (H, W, 3) uint8, a ValueError where they differ in size)."""
+        t = time.perf_counter()
+        left, right = checked_image(left, "left"), checked_image(right, "right")
+        if left.shape != right.shape:
+            raise ValueError(f"left and right images differ in size: {left.shape} vs {right.shape}")
+        left_r, right_r = self.rectify(left, right)
+        return left_r, right_r, self.disparity(left_r, right_r), time.perf_counter() - t
 
 
 @dataclass
@@ -45,6 +93,37 @@ class NextFrame:
         self.stepping: Frame | None = None
         self._pool: ThreadPoolExecutor | None = None
         self._jobs: _Jobs | None = None
+        self._match_pool: ThreadPoolExecutor | None = None
+        #: (left, right, the match's future) of the upcoming frame's pair
+        self._pair: tuple[np.ndarray, np.ndarray, Future[Any]] | None = None
+
+    def start_pair(self, fits: Callable[[Frame], bool], match: PairMatcher) -> None:
+        """Start matching the upcoming frame's pair on ``waterseg-match`` (once it has been read and where
+        it ``fits``). A match is a pure function of the two images: it is kept across :meth:`drop` (a
+        reset), and a step takes it only for the same two arrays."""
+        frame = frame_of(self.upcoming) if self.upcoming is not None else None
+        if frame is None or frame is self.stepping or frame.right is None:
+            return
+        if self._pair is not None and self._pair[0] is frame.image and self._pair[1] is frame.right:
+            return
+        if not fits(frame):
+            return
+        self.take_pair(None, None)  # one match at a time: the one started before ends first
+        if self._match_pool is None:
+            self._match_pool = ThreadPoolExecutor(1, thread_name_prefix="waterseg-match")
+        self._pair = (frame.image, frame.right, self._match_pool.submit(match, frame.image, frame.right))
+
+    def take_pair(
+        self, left: np.ndarray | None, right: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float] | None:
+        """The match (:meth:`PairMatcher.__call__`) started for these very arrays, else None (one that
+        is not theirs, or that failed, is waited for and dropped: the step then matches the pair itself,
+        and raises its own error where there is one)."""
+        pair, self._pair = self._pair, None
+        if pair is None:
+            return None
+        ok = pair[2].exception() is None
+        return pair[2].result() if ok and pair[0] is left and pair[1] is right else None
 
     def start(
         self,
@@ -89,7 +168,9 @@ class NextFrame:
 
     def close(self) -> None:
         self.drop()
+        self.take_pair(None, None)
         self.upcoming = None
-        if self._pool is not None:
-            self._pool.shutdown(wait=True)
-            self._pool = None
+        for pool in (self._pool, self._match_pool):
+            if pool is not None:
+                pool.shutdown(wait=True)
+        self._pool = self._match_pool = None

@@ -31,16 +31,12 @@ from waterseg.fusion import (
 )
 from waterseg.fusion.visual_horizon import VisualHorizon
 from waterseg.geometry.stereo import (
-    compute_disparity,
-    create_sgbm,
-    create_sgbm_config,
     rectification_maps,
     rectify_left,
-    rectify_pair,
 )
 from waterseg.navigation import Navigator
 from waterseg.results import FrameResult
-from waterseg.stereo.ahead import NextFrame
+from waterseg.stereo.ahead import NextFrame, PairMatcher
 from waterseg.stereo.config import (
     DEFAULT_PRESETS,
     PIPELINE_PRESETS,
@@ -108,8 +104,8 @@ class StereoWaterSegmenter:
         self._maps = rectification_maps(calibration) if self._rectify else None
         self.navigator = Navigator(self.config.navigation)
         self._out = StereoOutputs(cfg, calibration, self.navigator, self._rectify)
-        self._matcher: Any = None
-        self._matcher_width = -1
+        self._match = PairMatcher(cfg.sgbm, self._maps)  # this thread's; the next frame's has its own
+        self._match_ahead = PairMatcher(cfg.sgbm, self._maps)
         self._temporal = TemporalFilter(cfg.fusion.temporal_frames)
         self._frozen = FrozenDetector()
         self._index = 0
@@ -179,7 +175,7 @@ class StereoWaterSegmenter:
         self, left: np.ndarray, right: np.ndarray, imu: Attitude | None = None, id: str = ""
     ) -> FrameResult:
         """One stereo pair -> FrameResult (:meth:`step` from arrays)."""
-        given = left  # the caller's array: the next frame's jobs were started for it
+        given, frame_right = left, right  # the caller's arrays: the next frame's jobs were started for them
         left = checked_image(left, "left")
         right = checked_image(right, "right")
         if left.shape != right.shape:
@@ -196,11 +192,9 @@ class StereoWaterSegmenter:
             self._index += 1
             return FrameResult.camera_degraded(left.shape[:2], why, self._index - 1, id)
         sw = Stopwatch()
+        matched = self._next.take_pair(given, frame_right)  # matched beside the step before, if it was
         with sw("rectify"):
-            if self._maps is not None:
-                left_r, right_r = rectify_pair(left, right, self._maps)
-            else:
-                left_r, right_r = left, right
+            left_r, right_r = matched[:2] if matched is not None else self._match.rectify(left, right)
         ahead = self._next.take(given, self._last_horizon)  # started by the step before, if any
         pending = ahead.network if ahead is not None else None
         early = ahead.proposals if ahead is not None else None
@@ -212,10 +206,10 @@ class StereoWaterSegmenter:
             early = self._pool().submit(self._propose, left_r, self._last_horizon)
         try:
             with sw("disparity"):
-                if self._matcher is None or self._matcher_width != left.shape[1]:
-                    self._matcher = create_sgbm(create_sgbm_config(self.config.sgbm, left.shape[1]))
-                    self._matcher_width = left.shape[1]
-                disparity = compute_disparity(left_r, right_r, matcher=self._matcher)
+                disparity = matched[2] if matched is not None else self._match.disparity(left_r, right_r)
+            if matched is not None:
+                sw.timings["disparity_beside"] = matched[3]
+            self._next.start_pair(self._fits, self._match_ahead)  # the next pair, beside what follows
         finally:
             if pending is not None:
                 with sw("appearance_wait"):
@@ -240,11 +234,6 @@ class StereoWaterSegmenter:
         """The next frame's network and proposals, with the horizon this frame has just given them."""
         if self._next.upcoming is None:
             return
-        w, h = self.calibration.left.image_size
-
-        def fits(frame: Frame) -> bool:
-            img = np.asarray(frame.image)
-            return img.shape[:2] == (h, w) and np.asarray(frame.right).shape[:2] == (h, w)
 
         def rectify(left: np.ndarray) -> np.ndarray:  # as the step rectifies its left image
             left = checked_image(left, "left")
@@ -252,11 +241,16 @@ class StereoWaterSegmenter:
 
         self._next.start(
             self._last_horizon,
-            fits,
+            self._fits,
             rectify,
             self._predict_appearance if self._appearance_first() else None,
             self._propose if self._early_proposals() else None,
         )
+
+    def _fits(self, frame: Frame) -> bool:
+        """The frame's images have the calibration's size (what is started ahead for it)."""
+        w, h = self.calibration.left.image_size
+        return np.asarray(frame.image).shape[:2] == (h, w) and np.asarray(frame.right).shape[:2] == (h, w)
 
     def _pool(self) -> ThreadPoolExecutor:
         if self._worker is None:
