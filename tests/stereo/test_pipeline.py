@@ -266,5 +266,6 @@ def test_sgbm_is_a_structured_config_and_a_preset_name_still_reads(tmp_path):
     seg = StereoWaterSegmenter(sim.calibration, cfg)
     f = sim.frame(0)
     seg.segment(f.left, f.right)
-    assert seg._matcher.getBlockSize() == 7 and seg._matcher.getUniquenessRatio() == 3
+    matcher = seg._match._matcher
+    assert matcher.getBlockSize() == 7 and matcher.getUniquenessRatio() == 3
     seg.close()
