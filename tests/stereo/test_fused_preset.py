@@ -298,5 +298,5 @@ def test_a_pair_that_failed_to_match_ahead_is_matched_by_the_step_itself():
     assert nxt.take_pair(nxt.upcoming.image, nxt.upcoming.right) is None
     nxt.start_pair(lambda f: True, lambda a, b: (a, b, a[..., 0], 0.0))
     left, right, disparity, seconds = nxt.take_pair(nxt.upcoming.image, nxt.upcoming.right)
-    assert left is img and disparity.shape == (4, 6)
+    assert left is img and right is nxt.upcoming.right and disparity.shape == (4, 6) and seconds == 0.0
     nxt.close()

@@ -203,3 +203,29 @@ def test_on_the_simulator_refined_ranges_are_nearer_the_truth():
         errors[enabled] = float(np.median(e))
     assert errors[True] < 0.8 * errors[False]
     assert errors[True] < 0.05
+
+
+def test_regions_refined_together_are_refined_as_each_alone():
+    """refine_many (one gather for all the regions, then each one's costs) gives every region the points
+    one call for it alone gives, bit for bit, and None where that gives None."""
+    rng = np.random.default_rng(11)
+    h, w = 60, 120
+    left = rng.integers(0, 255, (h, w, 3), dtype=np.uint8)
+    right = np.roll(left, -3, axis=1)  # a 3 px disparity everywhere (the wrapped edge is noise)
+    ref = RegionDisparity(left, right, FB, RegionDisparityConfig())
+    items = []
+    for x0, y0, d in ((5, 5, 3.1), (40, 20, 2.9), (80, 35, 3.3), (0, 0, 3.0), (100, 50, 8.0)):
+        region = np.zeros((12, 18), bool)
+        region[2:10, 3:15] = True
+        n = int(region.sum())
+        z = np.full(n, FB / d, np.float32)
+        pts = np.stack([np.ones(n, np.float32), np.ones(n, np.float32), z], -1)
+        items.append((region, (x0, y0), pts))
+    alone = [ref(*item) for item in items]
+    together = ref.refine_many(items)
+    assert any(a is not None for a in alone)
+    for a, t in zip(alone, together, strict=True):
+        assert (a is None) == (t is None)
+        if a is not None:
+            np.testing.assert_array_equal(a, t)
+    assert ref.refine_many([]) == [] and ref.match_many([]) == []

@@ -277,12 +277,13 @@ def measure_obstacles(
         over[1:] = above[:-1]
         tall = np.bincount(components[over], minlength=n) > 0
     T = water_frame_transform(plane) if plane is not None else None
+    refined = None
+    if evidence is not None and evidence.refine is not None and plane is not None:
+        refined = _refined(obstacles, pts_of, components, evidence, plane, K, T, pixel_map)
     out = []
     for o in obstacles:
         x0, _y0, x1, y1 = o.box
-        pts = pts_of.get(o.id)
-        if evidence is not None and evidence.refine is not None and plane is not None:
-            pts = _refined(o, pts, components, evidence, plane, K, T, pixel_map)
+        pts = refined[o.id] if refined is not None else pts_of.get(o.id)
         m = _measured(o, pts, plane, K, T, evidence, pixel_map, config)
         side = x0 == 0 or x1 == w - 1
         static = (bottom and y1 == h - 1) or (side and sky_touch is not None and bool(sky_touch[o.id]))
@@ -305,32 +306,44 @@ def measure_obstacles(
 
 
 def _refined(
-    o: Obstacle,
-    pts: np.ndarray | None,
+    obstacles: list[Obstacle],
+    pts_of: dict[int, np.ndarray],
     components: np.ndarray,
     evidence: Evidence,
     plane: Plane,
     K: np.ndarray | None,
     T: np.ndarray | None,
     pixel_map: tuple[np.ndarray, np.ndarray] | None,
-) -> np.ndarray | None:
-    """``pts`` refined by the evidence's refiner (the region's crop, one pixel wider each side); a region
-    without points of its own gets them from the refiner, matched about its water contact's depth."""
+) -> dict[int, np.ndarray | None]:
+    """Each obstacle's points (by id) refined by the evidence's refiner (the region's crop, one pixel wider
+    each side; all of them in one pass where it has ``refine_many``); a region without points of its own
+    gets them from the refiner, matched about its water contact's depth."""
     assert evidence.refine is not None
     h, w = components.shape
-    x0, y0, x1, y1 = o.box
-    x0, y0, x1, y1 = max(0, x0 - 1), max(0, y0 - 1), min(w - 1, x1 + 1), min(h - 1, y1 + 1)
-    region = components[y0 : y1 + 1, x0 : x1 + 1] == o.id
-    origin = (x0, y0 + evidence.row0)
-    if pts is not None:
-        out = evidence.refine(region, origin, pts)
-        return pts if out is None else out
-    if o.contact is None or K is None or T is None:
-        return None
-    contact = _on_contact(o, plane, K, T, pixel_map)
-    if contact is None:
-        return None
-    return evidence.refine.points_of(region, origin, float(contact["position"][2]))
+    out: dict[int, np.ndarray | None] = {}
+    items: list[tuple[np.ndarray, tuple[int, int], np.ndarray]] = []
+    ids: list[int] = []
+    for o in obstacles:
+        x0, y0, x1, y1 = o.box
+        x0, y0, x1, y1 = max(0, x0 - 1), max(0, y0 - 1), min(w - 1, x1 + 1), min(h - 1, y1 + 1)
+        region = components[y0 : y1 + 1, x0 : x1 + 1] == o.id
+        origin = (x0, y0 + evidence.row0)
+        pts = pts_of.get(o.id)
+        if pts is not None:
+            items.append((region, origin, pts))
+            ids.append(o.id)
+            continue
+        out[o.id] = None
+        if o.contact is None or K is None or T is None:
+            continue
+        contact = _on_contact(o, plane, K, T, pixel_map)
+        if contact is not None:
+            out[o.id] = evidence.refine.points_of(region, origin, float(contact["position"][2]))
+    many = getattr(evidence.refine, "refine_many", None)
+    done = many(items) if many is not None else [evidence.refine(*item) for item in items]
+    for k, item, refined in zip(ids, items, done, strict=True):
+        out[k] = item[2] if refined is None else refined
+    return out
 
 
 def _points_by_region(

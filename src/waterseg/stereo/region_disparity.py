@@ -76,20 +76,30 @@ class RegionDisparity:
         return cv2.cvtColor(img, cv2.COLOR_RGB2GRAY) if img.ndim == 3 else img
 
     def __call__(self, region: np.ndarray, origin: tuple[int, int], points: np.ndarray) -> np.ndarray | None:
-        z = points[:, 2]
-        good = np.isfinite(z) & (z > 0)
-        if not good.any():
-            return None
-        disparity = self.focal_baseline / z[good]
-        d0 = float(_median(disparity))
-        vs, us = self._pixels(region, origin)
-        if vs.size < 16:
-            return None
-        best = self.match(vs, us, d0)
-        if best is None:
-            return None
-        out = points.copy()
-        out[good] *= d0 / best
+        return self.refine_many([(region, origin, points)])[0]
+
+    def refine_many(
+        self, items: list[tuple[np.ndarray, tuple[int, int], np.ndarray]]
+    ) -> list[np.ndarray | None]:
+        """:meth:`__call__` of every (region, origin, points) of ``items``, their matches in one pass (the
+        same values: each region's costs are its own pixels' mean, as one region's)."""
+        out: list[np.ndarray | None] = [None] * len(items)
+        todo: list[tuple[int, np.ndarray, float, np.ndarray, np.ndarray]] = []
+        for i, (region, origin, points) in enumerate(items):
+            z = points[:, 2]
+            good = np.isfinite(z) & (z > 0)
+            if not good.any():
+                continue
+            d0 = float(_median(self.focal_baseline / z[good]))
+            vs, us = self._pixels(region, origin)
+            if vs.size >= 16:
+                todo.append((i, good, d0, vs, us))
+        bests = self.match_many([(vs, us, d0) for _, _, d0, vs, us in todo])
+        for (i, good, d0, _, _), best in zip(todo, bests, strict=True):
+            if best is not None:
+                pts = items[i][2].copy()
+                pts[good] *= d0 / best
+                out[i] = pts
         return out
 
     def points_of(self, region: np.ndarray, origin: tuple[int, int], depth: float) -> np.ndarray | None:
@@ -130,21 +140,47 @@ class RegionDisparity:
         """The disparity in ``d0 +- span_px`` at which the left pixels (vs, us) best match the right image
         (the mean absolute difference, the right image interpolated linearly along the row; a parabola
         through the best shift and its neighbours), or None: the best at the span's end or not positive."""
+        return self.match_many([(vs, us, d0)])[0]
+
+    def match_many(self, regions: list[tuple[np.ndarray, np.ndarray, float]]) -> list[float | None]:
+        """:meth:`match` of each (vs, us, d0) of ``regions``: the images' pixels at the whole shifts gathered
+        for all of them at once, then each region's shifts interpolated and its costs over its own
+        pixels (the same values as one region's alone)."""
+        if not regions:
+            return []
         cfg = self.config
         w = self._images[1].shape[1]
-        shifts = d0 + np.arange(-cfg.span_px, cfg.span_px + cfg.step_px / 2, cfg.step_px)
-        lo, hi = int(np.floor(shifts[0])), int(np.floor(shifts[-1])) + 1
-        # right[v, u - m] for every whole shift m the fractional ones lie between (NaN: off the image)
-        cols = us[None, :] - np.arange(lo, hi + 1)[:, None]
+        sizes = np.array([vs.size for vs, _, _ in regions])
+        vs = np.concatenate([r[0] for r in regions])
+        us = np.concatenate([r[1] for r in regions])
+        of = np.repeat(np.arange(len(regions)), sizes)  # each pixel's region
+        offsets = np.arange(-cfg.span_px, cfg.span_px + cfg.step_px / 2, cfg.step_px)
+        shifts = np.array([d0 for _, _, d0 in regions])[:, None] + offsets  # (R, S), as match's
+        floor = np.floor(shifts)
+        lo = floor[:, 0].astype(np.intp)
+        whole = int((floor[:, -1].astype(np.intp) + 1 - lo).max()) + 1  # whole shifts a region spans
+        # right[v, u - m] for every whole shift m each pixel's region lies between (NaN: off the image)
+        cols = us[None, :] - (lo[of][None, :] + np.arange(whole)[:, None])
         inside = (cols >= 0) & (cols < w)
         v0 = int(vs.min())
         rows = vs - v0
         right = self._grey_rows(1, v0, int(vs.max()) + 1)
         stack = np.where(inside, right[rows[None, :], np.clip(cols, 0, w - 1)].astype(np.float32), np.nan)
         lv = self._grey_rows(0, v0, int(vs.max()) + 1)[rows, us].astype(np.float32)
-        m = np.floor(shifts).astype(np.intp) - lo
-        frac = (shifts - np.floor(shifts))[:, None]
-        rv = stack[m] * (1.0 - frac) + stack[m + 1] * frac  # right[v, u - s], linear in s
+        m = floor.astype(np.intp) - lo[:, None]  # (R, S): each shift's whole shift below, per region
+        frac = shifts - floor
+        out: list[float | None] = []
+        ends = np.cumsum(sizes)
+        for r, (a, b) in enumerate(zip(ends - sizes, ends, strict=True)):
+            f = frac[r][:, None]
+            rv = stack[m[r], a:b] * (1.0 - f) + stack[m[r] + 1, a:b] * f  # right[v, u - s], linear in s
+            out.append(self._best(rv, lv[a:b], shifts[r]))
+        return out
+
+    def _best(self, rv: np.ndarray, lv: np.ndarray, shifts: np.ndarray) -> float | None:
+        """The disparity of one region's least cost (:meth:`match`): ``rv`` (S, N) its right pixels at
+        each shift (NaN off the image), ``lv`` (N,) its left ones."""
+        cfg = self.config
         valid = np.isfinite(rv).all(axis=0)
         count = np.count_nonzero(valid)
         if count < 16:
