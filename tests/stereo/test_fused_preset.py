@@ -300,3 +300,29 @@ def test_a_pair_that_failed_to_match_ahead_is_matched_by_the_step_itself():
     left, right, disparity, seconds = nxt.take_pair(nxt.upcoming.image, nxt.upcoming.right)
     assert left is img and right is nxt.upcoming.right and disparity.shape == (4, 6) and seconds == 0.0
     nxt.close()
+
+
+def test_match_ahead_off_matches_each_pair_in_its_own_step():
+    """``match_ahead=False``: no thread matches the next pair, and the labels are the same."""
+    import dataclasses
+
+    from waterseg.types import Frame
+
+    sim = _sim("harbour-day", frames=3, seed=2)
+    frames = [Frame(f.left, right=f.right, id=str(i)) for i, f in enumerate(sim.frame(i) for i in range(3))]
+    cfg = create_pipeline_config("waterseg", rwps={"nominal_height": sim.config.camera.height_above_water})
+    labels = {}
+    for ahead in (True, False):
+        seg = StereoWaterSegmenter(sim.calibration, dataclasses.replace(cfg, match_ahead=ahead))
+        out = []
+        for i, fr in enumerate(frames):
+            seg.prefetch(fr)
+            if i + 1 < len(frames):
+                seg.prefetch(frames[i + 1])
+            out.append(seg.step(fr).labels)
+            if i == 1:  # this pipeline's own match thread
+                assert (seg._next._match_pool is not None) == ahead
+        seg.close()
+        labels[ahead] = out
+    for a, b in zip(labels[True], labels[False], strict=True):
+        np.testing.assert_array_equal(a, b)

@@ -62,6 +62,10 @@ class StereoPipelineConfig:
     #: segments those of a crop a few rows different (nine simulator presets: every one within 0.0005
     #: mIoU of the late proposals; docs/benchmarks.md). False: after RWPS, cropped at this frame's horizon
     early_proposals: bool = True
+    #: a run hands the step the next frame: its pair is rectified and matched on a thread of its own as
+    #: soon as this frame's disparity is there, beside this frame's plane, fusion and outputs (the same
+    #: results; without a network the step 1.93x -> 1.45x SGBM as a run steps it, docs/benchmarks.md)
+    match_ahead: bool = True
     #: the planner outputs: obstacles measured from their disparity, free space by bearing, tracks
     navigation: NavigationConfig = field(default_factory=NavigationConfig)
     #: the planner outputs' ranges: each obstacle's disparity refined as a whole against the right image

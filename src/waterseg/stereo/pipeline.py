@@ -209,7 +209,8 @@ class StereoWaterSegmenter:
                 disparity = matched[2] if matched is not None else self._match.disparity(left_r, right_r)
             if matched is not None:
                 sw.timings["disparity_beside"] = matched[3]
-            self._next.start_pair(self._fits, self._match_ahead)  # the next pair, beside what follows
+            if self.config.match_ahead:  # the next pair, beside what follows
+                self._next.start_pair(self._fits, self._match_ahead)
         finally:
             if pending is not None:
                 with sw("appearance_wait"):
