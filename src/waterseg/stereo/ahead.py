@@ -84,9 +84,10 @@ class _Jobs:
 
 class NextFrame:
     """``upcoming``: what the run loop handed (the next frame, or its read); ``stepping``: the frame being
-    stepped (never started ahead). One thread runs every job, in order, so the network and the proposer
-    are never called by two threads at once: a job that is not taken is waited for before anything else
-    calls them (:meth:`take`, :meth:`drop`)."""
+    stepped (never started ahead). One thread runs every network and proposer job, in order, so the
+    network and the proposer are never called by two threads at once: a job that is not taken is waited
+    for before anything else calls them (:meth:`take`, :meth:`drop`). The pair's match runs on a thread of
+    its own, with its own matcher (:meth:`start_pair`, :meth:`take_pair`)."""
 
     def __init__(self) -> None:
         self.upcoming: Frame | Future[Frame] | None = None
