@@ -54,7 +54,9 @@ MIRRORED_SHARE = 0.2
 
 class RegionRefiner(Protocol):
     """Refines one region's 3D points against the images they came from (stereo: its disparity matched to
-    a fraction of a pixel, :class:`waterseg.stereo.region_disparity.RegionDisparity`)."""
+    a fraction of a pixel, :class:`waterseg.stereo.region_disparity.RegionDisparity`). A refiner may also
+    have ``refine_many(items)``: :meth:`__call__` of every (region, origin, points) at once, which the
+    navigator then uses."""
 
     def __call__(self, region: np.ndarray, origin: tuple[int, int], points: np.ndarray) -> np.ndarray | None:
         """``region`` (h, w) bool: the region's pixels in a crop whose top-left pixel is ``origin`` (x, y)

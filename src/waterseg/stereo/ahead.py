@@ -28,7 +28,7 @@ from waterseg.geometry.stereo import (
     create_sgbm_config,
     rectify_pair,
 )
-from waterseg.stereo.outputs import checked_image
+from waterseg.stereo.outputs import checked_pair
 from waterseg.stream.ahead import frame_of
 from waterseg.types import Frame, HorizonLine
 
@@ -62,9 +62,7 @@ class PairMatcher:
         """(rectified left, rectified right, disparity, the seconds it took) of a pair as the step checks
         it (its images as (H, W, 3) uint8, a ValueError where they differ in size)."""
         t = time.perf_counter()
-        left, right = checked_image(left, "left"), checked_image(right, "right")
-        if left.shape != right.shape:
-            raise ValueError(f"left and right images differ in size: {left.shape} vs {right.shape}")
+        left, right = checked_pair(left, right)
         left_r, right_r = self.rectify(left, right)
         return left_r, right_r, self.disparity(left_r, right_r), time.perf_counter() - t
 

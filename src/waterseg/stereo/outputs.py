@@ -32,7 +32,7 @@ from waterseg.stereo.region_disparity import RegionDisparity
 from waterseg.stereo.rwps import RWPSResult, RWPSStatus
 from waterseg.types import Plane, StereoCalibration
 
-__all__ = ["CLOUD_STRIDE", "StereoOutputs", "checked_image", "overall_status"]
+__all__ = ["CLOUD_STRIDE", "StereoOutputs", "checked_image", "checked_pair", "overall_status"]
 
 
 class StereoOutputs:
@@ -293,6 +293,14 @@ def checked_image(image: np.ndarray, name: str) -> np.ndarray:
     if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
         raise ValueError(f"{name} must be an (H, W, 3) uint8 RGB image, got {img.shape} {img.dtype}")
     return img
+
+
+def checked_pair(left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Both images :func:`checked_image`, or a ValueError where they differ in size."""
+    left, right = checked_image(left, "left"), checked_image(right, "right")
+    if left.shape != right.shape:
+        raise ValueError(f"left and right images differ in size: {left.shape} vs {right.shape}")
+    return left, right
 
 
 def overall_status(rwps: RWPSStatus, fusion: FusionStatus, error: str | None) -> str:

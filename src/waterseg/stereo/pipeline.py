@@ -45,7 +45,7 @@ from waterseg.stereo.config import (
     default_preset,
 )
 from waterseg.stereo.mounting import read_mounting, write_mounting
-from waterseg.stereo.outputs import StereoOutputs, checked_image, overall_status
+from waterseg.stereo.outputs import StereoOutputs, checked_image, checked_pair, overall_status
 from waterseg.stereo.rwps import RWPS, Mounting, RWPSResult
 from waterseg.stream.health import FrozenDetector, camera_health
 from waterseg.timing import Stopwatch
@@ -176,10 +176,7 @@ class StereoWaterSegmenter:
     ) -> FrameResult:
         """One stereo pair -> FrameResult (:meth:`step` from arrays)."""
         given, frame_right = left, right  # the caller's arrays: the next frame's jobs were started for them
-        left = checked_image(left, "left")
-        right = checked_image(right, "right")
-        if left.shape != right.shape:
-            raise ValueError(f"left and right images differ in size: {left.shape} vs {right.shape}")
+        left, right = checked_pair(left, right)
         want = self.calibration.left.image_size
         if (left.shape[1], left.shape[0]) != tuple(want):
             raise ValueError(
