@@ -179,7 +179,8 @@ def _check_ransac_args(P: np.ndarray, threshold: float, confidence: float, **cou
 
 def _finite_rows(P: np.ndarray) -> np.ndarray:
     """The rows of ``P`` without NaN / inf (``P`` itself when all are finite)."""
-    return P if np.isfinite(P).all() else P[finite_rows(P)]
+    ok = finite_rows(P)
+    return P if ok.all() else P[ok]
 
 
 def _scoring_subset(P: np.ndarray, score_subset: int, gen: np.random.Generator) -> np.ndarray:
