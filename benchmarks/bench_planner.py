@@ -10,7 +10,9 @@ outputs cost (each pipeline's step with them on and off, interleaved on the same
 
 Mono runs with an IMU horizon (the simulator's true one), the camera's height and its field of view: its
 ranges come from the water contact. Stereo runs the core install's `waterseg` preset (`--stereo-preset fused`: the
-default with the nn extra, the appearance network judging the segments), LiDAR the shipped CM network.
+default with the nn extra, the appearance network judging the segments), LiDAR the shipped CM network, told
+the simulated LiDAR's scan pattern (its ``coverage``: a region its beams cross that gave none back is water
+to the planner; ``--no-lidar-coverage``: not told).
 Prints a table and writes benchmarks/results/planner.json.
 """
 
@@ -51,6 +53,8 @@ NAV_SET: dict[str, object] = {}
 STEREO_SET: dict[str, object] = {}
 #: whether each pipeline's step is also timed with the outputs off (--no-timing: the scores alone)
 TIMED = [True]
+#: whether the LiDAR pipeline is told the simulated LiDAR's scan pattern (--no-lidar-coverage: not)
+LIDAR_COVERAGE = [True]
 
 
 def _value(text: str) -> object:
@@ -66,7 +70,7 @@ def _value(text: str) -> object:
         return text.strip()  # a name, e.g. rejoin=obstacles
 
 
-def _pipeline(kind: str, first, cam, navigation: bool):
+def _pipeline(kind: str, first, cam, navigation: bool, lidar=None):
     nav = {"enabled": navigation, **(NAV_SET if navigation else {})}
     if kind == "stereo":
         from waterseg.stereo.pipeline import StereoWaterSegmenter, create_pipeline_config
@@ -79,7 +83,14 @@ def _pipeline(kind: str, first, cam, navigation: bool):
         from waterseg.lidar.pipeline import LidarCameraWaterSegmenter, LidarPipelineConfig
         from waterseg.navigation import NavigationConfig
 
-        cfg = LidarPipelineConfig(navigation=NavigationConfig(**nav))
+        coverage = None
+        if LIDAR_COVERAGE[0] and lidar is not None:
+            from waterseg.lidar.coverage import LidarCoverage
+
+            coverage = LidarCoverage(
+                lidar.beams, lidar.vfov_deg, lidar.azimuth_step_deg, lidar.min_range, lidar.max_range
+            )
+        cfg = LidarPipelineConfig(navigation=NavigationConfig(**nav), coverage=coverage)
         return LidarCameraWaterSegmenter.from_config(cfg, first.lidar_calibration)
     from waterseg.mono import MonoPipelineConfig, MonoWaterSegmenter
     from waterseg.navigation import NavigationConfig
@@ -174,8 +185,8 @@ def run(preset: str, seed: int, frames: int, size, kinds, scores, timing) -> Non
     frames_ = [sim.frame(i) for i in range(frames)]
     K = sim.K
     for kind in kinds:
-        on = _pipeline(kind, frames_[0], cfg.camera, True)
-        off = _pipeline(kind, frames_[0], cfg.camera, False) if TIMED[0] else None
+        on = _pipeline(kind, frames_[0], cfg.camera, True, cfg.lidar)
+        off = _pipeline(kind, frames_[0], cfg.camera, False, cfg.lidar) if TIMED[0] else None
         ids = IdentityCounter()
         sc = scores.setdefault((kind, preset), Score())
         t_on = t_off = 0.0
@@ -232,9 +243,15 @@ def main() -> None:
         action="store_true",
         help="the scores alone: no run with the outputs off to time against",
     )
+    ap.add_argument(
+        "--no-lidar-coverage",
+        action="store_true",
+        help="the LiDAR pipeline without the simulated LiDAR's scan pattern (no region cleared for its beams)",
+    )
     ap.add_argument("--name", default="planner")
     args = ap.parse_args()
     TIMED[0] = not args.no_timing
+    LIDAR_COVERAGE[0] = not args.no_lidar_coverage
     STEREO_PRESET[0] = args.stereo_preset
     for item in args.nav_set:
         key, _, value = item.partition("=")

@@ -292,6 +292,7 @@ def _lidar_part(out: Path, seed: int, frames: int = 6) -> dict[str, Any]:
     if not SHIPPED_CM.is_file():
         return {"skipped": f"no shipped checkpoint at {SHIPPED_CM}"}
     from waterseg.evaluation import evaluate
+    from waterseg.lidar.coverage import LIDAR_MODELS
     from waterseg.lidar.pipeline import LidarPipelineConfig
     from waterseg.run import run, run_options
     from waterseg.sim import create_config, generate, write_sequence
@@ -305,7 +306,9 @@ def _lidar_part(out: Path, seed: int, frames: int = 6) -> dict[str, Any]:
         "lidar",
         run_options("lidar", input=str(data), video="none"),
         run_dir,
-        LidarPipelineConfig(checkpoint=str(SHIPPED_CM)),
+        # the simulator's LiDAR: its scan pattern is known (a region its beams cross that gave none back is
+        # water to the planner outputs)
+        LidarPipelineConfig(checkpoint=str(SHIPPED_CM), coverage=LIDAR_MODELS["waterseg-sim"]),
         overwrite=True,
     )
     ev = evaluate("kitti-object", data, run_dir)["metrics"]

@@ -28,6 +28,7 @@ from waterseg.errors import ConfigError
 from waterseg.fusion import connected_obstacles, water_edge
 from waterseg.fusion.outputs import Obstacle
 from waterseg.geometry.horizon import below_horizon
+from waterseg.lidar.coverage import LidarCoverage, LidarRays, unreturned_regions
 from waterseg.lidar.inputs import prepare_frame
 from waterseg.navigation import NavigationConfig, NavigationOutputs, Navigator
 from waterseg.navigation.measure import EVIDENCE_POINTS_LIDAR, Evidence
@@ -65,6 +66,11 @@ class LidarPipelineConfig:
     #: the planner outputs: obstacles measured from the LiDAR points that fall on them, free space by
     #: bearing on the water plane fitted to the points the network calls water, tracks
     navigation: NavigationConfig = field(default_factory=NavigationConfig)
+    #: the LiDAR's scan pattern (a name of :data:`waterseg.lidar.coverage.LIDAR_MODELS`, e.g. ``hdl-64e``,
+    #: or its beams, field of view and azimuth step): the planner outputs then take as water a region its
+    #: beams cross that gave none of them back (:mod:`waterseg.lidar.coverage`). None: not known, not used;
+    #: the labels are the network's either way
+    coverage: LidarCoverage | None = None
 
     def __post_init__(self) -> None:
         if not 0.0 < self.threshold < 1.0:
@@ -174,9 +180,17 @@ class LidarCameraWaterSegmenter:
         threshold: float = 0.5,
         backend: str = "auto",
         navigation: NavigationConfig | None = None,
+        coverage: LidarCoverage | None = None,
     ) -> None:
         cfg = LidarPipelineConfig(
-            str(checkpoint), device, size, num_points, threshold, backend, navigation or NavigationConfig()
+            str(checkpoint),
+            device,
+            size,
+            num_points,
+            threshold,
+            backend,
+            navigation or NavigationConfig(),
+            coverage,
         )
         if not isinstance(calibration, LidarCameraCalibration):
             raise ConfigError("the camera + LiDAR pipeline needs a LidarCameraCalibration")
@@ -197,6 +211,9 @@ class LidarCameraWaterSegmenter:
         self._plane: Plane | None = None
         self.navigator = Navigator(self.config.navigation)
         self._outputs = OPTIONAL_OUTPUTS
+        self._rays: tuple[tuple[bytes, bytes, tuple[int, int]], LidarRays] | None = None
+        # the regions the last frame's planner outputs took as water (waterseg.lidar.coverage)
+        self._cleared = 0
 
     def select_outputs(self, names: frozenset[str]) -> None:
         """Of the optional results (the bird's-eye grid: "bev"), compute only ``names``
@@ -221,6 +238,7 @@ class LidarCameraWaterSegmenter:
             threshold=config.threshold,
             backend=config.backend,
             navigation=config.navigation,
+            coverage=config.coverage,
         )
 
     def reset(self) -> None:
@@ -255,9 +273,13 @@ class LidarCameraWaterSegmenter:
         water = labels == Label.WATER
         u, v = water_edge_points(labels)
         below = below_horizon(fit_horizon_line(u, v, w, min_points=max(10, w // 20)), (h, w))
+        mask = ~water & below
+        self._cleared = 0
+        if self.config.coverage is not None and self._plane is not None:
+            mask, labels = self._returned(mask, labels, uv, K, cal)
         return self.navigator.update(
             labels,
-            ~water & below,
+            mask,
             plane=self._plane,
             K=K,
             min_area=30,
@@ -266,6 +288,42 @@ class LidarCameraWaterSegmenter:
             require_contact=True,
             grid="bev" in self._outputs,
         )
+
+    def _returned(
+        self, mask: np.ndarray, labels: np.ndarray, uv: np.ndarray, K: np.ndarray, cal: LidarCameraCalibration
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(the obstacle pixels, the labels) less the regions the LiDAR's beams cross that gave none of them
+        back (taken as water; ``uv``: every scan point's pixel). Each region is judged at its water contact's
+        range on the plane, as the navigator ranges a region without points."""
+        from waterseg.fusion.outputs import obstacle_components, obstacle_position
+
+        assert self.config.coverage is not None and self._plane is not None
+        h, w = labels.shape
+        key = (np.asarray(cal.T_cam_lidar).tobytes(), K.tobytes(), (w, h))
+        if self._rays is None or self._rays[0] != key:
+            self._rays = (key, LidarRays(self.config.coverage, cal.T_cam_lidar, K, (w, h)))
+        rows = np.flatnonzero(mask.any(axis=1))
+        if not rows.size:
+            return mask, labels
+        # the band of rows the regions span (one more each side: the water under them), as the navigator
+        r0, r1 = max(0, int(rows[0]) - 1), min(h, int(rows[-1]) + 2)
+        found, comps = obstacle_components(mask[r0:r1], 30, water=labels[r0:r1] == Label.WATER)
+        ranges = {}
+        for o in found:
+            if o.contact is not None:
+                r = obstacle_position(o.contact[0], o.contact[1] + r0, self._plane, K)[1]
+                if r is not None:
+                    ranges[o.id] = r
+        columns = {o.id: (o.box[0], o.box[2]) for o in found}
+        empty, _ = unreturned_regions(comps, ranges, self._rays[1], self._plane, uv, columns, r0)
+        if not empty:
+            return mask, labels
+        self._cleared = len(empty)
+        gone = np.zeros_like(mask)
+        gone[r0:r1] = np.isin(comps, empty)
+        labels = labels.copy()
+        labels[gone] = Label.WATER
+        return mask & ~gone, labels
 
     def step(self, frame: Frame) -> FrameResult:
         """One frame (``image`` and ``points``) -> FrameResult: the :class:`~waterseg.pipelines.Pipeline`
@@ -319,11 +377,14 @@ class LidarCameraWaterSegmenter:
             obstacles = nav.obstacles
         else:
             obstacles = obstacles_on_water(labels)
+        stages = {"network": self._arch}
+        if nav is not None and self.config.coverage is not None:
+            stages["coverage"] = f"{self._cleared} cleared"
         result = FrameResult(
             labels=labels,
             water_prob=prob,
             status="ok",
-            stages={"network": self._arch},
+            stages=stages,
             obstacles=obstacles,
             water_edge=water_edge(labels == Label.WATER),
             timings=timings,
