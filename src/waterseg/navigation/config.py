@@ -100,7 +100,9 @@ class NavigationConfig:
     points come from disparity, neighbouring pieces of one region cut apart so whose disparities (each
     piece's median) differ by no more than this are one obstacle again (beyond about 25 m a share of the
     range is less than a pixel's disparity noise, and a far hull was cut into fragments that each got a
-    track; 0: never); min_points: the measured
+    track; 0: never); sparse_depth_gap: where the points are sparse (LiDAR), a region splits in two where
+    its points' ranges fall into two groups of at least ``min_points`` each, this share of the nearer range
+    apart (:mod:`waterseg.navigation.sparse_ranges`; 0: never); min_points: the measured
     points an obstacle needs for its range to come from them (else from its water contact);
     free_space_points: a bearing whose free space ends at an obstacle takes its range from that obstacle's
     LiDAR points on the bearing, where it has them (not the labels' boundary on the water plane; stereo's
@@ -122,6 +124,7 @@ class NavigationConfig:
     tall_static_width_m: float = 10.0
     depth_edge: float = 0.12
     depth_edge_px: float = 0.8
+    sparse_depth_gap: float = 0.3
     min_points: int = 8
     free_space_points: bool = True
     waterline_correction: bool = True
@@ -144,6 +147,8 @@ class NavigationConfig:
             )
         if not 0 <= self.depth_edge_px < math.inf:
             raise ConfigError("navigation.depth_edge_px must be zero or positive, and finite")
+        if not 0 <= self.sparse_depth_gap < math.inf:
+            raise ConfigError("navigation.sparse_depth_gap must be zero or positive, and finite")
         if self.min_points < 1:
             raise ConfigError("navigation.min_points must be at least 1")
         for name in ("disparity_sigma_px", "contact_sigma_px", "lidar_sigma_m"):

@@ -124,21 +124,30 @@ def depth_ranges(mask: np.ndarray, points: np.ndarray, plane: Plane) -> np.ndarr
 
 
 def split_by_depth(
-    mask: np.ndarray, points: np.ndarray, plane: Plane, edge: float, ranges: np.ndarray | None = None
+    mask: np.ndarray,
+    points: np.ndarray | None,
+    plane: Plane,
+    edge: float,
+    ranges: np.ndarray | None = None,
+    sparse: bool = False,
 ) -> np.ndarray:
     """``mask`` (H, W) bool less the pixels on the far side of a range jump of more than ``edge`` (a share
     of the nearer range) to a pixel ``EDGE_SPAN`` away: what separates a boat from the quay behind it. The
     ranges are median-filtered (5 x 5) first, so that stereo noise does not cut a hull. Only the rows the
-    mask spans are looked at. ``ranges``: :func:`depth_ranges` of these, where made already."""
+    mask spans are looked at. ``ranges``: :func:`depth_ranges` of these, where made already. ``sparse``:
+    the ranges are sparse points' cells (:func:`waterseg.navigation.sparse_ranges.sparse_ranges`: one
+    range a cell, no noise between neighbours), compared as they are between neighbouring pixels."""
     rows = np.flatnonzero(mask.any(axis=1))
     if not rows.size:
         return mask
     r0, r1 = max(0, int(rows[0]) - 2), min(mask.shape[0], int(rows[-1]) + 3)
     if ranges is None:
+        assert points is not None
         ranges = depth_ranges(mask, points, plane)
-    rng = np.asarray(cv2.medianBlur(np.ascontiguousarray(ranges[r0:r1]), 5))
+    band = np.ascontiguousarray(ranges[r0:r1])
+    rng = band if sparse else np.asarray(cv2.medianBlur(band, 5))
     cut = np.zeros(rng.shape, bool)
-    d = EDGE_SPAN
+    d = 1 if sparse else EDGE_SPAN
     # a jump between two measured pixels (0: none) beyond edge x the nearer range: the far one is cut
     for axis in (1, 0):
         a = rng[:, :-d] if axis else rng[:-d, :]

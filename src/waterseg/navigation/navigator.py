@@ -21,6 +21,7 @@ from waterseg.navigation.measure import (
     rejoin_fragments,
     split_by_depth,
 )
+from waterseg.navigation.sparse_ranges import sparse_ranges
 from waterseg.navigation.tracking import Track, Tracker
 from waterseg.navigation.waterline import WaterlineCorrection
 from waterseg.types import HorizonLine, Plane
@@ -185,6 +186,14 @@ class Navigator:
                 split = rejoin_fragments(
                     mask, split, ev.points, plane, ev.focal_baseline, cfg.depth_edge_px, ranges
                 )
+        elif ev is not None and ev.uv is not None and ev.xyz is not None and plane is not None:
+            # sparse points (LiDAR): a region whose points fall into a near and a far group is cut between
+            sparse = None
+            if cfg.sparse_depth_gap > 0:
+                sparse = sparse_ranges(mask, ev.uv, ev.xyz, plane, cfg.sparse_depth_gap, cfg.min_points)
+            if sparse is not None:
+                cut = split_by_depth(mask, None, plane, cfg.depth_edge, sparse, sparse=True)
+                split = cut if (cut != mask).any() else mask
         found, comps = obstacle_components(
             split, min_area, water=lab == Label.WATER, connectivity=4 if split is not mask else 8
         )
