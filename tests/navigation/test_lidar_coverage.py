@@ -79,6 +79,13 @@ def test_the_pipeline_config_takes_a_sensor_name_or_none():
     from waterseg.lidar.pipeline import LidarPipelineConfig
 
     assert from_dict(LidarPipelineConfig, {}).coverage is None
+    from waterseg.config import resolve_config
+    from waterseg.lidar.pipeline import LIDAR_PRESETS
+
+    # `run lidar --preset hdl-64e`: the default pipeline told KITTI's LiDAR
+    told = resolve_config(LidarPipelineConfig, LIDAR_PRESETS, "hdl-64e")
+    assert told == LidarPipelineConfig(coverage=LIDAR_MODELS["hdl-64e"])
+    assert resolve_config(LidarPipelineConfig, LIDAR_PRESETS).coverage is None  # the first: default
     assert from_dict(LidarPipelineConfig, {"coverage": "vlp-16"}).coverage == LIDAR_MODELS["vlp-16"]
     with pytest.raises(ConfigError):
         from_dict(LidarPipelineConfig, {"coverage": "no-such-lidar"})
@@ -200,3 +207,11 @@ def test_the_simulators_scan_pattern_is_the_one_named_for_it():
         sim.azimuth_step_deg,
     )
     assert (named.min_range_m, named.max_range_m) == (sim.min_range, sim.max_range)
+
+
+def test_a_scan_pattern_set_in_part_names_what_it_misses():
+    from waterseg.config import apply_overrides, parse_sets
+    from waterseg.lidar.pipeline import LidarPipelineConfig
+
+    with pytest.raises(ConfigError, match="coverage: missing setting.*vfov_deg, azimuth_step_deg"):
+        apply_overrides(LidarPipelineConfig(), parse_sets(["coverage.beams=16"]))

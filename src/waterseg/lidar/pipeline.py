@@ -28,7 +28,7 @@ from waterseg.errors import ConfigError
 from waterseg.fusion import connected_obstacles, water_edge
 from waterseg.fusion.outputs import Obstacle
 from waterseg.geometry.horizon import below_horizon
-from waterseg.lidar.coverage import LidarCoverage, LidarRays, unreturned_regions
+from waterseg.lidar.coverage import LIDAR_MODELS, LidarCoverage, LidarRays, unreturned_regions
 from waterseg.lidar.inputs import prepare_frame
 from waterseg.navigation import NavigationConfig, NavigationOutputs, Navigator
 from waterseg.navigation.measure import EVIDENCE_POINTS_LIDAR, Evidence
@@ -87,8 +87,13 @@ class LidarPipelineConfig:
         )
 
 
-#: "default": the shipped checkpoint at its training size
-LIDAR_PRESETS: dict[str, LidarPipelineConfig] = {"default": LidarPipelineConfig()}
+#: "default": the shipped checkpoint at its training size; and the same told a LiDAR's scan pattern, by the
+#: LiDAR's name (:data:`waterseg.lidar.coverage.LIDAR_MODELS`: ``--preset hdl-64e`` for KITTI's,
+#: ``--preset waterseg-sim`` for the simulator's)
+LIDAR_PRESETS: dict[str, LidarPipelineConfig] = {
+    "default": LidarPipelineConfig(),
+    **{name: LidarPipelineConfig(coverage=model) for name, model in LIDAR_MODELS.items()},
+}
 
 
 @runtime_checkable
