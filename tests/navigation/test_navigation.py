@@ -613,3 +613,21 @@ def test_stable_order_and_the_region_median_match_numpy():
             a = (55.0 / rng.uniform(2, 80, size)).astype(dtype)
             assert _median(a) == np.median(a)
             assert _median(a).dtype == np.median(a).dtype
+
+
+def test_points_far_nearer_than_where_the_region_meets_the_water_are_not_its_range():
+    """A region whose water contact lies 40 m out cannot stand 10 m out: its points (false matches on a far
+    hull's fragment) give way to its contact; points a little nearer than the contact (its bottom missed by
+    the labels) are kept."""
+    vs, us = np.mgrid[0:H, 0:W]
+    rays = np.stack([us, vs, np.ones_like(us)], -1) @ np.linalg.inv(K).T
+    for depth, evidence in ((10.0, "contact"), (30.0, "disparity")):
+        labels = _scene(40.0)
+        mask = labels == Label.OBSTACLE
+        points = rays * np.where(mask, depth, np.nan)[..., None]
+        out = Navigator().update(
+            labels, mask, plane=PLANE, K=K, min_area=10, evidence=Evidence("disparity", points=points)
+        )
+        (o,) = out.obstacles
+        assert o.evidence == evidence
+        assert o.distance_m == pytest.approx(40.0 if evidence == "contact" else 30.0, rel=0.05)

@@ -42,6 +42,9 @@ MAX_POINTS = 2000
 #: whose own disparity is missing in front of a quay that has one)
 MIN_COVERAGE = 0.25
 MAX_BEHIND = 1.25
+#: nor when they are nearer than its contact by this factor: what meets the water that far out is not that
+#: near (stereo's false matches on a far hull's fragment read it a few metres out)
+MAX_NEARER = 3.0
 #: points more than this far (m) under the water plane are reflections' (calm water mirrors a hull): left
 #: out; a region with fewer than MIN_ABOVE points above it is measured from its contact
 BELOW_WATER_M = 0.3
@@ -416,14 +419,10 @@ def _measured(
         wp, pts = wp[above], pts[above]
         r = _quantile(np.hypot(wp[:, 0], wp[:, 1]), 0.5)
         dense = evidence.points is not None
-        if (
-            dense
-            and not mirrored
-            and o.contact is not None
-            and contact is not None
-            and r > MAX_BEHIND * float(contact["distance_m"])
-        ):
-            return contact
+        if dense and not mirrored and o.contact is not None and contact is not None:
+            rc = float(contact["distance_m"])
+            if r > MAX_BEHIND * rc or r * MAX_NEARER < rc:
+                return contact
         x, y = _quantiles(wp[:, :2], 0.5)
         bearing = np.arctan2(y, x)
         lateral = np.sort(-wp[:, 0] * np.sin(bearing) + wp[:, 1] * np.cos(bearing))
