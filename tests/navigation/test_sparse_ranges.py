@@ -70,20 +70,24 @@ def test_each_pixel_takes_its_own_regions_nearest_point():
     assert sparse_ranges(mask, np.array([[5.0, 5.0]]), np.array([[0.0, 0.0, 3.0]]), PLANE, 0.3, 8) is None
 
 
-def test_a_lidar_region_of_debris_before_a_boat_splits_into_two_measured_obstacles():
+def _debris_evidence() -> tuple[np.ndarray, np.ndarray, Evidence, Evidence]:
+    """(labels, obstacle mask, LiDAR evidence on the debris and the boat, on the boat alone) of _scene."""
     labels, debris = _scene()
     mask = labels == Label.OBSTACLE
     uv_b, xyz_b = _points_on(mask & ~debris, 30.0)
     uv_d, xyz_d = _points_on(debris, 8.0)
-    ev = Evidence("lidar", uv=np.vstack([uv_b, uv_d]), xyz=np.vstack([xyz_b, xyz_d]))
+    both = Evidence("lidar", uv=np.vstack([uv_b, uv_d]), xyz=np.vstack([xyz_b, xyz_d]))
+    return labels, mask, both, Evidence("lidar", uv=uv_b, xyz=xyz_b)
+
+
+def test_a_lidar_region_of_debris_before_a_boat_splits_into_two_measured_obstacles():
+    labels, mask, ev, boat_only = _debris_evidence()
     out = Navigator().update(labels, mask, plane=PLANE, K=K, min_area=10, evidence=ev)
     measured = sorted(o.distance_m for o in out.obstacles if o.evidence == "lidar")
     assert len(measured) == 2
     assert measured[0] == pytest.approx(8.0, rel=0.05) and measured[1] == pytest.approx(30.0, rel=0.1)
     # without the debris' points the region stays one, ranged by the boat's
-    one = Navigator().update(
-        labels, mask, plane=PLANE, K=K, min_area=10, evidence=Evidence("lidar", uv=uv_b, xyz=xyz_b)
-    )
+    one = Navigator().update(labels, mask, plane=PLANE, K=K, min_area=10, evidence=boat_only)
     assert len(one.obstacles) == 1
 
 
@@ -103,11 +107,7 @@ def test_the_sparse_split_is_a_setting():
     from waterseg.errors import ConfigError
     from waterseg.navigation import NavigationConfig
 
-    labels, debris = _scene()
-    mask = labels == Label.OBSTACLE
-    uv_b, xyz_b = _points_on(mask & ~debris, 30.0)
-    uv_d, xyz_d = _points_on(debris, 8.0)
-    ev = Evidence("lidar", uv=np.vstack([uv_b, uv_d]), xyz=np.vstack([xyz_b, xyz_d]))
+    labels, mask, ev, _ = _debris_evidence()
     off = Navigator(NavigationConfig(sparse_depth_gap=0.0))
     assert len(off.update(labels, mask, plane=PLANE, K=K, min_area=10, evidence=ev).obstacles) == 1
     for bad in (-0.1, float("inf"), float("nan")):

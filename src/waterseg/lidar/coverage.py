@@ -175,8 +175,8 @@ def unreturned_regions(
     seen = np.bincount(components[pix[:, 1], pix[:, 0]], minlength=n)
     judged: dict[int, tuple[int, int]] = {}
     empty: list[int] = []
+    top = min(cov.max_range_m, cov.judged_within_m)
     for k, r in ranges_m.items():
-        top = min(cov.max_range_m, cov.judged_within_m)
         if not (math.isfinite(r) and cov.min_range_m <= r <= top) or not 0 < k < n:
             continue
         uv = rays.hits(plane, r, None if columns is None else columns.get(k))

@@ -217,8 +217,6 @@ class LidarCameraWaterSegmenter:
         self.navigator = Navigator(self.config.navigation)
         self._outputs = OPTIONAL_OUTPUTS
         self._rays: tuple[tuple[bytes, bytes, tuple[int, int]], LidarRays] | None = None
-        # the regions the last frame's planner outputs took as water (waterseg.lidar.coverage)
-        self._cleared = 0
 
     def select_outputs(self, names: frozenset[str]) -> None:
         """Of the optional results (the bird's-eye grid: "bev"), compute only ``names``
@@ -259,9 +257,10 @@ class LidarCameraWaterSegmenter:
         pts: np.ndarray,
         per_point: np.ndarray,
         cal: LidarCameraCalibration,
-    ) -> NavigationOutputs:
-        """The planner outputs: the water plane of the LiDAR's water points, the obstacles on the water
-        (as :func:`obstacles_on_water` finds them) measured from the points that fall on them."""
+    ) -> tuple[NavigationOutputs, int]:
+        """(the planner outputs: the water plane of the LiDAR's water points, the obstacles on the water (as
+        :func:`obstacles_on_water` finds them) measured from the points that fall on them; the regions taken
+        as water because the LiDAR's beams crossed them and came back empty)."""
         from waterseg.geometry.labels import fit_horizon_line, water_edge_points
 
         T = np.asarray(cal.T_cam_lidar, np.float64)
@@ -279,10 +278,10 @@ class LidarCameraWaterSegmenter:
         u, v = water_edge_points(labels)
         below = below_horizon(fit_horizon_line(u, v, w, min_points=max(10, w // 20)), (h, w))
         mask = ~water & below
-        self._cleared = 0
+        cleared = 0
         if self.config.coverage is not None and self._plane is not None:
-            mask, labels = self._returned(mask, labels, uv, K, cal)
-        return self.navigator.update(
+            mask, labels, cleared = self._returned(mask, labels, uv, K, cal)
+        nav = self.navigator.update(
             labels,
             mask,
             plane=self._plane,
@@ -293,11 +292,12 @@ class LidarCameraWaterSegmenter:
             require_contact=True,
             grid="bev" in self._outputs,
         )
+        return nav, cleared
 
     def _returned(
         self, mask: np.ndarray, labels: np.ndarray, uv: np.ndarray, K: np.ndarray, cal: LidarCameraCalibration
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """(the obstacle pixels, the labels) less the regions the LiDAR's beams cross that gave none of them
+    ) -> tuple[np.ndarray, np.ndarray, int]:
+        """(the obstacle pixels, the labels, how many regions) less the regions the LiDAR's beams cross that gave none of them
         back (taken as water; ``uv``: every scan point's pixel). Each region is judged at its water contact's
         range on the plane, as the navigator ranges a region without points."""
         from waterseg.fusion.outputs import obstacle_components, obstacle_position
@@ -309,7 +309,7 @@ class LidarCameraWaterSegmenter:
             self._rays = (key, LidarRays(self.config.coverage, cal.T_cam_lidar, K, (w, h)))
         rows = np.flatnonzero(mask.any(axis=1))
         if not rows.size:
-            return mask, labels
+            return mask, labels, 0
         # the band of rows the regions span (one more each side: the water under them), as the navigator
         r0, r1 = max(0, int(rows[0]) - 1), min(h, int(rows[-1]) + 2)
         found, comps = obstacle_components(mask[r0:r1], 30, water=labels[r0:r1] == Label.WATER)
@@ -322,13 +322,12 @@ class LidarCameraWaterSegmenter:
         columns = {o.id: (o.box[0], o.box[2]) for o in found}
         empty, _ = unreturned_regions(comps, ranges, self._rays[1], self._plane, uv, columns, r0)
         if not empty:
-            return mask, labels
-        self._cleared = len(empty)
+            return mask, labels, 0
         gone = np.zeros_like(mask)
         gone[r0:r1] = np.isin(comps, empty)
         labels = labels.copy()
         labels[gone] = Label.WATER
-        return mask & ~gone, labels
+        return mask & ~gone, labels, len(empty)
 
     def step(self, frame: Frame) -> FrameResult:
         """One frame (``image`` and ``points``) -> FrameResult: the :class:`~waterseg.pipelines.Pipeline`
@@ -378,13 +377,13 @@ class LidarCameraWaterSegmenter:
             per_point[idx[ok]] = point_prob[ok]
         nav = None
         if self.config.navigation.enabled:
-            nav = self._navigate(labels, prob, pts, per_point, cal)
+            nav, cleared = self._navigate(labels, prob, pts, per_point, cal)
             obstacles = nav.obstacles
         else:
             obstacles = obstacles_on_water(labels)
         stages = {"network": self._arch}
         if nav is not None and self.config.coverage is not None:
-            stages["coverage"] = f"{self._cleared} cleared"
+            stages["coverage"] = f"{cleared} cleared"
         result = FrameResult(
             labels=labels,
             water_prob=prob,

@@ -100,8 +100,8 @@ class NavigationConfig:
     points come from disparity, neighbouring pieces of one region cut apart so whose disparities (each
     piece's median) differ by no more than this are one obstacle again (beyond about 25 m a share of the
     range is less than a pixel's disparity noise, and a far hull was cut into fragments that each got a
-    track; 0: never); sparse_depth_gap: where the points are sparse (LiDAR), a region splits in two where
-    its points' ranges fall into two groups of at least ``min_points`` each, this share of the nearer range
+    track; 0: never); sparse_depth_gap: where the points are sparse (LiDAR), a region splits where its
+    points' ranges fall into groups of at least ``min_points`` each, this share of the nearer range
     apart (:mod:`waterseg.navigation.sparse_ranges`; 0: never); min_points: the measured
     points an obstacle needs for its range to come from them (else from its water contact);
     free_space_points: a bearing whose free space ends at an obstacle takes its range from that obstacle's

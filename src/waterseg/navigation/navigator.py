@@ -187,10 +187,9 @@ class Navigator:
                     mask, split, ev.points, plane, ev.focal_baseline, cfg.depth_edge_px, ranges
                 )
         elif ev is not None and ev.uv is not None and ev.xyz is not None and plane is not None:
-            # sparse points (LiDAR): a region whose points fall into a near and a far group is cut between
-            sparse = None
-            if cfg.sparse_depth_gap > 0:
-                sparse = sparse_ranges(mask, ev.uv, ev.xyz, plane, cfg.sparse_depth_gap, cfg.min_points)
+            # sparse points (LiDAR): a region whose points fall into groups by range is cut between them
+            gap = cfg.sparse_depth_gap
+            sparse = sparse_ranges(mask, ev.uv, ev.xyz, plane, gap, cfg.min_points) if gap > 0 else None
             if sparse is not None:
                 cut = split_by_depth(mask, None, plane, cfg.depth_edge, sparse, sparse=True)
                 split = cut if (cut != mask).any() else mask

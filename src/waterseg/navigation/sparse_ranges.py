@@ -13,7 +13,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from waterseg.navigation.frames import water_frame_transform
+from waterseg.navigation.frames import to_water
 from waterseg.types import Plane
 
 __all__ = ["sparse_ranges"]
@@ -35,8 +35,7 @@ def sparse_ranges(
     if np.count_nonzero(on) < 2 * min_points:
         return None
     u, v, xyz = u[on], v[on], xyz[on]
-    T = water_frame_transform(plane)
-    xy = xyz.astype(np.float64) @ T[:2, :3].T + T[:2, 3]
+    xy = to_water(xyz, plane)[:, :2]
     rng = np.hypot(xy[:, 0], xy[:, 1])
     _, region = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
     region = np.asarray(region, np.int32)
